@@ -1,0 +1,1 @@
+"""One module per ``exoctrl`` subcommand (``HELP``, ``configure(parser)``, ``run(args) -> int``)."""

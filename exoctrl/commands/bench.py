@@ -1,0 +1,26 @@
+"""``exoctrl bench NAME [--json]``: run one benchmark and print its table or one JSON object."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from exoctrl import bench
+
+HELP = "Measure speed and accuracy (benchmarks print tables; --json prints one object)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bench_name", metavar="NAME", required=True)
+    for name in sorted(bench.available()):
+        module = bench.load(name)
+        bp = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        bp.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+        module.configure(bp)
+
+
+def run(args: argparse.Namespace) -> int:
+    module = bench.load(args.bench_name)
+    result = module.run(args)
+    print(json.dumps(result, indent=2) if args.json else module.format_table(result))
+    return 0
