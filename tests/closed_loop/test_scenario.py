@@ -1,0 +1,59 @@
+import pytest
+
+from exoctrl.errors import InputError
+from sim.scenario import Fault, load_scenario, parse_fault, scenario_from_dict
+
+
+def test_fault_grammar():
+    assert parse_fault("bus-silence@10") == Fault("bus-silence", at=10.0, duration=0.05)
+    assert parse_fault("bus-silence@2.5:0.2") == Fault("bus-silence", at=2.5, duration=0.2)
+    assert parse_fault("drop:0.01") == Fault("drop", value=0.01)
+    assert parse_fault("late:3") == Fault("late", value=3.0)
+    assert parse_fault("garbage:200") == Fault("garbage", value=200.0)
+    assert parse_fault("sensor-nan@20").kind == "sensor-nan"
+    assert parse_fault("stuck-sensor@5:1").duration == 1.0
+
+
+@pytest.mark.parametrize("text, words", [
+    ("teleport@3", "unknown kind 'teleport'"),
+    ("drop:1.5", "drop probability"),
+    ("drop@3", "takes a value"),
+    ("bus-silence:3", "takes a time"),
+    ("bus-silence@x", "not a number"),
+    ("bus-silence@-1", ">= 0"),
+])
+def test_bad_faults_are_named(text, words):
+    with pytest.raises(InputError, match=words):
+        parse_fault(text)
+
+
+def test_fault_window():
+    f = Fault("bus-silence", at=1.0, duration=0.5)
+    assert not f.active(0.99) and f.active(1.0) and f.active(1.49) and not f.active(1.5)
+    assert Fault("drop", value=0.1).active(123.0)
+
+
+def test_defaults_and_schedule():
+    s = scenario_from_dict({"treadmill": {"cadence": 93, "schedule": [[10, 119], [20, 140]]}})
+    assert s.cadence_at(0) == 93 and s.cadence_at(10) == 119 and s.cadence_at(25) == 140
+    assert s.controller == "nullspace" and s.bus["interface"] == "virtual"
+
+
+def test_every_problem_is_reported_with_its_key(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('durration = 5\nseed = "x"\n[patient]\nsubject = "S9"\nsevere = 1\n'
+                    '[treadmill]\ncadence = 300\n[controller]\nkind = "magic"\n')
+    with pytest.raises(InputError) as info:
+        load_scenario(path, subjects=("S1", "S2"), pathologies=("ankle-mass",))
+    msg = str(info.value)
+    for words in ("durration: unknown key", "seed: expected an integer", "patient.subject: unknown value 'S9'",
+                  "patient.severe: unknown key", "treadmill.cadence: 300 is outside 40..200",
+                  "controller.kind: unknown value 'magic'", str(path)):
+        assert words in msg
+
+
+def test_not_toml(tmp_path):
+    path = tmp_path / "x.toml"
+    path.write_text("[[[")
+    with pytest.raises(InputError, match="not valid TOML"):
+        load_scenario(path)
