@@ -1,0 +1,280 @@
+"""Online gait phase estimation behind one interface: ``update(t, sensors) -> PhaseEstimate``.
+
+Every estimator returns the phase of the LEFT leg (left heel strike = 0); the controller shifts it by half
+a cycle for the right leg. Estimators reuse one ``PhaseEstimate`` instance (no per-tick allocation).
+
+- ``EventPhaseEstimator``: heel strike = rising edge of the foot contact; phase = time since the last
+  strike over the stride period averaged over the last strides; optionally re-anchored at the opposite
+  heel strike. Needs a foot sensor.
+- ``PhasePortraitEstimator``: the thigh (hip) angle phase portrait, atan2 of the normalised velocity and
+  the normalised angle (Quintero, Villarreal, Gregg 2016 style, here with the velocity and an online
+  normalisation by forgetting extremes). Needs no foot sensor; an offset (and optionally a monotone map)
+  from a template hip curve aligns its zero with heel strike.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from exoctrl.control.types import PhaseEstimate, Sensors
+
+DEFAULT_BOUNDARIES: tuple[float, ...] = (0.0, 0.50, 0.73)
+TWO_PI = 2.0 * math.pi
+
+
+class PhaseEstimator(Protocol):
+    boundaries: tuple[float, ...]
+
+    def update(self, t: float, sensors: Sensors) -> PhaseEstimate: ...
+
+    def reset(self) -> None: ...
+
+
+def phase_index(fraction: float, boundaries: Sequence[float]) -> int:
+    """Phase k of a cycle fraction: the last boundary not above it (boundaries start at 0, ascending)."""
+    k = 0
+    for i in range(1, len(boundaries)):
+        if fraction >= boundaries[i]:
+            k = i
+    return k
+
+
+def _check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
+    b = tuple(float(v) for v in boundaries)
+    if not b or b[0] != 0.0 or any(not b[i] < b[i + 1] for i in range(len(b) - 1)) or b[-1] >= 1.0:
+        raise ValueError(f"phase boundaries must start at 0 and ascend below 1, got {b}")
+    return b
+
+
+class EventPhaseEstimator:
+    """Phase from foot-contact events (Sensors.contact; rising edge = heel strike).
+
+    Parameters (units): ``n_strides`` strides averaged for the period (1 follows cadence changes within
+    one stride, more average out stride-to-stride variability); ``min_stride`` / ``max_stride`` (s)
+    plausible stride period; ``refractory`` fraction of the current period during which a new left strike
+    is ignored (contact chatter); ``lost_factor``: no strike for ``lost_factor`` periods -> not valid;
+    ``use_opposite``: re-anchor at the right heel strike at the opposite-contact fraction learned online
+    (starts at 0.5), which halves the extrapolation horizon; ``threshold`` contact level counted as ground.
+    """
+
+    def __init__(
+        self,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        n_strides: int = 2,
+        min_stride: float = 0.5,
+        max_stride: float = 3.0,
+        refractory: float = 0.6,
+        lost_factor: float = 1.6,
+        use_opposite: bool = True,
+        threshold: float = 0.5,
+    ) -> None:
+        if n_strides < 1:
+            raise ValueError(f"n_strides must be >= 1, got {n_strides}")
+        if not 0 < min_stride < max_stride:
+            raise ValueError(f"need 0 < min_stride < max_stride, got {min_stride}, {max_stride}")
+        self.boundaries = _check_boundaries(boundaries)
+        self.n_strides = int(n_strides)
+        self.min_stride = float(min_stride)
+        self.max_stride = float(max_stride)
+        self.refractory = float(refractory)
+        self.lost_factor = float(lost_factor)
+        self.use_opposite = bool(use_opposite)
+        self.threshold = float(threshold)
+        self._periods = np.zeros(self.n_strides)
+        self.estimate = PhaseEstimate()
+        self.reset()
+
+    def reset(self) -> None:
+        self._n_periods = 0
+        self._i_period = 0
+        self._t_strike = math.nan  # last left heel strike (s)
+        self._t_anchor = math.nan
+        self._phi_anchor = 0.0
+        self._opposite = 0.5  # mean fraction of the right heel strike, learned online
+        self._prev_contact = (True, True)  # no strike counted on the first sample
+        self.estimate.valid = False
+        self.estimate.confidence = 0.0
+
+    def _period(self) -> float:
+        n = self._n_periods
+        return float(self._periods[:n].sum() / n)
+
+    def update(self, t: float, sensors: Sensors) -> PhaseEstimate:
+        c = sensors.contact
+        left, right = c[0] > self.threshold, c[1] > self.threshold
+        rise_l, rise_r = left and not self._prev_contact[0], right and not self._prev_contact[1]
+        self._prev_contact = (left, right)
+        est = self.estimate
+        period = self._period() if self._n_periods else math.nan
+        since = t - self._t_strike  # nan before the first strike
+        if rise_l and not (since < self.refractory * (period if period == period else self.min_stride)):
+            if self.min_stride <= since <= self.max_stride:
+                self._periods[self._i_period] = since
+                self._i_period = (self._i_period + 1) % self.n_strides
+                self._n_periods = min(self._n_periods + 1, self.n_strides)
+            elif not since <= self.max_stride:  # first strike or a gap: start counting again
+                self._n_periods = 0
+            self._t_strike = self._t_anchor = t
+            self._phi_anchor = 0.0
+            period = self._period() if self._n_periods else math.nan
+            since = 0.0
+        elif rise_r and self.use_opposite and self._n_periods and 0.3 * period < since < 0.8 * period:
+            # the right strike's fraction relative to the current period, smoothed over strides
+            self._opposite += 0.2 * (since / period - self._opposite)
+            self._t_anchor = t
+            self._phi_anchor = self._opposite
+        if not self._n_periods or not since <= self.lost_factor * period:
+            est.valid = False
+            est.confidence = 0.0
+            return est
+        fraction = self._phi_anchor + (t - self._t_anchor) / period
+        overdue = (since / period - 1.0) / (self.lost_factor - 1.0)
+        est.confidence = 1.0 if overdue <= 0.0 else max(0.0, 1.0 - overdue)
+        est.fraction = min(fraction, 0.9999)  # overdue: hold at the end of the cycle
+        est.k = phase_index(est.fraction, self.boundaries)
+        est.valid = True
+        return est
+
+
+class PhasePortraitEstimator:
+    """Phase from the thigh angle phase portrait: phi = atan2(-v_n, a_n), a_n, v_n the hip angle and
+    velocity normalised online to [-1, 1] by their extremes over a sliding window of about one stride
+    (block maxima, ``block`` s each; the window is ``window_factor`` times the portrait's own revolution
+    period, at most ``max_window`` s), so the normalisation follows amplitude and cadence changes.
+
+    ``joint``: index into Sensors.q (0 = left hip). ``offset``: portrait angle (rad) at heel strike;
+    ``table``: optional (portrait fraction, gait fraction) monotone map replacing the linear one (both from
+    ``from_template``). Not valid until one full revolution was seen, while the hip angle's half range is
+    below ``min_amplitude`` (rad; e.g. standing), or while the portrait radius is below ``min_radius``.
+    """
+
+    def __init__(
+        self,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        joint: int = 0,
+        offset: float = 0.0,
+        table: tuple[np.ndarray, np.ndarray] | None = None,
+        block: float = 0.05,
+        window_factor: float = 1.15,
+        max_window: float = 3.2,
+        min_amplitude: float = float(np.deg2rad(8.0)),
+        min_radius: float = 0.2,
+    ) -> None:
+        self.boundaries = _check_boundaries(boundaries)
+        self.joint = int(joint)
+        self.offset = float(offset)
+        self.table = None if table is None else (np.asarray(table[0], float), np.asarray(table[1], float))
+        self.block = float(block)
+        self.window_factor = float(window_factor)
+        self.max_window = float(max_window)
+        self.min_amplitude = float(min_amplitude)
+        self.min_radius = float(min_radius)
+        self._n_blocks = max(2, int(math.ceil(self.max_window / self.block)))
+        self._ring = np.full((4, self._n_blocks), np.nan)  # a_hi, -a_lo, v_hi, -v_lo per block
+        self._win = np.zeros(4)
+        self.estimate = PhaseEstimate()
+        self.reset()
+
+    @classmethod
+    def from_template(cls, hip: np.ndarray, use_table: bool = True, **kwargs) -> "PhasePortraitEstimator":
+        """Offset (and monotone map) from a template hip curve sampled uniformly over one cycle starting at
+        heel strike (rad or deg: only its shape matters)."""
+        hip = np.asarray(hip, dtype=float)
+        if hip.ndim != 1 or hip.size < 8:
+            raise ValueError("template hip curve must be 1-D with at least 8 samples over one cycle")
+        if abs(hip[-1] - hip[0]) < 0.02 * (hip.max() - hip.min()):
+            hip = hip[:-1]  # closed curve given with its 100% sample
+        n = hip.size
+        vel = (np.roll(hip, -1) - np.roll(hip, 1)) * n / 2.0  # per cycle; the scale cancels
+        a = (hip - (hip.max() + hip.min()) / 2) / ((hip.max() - hip.min()) / 2)
+        v = (vel - (vel.max() + vel.min()) / 2) / ((vel.max() - vel.min()) / 2)
+        ang = np.arctan2(-v, a)
+        if np.unwrap(ang)[-1] - ang[0] < np.pi:
+            raise ValueError("template hip curve does not turn forwards in the phase portrait (flexion must be positive)")
+        offset = float(ang[0])
+        table = None
+        if use_table:
+            portrait = np.unwrap(ang) - ang[0]
+            portrait = np.clip(portrait / TWO_PI, 0.0, 1.0)
+            portrait = np.maximum.accumulate(portrait)  # a template may step backwards: keep it monotone
+            table = (np.concatenate([portrait, [1.0]]), np.concatenate([np.arange(n) / n, [1.0]]))
+        return cls(offset=offset, table=table, **kwargs)
+
+    def reset(self) -> None:
+        self._ring.fill(np.nan)
+        self._i_block = 0
+        self._t_block = math.nan
+        self._cur = [-math.inf, -math.inf, -math.inf, -math.inf]
+        self._win.fill(np.nan)
+        self._period = 1.2  # s, until the portrait's own revolutions measure it
+        self._t_wrap = math.nan
+        self._turns = 0.0  # portrait revolutions seen, for the lock
+        self._prev_angle = math.nan
+        self.estimate.valid = False
+        self.estimate.confidence = 0.0
+
+    def _close_block(self) -> None:
+        ring = self._ring
+        ring[:, self._i_block] = self._cur
+        self._i_block = (self._i_block + 1) % self._n_blocks
+        nb = min(self._n_blocks, int(math.ceil(self.window_factor * self._period / self.block)))
+        idx = (self._i_block - 1 - np.arange(nb)) % self._n_blocks
+        np.nanmax(ring[:, idx], axis=1, out=self._win)
+        self._cur = [-math.inf, -math.inf, -math.inf, -math.inf]
+
+    def update(self, t: float, sensors: Sensors) -> PhaseEstimate:
+        a = float(sensors.q[self.joint])
+        v = float(sensors.qd[self.joint])
+        est = self.estimate
+        cur = self._cur
+        if a > cur[0]:
+            cur[0] = a
+        if -a > cur[1]:
+            cur[1] = -a
+        if v > cur[2]:
+            cur[2] = v
+        if -v > cur[3]:
+            cur[3] = -v
+        if self._t_block != self._t_block:
+            self._t_block = t
+        elif t - self._t_block >= self.block:
+            self._t_block = t
+            self._close_block()
+        w = self._win
+        a_hi, a_lo = max(w[0], cur[0]), -max(w[1], cur[1])
+        v_hi, v_lo = max(w[2], cur[2]), -max(w[3], cur[3])
+        half_a = 0.5 * (a_hi - a_lo)
+        half_v = 0.5 * (v_hi - v_lo)
+        if not half_a >= 0.5 * self.min_amplitude or not half_v > 0.0:  # also catches the nan start
+            est.valid = False
+            est.confidence = 0.0
+            self._turns = 0.0
+            return est
+        an = (a - 0.5 * (a_hi + a_lo)) / half_a
+        vn = (v - 0.5 * (v_hi + v_lo)) / half_v
+        angle = math.atan2(-vn, an) - self.offset
+        frac = (angle / TWO_PI) % 1.0
+        if self._prev_angle == self._prev_angle:
+            step = frac - self._prev_angle
+            if step < -0.5:  # wrapped forward: one revolution
+                step += 1.0
+                if self._t_wrap == self._t_wrap and 0.3 < t - self._t_wrap < self.max_window:
+                    self._period += 0.5 * (t - self._t_wrap - self._period)
+                self._t_wrap = t
+            elif step > 0.5:
+                step -= 1.0
+            self._turns = max(0.0, self._turns + step)
+        self._prev_angle = frac
+        if self.table is not None:
+            frac = float(np.interp(frac, self.table[0], self.table[1]))
+            if frac >= 1.0:
+                frac = 0.0
+        radius = math.sqrt(an * an + vn * vn)
+        est.fraction = frac
+        est.k = phase_index(frac, self.boundaries)
+        est.confidence = min(1.0, radius)
+        est.valid = self._turns >= 1.0 and half_a >= self.min_amplitude and radius >= self.min_radius
+        return est

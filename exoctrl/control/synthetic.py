@@ -1,0 +1,218 @@
+"""Gait signals with a KNOWN phase, for evaluating phase estimators (and driving the controller offline).
+
+``synthesize_gait`` resamples normative mean hip/knee curves (one cycle, left heel strike = 0) along a
+ground-truth phase whose rate follows a cadence schedule (slow drift, an optional step change) with
+stride-to-stride period variability, per-stride amplitude/offset variability, sensor noise and heel-strike
+detection jitter. ``evaluate_phase_estimator`` runs an estimator over such signals and reports the RMS phase
+error (% of cycle), the phase-k misclassification rate and the recovery after the cadence step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from exoctrl.control.phase import DEFAULT_BOUNDARIES, PhaseEstimator, phase_index
+from exoctrl.control.types import Sensors
+from exoctrl.errors import InputError
+
+
+def read_gcd_curves(path: str | Path, names: Sequence[str] = ("HipFlexExt", "KneeFlexExt")) -> dict[str, np.ndarray]:
+    """Mean curves (first column, degrees as stored) of the named variables of a Vicon GCD text file, plus
+    scalars such as ``Cadence`` (strides/s) and ``FootOff`` (% of cycle). Converts nothing."""
+    path = Path(path)
+    blocks: dict[str, list[float]] = {}
+    current = None
+    for line in path.read_text().splitlines():
+        line = line.strip().strip("\x1a")  # DOS end-of-file mark in some exports
+        if line.startswith("!"):
+            current = line[1:].split()[0]
+            blocks[current] = []
+        elif current is not None and line and not line.startswith(("#", "$")):
+            try:
+                blocks[current].append(float(line.split()[0]))
+            except ValueError:
+                raise InputError(f"{path}: variable {current}: not a number: {line!r}") from None
+    out = {}
+    for name in (*names, "Cadence", "FootOff"):
+        if name not in blocks or not blocks[name]:
+            raise InputError(f"{path}: variable {name!r} not found")
+        out[name] = np.array(blocks[name])
+    return out
+
+
+@dataclass
+class GaitSignals:
+    """Sampled signals: ``t`` (n,) s, ``q``/``qd`` (n, 4) rad, rad/s in JOINTS order, ``contact`` (n, 2)
+    0/1, ``phase`` (n,) true left-leg cycle fraction, ``strides`` (n,) index of the true stride,
+    ``period`` (n,) the nominal stride period (s) in force."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    contact: np.ndarray
+    phase: np.ndarray
+    strides: np.ndarray
+    period: np.ndarray
+
+    def sensors(self, i: int, out: Sensors | None = None) -> Sensors:
+        s = Sensors() if out is None else out
+        s.t = float(self.t[i])
+        s.q[:] = self.q[i]
+        s.qd[:] = self.qd[i]
+        s.contact[:] = self.contact[i]
+        return s
+
+
+def _periodic(curve_deg: np.ndarray):
+    """Periodic cubic spline (in rad) of a curve sampled uniformly over one cycle (0..100% inclusive)."""
+    from scipy.interpolate import CubicSpline
+
+    y = np.deg2rad(np.asarray(curve_deg, dtype=float))
+    x = np.linspace(0.0, 1.0, y.size)
+    y = y.copy()
+    y[-1] = y[0]  # close the cycle (the 100% sample differs from 0% by the mean's small drift)
+    return CubicSpline(x, y, bc_type="periodic")
+
+
+def synthesize_gait(
+    hip_deg: np.ndarray,
+    knee_deg: np.ndarray,
+    duration: float = 60.0,
+    rate: float = 1000.0,
+    period: float = 1.0 / 0.851,
+    foot_off: float = 0.655,
+    drift: float = 0.05,
+    drift_period: float = 40.0,
+    step_time: float | None = None,
+    step_factor: float = 1.2,
+    stride_cv: float = 0.02,
+    amplitude_cv: float = 0.03,
+    offset_sd: float = float(np.deg2rad(1.0)),
+    angle_noise: float = float(np.deg2rad(0.3)),
+    velocity_noise: float = 0.05,
+    contact_jitter: float = 0.008,
+    seed: int = 0,
+) -> GaitSignals:
+    """Both legs walking with the normative curves (degrees, one cycle, left heel strike first).
+
+    ``period`` nominal stride period (s); ``drift`` relative sinusoidal cadence drift with ``drift_period``
+    (s); at ``step_time`` (s) the cadence is multiplied by ``step_factor`` (1.2 = 20% faster);
+    ``stride_cv`` stride-to-stride period variability; ``amplitude_cv``/``offset_sd`` (rad) per-stride
+    shape variability (blended smoothly over each stride); ``angle_noise`` (rad), ``velocity_noise``
+    (rad/s) white sensor noise; ``contact_jitter`` (s) SD of the contact edges against true heel strike.
+    Right leg = the same curves half a cycle later."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration * rate))
+    dt = 1.0 / rate
+    t = np.arange(n) * dt
+    nominal = period / (1.0 + drift * np.sin(2 * np.pi * t / drift_period))
+    if step_time is not None:
+        nominal = np.where(t >= step_time, nominal / step_factor, nominal)
+    n_strides = int(duration / (period / (1 + drift) / max(step_factor, 1.0)) * 1.5) + 4
+    stride_scale = 1.0 + stride_cv * rng.standard_normal(n_strides)
+    # integrate the phase rate; each stride has its own period scale
+    phase_total = np.empty(n)
+    p = 0.0
+    for i in range(n):
+        phase_total[i] = p
+        p += dt / (nominal[i] * stride_scale[int(p)])
+    stride = phase_total.astype(np.int64)
+    phase = phase_total - stride
+    amp = 1.0 + amplitude_cv * rng.standard_normal((n_strides + 2, 4))
+    off = offset_sd * rng.standard_normal((n_strides + 2, 4))
+    hip, knee = _periodic(hip_deg), _periodic(knee_deg)
+    q = np.empty((n, 4))
+    for j, (curve, shift) in enumerate(((hip, 0.0), (knee, 0.0), (hip, 0.5), (knee, 0.5))):
+        ph = phase_total - shift
+        s = np.floor(ph).astype(np.int64) + 1  # +1: the right leg starts half a stride before
+        w = ph - np.floor(ph)
+        scale = (1 - w) * amp[s, j] + w * amp[s + 1, j]
+        offset = (1 - w) * off[s, j] + w * off[s + 1, j]
+        mean = 0.5 * (curve(0.0) + curve(0.5))  # scale about a mid level so flexion stays flexion
+        q[:, j] = mean + scale * (curve(w) - mean) + offset
+    qd = np.gradient(q, dt, axis=0) + velocity_noise * rng.standard_normal((n, 4))
+    q = q + angle_noise * rng.standard_normal((n, 4))
+    contact = np.zeros((n, 2))
+    for leg, shift in ((0, 0.0), (1, 0.5)):
+        ph = phase_total - shift
+        s = np.floor(ph).astype(np.int64)
+        # per-stride jitter of the detected edges, expressed as phase via the local rate
+        jit = contact_jitter * rng.standard_normal((n_strides + 3, 2)) / nominal[:, None].mean()
+        w = ph - s
+        on = w - jit[s + 1, 0]
+        contact[:, leg] = (on >= 0) & (w < foot_off + jit[s + 1, 1])
+    return GaitSignals(t=t, q=q, qd=qd, contact=contact, phase=phase, strides=stride, period=nominal)
+
+
+def normative_signals(path: str | Path, **kwargs) -> GaitSignals:
+    """``synthesize_gait`` on the hip/knee curves, cadence and foot-off of a GCD file (e.g.
+    shared/data/normative/gaitutils_normal.gcd)."""
+    c = read_gcd_curves(path)
+    kwargs.setdefault("period", 1.0 / float(c["Cadence"][0]))
+    kwargs.setdefault("foot_off", float(c["FootOff"][0]) / 100.0)
+    return synthesize_gait(c["HipFlexExt"], c["KneeFlexExt"], **kwargs)
+
+
+def wrapped_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Phase difference in cycles, wrapped to [-0.5, 0.5)."""
+    return (np.asarray(estimate) - np.asarray(truth) + 0.5) % 1.0 - 0.5
+
+
+def evaluate_phase_estimator(
+    estimator: PhaseEstimator,
+    signals: GaitSignals,
+    warmup_strides: int = 3,
+    step_time: float | None = None,
+    tolerance: float = 0.03,
+    boundaries: Sequence[float] | None = None,
+) -> dict:
+    """Run ``estimator`` over ``signals`` from a reset and compare with the true phase.
+
+    Returns (after ``warmup_strides`` true strides): ``rms_pct`` RMS phase error (% of cycle) over valid
+    ticks, ``rms_steady_pct`` the same excluding the 3 strides from ``step_time`` on, ``p95_pct``,
+    ``misclass`` fraction of valid ticks with the wrong phase k, ``valid`` fraction of ticks valid,
+    ``recovery_strides`` (when ``step_time`` is given): strides from the one containing the step until the
+    per-stride RMS error is within ``tolerance`` (cycles) for that stride and the next two (None: never),
+    and ``stride_rms_pct`` the per-stride RMS from the step on."""
+    boundaries = tuple(estimator.boundaries if boundaries is None else boundaries)
+    estimator.reset()
+    n = signals.t.size
+    est = np.full(n, np.nan)
+    ks = np.zeros(n, dtype=np.int64)
+    sensors = Sensors()
+    for i in range(n):
+        e = estimator.update(float(signals.t[i]), signals.sensors(i, sensors))
+        if e.valid:
+            est[i] = e.fraction
+            ks[i] = e.k
+    use = signals.strides >= signals.strides[0] + warmup_strides
+    valid = use & np.isfinite(est)
+    err = wrapped_error(np.nan_to_num(est), signals.phase)
+    true_k = np.array([phase_index(f, boundaries) for f in signals.phase])
+    out: dict = {
+        "valid": float(valid.sum() / max(use.sum(), 1)),
+        "rms_pct": float(100 * np.sqrt(np.mean(err[valid] ** 2))) if valid.any() else None,
+        "p95_pct": float(100 * np.percentile(np.abs(err[valid]), 95)) if valid.any() else None,
+        "misclass": float(np.mean(ks[valid] != true_k[valid])) if valid.any() else None,
+    }
+    if step_time is not None:
+        i_step = int(np.searchsorted(signals.t, step_time))
+        s0 = int(signals.strides[min(i_step, n - 1)])
+        steady = valid & ((signals.strides < s0) | (signals.strides >= s0 + 3))
+        out["rms_steady_pct"] = float(100 * np.sqrt(np.mean(err[steady] ** 2))) if steady.any() else None
+        per = []
+        for s in range(s0, int(signals.strides[-1])):  # the last stride may be incomplete: left out
+            m = signals.strides == s
+            mv = m & valid
+            per.append(float(np.sqrt(np.mean(err[mv] ** 2))) if mv.sum() > 0.5 * m.sum() else np.inf)
+        out["stride_rms_pct"] = [round(100 * v, 3) if np.isfinite(v) else None for v in per[:8]]
+        out["recovery_strides"] = None
+        for j in range(len(per) - 2):
+            if all(v <= tolerance for v in per[j : j + 3]):
+                out["recovery_strides"] = j
+                break
+    return out
