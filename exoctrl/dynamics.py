@@ -1,0 +1,131 @@
+"""Pinocchio kinematics and dynamics of the legs and the exoskeleton, from the simulation's MJCF.
+
+Two models are useful (both from ``sim.world.build_xml`` or the static files in ``robots/hipknee_exo``):
+
+* the whole body (``part="body"``: pelvis slide, hips, knees, ankles, human segments + exo links) for the
+  foot kinematics of the gait task constraints and inverse dynamics of the patient;
+* the exoskeleton alone (``part="exo"``: exo links and drive armature on a fixed pelvis) for transparency
+  compensation: the torque that cancels the device's own gravity and inertia.
+
+Joint vectors ``q4`` are in ``exoctrl.joints.JOINTS`` order (rad). A leg's foot point is its ankle joint
+centre, expressed relative to its hip joint in world-aligned axes (x forward, z up): the pelvis does not
+rotate, so this equals the pelvis frame. MuJoCo is not needed here.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from exoctrl.errors import InputError
+from exoctrl.joints import JOINTS, LEGS
+
+_LEG_SUFFIX = {"left": "l", "right": "r"}
+
+
+class Dynamics:
+    """A Pinocchio model loaded from MJCF (a file path or the XML text itself)."""
+
+    def __init__(self, mjcf: str | os.PathLike[str]):
+        text = str(mjcf)
+        if text.lstrip().startswith("<"):
+            # pin.buildModelFromMJCF reads files only.
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "model.xml"
+                path.write_text(text)
+                self.model = pin.buildModelFromMJCF(str(path))
+        else:
+            if not Path(text).is_file():
+                raise FileNotFoundError(2, "no such MJCF file", text)
+            self.model = pin.buildModelFromMJCF(text)
+        self.data = self.model.createData()
+        names = list(self.model.names)[1:]
+        missing = [j for j in JOINTS if j not in names]
+        if missing:
+            raise InputError(f"MJCF {text[:60]!r}: joints {missing} missing (has {names})")
+        self.joint_names: tuple[str, ...] = tuple(names)
+        self._idx4 = np.array([self.model.joints[self.model.getJointId(j)].idx_q for j in JOINTS])
+        self._foot = {leg: self.model.getFrameId(f"foot_{s}") for leg, s in _LEG_SUFFIX.items()}
+        self._thigh = {leg: self.model.getFrameId(f"thigh_{s}") for leg, s in _LEG_SUFFIX.items()}
+
+    @classmethod
+    def for_subject(cls, subject, part: str = "body", pathology=None) -> Dynamics:
+        """Model of a ``sim.anthropometry`` subject (or its name, S1..S7) built by ``sim.world``."""
+        from sim.world import build_xml
+
+        return cls(build_xml(subject, pathology, part=part))
+
+    # -- state handling -------------------------------------------------------------------------
+    def full_q(self, q: np.ndarray) -> np.ndarray:
+        """``q`` of 4 values (JOINTS order; other DOFs at 0) or ``model.nq`` values (model order)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape == (self.model.nq,):
+            return q
+        if q.shape != (4,):
+            raise InputError(f"joint vector must have 4 (JOINTS) or {self.model.nq} values, got shape {q.shape}")
+        full = np.zeros(self.model.nq)
+        full[self._idx4] = q
+        return full
+
+    def _restrict(self, vec_or_mat: np.ndarray, four: bool) -> np.ndarray:
+        if not four:
+            return vec_or_mat
+        if vec_or_mat.ndim == 1:
+            return vec_or_mat[self._idx4]
+        return vec_or_mat[np.ix_(self._idx4, self._idx4)]
+
+    # -- kinematics -----------------------------------------------------------------------------
+    def feet(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both feet at once: positions ``(2, 2)`` [leg (left, right), (x, z)] of the ankle relative to the
+        hip, and Jacobians ``(2, 2, 2)`` [leg, (x, z), (hip, knee) of that leg]."""
+        model, data = self.model, self.data
+        qf = self.full_q(q)
+        pin.computeJointJacobians(model, data, qf)
+        pin.updateFramePlacements(model, data)
+        pos = np.empty((2, 2))
+        jac = np.empty((2, 2, 2))
+        for i, leg in enumerate(("left", "right")):
+            foot = self._foot[leg]
+            rel = data.oMf[foot].translation - data.oMf[self._thigh[leg]].translation
+            pos[i] = rel[[0, 2]]
+            full = pin.getFrameJacobian(model, data, foot, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            cols = [model.joints[model.getJointId(JOINTS[k])].idx_v for k in LEGS[leg]]
+            jac[i] = full[np.ix_([0, 2], cols)]
+        return pos, jac
+
+    def foot_position(self, q: np.ndarray, leg: str) -> np.ndarray:
+        """Ankle (x, z) relative to the hip of ``leg`` ("left"/"right"), m."""
+        return self.feet(q)[0][_leg_index(leg)]
+
+    def foot_jacobian(self, q: np.ndarray, leg: str) -> np.ndarray:
+        """d(ankle x, z) / d(hip, knee) of ``leg``: 2 x 2."""
+        return self.feet(q)[1][_leg_index(leg)]
+
+    # -- dynamics -------------------------------------------------------------------------------
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalised gravity torque g(q) (N m): the torque that holds the model still."""
+        four = np.asarray(q).shape == (4,)
+        return self._restrict(pin.computeGeneralizedGravity(self.model, self.data, self.full_q(q)).copy(), four)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia M(q) including drive armature (symmetric)."""
+        four = np.asarray(q).shape == (4,)
+        m = pin.crba(self.model, self.data, self.full_q(q))
+        m = np.triu(m) + np.triu(m, 1).T
+        return self._restrict(m, four)
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """tau = M(q) qdd + C(q, qd) qd + g(q) (RNEA, armature included), same layout as ``q``."""
+        four = np.asarray(q).shape == (4,)
+        tau = pin.rnea(self.model, self.data, self.full_q(q), self.full_q(qd), self.full_q(qdd))
+        return self._restrict(tau.copy(), four)
+
+
+def _leg_index(leg: str) -> int:
+    if leg not in _LEG_SUFFIX:
+        raise InputError(f"unknown leg {leg!r}; use 'left' or 'right'")
+    return 0 if leg == "left" else 1

@@ -1,0 +1,143 @@
+"""Subjects and their segment parameters from Winter's anthropometric table.
+
+Source: D. A. Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed. (2009), Table 4.1
+(segment mass / total mass, centre of mass / segment length from the proximal end, radius of gyration
+about the centre of mass / segment length) and Fig. 4.1 (segment lengths / height).
+
+The seed paper (Table II) gives only the upper- and lower-leg lengths of S1-S7. Height is inferred from
+Winter's length fractions (thigh 0.245 H, shank 0.246 H) and mass from a body-mass index of 22.5 kg/m^2;
+both are assumptions of this simulation, not data of the paper.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from exoctrl.errors import InputError
+
+G = 9.81
+
+# Winter Table 4.1: (mass fraction, COM from proximal / length, radius of gyration about COM / length).
+WINTER: dict[str, tuple[float, float, float]] = {
+    "thigh": (0.100, 0.433, 0.323),
+    "shank": (0.0465, 0.433, 0.302),
+    "foot": (0.0145, 0.500, 0.475),
+}
+# Winter Fig. 4.1 length fractions of height.
+LENGTH_FRACTION = {"thigh": 0.245, "shank": 0.246, "foot": 0.152, "ankle_height": 0.039, "hip_width": 0.191}
+BMI_DEFAULT = 22.5
+SEGMENT_RANGE = (0.2, 0.7)  # m, allowed thigh / shank length
+
+# Seed paper Table II (cm): upper leg, lower leg.
+TABLE_II: dict[str, tuple[float, float]] = {
+    "S1": (37.7, 38.9),
+    "S2": (41.6, 41.1),
+    "S3": (44.2, 43.3),
+    "S4": (42.6, 40.5),
+    "S5": (45.1, 44.2),
+    "S6": (42.5, 41.5),
+    "S7": (45.8, 44.8),
+}
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One rigid segment: length (m), mass (kg), COM distance from the proximal joint (m), and the
+    moment of inertia about its COM for sagittal rotation (kg m^2)."""
+
+    length: float
+    mass: float
+    com: float
+    inertia: float
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A simulated person. Lengths in m, mass in kg. ``thigh_length`` and ``shank_length`` are the
+    hip-knee and knee-ankle distances (seed paper Table II)."""
+
+    name: str
+    height: float
+    mass: float
+    thigh_length: float
+    shank_length: float
+
+    def __post_init__(self) -> None:
+        validate_subject(self)
+
+    @property
+    def leg_length(self) -> float:
+        """Hip-to-ankle length (thigh + shank), m."""
+        return self.thigh_length + self.shank_length
+
+    @property
+    def foot_length(self) -> float:
+        return LENGTH_FRACTION["foot"] * self.height
+
+    @property
+    def ankle_height(self) -> float:
+        return LENGTH_FRACTION["ankle_height"] * self.height
+
+    @property
+    def hip_width(self) -> float:
+        return LENGTH_FRACTION["hip_width"] * self.height
+
+    def segment(self, name: str) -> Segment:
+        """Winter parameters of ``thigh``, ``shank`` or ``foot`` for this subject."""
+        if name not in WINTER:
+            raise InputError(f"unknown segment {name!r}; known: {', '.join(WINTER)}")
+        frac, com, gyr = WINTER[name]
+        length = {"thigh": self.thigh_length, "shank": self.shank_length, "foot": self.foot_length}[name]
+        mass = frac * self.mass
+        return Segment(length=length, mass=mass, com=com * length, inertia=mass * (gyr * length) ** 2)
+
+    @property
+    def trunk_mass(self) -> float:
+        """Head, arms, trunk and pelvis: what the legs do not carry (Winter HAT = 0.678 M)."""
+        return self.mass - 2.0 * sum(self.segment(s).mass for s in WINTER)
+
+
+def validate_subject(s: Subject) -> None:
+    """InputError naming the field if a subject is physically impossible."""
+    for field in ("height", "mass", "thigh_length", "shank_length"):
+        value = getattr(s, field)
+        if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise InputError(f"subject {s.name!r}: {field} must be a positive number, got {value!r}")
+    lo, hi = SEGMENT_RANGE
+    for field in ("thigh_length", "shank_length"):
+        value = getattr(s, field)
+        if not lo <= value <= hi:
+            raise InputError(f"subject {s.name!r}: {field} {value} m outside {lo}-{hi} m")
+    if not 1.0 <= s.height <= 2.3:
+        raise InputError(f"subject {s.name!r}: height {s.height} m outside 1.0-2.3 m")
+    if not 20.0 <= s.mass <= 200.0:
+        raise InputError(f"subject {s.name!r}: mass {s.mass} kg outside 20-200 kg")
+
+
+def make_subject(name: str, thigh_length: float, shank_length: float, height: float | None = None,
+                 mass: float | None = None) -> Subject:
+    """A subject from leg lengths (m); height and mass default to Winter / BMI 22.5 estimates."""
+    for field, value in (("thigh_length", thigh_length), ("shank_length", shank_length)):
+        if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise InputError(f"subject {name!r}: {field} must be a positive number, got {value!r}")
+    if height is None:
+        height = (thigh_length + shank_length) / (LENGTH_FRACTION["thigh"] + LENGTH_FRACTION["shank"])
+    if mass is None:
+        mass = BMI_DEFAULT * height**2
+    return Subject(name=name, height=float(height), mass=float(mass), thigh_length=float(thigh_length),
+                   shank_length=float(shank_length))
+
+
+SUBJECTS: dict[str, Subject] = {
+    name: make_subject(name, upper / 100.0, lower / 100.0) for name, (upper, lower) in TABLE_II.items()
+}
+
+
+def get_subject(subject: str | Subject) -> Subject:
+    """``"S1"``..``"S7"`` or a Subject; InputError for an unknown name."""
+    if isinstance(subject, Subject):
+        return subject
+    if subject not in SUBJECTS:
+        raise InputError(f"unknown subject {subject!r}; known: {', '.join(SUBJECTS)}")
+    return SUBJECTS[subject]
