@@ -1,0 +1,359 @@
+"""Host-side joint nodes: the controller's view of the drives, in joint-vector terms (``JOINTS`` order).
+
+The controller calls ``send_commands(mode, velocity, damping, torque_ff, t)`` each tick and reads
+``feedback(t)``; nothing above this layer knows about frames. Safety on the host side:
+
+- every command value is sanitised and clamped to the device limits *before* encoding (non-finite values
+  or unknown modes -> that joint gets the safe command; counted as ``nonfinite_commands``; clamping
+  counted as ``clamped_commands``);
+- when any joint's feedback is older than ``feedback_timeout`` (or never arrived), or after ``estop()``,
+  every joint is sent the safe command (damping only, ``safe_damping``) until feedback is fresh again
+  / ``clear_faults()`` is called (transitions counted as ``host_safe_events``);
+- each received frame is checked (DLC, checksum, reserved patterns, counter, timestamp, plausibility);
+  frames that fail are rejected and counted by reason, never used.
+
+The drives check everything again after decoding (``sim.drives``), so no frame on the bus, whoever sent
+it, can make an actuator exceed its limits.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from enum import IntEnum
+
+import can
+import numpy as np
+
+from exoctrl.can import ak
+from exoctrl.can.config import CanConfig
+from exoctrl.can.messages import FrameError, MessageSet, default_message_set, sequence_step
+from exoctrl.can.transport import ClockedListener
+from exoctrl.joints import JOINTS, limit_arrays
+
+
+class Mode(IntEnum):
+    """Drive modes of the command frame (``Mode`` signal)."""
+
+    ZERO_TORQUE = 0  # tau = 0
+    DAMPING = 1  # tau = -damping qd
+    VELOCITY = 2  # tau = damping (v_cmd - qd) + tau_ff
+    TORQUE = 3  # tau = tau_ff
+
+
+# Fault bits of JointFeedback.faults (the first four mirror the exo feedback frame's status bits).
+FAULT_WATCHDOG = 1
+FAULT_ESTOP = 2
+FAULT_REJECTED = 4
+FAULT_CLAMPED = 8
+FAULT_DRIVE_ERROR = 16  # AK error code != 0
+LATCHED_FAULTS = FAULT_WATCHDOG | FAULT_ESTOP | FAULT_DRIVE_ERROR
+
+#: Feedback outside the joint's range by more than this (rad), or faster than this many times the
+#: velocity limit, is implausible and rejected.
+POSITION_MARGIN = 0.35
+VELOCITY_FACTOR = 2.0
+
+COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost",
+            "implausible", "unknown_id", "bus_errors", "send_errors", "estops_seen", "nonfinite_commands",
+            "clamped_commands", "host_safe_events")
+
+
+@dataclass(frozen=True)
+class JointFeedback:
+    """Latest accepted feedback per joint (``JOINTS`` order) at time ``t``. ``age`` = t - receive time
+    (inf before the first frame); ``timestamp`` = the frame's own (hardware / simulated) timestamp;
+    ``faults`` = FAULT_* bits; ``status`` = "ok" | "stale" | "no-feedback" | "fault" per joint;
+    ``safe`` = the host is commanding its safe state; ``counters`` = totals since start."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    torque: np.ndarray
+    temperature: np.ndarray
+    age: np.ndarray
+    timestamp: np.ndarray
+    faults: np.ndarray
+    status: tuple[str, ...]
+    safe: bool
+    counters: dict[str, int]
+
+
+@dataclass(frozen=True)
+class SentCommands:
+    """What ``send_commands`` actually put on the bus (after the safe-state override and clamping)."""
+
+    mode: np.ndarray
+    velocity: np.ndarray
+    damping: np.ndarray
+    torque_ff: np.ndarray
+    safe: bool
+
+
+class JointBus(ClockedListener):
+    """Host side of the joint drives on one python-can bus.
+
+    Receive by registering it with ``can.Notifier(bus, [joint_bus])`` (real time) or
+    ``SyncDispatcher(bus, [joint_bus]).poll(t)`` (simulation). ``clock`` gives receive times in real
+    time (default ``time.time``).
+    """
+
+    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, clock=None,
+                 messages: MessageSet | None = None) -> None:
+        super().__init__(clock)
+        self.bus = bus
+        self.config = config = config or CanConfig()
+        self.messages = ms = messages or (MessageSet(config.dbc) if config.dbc else default_message_set())
+        self._cmd_layout = ms.layouts["Command"]
+        self._fb_layout = ms.layouts["Feedback"]
+        self._par_layout = ms.layouts["Parameter"]
+        self._hb_layout = ms.layouts["Heartbeat"]
+        lim = limit_arrays(config.limits)
+        self.position_min, self.position_max = lim["position_min"], lim["position_max"]
+        self.velocity_max = lim["velocity_max"].copy()
+        self.torque_max = lim["torque_max"].copy()
+        self.damping_max = np.full(len(JOINTS), float(config.damping_max))
+        self._cmd_ids: list[int] = []
+        self._routes: dict[int, tuple[str, int]] = {}
+        self._ak_by_motor: dict[int, int] = {}
+        for j, node in enumerate(config.nodes):
+            if node.protocol == "ak":
+                self.velocity_max[j] = min(self.velocity_max[j], node.ak.v_max)
+                self.torque_max[j] = min(self.torque_max[j], node.ak.t_max)
+                self.damping_max[j] = min(self.damping_max[j], node.ak.kd_max)
+                self._cmd_ids.append(node.node_id)
+                self._ak_by_motor[node.node_id] = j
+                self._routes[config.ak_master_id] = ("ak", -1)
+            else:
+                self._cmd_ids.append(ms.frame_id("Command", node.node_id))
+                self._routes[ms.frame_id("Feedback", node.node_id)] = ("fb", j)
+                self._routes[ms.frame_id("Heartbeat", node.node_id)] = ("hb", j)
+        self._protocols = tuple(n.protocol for n in config.nodes)
+        self._fd = config.fd
+        self._lock = threading.Lock()
+        n = len(JOINTS)
+        self._pos, self._vel, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._temp = np.full(n, np.nan)
+        self._rx_time = np.full(n, -np.inf)
+        self._hw_ts = np.full(n, -np.inf)
+        self._hb_time = np.full(n, -np.inf)
+        self._faults = np.zeros(n, dtype=np.int64)
+        self._fb_counter: list[int | None] = [None] * n
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self._tx_counter = [0] * n
+        self._par_counter = [0] * n
+        self._hb_counter = 0
+        self._last_hb_tx = -math.inf
+        self._estopped = False
+        self._clear = False
+        self._safe = True
+        self._consecutive_send_errors = 0
+
+    # ------------------------------------------------------------------ reception
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            if msg.is_error_frame:
+                self.counters["bus_errors"] += 1
+                return
+            self.counters["frames_rx"] += 1
+            route = None if msg.is_extended_id else self._routes.get(msg.arbitration_id)
+            if route is None:
+                if not msg.is_extended_id and msg.arbitration_id == self.messages.frame_id("EStop"):
+                    self.counters["estops_seen"] += 1
+                else:
+                    self.counters["unknown_id"] += 1
+                return
+            kind, j = route
+            try:
+                if kind == "fb":
+                    self._exo_feedback(j, msg)
+                elif kind == "hb":
+                    self._hb_layout.decode(msg.data, msg.arbitration_id)
+                    self._hb_time[j] = self.now()
+                    self.counters["accepted"] += 1
+                else:
+                    self._ak_feedback(msg)
+            except FrameError:
+                self._reject("corrupted")
+
+    def _reject(self, reason: str) -> None:
+        self.counters[reason] += 1
+        self.counters["rejected"] += 1
+
+    def _plausible(self, j: int, q: float, qd: float) -> bool:
+        return (self.position_min[j] - POSITION_MARGIN <= q <= self.position_max[j] + POSITION_MARGIN
+                and abs(qd) <= VELOCITY_FACTOR * self.velocity_max[j])
+
+    def _exo_feedback(self, j: int, msg: can.Message) -> None:
+        v = self._fb_layout.decode(msg.data, msg.arbitration_id)
+        step = sequence_step(self._fb_counter[j], int(v["Counter"]), self._fb_layout.counter_modulo)
+        if step == 0:
+            return self._reject("duplicated")
+        if step < 0 or msg.timestamp < self._hw_ts[j]:
+            return self._reject("late")
+        if not self._plausible(j, v["Position"], v["Velocity"]):
+            return self._reject("implausible")
+        if step > 1:
+            self.counters["lost"] += step - 1
+        self._fb_counter[j] = int(v["Counter"])
+        faults = (FAULT_WATCHDOG * int(v["FaultWatchdog"]) | FAULT_ESTOP * int(v["FaultEStop"])
+                  | FAULT_REJECTED * int(v["Rejected"]) | FAULT_CLAMPED * int(v["Clamped"]))
+        self._store(j, msg, v["Position"], v["Velocity"], v["Torque"], v["Temperature"], faults)
+
+    def _ak_feedback(self, msg: can.Message) -> None:
+        if len(msg.data) < 1 or msg.data[0] not in self._ak_by_motor:
+            return self._reject("corrupted")
+        j = self._ak_by_motor[msg.data[0]]
+        r = ak.decode_reply(self.config.nodes[j].ak, msg.data)
+        if msg.timestamp < self._hw_ts[j]:
+            return self._reject("late")
+        if not self._plausible(j, r.position, r.velocity):
+            return self._reject("implausible")
+        self._store(j, msg, r.position, r.velocity, r.torque, r.temperature, FAULT_DRIVE_ERROR if r.error else 0)
+
+    def _store(self, j: int, msg: can.Message, q: float, qd: float, tau: float, temp: float, faults: int) -> None:
+        self._pos[j], self._vel[j], self._tau[j], self._temp[j] = q, qd, tau, temp
+        self._faults[j] = faults
+        self._rx_time[j] = self.now()
+        self._hw_ts[j] = msg.timestamp
+        self.counters["accepted"] += 1
+
+    # ------------------------------------------------------------------ state
+    def feedback(self, t: float) -> JointFeedback:
+        with self._lock:
+            age = t - self._rx_time
+            status = tuple(self._status(j, age[j]) for j in range(len(JOINTS)))
+            return JointFeedback(t, self._pos.copy(), self._vel.copy(), self._tau.copy(), self._temp.copy(), age,
+                                 self._hw_ts.copy(), self._faults.copy(), status, self._safe, dict(self.counters))
+
+    def _status(self, j: int, age: float) -> str:
+        if not math.isfinite(age):
+            return "no-feedback"
+        if age > self.config.feedback_timeout:
+            return "stale"
+        return "fault" if self._faults[j] & LATCHED_FAULTS else "ok"
+
+    def status(self) -> dict:
+        """Counters, per-joint status and bus state, for status output and reports."""
+        fb = self.feedback(self.now())
+        try:
+            state = self.bus.state.name.lower()
+        except (NotImplementedError, AttributeError):
+            state = "unknown"
+        return {"counters": fb.counters, "joints": dict(zip(JOINTS, fb.status)), "host_safe": fb.safe,
+                "estopped": self._estopped, "bus_state": state,
+                "bus_off": state == "error" or self._consecutive_send_errors >= 10}
+
+    # ------------------------------------------------------------------ transmission
+    def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, is_fd=self._fd,
+                          bitrate_switch=self._fd, timestamp=t)
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanError:
+            self.counters["send_errors"] += 1
+            self._consecutive_send_errors += 1
+            return
+        self._consecutive_send_errors = 0
+        self.counters["frames_tx"] += 1
+
+    def send_commands(self, mode, velocity, damping, torque_ff, t: float) -> SentCommands:
+        """Clamp and send one command per joint (arrays in ``JOINTS`` order; ``mode`` may be a scalar
+        :class:`Mode`). Also sends the host heartbeat when due. Returns what was sent."""
+        n = len(JOINTS)
+        mode = np.broadcast_to(np.asarray(mode), (n,)).astype(np.int64)
+        v = np.broadcast_to(np.asarray(velocity, dtype=float), (n,)).copy()
+        d = np.broadcast_to(np.asarray(damping, dtype=float), (n,)).copy()
+        ff = np.broadcast_to(np.asarray(torque_ff, dtype=float), (n,)).copy()
+        with self._lock:
+            age = t - self._rx_time
+            unsafe = bool(self._estopped or np.any(age > self.config.feedback_timeout))
+            if unsafe and not self._safe:
+                self.counters["host_safe_events"] += 1
+            self._safe = unsafe
+            bad = ~(np.isfinite(v) & np.isfinite(d) & np.isfinite(ff) & (mode >= 0) & (mode <= 3))
+            self.counters["nonfinite_commands"] += int(bad.sum())
+            if unsafe:
+                bad[:] = True
+            mode = np.where(bad, int(Mode.DAMPING), mode)
+            v, ff = np.where(bad, 0.0, v), np.where(bad, 0.0, ff)
+            d = np.where(bad, self.config.safe_damping, d)
+            vc = np.clip(v, -self.velocity_max, self.velocity_max)
+            dc = np.clip(d, 0.0, self.damping_max)
+            fc = np.clip(ff, -self.torque_max, self.torque_max)
+            self.counters["clamped_commands"] += int(np.sum((vc != v) | (dc != d) | (fc != ff)))
+            clear = self._clear
+            self._clear = False
+            for j in range(n):
+                if self._protocols[j] == "ak":
+                    data = self._ak_command(j, int(mode[j]), vc[j], dc[j], fc[j])
+                else:
+                    c = self._tx_counter[j] = (self._tx_counter[j] + 1) % self._cmd_layout.counter_modulo
+                    data = self._cmd_layout.encode({"Mode": mode[j], "ClearFault": clear, "Counter": c,
+                                                    "Velocity": vc[j], "Damping": dc[j], "TorqueFF": fc[j]},
+                                                   self._cmd_ids[j])
+                self._send(self._cmd_ids[j], data, t)
+            if t - self._last_hb_tx >= self.config.heartbeat_period:
+                self._last_hb_tx = t
+                self._hb_counter = (self._hb_counter + 1) % 256
+                self._send(self.messages.frame_id("Heartbeat", 0),
+                           self._hb_layout.encode({"State": 2 if unsafe else 1, "Counter": self._hb_counter}, 0), t)
+        return SentCommands(mode, vc, dc, fc, unsafe)
+
+    def _ak_command(self, j: int, mode: int, v: float, d: float, ff: float) -> bytes:
+        """Our modes in the MIT law tau = kp (p - q) + kd (v - qd) + t, with kp = 0."""
+        model = self.config.nodes[j].ak
+        if mode == Mode.ZERO_TORQUE:
+            v = d = ff = 0.0
+        elif mode == Mode.DAMPING:
+            v = ff = 0.0
+        elif mode == Mode.TORQUE:
+            v = d = 0.0
+        return ak.encode_command(model, 0.0, v, 0.0, d, ff)
+
+    def start(self, t: float) -> None:
+        """Put AK actuators into motor mode (exo drives need no start frame)."""
+        with self._lock:
+            for j, p in enumerate(self._protocols):
+                if p == "ak":
+                    self._send(self._cmd_ids[j], ak.ENTER_MOTOR_MODE, t)
+
+    def stop(self, t: float) -> None:
+        """Zero-torque command to every joint, AK actuators out of motor mode."""
+        self.send_commands(Mode.ZERO_TORQUE, 0.0, 0.0, 0.0, t)
+        with self._lock:
+            for j, p in enumerate(self._protocols):
+                if p == "ak":
+                    self._send(self._cmd_ids[j], ak.EXIT_MOTOR_MODE, t)
+
+    def estop(self, t: float, reason: int = 1) -> None:
+        """Emergency stop: the E-stop frame (highest priority) for exo drives, exit-motor-mode for AK
+        actuators; the host then sends only safe commands until ``clear_faults``."""
+        with self._lock:
+            self._estopped = True
+            if "exo" in self._protocols:
+                self._send(self.messages.frame_id("EStop"),
+                           self.messages.layouts["EStop"].encode({"Source": 0, "Reason": reason}, 0), t)
+            for j, p in enumerate(self._protocols):
+                if p == "ak":
+                    self._send(self._cmd_ids[j], ak.EXIT_MOTOR_MODE, t)
+
+    def clear_faults(self, t: float) -> None:
+        """Leave the host E-stop and have the next command frames carry ClearFault=1 (clears the drives'
+        latched watchdog / E-stop faults); AK actuators are put back into motor mode."""
+        with self._lock:
+            self._estopped = False
+            self._clear = True
+        self.start(t)
+
+    def set_parameter(self, joint: str, index: int, value: float, t: float) -> None:
+        """Send a Parameter frame (index as in the DBC's value table, e.g. 1 SafeDamping) to an exo drive."""
+        j = JOINTS.index(joint)
+        if self._protocols[j] != "exo":
+            raise ValueError(f"{joint}: parameter frames exist only for exo drives")
+        node = self.config.nodes[j].node_id
+        fid = self.messages.frame_id("Parameter", node)
+        with self._lock:
+            c = self._par_counter[j] = (self._par_counter[j] + 1) % self._par_layout.counter_modulo
+            self._send(fid, self._par_layout.encode({"Index": index, "Counter": c, "Value": value}, fid), t)

@@ -1,0 +1,347 @@
+"""Virtual joint drives on the CAN bus: the simulation side of ``exoctrl.can`` (no MuJoCo in here).
+
+One :class:`DriveNode` per joint listens on a python-can bus, decodes its command frames (the exo DBC
+protocol or CubeMars AK "MIT mode"), re-checks every value against the joint's limits, computes the
+joint torque from the simulated joint state, lags it through a first-order torque (current) loop, and
+publishes feedback frames. A drive-side watchdog puts the joint in its safe state when no valid command
+arrived for ``watchdog_timeout`` (default 10 ms); the fault stays latched until a command with
+ClearFault=1 (AK: enter-motor-mode) or a ClearFault parameter frame.
+
+Torque law (one law for both protocols; the exo protocol's modes are special cases with kp = 0)::
+
+    tau_ref = kp (p_des - q) + kd (v_des - qd) + tau_ff
+      Velocity:   kd = damping, v_des = velocity set-point, tau_ff = feed-forward
+      Damping:    kd = damping, v_des = 0,  tau_ff = 0
+      Torque:     kd = 0,                   tau_ff = feed-forward
+      ZeroTorque: tau_ref = 0
+      safe state: tau_ref = 0 (safe_mode "zero") or -safe_damping qd (safe_mode "damping")
+    tau_ref <- clip(tau_ref, -torque_limit, torque_limit)
+    tau     <- tau + (1 - exp(-dt / torque_lag)) (tau_ref - tau)        (exact first-order lag)
+
+At a position limit a velocity set-point pointing further out is zeroed. A non-finite q or qd (sensor
+fault) gives zero torque and is counted.
+
+Simulation runner API, every physics tick at simulated time ``t`` (one clock for everything)::
+
+    drives = DriveArray(bus, can_config)        # bus: its own python-can Bus instance on the channel
+    host = JointBus(host_bus, can_config); host_rx = SyncDispatcher(host_bus, [host])
+    for k in range(n):
+        t = k * dt
+        host_rx.poll(t); fb = host.feedback(t)        # controller side: read feedback ...
+        host.send_commands(mode, v, d, tau_ff, t)     # ... compute and send
+        drives.poll(t)                                # drives receive the commands
+        tau = drives.update(t, q, qd)                 # -> actuator torques (N m, JOINTS order)
+        <apply tau, step physics by dt, read new q, qd>
+        drives.publish(t + dt, q, qd)                 # feedback of the new state (+ heartbeats)
+
+In real time, register the nodes with ``can.Notifier(bus, drives.nodes)`` instead of calling ``poll``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from exoctrl.can import ak
+from exoctrl.can.config import CanConfig, NodeConfig
+from exoctrl.can.messages import FrameError, MessageSet, default_message_set, sequence_step
+from exoctrl.can.transport import ClockedListener, SyncDispatcher
+from exoctrl.errors import InputError
+from exoctrl.joints import JointLimits
+
+FAULT_WATCHDOG = 1
+FAULT_ESTOP = 2
+_EPS = 1e-9  # float slack on the simulated clock (t = k dt)
+
+# Parameter frame indices (DBC value table of Parameter.Index) and the accepted value ranges.
+PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG, PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 1, 2, 3, 4, 5, 6
+
+DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "special",
+                  "clamped", "param_rejected", "foreign", "bus_errors", "estops", "watchdog_events",
+                  "sensor_faults", "frames_tx")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Drive settings (SI units). ``safe_mode``: "damping" or "zero"."""
+
+    watchdog_timeout: float = 0.010
+    safe_mode: str = "damping"
+    safe_damping: float = 2.0
+    torque_lag: float = 0.001
+    damping_max: float = 20.0
+    kp_max: float = 200.0
+    heartbeat_period: float = 0.1
+    temperature: float = 35.0
+
+    def __post_init__(self) -> None:
+        if self.safe_mode not in ("damping", "zero"):
+            raise InputError(f"drive.safe_mode: 'damping' or 'zero', got {self.safe_mode!r}")
+        checks = {"watchdog_timeout": self.watchdog_timeout > 0, "torque_lag": self.torque_lag >= 0,
+                  "damping_max": self.damping_max > 0, "safe_damping": 0 <= self.safe_damping <= self.damping_max,
+                  "kp_max": self.kp_max >= 0, "heartbeat_period": self.heartbeat_period > 0}
+        for key, ok in checks.items():
+            if not (math.isfinite(getattr(self, key)) and ok):
+                raise InputError(f"drive.{key}: out of range: {getattr(self, key)!r}")
+
+
+class DriveNode(ClockedListener):
+    """One virtual drive. See the module docstring for the torque law and the runner API."""
+
+    def __init__(self, bus: can.BusABC, node: NodeConfig, limits: JointLimits, config: DriveConfig | None = None,
+                 messages: MessageSet | None = None, fd: bool = False, ak_master_id: int = 0) -> None:
+        super().__init__()
+        self.bus, self.node, self.limits = bus, node, limits
+        self.config = config or DriveConfig()
+        self._watchdog_timeout = self.config.watchdog_timeout
+        self._safe_mode = self.config.safe_mode
+        self._safe_damping = self.config.safe_damping
+        self._lag = self.config.torque_lag
+        self.torque_limit = limits.torque_max
+        ms = messages or default_message_set()
+        self._ms = ms
+        self._fd = fd
+        if node.protocol == "exo":
+            self._cmd_id = ms.frame_id("Command", node.node_id)
+            self._par_id = ms.frame_id("Parameter", node.node_id)
+            self._fb_id = ms.frame_id("Feedback", node.node_id)
+            self._hb_id = ms.frame_id("Heartbeat", node.node_id)
+            self._estop_id = ms.frame_id("EStop")
+        else:
+            self._cmd_id, self._fb_id = node.node_id, ak_master_id
+            self._par_id = self._estop_id = self._hb_id = None
+        self.counters = dict.fromkeys(DRIVE_COUNTERS, 0)
+        self.faults = 0
+        self.motor_on = node.protocol == "exo"  # AK: off until enter-motor-mode
+        self.command = (0.0, 0.0, 0.0, 0.0, 0.0)  # (kp, p_des, kd, v_des, tau_ff) after the drive's checks
+        self.last_valid: float | None = None
+        self.tau = 0.0
+        self.tau_ref = 0.0
+        self.q = self.qd = 0.0
+        self._zero = 0.0
+        self._t_update: float | None = None
+        self._cmd_counter: int | None = None
+        self._par_counter: int | None = None
+        self._rejected_flag = False
+        self._clamped_flag = False
+        self._tx_counter = 0
+        self._hb_counter = 0
+        self._last_hb = -math.inf
+
+    # ------------------------------------------------------------------ reception
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.counters["bus_errors"] += 1
+            return
+        aid = None if msg.is_extended_id else msg.arbitration_id
+        if aid is None or aid not in (self._cmd_id, self._par_id, self._estop_id):
+            self.counters["foreign"] += 1
+            return
+        self.counters["frames_rx"] += 1
+        if aid == self._estop_id:  # any frame on the E-stop id, whatever its content
+            self.faults |= FAULT_ESTOP
+            self.counters["estops"] += 1
+            return
+        try:
+            if aid == self._par_id:
+                self._parameter(msg)
+            elif self.node.protocol == "exo":
+                self._exo_command(msg)
+            else:
+                self._ak_command(msg)
+        except FrameError as exc:
+            self._reject("special" if exc.reason == "special" else "corrupted")
+
+    def _reject(self, reason: str) -> None:
+        self.counters[reason] += 1
+        if reason != "special":
+            self.counters["rejected"] += 1
+            self._rejected_flag = True
+
+    def _sequence(self, previous: int | None, counter: int, modulo: int) -> bool:
+        step = sequence_step(previous, counter, modulo)
+        if step <= 0:
+            self._reject("duplicated" if step == 0 else "late")
+            return False
+        self.counters["lost"] += step - 1
+        return True
+
+    def _exo_command(self, msg: can.Message) -> None:
+        layout = self._ms.layouts["Command"]
+        v = layout.decode(msg.data, msg.arbitration_id)
+        if not self._sequence(self._cmd_counter, int(v["Counter"]), layout.counter_modulo):
+            return
+        self._cmd_counter = int(v["Counter"])
+        mode = int(v["Mode"])
+        vel, d, ff = v["Velocity"], v["Damping"], v["TorqueFF"]
+        kd = d if mode in (1, 2) else 0.0
+        vdes = vel if mode == 2 else 0.0
+        tff = ff if mode in (2, 3) else 0.0
+        self._accept(0.0, 0.0, kd, vdes, tff, bool(v["ClearFault"]))
+
+    def _ak_command(self, msg: can.Message) -> None:
+        model = self.node.ak
+        data = bytes(msg.data)
+        special = ak.SPECIAL_FRAMES.get(data)
+        if special is not None:
+            self.counters["special"] += 1
+            if special == "enter":
+                self.motor_on = True
+                self.faults = 0
+            elif special == "exit":
+                self.motor_on = False
+            else:
+                self._zero += self.q
+            return
+        p, vdes, kp, kd, tff = ak.decode_command(model, data)
+        self._accept(kp, p, kd, vdes, tff, False)
+
+    def _accept(self, kp: float, p: float, kd: float, vdes: float, tff: float, clear: bool) -> None:
+        """The drive-side range check of a decoded command: clamp to the joint's limits, flag, store."""
+        lim = self.limits
+        c = (min(max(kp, 0.0), self.config.kp_max), min(max(p, lim.position_min), lim.position_max),
+             min(max(kd, 0.0), self.config.damping_max), min(max(vdes, -lim.velocity_max), lim.velocity_max),
+             min(max(tff, -self.torque_limit), self.torque_limit))
+        self._clamped_flag = c != (kp, p, kd, vdes, tff)
+        self.counters["clamped"] += self._clamped_flag
+        self.command = c
+        self.last_valid = self.now()
+        self.counters["accepted"] += 1
+        if clear:
+            self.faults = 0
+
+    def _parameter(self, msg: can.Message) -> None:
+        layout = self._ms.layouts["Parameter"]
+        v = layout.decode(msg.data, msg.arbitration_id)
+        if not self._sequence(self._par_counter, int(v["Counter"]), layout.counter_modulo):
+            return
+        self._par_counter = int(v["Counter"])
+        index, value = int(v["Index"]), float(v["Value"])
+        ok = {PARAM_SAFE_DAMPING: 0.0 <= value <= self.config.damping_max,
+              PARAM_WATCHDOG: 0.001 <= value <= 0.1,
+              PARAM_TORQUE_LAG: 0.0 <= value <= 0.05,
+              PARAM_TORQUE_LIMIT: 0.0 < value <= self.limits.torque_max,
+              PARAM_SAFE_MODE: value in (0.0, 1.0),
+              PARAM_CLEAR: True}[index]
+        if not ok:
+            self.counters["param_rejected"] += 1
+            self.counters["rejected"] += 1
+            self._rejected_flag = True
+            return
+        self.counters["accepted"] += 1
+        if index == PARAM_SAFE_DAMPING:
+            self._safe_damping = value
+        elif index == PARAM_WATCHDOG:
+            self._watchdog_timeout = value
+        elif index == PARAM_TORQUE_LAG:
+            self._lag = value
+        elif index == PARAM_TORQUE_LIMIT:
+            self.torque_limit = value
+        elif index == PARAM_SAFE_MODE:
+            self._safe_mode = "damping" if value else "zero"
+        else:
+            self.faults = 0
+
+    # ------------------------------------------------------------------ simulation step
+    @property
+    def safe(self) -> bool:
+        """The drive applies its safe law (latched fault, or no valid command yet)."""
+        return bool(self.faults) or self.last_valid is None
+
+    def update(self, t: float, q: float, qd: float) -> float:
+        """Joint torque (N m) to apply from time ``t`` on, given the measured joint state."""
+        dt = 0.0 if self._t_update is None else max(t - self._t_update, 0.0)
+        self._t_update = t
+        q = q - self._zero
+        self.q, self.qd = q, qd
+        if (not self.faults & FAULT_WATCHDOG and self.last_valid is not None
+                and t - self.last_valid >= self._watchdog_timeout - _EPS):
+            self.faults |= FAULT_WATCHDOG
+            self.counters["watchdog_events"] += 1
+        lim = self.limits
+        if not (math.isfinite(q) and math.isfinite(qd)):
+            self.counters["sensor_faults"] += 1
+            tau_ref = 0.0
+        elif self.safe:
+            tau_ref = -self._safe_damping * qd if self._safe_mode == "damping" else 0.0
+        elif not self.motor_on:
+            tau_ref = 0.0
+        else:
+            kp, p, kd, vdes, tff = self.command
+            if (q >= lim.position_max and vdes > 0) or (q <= lim.position_min and vdes < 0):
+                vdes = 0.0
+            tau_ref = kp * (p - q) + kd * (vdes - qd) + tff
+        tl = self.torque_limit
+        self.tau_ref = min(max(tau_ref, -tl), tl)
+        alpha = 1.0 if self._lag <= 0 else -math.expm1(-dt / self._lag)
+        self.tau = min(max(self.tau + alpha * (self.tau_ref - self.tau), -tl), tl)
+        return self.tau
+
+    def publish(self, t: float, q: float | None = None, qd: float | None = None) -> None:
+        """Send the feedback frame (state ``q, qd`` if given, else the one of the last ``update``) and the
+        heartbeat when due."""
+        if q is not None:
+            self.q, self.qd = q - self._zero, qd
+        if self.node.protocol == "exo":
+            layout = self._ms.layouts["Feedback"]
+            self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
+            data = layout.encode({"Position": self.q, "Velocity": self.qd, "Torque": self.tau,
+                                  "Temperature": self.config.temperature,
+                                  "FaultWatchdog": bool(self.faults & FAULT_WATCHDOG),
+                                  "FaultEStop": bool(self.faults & FAULT_ESTOP), "Rejected": self._rejected_flag,
+                                  "Clamped": self._clamped_flag, "Counter": self._tx_counter}, self._fb_id)
+        elif math.isfinite(self.q) and math.isfinite(self.qd):
+            data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau, self.config.temperature)
+        else:
+            data = None  # the AK reply has no "not available" pattern: send nothing, the host sees it stale
+        if data is not None:
+            self._send(self._fb_id, data, t)
+        self._rejected_flag = False
+        if self._hb_id is not None and t - self._last_hb >= self.config.heartbeat_period - _EPS:
+            self._last_hb = t
+            self._hb_counter = (self._hb_counter + 1) % 256
+            state = 0 if self.last_valid is None else 2 if self.faults else 1
+            self._send(self._hb_id, self._ms.layouts["Heartbeat"].encode({"State": state, "Counter": self._hb_counter},
+                                                                         self._hb_id), t)
+
+    def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                                      is_fd=self._fd, bitrate_switch=self._fd, timestamp=t), timeout=0)
+            self.counters["frames_tx"] += 1
+        except can.CanError:
+            self.counters["bus_errors"] += 1
+
+
+class DriveArray:
+    """The four drives (``JOINTS`` order) on one bus, stepped together on the simulated clock."""
+
+    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, drive: DriveConfig | None = None,
+                 messages: MessageSet | None = None) -> None:
+        config = config or CanConfig()
+        drive = drive or DriveConfig(safe_damping=config.safe_damping, damping_max=config.damping_max)
+        ms = messages or (MessageSet(config.dbc) if config.dbc else default_message_set())
+        self.bus = bus
+        self.nodes = [DriveNode(bus, n, config.limits[n.joint], drive, ms, config.fd, config.ak_master_id)
+                      for n in config.nodes]
+        self._dispatch = SyncDispatcher(bus, self.nodes)
+
+    def poll(self, t: float) -> int:
+        return self._dispatch.poll(t)
+
+    def update(self, t: float, q, qd) -> np.ndarray:
+        return np.array([d.update(t, float(a), float(b)) for d, a, b in zip(self.nodes, q, qd)])
+
+    def publish(self, t: float, q=None, qd=None) -> None:
+        for i, d in enumerate(self.nodes):
+            d.publish(t, None if q is None else float(q[i]), None if qd is None else float(qd[i]))
+
+    @property
+    def safe(self) -> np.ndarray:
+        return np.array([d.safe for d in self.nodes])
+
+    def status(self) -> dict:
+        return {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}
