@@ -1,0 +1,96 @@
+"""From prepared trials to the learning arrays of the seed paper (Section V-B1): x = (hip, knee) angles (rad),
+u = (hip, knee) velocities (rad/s), with per-sample subject, phase k and cycle labels."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from exoctrl.gait.preprocess import PreparedTrial
+
+
+@dataclass
+class GaitArrays:
+    """Samples of many trials, legs pooled (each leg in its own phase, left heel strike = 0% for the left leg,
+    right heel strike for the right leg).
+
+    ``subject`` indexes ``subject_names``; ``cycle`` is a global cycle id; ``trial`` indexes ``trials`` (one
+    entry per prepared trial: its subject, trial, condition, speed, cadence, source); ``side`` is 0 left, 1
+    right."""
+
+    X: np.ndarray
+    U: np.ndarray
+    subject: np.ndarray
+    phase: np.ndarray
+    cycle: np.ndarray
+    trial: np.ndarray
+    side: np.ndarray
+    fraction: np.ndarray
+    subject_names: list[str]
+    trials: list[dict]
+
+    @property
+    def groups(self) -> np.ndarray:
+        """(n, 2) integer (subject id, phase k): the ``groups`` argument of ``learn_reference``."""
+        return np.column_stack([self.subject, self.phase]).astype(int)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.X)
+
+    @property
+    def n_cycles(self) -> int:
+        return len(np.unique(self.cycle))
+
+    def select(self, mask: np.ndarray) -> GaitArrays:
+        """The samples where ``mask`` holds (labels and tables kept as they are)."""
+        return GaitArrays(self.X[mask], self.U[mask], self.subject[mask], self.phase[mask], self.cycle[mask],
+                          self.trial[mask], self.side[mask], self.fraction[mask], self.subject_names, self.trials)
+
+    def samples_per_phase(self, n_phases: int) -> list[int]:
+        return [int(np.sum(self.phase == k)) for k in range(n_phases)]
+
+
+def trial_info(prepared: PreparedTrial) -> dict:
+    t = prepared.trial
+    return {"subject": t.subject, "trial": t.trial, "condition": t.condition, "speed": t.speed,
+            "cadence": t.cadence, "source": t.source, "legs": [leg.side for leg in prepared.legs],
+            "event_source": sorted({leg.event_source for leg in prepared.legs}), "notes": t.notes + prepared.notes}
+
+
+def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str] | None = None) -> GaitArrays:
+    """Stack the legs of ``prepared`` trials. ``subject_names`` fixes the subject numbering (default: order of
+    first appearance)."""
+    names = list(subject_names) if subject_names is not None else []
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("X", "U", "subject", "phase", "cycle", "trial", "side",
+                                                           "fraction")}
+    trials = []
+    next_cycle = 0
+    for t_index, p in enumerate(prepared):
+        trials.append(trial_info(p))
+        if p.trial.subject not in names:
+            names.append(p.trial.subject)
+        s = names.index(p.trial.subject)
+        for leg in p.legs:
+            n = len(leg.time)
+            local = np.unique(leg.cycle)
+            ids = next_cycle + np.searchsorted(local, leg.cycle)
+            next_cycle += len(local)
+            parts["X"].append(leg.x)
+            parts["U"].append(leg.u)
+            parts["subject"].append(np.full(n, s))
+            parts["phase"].append(leg.phase)
+            parts["cycle"].append(ids)
+            parts["trial"].append(np.full(n, t_index))
+            parts["side"].append(np.full(n, 0 if leg.side == "left" else 1))
+            parts["fraction"].append(leg.fraction)
+    if not parts["X"]:
+        empty = np.empty(0, dtype=int)
+        return GaitArrays(np.empty((0, 2)), np.empty((0, 2)), empty, empty, empty, empty, empty, np.empty(0),
+                          names, trials)
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    return GaitArrays(cat["X"], cat["U"], cat["subject"].astype(int), cat["phase"].astype(int),
+                      cat["cycle"].astype(int), cat["trial"].astype(int), cat["side"].astype(int), cat["fraction"],
+                      names, trials)

@@ -1,0 +1,82 @@
+"""The gait data model: one recorded (or cycle-normalised) walking trial, in SI units.
+
+Angles are radians, hip and knee flexion positive, keyed by ``exoctrl.joints.JOINTS`` names
+(``hip_l``, ``knee_l``, ``hip_r``, ``knee_r``); a source without the right leg simply has no ``*_r`` keys.
+Readers convert units and sign conventions and record what they did in ``units`` / ``knee_convention``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from exoctrl.joints import LEGS, JOINTS
+
+SIDES: tuple[str, ...] = ("left", "right")
+
+
+def leg_joints(side: str) -> tuple[str, str]:
+    """(hip, knee) joint names of one leg, e.g. ``("hip_l", "knee_l")``."""
+    hip, knee = LEGS[side]
+    return JOINTS[hip], JOINTS[knee]
+
+
+@dataclass
+class GaitTrial:
+    """One trial of one subject.
+
+    ``heel_strikes`` / ``foot_offs`` map a side (``"left"``/``"right"``) to event times in seconds (they may
+    lie outside ``time``, e.g. C3D events around a cut IK window). ``periodic`` marks a degenerate trial made
+    from one cycle-normalised curve: its last sample is followed by its first.
+    """
+
+    subject: str
+    trial: str
+    time: np.ndarray
+    angles: dict[str, np.ndarray]
+    heel_strikes: dict[str, np.ndarray] = field(default_factory=dict)
+    foot_offs: dict[str, np.ndarray] = field(default_factory=dict)
+    condition: str | None = None
+    speed: float | None = None  # m/s
+    cadence: float | None = None  # steps/min
+    leg_length: float | None = None  # m
+    thigh_length: float | None = None  # m
+    shank_length: float | None = None  # m
+    source: str = ""
+    units: str = "rad"  # unit of the source file; stored angles are always rad
+    knee_convention: str = "flexion positive"
+    event_source: str = "none"
+    periodic: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.time = np.asarray(self.time, dtype=float)
+        self.angles = {k: np.asarray(v, dtype=float) for k, v in self.angles.items()}
+        unknown = set(self.angles) - set(JOINTS)
+        if unknown:
+            raise ValueError(f"unknown joint names {sorted(unknown)}; use {JOINTS}")
+        for name, values in self.angles.items():
+            if values.shape != self.time.shape:
+                raise ValueError(f"{name} has shape {values.shape}, time has {self.time.shape}")
+        self.heel_strikes = {s: np.sort(np.asarray(v, dtype=float)) for s, v in self.heel_strikes.items()}
+        self.foot_offs = {s: np.sort(np.asarray(v, dtype=float)) for s, v in self.foot_offs.items()}
+
+    @property
+    def sides(self) -> tuple[str, ...]:
+        """The legs with both hip and knee angles."""
+        return tuple(s for s in SIDES if all(j in self.angles for j in leg_joints(s)))
+
+    @property
+    def label(self) -> str:
+        """``source: subject/trial`` for messages."""
+        return f"{self.source}: subject {self.subject!r} trial {self.trial!r}"
+
+    @property
+    def sample_rate(self) -> float:
+        return float((len(self.time) - 1) / (self.time[-1] - self.time[0])) if len(self.time) > 1 else 0.0
+
+    def leg(self, side: str) -> np.ndarray:
+        """(n, 2) hip and knee angles of one leg, rad."""
+        hip, knee = leg_joints(side)
+        return np.column_stack([self.angles[hip], self.angles[knee]])

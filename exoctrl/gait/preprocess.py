@@ -1,0 +1,278 @@
+"""Preprocessing of gait trials (seed paper Section V-A3 and V-B): zero-lag low-pass filter, joint velocity,
+left-heel-strike cycles, phase division, optional per-cycle resampling.
+
+- Filter: digital Butterworth of order ``order`` run forward and backward (``scipy.signal.sosfiltfilt``), so
+  no lag and a squared magnitude response: a sine of frequency f sampled at fs keeps
+  ``1 / (1 + (tan(pi f/fs) / tan(pi fc/fs))^(2*order))`` of its amplitude (0.5 at the cut-off fc) and its
+  phase. Default order 2 (4th order overall), cut-off 6 Hz.
+- Velocity: second-order central differences, one-sided second-order at the ends (``numpy.gradient`` with
+  ``edge_order=2``): exact for quadratics, error ``h^2/6 * x'''`` on smooth signals. Periodic (cycle-normalised)
+  trials are wrapped before filtering and differentiating, so their ends are as good as the middle.
+- Cycles: left heel strike starts a cycle (0%); the phase fraction of a sample is its time since the last heel
+  strike over that stride's duration. Samples before the first or after the last heel strike are dropped,
+  unless ``partial_cycles`` extrapolates one stride of the neighbouring duration (needed for short IK windows).
+- Phases: ``k = i`` for ``boundaries[i] <= fraction < boundaries[i+1]`` (paper: 0 / 0.50 / 0.73).
+- Heel strikes without events: :func:`detect_heel_strikes` (documented there; error measured by
+  ``exoctrl bench real-data``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import butter, find_peaks, sosfiltfilt
+
+from exoctrl.errors import InputError
+from exoctrl.gait.model import GaitTrial, leg_joints
+
+DEFAULT_PHASES: tuple[float, ...] = (0.0, 0.5, 0.73)
+# The terminal-swing knee-extension minimum comes this fraction of a stride before heel strike. Calibrated
+# as the median on the 36 force-plate/marker events of the Schreiber IK windows; the NONAN contact events are
+# the held-out check (both reported by `exoctrl bench real-data`).
+HS_KNEE_OFFSET = 0.03
+NOMINAL_STRIDE = 1.1  # s; only scales HS_KNEE_OFFSET when fewer than two strikes are found and none is given
+
+
+def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 6.0, order: int = 2, periodic: bool = False) -> np.ndarray:
+    """Zero-lag Butterworth low-pass along axis 0 (forward-backward, see module doc). ``cutoff_hz <= 0`` or
+    ``None`` returns ``x`` unchanged."""
+    x = np.asarray(x, dtype=float)
+    if not cutoff_hz or cutoff_hz <= 0:
+        return x.copy()
+    nyquist = fs / 2.0
+    if cutoff_hz >= nyquist:
+        raise InputError(f"low-pass cut-off {cutoff_hz:g} Hz is not below the Nyquist frequency {nyquist:g} Hz "
+                         f"of data sampled at {fs:g} Hz")
+    sos = butter(order, cutoff_hz / nyquist, output="sos")
+    if periodic:
+        n = len(x)
+        return sosfiltfilt(sos, np.concatenate([x, x, x]), axis=0)[n:2 * n]
+    padlen = min(3 * (2 * len(sos) + 1), len(x) - 1)
+    return sosfiltfilt(sos, x, axis=0, padlen=padlen)
+
+
+def differentiate(x: np.ndarray, time: np.ndarray, periodic: bool = False, period: float | None = None) -> np.ndarray:
+    """d x / d t along axis 0 by central differences (see module doc). A periodic series of one cycle
+    (``period`` seconds) is wrapped so its ends use the other end as neighbours."""
+    x = np.asarray(x, dtype=float)
+    time = np.asarray(time, dtype=float)
+    if periodic:
+        if period is None:
+            raise ValueError("a periodic series needs its period")
+        xx = np.concatenate([x[-1:], x, x[:1]])
+        tt = np.concatenate([time[-1:] - period, time, time[:1] + period])
+        return np.gradient(xx, tt, axis=0)[1:-1]
+    if len(x) < 3:
+        raise InputError(f"need at least 3 samples to differentiate, got {len(x)}")
+    return np.gradient(x, time, axis=0, edge_order=2)
+
+
+def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, cutoff_hz: float = 6.0,
+                        stride_time: float | None = None, offset: float = HS_KNEE_OFFSET) -> np.ndarray:
+    """Heel strikes of one leg from its knee angle alone (rad; ``hip`` is accepted for a uniform signature
+    and used only to check shapes).
+
+    After each swing (a knee flexion peak whose prominence is at least half the trial's knee range), the knee
+    extends and reaches a minimum just before the heel touches down; the strike is that minimum (sub-sample
+    by a parabola through three samples) plus ``offset`` of a stride. The stride is the median interval between
+    detections, else ``stride_time``, else ``NOMINAL_STRIDE``. A swing whose minimum is not inside the data
+    (the series ends while the knee still extends) gives no strike. Filtered at ``cutoff_hz`` first.
+    """
+    time = np.asarray(time, dtype=float)
+    knee = np.asarray(knee, dtype=float)
+    if np.shape(hip) != knee.shape or knee.shape != time.shape:
+        raise ValueError("time, hip and knee must have the same shape")
+    if len(time) < 5:
+        return np.empty(0)
+    fs = (len(time) - 1) / (time[-1] - time[0])
+    k = lowpass(knee, fs, cutoff_hz)
+    span = np.percentile(k, 95) - np.percentile(k, 5)
+    peaks, _ = find_peaks(k, prominence=0.5 * span, distance=max(1, int(0.4 * fs)))
+    dk = np.diff(k)
+    minima = []
+    for p in peaks:
+        rising = np.flatnonzero(dk[p:] > 0)
+        if rising.size == 0:
+            continue
+        j = p + rising[0]  # first sample after which the knee flexes again: the local minimum
+        if j <= 0 or j >= len(k) - 1:
+            continue
+        a, b, c = k[j - 1], k[j], k[j + 1]
+        denom = a - 2 * b + c
+        shift = 0.5 * (a - c) / denom if denom > 0 else 0.0
+        minima.append(time[j] + shift * (time[j + 1] - time[j]))
+    minima = np.asarray(minima)
+    if minima.size >= 2:
+        stride = float(np.median(np.diff(minima)))
+    else:
+        stride = stride_time if stride_time else NOMINAL_STRIDE
+    return minima + offset * stride
+
+
+def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample: index of its cycle (-1 outside every cycle) and its fraction of the cycle in [0, 1).
+
+    Cycle ``i`` runs from ``heel_strikes[i]`` to ``heel_strikes[i+1]``. With ``partial_cycles`` the samples
+    before the first strike get a cycle ``-2`` starting one first-stride earlier, and those after the last a
+    cycle ``len(heel_strikes)-1`` lasting one last-stride (an extrapolation; the caller says so)."""
+    time = np.asarray(time, dtype=float)
+    hs = np.sort(np.asarray(heel_strikes, dtype=float))
+    cycle = np.full(len(time), -1, dtype=int)
+    fraction = np.full(len(time), np.nan)
+    if hs.size < 2:
+        return cycle, fraction
+    bounds = hs
+    if partial_cycles:
+        bounds = np.concatenate([[hs[0] - (hs[1] - hs[0])], hs, [hs[-1] + (hs[-1] - hs[-2])]])
+    idx = np.searchsorted(bounds, time, side="right") - 1
+    inside = (idx >= 0) & (idx < len(bounds) - 1)
+    start = bounds[idx[inside]]
+    length = bounds[idx[inside] + 1] - start
+    fraction[inside] = (time[inside] - start) / length
+    cycle[inside] = idx[inside] - (1 if partial_cycles else 0)
+    if partial_cycles:
+        cycle[inside & (cycle == -1)] = -2
+    return cycle, fraction
+
+
+def check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
+    """Phase boundaries must start at 0, increase strictly and stay below 1."""
+    b = tuple(float(v) for v in boundaries)
+    if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:], strict=False)) or b[-1] >= 1.0:
+        raise InputError(f"phase boundaries {list(b)} must start at 0, increase strictly and stay below 1")
+    return b
+
+
+def phase_index(fraction: np.ndarray, boundaries: Sequence[float] = DEFAULT_PHASES) -> np.ndarray:
+    """Phase k of each cycle fraction (``-1`` where the fraction is NaN)."""
+    b = np.asarray(check_boundaries(boundaries))
+    fraction = np.asarray(fraction, dtype=float)
+    k = np.searchsorted(b, np.nan_to_num(fraction, nan=-1.0), side="right") - 1
+    k[~np.isfinite(fraction)] = -1
+    return k
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Choices of the pipeline: filter cut-off (Hz, 0 = none) and order, phase boundaries, whether edge samples
+    get extrapolated partial cycles, resampling to ``samples_per_cycle`` points per complete cycle (None: keep
+    the recorded samples), the legs to use and whether a leg without events may use the kinematic detector."""
+
+    cutoff_hz: float = 6.0
+    order: int = 2
+    phase_boundaries: tuple[float, ...] = DEFAULT_PHASES
+    partial_cycles: bool = False
+    samples_per_cycle: int | None = None
+    sides: tuple[str, ...] = ("left", "right")
+    detect: bool = True
+
+
+@dataclass
+class LegSeries:
+    """One leg of one trial after preprocessing: angles x (n, 2) rad, velocities u (n, 2) rad/s, the cycle of
+    each sample (trial-local index), its fraction of the cycle and phase k."""
+
+    side: str
+    time: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    cycle: np.ndarray
+    fraction: np.ndarray
+    phase: np.ndarray
+    heel_strikes: np.ndarray
+    event_source: str
+
+
+@dataclass
+class PreparedTrial:
+    trial: GaitTrial
+    legs: list[LegSeries]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n_cycles(self) -> int:
+        return sum(len(np.unique(leg.cycle)) for leg in self.legs)
+
+
+def prepare_trial(trial: GaitTrial, config: PreprocessConfig = PreprocessConfig()) -> PreparedTrial:
+    """Filter, differentiate, segment and phase-label each usable leg of ``trial``.
+
+    A leg uses its own heel-strike events; without them the kinematic detector (``config.detect``). A leg
+    with fewer than two heel strikes is dropped with a note; no usable leg at all raises :class:`InputError`.
+    """
+    boundaries = check_boundaries(config.phase_boundaries)
+    period = None
+    if trial.periodic:
+        hs = trial.heel_strikes.get("left", np.empty(0))
+        period = float(hs[-1] - hs[0]) if hs.size >= 2 else None
+    try:
+        legs, notes, counts = _prepare_legs(trial, config, boundaries, period)
+    except InputError as exc:
+        raise InputError(f"{trial.label}: {exc}") from None
+    if config.partial_cycles and legs:
+        notes.append("samples outside the first/last stride use a cycle extrapolated by one stride")
+    if not legs:
+        detail = ", ".join(f"{s}: {n}" for s, n in counts.items()) or "no leg with hip and knee angles"
+        raise InputError(f"{trial.label}: fewer than two heel strikes ({detail}); cannot cut gait cycles")
+    return PreparedTrial(trial, legs, notes)
+
+
+def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[float, ...], period: float | None
+                  ) -> tuple[list[LegSeries], list[str], dict[str, int]]:
+    fs = trial.sample_rate
+    legs, notes, counts = [], [], {}
+    for side in trial.sides:
+        if side not in config.sides:
+            continue
+        raw = trial.leg(side)
+        hs = trial.heel_strikes.get(side, np.empty(0))
+        source = trial.event_source
+        if hs.size == 0 and config.detect and not trial.periodic:
+            hs = detect_heel_strikes(trial.time, raw[:, 0], raw[:, 1], cutoff_hz=config.cutoff_hz)
+            source = "kinematic detector (knee extension minimum)"
+        counts[side] = int(hs.size)
+        if hs.size < 2:
+            notes.append(f"{side} leg dropped: {hs.size} heel strike(s) ({source})")
+            continue
+        x = lowpass(raw, fs, config.cutoff_hz, config.order, periodic=trial.periodic)
+        u = differentiate(x, trial.time, periodic=trial.periodic, period=period)
+        cycle, fraction = cycle_fraction(trial.time, hs, config.partial_cycles)
+        keep = cycle != -1
+        if not keep.any():
+            notes.append(f"{side} leg dropped: no sample between its heel strikes")
+            continue
+        time = trial.time[keep]
+        x, u, cycle, fraction = x[keep], u[keep], cycle[keep], fraction[keep]
+        if config.samples_per_cycle:
+            time, x, u, cycle, fraction = _resample(time, x, u, cycle, fraction, config.samples_per_cycle)
+            if time.size == 0:
+                notes.append(f"{side} leg dropped: no complete cycle to resample")
+                continue
+        legs.append(LegSeries(side, time, x, u, cycle, fraction, phase_index(fraction, boundaries), hs, source))
+    return legs, notes, counts
+
+
+def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray, fraction: np.ndarray, n: int
+              ) -> tuple[np.ndarray, ...]:
+    """``n`` samples per complete cycle at fractions (j + 0.5)/n, linear interpolation in the fraction.
+    Partial (extrapolated) cycles are skipped, as are cycles whose samples do not span the grid."""
+    grid = (np.arange(n) + 0.5) / n
+    out: list[list[np.ndarray]] = [[], [], [], [], []]
+    for c in np.unique(cycle):
+        if c < 0:
+            continue
+        m = cycle == c
+        f = fraction[m]
+        if f.size < 2 or f[0] > grid[0] or f[-1] < grid[-1]:
+            continue
+        out[0].append(np.interp(grid, f, time[m]))
+        out[1].append(np.column_stack([np.interp(grid, f, x[m, j]) for j in range(x.shape[1])]))
+        out[2].append(np.column_stack([np.interp(grid, f, u[m, j]) for j in range(u.shape[1])]))
+        out[3].append(np.full(n, c))
+        out[4].append(grid)
+    if not out[0]:
+        return np.empty(0), np.empty((0, 2)), np.empty((0, 2)), np.empty(0, int), np.empty(0)
+    return tuple(np.concatenate(parts) for parts in out)  # type: ignore[return-value]
