@@ -216,3 +216,35 @@ def evaluate_phase_estimator(
                 out["recovery_strides"] = j
                 break
     return out
+
+
+class LimitCyclePolicy:
+    """An analytic nullspace policy with a known answer (the paper's example, Section II-A1): in polar
+    coordinates of x - center, r' = gain r (rho^2 - r^2) / rho^2 ... scaled so that r' = 0 on the circle of
+    radius ``rho`` (rad), theta' = ``omega`` (rad/s). Implements ``predict`` / ``predict_one`` like
+    ``exoctrl.learning.ReferencePolicy``; ``nullspace_spread`` (rad/s per phase) is given, not learned."""
+
+    def __init__(
+        self, center: Sequence[float] = (0.3, 0.6), rho: float = 0.4, omega: float = 2 * np.pi * 0.85,
+        gain: float = 2.0, nullspace_spread: Sequence[float] | None = None,
+        phase_boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+    ) -> None:
+        self.center = np.asarray(center, dtype=float)
+        self.rho, self.omega, self.gain = float(rho), float(omega), float(gain)
+        self.phase_boundaries = tuple(phase_boundaries)
+        self.n_phases = len(self.phase_boundaries)
+        self.nullspace_spread = None if nullspace_spread is None else np.asarray(nullspace_spread, dtype=float)
+        self._c0, self._c1 = float(self.center[0]), float(self.center[1])
+
+    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        out = np.empty(2) if out is None else out
+        y0, y1 = float(x[0]) - self._c0, float(x[1]) - self._c1
+        radial = self.gain * (1.0 - (y0 * y0 + y1 * y1) / (self.rho * self.rho))
+        # x' = radial * y + omega * J y, J the rotation by +90 degrees (counter-clockwise cycle)
+        out[0] = radial * y0 - self.omega * y1
+        out[1] = radial * y1 + self.omega * y0
+        return out
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return np.array([self.predict_one(x) for x in X])

@@ -1,0 +1,100 @@
+"""``AssistConfig``: every parameter of the assist-as-needed controller, with its default and unit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from exoctrl.errors import InputError
+
+
+@dataclass(frozen=True)
+class AssistConfig:
+    """Parameters of ``Controller`` and ``NullspaceCorrection`` (units in brackets).
+
+    Tick and limits
+      dt [s] = 0.001: tick period; the range-of-motion look-ahead and the rate limit use it.
+      rate_limit [rad/s^2] = 200: |delta_u - delta_u_prev| <= rate_limit * dt per joint.
+      damping [N m s/rad] = 10: drive velocity-loop gain D; torque = D (set-point - velocity) + feed-forward,
+        so the torque limit maps to |D delta_u + tau_ff| <= torque_max.
+      safe_damping [N m s/rad] = 1: damping with set-point 0 in the safe state (sensor faults).
+      command_mode = "velocity": drive commands as velocity set-point + damping, or "torque"
+        (torque_ff = D delta_u + feed-forward, damping 0).
+    QP (Eq.: |d - K e|^2_W + lam |d|^2 + mu |d - d_prev|^2)
+      weights [-] = (1, 1, 1, 1): W per joint (JOINTS order).
+      lam [-] = 0.01: effort regularisation lambda.  mu [-] = 0.1: smoothness mu.
+      solver = "osqp": "osqp" (tested against CasADi) or "exact" (closed form of the same QP).
+    Assist-as-needed
+      gain [-] = (1.0,): K per phase k (one value: all phases); target correction = K_k e (rad/s per rad/s).
+      deadband [rad/s] = None: per-phase deadband on |e| per leg; None: deadband_scale * the reference's
+        nullspace_spread (0 if it has none).  deadband_scale [-] = 1.
+      forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
+        - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
+      forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.
+    Safety
+      min_confidence [-] = 0.3: phase estimates below it count as lost.
+      stale_time [s] = 0.05: sensors bit-identical (or time not advancing) for longer -> stale fault.
+    """
+
+    dt: float = 0.001
+    rate_limit: float = 200.0
+    damping: float = 10.0
+    safe_damping: float = 1.0
+    command_mode: str = "velocity"
+    weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    lam: float = 0.01
+    mu: float = 0.1
+    solver: str = "osqp"
+    gain: tuple[float, ...] = (1.0,)
+    deadband: tuple[float, ...] | None = None
+    deadband_scale: float = 1.0
+    forgetting: bool = False
+    forget_tau: float = 5.0
+    growth: float = 0.4
+    alpha_max: float = 2.0
+    error_ref: float = 0.2
+    min_confidence: float = 0.3
+    stale_time: float = 0.05
+
+    def __post_init__(self) -> None:
+        def bad(key: str, why: str) -> InputError:
+            return InputError(f"assist config: {key} = {getattr(self, key)!r}: {why}")
+
+        for key in ("dt", "rate_limit", "damping", "safe_damping", "forget_tau", "error_ref", "stale_time"):
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or not v > 0:
+                raise bad(key, "must be a positive number")
+        for key in ("lam", "mu", "deadband_scale", "growth", "alpha_max"):
+            v = getattr(self, key)
+            if not isinstance(v, (int, float)) or not v >= 0:
+                raise bad(key, "must be a number >= 0")
+        if not 0 <= self.min_confidence <= 1:
+            raise bad("min_confidence", "must be in [0, 1]")
+        if self.command_mode not in ("velocity", "torque"):
+            raise bad("command_mode", "must be 'velocity' or 'torque'")
+        if self.solver not in ("osqp", "exact"):
+            raise bad("solver", "must be 'osqp' or 'exact'")
+        if len(self.weights) != 4 or not all(w > 0 for w in self.weights):
+            raise bad("weights", "needs 4 positive values (JOINTS order)")
+        if not self.gain or not all(g >= 0 for g in self.gain):
+            raise bad("gain", "needs one value >= 0 per phase (or one for all)")
+        if self.deadband is not None and not all(d >= 0 for d in self.deadband):
+            raise bad("deadband", "needs values >= 0 (rad/s)")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> "AssistConfig":
+        """From a mapping (e.g. a scenario file's table); unknown keys are an error naming the key."""
+        known = {f.name for f in fields(cls)}
+        for key in values:
+            if key not in known:
+                raise InputError(f"assist config: unknown key {key!r} (known: {', '.join(sorted(known))})")
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()}
+        return cls(**kw)
+
+    def per_phase(self, values: tuple[float, ...], n_phases: int, key: str) -> list[float]:
+        """A per-phase tuple broadcast to ``n_phases`` (one value: every phase)."""
+        if len(values) == 1:
+            return [float(values[0])] * n_phases
+        if len(values) != n_phases:
+            raise InputError(f"assist config: {key} has {len(values)} values for {n_phases} phases")
+        return [float(v) for v in values]

@@ -1,0 +1,121 @@
+"""The patient's task constraint per phase, as one row a (A_k in R^{1x2}) per leg, behind one interface.
+
+``ConstraintModel.rows(k_left, k_right, q, out)`` fills ``out`` (4 floats: left a0, a1, right a0, a1) with
+the unit rows of the left and right leg for their current phases (a zero row: no constraint). N_k = I - a^T a is the phase's nullspace
+projection (Eq. 2).
+
+- ``PhaseConstraints``: constant rows per (leg, phase). The DEFAULT in use: estimated from a short
+  calibration walk of the patient in the device (``from_calibration``: Algorithm 2 steps 3-4, Eq. 5 per
+  phase by ``exoctrl.learning.NullspaceComponent``, then Eq. 8 by ``exoctrl.learning.estimate_projection``),
+  or given as angles (``from_angles``: a = [cos theta, sin theta], the paper's parametrisation) or as
+  projection matrices (``from_projections``).
+- ``CallableConstraints``: rows from a function of the leg, phase and joint angles, e.g. the row of the foot
+  Jacobian (exoctrl.dynamics) when the task constraint is known; it allocates per tick.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from exoctrl.control.phase import DEFAULT_BOUNDARIES, phase_index
+
+
+class ConstraintModel(Protocol):
+    n_phases: int
+
+    def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None: ...
+
+
+def _unit_rows(rows: np.ndarray) -> np.ndarray:
+    rows = np.array(rows, dtype=float)
+    norm = np.linalg.norm(rows, axis=-1, keepdims=True)
+    return np.divide(rows, norm, out=np.zeros_like(rows), where=norm > 1e-12)
+
+
+def row_from_projection(N: np.ndarray) -> np.ndarray:
+    """The constraint row of a rank-1-deficient 2x2 projection N = I - a^T a: the eigenvector of N's
+    smallest eigenvalue (sign fixed: first nonzero component positive)."""
+    N = np.asarray(N, dtype=float)
+    if N.shape != (2, 2) or not np.all(np.isfinite(N)):
+        raise ValueError(f"projection must be a finite 2x2 matrix, got {N!r}")
+    w, v = np.linalg.eigh(0.5 * (N + N.T))
+    a = v[:, 0]
+    return a if (a[0] > 0 or (a[0] == 0 and a[1] > 0)) else -a
+
+
+class PhaseConstraints:
+    """Constant unit rows per leg and phase: ``rows_`` (2 legs, K phases, 2)."""
+
+    def __init__(self, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim == 2:
+            rows = np.stack([rows, rows])  # same constraint for both legs
+        if rows.ndim != 3 or rows.shape[0] != 2 or rows.shape[2] != 2 or not np.all(np.isfinite(rows)):
+            raise ValueError(f"constraint rows must be (K, 2) or (2, K, 2) and finite, got shape {rows.shape}")
+        self.rows_ = _unit_rows(rows)
+        self.n_phases = rows.shape[1]
+        self._flat = [[(float(r[0]), float(r[1])) for r in leg] for leg in self.rows_]
+
+    @classmethod
+    def from_angles(cls, theta: Sequence[float] | np.ndarray) -> "PhaseConstraints":
+        """a_k = [cos theta_k, sin theta_k] (rad); theta (K,) for both legs or (2, K)."""
+        th = np.asarray(theta, dtype=float)
+        return cls(np.stack([np.cos(th), np.sin(th)], axis=-1))
+
+    @classmethod
+    def from_projections(cls, N: np.ndarray) -> "PhaseConstraints":
+        """From projection matrices N_k: (K, 2, 2) for both legs or (2, K, 2, 2)."""
+        N = np.asarray(N, dtype=float)
+        flat = N.reshape(-1, 2, 2)
+        return cls(np.array([row_from_projection(n) for n in flat]).reshape(N.shape[:-1]))
+
+    @classmethod
+    def from_calibration(
+        cls,
+        q: np.ndarray,
+        qd: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        min_samples: int = 20,
+        **component_kwargs,
+    ) -> "PhaseConstraints":
+        """Algorithm 2 steps 3-4 on a calibration walk: per leg and phase, u_ns by Eq. 5
+        (``NullspaceComponent(**component_kwargs).fit(x, u).predict(x)``), then N_hat by Eq. 8
+        (``estimate_projection(u_ns, p=1)``). ``q``/``qd`` (n, 4) in JOINTS order, ``fraction`` (n,) the
+        left leg's cycle fraction (the right leg's phases are half a cycle later)."""
+        from exoctrl.learning import NullspaceComponent, estimate_projection
+
+        q, qd, fraction = np.asarray(q, float), np.asarray(qd, float), np.asarray(fraction, float)
+        if q.ndim != 2 or q.shape[1] != 4 or qd.shape != q.shape or fraction.shape != (q.shape[0],):
+            raise ValueError("calibration needs q, qd of shape (n, 4) and fraction of shape (n,)")
+        K = len(boundaries)
+        rows = np.zeros((2, K, 2))
+        for leg, (cols, shift) in enumerate((((0, 1), 0.0), ((2, 3), 0.5))):
+            k_of = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
+            for k in range(K):
+                m = k_of == k
+                if m.sum() < min_samples:
+                    raise ValueError(f"calibration: leg {leg} phase {k} has {int(m.sum())} samples (< {min_samples})")
+                x, u = q[m][:, cols], qd[m][:, cols]
+                uns = NullspaceComponent(**component_kwargs).fit(x, u).predict(x)
+                rows[leg, k] = row_from_projection(estimate_projection(uns, p=1))
+        return cls(rows)
+
+    def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
+        a = self._flat[0][k_left]
+        b = self._flat[1][k_right]
+        out[0], out[1], out[2], out[3] = a[0], a[1], b[0], b[1]
+
+
+class CallableConstraints:
+    """Rows from ``row_fn(leg, k, q) -> (2,)`` (leg 0 left, 1 right; q the 4 joint angles), normalised."""
+
+    def __init__(self, row_fn: Callable[[int, int, np.ndarray], np.ndarray], n_phases: int = 3) -> None:
+        self.row_fn = row_fn
+        self.n_phases = int(n_phases)
+
+    def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
+        r = _unit_rows(np.array([self.row_fn(0, k_left, q), self.row_fn(1, k_right, q)], dtype=float))
+        out[:] = r.ravel().tolist()
