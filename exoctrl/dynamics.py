@@ -51,6 +51,8 @@ class Dynamics:
         self._idx4 = np.array([self.model.joints[self.model.getJointId(j)].idx_q for j in JOINTS])
         self._foot = {leg: self.model.getFrameId(f"foot_{s}") for leg, s in _LEG_SUFFIX.items()}
         self._thigh = {leg: self.model.getFrameId(f"thigh_{s}") for leg, s in _LEG_SUFFIX.items()}
+        self._leg_cols = {leg: np.ix_([0, 2], [self.model.joints[self.model.getJointId(JOINTS[k])].idx_v
+                                               for k in LEGS[leg]]) for leg in _LEG_SUFFIX}
 
     @classmethod
     def for_subject(cls, subject, part: str = "body", pathology=None) -> Dynamics:
@@ -93,8 +95,7 @@ class Dynamics:
             rel = data.oMf[foot].translation - data.oMf[self._thigh[leg]].translation
             pos[i] = rel[[0, 2]]
             full = pin.getFrameJacobian(model, data, foot, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            cols = [model.joints[model.getJointId(JOINTS[k])].idx_v for k in LEGS[leg]]
-            jac[i] = full[np.ix_([0, 2], cols)]
+            jac[i] = full[self._leg_cols[leg]]
         return pos, jac
 
     def foot_position(self, q: np.ndarray, leg: str) -> np.ndarray:

@@ -27,9 +27,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS
 from sim.anthropometry import G, Subject, get_subject
+from sim.reference import healthy_curves
 from sim.pathology import (ANKLE_MASS, SHANK_MASS, SPASTIC_DAMPING, WEAKNESS_DROP, Pathology,
                            parse_pathology, severity_of)
 
@@ -44,14 +47,14 @@ BELT_SERVO = 2.0e5  # N s/m: belt speed is held whatever the feet do
 PELVIS_RANGE = (-0.25, 0.12)  # m about the nominal height: the patient can never fall
 BWS_FRACTION = 0.3  # of body weight at the nominal pelvis height
 BWS_STIFFNESS = 3000.0  # N/m
-BWS_DAMPING = 300.0  # N s/m
+BWS_DAMPING = 50.0  # N s/m
 BWS_MAX_FRACTION = 0.9
 FOOT_RADIUS = 0.02  # contact spheres
 SIDES = {"l": 1.0, "r": -1.0}
 HUMAN_JOINTS = ("hip", "knee", "ankle")
 HUMAN_RANGE_DEG = {"hip": (-30.0, 120.0), "knee": (-5.0, 120.0), "ankle": (-40.0, 30.0)}
 # Patient muscle servo per joint for a 70 kg person: stiffness N m/rad, damping N m s/rad, torque limit N m.
-MUSCLE = {"hip": (500.0, 25.0, 160.0), "knee": (400.0, 15.0, 140.0), "ankle": (300.0, 8.0, 140.0)}
+MUSCLE = {"hip": (900.0, 30.0, 160.0), "knee": (700.0, 18.0, 140.0), "ankle": (400.0, 8.0, 140.0)}
 SOLREF = "0.005 1"
 
 
@@ -76,12 +79,13 @@ def exo_armature() -> float:
 
 
 def nominal_pelvis_height(subject: Subject) -> float:
-    """Hip height above the belt with the leg straight under the tilted pelvis, minus 3 cm of knee bend."""
-    return subject.ankle_height + subject.leg_length * math.cos(PELVIC_TILT) - 0.03
-
-
-# Exo-only model: human segments keep their frames but no mass (Pinocchio wants an inertial per body).
-_NO_MASS = '<inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>'
+    """Hip height above the belt in mid-stance (15-40 % of the cycle) of the healthy curves, foot flat."""
+    curves = healthy_curves()
+    phi = np.linspace(0.15, 0.40, 26)
+    thigh = curves["hip"](phi) - PELVIC_TILT  # thigh angle from vertical, forward positive
+    shank = thigh - curves["knee"](phi)
+    legs = subject.thigh_length * np.cos(thigh) + subject.shank_length * np.cos(shank)
+    return float(subject.ankle_height + legs.mean())
 
 
 def _f(x: float) -> str:
@@ -114,7 +118,7 @@ def _leg(subject: Subject, pathology: Pathology | None, side: str, human: bool) 
                           f'<geom type="sphere" size="{r}" rgba="0.8 0.2 0.1 1" contype="0" conaffinity="0"/>'
                           f'</body>')
     heel_x = -0.2 * foot.length
-    toe_x = 0.8 * foot.length - FOOT_RADIUS
+    toe_x = 0.55 * foot.length  # metatarsal heads (push-off contact), heel at -0.2 foot lengths
     sole_z = -subject.ankle_height + FOOT_RADIUS
     tilt_q = f"{_f(math.cos(PELVIC_TILT / 2))} 0 {_f(math.sin(PELVIC_TILT / 2))} 0"
     foot = f"""          <body name="foot_{side}" pos="0 0 {_f(-shank.length)}">

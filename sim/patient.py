@@ -1,0 +1,405 @@
+"""The human in the loop: a patient who walks on the treadmill in the exoskeleton (MuJoCo physics).
+
+The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg, with state
+``x = (hip, knee)`` and phase k (boundaries 0 / 0.50 / 0.73 of that leg's cycle):
+
+* task constraint ``A_k`` (1 x 2, from the ankle's Jacobian, ``exoctrl.dynamics``):
+  k = 0 stance: ankle horizontal velocity; k = 1 pre-swing + initial swing: ankle vertical velocity (foot
+  clearance); k = 2 mid + terminal swing: ankle horizontal velocity (foot placement);
+* task policy ``b_k``: stance ``-v_belt`` (the foot moves with the belt); clearance: track the healthy
+  ankle height ``z*(phi)``; placement: move to the step-length target ``x*(phi)`` (point attractor with a
+  moving target, gain ``TASK_GAIN``). Cadence sets the phase rate, step length sets ``v_belt`` and the
+  placement target;
+* nullspace policy ``pi(x) = dx*/dt + K (x*(phi) - x)`` (Eq. 2's pi, here indexed by the metronome phase):
+  an attractor to the healthy hip / knee curves ``x*`` fitted to the normative data (``sim.reference``);
+  ``stiff-knee`` lowers ``x*`` of the left knee in swing;
+* intention ``u = A_k^+ b_k + N_k pi(x)`` (Eq. 2), recomputed every ``control_dt`` and integrated into the
+  patient's planned joint trajectory ``x_plan`` (an internal forward model of the movement);
+* muscles track the plan with finite strength: per joint a PD servo ``kp (x_plan - q) + kv (u - qd)``
+  with torque limits (MuJoCo actuators ``mus_*``). Loads (pathology masses) and exoskeleton torques
+  therefore change the actual movement, while the plan stays the patient's own.
+
+What drives the gait: a metronome phase oscillator at the commanded cadence (as in the paper's
+experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance task is
+enforced physically by the belt friction. The ankles track the normative ankle curve through the same attractor (no exo there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from exoctrl.dynamics import Dynamics
+from exoctrl.errors import FaultError, InputError
+from exoctrl.joints import JOINTS
+from sim.anthropometry import Subject, get_subject
+from sim.pathology import STIFF_KNEE_DROP, Pathology, parse_pathology, severity_of
+from sim.reference import NORMATIVE_CADENCE, healthy_curves
+from sim.world import EXO_GEAR, FOOT_RADIUS, PELVIS_RANGE, build_xml
+
+PHASE_BOUNDARIES = (0.0, 0.50, 0.73)
+CADENCE_RANGE = (40.0, 200.0)
+DEFAULT_CADENCE = 106.0
+NULLSPACE_GAIN = 10.0  # 1/s, K of pi
+TASK_GAIN = 20.0  # 1/s, alpha of the point attractors in b_k
+STEP_LENGTH_EXPONENT = 0.3  # step length ~ cadence^0.3 (faster cadence, longer steps)
+STRIDE_JITTER = 0.02  # relative SD of step length from stride to stride
+MOTOR_NOISE = 0.02  # rad/s SD of the noise added to pi (Ornstein-Uhlenbeck, 0.1 s)
+MOTOR_NOISE_TAU = 0.1
+CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
+_TABLE_SIZE = 2000
+_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL")
+
+
+def phase_index(phi: float) -> int:
+    """Phase k of a leg at cycle fraction ``phi`` (paper V-B2: 0-50 %, 50-73 %, 73-100 %)."""
+    return 0 if phi < PHASE_BOUNDARIES[1] else (1 if phi < PHASE_BOUNDARIES[2] else 2)
+
+
+def check_cadence(cadence: float) -> float:
+    if not isinstance(cadence, (int, float)) or not math.isfinite(cadence) \
+            or not CADENCE_RANGE[0] <= cadence <= CADENCE_RANGE[1]:
+        raise InputError(f"cadence {cadence!r} steps/min outside {CADENCE_RANGE[0]:g}-{CADENCE_RANGE[1]:g}")
+    return float(cadence)
+
+
+def _stiff_knee_window(phi: np.ndarray) -> np.ndarray:
+    """0 outside swing, a raised cosine over 55-100 % of the cycle peaking at knee flexion peak."""
+    w = np.zeros_like(phi)
+    inside = phi >= 0.55
+    w[inside] = 0.5 * (1.0 - np.cos(2.0 * np.pi * (phi[inside] - 0.55) / 0.45))
+    return w
+
+
+@dataclass(frozen=True)
+class PatientState:
+    """What one physics step leaves. Angles in rad, ``q``/``qd`` in ``JOINTS`` order; per-leg arrays are
+    (left, right). ``A`` row i is leg i's task constraint (1 x 2 in its hip, knee), ``b`` its task policy;
+    ``u_intended`` is the patient's intention (Eq. 2) in JOINTS order."""
+
+    time: float
+    q: np.ndarray
+    qd: np.ndarray
+    ankle: np.ndarray
+    contact: np.ndarray
+    foot_pos: np.ndarray
+    phase: float
+    phase_k: tuple[int, int]
+    A: np.ndarray
+    b: np.ndarray
+    u_intended: np.ndarray
+    support_force: float
+    support_saturated: bool
+    belt_speed: float
+    cadence: float
+    penetration: float
+
+
+class PatientSim:
+    """A subject (S1..S7 or a ``Subject``) with an optional pathology (``"ankle-mass"``,
+    ``"ankle-mass:0.5"``, a ``Pathology``) walking at ``cadence`` steps/min.
+
+    ``step(exo_torque)`` advances ``physics_dt`` with the exoskeleton's joint torques (N m, JOINTS order,
+    clipped to the drive limits) and returns a ``PatientState``.
+    """
+
+    def __init__(self, subject: Subject | str = "S1", pathology: Pathology | str | None = None,
+                 cadence: float = DEFAULT_CADENCE, seed: int = 0, physics_dt: float = 1e-3,
+                 control_dt: float = 5e-3, step_length: float | None = None, strength: float = 1.0,
+                 noise: float = 1.0):
+        import mujoco
+
+        self._mj = mujoco
+        self.subject = get_subject(subject)
+        self.pathology = parse_pathology(pathology)
+        self._cadence = check_cadence(cadence)
+        for name, value, lo in (("physics_dt", physics_dt, 1e-5), ("control_dt", control_dt, physics_dt)):
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= 0.02:
+                raise InputError(f"{name} {value!r} s outside {lo:g}-0.02 s")
+        if not isinstance(strength, (int, float)) or not 0.05 <= strength <= 5.0:
+            raise InputError(f"strength {strength!r} outside 0.05-5")
+        if step_length is not None and not (isinstance(step_length, (int, float)) and 0.1 <= step_length <= 1.2):
+            raise InputError(f"step_length {step_length!r} m outside 0.1-1.2 m")
+        self.seed = int(seed)
+        self.noise = float(noise)
+        self.xml = build_xml(self.subject, self.pathology)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.model.opt.timestep = physics_dt
+        self.data = mujoco.MjData(self.model)
+        self.dt = physics_dt
+        self._ctrl_every = max(1, int(round(control_dt / physics_dt)))
+        self.dynamics = Dynamics(self.xml)
+        # The patient's internal model knows its own body and the exo, not the pathology's extra load.
+        self._internal = self.dynamics if self.pathology is None else Dynamics(build_xml(self.subject, None))
+        names = self._internal.joint_names
+        plan_joints = list(JOINTS) + ["ankle_l", "ankle_r"]
+        self._plan_to_model = np.array([names.index(j) for j in plan_joints])
+        self._setup_indices(strength)
+        self._build_tables()
+        self._fixed_step_length = step_length
+        self.reset()
+
+    # -- construction ---------------------------------------------------------------------------
+    def _setup_indices(self, strength: float) -> None:
+        m, mj = self.model, self._mj
+        jid = {m.joint(i).name: i for i in range(m.njnt)}
+        self._qadr = np.array([m.jnt_qposadr[jid[j]] for j in JOINTS])
+        self._vadr = np.array([m.jnt_dofadr[jid[j]] for j in JOINTS])
+        self._ankle_q = np.array([m.jnt_qposadr[jid[f"ankle_{s}"]] for s in "lr"])
+        self._pelvis_q = m.jnt_qposadr[jid["pelvis_z"]]
+        self._belt_q = m.jnt_qposadr[jid["belt"]]
+        act = {m.actuator(i).name: i for i in range(m.nu)}
+        self._exo_act = np.array([act[f"exo_{j}"] for j in JOINTS])
+        self._mus_act = np.array([act[f"mus_{j}"] for j in JOINTS])
+        self._mus_ankle = np.array([act[f"mus_ankle_{s}"] for s in "lr"])
+        self._belt_act = act["belt"]
+        self._bws_act = act["bws"]
+        mus_all = np.concatenate([self._mus_act, self._mus_ankle])
+        # Strength scales stiffness, damping and torque limit of every muscle servo (position actuator:
+        # gain kp, bias (0, -kp, -kv)).
+        m.actuator_gainprm[mus_all, 0] *= strength
+        m.actuator_biasprm[mus_all, 1:3] *= strength
+        m.actuator_forcerange[mus_all] *= strength
+        kp = m.actuator_gainprm[:, 0]
+        kv = -m.actuator_biasprm[:, 2]
+        # Muscle servos in plan order: hip_l, knee_l, hip_r, knee_r, ankle_l, ankle_r.
+        self._mus_plan = mus_all
+        self._lead = kv[mus_all] / kp[mus_all]
+        self._kp = kp[mus_all].copy()
+        self._exo_ctrl_max = m.actuator_ctrlrange[self._exo_act, 1].copy()
+        self._bws_range = m.actuator_forcerange[self._bws_act].copy()
+        self._foot_geoms = np.array([mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n)
+                                     for n in ("heel_l", "toe_l", "heel_r", "toe_r")])
+        self._body_foot = np.array([m.body(f"foot_{s}").id for s in "lr"])
+        self._body_thigh = np.array([m.body(f"thigh_{s}").id for s in "lr"])
+        self._warn_ids = [int(getattr(mj.mjtWarning, w)) for w in _WARNINGS]
+
+    def _build_tables(self) -> None:
+        """Per-leg lookup over the cycle: x* (hip, knee) and its phi-derivative, ankle reference, and the
+        healthy ankle trajectory (x, z) relative to the hip with derivatives."""
+        curves = healthy_curves()
+        phi = np.linspace(0.0, 1.0, _TABLE_SIZE + 1)
+        hip, knee, ankle = curves["hip"](phi), curves["knee"](phi), curves["ankle"](phi)
+        dhip, dknee, dankle = (curves[n].derivative(phi) for n in ("hip", "knee", "ankle"))
+        feet = np.array([self.dynamics.feet(np.array([h, k, h, k]))[0][0] for h, k in zip(hip, knee)])
+        dfeet = np.gradient(feet, phi, axis=0)
+        self.step_length_natural = float(feet[0, 0] - feet[_TABLE_SIZE // 2, 0])
+        self._hs_x = float(feet[0, 0])
+        tables = []
+        for side in "lr":
+            drop = STIFF_KNEE_DROP * severity_of(self.pathology, "stiff-knee") if side == "l" else 0.0
+            w = _stiff_knee_window(phi)
+            knee_s = knee * (1.0 - drop * w)
+            dknee_s = np.gradient(knee_s, phi)
+            # columns: hip*, knee*, dhip*, dknee*, ankle*, dankle*, x_task, z_task, dx_task, dz_task,
+            # ddhip*, ddknee*, ddankle* (derivatives per cycle fraction)
+            dd = np.gradient(np.column_stack([dhip, dknee_s, dankle]), phi, axis=0)
+            tables.append(np.column_stack([hip, knee_s, dhip, dknee_s, ankle, dankle,
+                                           feet[:, 0], feet[:, 1], dfeet[:, 0], dfeet[:, 1], dd]))
+        self._tables = tables
+
+    # -- public API -----------------------------------------------------------------------------
+    @property
+    def cadence(self) -> float:
+        return self._cadence
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def belt_speed(self) -> float:
+        return self._belt_speed
+
+    @property
+    def step_length(self) -> float:
+        """Commanded step length (m) of the current stride: set by cadence (or fixed by the caller)."""
+        return self._step_length
+
+    def set_cadence(self, cadence: float) -> None:
+        """Change the metronome; the phase stays continuous, belt speed and step length follow."""
+        self._cadence = check_cadence(cadence)
+        self._update_behaviour()
+
+    def reset(self) -> PatientState:
+        """Back to left heel strike at t = 0 with the same seed."""
+        mj, m, d = self._mj, self.model, self.data
+        mj.mj_resetData(m, d)
+        self._rng = np.random.default_rng(self.seed)
+        self._phi = 0.0
+        self._jitter = 1.0
+        self._noise_state = np.zeros(4)
+        self._update_behaviour()
+        rows = [self._row(0.0, 0), self._row(0.5, 1)]
+        # The plan holds hips and knees (JOINTS order) then the two ankles.
+        self._plan = np.array([rows[0][0], rows[0][1], rows[1][0], rows[1][1], rows[0][4], rows[1][4]])
+        d.qpos[self._qadr] = self._plan[:4]
+        d.qpos[self._ankle_q] = self._plan[4:]
+        mj.mj_kinematics(m, d)
+        lowest = d.geom_xpos[self._foot_geoms, 2].min() - FOOT_RADIUS
+        d.qpos[self._pelvis_q] = float(np.clip(-lowest, *PELVIS_RANGE))
+        d.ctrl[self._bws_act] = 1.0
+        d.ctrl[self._belt_act] = -self._belt_speed
+        d.qvel[m.jnt_dofadr[m.joint("belt").id]] = -self._belt_speed
+        mj.mj_forward(m, d)
+        self._steps = 0
+        self._ff = np.zeros(6)
+        self._last_time = 0.0
+        self._exo_torque = np.zeros(4)
+        self._update_intention()
+        return self._state()
+
+    def step(self, exo_torque: np.ndarray | None = None) -> PatientState:
+        """One physics step with the exo's joint torques (N m, JOINTS order; None = zero torque)."""
+        self._advance(exo_torque)
+        return self._state()
+
+    def run(self, duration: float, exo_torque: np.ndarray | None = None) -> PatientState:
+        """Step ``duration`` s with a constant exo torque (default zero); returns the last state."""
+        for _ in range(max(1, int(round(duration / self.dt)))):
+            self._advance(exo_torque)
+        return self._state()
+
+    # -- internals ------------------------------------------------------------------------------
+    def _update_behaviour(self) -> None:
+        if self._fixed_step_length is not None:
+            base = self._fixed_step_length
+        else:
+            base = self.step_length_natural * (self._cadence / NORMATIVE_CADENCE) ** STEP_LENGTH_EXPONENT
+        self._step_length = base * self._jitter
+        self._freq = self._cadence / 120.0  # strides per second
+        self._belt_speed = self._step_length * self._cadence / 60.0
+        self._placement_offset = 0.5 * (self._step_length - self.step_length_natural)
+        self.data.ctrl[self._belt_act] = -self._belt_speed
+
+    def _row(self, phi: float, leg: int) -> np.ndarray:
+        pos = phi * _TABLE_SIZE
+        i = min(int(pos), _TABLE_SIZE - 1)
+        frac = pos - i
+        table = self._tables[leg]
+        return table[i] * (1.0 - frac) + table[i + 1] * frac
+
+    def _update_intention(self) -> None:
+        """Eq. 2 per leg at the planned state: u = A_k^+ b_k + N_k pi(x)."""
+        pos, jac = self.dynamics.feet(self._plan[:4])
+        f = self._freq
+        u = np.empty(6)
+        a_rows = np.empty((2, 2))
+        b = np.empty(2)
+        ks = []
+        rows = []
+        for leg in (0, 1):
+            phi = (self._phi + 0.5 * leg) % 1.0
+            k = phase_index(phi)
+            row = self._row(phi, leg)
+            rows.append(row)
+            u[4 + leg] = row[5] * f + NULLSPACE_GAIN * (row[4] - self._plan[4 + leg])
+            x = self._plan[2 * leg:2 * leg + 2]
+            pi = row[2:4] * f + NULLSPACE_GAIN * (row[0:2] - x) + self._noise_state[2 * leg:2 * leg + 2]
+            if k == 0:
+                a = jac[leg, 0]
+                bk = -self._belt_speed
+            elif k == 1:
+                a = jac[leg, 1]
+                bk = row[9] * f + TASK_GAIN * (row[7] - pos[leg, 1])
+            else:
+                ramp = (phi - PHASE_BOUNDARIES[2]) / (1.0 - PHASE_BOUNDARIES[2])
+                target = row[6] + self._placement_offset * ramp
+                dtarget = row[8] * f + self._placement_offset * f / (1.0 - PHASE_BOUNDARIES[2])
+                a = jac[leg, 0]
+                bk = dtarget + TASK_GAIN * (target - pos[leg, 0])
+            a_pinv = a / (a @ a)
+            u[2 * leg:2 * leg + 2] = a_pinv * bk + pi - a_pinv * (a @ pi)
+            a_rows[leg] = a
+            b[leg] = bk
+            ks.append(k)
+        self._feedforward(u, rows)
+        self._u = u
+        self._A = a_rows
+        self._b = b
+        self._k = tuple(ks)
+        self._check_warnings()
+
+    def _advance(self, exo_torque: np.ndarray | None) -> None:
+        mj, m, d = self._mj, self.model, self.data
+        if exo_torque is not None:
+            tau = np.asarray(exo_torque, dtype=float)
+            if tau.shape != (4,):
+                raise InputError(f"exo_torque must have 4 values (JOINTS order), got shape {tau.shape}")
+            if not np.isfinite(tau).all():
+                raise InputError(f"exo_torque not finite at t={d.time:.3f} s: {tau}")
+            d.ctrl[self._exo_act] = np.clip(tau / EXO_GEAR, -self._exo_ctrl_max, self._exo_ctrl_max)
+        else:
+            d.ctrl[self._exo_act] = 0.0
+        d.ctrl[self._mus_plan] = self._plan + self._lead * self._u + self._ff
+        mj.mj_step(m, d)
+        check = d.qpos.sum() + d.qvel.sum()
+        if not math.isfinite(check) or d.time < self._last_time:
+            self._fault("state not finite or reset by MuJoCo")
+        self._last_time = d.time
+        self._plan += self._u * self.dt
+        new_phi = self._phi + self._freq * self.dt
+        if new_phi >= 1.0:
+            new_phi -= 1.0
+            if self.noise > 0 and self._fixed_step_length is None:
+                self._jitter = 1.0 + self.noise * STRIDE_JITTER * self._rng.standard_normal()
+                self._update_behaviour()
+        self._phi = new_phi
+        self._steps += 1
+        if self._steps % self._ctrl_every == 0:
+            if self.noise > 0:
+                h = self._ctrl_every * self.dt
+                decay = math.exp(-h / MOTOR_NOISE_TAU)
+                self._noise_state = decay * self._noise_state + self.noise * MOTOR_NOISE * math.sqrt(
+                    1.0 - decay**2) * self._rng.standard_normal(4)
+            belt = d.qpos[self._belt_q]
+            if belt < -10.0:  # the box is uniform: shifting it back under the feet changes no contact
+                d.qpos[self._belt_q] = belt + 10.0
+            self._update_intention()
+
+    def _feedforward(self, u: np.ndarray, rows: list[np.ndarray]) -> None:
+        """Muscle feedforward from the internal model: tau = ID(x_plan, u, d2x*/dt2) (the healthy
+        curves' acceleration: u itself jumps at phase changes), folded into the servo set-point
+        (offset tau / kp) so the muscle torque limits still bound the total."""
+        f2 = self._freq**2
+        acc = np.array([rows[0][10], rows[0][11], rows[1][10], rows[1][11], rows[0][12], rows[1][12]]) * f2
+        nq = self._internal.model.nq
+        q, v, a = np.zeros(nq), np.zeros(nq), np.zeros(nq)
+        idx = self._plan_to_model
+        q[idx], v[idx], a[idx] = self._plan, u, acc
+        tau = self._internal.inverse_dynamics(q, v, a)[idx]
+        self._ff = tau / self._kp
+
+    def _check_warnings(self) -> None:
+        warned = [w for w, i in zip(_WARNINGS, self._warn_ids) if self.data.warning[i].number > 0]
+        if warned:
+            self._fault(f"MuJoCo warnings {', '.join(warned)}")
+
+    def _fault(self, why: str) -> None:
+        d = self.data
+        q = np.array2string(np.asarray(d.qpos), precision=3)
+        qd = np.array2string(np.asarray(d.qvel), precision=3)
+        raise FaultError(f"unstable simulation at t={d.time:.4f} s ({why}): qpos={q} qvel={qd}")
+
+    def _state(self) -> PatientState:
+        d = self.data
+        z = d.geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
+        touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
+        pelvis = d.qpos[self._pelvis_q]
+        force = float(d.actuator_force[self._bws_act])
+        saturated = bool(force <= self._bws_range[0] + 1e-9 or force >= self._bws_range[1] - 1e-9
+                         or pelvis <= PELVIS_RANGE[0] + 1e-4 or pelvis >= PELVIS_RANGE[1] - 1e-4)
+        return PatientState(
+            time=float(d.time), q=d.qpos[self._qadr].copy(), qd=d.qvel[self._vadr].copy(),
+            ankle=d.qpos[self._ankle_q].copy(),
+            contact=touching,
+            foot_pos=self._feet_actual(), phase=self._phi, phase_k=self._k, A=self._A, b=self._b,
+            u_intended=self._u[:4], support_force=force, support_saturated=saturated,
+            belt_speed=self._belt_speed, cadence=self._cadence, penetration=float(max(0.0, -z.min())))
+
+    def _feet_actual(self) -> np.ndarray:
+        """Actual ankle positions (x, z) relative to the hips, (2, 2), from the MuJoCo state."""
+        d = self.data
+        return (d.xpos[self._body_foot] - d.xpos[self._body_thigh])[:, ::2]
