@@ -1,25 +1,29 @@
 """Gait data: a trial model, readers by file type, preprocessing (filter, velocity, heel-strike cycles, phases)
-and the learning arrays of the seed paper (x = hip/knee angles, u = their velocities)."""
+and the learning arrays of the seed paper (x = hip/knee angles, u = their velocities).
 
-from exoctrl.gait.dataset import GaitArrays, build_arrays
-from exoctrl.gait.model import GaitTrial, leg_joints
-from exoctrl.gait.pipeline import LoadResult, expand_paths, load_trials
-from exoctrl.gait.preprocess import (
-    DEFAULT_PHASES,
-    PreparedTrial,
-    PreprocessConfig,
-    cycle_fraction,
-    detect_heel_strikes,
-    differentiate,
-    lowpass,
-    phase_index,
-    prepare_trial,
-)
-from exoctrl.gait.readers import READERS, ReadOptions, read_c3d_events, read_events_table, read_trials
+Names are imported on first use, so ``import exoctrl.gait.<module>`` stays cheap (the CLI builds its parser
+from every command module)."""
 
-__all__ = [
-    "DEFAULT_PHASES", "GaitArrays", "GaitTrial", "LoadResult", "PreparedTrial", "PreprocessConfig", "READERS",
-    "ReadOptions", "build_arrays", "cycle_fraction", "detect_heel_strikes", "differentiate", "expand_paths",
-    "leg_joints", "load_trials", "lowpass", "phase_index", "prepare_trial", "read_c3d_events",
-    "read_events_table", "read_trials",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "GaitArrays": "dataset", "build_arrays": "dataset",
+    "GaitTrial": "model", "leg_joints": "model",
+    "LoadResult": "pipeline", "expand_paths": "pipeline", "load_trials": "pipeline",
+    "DEFAULT_PHASES": "phases", "check_boundaries": "phases", "phase_index": "phases",
+    "PreparedTrial": "preprocess", "PreprocessConfig": "preprocess", "cycle_fraction": "preprocess",
+    "detect_heel_strikes": "preprocess", "differentiate": "preprocess", "heel_strike_errors": "preprocess",
+    "lowpass": "preprocess", "prepare_trial": "preprocess",
+    "READERS": "readers", "ReadOptions": "readers", "read_c3d_events": "readers",
+    "read_events_table": "readers", "read_trials": "readers",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'exoctrl.gait' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"exoctrl.gait.{_EXPORTS[name]}"), name)

@@ -18,16 +18,15 @@ left-heel-strike cycles, phase division, optional per-cycle resampling.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import butter, find_peaks, sosfiltfilt
 
 from exoctrl.errors import InputError
-from exoctrl.gait.model import GaitTrial, leg_joints
+from exoctrl.gait.model import GaitTrial
+from exoctrl.gait.phases import DEFAULT_PHASES, check_boundaries, phase_index
 
-DEFAULT_PHASES: tuple[float, ...] = (0.0, 0.5, 0.73)
 # The terminal-swing knee-extension minimum comes this fraction of a stride before heel strike. Calibrated
 # as the median on the 36 force-plate/marker events of the Schreiber IK windows; the NONAN contact events are
 # the held-out check (both reported by `exoctrl bench real-data`).
@@ -74,8 +73,8 @@ def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, 
     """Heel strikes of one leg from its knee angle alone (rad; ``hip`` is accepted for a uniform signature
     and used only to check shapes).
 
-    After each swing (a knee flexion peak whose prominence is at least half the trial's knee range), the knee
-    extends and reaches a minimum just before the heel touches down; the strike is that minimum (sub-sample
+    After each swing (a knee flexion peak in the top 40% of the trial's knee range, 5th-95th percentile), the
+    knee extends by at least half that range and reaches a minimum just before the heel touches down; the strike is that minimum (sub-sample
     by a parabola through three samples) plus ``offset`` of a stride. The stride is the median interval between
     detections, else ``stride_time``, else ``NOMINAL_STRIDE``. A swing whose minimum is not inside the data
     (the series ends while the knee still extends) gives no strike. Filtered at ``cutoff_hz`` first.
@@ -88,8 +87,11 @@ def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, 
         return np.empty(0)
     fs = (len(time) - 1) / (time[-1] - time[0])
     k = lowpass(knee, fs, cutoff_hz)
-    span = np.percentile(k, 95) - np.percentile(k, 5)
-    peaks, _ = find_peaks(k, prominence=0.5 * span, distance=max(1, int(0.4 * fs)))
+    low = np.percentile(k, 5)
+    span = np.percentile(k, 95) - low
+    # swing peaks stand out above the stance (loading-response) peak; height, not prominence, so that a swing
+    # at the start of a short window still counts
+    peaks, _ = find_peaks(k, height=low + 0.6 * span, distance=max(1, int(0.4 * fs)))
     dk = np.diff(k)
     minima = []
     for p in peaks:
@@ -97,7 +99,7 @@ def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, 
         if rising.size == 0:
             continue
         j = p + rising[0]  # first sample after which the knee flexes again: the local minimum
-        if j <= 0 or j >= len(k) - 1:
+        if j <= 0 or j >= len(k) - 1 or k[p] - k[j] < 0.5 * span:
             continue
         a, b, c = k[j - 1], k[j], k[j + 1]
         denom = a - 2 * b + c
@@ -136,23 +138,6 @@ def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: b
     if partial_cycles:
         cycle[inside & (cycle == -1)] = -2
     return cycle, fraction
-
-
-def check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
-    """Phase boundaries must start at 0, increase strictly and stay below 1."""
-    b = tuple(float(v) for v in boundaries)
-    if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:], strict=False)) or b[-1] >= 1.0:
-        raise InputError(f"phase boundaries {list(b)} must start at 0, increase strictly and stay below 1")
-    return b
-
-
-def phase_index(fraction: np.ndarray, boundaries: Sequence[float] = DEFAULT_PHASES) -> np.ndarray:
-    """Phase k of each cycle fraction (``-1`` where the fraction is NaN)."""
-    b = np.asarray(check_boundaries(boundaries))
-    fraction = np.asarray(fraction, dtype=float)
-    k = np.searchsorted(b, np.nan_to_num(fraction, nan=-1.0), side="right") - 1
-    k[~np.isfinite(fraction)] = -1
-    return k
 
 
 @dataclass(frozen=True)
@@ -276,3 +261,27 @@ def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray,
     if not out[0]:
         return np.empty(0), np.empty((0, 2)), np.empty((0, 2)), np.empty(0, int), np.empty(0)
     return tuple(np.concatenate(parts) for parts in out)  # type: ignore[return-value]
+
+
+def heel_strike_errors(detected: np.ndarray, reference: np.ndarray, stride: float | None = None) -> np.ndarray:
+    """Signed error (detected - reference) in % of the stride for each reference strike that has a detection
+    within half a stride. The stride is the local interval of ``reference`` (mean of the neighbouring
+    intervals), or ``stride`` when given / when ``reference`` holds a single strike."""
+    detected = np.sort(np.asarray(detected, dtype=float))
+    reference = np.sort(np.asarray(reference, dtype=float))
+    if detected.size == 0 or reference.size == 0:
+        return np.empty(0)
+    if stride is None and reference.size < 2:
+        raise ValueError("one reference strike needs the stride duration")
+    errors = []
+    for i, r in enumerate(reference):
+        if stride is not None:
+            local = stride
+        else:
+            gaps = [reference[j + 1] - reference[j] for j in (i - 1, i) if 0 <= j < reference.size - 1]
+            local = float(np.mean(gaps))
+        d = detected - r
+        j = int(np.argmin(np.abs(d)))
+        if abs(d[j]) < 0.5 * local:
+            errors.append(100.0 * d[j] / local)
+    return np.asarray(errors)

@@ -115,3 +115,12 @@ def test_prepare_trial_without_events_uses_detector_and_fails_below_two_strikes(
     np.testing.assert_allclose(prepared.legs[0].heel_strikes, [1.0, 2.0, 3.0, 4.0, 5.0], atol=0.01)
     with pytest.raises(InputError, match="fewer than two heel strikes"):
         prepare_trial(make_trial(events=False, cycles=1), PreprocessConfig(cutoff_hz=0))
+
+
+def test_heel_strike_errors_in_percent_of_the_local_stride():
+    from exoctrl.gait.preprocess import heel_strike_errors
+    reference = np.array([1.0, 2.0, 3.2])
+    errors = heel_strike_errors(np.array([1.02, 1.95, 3.2 + 0.06, 9.0]), reference)
+    np.testing.assert_allclose(errors, [2.0, -5.0 / 1.1, 5.0])  # strides 1.0, mean(1.0, 1.2), 1.2
+    assert heel_strike_errors(np.array([5.0]), reference).size == 0  # nothing within half a stride
+    np.testing.assert_allclose(heel_strike_errors(np.array([0.52]), np.array([0.5]), stride=1.0), [2.0])

@@ -1,0 +1,289 @@
+"""``exoctrl bench real-data [--data DIR] [--json] [--quick]``: the gait pipeline and the method on real walking.
+
+Measures (never asserts):
+- ``files``: every file under DIR: read / failed and why, trials, cycles, legs, event source, knee convention;
+- ``c3d_events``: events read from each C3D file against ``schreiber2019/events_from_c3d.csv``;
+- ``heel_strike_detector``: kinematic detector (knee-extension minimum + 3% stride) against recorded events:
+  Schreiber IK windows (force-plate/marker events; the set the 3% offset was calibrated on) and NONAN
+  (contact-sensor events; held out);
+- ``speed_check``: a reference learned from 12 Schreiber subjects (preferred C4 and fast C5 windows, both legs,
+  partial cycles), then APD and the baselines of the 6 held-out subjects at C4 vs C5 (the paper's claim: speed
+  should not raise APD), of NONAN and the GCD normative curve (other labs), and of the held-out windows with a
+  synthetic stiff knee (knee excursion x 0.7: a known perturbation, there is no abnormal recording here);
+- ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
+  CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HELP = "Real gait recordings: readers, C3D events, heel-strike detector error, APD vs speed, paper-scale timing"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", help="folder of the public recordings (default: $EXOCTRL_SHARED_DATA or "
+                                       "../shared/data beside the repository)")
+    parser.add_argument("--quick", action="store_true", help="smaller timing set, fewer held-out analyses")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def default_data_dir() -> Path:
+    env = os.environ.get("EXOCTRL_SHARED_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def _stats(values: np.ndarray) -> dict:
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return {"n": 0}
+    a = np.abs(values)
+    return {"n": int(values.size), "median_abs_pct": float(np.median(a)), "p90_abs_pct": float(np.percentile(a, 90)),
+            "median_signed_pct": float(np.median(values)), "max_abs_pct": float(a.max())}
+
+
+def inventory(root: Path, events: Path | None) -> tuple[list[dict], list]:
+    """Every file under ``root`` through the reader registry (IK windows with partial cycles)."""
+    from exoctrl.errors import InputError
+    from exoctrl.gait import PreprocessConfig, ReadOptions, prepare_trial, read_trials
+
+    options = ReadOptions(events=events)
+    config = PreprocessConfig(partial_cycles=True)
+    rows, prepared = [], []
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = str(path.relative_to(root))
+        if path.suffix.lower() == ".md":
+            continue
+        try:
+            trials = read_trials(path, options)
+            preps = [prepare_trial(t, config) for t in trials]
+        except InputError as exc:
+            rows.append({"file": rel, "status": "failed", "reason": str(exc).replace(str(path), rel)})
+            continue
+        if path.suffix.lower() != ".c3d":  # a C3D stands for its .mot, which is read on its own
+            prepared.extend(preps)
+        t0 = trials[0]
+        rows.append({"file": rel, "status": "read", "trials": len(trials),
+                     "cycles": int(sum(p.n_cycles for p in preps)),
+                     "legs": sorted({leg.side for p in preps for leg in p.legs}),
+                     "event_source": sorted({leg.event_source for p in preps for leg in p.legs}),
+                     "units": t0.units, "knee": t0.knee_convention})
+    return rows, prepared
+
+
+def c3d_check(root: Path) -> dict:
+    from exoctrl.gait import read_c3d_events, read_events_table
+
+    table_path = root / "schreiber2019" / "events_from_c3d.csv"
+    files = sorted((root / "schreiber2019").glob("*.c3d"))
+    if not table_path.is_file() or not files:
+        return {"n_files": 0}
+    table = read_events_table(table_path)
+    worst, n = 0.0, 0
+    for path in files:
+        ev = read_c3d_events(path)
+        heel, off = table[f"{path.stem.split('_')[0]}_{path.name}"]
+        for mine, ref in ((ev.heel_strikes, heel), (ev.foot_offs, off)):
+            for side in ("left", "right"):
+                a, b = mine.get(side, np.empty(0)), ref.get(side, np.empty(0))
+                if a.shape != b.shape:
+                    worst = float("inf")
+                    continue
+                n += a.size
+                worst = max(worst, float(np.max(np.abs(a - b))) if a.size else 0.0)
+    return {"n_files": len(files), "n_events": n, "max_abs_diff_s": worst}
+
+
+def detector_check(prepared: list) -> dict:
+    from exoctrl.gait import detect_heel_strikes, heel_strike_errors
+
+    nonan, schreiber, per_subject = [], [], {}
+    for p in prepared:
+        t = p.trial
+        for side in t.sides:
+            hs = t.heel_strikes.get(side, np.empty(0))
+            if hs.size < 2 or t.periodic:
+                continue
+            x = t.leg(side)
+            if "nonan" in t.source:
+                errors = heel_strike_errors(detect_heel_strikes(t.time, x[:, 0], x[:, 1]), hs)
+                nonan.append(errors)
+                per_subject[f"{t.subject}/{side}"] = _stats(errors)
+            elif "schreiber" in t.source:
+                stride = float(hs[1] - hs[0])
+                inside = hs[(hs > t.time[0]) & (hs < t.time[-1])]
+                found = detect_heel_strikes(t.time, x[:, 0], x[:, 1], stride_time=stride)
+                schreiber.append(heel_strike_errors(found, inside, stride=stride))
+    cat = lambda parts: np.concatenate(parts) if parts else np.empty(0)  # noqa: E731
+    return {"nonan_held_out": _stats(cat(nonan)), "nonan_per_leg": per_subject,
+            "schreiber_calibration_set": _stats(cat(schreiber)),
+            "target_median_abs_pct": 2.0}
+
+
+def stiff_knee(trial, factor: float = 0.7):
+    """A copy of ``trial`` whose knee excursion above its minimum is scaled by ``factor``."""
+    angles = dict(trial.angles)
+    for joint in ("knee_l", "knee_r"):
+        if joint in angles:
+            k = angles[joint]
+            angles[joint] = k.min() + factor * (k - k.min())
+    return dataclasses.replace(trial, angles=angles, condition=f"{trial.condition}-stiff", notes=[])
+
+
+def speed_check(prepared: list, seed: int, quick: bool) -> dict:
+    from exoctrl.gait import PreprocessConfig, build_arrays, prepare_trial
+    from exoctrl.gait.assessment import assess
+    from exoctrl.gait.training import calibrate_threshold
+    from exoctrl.learning import learn_reference
+
+    schreiber = [p for p in prepared if "schreiber" in p.trial.source]
+    subjects = sorted({p.trial.subject for p in schreiber})
+    if len(subjects) < 4:
+        return {"skipped": "fewer than 4 Schreiber subjects"}
+    n_train = (2 * len(subjects)) // 3
+    train_s, test_s = subjects[:n_train], subjects[n_train:]
+    train = [p for p in schreiber if p.trial.subject in train_s]
+    test = [p for p in schreiber if p.trial.subject in test_s]
+    arrays = build_arrays(train)
+    start = time.perf_counter()
+    reference = learn_reference(arrays.X, arrays.U, arrays.groups, random_state=seed,
+                                metadata={"source": "bench real-data"})
+    learn_s = time.perf_counter() - start
+    calib = calibrate_threshold(arrays, reference)
+    threshold = calib["apd_threshold"]
+    others = [p for p in prepared if "schreiber" not in p.trial.source]
+    perturbed = [] if quick else [prepare_trial(stiff_knee(p.trial), PreprocessConfig(partial_cycles=True))
+                                  for p in test]
+
+    def table(preps: list) -> list[dict]:
+        if not preps:
+            return []
+        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition")
+        return [{"subject": r.subject, "condition": r.condition, "apd": r.apd, "linear": r.baselines["linear"],
+                 "rbf": r.baselines["rbf"], "abnormal": r.abnormal, "n_samples": r.n_samples} for r in res]
+
+    held = table(test)
+    summary = {}
+    for method in ("apd", "linear", "rbf"):
+        pairs = []
+        for s in test_s:
+            c4 = [r[method] for r in held if r["subject"] == s and r["condition"] == "C4"]
+            c5 = [r[method] for r in held if r["subject"] == s and r["condition"] == "C5"]
+            if c4 and c5:
+                pairs.append((c4[0], c5[0]))
+        ratio = np.array([b / a for a, b in pairs])
+        summary[method] = {"median_C4": float(np.median([a for a, _ in pairs])),
+                           "median_C5": float(np.median([b for _, b in pairs])),
+                           "median_ratio_C5_over_C4": float(np.median(ratio)),
+                           "subjects_C5_higher": int(np.sum(ratio > 1)), "subjects": len(pairs)}
+    out = {"train_subjects": train_s, "test_subjects": test_s, "train_samples": arrays.n_samples,
+           "learn_seconds": round(learn_s, 2), "threshold": threshold,
+           "training_apd_median": float(np.median([g["apd"] for g in calib["training_apd"]])),
+           "held_out": held, "speed_summary": summary,
+           "other_sources": table([p for p in others if not p.trial.periodic] if quick else others)}
+    if perturbed:
+        stiff = table(perturbed)
+        out["stiff_knee"] = stiff
+        out["stiff_summary"] = {m: {"median_normal": float(np.median([r[m] for r in held])),
+                                    "median_stiff": float(np.median([r[m] for r in stiff])),
+                                    "flagged_normal": int(sum(r["abnormal"] for r in held)) if m == "apd" else None,
+                                    "flagged_stiff": int(sum(r["abnormal"] for r in stiff)) if m == "apd" else None,
+                                    "groups": len(held)}
+                                for m in ("apd", "linear", "rbf")}
+    return out
+
+
+def paper_scale(quick: bool, seed: int) -> dict:
+    from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
+
+    spec = SyntheticSpec(subjects=3, cadences=(93.0, 140.0), cycles=5, seed=seed) if quick else SyntheticSpec(seed=seed)
+    exe = [sys.executable, "-m", "exoctrl.cli"]
+    with tempfile.TemporaryDirectory() as tmp:
+        csv_path, ref = Path(tmp) / "paper.csv", Path(tmp) / "paper.exo"
+        rows = write_synthetic_csv(csv_path, spec)
+        timings = {}
+        for name, cmd in (("learn", [*exe, "learn", str(csv_path), "-o", str(ref), "--json"]),
+                          ("assess", [*exe, "assess", str(csv_path), "--reference", str(ref), "--json"])):
+            start = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            timings[name] = time.perf_counter() - start
+            if proc.returncode != 0:
+                return {"error": f"{name} exited {proc.returncode}: {proc.stderr.strip()[-300:]}"}
+    return {"rows": rows, "subjects": spec.subjects, "cadences": len(spec.cadences), "cycles": spec.cycles,
+            "learn_seconds": round(timings["learn"], 2), "assess_seconds": round(timings["assess"], 2),
+            "paper_scale_seconds": round(timings["learn"] + timings["assess"], 2), "target_seconds": 15.0}
+
+
+def run(args: argparse.Namespace) -> dict:
+    root = Path(args.data) if args.data else default_data_dir()
+    if not root.is_dir():
+        from exoctrl.errors import InputError
+
+        raise InputError(f"--data {root}: no such folder (set EXOCTRL_SHARED_DATA or pass --data)")
+    events = root / "schreiber2019" / "events_from_c3d.csv"
+    files, prepared = inventory(root, events if events.is_file() else None)
+    result = {"data": str(root), "files": files,
+              "files_read": sum(f["status"] == "read" for f in files),
+              "files_failed": sum(f["status"] == "failed" for f in files),
+              "c3d_events": c3d_check(root), "heel_strike_detector": detector_check(prepared),
+              "speed_check": speed_check(prepared, args.seed, args.quick)}
+    timing = paper_scale(args.quick, args.seed)
+    result["paper_scale"] = timing
+    result["paper_scale_seconds"] = timing.get("paper_scale_seconds")
+    result["measured_under_load"] = True
+    return result
+
+
+def format_table(r: dict) -> str:
+    lines = [f"data: {r['data']}  files read {r['files_read']}, failed {r['files_failed']}"]
+    for f in r["files"]:
+        if f["status"] == "failed":
+            lines.append(f"  FAILED {f['file']}: {f['reason']}")
+    c = r["c3d_events"]
+    if c.get("n_files"):
+        lines.append(f"C3D events: {c['n_files']} files, {c['n_events']} events, max |diff| vs table "
+                     f"{c['max_abs_diff_s']:.2g} s")
+    d = r["heel_strike_detector"]
+    for key in ("nonan_held_out", "schreiber_calibration_set"):
+        s = d[key]
+        if s["n"]:
+            lines.append(f"HS detector {key}: n={s['n']} median |err| {s['median_abs_pct']:.2f}% "
+                         f"p90 {s['p90_abs_pct']:.2f}% median signed {s['median_signed_pct']:+.2f}% of stride")
+    sc = r["speed_check"]
+    if "speed_summary" in sc:
+        lines.append(f"reference: {len(sc['train_subjects'])} Schreiber subjects, {sc['train_samples']} samples, "
+                     f"threshold {sc['threshold']:.3g}; held out {len(sc['test_subjects'])} subjects")
+        lines.append(f"  {'method':<8} {'median C4':>10} {'median C5':>10} {'C5/C4':>7} {'C5 higher':>10}")
+        for m, s in sc["speed_summary"].items():
+            lines.append(f"  {m:<8} {s['median_C4']:>10.3g} {s['median_C5']:>10.3g} "
+                         f"{s['median_ratio_C5_over_C4']:>7.2f} {s['subjects_C5_higher']:>4}/{s['subjects']}")
+        if "stiff_summary" in sc:
+            lines.append("  stiff knee (x0.7) vs normal, held-out windows:")
+            for m, s in sc["stiff_summary"].items():
+                extra = f" flagged {s['flagged_normal']}/{s['groups']} -> {s['flagged_stiff']}/{s['groups']}" \
+                    if m == "apd" else ""
+                lines.append(f"    {m:<8} {s['median_normal']:>10.3g} -> {s['median_stiff']:>10.3g}{extra}")
+        for o in sc["other_sources"]:
+            lines.append(f"  other: {o['subject']:<18} {str(o['condition']):<8} APD {o['apd']:.3g} "
+                         f"linear {o['linear']:.3g} rbf {o['rbf']:.3g} {'ABNORMAL' if o['abnormal'] else 'normal'}")
+    elif "skipped" in sc:
+        lines.append(f"speed check skipped: {sc['skipped']}")
+    p = r["paper_scale"]
+    if "error" in p:
+        lines.append(f"paper scale: {p['error']}")
+    else:
+        lines.append(f"paper scale ({p['subjects']}x{p['cadences']}x{p['cycles']} cycles, {p['rows']} rows): learn "
+                     f"{p['learn_seconds']:.2f} s + assess {p['assess_seconds']:.2f} s = {p['paper_scale_seconds']:.2f} s "
+                     f"(target <= {p['target_seconds']:.0f} s; measured under load)")
+    return "\n".join(lines)

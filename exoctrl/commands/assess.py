@@ -1,0 +1,70 @@
+"""``exoctrl assess DATA... --reference reference.exo``: Algorithm 2 per subject (and condition / trial)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "Score gait recordings against a reference policy (Algorithm 2: APD, theta_k, baselines, verdict)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from exoctrl.gait.cli_support import add_data_arguments
+
+    add_data_arguments(parser)
+    add_reference_arguments(parser)
+
+
+def add_reference_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reference", required=True, help="reference policy written by `exoctrl learn`")
+    parser.add_argument("--threshold", type=float,
+                        help="APD above which a group is abnormal (default: the reference's calibrated threshold)")
+    parser.add_argument("--group-by", default="condition",
+                        help="condition (subject x condition label; default), trial (subject x trial) or subject")
+
+
+def evaluate(args: argparse.Namespace):
+    """Load the reference and the data (cut with the reference's phases) and run Algorithm 2 per group."""
+    from exoctrl.errors import InputError
+    from exoctrl.gait.assessment import assess
+    from exoctrl.gait.cli_support import load_from_args
+    from exoctrl.gait.dataset import build_arrays
+    from exoctrl.learning import ReferencePolicy
+
+    reference = ReferencePolicy.load(args.reference)
+    threshold = args.threshold if args.threshold is not None else reference.metadata.get("apd_threshold")
+    if threshold is None:
+        raise InputError(f"{args.reference}: no calibrated APD threshold in the reference; pass --threshold")
+    if not threshold > 0:
+        raise InputError(f"--threshold {threshold}: must be positive")
+    loaded = load_from_args(args, tuple(float(b) for b in reference.phase_boundaries))
+    if not loaded.prepared:
+        return reference, loaded, None, [], float(threshold)
+    arrays = build_arrays(loaded.prepared)
+    results = assess(arrays, reference, threshold=float(threshold), group_by=args.group_by)
+    return reference, loaded, arrays, results, float(threshold)
+
+
+def run(args: argparse.Namespace) -> int:
+    _, loaded, _, results, threshold = evaluate(args)
+    if not loaded.prepared:
+        return 2
+    if args.json:
+        print(json.dumps({"subjects": [r.to_json() for r in results]}))
+    else:
+        print(format_table(results, threshold))
+    return 2 if loaded.failures else 0
+
+
+def format_table(results, threshold: float) -> str:
+    head = f"{'subject':<12} {'condition':<14} {'APD':>9} {'per phase':<26} {'theta (deg)':<20} " \
+           f"{'linear':>8} {'rbf':>8}  verdict"
+    lines = [head, "-" * len(head)]
+    for r in results:
+        per = " ".join(f"{v:.3g}" for v in r.apd_per_phase)
+        theta = " ".join(f"{v * 180 / 3.141592653589793:.0f}" for v in r.theta)
+        lines.append(f"{r.subject:<12} {str(r.condition or '-'):<14} {r.apd:>9.4g} {per:<26} {theta:<20} "
+                     f"{r.baselines['linear']:>8.3g} {r.baselines['rbf']:>8.3g}  "
+                     f"{'ABNORMAL' if r.abnormal else 'normal'}")
+    lines.append(f"threshold {threshold:.4g}")
+    return "\n".join(lines)

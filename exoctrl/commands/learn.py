@@ -1,0 +1,92 @@
+"""``exoctrl learn DATA... -o reference.exo``: Algorithm 1 (seed paper) over subjects x phases of healthy gait."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+HELP = "Learn a reference nullspace policy from healthy gait recordings (Algorithm 1)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from exoctrl.gait.cli_support import add_data_arguments
+
+    add_data_arguments(parser)
+    parser.add_argument("-o", "--output", required=True, help="reference policy file to write (atomically)")
+    parser.add_argument("--phases", default="0,0.5,0.73", help="phase boundaries, fractions of the cycle")
+    parser.add_argument("--n-basis", default="auto", help="RBFs per model: auto (held-out choice) or a number")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (k-means centres, restarts)")
+
+
+def parse_n_basis(text: str) -> str | int:
+    from exoctrl.errors import InputError
+
+    if text == "auto":
+        return "auto"
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise InputError(f"--n-basis {text!r}: use auto or a positive integer")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from exoctrl.errors import InputError
+    from exoctrl.gait.cli_support import load_from_args, parse_phases
+    from exoctrl.gait.dataset import build_arrays
+    from exoctrl.gait.training import calibrate_threshold, training_metadata
+
+    start = time.perf_counter()
+    phases = parse_phases(args.phases)
+    n_basis = parse_n_basis(args.n_basis)
+    loaded = load_from_args(args, phases)
+    if not loaded.prepared:
+        return 2
+    from exoctrl.learning import learn_reference  # after the data checks: bad input fails fast
+
+    arrays = build_arrays(loaded.prepared)
+    metadata = training_metadata(args, loaded, arrays, phases)
+    try:
+        reference = learn_reference(arrays.X, arrays.U, arrays.groups, phase_boundaries=phases, n_basis=n_basis,
+                                    random_state=args.seed, metadata=metadata)
+    except ValueError as exc:
+        raise InputError(f"learning failed: {exc}") from None
+    calibration = calibrate_threshold(arrays, reference)
+    reference.metadata.update(calibration)
+    reference.save(args.output)
+    summary = {
+        "output": str(args.output),
+        "subjects": arrays.subject_names,
+        "trials": len(loaded.prepared),
+        "cycles": arrays.n_cycles,
+        "samples": arrays.n_samples,
+        "samples_per_phase": arrays.samples_per_phase(len(phases)),
+        "phase_boundaries": list(phases),
+        "training_summary": reference.training_summary,
+        "apd_threshold": calibration["apd_threshold"],
+        "files_failed": len(loaded.failures),
+        "seconds": round(time.perf_counter() - start, 3),
+    }
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        print(format_summary(summary))
+    return 2 if loaded.failures else 0
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"reference written to {s['output']}",
+             f"subjects {len(s['subjects'])} ({', '.join(s['subjects'][:8])}{', ...' if len(s['subjects']) > 8 else ''})"
+             f", trials {s['trials']}, cycles {s['cycles']}, samples {s['samples']}",
+             "samples per phase " + ", ".join(f"k={k}: {n}" for k, n in enumerate(s["samples_per_phase"]))]
+    ts = s["training_summary"] or {}
+    for key, val in ts.items():
+        lines.append(f"{key}: {json.dumps(val, default=float) if not isinstance(val, str) else val}")
+    lines.append(f"APD threshold {s['apd_threshold']:.4g} (training groups, see README)")
+    if s["files_failed"]:
+        lines.append(f"{s['files_failed']} input(s) failed (listed above)")
+    lines.append(f"time {s['seconds']:.2f} s")
+    return "\n".join(lines)

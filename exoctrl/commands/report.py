@@ -1,0 +1,42 @@
+"""``exoctrl report DATA... --reference reference.exo -o DIR``: cyclograms, Fig. 8 and Fig. 9 style PNGs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+HELP = "Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from exoctrl.commands.assess import add_reference_arguments
+    from exoctrl.gait.cli_support import add_data_arguments
+
+    add_data_arguments(parser)
+    add_reference_arguments(parser)
+    parser.add_argument("-o", "--output", required=True, help="folder for the PNG files")
+
+
+def run(args: argparse.Namespace) -> int:
+    from exoctrl.commands.assess import evaluate
+    from exoctrl.gait import figures
+
+    reference, loaded, arrays, results, _ = evaluate(args)
+    if not loaded.prepared:
+        return 2
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    written = figures.cyclograms(results, arrays, reference, out)
+    written.append(figures.apd_bars(results, out))
+    speed = figures.apd_speed(results, out)
+    notes = []
+    if speed is None:
+        notes.append("apd_speed.png not written: the groups carry no speed or cadence (or fewer than 3 groups)")
+    else:
+        written.append(speed)
+    if args.json:
+        print(json.dumps({"written": [str(p) for p in written], "notes": notes}))
+    else:
+        print("\n".join([f"wrote {p}" for p in written] + notes))
+    return 2 if loaded.failures else 0

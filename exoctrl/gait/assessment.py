@@ -1,0 +1,89 @@
+"""Algorithm 2 per subject (and per condition or trial label) on prepared gait data: APD (Eq. 9) overall and per
+phase, the estimated constraint angles theta_k (Eq. 8), the paper's baselines (Section V-B5, joint-space
+difference of direct policy learning) and a verdict against a threshold."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from exoctrl.errors import InputError
+from exoctrl.gait.dataset import GaitArrays
+
+GROUP_BY = ("condition", "trial", "subject")
+
+
+@dataclass
+class GroupResult:
+    subject: str
+    condition: str | None
+    apd: float
+    apd_per_phase: list[float]
+    theta: list[float]
+    baselines: dict[str, float]
+    abnormal: bool | None
+    n_samples: int
+    speed: float | None = None
+    cadence: float | None = None
+    mask: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    details: object = field(default=None, repr=False)
+
+    def to_json(self) -> dict:
+        """Exactly the keys of ``exoctrl assess --json``."""
+        return {"subject": self.subject, "condition": self.condition, "apd": self.apd,
+                "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
+                "abnormal": self.abnormal}
+
+
+def _label(info: dict, group_by: str) -> str | None:
+    if group_by == "subject":
+        return None
+    if group_by == "trial":
+        return f"{info['condition']}/{info['trial']}" if info["condition"] else info["trial"]
+    return info["condition"]
+
+
+def groups(arrays: GaitArrays, group_by: str = "condition") -> list[tuple[str, str | None, np.ndarray]]:
+    """(subject, label, sample mask) in order of appearance. ``condition``: per subject and condition label
+    (None when unlabelled); ``trial``: per subject and trial; ``subject``: per subject."""
+    if group_by not in GROUP_BY:
+        raise InputError(f"--group-by {group_by!r}: use one of {', '.join(GROUP_BY)}")
+    keys: dict[tuple[str, str | None], list[int]] = {}
+    for t_index, info in enumerate(arrays.trials):
+        keys.setdefault((info["subject"], _label(info, group_by)), []).append(t_index)
+    return [(subject, label, np.isin(arrays.trial, idx)) for (subject, label), idx in keys.items()]
+
+
+def _mean_meta(arrays: GaitArrays, mask: np.ndarray, key: str) -> float | None:
+    values = [arrays.trials[t][key] for t in np.unique(arrays.trial[mask]) if arrays.trials[t][key] is not None]
+    return float(np.mean(values)) if values else None
+
+
+def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, group_by: str = "condition",
+           random_state: int = 0) -> list[GroupResult]:
+    """Algorithm 2 for each group of ``arrays`` (prepared with the reference's phase boundaries)."""
+    from exoctrl.learning import approximate_policy_difference
+
+    n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
+    out = []
+    for subject, label, mask in groups(arrays, group_by):
+        X, U, phase = arrays.X[mask], arrays.U[mask], arrays.phase[mask]
+        where = f"subject {subject!r}" + (f" {label!r}" if label else "")
+        missing = [k for k in range(n_phases) if not np.any(phase == k)]
+        if missing:
+            raise InputError(f"{where}: no samples in phase(s) {missing}; Algorithm 2 needs every phase")
+        try:
+            res = approximate_policy_difference(X, U, phase, reference, return_details=True)
+        except ValueError as exc:
+            raise InputError(f"{where}: {exc}") from None
+        baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
+                     for name, model in reference.baselines.items()}  # type: ignore[attr-defined]
+        apd = float(res.apd)
+        out.append(GroupResult(
+            subject=subject, condition=label, apd=apd, apd_per_phase=[float(v) for v in res.per_phase],
+            theta=[float(v) for v in res.theta], baselines=baselines,
+            abnormal=None if threshold is None else bool(apd > threshold), n_samples=int(mask.sum()),
+            speed=_mean_meta(arrays, mask, "speed"), cadence=_mean_meta(arrays, mask, "cadence"), mask=mask,
+            details=res))
+    return out

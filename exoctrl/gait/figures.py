@@ -1,0 +1,130 @@
+"""Figures of ``exoctrl report`` (matplotlib, Agg backend, atomic PNG writes):
+
+- ``cyclogram_<subject>.png``: hip-knee cyclogram (deg) of each group of a subject, coloured by phase, with the
+  reference field projected into the subject's estimated nullspace, N_k pi_ref(x), as arrows along the path;
+- ``apd_bars.png``: the paper's Fig. 8: per condition label, the two baselines and APD, mean +- std over
+  groups computed on log10 values (so the bars stay positive on the log axis);
+- ``apd_speed.png``: the paper's Fig. 9: the same bars split into slow / average / fast thirds of the
+  groups' speed (or cadence when no speed is recorded).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from exoctrl.fileio import atomic_path
+from exoctrl.gait.assessment import GroupResult
+from exoctrl.gait.dataset import GaitArrays
+
+METHODS = (("linear", "linear regression"), ("rbf", "RBF network"), ("apd", "APD (nullspace)"))
+COLOURS = {"linear": "#e6b800", "rbf": "#3a9a3a", "apd": "#c0392b"}
+PHASE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b")
+
+
+def _figure(*args, **kwargs):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, plt.subplots(*args, **kwargs)
+
+
+def _save(plt, fig, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "subject"
+
+
+def value(result: GroupResult, method: str) -> float:
+    return result.apd if method == "apd" else result.baselines[method]
+
+
+def log_mean_std(values: Sequence[float]) -> tuple[float, float, float]:
+    """Geometric mean and its one-std band (10 ** (mean -+ std) of log10 values)."""
+    logs = np.log10(np.maximum(np.asarray(values, dtype=float), 1e-12))
+    m, s = float(logs.mean()), float(logs.std())
+    return 10**m, 10 ** (m - s), 10 ** (m + s)
+
+
+def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: object, out_dir: Path,
+               arrows_per_phase: int = 12) -> list[Path]:
+    plt, _ = _figure()
+    plt.close("all")
+    written = []
+    for subject in dict.fromkeys(r.subject for r in results):
+        mine = [r for r in results if r.subject == subject]
+        _, (fig, axes) = _figure(1, len(mine), figsize=(4.2 * len(mine), 4.0), squeeze=False)
+        for ax, res in zip(axes[0], mine, strict=True):
+            X, phase = arrays.X[res.mask], arrays.phase[res.mask]
+            for k in np.unique(phase):
+                sel = phase == k
+                ax.plot(np.rad2deg(X[sel, 0]), np.rad2deg(X[sel, 1]), ".", ms=1.5, alpha=0.4,
+                        color=PHASE_COLOURS[k % len(PHASE_COLOURS)], label=f"phase {k}")
+                idx = np.flatnonzero(sel)
+                pick = idx[np.linspace(0, len(idx) - 1, min(arrows_per_phase, len(idx))).astype(int)]
+                field = reference.predict(X[pick]) @ np.asarray(res.details.projections[k]).T  # type: ignore
+                ax.quiver(np.rad2deg(X[pick, 0]), np.rad2deg(X[pick, 1]), field[:, 0], field[:, 1],
+                          color=PHASE_COLOURS[k % len(PHASE_COLOURS)], angles="xy", width=0.004)
+            title = subject + (f" / {res.condition}" if res.condition else "")
+            ax.set_title(f"{title}\nAPD {res.apd:.3g}", fontsize=9)
+            ax.set_xlabel("hip flexion (deg)")
+            ax.set_ylabel("knee flexion (deg)")
+        axes[0][0].legend(fontsize=7, markerscale=5, loc="upper left")
+        fig.suptitle("hip-knee cyclogram with N_k pi_ref arrows", fontsize=10)
+        fig.tight_layout()
+        written.append(_save(plt, fig, out_dir / f"cyclogram_{_safe(subject)}.png"))
+    return written
+
+
+def _bars(ax, results: Sequence[GroupResult], title: str) -> None:
+    labels = list(dict.fromkeys(r.condition or "all" for r in results))
+    width = 0.8 / len(METHODS)
+    for m_index, (method, name) in enumerate(METHODS):
+        for l_index, label in enumerate(labels):
+            vals = [value(r, method) for r in results if (r.condition or "all") == label]
+            mean, lo, hi = log_mean_std(vals)
+            x = l_index + (m_index - 1) * width
+            ax.bar(x, mean, width, color=COLOURS[method], label=name if l_index == 0 else None)
+            ax.errorbar(x, mean, yerr=[[mean - lo], [hi - mean]], color="black", capsize=3, lw=1)
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(labels)), labels)
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel("average difference (log)")
+
+
+def apd_bars(results: Sequence[GroupResult], out_dir: Path) -> Path:
+    plt, (fig, ax) = _figure(figsize=(5.5, 4.0))
+    _bars(ax, results, f"difference to the reference ({len(results)} groups)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(plt, fig, out_dir / "apd_bars.png")
+
+
+def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
+    """None when no group has a speed or cadence."""
+    key = "speed" if all(r.speed is not None for r in results) else "cadence"
+    if any(getattr(r, key) is None for r in results) or len(results) < 3:
+        return None
+    values = np.array([getattr(r, key) for r in results])
+    edges = np.quantile(values, [1 / 3, 2 / 3])
+    bins = np.searchsorted(edges, values, side="right")
+    names = ("slow", "average", "fast")
+    plt, (fig, axes) = _figure(1, 3, figsize=(12, 4.0), sharey=True)
+    for b, ax in enumerate(axes):
+        chosen = [r for r, i in zip(results, bins, strict=True) if i == b]
+        if chosen:
+            lo, hi = values[bins == b].min(), values[bins == b].max()
+            _bars(ax, chosen, f"{names[b]}: {key} {lo:.3g}-{hi:.3g}")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(plt, fig, out_dir / "apd_speed.png")

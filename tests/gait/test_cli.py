@@ -1,0 +1,152 @@
+"""exoctrl learn / assess / report from the command line: one-line errors with exit 2, atomic outputs, and the
+learn -> assess round trip on synthetic gait with a known perturbation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from exoctrl.cli import main
+from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
+
+HEADER = "subject,trial,time,hip_flexion,knee_flexion,event\n"
+
+
+def good_rows(n: int = 300, subject: str = "S1") -> list[str]:
+    import math
+    rows = []
+    for i in range(n):
+        t = i / 100
+        f = t % 1.0
+        rows.append(f"{subject},1,{t:.2f},{20 * math.cos(2 * math.pi * f):.3f},"
+                    f"{5 + 55 * math.sin(math.pi * f**2.11) ** 2:.3f},{'HS' if i % 100 == 0 else ''}")
+    return rows
+
+
+def write(tmp_path: Path, name: str, rows: list[str], header: str = HEADER) -> Path:
+    path = tmp_path / name
+    path.write_text(header + "\n".join(rows) + "\n")
+    return path
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+def bad_cases(tmp_path: Path) -> dict[str, tuple[Path, list[str], str]]:
+    rows = good_rows()
+    cases = {
+        "missing column": (write(tmp_path, "a.csv", [r.rsplit(",", 2)[0] for r in rows],
+                                 "subject,trial,time,hip_flexion\n"), [], "missing column(s) 'knee_flexion'"),
+        "unknown units": (write(tmp_path, "b.csv", rows), ["--units", "grad"], "--units 'grad': unknown units"),
+        "non-numeric": (write(tmp_path, "c.csv", rows[:5] + ["S1,1,0.05,xx,3,"] + rows[6:]), [],
+                        "row 7, column 'hip_flexion': non-numeric value 'xx'"),
+        "NaN gap": (write(tmp_path, "d.csv", rows[:5] + ["S1,1,0.05,,3,", "S1,1,0.06,nan,3,"] + rows[7:]), [],
+                    "rows 7-8, column 'hip_flexion': NaN gap"),
+        "time backwards": (write(tmp_path, "e.csv", rows[:5] + ["S1,1,0.01,1,3,"] + rows[6:]), [],
+                           "row 7, column 'time': subject 'S1' trial '1': time goes backwards"),
+        "one heel strike": (write(tmp_path, "f.csv", [r.replace(",HS", ",") for r in rows[:150]]), [],
+                            "fewer than two heel strikes"),
+        "unknown type": (write(tmp_path, "g.trc", rows), [], "unknown file type '.trc'"),
+    }
+    return cases
+
+
+@pytest.mark.parametrize("case", ["missing column", "unknown units", "non-numeric", "NaN gap", "time backwards",
+                                  "one heel strike", "unknown type"])
+def test_learn_bad_input_exit_2_one_line(tmp_path, capsys, case):
+    path, extra, expected = bad_cases(tmp_path)[case]
+    out = tmp_path / "ref.exo"
+    code = main(["learn", str(path), "-o", str(out), *extra])
+    line = one_error_line(capsys)
+    assert code == 2
+    assert expected in line and (case == "unknown units" or path.name in line), line
+    assert not out.exists()
+
+
+def test_bad_phases_and_n_basis(tmp_path, capsys):
+    path = write(tmp_path, "ok.csv", good_rows())
+    assert main(["learn", str(path), "-o", str(tmp_path / "r.exo"), "--phases", "0,0.8,0.5"]) == 2
+    assert "increase strictly" in one_error_line(capsys)
+    assert main(["learn", str(path), "-o", str(tmp_path / "r.exo"), "--n-basis", "many"]) == 2
+    assert "--n-basis 'many'" in one_error_line(capsys)
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory) -> dict[str, Path]:
+    """Synthetic cohort: S1-S5 normal for training; S6-S7 normal and abnormal (shank-mass-like perturbation)."""
+    folder = tmp_path_factory.mktemp("cohort")
+    train = folder / "train.csv"
+    write_synthetic_csv(train, SyntheticSpec(subjects=5, cadences=(93.0, 119.0, 140.0), cycles=6, seed=1))
+    spec = SyntheticSpec(subjects=7, cadences=(93.0, 119.0, 140.0), cycles=6, conditions=("normal", "abnormal"),
+                         seed=2)
+    test_all = folder / "all.csv"
+    write_synthetic_csv(test_all, spec)
+    lines = test_all.read_text().splitlines()
+    test = folder / "test.csv"
+    test.write_text("\n".join([lines[0]] + [r for r in lines[1:] if r.startswith(("S6,", "S7,"))]) + "\n")
+    ref = folder / "ref.exo"
+    assert main(["learn", str(train), "-o", str(ref), "--json"]) == 0
+    return {"train": train, "test": test, "ref": ref, "folder": folder}
+
+
+def test_learn_json_summary(cohort, capsys):
+    out = cohort["folder"] / "ref2.exo"
+    assert main(["learn", str(cohort["train"]), "-o", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["subjects"] == ["S1", "S2", "S3", "S4", "S5"]
+    assert summary["cycles"] == 5 * 3 * 6 and len(summary["samples_per_phase"]) == 3
+    assert summary["apd_threshold"] > 0 and out.is_file()
+
+
+def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
+    assert main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    rows = result["subjects"]
+    assert {(r["subject"], r["condition"]) for r in rows} == {(s, c) for s in ("S6", "S7")
+                                                              for c in ("normal", "abnormal")}
+    for r in rows:
+        assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal"}
+        assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
+    for s in ("S6", "S7"):
+        apd = {r["condition"]: r["apd"] for r in rows if r["subject"] == s}
+        assert apd["normal"] < apd["abnormal"], (s, apd)
+
+
+def test_assess_keeps_going_past_a_bad_file(cohort, tmp_path, capsys):
+    bad = write(tmp_path, "bad.csv", ["S9,1,0.0,1,2,", "S9,1,0.01,zz,2,"])
+    code = main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--json"])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert len(captured.err.strip().splitlines()) == 1 and "bad.csv" in captured.err
+    assert len(json.loads(captured.out)["subjects"]) == 4
+    assert main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--strict"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "bad.csv" in one_error_line_text(captured.err)
+
+
+def one_error_line_text(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def test_assess_corrupt_reference_is_one_line(cohort, tmp_path, capsys):
+    broken = tmp_path / "broken.exo"
+    broken.write_bytes(cohort["ref"].read_bytes()[:100])
+    assert main(["assess", str(cohort["test"]), "--reference", str(broken)]) == 2
+    assert "broken.exo" in one_error_line(capsys)
+
+
+def test_report_writes_pngs(cohort, tmp_path, capsys):
+    out = tmp_path / "figs"
+    assert main(["report", str(cohort["test"]), "--reference", str(cohort["ref"]), "-o", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["apd_bars.png", "apd_speed.png", "cyclogram_S6.png", "cyclogram_S7.png"]
+    for p in out.iterdir():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
