@@ -47,7 +47,7 @@ import numpy as np
 
 from exoctrl.can import ak
 from exoctrl.can.config import CanConfig, NodeConfig
-from exoctrl.can.messages import FrameError, MessageSet, default_message_set, sequence_step
+from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.transport import ClockedListener, SyncDispatcher
 from exoctrl.errors import InputError
 from exoctrl.joints import JointLimits
@@ -59,7 +59,7 @@ _EPS = 1e-9  # float slack on the simulated clock (t = k dt)
 # Parameter frame indices (DBC value table of Parameter.Index) and the accepted value ranges.
 PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG, PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 1, 2, 3, 4, 5, 6
 
-DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "special",
+DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync", "special",
                   "clamped", "param_rejected", "foreign", "bus_errors", "estops", "watchdog_events",
                   "sensor_faults", "frames_tx")
 
@@ -123,8 +123,8 @@ class DriveNode(ClockedListener):
         self.q = self.qd = 0.0
         self._zero = 0.0
         self._t_update: float | None = None
-        self._cmd_counter: int | None = None
-        self._par_counter: int | None = None
+        self._cmd_seq = Sequence(ms.layouts["Command"].counter_modulo, self._watchdog_timeout)
+        self._par_seq = Sequence(ms.layouts["Parameter"].counter_modulo, None)
         self._rejected_flag = False
         self._clamped_flag = False
         self._tx_counter = 0
@@ -161,20 +161,23 @@ class DriveNode(ClockedListener):
             self.counters["rejected"] += 1
             self._rejected_flag = True
 
-    def _sequence(self, previous: int | None, counter: int, modulo: int) -> bool:
-        step = sequence_step(previous, counter, modulo)
-        if step <= 0:
-            self._reject("duplicated" if step == 0 else "late")
+    def _sequence(self, seq: Sequence, counter: int) -> bool:
+        """Whether the frame continues its stream (see :class:`~exoctrl.can.messages.Sequence`)."""
+        verdict, lost = seq.check(counter, self.now())
+        if verdict == "resync":
+            self.counters["resync"] += 1
             return False
-        self.counters["lost"] += step - 1
+        if verdict != "ok":
+            self._reject(verdict)
+            return False
+        self.counters["lost"] += lost
         return True
 
     def _exo_command(self, msg: can.Message) -> None:
         layout = self._ms.layouts["Command"]
         v = layout.decode(msg.data, msg.arbitration_id)
-        if not self._sequence(self._cmd_counter, int(v["Counter"]), layout.counter_modulo):
+        if not self._sequence(self._cmd_seq, int(v["Counter"])):
             return
-        self._cmd_counter = int(v["Counter"])
         mode = int(v["Mode"])
         vel, d, ff = v["Velocity"], v["Damping"], v["TorqueFF"]
         kd = d if mode in (1, 2) else 0.0
@@ -216,9 +219,8 @@ class DriveNode(ClockedListener):
     def _parameter(self, msg: can.Message) -> None:
         layout = self._ms.layouts["Parameter"]
         v = layout.decode(msg.data, msg.arbitration_id)
-        if not self._sequence(self._par_counter, int(v["Counter"]), layout.counter_modulo):
+        if not self._sequence(self._par_seq, int(v["Counter"])):
             return
-        self._par_counter = int(v["Counter"])
         index, value = int(v["Index"]), float(v["Value"])
         ok = {PARAM_SAFE_DAMPING: 0.0 <= value <= self.config.damping_max,
               PARAM_WATCHDOG: 0.001 <= value <= 0.1,
@@ -235,7 +237,7 @@ class DriveNode(ClockedListener):
         if index == PARAM_SAFE_DAMPING:
             self._safe_damping = value
         elif index == PARAM_WATCHDOG:
-            self._watchdog_timeout = value
+            self._watchdog_timeout = self._cmd_seq.stale_after = value
         elif index == PARAM_TORQUE_LAG:
             self._lag = value
         elif index == PARAM_TORQUE_LIMIT:
@@ -316,8 +318,11 @@ class DriveNode(ClockedListener):
             self.counters["bus_errors"] += 1
 
 
-class DriveArray:
-    """The four drives (``JOINTS`` order) on one bus, stepped together on the simulated clock."""
+class DriveArray(can.Listener):
+    """The four drives (``JOINTS`` order) on one bus, stepped together on the simulated clock.
+
+    As a listener it routes each frame to the drive it is addressed to (E-stop and error frames to
+    every exo drive); frames for nobody are counted in ``foreign``."""
 
     def __init__(self, bus: can.BusABC, config: CanConfig | None = None, drive: DriveConfig | None = None,
                  messages: MessageSet | None = None) -> None:
@@ -327,21 +332,46 @@ class DriveArray:
         self.bus = bus
         self.nodes = [DriveNode(bus, n, config.limits[n.joint], drive, ms, config.fd, config.ak_master_id)
                       for n in config.nodes]
-        self._dispatch = SyncDispatcher(bus, self.nodes)
+        self._route = {i: d for d in self.nodes for i in (d._cmd_id, d._par_id) if i is not None}
+        self._broadcast = [d for d in self.nodes if d._estop_id is not None]
+        self._estop_id = ms.frame_id("EStop") if self._broadcast else None
+        self.foreign = 0
+        self._dispatch = SyncDispatcher(bus, [self])
+
+    def on_message_received(self, msg: can.Message) -> None:
+        node = None if msg.is_extended_id or msg.is_error_frame else self._route.get(msg.arbitration_id)
+        if node is not None:
+            node.on_message_received(msg)
+        elif msg.is_error_frame or (not msg.is_extended_id and msg.arbitration_id == self._estop_id):
+            for d in self._broadcast:
+                d.on_message_received(msg)
+        else:
+            self.foreign += 1
+
+    def set_time(self, t: float) -> None:
+        for d in self.nodes:
+            d.set_time(t)
 
     def poll(self, t: float) -> int:
         return self._dispatch.poll(t)
 
     def update(self, t: float, q, qd) -> np.ndarray:
-        return np.array([d.update(t, float(a), float(b)) for d, a, b in zip(self.nodes, q, qd)])
+        return np.array([d.update(t, a, b) for d, a, b in zip(self.nodes, _floats(q), _floats(qd))])
 
     def publish(self, t: float, q=None, qd=None) -> None:
-        for i, d in enumerate(self.nodes):
-            d.publish(t, None if q is None else float(q[i]), None if qd is None else float(qd[i]))
+        qs = [None] * len(self.nodes) if q is None else _floats(q)
+        qds = [None] * len(self.nodes) if qd is None else _floats(qd)
+        for d, a, b in zip(self.nodes, qs, qds):
+            d.publish(t, a, b)
 
     @property
     def safe(self) -> np.ndarray:
         return np.array([d.safe for d in self.nodes])
 
     def status(self) -> dict:
-        return {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}
+        return {"foreign": self.foreign,
+                **{d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}}
+
+
+def _floats(x) -> list[float]:
+    return np.asarray(x, dtype=float).tolist()

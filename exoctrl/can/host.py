@@ -28,7 +28,7 @@ import numpy as np
 
 from exoctrl.can import ak
 from exoctrl.can.config import CanConfig
-from exoctrl.can.messages import FrameError, MessageSet, default_message_set, sequence_step
+from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.transport import ClockedListener
 from exoctrl.joints import JOINTS, limit_arrays
 
@@ -55,7 +55,20 @@ LATCHED_FAULTS = FAULT_WATCHDOG | FAULT_ESTOP | FAULT_DRIVE_ERROR
 POSITION_MARGIN = 0.35
 VELOCITY_FACTOR = 2.0
 
-COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost",
+_MODES = frozenset(int(m) for m in Mode)
+
+
+def _vector(x, n: int) -> list:
+    """A scalar or length-n sequence as a list of n Python floats."""
+    if isinstance(x, (int, float)) or np.ndim(x) == 0:
+        return [float(x)] * n
+    out = [float(v) for v in x]
+    if len(out) != n:
+        raise ValueError(f"expected {n} values (one per joint in {JOINTS}), got {len(out)}")
+    return out
+
+
+COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync",
             "implausible", "unknown_id", "bus_errors", "send_errors", "estops_seen", "nonfinite_commands",
             "clamped_commands", "host_safe_events")
 
@@ -130,6 +143,8 @@ class JointBus(ClockedListener):
                 self._routes[ms.frame_id("Feedback", node.node_id)] = ("fb", j)
                 self._routes[ms.frame_id("Heartbeat", node.node_id)] = ("hb", j)
         self._protocols = tuple(n.protocol for n in config.nodes)
+        self._vmax, self._tmax, self._dmax = (self.velocity_max.tolist(), self.torque_max.tolist(),
+                                              self.damping_max.tolist())
         self._fd = config.fd
         self._lock = threading.Lock()
         n = len(JOINTS)
@@ -139,7 +154,7 @@ class JointBus(ClockedListener):
         self._hw_ts = np.full(n, -np.inf)
         self._hb_time = np.full(n, -np.inf)
         self._faults = np.zeros(n, dtype=np.int64)
-        self._fb_counter: list[int | None] = [None] * n
+        self._fb_seq = [Sequence(self._fb_layout.counter_modulo, config.feedback_timeout) for _ in range(n)]
         self.counters = dict.fromkeys(COUNTERS, 0)
         self._tx_counter = [0] * n
         self._par_counter = [0] * n
@@ -187,16 +202,17 @@ class JointBus(ClockedListener):
 
     def _exo_feedback(self, j: int, msg: can.Message) -> None:
         v = self._fb_layout.decode(msg.data, msg.arbitration_id)
-        step = sequence_step(self._fb_counter[j], int(v["Counter"]), self._fb_layout.counter_modulo)
-        if step == 0:
-            return self._reject("duplicated")
-        if step < 0 or msg.timestamp < self._hw_ts[j]:
+        if msg.timestamp < self._hw_ts[j]:
             return self._reject("late")
         if not self._plausible(j, v["Position"], v["Velocity"]):
             return self._reject("implausible")
-        if step > 1:
-            self.counters["lost"] += step - 1
-        self._fb_counter[j] = int(v["Counter"])
+        verdict, lost = self._fb_seq[j].check(int(v["Counter"]), self.now())
+        if verdict == "resync":
+            self.counters["resync"] += 1
+            return None
+        if verdict != "ok":
+            return self._reject(verdict)
+        self.counters["lost"] += lost
         faults = (FAULT_WATCHDOG * int(v["FaultWatchdog"]) | FAULT_ESTOP * int(v["FaultEStop"])
                   | FAULT_REJECTED * int(v["Rejected"]) | FAULT_CLAMPED * int(v["Clamped"]))
         self._store(j, msg, v["Position"], v["Velocity"], v["Torque"], v["Temperature"], faults)
@@ -226,6 +242,12 @@ class JointBus(ClockedListener):
             status = tuple(self._status(j, age[j]) for j in range(len(JOINTS)))
             return JointFeedback(t, self._pos.copy(), self._vel.copy(), self._tau.copy(), self._temp.copy(), age,
                                  self._hw_ts.copy(), self._faults.copy(), status, self._safe, dict(self.counters))
+
+    @property
+    def faults(self) -> np.ndarray:
+        """FAULT_* bits of the latest accepted feedback per joint."""
+        with self._lock:
+            return self._faults.copy()
 
     def _status(self, j: int, age: float) -> str:
         if not math.isfinite(age):
@@ -262,44 +284,49 @@ class JointBus(ClockedListener):
         """Clamp and send one command per joint (arrays in ``JOINTS`` order; ``mode`` may be a scalar
         :class:`Mode`). Also sends the host heartbeat when due. Returns what was sent."""
         n = len(JOINTS)
-        mode = np.broadcast_to(np.asarray(mode), (n,)).astype(np.int64)
-        v = np.broadcast_to(np.asarray(velocity, dtype=float), (n,)).copy()
-        d = np.broadcast_to(np.asarray(damping, dtype=float), (n,)).copy()
-        ff = np.broadcast_to(np.asarray(torque_ff, dtype=float), (n,)).copy()
+        # plain floats: for four joints, numpy call overhead would dominate the tick
+        modes, vs, ds, fs = (_vector(x, n) for x in (mode, velocity, damping, torque_ff))
+        out = [], [], [], []
         with self._lock:
-            age = t - self._rx_time
-            unsafe = bool(self._estopped or np.any(age > self.config.feedback_timeout))
+            unsafe = self._estopped or any(t - r > self.config.feedback_timeout for r in self._rx_time.tolist())
             if unsafe and not self._safe:
                 self.counters["host_safe_events"] += 1
             self._safe = unsafe
-            bad = ~(np.isfinite(v) & np.isfinite(d) & np.isfinite(ff) & (mode >= 0) & (mode <= 3))
-            self.counters["nonfinite_commands"] += int(bad.sum())
-            if unsafe:
-                bad[:] = True
-            mode = np.where(bad, int(Mode.DAMPING), mode)
-            v, ff = np.where(bad, 0.0, v), np.where(bad, 0.0, ff)
-            d = np.where(bad, self.config.safe_damping, d)
-            vc = np.clip(v, -self.velocity_max, self.velocity_max)
-            dc = np.clip(d, 0.0, self.damping_max)
-            fc = np.clip(ff, -self.torque_max, self.torque_max)
-            self.counters["clamped_commands"] += int(np.sum((vc != v) | (dc != d) | (fc != ff)))
             clear = self._clear
             self._clear = False
+            clamped = nonfinite = 0
             for j in range(n):
+                m, v, d, ff = modes[j], vs[j], ds[j], fs[j]
+                if not (math.isfinite(v) and math.isfinite(d) and math.isfinite(ff) and m in _MODES):
+                    nonfinite += 1
+                    unsafe_j = True
+                else:
+                    unsafe_j = unsafe
+                if unsafe_j:
+                    m, v, d, ff = int(Mode.DAMPING), 0.0, self.config.safe_damping, 0.0
+                vmax, dmax, tmax = self._vmax[j], self._dmax[j], self._tmax[j]
+                vc = -vmax if v < -vmax else vmax if v > vmax else v
+                dc = 0.0 if d < 0.0 else dmax if d > dmax else d
+                fc = -tmax if ff < -tmax else tmax if ff > tmax else ff
+                clamped += (vc != v) or (dc != d) or (fc != ff)
+                m = int(m)
                 if self._protocols[j] == "ak":
-                    data = self._ak_command(j, int(mode[j]), vc[j], dc[j], fc[j])
+                    data = self._ak_command(j, m, vc, dc, fc)
                 else:
                     c = self._tx_counter[j] = (self._tx_counter[j] + 1) % self._cmd_layout.counter_modulo
-                    data = self._cmd_layout.encode({"Mode": mode[j], "ClearFault": clear, "Counter": c,
-                                                    "Velocity": vc[j], "Damping": dc[j], "TorqueFF": fc[j]},
-                                                   self._cmd_ids[j])
+                    data = self._cmd_layout.encode({"Mode": m, "ClearFault": clear, "Counter": c, "Velocity": vc,
+                                                    "Damping": dc, "TorqueFF": fc}, self._cmd_ids[j])
                 self._send(self._cmd_ids[j], data, t)
+                for lst, x in zip(out, (m, vc, dc, fc)):
+                    lst.append(x)
+            self.counters["nonfinite_commands"] += nonfinite
+            self.counters["clamped_commands"] += clamped
             if t - self._last_hb_tx >= self.config.heartbeat_period:
                 self._last_hb_tx = t
                 self._hb_counter = (self._hb_counter + 1) % 256
                 self._send(self.messages.frame_id("Heartbeat", 0),
                            self._hb_layout.encode({"State": 2 if unsafe else 1, "Counter": self._hb_counter}, 0), t)
-        return SentCommands(mode, vc, dc, fc, unsafe)
+        return SentCommands(np.array(out[0]), np.array(out[1]), np.array(out[2]), np.array(out[3]), unsafe)
 
     def _ak_command(self, j: int, mode: int, v: float, d: float, ff: float) -> bytes:
         """Our modes in the MIT law tau = kp (p - q) + kd (v - qd) + t, with kp = 0."""

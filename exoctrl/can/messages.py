@@ -119,26 +119,32 @@ class FrameLayout:
         self.fields: tuple[_Field, ...] = tuple(fields)
         self.signal_names = tuple(f.name for f in fields)
         self.counter_modulo = next((1 << f.length for f in fields if f.name == "Counter"), 0)
+        # flat tuples for the per-tick loops
+        self._enc = tuple((f.name, f.start, (1 << f.length) - 1, f.offset, f.scale, f.raw_min, f.raw_max,
+                           min(f.reserved) if f.reserved else None, f.is_float) for f in fields)
+        self._dec = tuple((f.name, f.start, (1 << f.length) - 1, (1 << (f.length - 1)) if f.signed else 0,
+                           1 << f.length, f.scale, f.offset, f.reserved, f.allowed, f.is_float) for f in fields)
 
     def encode(self, values: dict[str, float], arbitration_id: int) -> bytes:
         raw = 0
-        for f in self.fields:
-            v = values.get(f.name, 0.0)
-            if f.is_float:
+        get = values.get
+        for name, start, mask, offset, scale, lo, hi, nan_raw, is_float in self._enc:
+            v = get(name, 0.0)
+            if is_float:
                 r = struct.unpack("<I", struct.pack("<f", v))[0]
+            elif v != v:  # NaN: the reserved "not available" pattern where the DBC defines one
+                if nan_raw is None:
+                    raise ValueError(f"{self.name}.{name}: NaN and no Invalid pattern")
+                r = nan_raw
             else:
-                if v != v:  # NaN: the reserved "not available" pattern where the DBC defines one
-                    if not f.reserved:
-                        raise ValueError(f"{self.name}.{f.name}: NaN and no Invalid pattern")
-                    r = min(f.reserved)
-                else:
-                    r = (v - f.offset) / f.scale
-                    r = f.raw_min if r <= f.raw_min else f.raw_max if r >= f.raw_max else int(round(r))
-            raw |= (r & ((1 << f.length) - 1)) << f.start
-        data = bytearray(raw.to_bytes(self.length, "little"))
-        if self.checksum_bits is not None:
-            data[-1] = frame_checksum(arbitration_id, data[:-1])
-        return bytes(data)
+                r = (v - offset) / scale
+                # nearest, halves away from zero; saturate inside the reserved patterns
+                r = lo if r <= lo else hi if r >= hi else int(r + 0.5) if r >= 0 else -int(0.5 - r)
+            raw |= (r & mask) << start
+        if self.checksum_bits is None:
+            return raw.to_bytes(self.length, "little")
+        payload = raw.to_bytes(self.length - 1, "little")
+        return payload + bytes((frame_checksum(arbitration_id, payload),))
 
     def decode(self, data: bytes | bytearray, arbitration_id: int) -> dict[str, float]:
         if len(data) != self.length:
@@ -147,19 +153,19 @@ class FrameLayout:
             raise FrameError("checksum", self.name)
         raw = int.from_bytes(data, "little")
         out = {}
-        for f in self.fields:
-            r = (raw >> f.start) & ((1 << f.length) - 1)
-            if f.is_float:
+        for name, start, mask, sign, span, scale, offset, reserved, allowed, is_float in self._dec:
+            r = (raw >> start) & mask
+            if is_float:
                 v = struct.unpack("<f", r.to_bytes(4, "little"))[0]
                 if not math.isfinite(v):
-                    raise FrameError("invalid", f"{self.name}.{f.name} not finite")
-                out[f.name] = v
+                    raise FrameError("invalid", f"{self.name}.{name} not finite")
+                out[name] = v
                 continue
-            if f.signed and r >> (f.length - 1):
-                r -= 1 << f.length
-            if r in f.reserved or (f.allowed is not None and r not in f.allowed):
-                raise FrameError("invalid", f"{self.name}.{f.name} raw {r}")
-            out[f.name] = r * f.scale + f.offset
+            if sign and r & sign:
+                r -= span
+            if (reserved and r in reserved) or (allowed is not None and r not in allowed):
+                raise FrameError("invalid", f"{self.name}.{name} raw {r}")
+            out[name] = r * scale + offset
         return out
 
     def physical_range(self, name: str) -> tuple[float, float]:
@@ -236,10 +242,34 @@ def default_message_set() -> MessageSet:
     return MessageSet()
 
 
-def sequence_step(previous: int | None, counter: int, modulo: int) -> int:
-    """How far ``counter`` moved on from ``previous``: 1 = next frame, 0 = duplicate, 2..modulo/2 = that
-    many minus one frames lost, negative = an older frame arriving late (reordered). None = first frame."""
-    if previous is None:
-        return 1
-    step = (counter - previous) % modulo
-    return step if step <= modulo // 2 else step - modulo
+class Sequence:
+    """Rolling-counter check of one frame stream (one sender, one message kind).
+
+    ``check(counter, now)`` returns (verdict, frames lost before this one), the verdict being:
+    - "ok": the counter moved on by 1..modulo-1-late_window (the frames in between were lost);
+    - "duplicated": the same counter again (a repeated frame, e.g. a stuck sender);
+    - "late": up to ``late_window`` steps behind (an older frame after a newer one: reordered);
+    - "resync": the stream was silent for longer than ``stale_after`` s (or this is its first frame):
+      the counter is taken as the new reference but the frame is NOT to be used, so only a frame that
+      continues the sequence is ever applied. A 4-bit counter cannot tell how many frames a long
+      silence lost, and a sender stuck on one frame must never be applied again after a timeout.
+      ``stale_after=None`` (sporadic streams such as parameters) applies the first frame too.
+    """
+
+    def __init__(self, modulo: int, stale_after: float | None, late_window: int = 3) -> None:
+        self.modulo, self.stale_after, self.late_window = modulo, stale_after, late_window
+        self.previous: int | None = None
+        self.t_previous = -math.inf
+
+    def check(self, counter: int, now: float) -> tuple[str, int]:
+        stale = self.stale_after is not None and now - self.t_previous > self.stale_after
+        if self.previous is None or stale:
+            self.previous, self.t_previous = counter, now
+            return ("ok" if self.stale_after is None else "resync"), 0
+        step = (counter - self.previous) % self.modulo
+        if step == 0:
+            return "duplicated", 0
+        if step >= self.modulo - self.late_window:
+            return "late", 0
+        self.previous, self.t_previous = counter, now
+        return "ok", step - 1

@@ -47,13 +47,18 @@ class ClockedListener(can.Listener):
     def now(self) -> float:
         return self._sync_time if self._sync_time is not None else self._clock()
 
+    def set_time(self, t: float) -> None:
+        """Synchronous mode: frames handed over from now on were received at ``t``."""
+        self._sync_time = t
+
     def on_message_received(self, msg: can.Message) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
 
 
 class SyncDispatcher:
     """Deterministic reception: ``poll(t)`` hands every frame waiting on ``bus`` to each listener, in
-    arrival order, with receive time ``t``. Returns the number of frames."""
+    arrival order, with receive time ``t`` (listeners with a ``set_time`` method are told ``t`` first).
+    Returns the number of frames."""
 
     def __init__(self, bus: can.BusABC, listeners: Iterable[can.Listener]) -> None:
         self.bus = bus
@@ -61,8 +66,8 @@ class SyncDispatcher:
 
     def poll(self, t: float) -> int:
         for lst in self.listeners:
-            if isinstance(lst, ClockedListener):
-                lst._sync_time = t
+            if hasattr(lst, "set_time"):
+                lst.set_time(t)
         n = 0
         recv = self.bus.recv
         while (msg := recv(timeout=0)) is not None:

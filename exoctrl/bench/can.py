@@ -1,0 +1,265 @@
+"""``exoctrl bench can``: bus load at 1 kHz, per-tick encode/send/receive/decode time on the virtual bus,
+and the drive watchdog's latency over injected bus silences.
+
+Bus load: 4 joints at 1 kHz, one command and one feedback frame (8 bytes each) per joint per tick, plus
+the 2-byte heartbeats of the host and the 4 drives every 100 ms, worst-case bit stuffing (formulas in
+``exoctrl.can.busload``). Classical CAN at 1 Mbit/s cannot carry that (> 100 %), so the design sends
+the same 8-byte frames as CAN FD with bit rate switch (1 Mbit/s arbitration, 5 Mbit/s data), the
+default bus configuration; the alternatives are computed beside it.
+
+Timing: ``command`` = host clamps + encodes + sends 4 command frames, drives receive + decode + check
+them; ``feedback`` = drives encode + send 4 feedback frames, host receives + decodes + checks them and
+builds the feedback arrays; ``roundtrip`` = both, per tick. python-can's virtual bus itself (it deep-copies
+every frame per receiver) is measured alone as ``virtual_bus_only``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import time
+
+import numpy as np
+
+HELP = "CAN: bus load at 1 kHz (classical vs CAN FD), encode+send+receive+decode time, watchdog latency"
+
+DT = 0.001
+_channels = itertools.count()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="small version (fewer ticks and silences)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the silence schedule")
+
+
+def load_table(config=None) -> dict:
+    """Bus load of the 1 kHz traffic for the configured design and the alternatives."""
+    from exoctrl.can.busload import Traffic, bus_load
+    from exoctrl.can.config import CanConfig
+
+    config = config or CanConfig()
+    n = len(config.nodes)
+    hb = Traffic("heartbeat", n + 1, 2, config.heartbeat_period)
+    per_joint = [Traffic("command", n, 8, DT), Traffic("feedback", n, 8, DT), hb]
+    rate = float(config.bus.get("bitrate", 1e6))
+    data_rate = float(config.bus.get("data_bitrate", rate))
+    per_leg = [Traffic("command", n // 2, 8, DT), Traffic("feedback", n // 2, 8, DT),
+               Traffic("heartbeat", n // 2 + 1, 2, config.heartbeat_period)]
+    combined = [Traffic("command (all joints)", 1, 8 * n, DT), Traffic("feedback", n, 8, DT), hb]
+    return {
+        "classical_1M": bus_load(per_joint, 1e6),
+        "classical_1M_per_leg_bus": bus_load(per_leg, 1e6),
+        "fd_1M_2M": bus_load(per_joint, 1e6, fd=True, data_bitrate=2e6),
+        "fd_1M_5M": bus_load(per_joint, 1e6, fd=True, data_bitrate=5e6),
+        "fd_1M_2M_combined_command": bus_load(combined, 1e6, fd=True, data_bitrate=2e6),
+        "configured": bus_load(per_joint, rate, fd=config.fd, data_bitrate=data_rate),
+    }
+
+
+def _pair(config):
+    from exoctrl.can.config import CanConfig
+    from exoctrl.can.transport import open_bus
+
+    channel = f"exoctrl-bench-{next(_channels)}"
+    bus_cfg = {**config.bus, "channel": channel} if config.bus.get("interface") == "virtual" else config.bus
+    cfg = CanConfig(**{**config.__dict__, "bus": bus_cfg})
+    return cfg, open_bus(cfg.bus), open_bus(cfg.bus)
+
+
+def measure_timing(n_ticks: int, config=None) -> dict:
+    """Per-tick wall time of the command and feedback paths over ``n_ticks`` ticks (us: median, p99)."""
+    from exoctrl.can.config import CanConfig
+    from exoctrl.can.host import JointBus, Mode
+    from exoctrl.can.transport import SyncDispatcher
+    from sim.drives import DriveArray
+
+    cfg, host_bus, drive_bus = _pair(config or CanConfig())
+    try:
+        host = JointBus(host_bus, cfg)
+        rx = SyncDispatcher(host_bus, [host])
+        drives = DriveArray(drive_bus, cfg)
+        q, qd = np.zeros(4), np.zeros(4)
+        cmd, fb, bare = [], [], []
+        clock = time.perf_counter
+        for k in range(n_ticks):
+            t = k * DT
+            v = [0.5 * math.sin(2 * math.pi * t + j) for j in range(4)]
+            t0 = clock()
+            host.send_commands(Mode.VELOCITY, v, 5.0, 0.0, t)
+            drives.poll(t)
+            t1 = clock()
+            tau = drives.update(t, q, qd)
+            qd = qd + DT * (tau - 0.5 * qd) / 0.05
+            q = q + DT * qd
+            t2 = clock()
+            drives.publish(t + DT, q, qd)
+            rx.poll(t + DT)
+            host.feedback(t + DT)
+            t3 = clock()
+            cmd.append(t1 - t0)
+            fb.append(t3 - t2)
+        import can
+
+        for k in range(n_ticks):
+            t0 = clock()
+            for j in range(4):
+                host_bus.send(can.Message(arbitration_id=0x101 + j, data=bytes(8), is_extended_id=False, is_fd=True,
+                                          bitrate_switch=True, timestamp=k * DT), timeout=0)
+            while drive_bus.recv(timeout=0) is not None:
+                pass
+            bare.append(clock() - t0)
+    finally:
+        host_bus.shutdown()
+        drive_bus.shutdown()
+    cmd_us, fb_us, bare_us = (np.asarray(x) * 1e6 for x in (cmd, fb, bare))
+    rt = cmd_us + fb_us
+    stats = {}
+    for name, arr in (("command", cmd_us), ("feedback", fb_us), ("roundtrip", rt), ("virtual_bus_only", bare_us)):
+        stats[name] = {"median_us": float(np.median(arr)), "p99_us": float(np.percentile(arr, 99))}
+    return stats
+
+
+def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None) -> dict:
+    """Closed loop host -> bus -> drives with ``n_silences`` host silences (no command frames) at random
+    times. Ground truth from the injector's windows: the last command delivered before a silence at tick
+    k0 gives the timeout tick k0 + timeout/dt; latency = first tick all drives are safe minus that tick.
+    After each silence the host sees the latched fault in the feedback and clears it (ClearFault=1 on the
+    commands until the feedback shows it cleared), so the safe interval is known exactly and checked
+    tick by tick."""
+    from exoctrl.can.config import CanConfig
+    from exoctrl.can.faults import FaultyBus
+    from exoctrl.can.host import FAULT_WATCHDOG, JointBus, Mode
+    from exoctrl.can.transport import SyncDispatcher
+    from sim.drives import DriveArray, DriveConfig
+
+    cfg, host_bus, drive_bus = _pair(config or CanConfig())
+    drive = drive or DriveConfig(safe_damping=cfg.safe_damping, damping_max=cfg.damping_max)
+    timeout_ticks = int(round(drive.watchdog_timeout / DT))
+    rng = np.random.default_rng(seed)
+    # silences in their own slots of 120 ms: start 20..40 ms into the slot, 12..50 ms long
+    lengths = rng.integers(timeout_ticks + 2, 51, n_silences)
+    starts = np.arange(n_silences) * 120 + 20 + rng.integers(0, 21, n_silences)
+    silences = [(s * DT - DT / 2, n * DT) for s, n in zip(starts, lengths)]  # window edges between ticks
+    n_ticks = int(starts[-1] + 120) if n_silences else 0
+    try:
+        faulty = FaultyBus(host_bus, silences=silences)
+        host = JointBus(faulty, cfg)
+        rx = SyncDispatcher(host_bus, [host])
+        drives = DriveArray(drive_bus, cfg, drive)
+        q, qd = np.zeros(4), np.zeros(4)
+        safe = np.zeros(n_ticks, dtype=bool)
+        law_ok = np.ones(n_ticks, dtype=bool)
+        delivered = np.zeros(n_ticks, dtype=bool)
+        for k in range(n_ticks):
+            t = k * DT
+            rx.poll(t)
+            fb = host.feedback(t)
+            if np.any(fb.faults & FAULT_WATCHDOG) and not faulty.silent(t):
+                host.clear_faults(t)
+            v = [0.5 * math.sin(2 * math.pi * t + j) for j in range(4)]
+            host.send_commands(Mode.VELOCITY, v, 5.0, 0.0, t)
+            delivered[k] = not faulty.silent(t)
+            drives.poll(t)
+            tau = drives.update(t, q, qd)
+            safe[k] = bool(np.all(drives.safe))
+            if safe[k]:  # the safe law is really in force: tau_ref = -safe_damping qd
+                law_ok[k] = all(abs(d.tau_ref + drive.safe_damping * d.qd) < 1e-9 for d in drives.nodes)
+            qd = qd + DT * (tau - 0.5 * qd) / 0.05
+            q = q + DT * qd
+            drives.publish(t + DT, q, qd)
+    finally:
+        host_bus.shutdown()
+        drive_bus.shutdown()
+    latencies, premature = [], 0
+    # where the drives must be safe: tick 0 (the first frame only synchronises the counter), and from the
+    # timeout to one tick after the silence (again the first frame resynchronises, the next clears)
+    expected = np.zeros(n_ticks, dtype=bool)
+    expected[0] = n_ticks > 0
+    for s, n in zip(starts, lengths):
+        k0 = int(s) - 1  # last tick whose command was delivered (the window opens half a tick later)
+        k_timeout = k0 + timeout_ticks
+        k_end = int(s + n)  # first tick delivered again
+        expected[k_timeout:k_end + 1] = True
+        ks = k0 + 1 + int(np.argmax(safe[k0 + 1:]))
+        if ks < k_timeout:
+            premature += 1
+        latencies.append(ks - k_timeout if safe[ks] else math.inf)
+    lat = np.asarray(latencies, dtype=float)
+    return {
+        "silences_injected": int(n_silences),
+        "silences_safe": int(np.sum((lat >= 0) & (lat <= 1))),
+        "watchdog_latency_ticks": float(lat.max()) if n_silences else 0.0,
+        "latency_ticks_histogram": {str(int(v)) if math.isfinite(v) else "never": int(c)
+                                    for v, c in zip(*np.unique(lat, return_counts=True))},
+        "premature_trips": premature,
+        "safe_law_violations": int(np.sum(~law_ok)),
+        "unexpected_safe_ticks": int(np.sum(safe & ~expected)),
+        "unexpected_unsafe_ticks": int(np.sum(~safe & expected)),
+        "silence_ticks_delivered": int(np.sum(delivered & _silence_mask(starts, lengths, n_ticks))),
+        "timeout_ticks": timeout_ticks,
+        "ticks": n_ticks,
+    }
+
+
+def _silence_mask(starts: np.ndarray, lengths: np.ndarray, n_ticks: int) -> np.ndarray:
+    mask = np.zeros(n_ticks, dtype=bool)
+    for s, n in zip(starts, lengths):
+        mask[int(s):int(s + n)] = True
+    return mask
+
+
+def run(args: argparse.Namespace) -> dict:
+    quick = bool(getattr(args, "quick", False))
+    seed = int(getattr(args, "seed", 0))
+    loads = load_table()
+    timing = measure_timing(2000 if quick else 20000)
+    wd = watchdog_experiment(20 if quick else 300, seed)
+    cl = loads["classical_1M"]
+    return {
+        "bus_load": loads["configured"]["load"],
+        "bus_design": "CAN FD, 8-byte frames, bit rate switch 1 Mbit/s / 5 Mbit/s",
+        "bus_load_classical_1M": cl["load"],
+        "frames_per_s": cl["frames_per_s"],
+        "frame_counts_per_tick": {"command": 4, "feedback": 4, "heartbeat_per_100ms": 5},
+        "bus_load_alternatives": {k: v["load"] for k, v in loads.items()},
+        "frame_bits_classical_8_bytes": cl["streams"][0]["frame_us"],
+        "roundtrip_median_us": timing["roundtrip"]["median_us"],
+        "roundtrip_p99_us": timing["roundtrip"]["p99_us"],
+        "command_path_median_us": timing["command"]["median_us"],
+        "command_path_p99_us": timing["command"]["p99_us"],
+        "feedback_path_median_us": timing["feedback"]["median_us"],
+        "feedback_path_p99_us": timing["feedback"]["p99_us"],
+        "virtual_bus_only_median_us": timing["virtual_bus_only"]["median_us"],
+        "timing_ticks": 2000 if quick else 20000,
+        **wd,
+        "quick": quick,
+    }
+
+
+def format_table(r: dict) -> str:
+    alt = r["bus_load_alternatives"]
+    lines = [
+        "bus load at 1 kHz, 4 joints (4 command + 4 feedback frames of 8 bytes per tick, 5 heartbeats / 100 ms),",
+        f"worst-case bit stuffing, {r['frames_per_s']:.0f} frames/s:",
+        f"  classical CAN 1 Mbit/s, one bus          {100 * alt['classical_1M']:6.1f} %  (8-byte frame = "
+        f"{r['frame_bits_classical_8_bytes']:.0f} bits)",
+        f"  classical CAN 1 Mbit/s, one bus per leg  {100 * alt['classical_1M_per_leg_bus']:6.1f} % per bus",
+        f"  CAN FD 1/2 Mbit/s, same frames           {100 * alt['fd_1M_2M']:6.1f} %",
+        f"  CAN FD 1/2 Mbit/s, one 32-byte command   {100 * alt['fd_1M_2M_combined_command']:6.1f} %",
+        f"  CAN FD 1/5 Mbit/s, same frames (design)  {100 * alt['fd_1M_5M']:6.1f} %",
+        f"per tick on the virtual bus ({r['timing_ticks']} ticks, median / p99 us):",
+        f"  command path  (host encode+send, drives receive+decode)   {r['command_path_median_us']:7.1f} / "
+        f"{r['command_path_p99_us']:7.1f}",
+        f"  feedback path (drives encode+send, host receive+decode)   {r['feedback_path_median_us']:7.1f} / "
+        f"{r['feedback_path_p99_us']:7.1f}",
+        f"  roundtrip (both)                                          {r['roundtrip_median_us']:7.1f} / "
+        f"{r['roundtrip_p99_us']:7.1f}",
+        f"  python-can virtual bus alone, 4 frames send+recv          {r['virtual_bus_only_median_us']:7.1f}",
+        f"watchdog ({r['timeout_ticks']} ticks timeout): {r['silences_safe']}/{r['silences_injected']} silences safe "
+        f"within 1 tick, worst latency {r['watchdog_latency_ticks']:.0f} ticks, histogram "
+        f"{r['latency_ticks_histogram']}, premature trips {r['premature_trips']}, safe-law violations "
+        f"{r['safe_law_violations']}, ticks safe when not expected {r['unexpected_safe_ticks']}, "
+        f"not safe when expected {r['unexpected_unsafe_ticks']}",
+    ]
+    return "\n".join(lines)

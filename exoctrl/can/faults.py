@@ -1,0 +1,77 @@
+"""Fault injection on the bus for simulation and tests: silences, drops, duplicates, late frames, garbage.
+
+:class:`FaultyBus` wraps a python-can bus (it forwards ``send``/``recv``/``shutdown``/``state``), so it can
+stand in for the bus of a :class:`~exoctrl.can.host.JointBus` or a drive array. Everything random comes
+from a seeded generator; the simulated time is the frame's own ``timestamp``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+import numpy as np
+
+
+def random_frames(rng: np.random.Generator, n: int, ids: Sequence[int] | None = None, t0: float = 0.0,
+                  dt: float = 0.0) -> list[can.Message]:
+    """``n`` random classical frames: ids uniform over 11 bits (or drawn from ``ids``), DLC 0..8, random
+    bytes; timestamps ``t0 + i dt``. Vectorised draw, so 100k frames take well under a second."""
+    arb = rng.choice(np.asarray(ids), n) if ids is not None else rng.integers(0, 0x800, n)
+    dlc = rng.integers(0, 9, n)
+    data = rng.integers(0, 256, (n, 8), dtype=np.uint8)
+    return [can.Message(arbitration_id=int(a), data=data[i, :k].tobytes(), is_extended_id=False,
+                        timestamp=t0 + i * dt) for i, (a, k) in enumerate(zip(arb, dlc))]
+
+
+class FaultyBus:
+    """A bus whose transmit path loses, repeats, delays or silences frames.
+
+    ``drop`` / ``duplicate``: probability per frame; ``delay``: seconds a frame is held before it goes
+    out (released by ``release(t)``, which the runner calls each tick; it keeps its original
+    timestamp); ``silences``: ``(start, duration)`` windows in which nothing is sent.
+    """
+
+    def __init__(self, bus: can.BusABC, *, seed: int = 0, drop: float = 0.0, duplicate: float = 0.0,
+                 delay: float = 0.0, silences: Sequence[tuple[float, float]] = ()) -> None:
+        self.bus = bus
+        self.rng = np.random.default_rng(seed)
+        self.drop, self.duplicate, self.delay = drop, duplicate, delay
+        self.silences = list(silences)
+        self._held: list[tuple[float, can.Message]] = []
+        self.counters = {"dropped": 0, "duplicated": 0, "delayed": 0, "silenced": 0}
+
+    def silent(self, t: float) -> bool:
+        return any(s <= t < s + d for s, d in self.silences)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.silent(msg.timestamp):
+            self.counters["silenced"] += 1
+            return
+        if self.drop and self.rng.random() < self.drop:
+            self.counters["dropped"] += 1
+            return
+        copies = 2 if self.duplicate and self.rng.random() < self.duplicate else 1
+        self.counters["duplicated"] += copies - 1
+        for _ in range(copies):
+            if self.delay > 0:
+                self.counters["delayed"] += 1
+                self._held.append((msg.timestamp + self.delay, msg))
+            else:
+                self.bus.send(msg, timeout)
+
+    def release(self, t: float) -> None:
+        due = [m for when, m in self._held if when <= t + 1e-12]
+        self._held = [(when, m) for when, m in self._held if when > t + 1e-12]
+        for m in due:  # keeps its original timestamp: the time the data was sampled
+            self.bus.send(m)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.bus.recv(timeout)
+
+    @property
+    def state(self) -> can.BusState:
+        return self.bus.state
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,141 @@
+"""Offline replay of a CAN log (``.asc`` / ``.blf``, read with ``can.LogReader``).
+
+Every frame goes through the same listener objects as online - a host :class:`JointBus` (feedback
+checks) and one drive node per joint from ``sim.drives`` (command / parameter / E-stop checks) - on the
+log's own timestamps, so the counts are those the live system would have made. ``replay_log`` takes a
+per-frame callback (``on_frame(frame, host)``) so a controller can be re-run on the recorded feedback.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from exoctrl.can.config import CanConfig
+from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG, JointBus
+from exoctrl.can.messages import MessageSet, default_message_set
+from exoctrl.errors import InputError
+from exoctrl.joints import JOINTS
+
+
+@dataclass(frozen=True)
+class ReplayFrame:
+    """One logged frame: ``kind`` is a DBC kind (Command, Feedback, ...), "AKCommand", "AKReply",
+    "ErrorFrame" or "unknown"; ``joint`` the joint it concerns (or None)."""
+
+    index: int
+    msg: can.Message
+    kind: str
+    joint: str | None
+
+
+def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str | None]]:
+    names: dict[int, tuple[str, str | None]] = {ms.frame_id("EStop"): ("EStop", None),
+                                                ms.frame_id("Heartbeat", 0): ("Heartbeat", "host")}
+    for node in config.nodes:
+        if node.protocol == "ak":
+            names[node.node_id] = ("AKCommand", node.joint)
+            names[config.ak_master_id] = ("AKReply", None)
+        else:
+            for kind in ("Command", "Feedback", "Parameter", "Heartbeat"):
+                names[ms.frame_id(kind, node.node_id)] = (kind, node.joint)
+    return names
+
+
+def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
+               on_frame: Callable[[ReplayFrame, JointBus], None] | None = None) -> dict:
+    """Re-run decoding and safety checks over a log; returns the summary (see ``exoctrl replay``)."""
+    from sim.drives import DriveArray  # the drive-side checks live with the virtual drives
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(2, "no such file", str(path))
+    if path.suffix.lower() not in (".asc", ".blf"):
+        raise InputError(f"{path}: not a CAN log (.asc or .blf)")
+    config = config or CanConfig()
+    ms = MessageSet(config.dbc) if config.dbc else default_message_set()
+    host = JointBus(None, config, messages=ms)
+    drives = DriveArray(None, config, messages=ms)
+    listeners = [host, drives]
+    names = _frame_names(config, ms)
+    per_id: Counter[int] = Counter()
+    faults: list[dict] = []
+    last_faults = [0] * len(JOINTS)
+    n = errors = 0
+    t_first = t_last = None
+    try:
+        reader = can.LogReader(str(path))
+        for n, msg in enumerate(reader, start=1):
+            t = msg.timestamp
+            t_first = t if t_first is None else t_first
+            t_last = t
+            for lst in listeners:
+                lst.set_time(t)
+            if msg.is_error_frame:
+                errors += 1
+                kind, joint = "ErrorFrame", None
+            else:
+                per_id[msg.arbitration_id] += 1
+                kind, joint = names.get(msg.arbitration_id, ("unknown", None))
+            for lst in listeners:
+                lst.on_message_received(msg)
+            if kind in ("Feedback", "AKReply"):
+                for j, f in enumerate(host.faults):
+                    new = int(f) & ~last_faults[j] & (FAULT_WATCHDOG | FAULT_ESTOP)
+                    for bit, label in ((FAULT_WATCHDOG, "watchdog"), (FAULT_ESTOP, "estop")):
+                        if new & bit:
+                            faults.append({"t": t, "joint": JOINTS[j], "fault": label})
+                    last_faults[j] = int(f)
+            if on_frame is not None:
+                on_frame(ReplayFrame(n - 1, msg, kind, joint), host)
+    except (ValueError, OSError) as exc:
+        if isinstance(exc, FileNotFoundError):
+            raise
+        raise InputError(f"{path}: unreadable CAN log after frame {n}: {exc}") from exc
+    drive_counts: Counter[str] = Counter()
+    for d in drives.nodes:
+        drive_counts.update(d.counters)
+    known = {i for i in per_id if i in names}
+    return {
+        "log": str(path),
+        "frames": n,
+        "duration_s": (t_last - t_first) if n else 0.0,
+        "frames_per_id": {f"0x{i:03X}": {"name": _label(names.get(i)), "count": c} for i, c in sorted(per_id.items())},
+        "unknown_id_frames": sum(c for i, c in per_id.items() if i not in known),
+        "error_frames": errors,
+        "host": {k: v for k, v in host.counters.items()
+                 if k in ("accepted", "rejected", "corrupted", "duplicated", "late", "lost", "implausible", "estops_seen")},
+        "drives": {k: drive_counts[k] for k in ("accepted", "rejected", "corrupted", "duplicated", "late", "lost",
+                                                  "clamped", "param_rejected", "estops")},
+        "rejected": host.counters["rejected"] + drive_counts["rejected"],
+        "faults": faults,
+    }
+
+
+def _label(entry: tuple[str, str | None] | None) -> str:
+    if entry is None:
+        return "unknown"
+    kind, joint = entry
+    return f"{kind}/{joint}" if joint else kind
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"{summary['log']}: {summary['frames']} frames over {summary['duration_s']:.3f} s, "
+             f"{summary['error_frames']} error frames, {summary['unknown_id_frames']} on unknown ids, "
+             f"{summary['rejected']} rejected"]
+    lines.append(f"{'id':>6}  {'message':<22} {'frames':>9}")
+    for fid, entry in summary["frames_per_id"].items():
+        lines.append(f"{fid:>6}  {entry['name']:<22} {entry['count']:>9}")
+    lines.append("host (feedback checks): " + ", ".join(f"{k} {v}" for k, v in summary["host"].items()))
+    lines.append("drives (command checks): " + ", ".join(f"{k} {v}" for k, v in summary["drives"].items()))
+    if summary["faults"]:
+        lines.append("faults reported by drives:")
+        lines.extend(f"  t={f['t']:.4f} s {f['joint']}: {f['fault']}" for f in summary["faults"])
+    else:
+        lines.append("faults reported by drives: none")
+    return "\n".join(lines)
