@@ -4,8 +4,9 @@
 |---|---|
 | ``ankle-mass`` | 3.5 kg strapped at the left ankle (seed paper, Edinburgh data) |
 | ``shank-mass`` | 1 kg strapped at mid left shank (seed paper, Tokyo data) |
-| ``weakness`` | left-leg muscle stiffness, damping and torque limits scaled by ``1 - 0.7 * severity`` |
-| ``stiff-knee`` | left swing knee flexion of the patient's own policy pi reduced by ``50 % * severity`` |
+| ``weakness`` | left-leg muscle stiffness, damping and torque limits scaled by ``1 - 0.5 * severity`` |
+| ``stiff-knee`` | left swing knee flexion of the patient's own policy pi reduced by ``20 % * severity`` (more makes the toe drag:
+|  | the sagittal model has no hip hiking or circumduction to compensate) | |
 | ``spasticity`` | velocity-dependent left knee resistance: extra damping ``4 N m s/rad * severity`` |
 
 Masses and muscle changes live in the MJCF (``sim.world``); the stiff knee lives in pi (``sim.patient``).
@@ -21,8 +22,8 @@ from exoctrl.errors import InputError
 PATHOLOGIES = ("ankle-mass", "shank-mass", "weakness", "stiff-knee", "spasticity")
 ANKLE_MASS = 3.5  # kg
 SHANK_MASS = 1.0  # kg
-WEAKNESS_DROP = 0.7
-STIFF_KNEE_DROP = 0.5
+WEAKNESS_DROP = 0.5
+STIFF_KNEE_DROP = 0.2
 SPASTIC_DAMPING = 4.0  # N m s / rad
 
 

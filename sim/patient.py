@@ -48,6 +48,7 @@ STEP_LENGTH_EXPONENT = 0.3  # step length ~ cadence^0.3 (faster cadence, longer 
 STRIDE_JITTER = 0.02  # relative SD of step length from stride to stride
 MOTOR_NOISE = 0.02  # rad/s SD of the noise added to pi (Ornstein-Uhlenbeck, 0.1 s)
 MOTOR_NOISE_TAU = 0.1
+LOAD_ADAPTATION = 0.5  # fraction of an added mass the patient's feedforward has learned
 CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
 _TABLE_SIZE = 2000
 _WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL")
@@ -63,6 +64,14 @@ def check_cadence(cadence: float) -> float:
             or not CADENCE_RANGE[0] <= cadence <= CADENCE_RANGE[1]:
         raise InputError(f"cadence {cadence!r} steps/min outside {CADENCE_RANGE[0]:g}-{CADENCE_RANGE[1]:g}")
     return float(cadence)
+
+
+def _adapted(pathology: Pathology | None, adaptation: float) -> Pathology | None:
+    """What the internal model believes: an added mass scaled by ``adaptation``; other pathologies are
+    not in the body model."""
+    if pathology is None or pathology.name not in ("ankle-mass", "shank-mass") or adaptation == 0.0:
+        return None
+    return Pathology(pathology.name, pathology.severity * adaptation)
 
 
 def _stiff_knee_window(phi: np.ndarray) -> np.ndarray:
@@ -108,7 +117,7 @@ class PatientSim:
     def __init__(self, subject: Subject | str = "S1", pathology: Pathology | str | None = None,
                  cadence: float = DEFAULT_CADENCE, seed: int = 0, physics_dt: float = 1e-3,
                  control_dt: float = 5e-3, step_length: float | None = None, strength: float = 1.0,
-                 noise: float = 1.0):
+                 noise: float = 1.0, load_adaptation: float = LOAD_ADAPTATION):
         import mujoco
 
         self._mj = mujoco
@@ -120,6 +129,8 @@ class PatientSim:
                 raise InputError(f"{name} {value!r} s outside {lo:g}-0.02 s")
         if not isinstance(strength, (int, float)) or not 0.05 <= strength <= 5.0:
             raise InputError(f"strength {strength!r} outside 0.05-5")
+        if not isinstance(load_adaptation, (int, float)) or not 0.0 <= load_adaptation <= 1.0:
+            raise InputError(f"load_adaptation {load_adaptation!r} outside 0-1")
         if step_length is not None and not (isinstance(step_length, (int, float)) and 0.1 <= step_length <= 1.2):
             raise InputError(f"step_length {step_length!r} m outside 0.1-1.2 m")
         self.seed = int(seed)
@@ -131,8 +142,8 @@ class PatientSim:
         self.dt = physics_dt
         self._ctrl_every = max(1, int(round(control_dt / physics_dt)))
         self.dynamics = Dynamics(self.xml)
-        # The patient's internal model knows its own body and the exo, not the pathology's extra load.
-        self._internal = self.dynamics if self.pathology is None else Dynamics(build_xml(self.subject, None))
+        # The patient's internal model knows its own body and the exo, and a fraction of an added load.
+        self._internal = Dynamics(build_xml(self.subject, _adapted(self.pathology, load_adaptation)))
         names = self._internal.joint_names
         plan_joints = list(JOINTS) + ["ankle_l", "ankle_r"]
         self._plan_to_model = np.array([names.index(j) for j in plan_joints])
