@@ -57,7 +57,8 @@ class EventPhaseEstimator:
     plausible stride period; ``refractory`` fraction of the current period during which a new left strike
     is ignored (contact chatter); ``lost_factor``: no strike for ``lost_factor`` periods -> not valid;
     ``use_opposite``: re-anchor at the right heel strike at the opposite-contact fraction learned online
-    (starts at 0.5), which halves the extrapolation horizon; ``threshold`` contact level counted as ground.
+    (starts at 0.5), which halves the extrapolation horizon; ``threshold`` contact level counted as ground;
+    ``min_off`` (s): a strike counts only after the foot was off the ground that long (switch bounce).
     """
 
     def __init__(
@@ -70,6 +71,7 @@ class EventPhaseEstimator:
         lost_factor: float = 1.6,
         use_opposite: bool = True,
         threshold: float = 0.5,
+        min_off: float = 0.1,
     ) -> None:
         if n_strides < 1:
             raise ValueError(f"n_strides must be >= 1, got {n_strides}")
@@ -83,7 +85,8 @@ class EventPhaseEstimator:
         self.lost_factor = float(lost_factor)
         self.use_opposite = bool(use_opposite)
         self.threshold = float(threshold)
-        self._periods = np.zeros(self.n_strides)
+        self.min_off = float(min_off)
+        self._periods = [0.0] * self.n_strides
         self.estimate = PhaseEstimate()
         self.reset()
 
@@ -95,17 +98,24 @@ class EventPhaseEstimator:
         self._phi_anchor = 0.0
         self._opposite = 0.5  # mean fraction of the right heel strike, learned online
         self._prev_contact = (True, True)  # no strike counted on the first sample
+        self._t_off = [math.inf, math.inf]  # when each foot last left the ground
         self.estimate.valid = False
         self.estimate.confidence = 0.0
 
     def _period(self) -> float:
         n = self._n_periods
-        return float(self._periods[:n].sum() / n)
+        return sum(self._periods[:n]) / n
 
     def update(self, t: float, sensors: Sensors) -> PhaseEstimate:
         c = sensors.contact
         left, right = c[0] > self.threshold, c[1] > self.threshold
-        rise_l, rise_r = left and not self._prev_contact[0], right and not self._prev_contact[1]
+        prev, t_off = self._prev_contact, self._t_off
+        rise_l = left and not prev[0] and t - t_off[0] >= self.min_off
+        rise_r = right and not prev[1] and t - t_off[1] >= self.min_off
+        if prev[0] and not left:
+            t_off[0] = t
+        if prev[1] and not right:
+            t_off[1] = t
         self._prev_contact = (left, right)
         est = self.estimate
         period = self._period() if self._n_periods else math.nan
@@ -192,8 +202,9 @@ class PhasePortraitEstimator:
         a = (hip - (hip.max() + hip.min()) / 2) / ((hip.max() - hip.min()) / 2)
         v = (vel - (vel.max() + vel.min()) / 2) / ((vel.max() - vel.min()) / 2)
         ang = np.arctan2(-v, a)
-        if np.unwrap(ang)[-1] - ang[0] < np.pi:
-            raise ValueError("template hip curve does not turn forwards in the phase portrait (flexion must be positive)")
+        turns = (np.unwrap(ang)[-1] - ang[0]) / TWO_PI
+        if not 0.5 < turns < 1.5:
+            raise ValueError(f"template hip curve makes {turns:.2f} revolutions in the phase portrait, not one")
         offset = float(ang[0])
         table = None
         if use_table:
@@ -270,11 +281,39 @@ class PhasePortraitEstimator:
         self._prev_angle = frac
         if self.table is not None:
             frac = float(np.interp(frac, self.table[0], self.table[1]))
-            if frac >= 1.0:
-                frac = 0.0
+        if frac >= 1.0:
+            frac = 0.0
         radius = math.sqrt(an * an + vn * vn)
         est.fraction = frac
         est.k = phase_index(frac, self.boundaries)
         est.confidence = min(1.0, radius)
         est.valid = self._turns >= 1.0 and half_a >= self.min_amplitude and radius >= self.min_radius
+        return est
+
+
+class ClockPhaseEstimator:
+    """Phase from the clock at a fixed cadence: fraction = ((t - t0) / period) mod 1, t0 the first sample's
+    time plus ``offset`` * period. Always valid: for a treadmill or trainer that imposes the cadence, for
+    the time-indexed template baseline, and for tests that need a phase independent of the sensors."""
+
+    def __init__(self, period: float, boundaries: Sequence[float] = DEFAULT_BOUNDARIES, offset: float = 0.0) -> None:
+        if not period > 0:
+            raise ValueError(f"period must be positive, got {period}")
+        self.period = float(period)
+        self.offset = float(offset)
+        self.boundaries = _check_boundaries(boundaries)
+        self.estimate = PhaseEstimate()
+        self.reset()
+
+    def reset(self) -> None:
+        self._t0 = math.nan
+
+    def update(self, t: float, sensors: Sensors) -> PhaseEstimate:
+        if self._t0 != self._t0:
+            self._t0 = t
+        est = self.estimate
+        est.fraction = ((t - self._t0) / self.period + self.offset) % 1.0
+        est.k = phase_index(est.fraction, self.boundaries)
+        est.confidence = 1.0
+        est.valid = True
         return est

@@ -54,7 +54,7 @@ def _clip(v: float, lo: float, hi: float) -> float:
 
 class CorrectionQP:
     """One tick's correction QP (see the module docstring). ``weights`` W (4,), ``lam`` lambda, ``mu`` (all
-    dimensionless, applied to rad/s terms); OSQP tolerances ``eps`` (abs and rel) and ``max_iter``.
+    dimensionless, applied to rad/s terms); OSQP tolerances ``eps`` (abs and rel), ``max_iter``, ``polish``.
 
     ``solve(target, d_prev, lb, ub, rows, out) -> status`` writes d into ``out`` (zeros unless solved);
     ``rows`` holds per leg the constraint row (unit length or zero), flattened. Statistics: ``n_solved``,
@@ -71,6 +71,7 @@ class CorrectionQP:
         max_iter: int = 4000,
         eq_tol: float = EQ_TOL,
         fallback_exact: bool = True,
+        polish: bool = True,
     ) -> None:
         w = np.asarray(weights, dtype=float)
         if w.shape != (4,) or not np.all(w > 0) or lam < 0 or mu < 0:
@@ -90,9 +91,9 @@ class CorrectionQP:
         self.n_solved = self.n_failed = self.n_repaired = self.n_fallback = 0
         self.max_eq_residual = 0.0
         if solver == "osqp":
-            self._setup_osqp(eps, max_iter)
+            self._setup_osqp(eps, max_iter, polish)
 
-    def _setup_osqp(self, eps: float, max_iter: int) -> None:
+    def _setup_osqp(self, eps: float, max_iter: int, polish: bool) -> None:
         import osqp
         import scipy.sparse as sp
 
@@ -103,7 +104,7 @@ class CorrectionQP:
         A = sp.csc_matrix((np.ones(8), np.array([0, 2, 0, 3, 1, 4, 1, 5]), np.array([0, 2, 4, 6, 8])), shape=(6, 4))
         self._osqp = osqp.OSQP()
         self._osqp.setup(
-            P, self._q, A, np.full(6, -1.0), np.full(6, 1.0), verbose=False, polish=True, warm_starting=True,
+            P, self._q, A, np.full(6, -1.0), np.full(6, 1.0), verbose=False, polishing=polish, warm_starting=True,
             eps_abs=eps, eps_rel=eps, max_iter=max_iter, polish_refine_iter=3,
         )
         from osqp import SolverStatus

@@ -1,0 +1,124 @@
+"""Soft real-time loop: a fixed period, overrun count, timing statistics on exit, clean stop on SIGINT /
+SIGTERM; an offline mode (simulated clock, no sleeping) for simulation."""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class LoopStats:
+    """Timing of a run (times in microseconds): ``ticks`` run, ``overruns`` ticks that ended after the next
+    tick's start time, ``skipped`` periods dropped to resynchronise after an overrun of more than one
+    period, ``stopped_by`` "ticks" | "duration" | "callback" | "SIGINT" | "SIGTERM", tick compute time and
+    start lateness (real-time mode only; 0 offline) median / p99 / max."""
+
+    ticks: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    stopped_by: str = ""
+    tick_median_us: float = 0.0
+    tick_p99_us: float = 0.0
+    tick_max_us: float = 0.0
+    late_median_us: float = 0.0
+    late_p99_us: float = 0.0
+    late_max_us: float = 0.0
+
+    def summary(self) -> str:
+        return (
+            f"{self.ticks} ticks ({self.stopped_by}), {self.overruns} overruns, {self.skipped} skipped; tick "
+            f"median {self.tick_median_us:.1f} us, p99 {self.tick_p99_us:.1f} us, max {self.tick_max_us:.1f} us; "
+            f"start lateness median {self.late_median_us:.1f} us, p99 {self.late_p99_us:.1f} us"
+        )
+
+
+class RealTimeLoop:
+    """Call ``tick(t) -> bool | None`` every ``period`` seconds (returning False stops the loop).
+
+    ``offline``: t = i * period with no sleeping (simulation as fast as it goes). Otherwise t is the
+    monotonic clock time since start; the loop sleeps until each tick's start time (the last ``spin`` s by
+    busy-waiting, 0 = sleep only, kinder to a shared machine). Up to ``keep`` tick timings are kept for the
+    statistics (a ring beyond that)."""
+
+    def __init__(self, period: float = 0.001, offline: bool = False, spin: float = 0.0, keep: int = 1_000_000) -> None:
+        if not period > 0:
+            raise ValueError(f"period must be positive, got {period}")
+        self.period, self.offline, self.spin, self.keep = float(period), bool(offline), float(spin), int(keep)
+        self._stop: str | None = None
+
+    def stop(self, reason: str = "callback") -> None:
+        """Ask the loop to stop after the current tick (thread- and signal-safe)."""
+        self._stop = reason
+
+    def run(self, tick: Callable[[float], bool | None], n_ticks: int | None = None, duration: float | None = None) -> LoopStats:
+        self._stop = None
+        limit = math.inf if n_ticks is None else int(n_ticks)
+        if duration is not None:
+            limit = min(limit, int(round(duration / self.period)))
+        if limit == math.inf:
+            limit_reason = ""
+        else:
+            limit_reason = "ticks" if n_ticks is not None and limit == n_ticks else "duration"
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, lambda s, f: self.stop(signal.Signals(s).name))
+        n_keep = self.keep if limit == math.inf else max(1, min(self.keep, int(limit)))
+        work = np.zeros(n_keep)
+        late = np.zeros(n_keep)
+        stats = LoopStats()
+        clock = time.perf_counter
+        i = 0
+        try:
+            t_start = clock()
+            next_t = 0.0
+            while i < limit and self._stop is None:
+                if self.offline:
+                    t = i * self.period
+                    w0 = clock()
+                    go_on = tick(t)
+                    work[i % n_keep] = clock() - w0
+                else:
+                    now = clock() - t_start
+                    wait = next_t - now
+                    if wait > self.spin:
+                        time.sleep(wait - self.spin)
+                    while clock() - t_start < next_t:
+                        pass
+                    w0 = clock()
+                    t = w0 - t_start
+                    late[i % n_keep] = t - next_t
+                    go_on = tick(t)
+                    w1 = clock()
+                    work[i % n_keep] = w1 - w0
+                    next_t += self.period
+                    behind = (w1 - t_start) - next_t
+                    if behind > 0:
+                        stats.overruns += 1
+                        if behind > self.period:  # resynchronise rather than burst to catch up
+                            skip = int(behind / self.period)
+                            stats.skipped += skip
+                            next_t += skip * self.period
+                i += 1
+                if go_on is False:
+                    self.stop("callback")
+        finally:
+            for sig, h in handlers.items():
+                signal.signal(sig, h)
+        stats.ticks = i
+        stats.stopped_by = self._stop or limit_reason
+        n = min(i, n_keep)
+        if n:
+            w, lt = work[:n] * 1e6, late[:n] * 1e6
+            stats.tick_median_us, stats.tick_p99_us, stats.tick_max_us = (
+                float(np.median(w)), float(np.percentile(w, 99)), float(w.max()))
+            stats.late_median_us, stats.late_p99_us, stats.late_max_us = (
+                float(np.median(lt)), float(np.percentile(lt, 99)), float(lt.max()))
+        return stats
