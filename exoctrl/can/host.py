@@ -346,8 +346,8 @@ class JointBus(ClockedListener):
                 if p == "ak":
                     self._send(self._cmd_ids[j], ak.ENTER_MOTOR_MODE, t)
 
-    def stop(self, t: float) -> None:
-        """Zero-torque command to every joint, AK actuators out of motor mode."""
+    def disable(self, t: float) -> None:
+        """Zero-torque command to every joint, AK actuators out of motor mode (end of a session)."""
         self.send_commands(Mode.ZERO_TORQUE, 0.0, 0.0, 0.0, t)
         with self._lock:
             for j, p in enumerate(self._protocols):
