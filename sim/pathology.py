@@ -5,8 +5,10 @@
 | ``ankle-mass`` | 3.5 kg strapped at the left ankle (seed paper, Edinburgh data) |
 | ``shank-mass`` | 1 kg strapped at mid left shank (seed paper, Tokyo data) |
 | ``weakness`` | left-leg muscle stiffness, damping and torque limits scaled by ``1 - 0.5 * severity`` |
-| ``stiff-knee`` | left swing knee flexion of the patient's own policy pi reduced by ``20 % * severity`` (more makes the toe drag:
-|  | the sagittal model has no hip hiking or circumduction to compensate) | |
+| ``stiff-knee`` | left swing knee flexion of the patient's own policy pi reduced by ``20 % * severity`` |
+
+More knee stiffness than that makes the left toe drag on the belt and the walk break down: the sagittal model
+has no hip hiking or circumduction to compensate.
 | ``spasticity`` | velocity-dependent left knee resistance: extra damping ``4 N m s/rad * severity`` |
 
 Masses and muscle changes live in the MJCF (``sim.world``); the stiff knee lives in pi (``sim.patient``).

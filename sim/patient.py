@@ -48,7 +48,7 @@ STEP_LENGTH_EXPONENT = 0.3  # step length ~ cadence^0.3 (faster cadence, longer 
 STRIDE_JITTER = 0.02  # relative SD of step length from stride to stride
 MOTOR_NOISE = 0.02  # rad/s SD of the noise added to pi (Ornstein-Uhlenbeck, 0.1 s)
 MOTOR_NOISE_TAU = 0.1
-LOAD_ADAPTATION = 0.5  # fraction of an added mass the patient's feedforward has learned
+LOAD_ADAPTATION = 0.8  # fraction of an added mass the patient's feedforward has learned
 CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
 _TABLE_SIZE = 2000
 _WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL")
@@ -226,7 +226,7 @@ class PatientSim:
 
     @property
     def step_length(self) -> float:
-        """Commanded step length (m) of the current stride: set by cadence (or fixed by the caller)."""
+        """Commanded mean step length (m): set by cadence (or fixed by the caller); belt = it x cadence."""
         return self._step_length
 
     def set_cadence(self, cadence: float) -> None:
@@ -279,10 +279,11 @@ class PatientSim:
             base = self._fixed_step_length
         else:
             base = self.step_length_natural * (self._cadence / NORMATIVE_CADENCE) ** STEP_LENGTH_EXPONENT
-        self._step_length = base * self._jitter
+        # The treadmill keeps its speed; stride-to-stride variability moves only the foot placement.
+        self._step_length = base
         self._freq = self._cadence / 120.0  # strides per second
-        self._belt_speed = self._step_length * self._cadence / 60.0
-        self._placement_offset = 0.5 * (self._step_length - self.step_length_natural)
+        self._belt_speed = base * self._cadence / 60.0
+        self._placement_offset = 0.5 * (base * self._jitter - self.step_length_natural)
         self.data.ctrl[self._belt_act] = -self._belt_speed
 
     def _row(self, phi: float, leg: int) -> np.ndarray:

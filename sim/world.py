@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -56,6 +57,7 @@ HUMAN_RANGE_DEG = {"hip": (-30.0, 120.0), "knee": (-5.0, 120.0), "ankle": (-40.0
 # Patient muscle servo per joint for a 70 kg person: stiffness N m/rad, damping N m s/rad, torque limit N m.
 MUSCLE = {"hip": (900.0, 30.0, 160.0), "knee": (700.0, 18.0, 140.0), "ankle": (400.0, 8.0, 140.0)}
 SOLREF = "0.005 1"
+EXAMPLE_DIR = Path(__file__).resolve().parents[1] / "robots" / "hipknee_exo"
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,10 @@ def nominal_pelvis_height(subject: Subject) -> float:
     shank = thigh - curves["knee"](phi)
     legs = subject.thigh_length * np.cos(thigh) + subject.shank_length * np.cos(shank)
     return float(subject.ankle_height + legs.mean())
+
+
+# Exo-only model: human segments keep their frames but no mass (Pinocchio wants an inertial per body).
+_NO_MASS = '<inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>'
 
 
 def _f(x: float) -> str:
@@ -235,3 +241,28 @@ def build_model(subject: Subject | str, pathology: Pathology | str | None = None
     import mujoco
 
     return mujoco.MjModel.from_xml_string(build_xml(subject, pathology))
+
+
+def write_examples(folder=None) -> list[str]:
+    """Write the static examples in ``robots/hipknee_exo``: S1's world, S1's exo-only model and the
+    subject table (``python -m sim.world``)."""
+    from exoctrl.fileio import atomic_write
+    from sim.anthropometry import SUBJECTS
+
+    folder = Path(folder) if folder else EXAMPLE_DIR
+    rows = ["subject,height_m,mass_kg,thigh_m,shank_m,foot_m,ankle_height_m,hip_width_m,"
+            "thigh_kg,shank_kg,foot_kg,trunk_kg,pelvis_height_m"]
+    for s in SUBJECTS.values():
+        rows.append(",".join([s.name] + [f"{v:.4f}" for v in (
+            s.height, s.mass, s.thigh_length, s.shank_length, s.foot_length, s.ankle_height, s.hip_width,
+            s.segment("thigh").mass, s.segment("shank").mass, s.segment("foot").mass, s.trunk_mass,
+            nominal_pelvis_height(s))]))
+    written = []
+    for name, text in (("hipknee_exo.xml", build_xml("S1")), ("hipknee_exo_only.xml", build_xml("S1", part="exo")),
+                       ("anthropometry.csv", "\n".join(rows) + "\n")):
+        written.append(str(atomic_write(folder / name, text)))
+    return written
+
+
+if __name__ == "__main__":
+    print("\n".join(write_examples()))
