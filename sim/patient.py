@@ -349,7 +349,7 @@ class PatientSim:
         mj.mj_step(m, d)
         check = d.qpos.sum() + d.qvel.sum()
         if not math.isfinite(check) or d.time < self._last_time:
-            self._fault("state not finite or reset by MuJoCo")
+            self._fault("state not finite or reset by MuJoCo", self._last_time + self.dt)
         self._last_time = d.time
         self._plan += self._u * self.dt
         new_phi = self._phi + self._freq * self.dt
@@ -389,11 +389,15 @@ class PatientSim:
         if warned:
             self._fault(f"MuJoCo warnings {', '.join(warned)}")
 
-    def _fault(self, why: str) -> None:
+    def _fault(self, why: str, time: float | None = None) -> None:
+        """FaultError naming the time and the state (MuJoCo may already have reset a diverged state, so
+        the state shown is the plan's joint angles too)."""
         d = self.data
+        t = d.time if time is None else time
         q = np.array2string(np.asarray(d.qpos), precision=3)
         qd = np.array2string(np.asarray(d.qvel), precision=3)
-        raise FaultError(f"unstable simulation at t={d.time:.4f} s ({why}): qpos={q} qvel={qd}")
+        plan = np.array2string(self._plan, precision=3)
+        raise FaultError(f"unstable simulation at t={t:.4f} s ({why}): qpos={q} qvel={qd} planned joints={plan}")
 
     def _state(self) -> PatientState:
         d = self.data

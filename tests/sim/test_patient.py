@@ -1,0 +1,150 @@
+"""The walking patient: Eq. 2 intention, contact with the moving belt, faults, bad input, reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from exoctrl.errors import FaultError, InputError
+from exoctrl.joints import JOINTS, limit_arrays
+from sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
+from sim.patient import PatientSim, phase_index
+from sim.reference import normative_curves
+
+
+def _walk(sim: PatientSim, seconds: float, exo=None):
+    n = int(round(seconds / sim.dt))
+    rec = {k: [] for k in ("time", "q", "contact", "phase", "penetration", "support_saturated", "A", "b",
+                           "u_intended", "phase_k", "foot_pos", "belt_speed")}
+    for _ in range(n):
+        s = sim.step(exo)
+        for k in rec:
+            rec[k].append(getattr(s, k))
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+@pytest.fixture(scope="module")
+def healthy_walk():
+    sim = PatientSim("S4", cadence=106, seed=3)
+    return sim, _walk(sim, 14.0)
+
+
+def test_state_layout(healthy_walk):
+    sim, w = healthy_walk
+    assert w["q"].shape[1] == len(JOINTS)
+    assert w["A"].shape[1:] == (2, 2) and w["b"].shape[1:] == (2,)
+    assert set(np.unique(w["phase_k"])) == {0, 1, 2}
+
+
+def test_intention_satisfies_task_constraint(healthy_walk):
+    """Eq. 1: A_k u = b_k for each leg at every sample (u is built as A^+ b + N pi)."""
+    _, w = healthy_walk
+    for leg in (0, 1):
+        lhs = np.einsum("ni,ni->n", w["A"][:, leg], w["u_intended"][:, 2 * leg:2 * leg + 2])
+        np.testing.assert_allclose(lhs, w["b"][:, leg], atol=1e-9)
+
+
+def test_stance_task_is_belt_speed(healthy_walk):
+    _, w = healthy_walk
+    stance = w["phase_k"][:, 0] == 0
+    np.testing.assert_allclose(w["b"][stance, 0], -w["belt_speed"][stance])
+
+
+def test_walks_at_metronome_cadence_without_penetration(healthy_walk):
+    _, w = healthy_walk
+    t = w["time"]
+    hs = heel_strikes(t, w["contact"][:, 0])
+    hs = hs[t[hs] > 2.0]
+    assert hs.size >= 9
+    assert cadence_from_strikes(t, hs) == pytest.approx(106.0, rel=0.03)
+    assert w["penetration"][t > 2.0].max() < 5e-3
+    assert not w["support_saturated"][t > 2.0].any()
+    # the foot on the belt really moves backwards with it during stance
+    k0 = (w["phase_k"][:, 0] == 0) & w["contact"][:, 0] & (t > 2.0)
+    vx = np.gradient(w["foot_pos"][:, 0, 0], t)
+    assert np.median(vx[k0]) == pytest.approx(-w["belt_speed"][0], rel=0.15)
+
+
+def test_hip_knee_rom_in_normative_band(healthy_walk, shared_data):
+    """Healthy subject at a comfortable cadence (106 steps/min): ROM inside the +-2 SD band."""
+    _, w = healthy_walk
+    norm = normative_curves(shared_data / "normative" / "gaitutils_normal.gcd")
+    t = w["time"]
+    hs = heel_strikes(t, w["contact"][:, 0])
+    hs = hs[t[hs] > 2.0]
+    for col, name in ((0, "hip"), (1, "knee")):
+        mean_cycle = np.rad2deg(normalise_cycles(t, w["q"][:, col], hs)).mean(axis=0)
+        check = rom_check(mean_cycle, *norm[name])
+        assert check.inside, check
+
+
+def test_phase_boundaries():
+    assert [phase_index(p) for p in (0.0, 0.49, 0.5, 0.72, 0.73, 0.99)] == [0, 0, 1, 1, 2, 2]
+
+
+def test_same_seed_same_walk_other_seed_differs():
+    a = _walk(PatientSim("S2", seed=5), 1.5)["q"]
+    b = _walk(PatientSim("S2", seed=5), 1.5)["q"]
+    c = _walk(PatientSim("S2", seed=6), 1.5)["q"]
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-4
+
+
+def test_reset_replays():
+    sim = PatientSim("S1", seed=2)
+    first = _walk(sim, 0.5)["q"]
+    sim.reset()
+    np.testing.assert_array_equal(_walk(sim, 0.5)["q"], first)
+
+
+def test_exo_torque_changes_motion_and_is_clipped():
+    free = PatientSim("S3", seed=1, noise=0.0)
+    pushed = PatientSim("S3", seed=1, noise=0.0)
+    huge = np.array([500.0, 0.0, 0.0, 0.0])
+    for _ in range(300):
+        a, b = free.step(), pushed.step(huge)
+    assert b.q[0] - a.q[0] > np.deg2rad(0.5)  # hip pushed into flexion against the patient's muscles
+    applied = pushed.data.actuator_force[pushed._exo_act] * pushed.model.actuator_gear[pushed._exo_act, 0]
+    np.testing.assert_allclose(applied, [limit_arrays()["torque_max"][0], 0, 0, 0])
+
+
+def test_set_cadence_mid_run():
+    sim = PatientSim("S5", cadence=93, seed=0)
+    w1 = _walk(sim, 8.0)
+    sim.set_cadence(129)
+    w2 = _walk(sim, 9.0)
+    t = np.concatenate([w1["time"], w2["time"]])
+    c = np.concatenate([w1["contact"][:, 0], w2["contact"][:, 0]])
+    hs = heel_strikes(t, c)
+    before = hs[(t[hs] > 2.0) & (t[hs] < 8.0)]
+    after = hs[t[hs] > 11.0]
+    assert cadence_from_strikes(t, before) == pytest.approx(93, rel=0.03)
+    assert cadence_from_strikes(t, after) == pytest.approx(129, rel=0.03)
+    assert w2["belt_speed"][-1] > w1["belt_speed"][-1]
+
+
+def test_unstable_simulation_raises_fault_naming_time():
+    sim = PatientSim("S1")
+    sim.run(0.1)
+    sim.data.qvel[sim._vadr[1]] = np.nan
+    with pytest.raises(FaultError, match=r"t=0\.10"):
+        sim.step()
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    (dict(cadence=39.0), "cadence"),
+    (dict(cadence=201.0), "cadence"),
+    (dict(cadence=float("nan")), "cadence"),
+    (dict(pathology="limp"), "limp"),
+    (dict(pathology="ankle-mass:2"), "severity"),
+    (dict(subject="S0"), "S0"),
+    (dict(physics_dt=0.5), "physics_dt"),
+])
+def test_bad_input_before_simulation(kwargs, word):
+    with pytest.raises(InputError, match=word):
+        PatientSim(**kwargs)
+    sim = PatientSim("S1")
+    with pytest.raises(InputError, match="cadence"):
+        sim.set_cadence(250)
+    with pytest.raises(InputError, match="4 values"):
+        sim.step(np.zeros(3))
