@@ -163,8 +163,9 @@ def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None)
             drives.poll(t)
             tau = drives.update(t, q, qd)
             safe[k] = bool(np.all(drives.safe))
-            if safe[k]:  # the safe law is really in force: tau_ref = -safe_damping qd
-                law_ok[k] = all(abs(d.tau_ref + drive.safe_damping * d.qd) < 1e-9 for d in drives.nodes)
+            if safe[k]:  # the safe law is really in force: tau_ref = -safe_damping qd (or 0 for "zero")
+                gain = drive.safe_damping if drive.safe_mode == "damping" else 0.0
+                law_ok[k] = all(abs(d.tau_ref + gain * d.qd) < 1e-9 for d in drives.nodes)
             qd = qd + DT * (tau - 0.5 * qd) / 0.05
             q = q + DT * qd
             drives.publish(t + DT, q, qd)

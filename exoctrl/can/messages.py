@@ -262,7 +262,8 @@ class Sequence:
         self.t_previous = -math.inf
 
     def check(self, counter: int, now: float) -> tuple[str, int]:
-        stale = self.stale_after is not None and now - self.t_previous > self.stale_after
+        # 1 ns slack: on a simulated clock t = k dt, a gap of exactly stale_after is not stale
+        stale = self.stale_after is not None and now - self.t_previous > self.stale_after + 1e-9
         if self.previous is None or stale:
             self.previous, self.t_previous = counter, now
             return ("ok" if self.stale_after is None else "resync"), 0
