@@ -1,0 +1,114 @@
+"""``exoctrl bench sim``: speed of the patient simulation alone and its steady-walking checks.
+
+JSON keys: ``realtime_factor`` (median over runs of simulated / wall time, 1 kHz physics, one
+``PatientSim.step()`` per millisecond incl. building the state), ``realtime_factor_runs``,
+``walking`` (one object per subject x cadence: ``cadence_measured``, ``cadence_error_pct``,
+``max_penetration_mm``, ``support_saturated_fraction``, ``hs_phase_offset``, hip/knee ``_rom``, ``_min``,
+``_max``, ``_in_band``, ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``, ``knee_rms_change``,
+``hip_rms_change``, ``hip_max_change``, ``cadence_normal/abnormal``), ``targets`` (pass/fail of the issue's
+targets as measured here), ``settings``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+HELP = "Patient simulation: realtime factor at 1 kHz and steady-walking checks (cadence, penetration, ROM)"
+PAPER_CADENCES = (93.0, 106.0, 119.0, 129.0, 140.0)
+COMFORTABLE = 106.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="S4 at 106 only, 10 s walks")
+    parser.add_argument("--duration", type=float, default=None, help="seconds per walk (default 60, quick 10)")
+    parser.add_argument("--subjects", default=None, help="comma-separated (default S1..S7, quick S4)")
+    parser.add_argument("--processes", type=int, default=min(2, os.cpu_count() or 1))
+
+
+def _speed(seconds: float, repeats: int) -> list[float]:
+    from sim.patient import PatientSim
+
+    out = []
+    for r in range(repeats):
+        sim = PatientSim("S4", cadence=COMFORTABLE, seed=r)
+        n = int(round(seconds / sim.dt))
+        start = time.perf_counter()
+        for _ in range(n):
+            sim.step()
+        out.append(seconds / (time.perf_counter() - start))
+    return out
+
+
+def _walk_job(job):
+    from sim.evaluate import as_dict, check_walk, record_walk
+    from sim.reference import default_normative_path
+
+    subject, pathology, cadence, duration = job
+    walk = record_walk(subject, pathology, cadence, duration)
+    return as_dict(check_walk(walk, default_normative_path())), walk
+
+
+def run(args: argparse.Namespace) -> dict:
+    import multiprocessing
+
+    from sim.evaluate import pathology_effect
+
+    quick = args.quick
+    duration = args.duration or (10.0 if quick else 60.0)
+    subjects = args.subjects.split(",") if args.subjects else (["S4"] if quick else [f"S{i}" for i in range(1, 8)])
+    cadences = (COMFORTABLE,) if quick else PAPER_CADENCES
+    rtf = _speed(5.0 if quick else 20.0, 3)
+    jobs = [(s, None, c, duration) for s in subjects for c in cadences]
+    jobs.append(("S4", "ankle-mass", COMFORTABLE, duration))
+    if args.processes > 1:
+        with multiprocessing.get_context("spawn").Pool(args.processes) as pool:
+            results = pool.map(_walk_job, jobs)
+    else:
+        results = [_walk_job(j) for j in jobs]
+    walking = [r[0] for r in results[:-1]]
+    normal = next(w for (r, w), j in zip(results, jobs) if j[0] == "S4" and j[2] == COMFORTABLE and j[1] is None)
+    effect = pathology_effect(normal, results[-1][1])
+    comfortable = [w for w in walking if w["cadence"] == COMFORTABLE]
+    targets = {
+        "realtime_factor_ge_20": statistics.median(rtf) >= 20.0,
+        "cadence_within_3pct": all(abs(w["cadence_error_pct"]) <= 3.0 for w in walking),
+        "penetration_le_5mm": all(w["max_penetration_mm"] <= 5.0 for w in walking),
+        "support_never_saturated": all(w["support_saturated_fraction"] == 0.0 for w in walking),
+        "rom_in_band_at_comfortable_cadence": all(w["hip_in_band"] and w["knee_in_band"] for w in comfortable),
+        "ankle_mass_cadence_kept_3pct": abs(effect["cadence_abnormal"] - effect["cadence_normal"])
+        <= 0.03 * effect["cadence_normal"],
+    }
+    return {
+        "realtime_factor": statistics.median(rtf),
+        "realtime_factor_runs": rtf,
+        "walking": walking,
+        "ankle_mass": effect,
+        "targets": targets,
+        "settings": {"physics_dt": 1e-3, "duration_s": duration, "subjects": subjects, "cadences": list(cadences),
+                     "comfortable_cadence": COMFORTABLE, "quick": quick,
+                     "note": "timings on a shared 2-core machine; other jobs may load it"},
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = [f"realtime factor (patient alone, 1 kHz): {result['realtime_factor']:.1f}x "
+             f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])})", "",
+             "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"]
+    for w in result["walking"]:
+        lines.append(
+            f"{w['subject']:>7} {w['cadence']:7.0f} {w['cadence_measured']:9.1f} {w['cadence_error_pct']:5.2f} "
+            f"{w['max_penetration_mm']:7.2f} {100 * w['support_saturated_fraction']:5.1f}   "
+            f"{w['hip_rom']:5.1f} [{w['hip_min']:5.1f}, {w['hip_max']:5.1f}] {'in ' if w['hip_in_band'] else 'OUT'}   "
+            f"{w['knee_rom']:5.1f} [{w['knee_min']:5.1f}, {w['knee_max']:5.1f}] {'in ' if w['knee_in_band'] else 'OUT'}  "
+            f"{w['hs_phase_offset']:+.3f}")
+    e = result["ankle_mass"]
+    lines += ["", f"ankle mass (S4, {COMFORTABLE:g}/min): swing knee peak {e['swing_knee_peak_normal']:.1f} -> "
+              f"{e['swing_knee_peak_abnormal']:.1f} deg (at {e['swing_knee_peak_timing_normal_pct']:.0f} -> "
+              f"{e['swing_knee_peak_timing_abnormal_pct']:.0f} %), knee RMS change {e['knee_rms_change']:.2f} deg, "
+              f"hip RMS change {e['hip_rms_change']:.2f} deg (max {e['hip_max_change']:.2f}), cadence "
+              f"{e['cadence_normal']:.1f} -> {e['cadence_abnormal']:.1f}", "",
+              "targets: " + ", ".join(f"{k}={'met' if v else 'NOT met'}" for k, v in result["targets"].items())]
+    return "\n".join(lines)

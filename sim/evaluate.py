@@ -1,0 +1,145 @@
+"""Steady-walking checks of the simulated patient (used by ``exoctrl bench sim`` and the slow tests):
+cadence from physical heel strikes, foot penetration into the belt, body-weight-support saturation,
+hip and knee range of motion against the normative +-2 SD band, and the effect of a pathology."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
+from sim.patient import PatientSim
+from sim.reference import normative_curves
+
+SETTLE = 3.0  # s of walking ignored before measuring
+
+
+@dataclass
+class Walk:
+    """Recorded walk at physics rate (after the settle time): arrays and the heel strikes of the left leg."""
+
+    subject: str
+    pathology: str
+    cadence: float
+    time: np.ndarray
+    q: np.ndarray
+    contact: np.ndarray
+    phase: np.ndarray
+    penetration: np.ndarray
+    saturated: np.ndarray
+    strikes: np.ndarray
+
+    def mean_cycle(self, joint: int) -> np.ndarray:
+        """Mean left-heel-strike-normalised curve (51 points, degrees) of joint column ``joint``."""
+        return np.rad2deg(normalise_cycles(self.time, self.q[:, joint], self.strikes)).mean(axis=0)
+
+
+def record_walk(subject: str, pathology: str | None, cadence: float, duration: float, seed: int = 0) -> Walk:
+    sim = PatientSim(subject, pathology, cadence=cadence, seed=seed)
+    sim.run(SETTLE)
+    n = int(round(duration / sim.dt))
+    time, q, contact = np.empty(n), np.empty((n, 4)), np.empty((n, 2), bool)
+    phase, pen, sat = np.empty(n), np.empty(n), np.empty(n, bool)
+    for i in range(n):
+        s = sim.step()
+        time[i], q[i], contact[i], phase[i] = s.time, s.q, s.contact, s.phase
+        pen[i], sat[i] = s.penetration, s.support_saturated
+    return Walk(subject, pathology or "none", cadence, time, q, contact, phase, pen, sat,
+                heel_strikes(time, contact[:, 0]))
+
+
+@dataclass(frozen=True)
+class WalkCheck:
+    subject: str
+    pathology: str
+    cadence: float
+    duration: float
+    strides: int
+    cadence_measured: float
+    cadence_error_pct: float
+    max_penetration_mm: float
+    support_saturated_fraction: float
+    hs_phase_offset: float
+    hip_rom: float
+    hip_min: float
+    hip_max: float
+    hip_in_band: bool
+    knee_rom: float
+    knee_min: float
+    knee_max: float
+    knee_in_band: bool
+
+
+def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
+    """Measures of one walk; ROM fields are NaN / False when the normative file is not available."""
+    measured = cadence_from_strikes(walk.time, walk.strikes)
+    hs_phase = walk.phase[walk.strikes]
+    # circular mean of the metronome phase at physical heel strikes, in (-0.5, 0.5]
+    offset = float(np.angle(np.exp(2j * np.pi * hs_phase).mean()) / (2 * np.pi)) if hs_phase.size else float("nan")
+    fields = {}
+    norm = normative_curves(normative_path) if normative_path and Path(normative_path).is_file() else None
+    for col, name in ((0, "hip"), (1, "knee")):
+        curve = walk.mean_cycle(col) if walk.strikes.size >= 2 else np.full(51, np.nan)
+        if norm is not None and np.isfinite(curve).all():
+            rc = rom_check(curve, *norm[name])
+            fields.update({f"{name}_rom": rc.rom, f"{name}_min": rc.min, f"{name}_max": rc.max,
+                           f"{name}_in_band": rc.inside})
+        else:
+            fields.update({f"{name}_rom": float(np.ptp(curve)), f"{name}_min": float(np.min(curve)),
+                           f"{name}_max": float(np.max(curve)), f"{name}_in_band": False})
+    return WalkCheck(subject=walk.subject, pathology=walk.pathology, cadence=walk.cadence,
+                     duration=float(walk.time[-1] - walk.time[0]), strides=max(0, walk.strikes.size - 1),
+                     cadence_measured=measured, cadence_error_pct=100.0 * (measured - walk.cadence) / walk.cadence,
+                     max_penetration_mm=1e3 * float(walk.penetration.max()),
+                     support_saturated_fraction=float(walk.saturated.mean()), hs_phase_offset=offset, **fields)
+
+
+def pathology_effect(normal: Walk, abnormal: Walk) -> dict:
+    """How a pathology changes the left leg: swing knee peak, hip curve change, cadence kept."""
+    kn, ka = normal.mean_cycle(1), abnormal.mean_cycle(1)
+    hn, ha = normal.mean_cycle(0), abnormal.mean_cycle(0)
+    return {
+        "pathology": abnormal.pathology,
+        "swing_knee_peak_normal": float(kn.max()), "swing_knee_peak_abnormal": float(ka.max()),
+        "swing_knee_peak_timing_normal_pct": float(2 * kn.argmax()), "swing_knee_peak_timing_abnormal_pct": float(2 * ka.argmax()),
+        "knee_rms_change": float(np.sqrt(np.mean((ka - kn) ** 2))),
+        "hip_rms_change": float(np.sqrt(np.mean((ha - hn) ** 2))),
+        "hip_max_change": float(np.abs(ha - hn).max()),
+        "cadence_normal": cadence_from_strikes(normal.time, normal.strikes),
+        "cadence_abnormal": cadence_from_strikes(abnormal.time, abnormal.strikes),
+    }
+
+
+def as_dict(check: WalkCheck) -> dict:
+    return asdict(check)
+
+
+def plot_against_normative(walks: list[Walk], normative_path: str | Path, path: str | Path) -> Path:
+    """Figure: hip and knee mean cycles of ``walks`` over the normative mean +-2 SD band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exoctrl.fileio import atomic_path
+
+    norm = normative_curves(normative_path)
+    x = np.linspace(0, 100, 51)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (col, name) in zip(axes, ((0, "hip"), (1, "knee"))):
+        mean, sd = norm[name]
+        ax.fill_between(x, mean - 2 * sd, mean + 2 * sd, color="0.8", label="normative +-2 SD")
+        ax.plot(x, mean, "k", lw=1.5, label="normative mean")
+        for w in walks:
+            ax.plot(x, w.mean_cycle(col), lw=1.2, label=f"{w.subject} {w.cadence:g}/min {w.pathology}")
+        ax.set_xlabel("gait cycle (% from left heel strike)")
+        ax.set_ylabel(f"{name} flexion (deg)")
+        ax.set_title(f"left {name}")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return Path(path)
