@@ -109,9 +109,10 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
         "unknown_id_frames": sum(c for i, c in per_id.items() if i not in known),
         "error_frames": errors,
         "host": {k: v for k, v in host.counters.items()
-                 if k in ("accepted", "rejected", "corrupted", "duplicated", "late", "lost", "implausible", "estops_seen")},
-        "drives": {k: drive_counts[k] for k in ("accepted", "rejected", "corrupted", "duplicated", "late", "lost",
-                                                  "clamped", "param_rejected", "estops")},
+                 if k in ("accepted", "rejected", "resync", "corrupted", "duplicated", "late", "lost", "implausible",
+                          "estops_seen")},
+        "drives": {k: drive_counts[k] for k in ("accepted", "rejected", "resync", "corrupted", "duplicated", "late",
+                                                  "lost", "clamped", "param_rejected", "estops", "special")},
         "rejected": host.counters["rejected"] + drive_counts["rejected"],
         "faults": faults,
     }
