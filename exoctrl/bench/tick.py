@@ -64,22 +64,24 @@ def _controller(policy, solver: str, period: float):
     return Controller(NullspaceCorrection(policy, constraints), EventPhaseEstimator(), AssistConfig(solver=solver))
 
 
+WARMUP = 3000  # ticks (3 s) before timing: the event estimator locks at the second heel strike
+
+
 def _time_ticks(ctl, signals, n: int, record: list | None = None) -> np.ndarray:
     from exoctrl.control.types import QP_SOLVED, Sensors
 
     s = Sensors()
+    for i in range(WARMUP):
+        ctl.step(signals.sensors(i, s))
     times = np.empty(n)
     clock = time.perf_counter
-    qp = ctl.qp
     for i in range(n):
-        signals.sensors(i, s)
+        signals.sensors(WARMUP + i, s)
         t0 = clock()
         c = ctl.step(s)
         times[i] = clock() - t0
         if record is not None and c.qp_status == QP_SOLVED and len(record) < 20000:
             record.append((list(ctl._target), c.delta_u.copy(), list(ctl._lb), list(ctl._ub), list(ctl._rows)))
-        del c
-    del qp
     return times * 1e6
 
 
@@ -178,7 +180,7 @@ def run(args: argparse.Namespace) -> dict:
     n = args.ticks or (10_000 if args.quick else 100_000)
     if n < 1000:
         raise InputError(f"--ticks {n}: need at least 1000")
-    signals = normative_signals(gcd, duration=n / 1000.0 + 1.0, seed=args.seed)
+    signals = normative_signals(gcd, duration=(n + WARMUP) / 1000.0 + 1.0, seed=args.seed)
     policy, policy_name = _policy(args.seed)
     result: dict = {"ticks": n, "policy": policy_name, "load_note": "2-core machine shared with other jobs"}
     instances: list = []

@@ -38,6 +38,8 @@ def _leg_segment(n0: float, n1: float, lb0: float, ub0: float, lb1: float, ub1: 
     """Interval of s with lb <= n s <= ub (both components); empty when lo > hi."""
     lo, hi = -math.inf, math.inf
     for n, lb, ub in ((n0, lb0, ub0), (n1, lb1, ub1)):
+        if lb > ub:
+            return math.inf, -math.inf
         if abs(n) > _ZERO_ROW:
             a, b = lb / n, ub / n
             if a > b:
@@ -147,6 +149,8 @@ class CorrectionQP:
         return status
 
     def _solve_osqp(self, target, d_prev, lb, ub, rows, out) -> int:
+        if lb[0] > ub[0] or lb[1] > ub[1] or lb[2] > ub[2] or lb[3] > ub[3]:
+            return QP_INFEASIBLE  # OSQP rejects such bounds in update and would keep the last ones
         w, mu = self._w, self.mu
         self._q[:] = [-2.0 * (w[i] * target[i] + mu * d_prev[i]) for i in range(4)]
         self._l[2:] = lb
@@ -154,7 +158,8 @@ class CorrectionQP:
         self._set_rows(rows)
         raw = self._raw
         if raw is not None:
-            raw.update_data_vec(q=self._q, l=self._l, u=self._u)
+            if raw.update_data_vec(q=self._q, l=self._l, u=self._u):
+                return QP_FAILED  # data rejected: never solve the previous tick's problem
             raw.solve()
             status = raw.info.status_val
             x = raw.solution.x

@@ -1,0 +1,405 @@
+"""The tick: limits never exceeded (hypothesis), corrections against hand-computed answers, faults."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from exoctrl.control.config import AssistConfig
+from exoctrl.control.constraints import CallableConstraints, PhaseConstraints, row_from_projection
+from exoctrl.control.controller import Controller
+from exoctrl.control.corrections import (
+    NullspaceCorrection,
+    PathTracking,
+    TemplateTracking,
+    Transparent,
+    mean_cycle,
+)
+from exoctrl.control.phase import ClockPhaseEstimator, EventPhaseEstimator
+from exoctrl.control.synthetic import LimitCyclePolicy
+from exoctrl.control.types import (
+    FAULT_LIMIT_GUARD,
+    FAULT_NONFINITE,
+    FAULT_PHASE_LOST,
+    FAULT_RANGE,
+    FAULT_STALE,
+    MODE_TORQUE,
+    MODE_VELOCITY,
+    QP_SOLVED,
+    Sensors,
+    fault_names,
+)
+from exoctrl.errors import InputError
+from exoctrl.joints import JOINTS, JointLimits
+
+WIDE = {j: JointLimits(-3.0, 3.0, 100.0, 1e4) for j in JOINTS}
+CYCLE = np.stack([0.3 + 0.35 * np.cos(2 * np.pi * np.arange(100) / 100),
+                  0.6 + 0.45 * np.sin(2 * np.pi * np.arange(100) / 100)], axis=1)
+
+
+def sensors(t, q, qd, contact=(1.0, 0.0)):
+    return Sensors(t=float(t), q=np.array(q, float), qd=np.array(qd, float), contact=np.array(contact, float))
+
+
+# ------------------------------------------------------------------------------------------ property test
+@st.composite
+def scenario(draw):
+    f = lambda lo, hi: draw(st.floats(lo, hi, allow_nan=False, allow_infinity=False))  # noqa: E731
+    limits = {}
+    for j in JOINTS:
+        lo = f(-1.5, 0.0)
+        limits[j] = JointLimits(lo, lo + f(0.3, 2.5), f(0.3, 12.0), f(2.0, 80.0))
+    ratio = min(lim.torque_max / lim.velocity_max for lim in limits.values())
+    cfg = AssistConfig(
+        dt=f(0.0005, 0.01), rate_limit=f(1.0, 3000.0), damping=f(0.2, 40.0),
+        safe_damping=f(0.05, 1.0) * ratio, lam=f(0.0, 1.0), mu=f(0.0, 1.0),
+        gain=(f(0.0, 5.0), f(0.0, 5.0), f(0.0, 5.0)), deadband=(f(0.0, 0.3),) * 3,
+        forgetting=draw(st.booleans()), solver=draw(st.sampled_from(["osqp", "exact"])),
+        command_mode=draw(st.sampled_from(["velocity", "torque"])),
+    )
+    kind = draw(st.sampled_from(["nullspace", "template", "path", "transparent"]))
+    ff = np.array([f(-100.0, 100.0) for _ in range(4)]) if draw(st.booleans()) else None
+    ticks = []
+    for _ in range(6):
+        q = [f(limits[j].position_min, limits[j].position_max) for j in JOINTS]
+        qd = [f(-2.0 * limits[j].velocity_max, 2.0 * limits[j].velocity_max) for j in JOINTS]
+        ticks.append((q, qd))
+    theta = [f(0.0, math.pi) for _ in range(3)]
+    return limits, cfg, kind, ff, ticks, theta, f(0.5, 2.0)
+
+
+def _correction(kind, cfg, theta):
+    if kind == "nullspace":
+        policy = LimitCyclePolicy(nullspace_spread=[0.05, 0.1, 0.05])
+        return NullspaceCorrection(policy, PhaseConstraints.from_angles(theta), cfg)
+    if kind == "template":
+        return TemplateTracking(CYCLE, period=1.1, stiffness=8.0, gain=2.0)
+    if kind == "path":
+        return PathTracking(CYCLE, stiffness=8.0, gain=2.0)
+    return Transparent()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario())
+def test_limits_never_exceeded(sc):
+    limits, cfg, kind, ff, ticks, theta, period = sc
+    feed = None if ff is None else (lambda q, qd, out: out.__setitem__(slice(None), ff))
+    ctl = Controller(_correction(kind, cfg, theta), ClockPhaseEstimator(period), cfg, limits, feed)
+    qmin, qmax = ctl.q_min, ctl.q_max
+    vmax, tmax = ctl.v_max, ctl.tau_max
+    d_prev = np.zeros(4)
+    for i, (q, qd) in enumerate(ticks):
+        c = ctl.step(sensors(i * cfg.dt, q, qd))
+        v = c.velocity
+        assert np.all(np.abs(v) <= vmax + 1e-12)
+        nxt = np.asarray(q) + v * cfg.dt
+        assert np.all(nxt >= qmin - 1e-12) and np.all(nxt <= qmax + 1e-12)
+        assert np.all(c.damping >= 0.0)
+        if cfg.command_mode == "torque":
+            assert np.all(c.mode == MODE_TORQUE) and np.all(c.damping == 0.0)
+            tau = c.torque_ff
+        else:
+            assert np.all(c.mode == MODE_VELOCITY)
+            tau = c.damping * (v - np.asarray(qd)) + c.torque_ff
+        assert np.all(np.abs(tau) <= tmax + 1e-9)
+        np.testing.assert_allclose(c.delta_u, v - np.asarray(qd), atol=1e-12)
+        if c.qp_status == QP_SOLVED and not c.faults & FAULT_LIMIT_GUARD:
+            assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
+            if kind == "nullspace":
+                r = ctl._rows
+                assert abs(r[0] * c.delta_u[0] + r[1] * c.delta_u[1]) <= 1e-9
+                assert abs(r[2] * c.delta_u[2] + r[3] * c.delta_u[3]) <= 1e-9
+        d_prev = c.delta_u.copy()
+
+
+# --------------------------------------------------------------------------------- corrections by hand
+def _nullspace_controller(**cfg):
+    base = dict(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,))
+    base.update(cfg)
+    config = AssistConfig(**base)
+    policy = LimitCyclePolicy()
+    cons = PhaseConstraints.from_angles([0.4, 1.3, 2.2])
+    return Controller(NullspaceCorrection(policy, cons, config), ClockPhaseEstimator(1.0), config, WIDE), policy
+
+
+def _projected_error(policy, theta, x, u):
+    a = np.array([np.cos(theta), np.sin(theta)])
+    N = np.eye(2) - np.outer(a, a)
+    return N @ (policy.predict_one(np.asarray(x)) - np.asarray(u))
+
+
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_nullspace_correction_is_the_projected_error(solver):
+    ctl, policy = _nullspace_controller(solver=solver)
+    q, qd = [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]
+    # t = 0.2 s at period 1 s: left phase 0 (theta 0.4), right phase fraction 0.7 -> phase 1 (theta 1.3)
+    c = ctl.step(sensors(0.0, q, qd))
+    c = ctl.step(sensors(0.2, q, qd))
+    assert c.qp_status == QP_SOLVED and list(c.k) == [0, 1]
+    np.testing.assert_allclose(c.delta_u[:2], _projected_error(policy, 0.4, q[:2], qd[:2]), atol=1e-8)
+    np.testing.assert_allclose(c.delta_u[2:], _projected_error(policy, 1.3, q[2:], qd[2:]), atol=1e-8)
+    np.testing.assert_allclose(c.velocity, np.asarray(qd) + c.delta_u)
+    np.testing.assert_allclose(c.torque_ff, 0.0)
+    np.testing.assert_allclose(c.damping, ctl.config.damping)
+
+
+def test_deadband_soft_threshold():
+    q, qd = [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]
+    ctl, policy = _nullspace_controller()
+    e = _projected_error(policy, 0.4, q[:2], qd[:2])
+    norm = np.linalg.norm(e)
+    ctl, _ = _nullspace_controller(deadband=(norm - 0.1, 1e3, 1e3))
+    c = ctl.step(sensors(0.0, q, qd))
+    np.testing.assert_allclose(c.delta_u[:2], e * 0.1 / norm, atol=1e-8)  # |d| = |e| - deadband
+    np.testing.assert_allclose(c.delta_u[2:], 0.0, atol=1e-12)  # right leg inside its deadband
+    ctl, _ = _nullspace_controller(deadband=(norm + 0.01, 1e3, 1e3))
+    np.testing.assert_allclose(ctl.step(sensors(0.0, q, qd)).delta_u, 0.0, atol=1e-12)
+
+
+def test_default_deadband_from_reference_spread():
+    policy = LimitCyclePolicy(nullspace_spread=[0.1, 0.2, 0.3])
+    corr = NullspaceCorrection(policy, PhaseConstraints.from_angles([0.0, 1.0, 2.0]), AssistConfig(deadband_scale=2.0))
+    assert corr.deadband == pytest.approx([0.2, 0.4, 0.6])
+    assert NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0, 1, 2])).deadband == [0.0] * 3
+
+
+def test_forgetting_follows_its_ode():
+    cfg = AssistConfig(forgetting=True, forget_tau=2.0, growth=0.4, alpha_max=2.0, error_ref=0.2, deadband=(0.05,))
+    policy = LimitCyclePolicy()
+    corr = NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg)
+    out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
+    x = np.array([0.5, 0.7, 0.1, 0.9])
+    on_cycle = np.array(list(policy.predict_one(x[:2])) + list(policy.predict_one(x[2:])))
+    s = sensors(0.0, x, on_cycle)  # the patient moves exactly as pi: e = 0, inside the deadband
+    for _ in range(1000):  # 1 s of ticks
+        corr.target(s, None, 0, 0, out, rows, err)
+    assert corr.alpha[0] == pytest.approx(math.exp(-1.0 / 2.0), rel=1e-3)  # alpha' = -alpha / tau
+    s = sensors(0.0, x, on_cycle + np.array([1.0, -1.0, 1.0, -1.0]))  # large persistent error: drive = 1
+    for _ in range(3000):
+        corr.target(s, None, 0, 0, out, rows, err)
+    a0 = math.exp(-0.5)
+    expected = min(0.8 + (a0 - 0.8) * math.exp(-3.0 / 2.0), 2.0)  # alpha' = growth - alpha / tau
+    assert corr.alpha[0] == pytest.approx(expected, rel=1e-3)
+
+
+def test_template_tracking_by_hand():
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6)
+    corr = TemplateTracking(CYCLE, period=1.0, stiffness=5.0, gain=1.0, clock="time")
+    ctl = Controller(corr, ClockPhaseEstimator(1.0), cfg, WIDE)
+    # at t = 0 (left phase 0, right 0.5) on the template with the template's velocity: nothing to correct
+    n = len(CYCLE)
+    vel = (np.roll(CYCLE, -1, axis=0) - np.roll(CYCLE, 1, axis=0)) * n / 2.0
+    q = np.concatenate([CYCLE[0], CYCLE[50]])
+    qd = np.concatenate([vel[0], vel[50]])
+    np.testing.assert_allclose(ctl.step(sensors(0.0, q, qd)).delta_u, 0.0, atol=1e-9)
+    ctl.reset()
+    q2 = q + np.array([0.1, 0.0, 0.0, -0.05])
+    np.testing.assert_allclose(ctl.step(sensors(0.0, q2, qd)).delta_u, [-0.5, 0.0, 0.0, 0.25], atol=1e-9)
+
+
+def test_path_tracking_normal_and_tunnel():
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6)
+    circle = np.stack([np.cos(2 * np.pi * np.arange(400) / 400), np.sin(2 * np.pi * np.arange(400) / 400)], axis=1)
+    corr = PathTracking(0.5 * circle + [0.3, 0.6], stiffness=4.0, tunnel=0.02)
+    ctl = Controller(corr, ClockPhaseEstimator(1.0), cfg, WIDE)
+    # left leg outside the polygon, radially off the middle of a side: the nearest point is that side's
+    # midpoint, at radius 0.5 cos(pi / 400); the correction points to the centre, normal to the path
+    ang = 2 * np.pi * 33.5 / 400
+    radial = np.array([np.cos(ang), np.sin(ang)])
+    dist = 0.6 - 0.5 * np.cos(np.pi / 400)
+    x_left = np.array([0.3, 0.6]) + 0.6 * radial
+    x_right = np.array([0.3, 0.6]) + 0.51 * radial  # inside the 0.02 rad tunnel
+    c = ctl.step(sensors(0.0, np.concatenate([x_left, x_right]), np.zeros(4)))
+    np.testing.assert_allclose(c.delta_u[:2], -4.0 * (dist - 0.02) * radial, atol=1e-9)
+    np.testing.assert_allclose(c.delta_u[2:], 0.0, atol=1e-12)
+
+
+def test_transparent_follows_the_patient():
+    ctl = Controller(Transparent(), EventPhaseEstimator())
+    qd = [0.5, -1.0, 2.0, 0.1]
+    c = ctl.step(sensors(0.0, [0.2, 0.4, 0.1, 0.3], qd))
+    np.testing.assert_allclose(c.velocity, qd)
+    np.testing.assert_allclose(c.delta_u, 0.0)
+    assert c.faults == 0  # needs no phase
+
+
+def test_torque_mode_and_feedforward():
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,), command_mode="torque", damping=3.0)
+    policy = LimitCyclePolicy()
+    gravity = np.array([1.0, -2.0, 0.5, 0.0])
+    ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+                     ClockPhaseEstimator(1.0), cfg, WIDE, lambda q, qd, out: out.__setitem__(slice(None), gravity))
+    c = ctl.step(sensors(0.0, [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]))
+    np.testing.assert_allclose(c.torque_ff, 3.0 * c.delta_u + gravity)
+    assert np.all(c.mode == MODE_TORQUE) and np.all(c.damping == 0.0)
+
+
+# ------------------------------------------------------------------------------------------------ faults
+def _walking_controller():
+    cfg = AssistConfig()
+    return Controller(NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+                      ClockPhaseEstimator(1.0), cfg)
+
+
+def _good(i):
+    return sensors(i * 0.001, [0.2 + 1e-4 * i, 0.4, 0.1, 0.3], [0.5, -1.0, 0.3, 0.1])
+
+
+@pytest.mark.parametrize("bad,flag", [
+    (lambda s: s.q.__setitem__(1, np.nan), FAULT_NONFINITE),
+    (lambda s: s.qd.__setitem__(3, np.inf), FAULT_NONFINITE),
+    (lambda s: s.contact.__setitem__(0, np.nan), FAULT_NONFINITE),
+    (lambda s: s.q.__setitem__(0, np.deg2rad(130.0)), FAULT_RANGE),
+])
+def test_bad_sensor_gives_safe_state_and_recovers(bad, flag):
+    ctl = _walking_controller()
+    for i in range(5):
+        assert ctl.step(_good(i)).faults == 0
+    s = _good(5)
+    bad(s)
+    c = ctl.step(s)
+    assert c.faults & flag
+    np.testing.assert_allclose(c.velocity, 0.0)
+    np.testing.assert_allclose(c.damping, ctl.config.safe_damping)
+    np.testing.assert_allclose(c.torque_ff, 0.0)
+    assert ctl.stats()[fault_names(flag)[0]] == 1
+    assert ctl.step(_good(6)).faults == 0
+
+
+def test_stale_sensors_detected_after_stale_time():
+    ctl = _walking_controller()  # stale_time 0.05 s at dt 1 ms: more than 50 identical ticks
+    ctl.step(_good(0))
+    frozen = _good(1)
+    flags = []
+    for i in range(1, 60):
+        frozen.t = i * 0.001
+        flags.append(bool(ctl.step(frozen).faults & FAULT_STALE))
+    # the first frozen sample is a change; 51 identical repeats after it are 51 ms > 50 ms
+    assert not any(flags[:51]) and all(flags[51:])
+    assert ctl.step(_good(61)).faults == 0
+    # time not advancing while values change is stale as well
+    for i in range(55):
+        s = _good(62 + i)
+        s.t = 0.5
+        c = ctl.step(s)
+    assert c.faults & FAULT_STALE
+
+
+def test_phase_lost_gives_zero_correction():
+    cfg = AssistConfig()
+    ctl = Controller(NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+                     EventPhaseEstimator(), cfg)
+    c = ctl.step(sensors(0.0, [0.2, 0.4, 0.1, 0.3], [0.5, -1.0, 0.3, 0.1], contact=(0, 0)))
+    assert c.faults & FAULT_PHASE_LOST
+    np.testing.assert_allclose(c.delta_u, 0.0)
+    np.testing.assert_allclose(c.velocity, [0.5, -1.0, 0.3, 0.1])
+
+
+def test_patient_beyond_velocity_limit_is_clipped_and_flagged():
+    ctl = _walking_controller()
+    c = ctl.step(sensors(0.0, [0.2, 0.4, 0.1, 0.3], [12.0, 0.0, 0.0, 0.0]))  # hip limit 8 rad/s
+    assert c.velocity[0] == pytest.approx(8.0)
+    assert c.faults & FAULT_LIMIT_GUARD
+    assert abs(c.damping[0] * (c.velocity[0] - 12.0)) <= 40.0 + 1e-9
+
+
+# ------------------------------------------------------------------------------------- constraints, config
+def test_constraint_rows_from_angles_and_projections():
+    theta = np.array([0.3, 1.2, 2.9])
+    a = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    N = np.stack([np.eye(2) - np.outer(r, r) for r in a])
+    for cons in (PhaseConstraints.from_angles(theta), PhaseConstraints.from_projections(N)):
+        out = [0.0] * 4
+        cons.rows(2, 1, None, out)
+        # rows are defined up to sign
+        assert abs(abs(np.dot(out[:2], a[2])) - 1.0) < 1e-12 and abs(abs(np.dot(out[2:], a[1])) - 1.0) < 1e-12
+    assert row_from_projection(np.diag([1.0, 0.0])) == pytest.approx([0.0, 1.0])
+
+
+def test_callable_constraints_normalise():
+    cons = CallableConstraints(lambda leg, k, q: np.array([3.0, 4.0]) if leg == 0 else np.zeros(2))
+    out = [0.0] * 4
+    cons.rows(0, 0, np.zeros(4), out)
+    assert out == pytest.approx([0.6, 0.8, 0.0, 0.0])
+
+
+def test_mean_cycle():
+    frac = np.linspace(0, 1, 1000, endpoint=False)
+    tmpl = mean_cycle(np.stack([np.sin(2 * np.pi * frac), frac], axis=1), frac, n_points=10)
+    assert tmpl.shape == (10, 2)
+    assert tmpl[:, 1] == pytest.approx(np.arange(10) / 10 + 0.0495, abs=1e-9)
+    with pytest.raises(ValueError, match="bin"):
+        mean_cycle(np.zeros(5), np.zeros(5), n_points=10)
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(InputError, match="damping"):
+        AssistConfig(damping=-1.0)
+    with pytest.raises(InputError, match="unknown key 'gian'"):
+        AssistConfig.from_mapping({"gian": [1.0]})
+    assert AssistConfig.from_mapping({"gain": [1.0, 2.0, 3.0]}).gain == (1.0, 2.0, 3.0)
+    with pytest.raises(InputError, match="gain has 2 values for 3 phases"):
+        NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0, 1, 2]), AssistConfig(gain=(1.0, 2.0)))
+
+
+# --------------------------------------------------------------------------------------- walking runs
+@pytest.mark.parametrize("solver", ["osqp", "exact"])
+def test_walking_run_keeps_every_limit(shared_data, solver):
+    from exoctrl.control.synthetic import normative_signals
+
+    sig = normative_signals(shared_data / "normative" / "gaitutils_normal.gcd", duration=8.0, seed=3)
+    cfg = AssistConfig(solver=solver, gain=(2.0,))
+    policy = LimitCyclePolicy(center=(0.3, 0.6), rho=0.45, nullspace_spread=[0.05, 0.05, 0.05])
+    ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg),
+                     EventPhaseEstimator(), cfg)
+    s = Sensors()
+    d_prev = np.zeros(4)
+    solved = 0
+    for i in range(sig.t.size):
+        c = ctl.step(sig.sensors(i, s))
+        assert np.all(np.abs(c.velocity) <= ctl.v_max)
+        assert np.all(np.abs(c.damping * (c.velocity - s.qd) + c.torque_ff) <= ctl.tau_max + 1e-9)
+        if c.qp_status == QP_SOLVED:
+            solved += 1
+            assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
+            r = ctl._rows
+            assert abs(r[0] * c.delta_u[0] + r[1] * c.delta_u[1]) <= 1e-9
+            assert abs(r[2] * c.delta_u[2] + r[3] * c.delta_u[3]) <= 1e-9
+        d_prev = c.delta_u.copy()
+    st = ctl.stats()
+    assert st["ticks"] == sig.t.size and st["qp_solved"] == solved
+    # the event estimator locks at the second heel strike (~2.4 s); after that nearly every tick solves
+    assert st["phase_lost"] < 0.35 * sig.t.size
+    assert solved >= 0.98 * (sig.t.size - st["phase_lost"])
+    assert st["qp_failures"] == st["qp_failed"]
+
+
+def test_correction_leaves_the_task_velocity_alone():
+    """A kinematic patient u = a b + N pi_patient(x) with the exo adding delta_u. With K = 1, lam = mu = 0 and
+    no active limit the QP returns d = e = N (pi_ref - u): the corrected motion has exactly the reference's
+    nullspace velocity while a . (u + d) = b, the patient's own task velocity, is untouched."""
+    cfg = AssistConfig(gain=(1.0,), deadband=(0.0,), rate_limit=1e4, lam=0.0, mu=0.0)
+    ref = LimitCyclePolicy(center=(0.3, 0.6), rho=0.4)
+    patient = LimitCyclePolicy(center=(0.3, 0.6), rho=0.25, omega=3.0)  # a smaller, slower cycle
+    theta = 1.1
+    a = np.array([np.cos(theta), np.sin(theta)])
+    N = np.eye(2) - np.outer(a, a)
+    ctl = Controller(NullspaceCorrection(ref, PhaseConstraints.from_angles([theta] * 3), cfg),
+                     ClockPhaseEstimator(1.0), cfg, WIDE)
+    x = np.array([0.5, 0.6, 0.2, 0.7])
+    dt = cfg.dt
+    for i in range(2000):
+        b = 0.3 * np.sin(2 * np.pi * i * dt)  # the patient's own task velocity (speed, step length)
+        u = np.concatenate([a * b + N @ patient.predict_one(x[:2]), a * b + N @ patient.predict_one(x[2:])])
+        c = ctl.step(sensors(i * dt, x, u))
+        assert c.qp_status == QP_SOLVED
+        total = u + c.delta_u
+        for leg in (0, 1):
+            xs, us = x[2 * leg : 2 * leg + 2], total[2 * leg : 2 * leg + 2]
+            assert a @ us == pytest.approx(b, abs=1e-9)
+            np.testing.assert_allclose(N @ us, N @ ref.predict_one(xs), atol=1e-8)
+        x = x + total * dt
