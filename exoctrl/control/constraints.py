@@ -71,6 +71,26 @@ class PhaseConstraints:
         flat = N.reshape(-1, 2, 2)
         return cls(np.array([row_from_projection(n) for n in flat]).reshape(N.shape[:-1]))
 
+    @staticmethod
+    def calibrate_leg(x: np.ndarray, u: np.ndarray, k: np.ndarray, n_phases: int, min_samples: int = 20,
+                      **component_kwargs) -> np.ndarray:
+        """Rows (K, 2) of one leg from its calibration samples: states ``x`` (n, 2), actions ``u`` (n, 2),
+        phase index ``k`` (n,). Per phase: u_ns by Eq. 5 (``exoctrl.learning.NullspaceComponent``), then
+        N_hat by Eq. 8 (``exoctrl.learning.estimate_projection``, p = 1) and its constraint row."""
+        from exoctrl.learning import NullspaceComponent, estimate_projection
+
+        x, u, k = np.asarray(x, float), np.asarray(u, float), np.asarray(k)
+        if x.ndim != 2 or x.shape[1] != 2 or u.shape != x.shape or k.shape != (x.shape[0],):
+            raise ValueError("calibration needs x, u of shape (n, 2) and k of shape (n,)")
+        rows = np.zeros((n_phases, 2))
+        for phase in range(n_phases):
+            m = k == phase
+            if m.sum() < min_samples:
+                raise ValueError(f"calibration: phase {phase} has {int(m.sum())} samples (< {min_samples})")
+            uns = NullspaceComponent(**component_kwargs).fit(x[m], u[m], where=f"phase {phase}").predict(x[m])
+            rows[phase] = row_from_projection(estimate_projection(uns, p=1))
+        return rows
+
     @classmethod
     def from_calibration(
         cls,
@@ -81,26 +101,17 @@ class PhaseConstraints:
         min_samples: int = 20,
         **component_kwargs,
     ) -> "PhaseConstraints":
-        """Algorithm 2 steps 3-4 on a calibration walk: per leg and phase, u_ns by Eq. 5
-        (``NullspaceComponent(**component_kwargs).fit(x, u).predict(x)``), then N_hat by Eq. 8
-        (``estimate_projection(u_ns, p=1)``). ``q``/``qd`` (n, 4) in JOINTS order, ``fraction`` (n,) the
-        left leg's cycle fraction (the right leg's phases are half a cycle later)."""
-        from exoctrl.learning import NullspaceComponent, estimate_projection
-
+        """Algorithm 2 steps 3-4 on a calibration walk of the patient in the device, both legs (see
+        ``calibrate_leg``). ``q``/``qd`` (n, 4) in JOINTS order, ``fraction`` (n,) the left leg's cycle
+        fraction (e.g. from the event estimator); the right leg's phases are half a cycle later."""
         q, qd, fraction = np.asarray(q, float), np.asarray(qd, float), np.asarray(fraction, float)
         if q.ndim != 2 or q.shape[1] != 4 or qd.shape != q.shape or fraction.shape != (q.shape[0],):
             raise ValueError("calibration needs q, qd of shape (n, 4) and fraction of shape (n,)")
         K = len(boundaries)
         rows = np.zeros((2, K, 2))
         for leg, (cols, shift) in enumerate((((0, 1), 0.0), ((2, 3), 0.5))):
-            k_of = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
-            for k in range(K):
-                m = k_of == k
-                if m.sum() < min_samples:
-                    raise ValueError(f"calibration: leg {leg} phase {k} has {int(m.sum())} samples (< {min_samples})")
-                x, u = q[m][:, cols], qd[m][:, cols]
-                uns = NullspaceComponent(**component_kwargs).fit(x, u).predict(x)
-                rows[leg, k] = row_from_projection(estimate_projection(uns, p=1))
+            k = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
+            rows[leg] = cls.calibrate_leg(q[:, cols], qd[:, cols], k, K, min_samples, **component_kwargs)
         return cls(rows)
 
     def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:

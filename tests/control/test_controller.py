@@ -403,3 +403,31 @@ def test_correction_leaves_the_task_velocity_alone():
             assert a @ us == pytest.approx(b, abs=1e-9)
             np.testing.assert_allclose(N @ us, N @ ref.predict_one(xs), atol=1e-8)
         x = x + total * dt
+
+
+def test_constraints_from_calibration_walk_recover_true_angles():
+    """Algorithm 2 steps 3-4 (Eq. 5 then Eq. 8) on a synthetic cohort whose per-(subject, phase) constraint
+    A is known (exoctrl.learning.make_walking_phase_data)."""
+    from exoctrl.learning import angle_difference, make_walking_phase_data
+
+    data = make_walking_phase_data(n_subjects=1, n_cycles=10, random_state=0)
+    rows = PhaseConstraints.calibrate_leg(data.X, data.U, data.phases, 3, n_basis=20, random_state=0)
+    for k in range(3):
+        true = data.A[0, k, 0]
+        err = angle_difference(np.arctan2(rows[k, 1], rows[k, 0]) % np.pi, np.arctan2(true[1], true[0]) % np.pi)
+        assert np.rad2deg(err) < 3.0
+    # both legs in JOINTS layout: draw each left sample's cycle fraction inside its phase, and give the right
+    # leg a sample of the phase half a cycle later, so the right leg's truth is the same A per phase
+    rng = np.random.default_rng(1)
+    b = list(data.phase_boundaries) + [1.0]
+    frac = np.array([rng.uniform(b[k], b[k + 1]) for k in data.phases])
+    k_right = np.array([np.searchsorted(b, (f + 0.5) % 1.0, side="right") - 1 for f in frac])
+    pick = np.array([rng.choice(np.flatnonzero(data.phases == k)) for k in k_right])
+    q = np.concatenate([data.X, data.X[pick]], axis=1)
+    qd = np.concatenate([data.U, data.U[pick]], axis=1)
+    cons = PhaseConstraints.from_calibration(q, qd, frac, data.phase_boundaries, n_basis=20, random_state=0)
+    for leg in (0, 1):
+        for k in range(3):
+            true = data.A[0, k, 0]
+            got = cons.rows_[leg, k]
+            assert abs(abs(got @ true) / np.linalg.norm(true) - 1.0) < 1e-2  # within ~8 degrees
