@@ -1,0 +1,72 @@
+"""The paper's baselines (Section V-B5): direct policy learning (Eq. 3) by linear regression or an RBF network."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exoctrl.errors import InputError
+from exoctrl.learning._checks import as_matrix, not_constant, pair
+from exoctrl.learning._linalg import ridge_regression, single_threaded_blas
+from exoctrl.learning.rbf import RBFBasis
+
+
+class DirectPolicy:
+    """Direct regression ``u ~ f(x)`` minimising Eq. 3, ``sum_i |u_i - f(x_i)|^2``: the "average template".
+
+    ``model="linear"``: ``f(x) = W [x; 1]`` (least squares). ``model="rbf"``: ``f(x) = W beta(x)`` with
+    ``n_basis`` normalised Gaussian RBFs (k-means centres) and a scale-free ridge ``regularisation``.
+    ``variance_`` is the total variance of f over its training states, the analogue of sigma^2_pi_ref.
+    """
+
+    def __init__(self, model: str = "linear", n_basis: int = 100, regularisation: float = 1e-6,
+                 random_state: int | np.random.Generator | None = 0) -> None:
+        self.model = model
+        self.n_basis = n_basis
+        self.regularisation = regularisation
+        self.random_state = random_state
+
+    def _features(self, X: np.ndarray) -> np.ndarray:
+        if self.model == "linear":
+            return np.hstack([X, np.ones((X.shape[0], 1))])
+        return self.basis_.transform(X)
+
+    def fit(self, X: object, U: object) -> DirectPolicy:
+        if self.model not in ("linear", "rbf"):
+            raise InputError(f"DirectPolicy: model must be 'linear' or 'rbf', got {self.model!r}")
+        X, U = pair(X, U)
+        not_constant(X, "X")
+        with single_threaded_blas():
+            if self.model == "rbf":
+                self.basis_ = RBFBasis(self.n_basis, random_state=self.random_state).fit(X)
+            F = self._features(X)
+            self.weights_ = ridge_regression(F, U, self.regularisation if self.model == "rbf" else 0.0)
+            self.variance_ = float((F @ self.weights_.T).var(axis=0).sum())
+        if not self.variance_ > 0:
+            raise InputError("DirectPolicy: the fitted policy is constant over the training states (zero variance)")
+        return self
+
+    def predict(self, X: object) -> np.ndarray:
+        X = as_matrix(X, "X", cols=self.weights_.shape[1] - 1 if self.model == "linear" else None)
+        return self._features(X) @ self.weights_.T
+
+    def difference(self, X: object, U: object) -> float:
+        """Joint-space difference of a new subject to this baseline, normalised like the APD (Eq. 9):
+        ``(1 / (I var_)) sum_i |u_i - f(x_i)|^2`` over all I samples of (X, U)."""
+        X, U = pair(X, U, min_rows=1, u_cols=self.weights_.shape[0])
+        return float(((U - self.predict(X)) ** 2).sum(axis=1).mean() / self.variance_)
+
+    def state(self) -> dict[str, np.ndarray]:
+        out = {"weights": self.weights_, "variance": np.array(self.variance_)}
+        if self.model == "rbf":
+            out.update(self.basis_.state())
+        return out
+
+    @classmethod
+    def from_state(cls, model: str, state: dict[str, np.ndarray]) -> DirectPolicy:
+        policy = cls(model=model)
+        if model == "rbf":
+            policy.basis_ = RBFBasis.from_state(state)
+            policy.n_basis = policy.basis_.n_basis_
+        policy.weights_ = np.asarray(state["weights"], dtype=float)
+        policy.variance_ = float(state["variance"])
+        return policy

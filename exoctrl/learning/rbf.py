@@ -1,0 +1,164 @@
+"""Normalised Gaussian radial basis functions, the function class of Step 1, Step 2 and the RBF baseline."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exoctrl.errors import InputError
+from exoctrl.learning._checks import as_matrix, not_constant, seed_sequence
+
+_KMEANS_MAX_POINTS = 5000  # k-means on a random subset: centres of 100 RBFs need no more
+# Kernels below exp(-30) ~ 1e-13 (relative to the nearest centre) are set to exactly 0: left alone they
+# underflow into denormal floats, which make every later matrix product tens of times slower.
+_MIN_EXPONENT = -30.0
+
+
+def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30) -> np.ndarray:
+    """k-means++ seeding then Lloyd iterations; an emptied cluster is re-seeded at the worst-fit point."""
+    if X.shape[0] > _KMEANS_MAX_POINTS:
+        X = X[rng.choice(X.shape[0], _KMEANS_MAX_POINTS, replace=False)]
+    centres = np.empty((k, X.shape[1]))
+    centres[0] = X[rng.integers(X.shape[0])]
+    d2 = ((X - centres[0]) ** 2).sum(axis=1)
+    for j in range(1, k):
+        total = d2.sum()
+        idx = rng.choice(X.shape[0], p=d2 / total) if total > 0 else rng.integers(X.shape[0])
+        centres[j] = X[idx]
+        d2 = np.minimum(d2, ((X - centres[j]) ** 2).sum(axis=1))
+    x2 = (X ** 2).sum(axis=1)
+    for _ in range(n_iter):
+        dist = x2[:, None] - 2.0 * X @ centres.T + (centres ** 2).sum(axis=1)[None, :]
+        label = dist.argmin(axis=1)
+        counts = np.bincount(label, minlength=k)
+        new = np.zeros_like(centres)
+        np.add.at(new, label, X)
+        empty = counts == 0
+        new[~empty] /= counts[~empty, None]
+        if empty.any():
+            worst = np.argsort(dist[np.arange(X.shape[0]), label])[::-1][: int(empty.sum())]
+            new[empty] = X[worst]
+        if np.allclose(new, centres):
+            centres = new
+            break
+        centres = new
+    return centres
+
+
+def grid_centres(X: np.ndarray, n_basis: int) -> np.ndarray:
+    """A regular grid over the bounding box of ``X`` with round(n_basis^(1/d)) points per dimension."""
+    d = X.shape[1]
+    per_dim = max(2, int(round(n_basis ** (1.0 / d))))
+    axes = [np.linspace(X[:, i].min(), X[:, i].max(), per_dim) for i in range(d)]
+    return np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+
+
+class RBFBasis:
+    """Normalised Gaussian RBFs ``beta_j(x) = K(x - c_j) / sum_l K(x - c_l)``, ``K(r) = exp(-|r|^2 / (2 s^2))``.
+
+    Parameters
+    ----------
+    n_basis : number of centres J. With ``centres="grid"`` the grid has round(J^(1/d)) points per state
+        dimension, so ``n_basis_`` (the fitted count) may differ from J when J is not a d-th power.
+    centres : ``"kmeans"`` (k-means++ then Lloyd, any dimension) or ``"grid"`` (bounding box of the data).
+    width : the kernel width s. ``"auto"`` (the width rule): s = ``width_factor`` x the mean distance from each
+        centre to its nearest other centre, so that neighbouring kernels overlap and beta is smooth between
+        centres (factor 2 for a 10 x 10 grid on [-1, 1]^2 gives s = 0.44). ``"mean-distance"``: the CCL
+        library's rule, s = mean distance over all pairs of centres (much wider). A float sets s (state units).
+    width_factor : the factor of the ``"auto"`` rule (2.0 chosen on development seeds of the toy sets).
+    random_state : seed of the k-means initialisation.
+
+    The normalisation is evaluated stably (squared distances are shifted by their row minimum before the
+    exponential), so a state far from every centre still gets finite features that sum to one.
+    """
+
+    def __init__(self, n_basis: int = 25, centres: str = "kmeans", width: float | str = "auto",
+                 random_state: int | np.random.Generator | None = None, *, width_factor: float = 2.0) -> None:
+        self.n_basis = n_basis
+        self.centres = centres
+        self.width = width
+        self.random_state = random_state
+        self.width_factor = width_factor
+
+    def fit(self, X: object, *, where: str = "") -> RBFBasis:
+        X = as_matrix(X, "X", where=where)
+        if self.centres not in ("kmeans", "grid"):
+            raise InputError(f"RBFBasis: centres must be 'kmeans' or 'grid', got {self.centres!r}")
+        if int(self.n_basis) < 1:
+            raise InputError(f"RBFBasis: n_basis must be >= 1, got {self.n_basis}")
+        not_constant(X, "X", where=where)
+        n_distinct = np.unique(X, axis=0).shape[0]
+        if n_distinct < int(self.n_basis):
+            ctx = f" in {where}" if where else ""
+            raise InputError(f"X{ctx}: {n_distinct} distinct samples, fewer than the {self.n_basis} basis functions")
+        if self.centres == "kmeans":
+            self.centres_ = kmeans_centres(X, int(self.n_basis), seed_sequence(self.random_state))
+        else:
+            self.centres_ = grid_centres(X, int(self.n_basis))
+        self.n_basis_ = self.centres_.shape[0]
+        self.width_ = self._width_rule() if isinstance(self.width, str) else float(self.width)
+        if not self.width_ > 0:
+            raise InputError(f"RBFBasis: width must be positive, got {self.width}")
+        self._set_scratch()
+        return self
+
+    def _width_rule(self) -> float:
+        if self.width not in ("auto", "mean-distance"):
+            raise InputError(f"RBFBasis: width must be 'auto', 'mean-distance' or a number, got {self.width!r}")
+        if self.n_basis_ == 1:
+            return 1.0
+        dist = np.sqrt(((self.centres_[:, None, :] - self.centres_[None, :, :]) ** 2).sum(axis=2))
+        if self.width == "mean-distance":
+            return float(dist.mean())
+        np.fill_diagonal(dist, np.inf)
+        return self.width_factor * float(dist.min(axis=1).mean())
+
+    def _set_scratch(self) -> None:
+        self._scale = -0.5 / self.width_ ** 2
+        self._diff = np.empty_like(self.centres_)
+        self._d2 = np.empty(self.n_basis_)
+        self._mask = np.empty(self.n_basis_, dtype=bool)
+
+    def transform(self, X: object) -> np.ndarray:
+        """Features (n, J) of states ``X`` (n, d); each row sums to one."""
+        X = as_matrix(X, "X", cols=self.centres_.shape[1])
+        c = self.centres_
+        d2 = (X ** 2).sum(axis=1)[:, None] - 2.0 * X @ c.T + (c ** 2).sum(axis=1)[None, :]
+        d2 -= d2.min(axis=1, keepdims=True)
+        np.maximum(d2, 0.0, out=d2)  # rounding of the expanded square
+        np.multiply(d2, self._scale, out=d2)
+        d2[d2 < _MIN_EXPONENT] = -np.inf
+        np.exp(d2, out=d2)
+        d2 /= d2.sum(axis=1, keepdims=True)
+        return d2
+
+    def transform_one(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Features of one state ``x`` (d,) written into ``out`` (J,), using preallocated scratch only.
+
+        For the control tick: no checks and no new arrays beyond numpy's scalars. Not thread-safe (the
+        scratch buffers are shared by the instance).
+        """
+        diff, d2 = self._diff, self._d2
+        np.subtract(self.centres_, x, out=diff)
+        np.multiply(diff, diff, out=diff)
+        np.sum(diff, axis=1, out=d2)
+        d2 -= d2.min()
+        np.multiply(d2, self._scale, out=d2)
+        np.less(d2, _MIN_EXPONENT, out=self._mask)
+        np.copyto(d2, -np.inf, where=self._mask)
+        np.exp(d2, out=out)
+        out /= out.sum()
+        return out
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays that define the fitted basis (for saving)."""
+        return {"centres": self.centres_, "width": np.array(self.width_)}
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray]) -> RBFBasis:
+        centres = np.asarray(state["centres"], dtype=float)
+        basis = cls(n_basis=centres.shape[0], width=float(state["width"]))
+        basis.centres_ = centres
+        basis.n_basis_ = centres.shape[0]
+        basis.width_ = float(state["width"])
+        basis._set_scratch()
+        return basis

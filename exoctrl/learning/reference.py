@@ -1,0 +1,304 @@
+"""Algorithm 1: the reference nullspace policy pi_ref learned from healthy walkers, and its file format."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+import warnings
+import zipfile
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exoctrl.errors import InputError
+from exoctrl.fileio import atomic_write
+from exoctrl.learning._checks import pair
+from exoctrl.learning._linalg import single_threaded_blas
+from exoctrl.learning.baselines import DirectPolicy
+from exoctrl.learning.projection import estimate_projection
+from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent
+from exoctrl.learning.step2 import NullspacePolicy
+
+FORMAT = "exoctrl-reference"
+FORMAT_VERSION = 1
+DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
+
+
+def _json_default(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def check_phase_boundaries(phase_boundaries: object) -> tuple[float, ...]:
+    """Phase starts as fractions of the gait cycle: first 0, strictly increasing, all below 1."""
+    try:
+        b = tuple(float(v) for v in phase_boundaries)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise InputError(f"phase_boundaries: expected a sequence of numbers, got {phase_boundaries!r}") from None
+    if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:])) or b[-1] >= 1.0:
+        raise InputError(f"phase_boundaries: must start at 0, increase strictly and stay below 1, got {b}")
+    return b
+
+
+def parse_groups(groups: object, n: int, n_phases: int) -> tuple[list[str], np.ndarray]:
+    """(subject labels as text per sample, phase index per sample) from an (n, 2) array-like."""
+    try:
+        g = np.asarray(groups, dtype=object)
+    except ValueError as exc:
+        raise InputError(f"groups: not an (n, 2) table of (subject, phase): {exc}") from None
+    if g.ndim != 2 or g.shape != (n, 2):
+        raise InputError(f"groups: expected shape ({n}, 2) of (subject, phase) per sample, got {g.shape}")
+    subjects = [str(s) for s in g[:, 0]]
+    phases = np.empty(n, dtype=int)
+    for i, k in enumerate(g[:, 1]):
+        try:
+            kf = float(k)
+        except (TypeError, ValueError):
+            raise InputError(f"groups: phase {k!r} of row {i} (subject {subjects[i]!r}) is not a number") from None
+        if not kf.is_integer() or not 0 <= kf < n_phases:
+            raise InputError(f"groups: phase {k!r} of row {i} (subject {subjects[i]!r}) is not an integer "
+                             f"in 0..{n_phases - 1}")
+        phases[i] = int(kf)
+    return subjects, phases
+
+
+class ReferencePolicy:
+    """The learnt reference pi_ref (Algorithm 1) with what assessment and control need beside it.
+
+    Attributes
+    ----------
+    variance : sigma^2_pi_ref of Eq. 9, the total variance of pi_ref over the training states:
+        ``(1/I) sum_i |pi_ref(x_i) - mean_j pi_ref(x_j)|^2`` over all I training samples (population).
+    phase_boundaries : phase starts, fractions of the gait cycle (left heel strike = 0).
+    nullspace_spread : per phase k, the healthy variability of the nullspace error: the RMS over the
+        training subjects' samples in phase k of ``|u_ns_hat - N_hat_sk pi_ref(x)|`` (rad/s for gait data),
+        where u_ns_hat is subject s's Step-1 component and N_hat_sk its Eq. 8 projection (exact minimiser).
+        A patient's error of this size is within healthy variation (the controller's deadband).
+    constraint_dim : p, the rank of the phase constraints A_k (the paper: 1).
+    metadata : dict given by the caller (units, source, ...); ``units`` defaults to rad and rad/s.
+    training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
+        b_variation, identifiable, in-sample APD; Step 2 details; wall time (s).
+    baselines : {"linear": DirectPolicy, "rbf": DirectPolicy} fitted on the same (X, U) (Eq. 3).
+    """
+
+    def __init__(self, policy: NullspacePolicy, *, variance: float, phase_boundaries: tuple[float, ...],
+                 nullspace_spread: np.ndarray, baselines: dict[str, DirectPolicy], metadata: dict[str, Any],
+                 training_summary: dict[str, Any], constraint_dim: int = 1) -> None:
+        self.policy = policy
+        self.variance = float(variance)
+        self.phase_boundaries = tuple(phase_boundaries)
+        self.nullspace_spread = np.asarray(nullspace_spread, dtype=float)
+        self.baselines = baselines
+        self.metadata = metadata
+        self.training_summary = training_summary
+        self.constraint_dim = int(constraint_dim)
+
+    @property
+    def n_phases(self) -> int:
+        return len(self.phase_boundaries)
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.policy.basis_.centres_.shape[1])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.policy.weights_.shape[0])
+
+    def phase_of(self, cycle_fraction: object) -> np.ndarray:
+        """Phase index of cycle fractions in [0, 1) (values are wrapped into [0, 1))."""
+        frac = np.mod(np.asarray(cycle_fraction, dtype=float), 1.0)
+        return np.searchsorted(np.asarray(self.phase_boundaries), frac, side="right") - 1
+
+    def predict(self, X: object) -> np.ndarray:
+        """pi_ref (n, m) at states X (n, d)."""
+        return self.policy.predict(X)
+
+    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """pi_ref at one state x (d,), for the control tick: no checks; with ``out`` (m,) given it allocates
+        nothing beyond numpy scalars. Not thread-safe (shared scratch buffers)."""
+        return self.policy.predict_one(x, out)
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write one versioned file (suggested extension ``.exo``): an npz archive of the arrays plus
+        ``meta.json`` (format, version, phases, basis, units, metadata, training summary), atomically."""
+        arrays: dict[str, np.ndarray] = {f"policy/{k}": v for k, v in self.policy.state().items()}
+        for name, base in self.baselines.items():
+            arrays.update({f"baseline/{name}/{k}": v for k, v in base.state().items()})
+        arrays["nullspace_spread"] = self.nullspace_spread
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "phase_boundaries": list(self.phase_boundaries),
+            "variance": self.variance,
+            "constraint_dim": self.constraint_dim,
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "basis": {"type": "normalised-gaussian-rbf", "n_basis": int(self.policy.basis_.n_basis_),
+                      "width": float(self.policy.basis_.width_)},
+            "baselines": sorted(self.baselines),
+            "units": self.metadata.get("units", {}),
+            "metadata": self.metadata,
+            "training_summary": self.training_summary,
+        }
+        arrays["meta.json"] = np.frombuffer(json.dumps(meta, default=_json_default).encode(), dtype=np.uint8)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return atomic_write(path, buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> ReferencePolicy:
+        """Read a file written by :meth:`save`; a truncated, foreign or newer-version file is an InputError
+        naming the file and the problem (a missing file is FileNotFoundError)."""
+        raw = Path(path).read_bytes()
+        try:
+            with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+            raise InputError(f"{path}: not a readable exoctrl reference file (truncated or not an npz "
+                             f"archive: {exc})") from None
+        if "meta.json" not in arrays:
+            raise InputError(f"{path}: not an exoctrl reference file (no meta.json inside)")
+        try:
+            meta = json.loads(arrays.pop("meta.json").tobytes().decode())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path}: damaged meta.json ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            found = meta.get("format") if isinstance(meta, dict) else None
+            raise InputError(f"{path}: not an exoctrl reference file (format {found!r}, expected {FORMAT!r})")
+        version = meta.get("format_version")
+        if not isinstance(version, int) or version < 1:
+            raise InputError(f"{path}: invalid format_version {version!r}")
+        if version > FORMAT_VERSION:
+            raise InputError(f"{path}: written by a newer exoctrl (format version {version}; this version reads "
+                             f"up to {FORMAT_VERSION})")
+        try:
+            policy = NullspacePolicy.from_state(_prefixed(arrays, "policy/"))
+            baselines = {name: DirectPolicy.from_state(name, _prefixed(arrays, f"baseline/{name}/"))
+                         for name in meta["baselines"]}
+            ref = cls(policy, variance=meta["variance"], phase_boundaries=check_phase_boundaries(
+                meta["phase_boundaries"]), nullspace_spread=arrays["nullspace_spread"], baselines=baselines,
+                metadata=meta["metadata"], training_summary=meta["training_summary"],
+                constraint_dim=meta["constraint_dim"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{path}: damaged reference file (missing or bad entry {exc})") from None
+        if policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_) or \
+                ref.nullspace_spread.shape != (ref.n_phases,):
+            raise InputError(f"{path}: damaged reference file (array shapes do not match meta.json)")
+        return ref
+
+
+def _prefixed(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    out = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    if not out:
+        raise KeyError(prefix.rstrip("/"))
+    return out
+
+
+def projection_errors(uns_hat: np.ndarray, pi_ref: np.ndarray, p: int, where: str
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 8 projection of one (subject, phase) and the squared nullspace errors |u_ns - N_hat pi_ref|^2."""
+    N_hat = estimate_projection(uns_hat, p, where=where)
+    return N_hat, ((uns_hat - pi_ref @ N_hat.T) ** 2).sum(axis=1)
+
+
+def learn_reference(X: object, U: object, groups: object, *,
+                    phase_boundaries: tuple[float, ...] = DEFAULT_PHASE_BOUNDARIES,
+                    n_basis: int | str = "auto", random_state: int = 0, metadata: dict[str, Any] | None = None,
+                    policy_n_basis: int = 100, constraint_dim: int = 1, n_jobs: int = 2,
+                    drop_unidentifiable: bool = True, component_options: dict[str, Any] | None = None
+                    ) -> ReferencePolicy:
+    """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
+
+    X (n, d) states, U (n, m) actions, ``groups`` (n, 2): per sample (subject id, phase index k); subject ids
+    may be ints or strings. ``n_basis`` is Step 1's (``"auto"``: held-out choice per group),
+    ``policy_n_basis`` Step 2's. Groups whose component is not identifiable (see
+    :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (and listed in
+    ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
+    the same (X, U). ``n_jobs`` threads fit the groups. Every group is seeded from ``random_state`` and its
+    position, so results do not depend on ``n_jobs``.
+    """
+    t0 = time.perf_counter()
+    bounds = check_phase_boundaries(phase_boundaries)
+    X, U = pair(X, U)
+    subjects, phases = parse_groups(groups, X.shape[0], len(bounds))
+    meta = {"units": {"x": "rad", "u": "rad/s"}, **(metadata or {})}
+    try:
+        json.dumps(meta, default=_json_default)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"metadata: not JSON-serialisable ({exc})") from None
+    subj_arr = np.asarray(subjects, dtype=object)
+    keys = sorted({(s, int(k)) for s, k in zip(subjects, phases)}, key=lambda sk: (sk[0], sk[1]))
+    index = {key: np.flatnonzero((subj_arr == key[0]) & (phases == key[1])) for key in keys}
+    for (s, k), idx in index.items():
+        if len(idx) < 2:
+            raise InputError(f"group subject {s!r}, phase {k}: {len(idx)} sample, need at least 2")
+    seeds = np.random.SeedSequence(random_state).spawn(len(keys))
+    opts = component_options or {}
+
+    def fit_group(i: int) -> NullspaceComponent:
+        s, k = keys[i]
+        comp = NullspaceComponent(n_basis, random_state=np.random.default_rng(seeds[i]), warn=False, **opts)
+        return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=f"subject {s!r}, phase {k}")
+
+    with single_threaded_blas():
+        with ThreadPoolExecutor(max_workers=max(1, n_jobs)) as pool:
+            components = list(pool.map(fit_group, range(len(keys))))
+        for (s, k), comp in zip(keys, components):  # warned here: warnings machinery is not thread-safe
+            if not comp.identifiable_:
+                warnings.warn(comp.identifiability_message(f"subject {s!r}, phase {k}"), IdentifiabilityWarning,
+                              stacklevel=2)
+        uns_hat = np.empty_like(U)
+        for key, comp in zip(keys, components):
+            uns_hat[index[key]] = comp.predict(X[index[key]])
+        used = [key for key, comp in zip(keys, components) if comp.identifiable_ or not drop_unidentifiable]
+        if not used:
+            raise InputError("learn_reference: no group's nullspace component is identifiable (b barely varies "
+                             "at similar states in every (subject, phase)); see the IdentifiabilityWarnings")
+        mask = np.zeros(len(U), dtype=bool)
+        for key in used:
+            mask[index[key]] = True
+        policy = NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[mask], uns_hat[mask])
+        pi_ref = policy.predict(X)
+        variance = float(pi_ref[mask].var(axis=0).sum())
+        if not variance > 0:
+            raise InputError("learn_reference: the learnt policy is constant over the training states")
+        sq_err = np.zeros(len(U))
+        group_rows = []
+        for key, comp in zip(keys, components):
+            idx = index[key]
+            _, sq_err[idx] = projection_errors(uns_hat[idx], pi_ref[idx], constraint_dim,
+                                               f"subject {key[0]!r}, phase {key[1]}")
+            group_rows.append({"subject": key[0], "phase": key[1], "n_samples": int(len(idx)),
+                               "n_basis": int(comp.n_basis_), "eq5_objective": comp.objective_,
+                               "b_variation": comp.b_variation_, "identifiable": bool(comp.identifiable_),
+                               "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean()))})
+        spread = np.array([np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
+                           for k in range(len(bounds))])
+        subject_apd = {s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
+                       for s in sorted(set(subjects)) if np.any(mask & (subj_arr == s))}
+        baselines = {"linear": DirectPolicy("linear").fit(X, U),
+                     "rbf": DirectPolicy("rbf", n_basis=policy_n_basis, random_state=random_state).fit(X, U)}
+    summary = {
+        "subjects": sorted(set(subjects)),
+        "n_samples": int(len(U)),
+        "groups": group_rows,
+        "excluded": [{"subject": s, "phase": k} for s, k in keys if (s, k) not in set(used)],
+        "subject_apd": subject_apd,
+        "step2": {"n_basis": int(policy.basis_.n_basis_), "n_skipped": int(policy.n_skipped_),
+                  "regularisation": policy.regularisation},
+        "seconds": time.perf_counter() - t0,
+        "random_state": random_state,
+    }
+    return ReferencePolicy(policy, variance=variance, phase_boundaries=bounds, nullspace_spread=spread,
+                           baselines=baselines, metadata=meta, training_summary=summary,
+                           constraint_dim=constraint_dim)

@@ -1,0 +1,87 @@
+"""Step 2 of Algorithm 1: the nullspace policy pi(x) = W beta(x) from pooled nullspace components (Eq. 7)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exoctrl.errors import InputError
+from exoctrl.learning._checks import not_constant, pair
+from exoctrl.learning._linalg import single_threaded_blas, solve_ridge
+from exoctrl.learning.rbf import RBFBasis
+
+
+class NullspacePolicy:
+    """Minimiser of Eq. 7, ``E2[pi] = sum_i |P_i pi(x_i) - u_ns_i|^2`` with ``P_i = u_ns_i u_ns_i^T / |u_ns_i|^2``.
+
+    Eq. 7 is linear in W, so the minimiser is closed form: with ``w = vec(W)`` (row-major, W is m x J) the
+    normal equations are ``(sum_i P_i (x) beta_i beta_i^T + lam I) w = sum_i u_ns_i (x) beta_i`` (P_i u_ns_i =
+    u_ns_i). ``lam = regularisation x mean(diag)`` (scale-free ridge). Defaults (100 RBFs, width factor 3,
+    regularisation 1e-4) were chosen on development seeds of the Step 2 toy set; the benchmark uses others.
+
+    Samples with ``|u_ns_i| <= min_norm x RMS(|u_ns|)`` carry no direction and are skipped (``n_skipped_``),
+    instead of dividing by zero.
+    """
+
+    def __init__(self, n_basis: int = 100, regularisation: float = 1e-4,
+                 random_state: int | np.random.Generator | None = None, *, centres: str = "kmeans",
+                 width: float | str = "auto", width_factor: float = 3.0, min_norm: float = 1e-3) -> None:
+        self.n_basis = n_basis
+        self.regularisation = regularisation
+        self.centres = centres
+        self.width = width
+        self.width_factor = width_factor
+        self.min_norm = min_norm
+        self.random_state = random_state
+
+    def fit(self, X: object, Uns: object, *, where: str = "") -> NullspacePolicy:
+        with single_threaded_blas():
+            return self._fit(X, Uns, where)
+
+    def _fit(self, X: object, Uns: object, where: str) -> NullspacePolicy:
+        X, Uns = pair(X, Uns, where=where, names=("X", "Uns"))
+        norms = np.linalg.norm(Uns, axis=1)
+        rms = float(np.sqrt(np.mean(norms ** 2)))
+        keep = norms > self.min_norm * rms
+        if not keep.any():
+            ctx = f" in {where}" if where else ""
+            raise InputError(f"Uns{ctx}: all {len(norms)} nullspace components are ~0; Eq. 7 has no data")
+        Xk, Uk = X[keep], Uns[keep]
+        not_constant(Xk, "X", where=where)
+        self.basis_ = RBFBasis(self.n_basis, self.centres, self.width, self.random_state,
+                               width_factor=self.width_factor).fit(Xk, where=where)
+        B = self.basis_.transform(Xk)
+        unit = Uk / norms[keep, None]
+        m, J = Uk.shape[1], B.shape[1]
+        scaled = [unit[:, a, None] * B for a in range(m)]  # u_hat_a beta: one block column of the design
+        H = np.empty((m * J, m * J))
+        for a in range(m):
+            for b in range(a, m):
+                H[a * J:(a + 1) * J, b * J:(b + 1) * J] = scaled[a].T @ scaled[b]
+                H[b * J:(b + 1) * J, a * J:(a + 1) * J] = H[a * J:(a + 1) * J, b * J:(b + 1) * J].T
+        g = (B.T @ Uk).T.ravel()
+        self.weights_ = solve_ridge(H, g, self.regularisation).reshape(m, J)
+        self.n_skipped_ = int((~keep).sum())
+        self._feat = np.empty(self.basis_.n_basis_)
+        return self
+
+    def predict(self, X: object) -> np.ndarray:
+        return self.basis_.transform(X) @ self.weights_.T
+
+    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """pi(x) for one state; with ``out`` given, allocation-free apart from numpy scalars."""
+        self.basis_.transform_one(x, self._feat)
+        if out is None:
+            return self.weights_ @ self._feat
+        return np.dot(self.weights_, self._feat, out=out)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.basis_.state(), "weights": self.weights_}
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray]) -> NullspacePolicy:
+        policy = cls(n_basis=len(state["centres"]))
+        policy.basis_ = RBFBasis.from_state(state)
+        policy.weights_ = np.asarray(state["weights"], dtype=float)
+        policy.n_skipped_ = 0
+        policy._feat = np.empty(policy.basis_.n_basis_)
+        return policy
