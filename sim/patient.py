@@ -36,7 +36,7 @@ from exoctrl.errors import FaultError, InputError
 from exoctrl.joints import JOINTS
 from sim.anthropometry import Subject, get_subject
 from sim.pathology import STIFF_KNEE_DROP, Pathology, parse_pathology, severity_of
-from sim.reference import NORMATIVE_CADENCE, healthy_curves
+from sim.reference import NORMATIVE_CADENCE, FourierCurve, healthy_curves
 from sim.world import EXO_GEAR, FOOT_RADIUS, PELVIS_RANGE, build_xml
 
 PHASE_BOUNDARIES = (0.0, 0.50, 0.73)
@@ -110,6 +110,7 @@ class PatientSim:
     """A subject (S1..S7 or a ``Subject``) with an optional pathology (``"ankle-mass"``,
     ``"ankle-mass:0.5"``, a ``Pathology``) walking at ``cadence`` steps/min.
 
+    ``reference`` replaces the healthy curves x* of pi (keys hip, knee, ankle; ``sim.reference``).
     ``step(exo_torque)`` advances ``physics_dt`` with the exoskeleton's joint torques (N m, JOINTS order,
     clipped to the drive limits) and returns a ``PatientState``.
     """
@@ -117,7 +118,8 @@ class PatientSim:
     def __init__(self, subject: Subject | str = "S1", pathology: Pathology | str | None = None,
                  cadence: float = DEFAULT_CADENCE, seed: int = 0, physics_dt: float = 1e-3,
                  control_dt: float = 5e-3, step_length: float | None = None, strength: float = 1.0,
-                 noise: float = 1.0, load_adaptation: float = LOAD_ADAPTATION):
+                 noise: float = 1.0, load_adaptation: float = LOAD_ADAPTATION,
+                 reference: dict[str, FourierCurve] | None = None):
         import mujoco
 
         self._mj = mujoco
@@ -148,6 +150,10 @@ class PatientSim:
         plan_joints = list(JOINTS) + ["ankle_l", "ankle_r"]
         self._plan_to_model = np.array([names.index(j) for j in plan_joints])
         self._setup_indices(strength)
+        self.reference = healthy_curves() if reference is None else reference
+        missing = {"hip", "knee", "ankle"} - set(self.reference)
+        if missing:
+            raise InputError(f"reference curves missing {sorted(missing)}")
         self._build_tables()
         self._fixed_step_length = step_length
         self.reset()
@@ -190,7 +196,7 @@ class PatientSim:
     def _build_tables(self) -> None:
         """Per-leg lookup over the cycle: x* (hip, knee) and its phi-derivative, ankle reference, and the
         healthy ankle trajectory (x, z) relative to the hip with derivatives."""
-        curves = healthy_curves()
+        curves = self.reference
         phi = np.linspace(0.0, 1.0, _TABLE_SIZE + 1)
         hip, knee, ankle = curves["hip"](phi), curves["knee"](phi), curves["ankle"](phi)
         dhip, dknee, dankle = (curves[n].derivative(phi) for n in ("hip", "knee", "ankle"))

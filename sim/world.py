@@ -224,6 +224,7 @@ def build_xml(subject: Subject | str, pathology: Pathology | str | None = None, 
   </asset>
   <worldbody>
     <light pos="0 -2 3" dir="0 0.6 -0.8" directional="true"/>
+    <camera name="side" pos="0.1 -1.7 {_f(0.55 * z0)}" xyaxes="1 0 0 0 0 1" fovy="45"/>
     {pelvis}
       <geom type="box" size="0.09 {_f(subject.hip_width / 2 + 0.03)} 0.08" pos="0 0 0.06" rgba="0.6 0.6 0.7 1"
             contype="0" conaffinity="0"/>{legs}

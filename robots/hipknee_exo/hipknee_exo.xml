@@ -10,6 +10,7 @@
   </asset>
   <worldbody>
     <light pos="0 -2 3" dir="0 0.6 -0.8" directional="true"/>
+    <camera name="side" pos="0.1 -1.7 0.450197277" xyaxes="1 0 0 0 0 1" fovy="45"/>
     <body name="pelvis" pos="0 0 0.818540504">
       <joint name="pelvis_z" type="slide" axis="0 0 1" range="-0.25 0.12"/>
       <inertial pos="0 0 0" mass="37.1284455" diaginertia="1.85642228 1.85642228 0.185642228"/>

@@ -10,6 +10,7 @@
   </asset>
   <worldbody>
     <light pos="0 -2 3" dir="0 0.6 -0.8" directional="true"/>
+    <camera name="side" pos="0.1 -1.7 0.450197277" xyaxes="1 0 0 0 0 1" fovy="45"/>
     <body name="pelvis" pos="0 0 0.818540504"><inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
       <geom type="box" size="0.09 0.17898778 0.08" pos="0 0 0.06" rgba="0.6 0.6 0.7 1"
             contype="0" conaffinity="0"/>
