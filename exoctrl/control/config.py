@@ -31,6 +31,10 @@ class AssistConfig:
       forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
         - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
       forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.
+      boundary_fade [cycle fraction] = 0.02: the target fades linearly to 0 within this distance of a phase
+        boundary (0: off). At a boundary A_k turns, and no correction in the new nullspace is within the
+        rate limit of a large previous one: without the fade that tick's QP is infeasible (zero correction,
+        counted); with it the correction is ~0 when A_k changes.
     Safety
       min_confidence [-] = 0.3: phase estimates below it count as lost.
       stale_time [s] = 0.05: sensors bit-identical (or time not advancing) for longer -> stale fault.
@@ -53,6 +57,7 @@ class AssistConfig:
     growth: float = 0.4
     alpha_max: float = 2.0
     error_ref: float = 0.2
+    boundary_fade: float = 0.02
     min_confidence: float = 0.3
     stale_time: float = 0.05
 
@@ -68,6 +73,8 @@ class AssistConfig:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v >= 0:
                 raise bad(key, "must be a number >= 0")
+        if not 0 <= self.boundary_fade < 0.5:
+            raise bad("boundary_fade", "must be in [0, 0.5) (fraction of the cycle)")
         if not 0 <= self.min_confidence <= 1:
             raise bad("min_confidence", "must be in [0, 1]")
         if self.command_mode not in ("velocity", "torque"):

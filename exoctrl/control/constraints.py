@@ -130,3 +130,22 @@ class CallableConstraints:
     def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
         r = _unit_rows(np.array([self.row_fn(0, k_left, q), self.row_fn(1, k_right, q)], dtype=float))
         out[:] = r.ravel().tolist()
+
+
+FOOT_AXES: tuple[int, ...] = (0, 1, 0)  # per phase: 0 = ankle horizontal x, 1 = vertical z (as sim.patient)
+
+
+def foot_constraints(dynamics, axes: Sequence[int] = FOOT_AXES) -> CallableConstraints:
+    """A_k from the foot Jacobian when the task is known: the row d(ankle coordinate axes[k]) / d(hip, knee)
+    of ``dynamics.feet(q)`` (an ``exoctrl.dynamics.Dynamics``; duck-typed, not imported here). Default:
+    stance the ankle's horizontal velocity (the belt), pre-swing/initial swing its vertical velocity
+    (clearance), mid/terminal swing its horizontal velocity (placement). Costs one Pinocchio call per leg
+    and tick (about 25 us each)."""
+    axes = tuple(int(a) for a in axes)
+    if any(a not in (0, 1) for a in axes):
+        raise ValueError(f"foot axes must be 0 (x) or 1 (z), got {axes}")
+
+    def row(leg: int, k: int, q: np.ndarray) -> np.ndarray:
+        return dynamics.feet(q)[1][leg, axes[k]]
+
+    return CallableConstraints(row, n_phases=len(axes))

@@ -54,6 +54,16 @@ from exoctrl.control.types import (
 from exoctrl.joints import JointLimits, limit_arrays
 
 FeedForward = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def gravity_feedforward(dynamics) -> FeedForward:
+    """Exo gravity compensation ``out = g(q)`` (N m) from an ``exoctrl.dynamics.Dynamics`` of the device
+    (``part="exo"``; duck-typed, so this module never imports Pinocchio). About 1 us per tick."""
+
+    def feedforward(q: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
+        out[:] = dynamics.gravity(q)
+
+    return feedforward
 _GUARD_TOL = 1e-12  # rad/s: clips smaller than this are rounding, not a guard event
 
 

@@ -24,7 +24,9 @@ import numpy as np
 
 from exoctrl.control.config import AssistConfig
 from exoctrl.control.constraints import ConstraintModel
+from exoctrl.control.phase import DEFAULT_BOUNDARIES
 from exoctrl.control.types import PhaseEstimate, Sensors
+from exoctrl.errors import InputError
 
 
 class Correction(Protocol):
@@ -57,7 +59,8 @@ class NullspaceCorrection:
     e_leg = N_k (pi_ref(x_leg) - u_leg) with N_k = I - a_k^T a_k from ``constraints`` (Eq. 2; the same
     quantity the APD of Eq. 9 accumulates); e is soft-thresholded by the phase's deadband
     (e_db = e max(0, 1 - db_k / |e|): no command inside the healthy variability, continuous outside) and
-    scaled by alpha_leg K_k. ``policy`` needs ``predict_one(x, out=)``; its ``nullspace_spread`` (per phase,
+    scaled by alpha_leg K_k and faded to 0 near phase boundaries (``boundary_fade``; the boundaries come
+    from the constraint model or the policy, default 0 / 0.5 / 0.73). ``policy`` needs ``predict_one(x, out=)``; its ``nullspace_spread`` (per phase,
     rad/s) gives the default deadband. See ``AssistConfig`` for every parameter."""
 
     needs_phase = True
@@ -75,6 +78,22 @@ class NullspaceCorrection:
             self.deadband = [config.deadband_scale * s for s in spread] if spread else [0.0] * K
         self._ref = (np.zeros(2), np.zeros(2))
         self.alpha = [1.0, 1.0]
+        self._bounds = list(getattr(constraints, "boundaries", None) or getattr(policy, "phase_boundaries", None)
+                            or DEFAULT_BOUNDARIES)
+        if len(self._bounds) != K:
+            raise InputError(f"phase boundaries {self._bounds} do not match the constraints' {K} phases")
+
+    def _fade(self, fraction: float) -> float:
+        """1 away from phase boundaries, falling linearly to 0 at a boundary (config.boundary_fade)."""
+        width = self.config.boundary_fade
+        if width <= 0.0:
+            return 1.0
+        dist = 1.0
+        for b in self._bounds:
+            d = abs((fraction - b + 0.5) % 1.0 - 0.5)
+            if d < dist:
+                dist = d
+        return dist / width if dist < width else 1.0
 
     def reset(self) -> None:
         self.alpha = [1.0, 1.0]
@@ -85,6 +104,7 @@ class NullspaceCorrection:
         cfg = self.config
         for leg, k in ((0, k_left), (1, k_right)):
             i = 2 * leg
+            fade = self._fade((phase.fraction + 0.5 * leg) % 1.0)
             ref = self.policy.predict_one(q[i : i + 2], out=self._ref[leg])
             r0 = float(ref[0]) - float(qd[i])
             r1 = float(ref[1]) - float(qd[i + 1])
@@ -100,7 +120,7 @@ class NullspaceCorrection:
                 alpha = self.alpha[leg] + cfg.dt * (cfg.growth * drive - self.alpha[leg] / cfg.forget_tau)
                 self.alpha[leg] = alpha = min(max(alpha, 0.0), cfg.alpha_max)
                 scale *= alpha
-            g = self.gain[k] * scale
+            g = self.gain[k] * scale * fade
             out[i] = g * e0
             out[i + 1] = g * e1
         return True

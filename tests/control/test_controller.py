@@ -30,6 +30,7 @@ from exoctrl.control.types import (
     MODE_TORQUE,
     MODE_VELOCITY,
     QP_SOLVED,
+    PhaseEstimate,
     Sensors,
     fault_names,
 )
@@ -118,7 +119,7 @@ def test_limits_never_exceeded(sc):
 
 # --------------------------------------------------------------------------------- corrections by hand
 def _nullspace_controller(**cfg):
-    base = dict(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,))
+    base = dict(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,), boundary_fade=0.0)
     base.update(cfg)
     config = AssistConfig(**base)
     policy = LimitCyclePolicy()
@@ -160,6 +161,37 @@ def test_deadband_soft_threshold():
     np.testing.assert_allclose(ctl.step(sensors(0.0, q, qd)).delta_u, 0.0, atol=1e-12)
 
 
+def test_boundary_fade():
+    q, qd = [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]
+    full, _ = _nullspace_controller()
+    faded, _ = _nullspace_controller(boundary_fade=0.05)
+    # left fraction 0.48: 0.02 before the 0.5 boundary -> 0.4 of the target; right 0.98 -> also 0.4
+    for ctl in (full, faded):
+        ctl.step(sensors(0.0, q, qd))
+    d_full = full.step(sensors(0.48, q, qd)).delta_u.copy()
+    d_faded = faded.step(sensors(0.48, q, qd)).delta_u
+    np.testing.assert_allclose(d_faded, 0.4 * d_full, atol=1e-8)
+
+
+def test_boundary_fade_removes_infeasible_phase_switches(shared_data):
+    from exoctrl.control.synthetic import normative_signals
+
+    sig = normative_signals(shared_data / "normative" / "gaitutils_normal.gcd", duration=12.0, seed=5)
+    policy = LimitCyclePolicy(center=(0.3, 0.6), rho=0.45)
+    failures = {}
+    for fade in (0.0, 0.02):
+        cfg = AssistConfig(solver="exact", gain=(1.0,), boundary_fade=fade)
+        ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg),
+                         EventPhaseEstimator(), cfg)
+        s = Sensors()
+        for i in range(sig.t.size):
+            ctl.step(sig.sensors(i, s))
+        failures[fade] = ctl.stats()["qp_failures"]
+    # without the fade nearly every phase switch of a leg fails (3 per leg and stride, ~9 strides); with it
+    # only those where the estimate jumps (a heel strike earlier than predicted) remain
+    assert failures[0.0] > 20 and failures[0.02] <= failures[0.0] // 3
+
+
 def test_default_deadband_from_reference_spread():
     policy = LimitCyclePolicy(nullspace_spread=[0.1, 0.2, 0.3])
     corr = NullspaceCorrection(policy, PhaseConstraints.from_angles([0.0, 1.0, 2.0]), AssistConfig(deadband_scale=2.0))
@@ -172,15 +204,16 @@ def test_forgetting_follows_its_ode():
     policy = LimitCyclePolicy()
     corr = NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg)
     out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
+    mid = PhaseEstimate(fraction=0.25, k=0, confidence=1.0, valid=True)  # far from boundaries: no fade
     x = np.array([0.5, 0.7, 0.1, 0.9])
     on_cycle = np.array(list(policy.predict_one(x[:2])) + list(policy.predict_one(x[2:])))
     s = sensors(0.0, x, on_cycle)  # the patient moves exactly as pi: e = 0, inside the deadband
     for _ in range(1000):  # 1 s of ticks
-        corr.target(s, None, 0, 0, out, rows, err)
+        corr.target(s, mid, 0, 0, out, rows, err)
     assert corr.alpha[0] == pytest.approx(math.exp(-1.0 / 2.0), rel=1e-3)  # alpha' = -alpha / tau
     s = sensors(0.0, x, on_cycle + np.array([1.0, -1.0, 1.0, -1.0]))  # large persistent error: drive = 1
     for _ in range(3000):
-        corr.target(s, None, 0, 0, out, rows, err)
+        corr.target(s, mid, 0, 0, out, rows, err)
     a0 = math.exp(-0.5)
     expected = min(0.8 + (a0 - 0.8) * math.exp(-3.0 / 2.0), 2.0)  # alpha' = growth - alpha / tau
     assert corr.alpha[0] == pytest.approx(expected, rel=1e-3)
@@ -228,12 +261,14 @@ def test_transparent_follows_the_patient():
 
 
 def test_torque_mode_and_feedforward():
-    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,), command_mode="torque", damping=3.0)
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,), command_mode="torque",
+                       damping=3.0, boundary_fade=0.0)
     policy = LimitCyclePolicy()
     gravity = np.array([1.0, -2.0, 0.5, 0.0])
     ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
                      ClockPhaseEstimator(1.0), cfg, WIDE, lambda q, qd, out: out.__setitem__(slice(None), gravity))
     c = ctl.step(sensors(0.0, [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]))
+    assert np.abs(c.delta_u).max() > 0.01
     np.testing.assert_allclose(c.torque_ff, 3.0 * c.delta_u + gravity)
     assert np.all(c.mode == MODE_TORQUE) and np.all(c.damping == 0.0)
 
@@ -382,7 +417,7 @@ def test_correction_leaves_the_task_velocity_alone():
     """A kinematic patient u = a b + N pi_patient(x) with the exo adding delta_u. With K = 1, lam = mu = 0 and
     no active limit the QP returns d = e = N (pi_ref - u): the corrected motion has exactly the reference's
     nullspace velocity while a . (u + d) = b, the patient's own task velocity, is untouched."""
-    cfg = AssistConfig(gain=(1.0,), deadband=(0.0,), rate_limit=1e4, lam=0.0, mu=0.0)
+    cfg = AssistConfig(gain=(1.0,), deadband=(0.0,), rate_limit=1e4, lam=0.0, mu=0.0, boundary_fade=0.0)
     ref = LimitCyclePolicy(center=(0.3, 0.6), rho=0.4)
     patient = LimitCyclePolicy(center=(0.3, 0.6), rho=0.25, omega=3.0)  # a smaller, slower cycle
     theta = 1.1
