@@ -175,15 +175,14 @@ class DriveNode(ClockedListener):
 
     def _exo_command(self, msg: can.Message) -> None:
         layout = self._ms.layouts["Command"]
-        v = layout.decode(msg.data, msg.arbitration_id)
-        if not self._sequence(self._cmd_seq, int(v["Counter"])):
+        mode, clear, counter, vel, d, ff = layout.decode_seq(msg.data, msg.arbitration_id)
+        if not self._sequence(self._cmd_seq, int(counter)):
             return
-        mode = int(v["Mode"])
-        vel, d, ff = v["Velocity"], v["Damping"], v["TorqueFF"]
+        mode = int(mode)
         kd = d if mode in (1, 2) else 0.0
         vdes = vel if mode == 2 else 0.0
         tff = ff if mode in (2, 3) else 0.0
-        self._accept(0.0, 0.0, kd, vdes, tff, bool(v["ClearFault"]))
+        self._accept(0.0, 0.0, kd, vdes, tff, bool(clear))
 
     def _ak_command(self, msg: can.Message) -> None:
         model = self.node.ak
@@ -290,11 +289,9 @@ class DriveNode(ClockedListener):
         if self.node.protocol == "exo":
             layout = self._ms.layouts["Feedback"]
             self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
-            data = layout.encode({"Position": self.q, "Velocity": self.qd, "Torque": self.tau,
-                                  "Temperature": self.config.temperature,
-                                  "FaultWatchdog": bool(self.faults & FAULT_WATCHDOG),
-                                  "FaultEStop": bool(self.faults & FAULT_ESTOP), "Rejected": self._rejected_flag,
-                                  "Clamped": self._clamped_flag, "Counter": self._tx_counter}, self._fb_id)
+            data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
+                                      self.faults & FAULT_WATCHDOG, (self.faults & FAULT_ESTOP) >> 1,
+                                      self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
         elif math.isfinite(self.q) and math.isfinite(self.qd):
             data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau, self.config.temperature)
         else:

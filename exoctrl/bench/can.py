@@ -10,7 +10,8 @@ default bus configuration; the alternatives are computed beside it.
 Timing: ``command`` = host clamps + encodes + sends 4 command frames, drives receive + decode + check
 them; ``feedback`` = drives encode + send 4 feedback frames, host receives + decodes + checks them and
 builds the feedback arrays; ``roundtrip`` = both, per tick. python-can's virtual bus itself (it deep-copies
-every frame per receiver) is measured alone as ``virtual_bus_only``.
+every frame per receiver) is measured alone as ``virtual_bus_only``, and the command path without any
+bus (frames handed from host to drives directly) as ``command_path_without_bus``.
 """
 
 from __future__ import annotations
@@ -67,57 +68,103 @@ def _pair(config):
     return cfg, open_bus(cfg.bus), open_bus(cfg.bus)
 
 
+class _Stopwatch:
+    """Wall time (perf_counter) and this thread's CPU time (thread_time) of repeated sections: on a
+    shared machine the CPU time leaves out the time the OS gave to other processes."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def start(self) -> None:
+        self._w, self._c = time.perf_counter(), time.thread_time()
+
+    def stop(self) -> None:
+        self.wall.append(time.perf_counter() - self._w)
+        self.cpu.append(time.thread_time() - self._c)
+
+    def stats(self, other: _Stopwatch | None = None) -> dict:
+        out = {}
+        for name, a in (("", self.wall), ("cpu_", self.cpu)):
+            arr = np.asarray(a) * 1e6
+            if other is not None:
+                arr = arr + np.asarray(other.wall if not name else other.cpu) * 1e6
+            out[f"{name}median_us"] = float(np.median(arr))
+            out[f"{name}p99_us"] = float(np.percentile(arr, 99))
+        return out
+
+
 def measure_timing(n_ticks: int, config=None) -> dict:
-    """Per-tick wall time of the command and feedback paths over ``n_ticks`` ticks (us: median, p99)."""
+    """Per-tick time of the command and feedback paths over ``n_ticks`` ticks (us: median, p99; wall
+    clock and thread CPU time)."""
+    import can
+
     from exoctrl.can.config import CanConfig
     from exoctrl.can.host import JointBus, Mode
     from exoctrl.can.transport import SyncDispatcher
     from sim.drives import DriveArray
 
     cfg, host_bus, drive_bus = _pair(config or CanConfig())
+    cmd, fb, bare, codec = _Stopwatch(), _Stopwatch(), _Stopwatch(), _Stopwatch()
     try:
         host = JointBus(host_bus, cfg)
         rx = SyncDispatcher(host_bus, [host])
         drives = DriveArray(drive_bus, cfg)
         q, qd = np.zeros(4), np.zeros(4)
-        cmd, fb, bare = [], [], []
-        clock = time.perf_counter
         for k in range(n_ticks):
             t = k * DT
             v = [0.5 * math.sin(2 * math.pi * t + j) for j in range(4)]
-            t0 = clock()
+            cmd.start()
             host.send_commands(Mode.VELOCITY, v, 5.0, 0.0, t)
             drives.poll(t)
-            t1 = clock()
+            cmd.stop()
             tau = drives.update(t, q, qd)
             qd = qd + DT * (tau - 0.5 * qd) / 0.05
             q = q + DT * qd
-            t2 = clock()
+            fb.start()
             drives.publish(t + DT, q, qd)
             rx.poll(t + DT)
             host.feedback(t + DT)
-            t3 = clock()
-            cmd.append(t1 - t0)
-            fb.append(t3 - t2)
-        import can
-
+            fb.stop()
+        # the same command path without a bus: frames handed straight from the host to the drives
+        sink = _ListBus()
+        host2 = JointBus(sink, cfg)
+        drives2 = DriveArray(None, cfg)
+        host2.set_time(0.0)
         for k in range(n_ticks):
-            t0 = clock()
+            t = k * DT
+            host2._rx_time[:] = [t] * 4  # feedback counts as fresh: the normal (not safe) command path
+            v = [0.5 * math.sin(2 * math.pi * t + j) for j in range(4)]
+            codec.start()
+            host2.send_commands(Mode.VELOCITY, v, 5.0, 0.0, t)
+            drives2.set_time(t)
+            for m in sink.frames:
+                drives2.on_message_received(m)
+            codec.stop()
+            sink.frames.clear()
+        for k in range(n_ticks):
+            bare.start()
             for j in range(4):
                 host_bus.send(can.Message(arbitration_id=0x101 + j, data=bytes(8), is_extended_id=False, is_fd=True,
                                           bitrate_switch=True, timestamp=k * DT), timeout=0)
             while drive_bus.recv(timeout=0) is not None:
                 pass
-            bare.append(clock() - t0)
+            bare.stop()
     finally:
         host_bus.shutdown()
         drive_bus.shutdown()
-    cmd_us, fb_us, bare_us = (np.asarray(x) * 1e6 for x in (cmd, fb, bare))
-    rt = cmd_us + fb_us
-    stats = {}
-    for name, arr in (("command", cmd_us), ("feedback", fb_us), ("roundtrip", rt), ("virtual_bus_only", bare_us)):
-        stats[name] = {"median_us": float(np.median(arr)), "p99_us": float(np.percentile(arr, 99))}
-    return stats
+    return {"command": cmd.stats(), "feedback": fb.stats(), "roundtrip": cmd.stats(fb),
+            "virtual_bus_only": bare.stats(), "command_without_bus": codec.stats()}
+
+
+class _ListBus:
+    """Collects sent frames instead of transmitting them (to time our code without python-can's bus)."""
+
+    def __init__(self) -> None:
+        self.frames: list = []
+
+    def send(self, msg, timeout=None) -> None:
+        self.frames.append(msg)
 
 
 def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None) -> dict:
@@ -227,11 +274,24 @@ def run(args: argparse.Namespace) -> dict:
         "frame_bits_classical_8_bytes": cl["streams"][0]["frame_us"],
         "roundtrip_median_us": timing["roundtrip"]["median_us"],
         "roundtrip_p99_us": timing["roundtrip"]["p99_us"],
+        "roundtrip_cpu_median_us": timing["roundtrip"]["cpu_median_us"],
+        "roundtrip_cpu_p99_us": timing["roundtrip"]["cpu_p99_us"],
         "command_path_median_us": timing["command"]["median_us"],
         "command_path_p99_us": timing["command"]["p99_us"],
+        "command_path_cpu_median_us": timing["command"]["cpu_median_us"],
+        "command_path_cpu_p99_us": timing["command"]["cpu_p99_us"],
         "feedback_path_median_us": timing["feedback"]["median_us"],
         "feedback_path_p99_us": timing["feedback"]["p99_us"],
+        "feedback_path_cpu_median_us": timing["feedback"]["cpu_median_us"],
+        "feedback_path_cpu_p99_us": timing["feedback"]["cpu_p99_us"],
         "virtual_bus_only_median_us": timing["virtual_bus_only"]["median_us"],
+        "virtual_bus_only_p99_us": timing["virtual_bus_only"]["p99_us"],
+        "virtual_bus_only_cpu_median_us": timing["virtual_bus_only"]["cpu_median_us"],
+        "virtual_bus_only_cpu_p99_us": timing["virtual_bus_only"]["cpu_p99_us"],
+        "command_path_without_bus_median_us": timing["command_without_bus"]["median_us"],
+        "command_path_without_bus_p99_us": timing["command_without_bus"]["p99_us"],
+        "command_path_without_bus_cpu_median_us": timing["command_without_bus"]["cpu_median_us"],
+        "command_path_without_bus_cpu_p99_us": timing["command_without_bus"]["cpu_p99_us"],
         "timing_ticks": 2000 if quick else 20000,
         **wd,
         "quick": quick,
@@ -249,14 +309,14 @@ def format_table(r: dict) -> str:
         f"  CAN FD 1/2 Mbit/s, same frames           {100 * alt['fd_1M_2M']:6.1f} %",
         f"  CAN FD 1/2 Mbit/s, one 32-byte command   {100 * alt['fd_1M_2M_combined_command']:6.1f} %",
         f"  CAN FD 1/5 Mbit/s, same frames (design)  {100 * alt['fd_1M_5M']:6.1f} %",
-        f"per tick on the virtual bus ({r['timing_ticks']} ticks, median / p99 us):",
-        f"  command path  (host encode+send, drives receive+decode)   {r['command_path_median_us']:7.1f} / "
-        f"{r['command_path_p99_us']:7.1f}",
-        f"  feedback path (drives encode+send, host receive+decode)   {r['feedback_path_median_us']:7.1f} / "
-        f"{r['feedback_path_p99_us']:7.1f}",
-        f"  roundtrip (both)                                          {r['roundtrip_median_us']:7.1f} / "
-        f"{r['roundtrip_p99_us']:7.1f}",
-        f"  python-can virtual bus alone, 4 frames send+recv          {r['virtual_bus_only_median_us']:7.1f}",
+        f"per tick on the virtual bus ({r['timing_ticks']} ticks; us, wall median / p99 | thread CPU median / p99):",
+        *(f"  {label:<58} {r[key + '_median_us']:7.1f} / {r[key + '_p99_us']:7.1f} | "
+          f"{r[key + '_cpu_median_us']:6.1f} / {r[key + '_cpu_p99_us']:6.1f}"
+          for label, key in (("command path (host encode+send, drives receive+decode)", "command_path"),
+                             ("feedback path (drives encode+send, host receive+decode)", "feedback_path"),
+                             ("roundtrip (both)", "roundtrip"),
+                             ("python-can virtual bus alone, 4 frames send+recv", "virtual_bus_only"),
+                             ("command path without the bus (our code only)", "command_path_without_bus"))),
         f"watchdog ({r['timeout_ticks']} ticks timeout): {r['silences_safe']}/{r['silences_injected']} silences safe "
         f"within 1 tick, worst latency {r['watchdog_latency_ticks']:.0f} ticks, histogram "
         f"{r['latency_ticks_histogram']}, premature trips {r['premature_trips']}, safe-law violations "

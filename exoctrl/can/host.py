@@ -95,12 +95,13 @@ class JointFeedback:
 
 @dataclass(frozen=True)
 class SentCommands:
-    """What ``send_commands`` actually put on the bus (after the safe-state override and clamping)."""
+    """What ``send_commands`` actually put on the bus (after the safe-state override and clamping), as
+    tuples in ``JOINTS`` order."""
 
-    mode: np.ndarray
-    velocity: np.ndarray
-    damping: np.ndarray
-    torque_ff: np.ndarray
+    mode: tuple[int, ...]
+    velocity: tuple[float, ...]
+    damping: tuple[float, ...]
+    torque_ff: tuple[float, ...]
     safe: bool
 
 
@@ -143,15 +144,15 @@ class JointBus(ClockedListener):
                 self._routes[ms.frame_id("Feedback", node.node_id)] = ("fb", j)
                 self._routes[ms.frame_id("Heartbeat", node.node_id)] = ("hb", j)
         self._protocols = tuple(n.protocol for n in config.nodes)
-        self._vmax, self._tmax, self._dmax = (self.velocity_max.tolist(), self.torque_max.tolist(),
-                                              self.damping_max.tolist())
+        self._joint_tx = list(zip(self._protocols, self._cmd_ids, self.velocity_max.tolist(),
+                                  self.damping_max.tolist(), self.torque_max.tolist()))
         self._fd = config.fd
         self._lock = threading.Lock()
         n = len(JOINTS)
         self._pos, self._vel, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
         self._temp = np.full(n, np.nan)
-        self._rx_time = np.full(n, -np.inf)
-        self._hw_ts = np.full(n, -np.inf)
+        self._rx_time = [-math.inf] * n  # python lists: touched per frame
+        self._hw_ts = [-math.inf] * n
         self._hb_time = np.full(n, -np.inf)
         self._faults = np.zeros(n, dtype=np.int64)
         self._fb_seq = [Sequence(self._fb_layout.counter_modulo, config.feedback_timeout) for _ in range(n)]
@@ -201,21 +202,22 @@ class JointBus(ClockedListener):
                 and abs(qd) <= VELOCITY_FACTOR * self.velocity_max[j])
 
     def _exo_feedback(self, j: int, msg: can.Message) -> None:
-        v = self._fb_layout.decode(msg.data, msg.arbitration_id)
+        q, qd, tau, temp, f_wd, f_es, rejected, clamped, counter = self._fb_layout.decode_seq(msg.data,
+                                                                                           msg.arbitration_id)
         if msg.timestamp < self._hw_ts[j]:
             return self._reject("late")
-        if not self._plausible(j, v["Position"], v["Velocity"]):
+        if not self._plausible(j, q, qd):
             return self._reject("implausible")
-        verdict, lost = self._fb_seq[j].check(int(v["Counter"]), self.now())
+        verdict, lost = self._fb_seq[j].check(int(counter), self.now())
         if verdict == "resync":
             self.counters["resync"] += 1
             return None
         if verdict != "ok":
             return self._reject(verdict)
         self.counters["lost"] += lost
-        faults = (FAULT_WATCHDOG * int(v["FaultWatchdog"]) | FAULT_ESTOP * int(v["FaultEStop"])
-                  | FAULT_REJECTED * int(v["Rejected"]) | FAULT_CLAMPED * int(v["Clamped"]))
-        self._store(j, msg, v["Position"], v["Velocity"], v["Torque"], v["Temperature"], faults)
+        faults = (FAULT_WATCHDOG * int(f_wd) | FAULT_ESTOP * int(f_es) | FAULT_REJECTED * int(rejected)
+                  | FAULT_CLAMPED * int(clamped))
+        self._store(j, msg, q, qd, tau, temp, faults)
 
     def _ak_feedback(self, msg: can.Message) -> None:
         if len(msg.data) < 1 or msg.data[0] not in self._ak_by_motor:
@@ -238,10 +240,10 @@ class JointBus(ClockedListener):
     # ------------------------------------------------------------------ state
     def feedback(self, t: float) -> JointFeedback:
         with self._lock:
-            age = t - self._rx_time
+            age = t - np.asarray(self._rx_time)
             status = tuple(self._status(j, age[j]) for j in range(len(JOINTS)))
             return JointFeedback(t, self._pos.copy(), self._vel.copy(), self._tau.copy(), self._temp.copy(), age,
-                                 self._hw_ts.copy(), self._faults.copy(), status, self._safe, dict(self.counters))
+                                 np.asarray(self._hw_ts), self._faults.copy(), status, self._safe, dict(self.counters))
 
     @property
     def faults(self) -> np.ndarray:
@@ -285,48 +287,48 @@ class JointBus(ClockedListener):
         :class:`Mode`). Also sends the host heartbeat when due. Returns what was sent."""
         n = len(JOINTS)
         # plain floats: for four joints, numpy call overhead would dominate the tick
-        modes, vs, ds, fs = (_vector(x, n) for x in (mode, velocity, damping, torque_ff))
-        out = [], [], [], []
+        modes, vs, ds, fs = _vector(mode, n), _vector(velocity, n), _vector(damping, n), _vector(torque_ff, n)
+        timeout = self.config.feedback_timeout
+        safe_d = self.config.safe_damping
+        modulo = self._cmd_layout.counter_modulo
+        encode = self._cmd_layout.encode_seq
+        sent = []
         with self._lock:
-            unsafe = self._estopped or any(t - r > self.config.feedback_timeout for r in self._rx_time.tolist())
+            unsafe = self._estopped or any(t - r > timeout for r in self._rx_time)
             if unsafe and not self._safe:
                 self.counters["host_safe_events"] += 1
             self._safe = unsafe
             clear = self._clear
             self._clear = False
             clamped = nonfinite = 0
-            for j in range(n):
+            for j, (protocol, fid, vmax, dmax, tmax) in enumerate(self._joint_tx):
                 m, v, d, ff = modes[j], vs[j], ds[j], fs[j]
                 if not (math.isfinite(v) and math.isfinite(d) and math.isfinite(ff) and m in _MODES):
                     nonfinite += 1
-                    unsafe_j = True
-                else:
-                    unsafe_j = unsafe
-                if unsafe_j:
-                    m, v, d, ff = int(Mode.DAMPING), 0.0, self.config.safe_damping, 0.0
-                vmax, dmax, tmax = self._vmax[j], self._dmax[j], self._tmax[j]
+                    m, v, d, ff = 1, 0.0, safe_d, 0.0
+                elif unsafe:
+                    m, v, d, ff = 1, 0.0, safe_d, 0.0  # Mode.DAMPING with the safe damping
                 vc = -vmax if v < -vmax else vmax if v > vmax else v
                 dc = 0.0 if d < 0.0 else dmax if d > dmax else d
                 fc = -tmax if ff < -tmax else tmax if ff > tmax else ff
                 clamped += (vc != v) or (dc != d) or (fc != ff)
                 m = int(m)
-                if self._protocols[j] == "ak":
+                if protocol == "ak":
                     data = self._ak_command(j, m, vc, dc, fc)
                 else:
-                    c = self._tx_counter[j] = (self._tx_counter[j] + 1) % self._cmd_layout.counter_modulo
-                    data = self._cmd_layout.encode({"Mode": m, "ClearFault": clear, "Counter": c, "Velocity": vc,
-                                                    "Damping": dc, "TorqueFF": fc}, self._cmd_ids[j])
-                self._send(self._cmd_ids[j], data, t)
-                for lst, x in zip(out, (m, vc, dc, fc)):
-                    lst.append(x)
+                    c = self._tx_counter[j] = (self._tx_counter[j] + 1) % modulo
+                    data = encode((m, clear, c, vc, dc, fc), fid)
+                self._send(fid, data, t)
+                sent.append((m, vc, dc, fc))
             self.counters["nonfinite_commands"] += nonfinite
             self.counters["clamped_commands"] += clamped
             if t - self._last_hb_tx >= self.config.heartbeat_period:
                 self._last_hb_tx = t
                 self._hb_counter = (self._hb_counter + 1) % 256
                 self._send(self.messages.frame_id("Heartbeat", 0),
-                           self._hb_layout.encode({"State": 2 if unsafe else 1, "Counter": self._hb_counter}, 0), t)
-        return SentCommands(np.array(out[0]), np.array(out[1]), np.array(out[2]), np.array(out[3]), unsafe)
+                           self._hb_layout.encode_seq((2 if unsafe else 1, self._hb_counter), 0), t)
+        m_, v_, d_, f_ = zip(*sent)
+        return SentCommands(m_, v_, d_, f_, unsafe)
 
     def _ak_command(self, j: int, mode: int, v: float, d: float, ff: float) -> bytes:
         """Our modes in the MIT law tau = kp (p - q) + kd (v - qd) + t, with kp = 0."""

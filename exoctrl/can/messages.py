@@ -52,12 +52,36 @@ def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
     return crc ^ 0xFF
 
 
+def _float_bits(v: float) -> int:
+    return struct.unpack("<I", struct.pack("<f", v))[0]
+
+
+def _bits_float(r: int) -> float:
+    return struct.unpack("<f", r.to_bytes(4, "little"))[0]
+
+
+def _id_state(arbitration_id: int) -> int:
+    """CRC register after the two id bytes (constant per id, so cached)."""
+    state = _ID_STATE.get(arbitration_id)
+    if state is None:
+        state = _CRC8[_CRC8[0xFF ^ (arbitration_id & 0xFF)] ^ ((arbitration_id >> 8) & 0xFF)]
+        _ID_STATE[arbitration_id] = state
+    return state
+
+
+_ID_STATE: dict[int, int] = {}
+
+
 def frame_checksum(arbitration_id: int, payload: bytes | bytearray) -> int:
     """Checksum byte of a frame: CRC-8/SAE-J1850 over (id low byte, id high byte) + ``payload``
     (the data bytes before the checksum byte)."""
-    crc = _CRC8[0xFF ^ (arbitration_id & 0xFF)]
-    crc = _CRC8[crc ^ ((arbitration_id >> 8) & 0xFF)]
-    return crc8_j1850(payload, crc)
+    crc = _ID_STATE.get(arbitration_id)
+    if crc is None:
+        crc = _id_state(arbitration_id)
+    table = _CRC8
+    for byte in payload:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
 
 
 class FrameError(ValueError):
@@ -119,54 +143,79 @@ class FrameLayout:
         self.fields: tuple[_Field, ...] = tuple(fields)
         self.signal_names = tuple(f.name for f in fields)
         self.counter_modulo = next((1 << f.length for f in fields if f.name == "Counter"), 0)
-        # flat tuples for the per-tick loops
-        self._enc = tuple((f.name, f.start, (1 << f.length) - 1, f.offset, f.scale, f.raw_min, f.raw_max,
-                           min(f.reserved) if f.reserved else None, f.is_float) for f in fields)
-        self._dec = tuple((f.name, f.start, (1 << f.length) - 1, (1 << (f.length - 1)) if f.signed else 0,
-                           1 << f.length, f.scale, f.offset, f.reserved, f.allowed, f.is_float) for f in fields)
+        self.encode_seq = self._compile_encoder()
+        self.decode_seq = self._compile_decoder()
 
     def encode(self, values: dict[str, float], arbitration_id: int) -> bytes:
-        raw = 0
         get = values.get
-        for name, start, mask, offset, scale, lo, hi, nan_raw, is_float in self._enc:
-            v = get(name, 0.0)
-            if is_float:
-                r = struct.unpack("<I", struct.pack("<f", v))[0]
-            elif v != v:  # NaN: the reserved "not available" pattern where the DBC defines one
-                if nan_raw is None:
-                    raise ValueError(f"{self.name}.{name}: NaN and no Invalid pattern")
-                r = nan_raw
-            else:
-                r = (v - offset) / scale
-                # nearest, halves away from zero; saturate inside the reserved patterns
-                r = lo if r <= lo else hi if r >= hi else int(r + 0.5) if r >= 0 else -int(0.5 - r)
-            raw |= (r & mask) << start
-        if self.checksum_bits is None:
-            return raw.to_bytes(self.length, "little")
-        payload = raw.to_bytes(self.length - 1, "little")
-        return payload + bytes((frame_checksum(arbitration_id, payload),))
+        return self.encode_seq([get(name, 0.0) for name in self.signal_names], arbitration_id)
 
     def decode(self, data: bytes | bytearray, arbitration_id: int) -> dict[str, float]:
-        if len(data) != self.length:
-            raise FrameError("dlc", f"{self.name} needs {self.length} bytes, got {len(data)}")
-        if self.checksum_bits is not None and data[-1] != frame_checksum(arbitration_id, data[:-1]):
-            raise FrameError("checksum", self.name)
-        raw = int.from_bytes(data, "little")
-        out = {}
-        for name, start, mask, sign, span, scale, offset, reserved, allowed, is_float in self._dec:
-            r = (raw >> start) & mask
-            if is_float:
-                v = struct.unpack("<f", r.to_bytes(4, "little"))[0]
-                if not math.isfinite(v):
-                    raise FrameError("invalid", f"{self.name}.{name} not finite")
-                out[name] = v
+        return dict(zip(self.signal_names, self.decode_seq(data, arbitration_id)))
+
+    # The per-tick codecs are generated as straight-line Python from the DBC's fields (like
+    # ``dataclasses`` does for ``__init__``): a generic loop over the fields costs 3-4x more per frame.
+    # ``encode_seq(values, arbitration_id)`` / ``decode_seq(data, arbitration_id)`` take / return the values
+    # in ``signal_names`` order.
+    def _compile_encoder(self):
+        lines = ["def encode_seq(values, arbitration_id):",
+                 f"    {''.join(f'v{i}, ' for i in range(len(self.fields)))}= values", "    raw = 0"]
+        ns = {"_f2u": _float_bits, "frame_checksum": frame_checksum}
+        for i, f in enumerate(self.fields):
+            mask = (1 << f.length) - 1
+            if f.is_float:
+                lines.append(f"    raw |= _f2u(v{i}) << {f.start}")
                 continue
-            if sign and r & sign:
-                r -= span
-            if (reserved and r in reserved) or (allowed is not None and r not in allowed):
-                raise FrameError("invalid", f"{self.name}.{name} raw {r}")
-            out[name] = r * scale + offset
-        return out
+            if f.reserved:  # NaN: the reserved "not available" pattern
+                nan = f"r = {min(f.reserved)}"
+            else:
+                ns[f"E{i}"] = ValueError(f"{self.name}.{f.name}: NaN and no Invalid pattern")
+                nan = f"raise E{i}"
+            lo, hi = f.raw_min, f.raw_max
+            lines += [f"    if v{i} != v{i}:", f"        {nan}", "    else:",
+                      f"        r = (v{i} - {f.offset!r}) / {f.scale!r}",
+                      # nearest, halves away from zero; saturate inside the reserved patterns
+                      f"        r = {lo} if r <= {lo} else {hi} if r >= {hi} else int(r + 0.5) if r >= 0 else -int(0.5 - r)",
+                      f"    raw |= (r & {mask}) << {f.start}"]
+        if self.checksum_bits is None:
+            lines.append(f"    return raw.to_bytes({self.length}, 'little')")
+        else:
+            lines += [f"    payload = raw.to_bytes({self.length - 1}, 'little')",
+                      "    return payload + bytes((frame_checksum(arbitration_id, payload),))"]
+        exec("\n".join(lines), ns)
+        return ns["encode_seq"]
+
+    def _compile_decoder(self):
+        ns = {"FrameError": FrameError, "frame_checksum": frame_checksum, "_u2f": _bits_float, "isfinite": math.isfinite}
+        lines = ["def decode_seq(data, arbitration_id):",
+                 f"    if len(data) != {self.length}:",
+                 f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')"]
+        if self.checksum_bits is not None:
+            lines += ["    if data[-1] != frame_checksum(arbitration_id, data[:-1]):",
+                      f"        raise FrameError('checksum', {self.name!r})"]
+        lines.append("    raw = int.from_bytes(data, 'little')")
+        for i, f in enumerate(self.fields):
+            lines.append(f"    r = (raw >> {f.start}) & {(1 << f.length) - 1}")
+            bad = f"        raise FrameError('invalid', f'{self.name}.{f.name} raw {{r}}')"
+            if f.is_float:
+                lines += [f"    o{i} = _u2f(r)", f"    if not isfinite(o{i}):", bad]
+                continue
+            if f.signed:
+                lines += [f"    if r & {1 << (f.length - 1)}:", f"        r -= {1 << f.length}"]
+            if f.reserved:
+                ns[f"R{i}"] = f.reserved
+                lines += [f"    if r in R{i}:", bad]
+            if f.allowed is not None:
+                ns[f"A{i}"] = f.allowed
+                lines += [f"    if r not in A{i}:", bad]
+            lines.append(f"    o{i} = r * {f.scale!r} + {f.offset!r}")
+        lines.append(f"    return [{', '.join(f'o{i}' for i in range(len(self.fields)))}]")
+        exec("\n".join(lines), ns)
+        return ns["decode_seq"]
+
+    def index(self, name: str) -> int:
+        """Position of signal ``name`` in ``signal_names`` (for ``encode_seq`` / ``decode_seq``)."""
+        return self.signal_names.index(name)
 
     def physical_range(self, name: str) -> tuple[float, float]:
         """Smallest and largest physical value the encoder can produce for signal ``name``."""
@@ -214,6 +263,10 @@ class MessageSet:
         missing = set(KINDS) - set(self.layouts)
         if missing:
             raise InputError(f"{self.path}: missing message kinds {sorted(missing)}")
+        for kind, order in SIGNAL_ORDER.items():
+            if self.layouts[kind].signal_names != order:
+                raise InputError(f"{self.path}: {kind} signals must be {order} (in this order), "
+                                 f"got {self.layouts[kind].signal_names}")
 
     def frame_id(self, kind: str, node: int = 0) -> int:
         return self.bases[kind] + (0 if kind == "EStop" else node)
@@ -231,6 +284,17 @@ class MessageSet:
     def cantools_message(self, kind: str, node: int):
         """The cantools message describing ``kind`` (for tools and cross-checks)."""
         return self.db.get_message_by_name(kind if kind == "EStop" else f"{kind}_{node}")
+
+
+#: Signal order the per-tick code relies on (``encode_seq`` / ``decode_seq``), checked when a DBC is loaded.
+SIGNAL_ORDER = {
+    "Command": ("Mode", "ClearFault", "Counter", "Velocity", "Damping", "TorqueFF"),
+    "Feedback": ("Position", "Velocity", "Torque", "Temperature", "FaultWatchdog", "FaultEStop", "Rejected",
+                 "Clamped", "Counter"),
+    "Parameter": ("Index", "Counter", "Value"),
+    "Heartbeat": ("State", "Counter"),
+    "EStop": ("Source", "Reason"),
+}
 
 
 def _layout_key(layout: FrameLayout) -> tuple:

@@ -151,7 +151,7 @@ def test_host_goes_safe_when_feedback_stops_and_recovers(buses):
     for _ in range(15):  # drives stop publishing
         fb, sent, _ = loop.step(v=1.0, publish=False)
         ages.append(fb.age[0])
-    assert sent.safe and np.all(sent.mode == Mode.DAMPING) and np.all(sent.damping == loop.cfg.safe_damping)
+    assert sent.safe and set(sent.mode) == {Mode.DAMPING} and set(sent.damping) == {loop.cfg.safe_damping}
     assert "stale" in fb.status and loop.host.counters["host_safe_events"] == 1
     first_safe = next(i for i, a in enumerate(ages) if a > loop.cfg.feedback_timeout)
     assert ages[first_safe] == pytest.approx(0.011)  # the host reacts at the first tick past 10 ms
