@@ -259,13 +259,16 @@ class JointBus(ClockedListener):
         return "fault" if self._faults[j] & LATCHED_FAULTS else "ok"
 
     def status(self) -> dict:
-        """Counters, per-joint status and bus state, for status output and reports."""
+        """Counters, per-joint status, drive heartbeat ages and bus state, for status output and reports.
+        ``bus_off``: the interface reports the error (bus-off) state, or 10 sends in a row failed."""
         fb = self.feedback(self.now())
         try:
             state = self.bus.state.name.lower()
         except (NotImplementedError, AttributeError):
             state = "unknown"
+        hb_age = {j: (fb.t - h if math.isfinite(h) else None) for j, h in zip(JOINTS, self._hb_time.tolist())}
         return {"counters": fb.counters, "joints": dict(zip(JOINTS, fb.status)), "host_safe": fb.safe,
+                "heartbeat_age_s": hb_age,
                 "estopped": self._estopped, "bus_state": state,
                 "bus_off": state == "error" or self._consecutive_send_errors >= 10}
 

@@ -274,3 +274,49 @@ def test_real_time_notifier_mode(buses):
     assert fb.status == ("ok",) * 4 and fb.position == pytest.approx(np.full(4, 0.1))
     assert np.all(fb.timestamp > t0 - 1)  # the frames' own timestamps are kept
     assert all(d.counters["accepted"] > 0 for d in drives.nodes)
+
+
+def test_send_failures_are_counted_and_reported_as_bus_off(buses):
+    cfg, (hb,) = buses(None, 1)
+    host = JointBus(hb, cfg)
+    host.send_commands(Mode.VELOCITY, 0.0, 1.0, 0.0, 0.0)
+    assert host.counters["frames_tx"] == 5 and not host.status()["bus_off"]  # 4 commands + heartbeat
+    hb.shutdown()  # python-can raises CanOperationError on a closed bus, like a bus-off controller
+    for k in range(3):
+        host.send_commands(Mode.VELOCITY, 0.0, 1.0, 0.0, (k + 1) * DT)
+    status = host.status()
+    assert host.counters["send_errors"] == 12 and status["bus_off"]
+    assert status["heartbeat_age_s"]["hip_l"] is None  # no drive ever answered
+
+
+def test_virtual_ak_drive_special_frames(buses):
+    cfg = can_config({"ak_master_id": 0x010, "nodes": {j: {"protocol": "ak", "ak_model": "AK70-10"} for j in JOINTS}})
+    cfg, (hb, db) = buses(cfg, 2)
+    host = JointBus(hb, cfg)
+    rx = SyncDispatcher(hb, [host])
+    drives = DriveArray(db, cfg, DriveConfig(torque_lag=0.0))
+    q = np.full(4, 0.5)
+
+    def tick(k, mode=Mode.TORQUE, ff=3.0):
+        t = k * DT
+        rx.poll(t)
+        host.send_commands(mode, 0.0, 0.0, ff, t)
+        drives.poll(t)
+        tau = drives.update(t, q, np.zeros(4))
+        drives.publish(t + DT)
+        return tau
+
+    assert np.all(tick(0) == 0.0)  # not in motor mode yet: no torque
+    host.start(DT)
+    for k in range(1, 4):
+        tau = tick(k)
+    # AK70-10 torque quantisation: 50 / 4095 N m per step
+    assert tau == pytest.approx(np.full(4, 3.0), abs=50 / 4095)
+    hb.send(can.Message(arbitration_id=0x001, data=bytes.fromhex("FFFFFFFFFFFFFFFE"), is_extended_id=False))
+    tick(4)  # hip_l takes its current position (0.5 rad) as zero
+    tick(5)
+    fb = host.feedback(6 * DT)
+    assert fb.position[0] == pytest.approx(0.0, abs=25 / 65535) and fb.position[1] == pytest.approx(0.5, abs=25 / 65535)
+    host.disable(6 * DT)
+    assert np.all(tick(6) == 0.0) and not any(d.motor_on for d in drives.nodes)
+    assert all(d.counters["special"] >= 2 for d in drives.nodes)
