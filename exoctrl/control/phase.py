@@ -56,8 +56,9 @@ class EventPhaseEstimator:
     one stride, more average out stride-to-stride variability); ``min_stride`` / ``max_stride`` (s)
     plausible stride period; ``refractory`` fraction of the current period during which a new left strike
     is ignored (contact chatter); ``lost_factor``: no strike for ``lost_factor`` periods -> not valid;
-    ``use_opposite``: re-anchor at the right heel strike at the opposite-contact fraction learned online
-    (starts at 0.5), which halves the extrapolation horizon; ``threshold`` contact level counted as ground;
+    ``use_opposite``: at the right heel strike the phase is the opposite-contact fraction learned online
+    (starts at 0.5), which halves the extrapolation horizon: a phase behind it jumps forward, one ahead
+    of it slows down to reach 1 when the next left strike is due (never backwards); ``threshold`` contact level counted as ground;
     ``min_off`` (s): a strike counts only after the foot was off the ground that long (switch bounce).
     """
 
@@ -96,6 +97,7 @@ class EventPhaseEstimator:
         self._t_strike = math.nan  # last left heel strike (s)
         self._t_anchor = math.nan
         self._phi_anchor = 0.0
+        self._rate = 0.0  # cycles per second since the anchor
         self._opposite = 0.5  # mean fraction of the right heel strike, learned online
         self._prev_contact = (True, True)  # no strike counted on the first sample
         self._t_off = [math.inf, math.inf]  # when each foot last left the ground
@@ -130,17 +132,24 @@ class EventPhaseEstimator:
             self._t_strike = self._t_anchor = t
             self._phi_anchor = 0.0
             period = self._period() if self._n_periods else math.nan
+            self._rate = 1.0 / period
             since = 0.0
         elif rise_r and self.use_opposite and self._n_periods and 0.3 * period < since < 0.8 * period:
-            # the right strike's fraction relative to the current period, smoothed over strides
+            # the right strike says the phase is ``opposite`` now: jump forward to it, but never back (a jump
+            # back across a boundary would switch A_k back and forth): when ahead, slow down so as to reach 1
+            # when the next left strike is due, (1 - opposite) periods from now
             self._opposite += 0.2 * (since / period - self._opposite)
+            now = min(self._phi_anchor + (t - self._t_anchor) * self._rate, 0.99)
+            if now <= self._opposite:
+                self._phi_anchor, self._rate = self._opposite, 1.0 / period
+            else:
+                self._phi_anchor, self._rate = now, (1.0 - now) / ((1.0 - self._opposite) * period)
             self._t_anchor = t
-            self._phi_anchor = self._opposite
         if not self._n_periods or not since <= self.lost_factor * period:
             est.valid = False
             est.confidence = 0.0
             return est
-        fraction = self._phi_anchor + (t - self._t_anchor) / period
+        fraction = self._phi_anchor + (t - self._t_anchor) * self._rate
         overdue = (since / period - 1.0) / (self.lost_factor - 1.0)
         est.confidence = 1.0 if overdue <= 0.0 else max(0.0, 1.0 - overdue)
         est.fraction = min(fraction, 0.9999)  # overdue: hold at the end of the cycle
