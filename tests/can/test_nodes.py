@@ -320,3 +320,19 @@ def test_virtual_ak_drive_special_frames(buses):
     host.disable(6 * DT)
     assert np.all(tick(6) == 0.0) and not any(d.motor_on for d in drives.nodes)
     assert all(d.counters["special"] >= 2 for d in drives.nodes)
+
+
+def test_velocity_set_point_out_of_the_range_of_motion_is_zeroed_at_the_limit(buses):
+    loop = Loop(buses, drive=DriveConfig(torque_lag=0.0))
+    loop.q[:] = LIM["position_max"] + 0.01  # every joint just past its flexion limit
+    loop.qd[:] = 0.0
+    for _ in range(3):
+        t = loop.k * DT
+        loop.rx.poll(t)
+        loop.host.send_commands(Mode.VELOCITY, [2.0, 2.0, -2.0, -2.0], 5.0, 0.0, t)
+        loop.drives.poll(t)
+        tau = loop.drives.update(t, loop.q, loop.qd)
+        loop.drives.publish(t + DT, loop.q, loop.qd)
+        loop.k += 1
+    # further flexion refused (0 torque at rest), moving back into the range allowed: 5 * (-2 - 0) = -10
+    assert tau == pytest.approx([0.0, 0.0, -10.0, -10.0])
