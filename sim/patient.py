@@ -51,7 +51,8 @@ MOTOR_NOISE_TAU = 0.1
 LOAD_ADAPTATION = 0.8  # fraction of an added mass the patient's feedforward has learned
 CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
 _TABLE_SIZE = 2000
-_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL")
+_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL", "mjWARN_CONTACTFULL",
+             "mjWARN_CNSTRFULL", "mjWARN_INERTIA")
 
 
 def phase_index(phi: float) -> int:

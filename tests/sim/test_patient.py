@@ -123,12 +123,14 @@ def test_set_cadence_mid_run():
     assert w2["belt_speed"][-1] > w1["belt_speed"][-1]
 
 
-def test_unstable_simulation_raises_fault_naming_time():
+@pytest.mark.parametrize("bad", [np.nan, 1e12])
+def test_unstable_simulation_raises_fault_naming_time(bad):
+    """NaN, or a huge velocity that MuJoCo flags (warning + reset): FaultError with the time, no hang."""
     sim = PatientSim("S1")
     sim.run(0.1)
-    sim.data.qvel[sim._vadr[1]] = np.nan
+    sim.data.qvel[sim._vadr[1]] = bad
     with pytest.raises(FaultError, match=r"t=0\.10"):
-        sim.step()
+        sim.run(0.05)
 
 
 @pytest.mark.parametrize("kwargs, word", [
