@@ -67,22 +67,46 @@ def _controller(policy, solver: str, period: float):
 WARMUP = 3000  # ticks (3 s) before timing: the event estimator locks at the second heel strike
 
 
-def _time_ticks(ctl, signals, n: int, record: list | None = None) -> np.ndarray:
+def _time_ticks(ctl, signals, n: int, record: list | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Wall-clock and thread-CPU us per tick over ``n`` ticks after the warm-up, and the controller's counts
+    over those ticks only."""
     from exoctrl.control.types import QP_SOLVED, Sensors
 
     s = Sensors()
     for i in range(WARMUP):
         ctl.step(signals.sensors(i, s))
+    before = ctl.stats()
+    wall = np.empty(n)
+    cpu = np.empty(n)
+    clock, cpu_clock = time.perf_counter, time.thread_time
+    for i in range(n):
+        signals.sensors(WARMUP + i, s)
+        c0 = cpu_clock()
+        t0 = clock()
+        c = ctl.step(s)
+        t1 = clock()
+        cpu[i] = cpu_clock() - c0
+        wall[i] = t1 - t0
+        if record is not None and c.qp_status == QP_SOLVED and len(record) < 20000:
+            record.append((list(ctl._target), c.delta_u.copy(), list(ctl._lb), list(ctl._ub), list(ctl._rows)))
+    after = ctl.stats()
+    counts = {k: (after[k] - before[k] if k != "qp_max_eq_residual" else after[k]) for k in after}
+    return wall * 1e6, cpu * 1e6, counts
+
+
+def _time_pi_ref(policy, signals, n: int) -> float:
+    """Median us of pi_ref for both legs (two ``predict_one`` calls), the part of the tick the policy owns."""
+    out = np.zeros(2)
     times = np.empty(n)
     clock = time.perf_counter
     for i in range(n):
-        signals.sensors(WARMUP + i, s)
+        q = signals.q[WARMUP + i]
+        xl, xr = q[0:2], q[2:4]
         t0 = clock()
-        c = ctl.step(s)
+        policy.predict_one(xl, out=out)
+        policy.predict_one(xr, out=out)
         times[i] = clock() - t0
-        if record is not None and c.qp_status == QP_SOLVED and len(record) < 20000:
-            record.append((list(ctl._target), c.delta_u.copy(), list(ctl._lb), list(ctl._ub), list(ctl._rows)))
-    return times * 1e6
+    return float(np.median(times) * 1e6)
 
 
 def _bare_osqp(instances: list, resetup: int) -> tuple[float, float]:
@@ -186,14 +210,16 @@ def run(args: argparse.Namespace) -> dict:
     instances: list = []
     for solver in ("osqp", "exact"):
         ctl = _controller(policy, solver, 1.0)
-        times = _time_ticks(ctl, signals, n, instances if solver == "osqp" else None)
-        stats = ctl.stats()
+        wall, cpu, stats = _time_ticks(ctl, signals, n, instances if solver == "osqp" else None)
         key = "" if solver == "osqp" else "exact_"
-        result[f"{key}median_us"] = float(np.median(times))
-        result[f"{key}p99_us"] = float(np.percentile(times, 99))
-        result[f"{key}max_us"] = float(times.max())
-        result[f"{key}qp"] = {k: stats[k] for k in ("qp_solved", "qp_failures", "qp_repaired", "qp_fallback_exact",
-                                                    "qp_max_eq_residual", "phase_lost")}
+        result[f"{key}median_us"] = float(np.median(wall))
+        result[f"{key}p99_us"] = float(np.percentile(wall, 99))
+        result[f"{key}max_us"] = float(wall.max())
+        result[f"{key}cpu_median_us"] = float(np.median(cpu))
+        result[f"{key}cpu_p99_us"] = float(np.percentile(cpu, 99))
+        result[f"{key}qp"] = {k: stats[k] for k in ("ticks", "qp_solved", "qp_failures", "qp_repaired",
+                                                    "qp_fallback_exact", "qp_max_eq_residual", "phase_lost")}
+    result["pi_ref_us"] = _time_pi_ref(policy, signals, min(n, 20000))
     bare, resetup = _bare_osqp(instances, 300 if args.quick else 2000)
     result["osqp_bare_us"] = bare
     result["osqp_resetup_us"] = resetup
@@ -206,12 +232,16 @@ def run(args: argparse.Namespace) -> dict:
 def format_table(r: dict) -> str:
     lines = [
         f"tick ({r['ticks']} ticks, pi_ref: {r['policy']}; {r['load_note']})",
-        f"  {'solver':<28}{'median us':>10}{'p99 us':>10}{'max us':>10}",
-        f"  {'OSQP (tested path)':<28}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}",
-        f"  {'exact closed form':<28}{r['exact_median_us']:>10.1f}{r['exact_p99_us']:>10.1f}{r['exact_max_us']:>10.1f}",
+        f"  {'solver':<24}{'median us':>10}{'p99 us':>10}{'max us':>10}{'CPU median':>12}{'CPU p99':>10}",
+        f"  {'OSQP (tested path)':<24}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{r['max_us']:>10.1f}"
+        f"{r['cpu_median_us']:>12.1f}{r['cpu_p99_us']:>10.1f}",
+        f"  {'exact closed form':<24}{r['exact_median_us']:>10.1f}{r['exact_p99_us']:>10.1f}{r['exact_max_us']:>10.1f}"
+        f"{r['exact_cpu_median_us']:>12.1f}{r['exact_cpu_p99_us']:>10.1f}",
+        "  (wall clock; CPU = the thread's own CPU time per tick, which excludes preemption by other jobs)",
+        f"  of which pi_ref (2 x predict_one): {r['pi_ref_us']:.1f} us (median)",
         f"  bare OSQP update+solve (public API): {r['osqp_bare_us']:.1f} us = {r['osqp_bare_ratio']:.2f} x tick",
         f"  OSQP re-created per tick: {r['osqp_resetup_us']:.1f} us = {r['osqp_resetup_ratio']:.1f} x tick",
-        f"  QP (OSQP run): {r['qp']}",
+        f"  QP over the timed ticks (OSQP run): {r['qp']}",
         "phase estimation (RMS error % of cycle; misclass = wrong phase k; recovery after a 20% cadence step)",
         f"  {'estimator':<18}{'RMS %':>8}{'bias %':>8}{'misclass':>10}{'step RMS %':>12}{'recovery':>10}",
     ]

@@ -17,7 +17,7 @@ class AssistConfig:
       rate_limit [rad/s^2] = 200: |delta_u - delta_u_prev| <= rate_limit * dt per joint.
       damping [N m s/rad] = 10: drive velocity-loop gain D; torque = D (set-point - velocity) + feed-forward,
         so the torque limit maps to |D delta_u + tau_ff| <= torque_max.
-      safe_damping [N m s/rad] = 1: damping with set-point 0 in the safe state (sensor faults).
+      safe_damping [N m s/rad] = 2: damping of the safe state (sensor faults), as exoctrl.can's default.
       command_mode = "velocity": drive commands as velocity set-point + damping, or "torque"
         (torque_ff = D delta_u + feed-forward, damping 0).
     QP (Eq.: |d - K e|^2_W + lam |d|^2 + mu |d - d_prev|^2)
@@ -43,7 +43,7 @@ class AssistConfig:
     dt: float = 0.001
     rate_limit: float = 200.0
     damping: float = 10.0
-    safe_damping: float = 1.0
+    safe_damping: float = 2.0
     command_mode: str = "velocity"
     weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     lam: float = 0.01

@@ -20,8 +20,8 @@ Guarantees (whatever the input), checked by the hypothesis property test:
   change that turns the nullspace further than the rate limit allows) gives zero correction that tick,
   flagged and counted; the guard still applies, so a set-point the patient's motion pushes beyond a limit is
   clipped (FAULT_LIMIT_GUARD) even though that may exceed the rate limit: limits first.
-Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (set-point 0, safe_damping,
-no feed-forward); phase lost (for a correction that needs the phase) -> zero correction. Each is flagged
+Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (MODE_DAMPING: set-point 0,
+safe_damping, no feed-forward; the CAN layer's own safe command); phase lost (for a correction that needs the phase) -> zero correction. Each is flagged
 in ``Commands.faults`` and counted; the next good tick recovers by itself.
 """
 
@@ -44,6 +44,7 @@ from exoctrl.control.types import (
     FAULT_QP_FAILED,
     FAULT_RANGE,
     FAULT_STALE,
+    MODE_DAMPING,
     MODE_TORQUE,
     MODE_VELOCITY,
     QP_SKIPPED,
@@ -154,7 +155,7 @@ class Controller:
 
     def _safe_state(self, faults: int) -> Commands:
         c = self.commands
-        c.mode.fill(MODE_VELOCITY)
+        c.mode.fill(MODE_DAMPING)
         c.velocity.fill(0.0)
         c.damping.fill(self.config.safe_damping)
         c.torque_ff.fill(0.0)

@@ -13,12 +13,14 @@ import numpy as np
 
 N_JOINTS = 4
 
-# Drive modes (per joint). VELOCITY: the drive tracks ``velocity`` with gain ``damping`` and adds
-# ``torque_ff`` (tau = damping * (velocity - measured velocity) + torque_ff). TORQUE: the drive applies
-# ``torque_ff`` only (``velocity`` is informative, ``damping`` is 0).
-MODE_OFF = 0
-MODE_VELOCITY = 1
-MODE_TORQUE = 2
+# Drive modes (per joint), the same codes as the CAN layer's ``exoctrl.can.host.Mode``.
+# DAMPING: tau = -damping * measured velocity (the safe state). VELOCITY: the drive tracks ``velocity`` with
+# gain ``damping`` and adds ``torque_ff`` (tau = damping * (velocity - measured velocity) + torque_ff).
+# TORQUE: the drive applies ``torque_ff`` only (``velocity`` is informative, ``damping`` is 0).
+MODE_ZERO_TORQUE = 0
+MODE_DAMPING = 1
+MODE_VELOCITY = 2
+MODE_TORQUE = 3
 
 # Fault / event bits in ``Commands.faults`` (a bit set means: this tick had it).
 FAULT_NONFINITE = 1 << 0  # NaN or inf in a sensor value

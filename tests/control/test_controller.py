@@ -27,6 +27,7 @@ from exoctrl.control.types import (
     FAULT_PHASE_LOST,
     FAULT_RANGE,
     FAULT_STALE,
+    MODE_DAMPING,
     MODE_TORQUE,
     MODE_VELOCITY,
     QP_SOLVED,
@@ -251,6 +252,12 @@ def test_path_tracking_normal_and_tunnel():
     np.testing.assert_allclose(c.delta_u[2:], 0.0, atol=1e-12)
 
 
+def test_mode_codes_match_the_can_layer():
+    from exoctrl.can.host import Mode
+
+    assert (MODE_DAMPING, MODE_VELOCITY, MODE_TORQUE) == (Mode.DAMPING, Mode.VELOCITY, Mode.TORQUE)
+
+
 def test_transparent_follows_the_patient():
     ctl = Controller(Transparent(), EventPhaseEstimator())
     qd = [0.5, -1.0, 2.0, 0.1]
@@ -298,6 +305,7 @@ def test_bad_sensor_gives_safe_state_and_recovers(bad, flag):
     bad(s)
     c = ctl.step(s)
     assert c.faults & flag
+    assert np.all(c.mode == MODE_DAMPING)
     np.testing.assert_allclose(c.velocity, 0.0)
     np.testing.assert_allclose(c.damping, ctl.config.safe_damping)
     np.testing.assert_allclose(c.torque_ff, 0.0)
