@@ -47,13 +47,12 @@ import numpy as np
 
 from exoctrl.can import ak
 from exoctrl.can.config import CanConfig, NodeConfig
+from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG  # the drive's latched faults, as the host sees them
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.transport import ClockedListener, SyncDispatcher
 from exoctrl.errors import InputError
 from exoctrl.joints import JointLimits
 
-FAULT_WATCHDOG = 1
-FAULT_ESTOP = 2
 _EPS = 1e-9  # float slack on the simulated clock (t = k dt)
 
 # Parameter frame indices (DBC value table of Parameter.Index) and the accepted value ranges.
@@ -290,7 +289,7 @@ class DriveNode(ClockedListener):
             layout = self._ms.layouts["Feedback"]
             self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
             data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
-                                      self.faults & FAULT_WATCHDOG, (self.faults & FAULT_ESTOP) >> 1,
+                                      bool(self.faults & FAULT_WATCHDOG), bool(self.faults & FAULT_ESTOP),
                                       self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
         elif math.isfinite(self.q) and math.isfinite(self.qd):
             data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau, self.config.temperature)
