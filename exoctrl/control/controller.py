@@ -33,8 +33,9 @@ from typing import Callable
 import numpy as np
 
 from exoctrl.control.config import AssistConfig
-from exoctrl.control.corrections import Correction
-from exoctrl.control.phase import PhaseEstimator, phase_index
+from exoctrl.control.constraints import ConstraintModel
+from exoctrl.control.corrections import Correction, NullspaceCorrection, Policy
+from exoctrl.control.phase import EventPhaseEstimator, PhaseEstimator, phase_index
 from exoctrl.control.qp import CorrectionQP
 from exoctrl.control.types import (
     FAULT_LIMIT_GUARD,
@@ -52,6 +53,7 @@ from exoctrl.control.types import (
     Commands,
     Sensors,
 )
+from exoctrl.errors import InputError
 from exoctrl.joints import JointLimits, limit_arrays
 
 FeedForward = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
@@ -96,6 +98,9 @@ class Controller:
             raise ValueError("safe_damping * velocity_max exceeds torque_max: the safe state could exceed it")
         self.qp = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver=cfg.solver)
         self.boundaries = tuple(estimator.boundaries)
+        wanted = getattr(correction, "phase_boundaries", None)
+        if wanted is not None and tuple(wanted) != self.boundaries:
+            raise InputError(f"phase estimator boundaries {self.boundaries} differ from the correction's {tuple(wanted)}")
         # the hot path works on Python floats: 4-element numpy operations cost more than they save
         inv_dt = 1.0 / cfg.dt
         self._inv_dt = inv_dt
@@ -252,3 +257,22 @@ class Controller:
             c.torque_ff[:] = ff
             c.damping[:] = damping
         return self._finish(faults)
+
+
+def nullspace_controller(
+    reference: Policy,
+    constraints: ConstraintModel,
+    config: AssistConfig | None = None,
+    estimator: PhaseEstimator | None = None,
+    limits: dict[str, JointLimits] | None = None,
+    feedforward: FeedForward | None = None,
+) -> Controller:
+    """The assist-as-needed nullspace controller with its defaults: ``reference`` an
+    ``exoctrl.learning.ReferencePolicy`` (or anything with ``predict_one``; its ``phase_boundaries`` and
+    ``nullspace_spread`` are used), ``constraints`` e.g. ``PhaseConstraints.from_calibration(...)``, phase
+    from foot contact (``EventPhaseEstimator`` on the reference's boundaries) unless ``estimator`` is given."""
+    config = AssistConfig() if config is None else config
+    correction = NullspaceCorrection(reference, constraints, config)
+    if estimator is None:
+        estimator = EventPhaseEstimator(correction.phase_boundaries)
+    return Controller(correction, estimator, config, limits, feedforward)

@@ -59,8 +59,8 @@ class NullspaceCorrection:
     e_leg = N_k (pi_ref(x_leg) - u_leg) with N_k = I - a_k^T a_k from ``constraints`` (Eq. 2; the same
     quantity the APD of Eq. 9 accumulates); e is soft-thresholded by the phase's deadband
     (e_db = e max(0, 1 - db_k / |e|): no command inside the healthy variability, continuous outside) and
-    scaled by alpha_leg K_k and faded to 0 near phase boundaries (``boundary_fade``; the boundaries come
-    from the constraint model or the policy, default 0 / 0.5 / 0.73). ``policy`` needs ``predict_one(x, out=)``; its ``nullspace_spread`` (per phase,
+    scaled by alpha_leg K_k and faded to 0 near phase boundaries (``boundary_fade``; ``phase_boundaries``
+    from the policy, default 0 / 0.5 / 0.73). ``policy`` needs ``predict_one(x, out=)``; its ``nullspace_spread`` (per phase,
     rad/s) gives the default deadband. See ``AssistConfig`` for every parameter."""
 
     needs_phase = True
@@ -78,10 +78,9 @@ class NullspaceCorrection:
             self.deadband = [config.deadband_scale * s for s in spread] if spread else [0.0] * K
         self._ref = (np.zeros(2), np.zeros(2))
         self.alpha = [1.0, 1.0]
-        self._bounds = list(getattr(constraints, "boundaries", None) or getattr(policy, "phase_boundaries", None)
-                            or DEFAULT_BOUNDARIES)
-        if len(self._bounds) != K:
-            raise InputError(f"phase boundaries {self._bounds} do not match the constraints' {K} phases")
+        self.phase_boundaries = tuple(getattr(policy, "phase_boundaries", None) or DEFAULT_BOUNDARIES)
+        if len(self.phase_boundaries) != K:
+            raise InputError(f"phase boundaries {self.phase_boundaries} do not match the constraints' {K} phases")
 
     def _fade(self, fraction: float) -> float:
         """1 away from phase boundaries, falling linearly to 0 at a boundary (config.boundary_fade)."""
@@ -89,7 +88,7 @@ class NullspaceCorrection:
         if width <= 0.0:
             return 1.0
         dist = 1.0
-        for b in self._bounds:
+        for b in self.phase_boundaries:
             d = abs((fraction - b + 0.5) % 1.0 - 0.5)
             if d < dist:
                 dist = d

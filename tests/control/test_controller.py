@@ -474,3 +474,27 @@ def test_constraints_from_calibration_walk_recover_true_angles():
             true = data.A[0, k, 0]
             got = cons.rows_[leg, k]
             assert abs(abs(got @ true) / np.linalg.norm(true) - 1.0) < 1e-2  # within ~8 degrees
+
+
+def test_nullspace_controller_with_a_learned_reference():
+    """The real exoctrl.learning ReferencePolicy wired in: deadband from its nullspace_spread, boundaries
+    from its phase_boundaries, and the tick's correction equal to the projected error against its pi_ref."""
+    from exoctrl.control.controller import nullspace_controller
+    from exoctrl.learning import learn_reference, make_walking_phase_data
+
+    data = make_walking_phase_data(n_subjects=3, n_cycles=6, random_state=0)
+    ref = learn_reference(data.X, data.U, data.groups, phase_boundaries=data.phase_boundaries, n_basis=20,
+                          policy_n_basis=30, random_state=0)
+    cons = PhaseConstraints(data.A[0, :, 0])
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0)
+    ctl = nullspace_controller(ref, cons, cfg, estimator=ClockPhaseEstimator(1.0, ref.phase_boundaries), limits=WIDE)
+    assert ctl.correction.deadband == pytest.approx(list(ref.nullspace_spread))
+    q = np.array([0.3, 0.5, 0.2, 0.7])
+    qd = np.array([1.5, -2.0, -1.0, 2.5])
+    c = ctl.step(sensors(0.2, q, qd))
+    assert c.qp_status == QP_SOLVED
+    for leg, k in ((0, 0), (1, 1)):  # t = 0.2: left phase 0, right fraction 0.7 -> phase 1
+        a = cons.rows_[leg, k]
+        e = (np.eye(2) - np.outer(a, a)) @ (ref.predict(q[None, 2 * leg : 2 * leg + 2])[0] - qd[2 * leg : 2 * leg + 2])
+        db = ref.nullspace_spread[k]
+        np.testing.assert_allclose(c.delta_u[2 * leg : 2 * leg + 2], e * max(0.0, 1 - db / np.linalg.norm(e)), atol=1e-8)
