@@ -157,10 +157,10 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     test = [p for p in schreiber if p.trial.subject in test_s]
     arrays = build_arrays(train)
     start = time.perf_counter()
-    reference = learn_reference(arrays.X, arrays.U, arrays.groups, random_state=seed,
+    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed,
                                 metadata={"source": "bench real-data"})
     learn_s = time.perf_counter() - start
-    calib = calibrate_threshold(arrays, reference)
+    calib = calibrate_threshold(reference)
     threshold = calib["apd_threshold"]
     others = [p for p in prepared if "schreiber" not in p.trial.source]
     perturbed = [] if quick else [prepare_trial(stiff_knee(p.trial), PreprocessConfig(partial_cycles=True))
@@ -189,7 +189,7 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
                            "subjects_C5_higher": int(np.sum(ratio > 1)), "subjects": len(pairs)}
     out = {"train_subjects": train_s, "test_subjects": test_s, "train_samples": arrays.n_samples,
            "learn_seconds": round(learn_s, 2), "threshold": threshold,
-           "training_apd_median": float(np.median([g["apd"] for g in calib["training_apd"]])),
+           "training_apd_median": float(np.median(list(calib["training_apd"].values()))),
            "held_out": held, "speed_summary": summary,
            "other_sources": table([p for p in others if not p.trial.periodic] if quick else others)}
     if perturbed:

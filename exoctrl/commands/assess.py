@@ -15,22 +15,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_reference_arguments(parser)
 
 
-def add_reference_arguments(parser: argparse.ArgumentParser) -> None:
+def add_reference_arguments(parser: argparse.ArgumentParser, group_default: str = "condition") -> None:
     parser.add_argument("--reference", required=True, help="reference policy written by `exoctrl learn`")
     parser.add_argument("--threshold", type=float,
                         help="APD above which a group is abnormal (default: the reference's calibrated threshold)")
-    parser.add_argument("--group-by", default="condition",
-                        help="condition (subject x condition label; default), trial (subject x trial) or subject")
+    parser.add_argument("--n-basis", default="auto", help="RBFs of the new subject's Step-1 models: auto or a number")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the Step-1 fits")
+    parser.add_argument("--group-by", default=group_default,
+                        help=f"condition (subject x condition label), trial (subject x trial) or subject; "
+                             f"default {group_default}")
 
 
 def evaluate(args: argparse.Namespace):
     """Load the reference and the data (cut with the reference's phases) and run Algorithm 2 per group."""
+    from exoctrl.commands.learn import parse_n_basis
     from exoctrl.errors import InputError
     from exoctrl.gait.assessment import assess
-    from exoctrl.gait.cli_support import load_from_args
+    from exoctrl.gait.cli_support import load_from_args, warnings_as_lines
     from exoctrl.gait.dataset import build_arrays
     from exoctrl.learning import ReferencePolicy
 
+    n_basis = parse_n_basis(args.n_basis)
     reference = ReferencePolicy.load(args.reference)
     threshold = args.threshold if args.threshold is not None else reference.metadata.get("apd_threshold")
     if threshold is None:
@@ -41,7 +46,9 @@ def evaluate(args: argparse.Namespace):
     if not loaded.prepared:
         return reference, loaded, None, [], float(threshold)
     arrays = build_arrays(loaded.prepared)
-    results = assess(arrays, reference, threshold=float(threshold), group_by=args.group_by)
+    with warnings_as_lines(args.command):
+        results = assess(arrays, reference, threshold=float(threshold), group_by=args.group_by, n_basis=n_basis,
+                         random_state=args.seed)
     return reference, loaded, arrays, results, float(threshold)
 
 

@@ -35,7 +35,7 @@ def parse_n_basis(text: str) -> str | int:
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
-    from exoctrl.gait.cli_support import load_from_args, parse_phases
+    from exoctrl.gait.cli_support import load_from_args, parse_phases, warnings_as_lines
     from exoctrl.gait.dataset import build_arrays
     from exoctrl.gait.training import calibrate_threshold, training_metadata
 
@@ -49,13 +49,15 @@ def run(args: argparse.Namespace) -> int:
 
     arrays = build_arrays(loaded.prepared)
     metadata = training_metadata(args, loaded, arrays, phases)
-    try:
-        reference = learn_reference(arrays.X, arrays.U, arrays.groups, phase_boundaries=phases, n_basis=n_basis,
-                                    random_state=args.seed, metadata=metadata)
-    except ValueError as exc:
-        raise InputError(f"learning failed: {exc}") from None
-    calibration = calibrate_threshold(arrays, reference)
+    with warnings_as_lines(args.command) as warned:
+        try:
+            reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, phase_boundaries=phases,
+                                        n_basis=n_basis, random_state=args.seed, metadata=metadata)
+        except ValueError as exc:
+            raise InputError(f"learning failed: {exc}") from None
+        calibration = calibrate_threshold(reference)
     reference.metadata.update(calibration)
+    reference.metadata["warnings"] = warned
     reference.save(args.output)
     summary = {
         "output": str(args.output),
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         "training_summary": reference.training_summary,
         "apd_threshold": calibration["apd_threshold"],
         "files_failed": len(loaded.failures),
+        "warnings": len(warned),
         "seconds": round(time.perf_counter() - start, 3),
     }
     if args.json:

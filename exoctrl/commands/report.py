@@ -14,7 +14,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from exoctrl.gait.cli_support import add_data_arguments
 
     add_data_arguments(parser)
-    add_reference_arguments(parser)
+    add_reference_arguments(parser, group_default="trial")  # a trial is one speed, as Fig. 9 needs
     parser.add_argument("-o", "--output", required=True, help="folder for the PNG files")
 
 

@@ -26,6 +26,7 @@ class GroupResult:
     n_samples: int
     speed: float | None = None
     cadence: float | None = None
+    state: str | None = None  # the trials' condition label (normal / abnormal / ...), whatever the grouping
     mask: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     details: object = field(default=None, repr=False)
 
@@ -60,9 +61,15 @@ def _mean_meta(arrays: GaitArrays, mask: np.ndarray, key: str) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def _common_condition(arrays: GaitArrays, mask: np.ndarray) -> str | None:
+    labels = {arrays.trials[t]["condition"] for t in np.unique(arrays.trial[mask])}
+    return labels.pop() if len(labels) == 1 else None
+
+
 def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, group_by: str = "condition",
-           random_state: int = 0) -> list[GroupResult]:
-    """Algorithm 2 for each group of ``arrays`` (prepared with the reference's phase boundaries)."""
+           n_basis: int | str = "auto", random_state: int = 0) -> list[GroupResult]:
+    """Algorithm 2 for each group of ``arrays`` (prepared with the reference's phase boundaries); ``n_basis``
+    is Step 1's per phase (``"auto"``: held-out choice)."""
     from exoctrl.learning import approximate_policy_difference
 
     n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
@@ -74,7 +81,8 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, gr
         if missing:
             raise InputError(f"{where}: no samples in phase(s) {missing}; Algorithm 2 needs every phase")
         try:
-            res = approximate_policy_difference(X, U, phase, reference, return_details=True)
+            res = approximate_policy_difference(X, U, phase, reference, return_details=True, n_basis=n_basis,
+                                                random_state=random_state)
         except ValueError as exc:
             raise InputError(f"{where}: {exc}") from None
         baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
@@ -84,6 +92,6 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, gr
             subject=subject, condition=label, apd=apd, apd_per_phase=[float(v) for v in res.per_phase],
             theta=[float(v) for v in res.theta], baselines=baselines,
             abnormal=None if threshold is None else bool(apd > threshold), n_samples=int(mask.sum()),
-            speed=_mean_meta(arrays, mask, "speed"), cadence=_mean_meta(arrays, mask, "cadence"), mask=mask,
-            details=res))
+            speed=_mean_meta(arrays, mask, "speed"), cadence=_mean_meta(arrays, mask, "cadence"),
+            state=_common_condition(arrays, mask), mask=mask, details=res))
     return out

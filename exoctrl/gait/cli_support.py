@@ -6,7 +6,10 @@ still processed; ``--strict`` stops at the first. The caller exits 2 when anythi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import warnings
+from collections.abc import Iterator
 
 from typing import TYPE_CHECKING
 
@@ -87,3 +90,20 @@ def load_from_args(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT
     if not result.prepared and not result.failures:
         raise InputError(f"no gait file found in {', '.join(map(str, args.data))}")
     return result
+
+
+@contextlib.contextmanager
+def warnings_as_lines(command: str) -> Iterator[list[str]]:
+    """Turn Python warnings raised inside (e.g. a subset whose nullspace component is not identifiable) into
+    one ``exoctrl CMD: warning: ...`` line each on stderr, duplicates dropped; yields the list of messages."""
+    messages: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield messages
+        finally:
+            for w in caught:
+                text = " ".join(str(w.message).split())
+                if text not in messages:
+                    messages.append(text)
+                    print(f"exoctrl {command}: warning: {text}", file=sys.stderr)

@@ -37,6 +37,14 @@ class GaitArrays:
         return np.column_stack([self.subject, self.phase]).astype(int)
 
     @property
+    def named_groups(self) -> np.ndarray:
+        """(n, 2) object array (subject name, phase k): the same groups with readable subject labels."""
+        g = np.empty((self.n_samples, 2), dtype=object)
+        g[:, 0] = np.asarray(self.subject_names, dtype=object)[self.subject]
+        g[:, 1] = self.phase
+        return g
+
+    @property
     def n_samples(self) -> int:
         return len(self.X)
 

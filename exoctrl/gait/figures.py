@@ -2,8 +2,8 @@
 
 - ``cyclogram_<subject>.png``: hip-knee cyclogram (deg) of each group of a subject, coloured by phase, with the
   reference field projected into the subject's estimated nullspace, N_k pi_ref(x), as arrows along the path;
-- ``apd_bars.png``: the paper's Fig. 8: per condition label, the two baselines and APD, mean +- std over
-  groups computed on log10 values (so the bars stay positive on the log axis);
+- ``apd_bars.png``: the paper's Fig. 8: per condition label (normal / abnormal / ...), the two baselines and
+  APD, mean +- std over groups computed on log10 values (so the bars stay positive on the log axis);
 - ``apd_speed.png``: the paper's Fig. 9: the same bars split into slow / average / fast thirds of the
   groups' speed (or cadence when no speed is recorded).
 """
@@ -57,41 +57,47 @@ def log_mean_std(values: Sequence[float]) -> tuple[float, float, float]:
 
 
 def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: object, out_dir: Path,
-               arrows_per_phase: int = 12) -> list[Path]:
-    plt, _ = _figure()
-    plt.close("all")
+               arrows_per_phase: int = 12, columns: int = 3) -> list[Path]:
     written = []
     for subject in dict.fromkeys(r.subject for r in results):
         mine = [r for r in results if r.subject == subject]
-        _, (fig, axes) = _figure(1, len(mine), figsize=(4.2 * len(mine), 4.0), squeeze=False)
-        for ax, res in zip(axes[0], mine, strict=True):
-            X, phase = arrays.X[res.mask], arrays.phase[res.mask]
+        rows = (len(mine) + columns - 1) // columns
+        cols = min(columns, len(mine))
+        plt, (fig, axes) = _figure(rows, cols, figsize=(4.2 * cols, 3.8 * rows), squeeze=False)
+        for ax in axes.flat[len(mine):]:
+            ax.set_visible(False)
+        for ax, res in zip(axes.flat, mine, strict=False):
+            X, phase, cycle = arrays.X[res.mask], arrays.phase[res.mask], arrays.cycle[res.mask]
+            deg = np.rad2deg(X)
+            for c in np.unique(cycle):
+                sel = cycle == c
+                ax.plot(deg[sel, 0], deg[sel, 1], "-", color="0.75", lw=0.6, zorder=1)
             for k in np.unique(phase):
-                sel = phase == k
-                ax.plot(np.rad2deg(X[sel, 0]), np.rad2deg(X[sel, 1]), ".", ms=1.5, alpha=0.4,
-                        color=PHASE_COLOURS[k % len(PHASE_COLOURS)], label=f"phase {k}")
-                idx = np.flatnonzero(sel)
+                colour = PHASE_COLOURS[k % len(PHASE_COLOURS)]
+                idx = np.flatnonzero(phase == k)
+                ax.plot(deg[idx, 0], deg[idx, 1], ".", ms=1.5, color=colour, label=f"phase {k}", zorder=2)
                 pick = idx[np.linspace(0, len(idx) - 1, min(arrows_per_phase, len(idx))).astype(int)]
                 field = reference.predict(X[pick]) @ np.asarray(res.details.projections[k]).T  # type: ignore
-                ax.quiver(np.rad2deg(X[pick, 0]), np.rad2deg(X[pick, 1]), field[:, 0], field[:, 1],
-                          color=PHASE_COLOURS[k % len(PHASE_COLOURS)], angles="xy", width=0.004)
+                ax.quiver(deg[pick, 0], deg[pick, 1], field[:, 0], field[:, 1], color=colour, angles="xy",
+                          width=0.005, zorder=3)
             title = subject + (f" / {res.condition}" if res.condition else "")
             ax.set_title(f"{title}\nAPD {res.apd:.3g}", fontsize=9)
             ax.set_xlabel("hip flexion (deg)")
             ax.set_ylabel("knee flexion (deg)")
         axes[0][0].legend(fontsize=7, markerscale=5, loc="upper left")
-        fig.suptitle("hip-knee cyclogram with N_k pi_ref arrows", fontsize=10)
+        fig.suptitle(f"{subject}: hip-knee cyclogram, arrows N_k pi_ref(x) (N_k estimated for this subject, Eq. 8)",
+                     fontsize=10)
         fig.tight_layout()
         written.append(_save(plt, fig, out_dir / f"cyclogram_{_safe(subject)}.png"))
     return written
 
 
 def _bars(ax, results: Sequence[GroupResult], title: str) -> None:
-    labels = list(dict.fromkeys(r.condition or "all" for r in results))
+    labels = list(dict.fromkeys(r.state or "all" for r in results))
     width = 0.8 / len(METHODS)
     for m_index, (method, name) in enumerate(METHODS):
         for l_index, label in enumerate(labels):
-            vals = [value(r, method) for r in results if (r.condition or "all") == label]
+            vals = [value(r, method) for r in results if (r.state or "all") == label]
             mean, lo, hi = log_mean_std(vals)
             x = l_index + (m_index - 1) * width
             ax.bar(x, mean, width, color=COLOURS[method], label=name if l_index == 0 else None)
@@ -125,6 +131,10 @@ def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
         if chosen:
             lo, hi = values[bins == b].min(), values[bins == b].max()
             _bars(ax, chosen, f"{names[b]}: {key} {lo:.3g}-{hi:.3g}")
-    axes[0].legend(fontsize=8)
+        else:
+            ax.set_title(f"{names[b]}: no group", fontsize=9)
+    handles, labels = next((a.get_legend_handles_labels() for a in axes if a.get_legend_handles_labels()[0]),
+                           ([], []))
+    axes[-1].legend(handles, labels, fontsize=8)
     fig.tight_layout()
     return _save(plt, fig, out_dir / "apd_speed.png")

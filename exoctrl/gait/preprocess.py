@@ -199,6 +199,8 @@ def prepare_trial(trial: GaitTrial, config: PreprocessConfig = PreprocessConfig(
         raise InputError(f"{trial.label}: {exc}") from None
     if config.partial_cycles and legs:
         notes.append("samples outside the first/last stride use a cycle extrapolated by one stride")
+    if not legs and any(n >= 2 for n in counts.values()):
+        raise InputError(f"{trial.label}: no usable leg ({'; '.join(notes)})")
     if not legs:
         detail = ", ".join(f"{s}: {n}" for s, n in counts.items()) or "no leg with hip and knee angles"
         raise InputError(f"{trial.label}: fewer than two heel strikes ({detail}); cannot cut gait cycles")
@@ -232,7 +234,8 @@ def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[
         time = trial.time[keep]
         x, u, cycle, fraction = x[keep], u[keep], cycle[keep], fraction[keep]
         if config.samples_per_cycle:
-            time, x, u, cycle, fraction = _resample(time, x, u, cycle, fraction, config.samples_per_cycle)
+            time, x, u, cycle, fraction = _resample(time, x, u, cycle, fraction, config.samples_per_cycle,
+                                                     n_complete=hs.size - 1)
             if time.size == 0:
                 notes.append(f"{side} leg dropped: no complete cycle to resample")
                 continue
@@ -240,27 +243,29 @@ def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[
     return legs, notes, counts
 
 
-def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray, fraction: np.ndarray, n: int
-              ) -> tuple[np.ndarray, ...]:
-    """``n`` samples per complete cycle at fractions (j + 0.5)/n, linear interpolation in the fraction.
-    Partial (extrapolated) cycles are skipped, as are cycles whose samples do not span the grid."""
+def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray, fraction: np.ndarray, n: int,
+              n_complete: int) -> tuple[np.ndarray, ...]:
+    """``n`` samples per complete cycle (ids 0..n_complete-1) at fractions (j + 0.5)/n, interpolated linearly in
+    the unwrapped phase ``cycle + fraction`` so that the grid's ends use the neighbouring cycle's samples.
+    Extrapolated partial cycles are not resampled; a cycle whose grid is not covered by samples is skipped."""
     grid = (np.arange(n) + 0.5) / n
-    out: list[list[np.ndarray]] = [[], [], [], [], []]
-    for c in np.unique(cycle):
-        if c < 0:
+    unwrapped = np.where(cycle == -2, -1, cycle) + fraction
+    parts: list[list[np.ndarray]] = [[], [], [], [], []]
+    for c in range(n_complete):
+        inside = cycle == c
+        if not inside.any():
             continue
-        m = cycle == c
-        f = fraction[m]
-        if f.size < 2 or f[0] > grid[0] or f[-1] < grid[-1]:
+        target = c + grid
+        if target[0] < unwrapped[0] or target[-1] > unwrapped[-1]:
             continue
-        out[0].append(np.interp(grid, f, time[m]))
-        out[1].append(np.column_stack([np.interp(grid, f, x[m, j]) for j in range(x.shape[1])]))
-        out[2].append(np.column_stack([np.interp(grid, f, u[m, j]) for j in range(u.shape[1])]))
-        out[3].append(np.full(n, c))
-        out[4].append(grid)
-    if not out[0]:
+        parts[0].append(np.interp(target, unwrapped, time))
+        parts[1].append(np.column_stack([np.interp(target, unwrapped, x[:, j]) for j in range(x.shape[1])]))
+        parts[2].append(np.column_stack([np.interp(target, unwrapped, u[:, j]) for j in range(u.shape[1])]))
+        parts[3].append(np.full(n, c))
+        parts[4].append(grid)
+    if not parts[0]:
         return np.empty(0), np.empty((0, 2)), np.empty((0, 2)), np.empty(0, int), np.empty(0)
-    return tuple(np.concatenate(parts) for parts in out)  # type: ignore[return-value]
+    return tuple(np.concatenate(p) for p in parts)  # type: ignore[return-value]
 
 
 def heel_strike_errors(detected: np.ndarray, reference: np.ndarray, stride: float | None = None) -> np.ndarray:

@@ -12,6 +12,7 @@ from exoctrl.cli import main
 from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
 
 HEADER = "subject,trial,time,hip_flexion,knee_flexion,event\n"
+FAST = ["--n-basis", "16", "--samples-per-cycle", "40"]  # keeps the default test run short
 
 
 def good_rows(n: int = 300, subject: str = "S1") -> list[str]:
@@ -31,8 +32,8 @@ def write(tmp_path: Path, name: str, rows: list[str], header: str = HEADER) -> P
     return path
 
 
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
+def one_error_line(capsys, text: str | None = None) -> str:
+    err = (capsys.readouterr().err if text is None else text).strip().splitlines()
     assert len(err) == 1, err
     assert "Traceback" not in err[0]
     return err[0]
@@ -91,21 +92,22 @@ def cohort(tmp_path_factory) -> dict[str, Path]:
     test = folder / "test.csv"
     test.write_text("\n".join([lines[0]] + [r for r in lines[1:] if r.startswith(("S6,", "S7,"))]) + "\n")
     ref = folder / "ref.exo"
-    assert main(["learn", str(train), "-o", str(ref), "--json"]) == 0
+    assert main(["learn", str(train), "-o", str(ref), "--json", *FAST]) == 0
     return {"train": train, "test": test, "ref": ref, "folder": folder}
 
 
 def test_learn_json_summary(cohort, capsys):
     out = cohort["folder"] / "ref2.exo"
-    assert main(["learn", str(cohort["train"]), "-o", str(out), "--json"]) == 0
+    assert main(["learn", str(cohort["train"]), "-o", str(out), "--json", *FAST]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["subjects"] == ["S1", "S2", "S3", "S4", "S5"]
-    assert summary["cycles"] == 5 * 3 * 6 and len(summary["samples_per_phase"]) == 3
+    assert summary["cycles"] == 5 * 3 * 6 and summary["samples"] == 5 * 3 * 6 * 40
+    assert len(summary["samples_per_phase"]) == 3
     assert summary["apd_threshold"] > 0 and out.is_file()
 
 
 def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
-    assert main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--json"]) == 0
+    assert main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--json", *FAST]) == 0
     result = json.loads(capsys.readouterr().out)
     rows = result["subjects"]
     assert {(r["subject"], r["condition"]) for r in rows} == {(s, c) for s in ("S6", "S7")
@@ -120,20 +122,15 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
 
 def test_assess_keeps_going_past_a_bad_file(cohort, tmp_path, capsys):
     bad = write(tmp_path, "bad.csv", ["S9,1,0.0,1,2,", "S9,1,0.01,zz,2,"])
-    code = main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--json"])
+    code = main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--json", *FAST])
     captured = capsys.readouterr()
     assert code == 2
-    assert len(captured.err.strip().splitlines()) == 1 and "bad.csv" in captured.err
+    errors = [line for line in captured.err.splitlines() if ": error: " in line]
+    assert len(errors) == 1 and "bad.csv: row 3, column 'hip_flexion'" in errors[0]
     assert len(json.loads(captured.out)["subjects"]) == 4
     assert main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--strict"]) == 2
     captured = capsys.readouterr()
-    assert captured.out == "" and "bad.csv" in one_error_line_text(captured.err)
-
-
-def one_error_line_text(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, lines
-    return lines[0]
+    assert captured.out == "" and "bad.csv" in one_error_line(capsys, captured.err)
 
 
 def test_assess_corrupt_reference_is_one_line(cohort, tmp_path, capsys):
@@ -145,7 +142,7 @@ def test_assess_corrupt_reference_is_one_line(cohort, tmp_path, capsys):
 
 def test_report_writes_pngs(cohort, tmp_path, capsys):
     out = tmp_path / "figs"
-    assert main(["report", str(cohort["test"]), "--reference", str(cohort["ref"]), "-o", str(out)]) == 0
+    assert main(["report", str(cohort["test"]), "--reference", str(cohort["ref"]), "-o", str(out), *FAST]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == ["apd_bars.png", "apd_speed.png", "cyclogram_S6.png", "cyclogram_S7.png"]
     for p in out.iterdir():

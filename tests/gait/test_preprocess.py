@@ -81,7 +81,7 @@ def test_detector_recovers_strikes_of_a_known_curve():
 
 
 def make_trial(events: bool = True, cycles: int = 4, stride: float = 1.0) -> GaitTrial:
-    t = np.arange(0, cycles * stride + 0.001, 0.01)
+    t = np.arange(0, cycles * stride + 0.011, 0.01)
     strikes = stride * np.arange(cycles + 1)
     hip = np.deg2rad(10 + 20 * np.cos(2 * np.pi * t / stride))
     knee = knee_with_minimum_at(t, strikes, stride)
@@ -101,12 +101,14 @@ def test_prepare_trial_labels_phases_and_velocity():
     assert arrays.samples_per_phase(3) == [2 * int(np.sum(leg.phase == k)) for k in range(3)]
 
 
-def test_prepare_trial_resamples_per_cycle():
-    prepared = prepare_trial(make_trial(), PreprocessConfig(cutoff_hz=0, samples_per_cycle=20))
+@pytest.mark.parametrize("stride", [1.0, 0.863])  # 0.863 s: the last sample of a cycle lies before 1 - 0.5/n
+def test_prepare_trial_resamples_per_cycle(stride):
+    prepared = prepare_trial(make_trial(stride=stride), PreprocessConfig(cutoff_hz=0, samples_per_cycle=50))
     leg = prepared.legs[0]
-    assert len(leg.time) == 4 * 20
-    np.testing.assert_allclose(leg.fraction[:20], (np.arange(20) + 0.5) / 20)
-    np.testing.assert_allclose(leg.x[:20, 0], np.deg2rad(10 + 20 * np.cos(2 * np.pi * leg.fraction[:20])), atol=1e-3)
+    assert len(leg.time) == 4 * 50
+    np.testing.assert_allclose(leg.fraction[:50], (np.arange(50) + 0.5) / 50)
+    np.testing.assert_allclose(leg.time[:50], stride * (np.arange(50) + 0.5) / 50, atol=1e-9)
+    np.testing.assert_allclose(leg.x[:50, 0], np.deg2rad(10 + 20 * np.cos(2 * np.pi * leg.fraction[:50])), atol=2e-3)
 
 
 def test_prepare_trial_without_events_uses_detector_and_fails_below_two_strikes():
@@ -124,3 +126,18 @@ def test_heel_strike_errors_in_percent_of_the_local_stride():
     np.testing.assert_allclose(errors, [2.0, -5.0 / 1.1, 5.0])  # strides 1.0, mean(1.0, 1.2), 1.2
     assert heel_strike_errors(np.array([5.0]), reference).size == 0  # nothing within half a stride
     np.testing.assert_allclose(heel_strike_errors(np.array([0.52]), np.array([0.5]), stride=1.0), [2.0])
+
+
+def test_detector_error_on_nonan_contact_events(shared_data):
+    """Held-out check of the detector (its 3% offset was calibrated on the Schreiber events, not on these)."""
+    from exoctrl.gait import heel_strike_errors, read_trials
+    errors = []
+    for path in sorted((shared_data / "nonan-gaitprint").glob("*.csv")):
+        trial = read_trials(path)[0]
+        for side in trial.sides:
+            x = trial.leg(side)
+            errors.append(heel_strike_errors(detect_heel_strikes(trial.time, x[:, 0], x[:, 1]),
+                                             trial.heel_strikes[side]))
+    errors = np.concatenate(errors)
+    assert errors.size > 250  # nearly every recorded strike has a detection within half a stride
+    assert np.median(np.abs(errors)) <= 2.0

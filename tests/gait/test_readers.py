@@ -173,3 +173,23 @@ def test_mot_takes_events_from_sibling_c3d(shared_data):
     assert trial.event_source == "C3D 2014001_C4_05.c3d"
     np.testing.assert_allclose(trial.heel_strikes["left"], [0.53, 1.50], atol=1e-4)
     assert "positive in source" in trial.knee_convention
+
+
+def test_gait2354_knee_is_detected_negative(shared_data):
+    trial = read_trials(shared_data / "opensim-gait2354" / "subject01_walk1_ik.mot")[0]
+    assert "Gait23xx" in trial.knee_convention
+    assert np.median(trial.angles["knee_l"]) > 0 and trial.sample_rate == pytest.approx(60.0)
+
+
+def test_every_shared_file_is_read_or_fails_with_a_reason(shared_data):
+    from exoctrl.gait import READERS
+    events = shared_data / "schreiber2019" / "events_from_c3d.csv"
+    for path in sorted(p for p in shared_data.rglob("*") if p.suffix.lower() in READERS):
+        try:
+            trials = read_trials(path, ReadOptions(events=events))
+        except InputError as exc:
+            assert str(path) in str(exc)
+            continue
+        for t in trials:
+            assert t.sides and np.all(np.diff(t.time) > 0)
+            assert all(np.all(np.abs(v) < np.deg2rad(120)) for v in t.angles.values())  # radians, not degrees
