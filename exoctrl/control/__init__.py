@@ -28,6 +28,7 @@ from exoctrl.control.corrections import (
 )
 from exoctrl.control.loop import LoopStats, RealTimeLoop
 from exoctrl.control.phase import (
+    AdaptiveOscillatorEstimator,
     ClockPhaseEstimator,
     EventPhaseEstimator,
     PhaseEstimator,
@@ -67,7 +68,7 @@ from exoctrl.control.types import (
 )
 
 __all__ = [
-    "AssistConfig", "CallableConstraints", "ClockPhaseEstimator", "Commands", "ConstraintModel", "Controller",
+    "AdaptiveOscillatorEstimator", "AssistConfig", "CallableConstraints", "ClockPhaseEstimator", "Commands", "ConstraintModel", "Controller",
     "Correction", "CorrectionQP", "EventPhaseEstimator", "FAULT_LIMIT_GUARD", "FAULT_NAMES", "FAULT_NONFINITE",
     "FAULT_PHASE_LOST", "FAULT_QP_FAILED", "FAULT_RANGE", "FAULT_STALE", "GaitSignals", "LimitCyclePolicy",
     "LoopStats", "MODE_DAMPING", "MODE_TORQUE", "MODE_VELOCITY", "MODE_ZERO_TORQUE", "NullspaceCorrection",

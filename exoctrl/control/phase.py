@@ -8,8 +8,11 @@ a cycle for the right leg. Estimators reuse one ``PhaseEstimate`` instance (no p
   heel strike. Needs a foot sensor.
 - ``PhasePortraitEstimator``: the thigh (hip) angle phase portrait, atan2 of the normalised velocity and
   the normalised angle (Quintero, Villarreal, Gregg 2016 style, here with the velocity and an online
-  normalisation by forgetting extremes). Needs no foot sensor; an offset (and optionally a monotone map)
-  from a template hip curve aligns its zero with heel strike.
+  normalisation over a sliding window of about one stride). Needs no foot sensor; an offset (and
+  optionally a monotone map) from a template hip curve aligns its zero with heel strike.
+- ``AdaptiveOscillatorEstimator``: adaptive frequency oscillators learning the hip angle as a Fourier
+  series (Ronsse et al. 2011); no foot sensor; the first harmonic's phase at heel strike from a template.
+- ``ClockPhaseEstimator``: a fixed cadence (treadmill metronome, time-indexed baselines, tests).
 """
 
 from __future__ import annotations
@@ -325,4 +328,92 @@ class ClockPhaseEstimator:
         est.k = phase_index(est.fraction, self.boundaries)
         est.confidence = 1.0
         est.valid = True
+        return est
+
+
+class AdaptiveOscillatorEstimator:
+    """Phase from adaptive frequency oscillators on the hip angle (Ronsse et al. 2011, model-free): the
+    angle is learned online as a Fourier series theta_hat = a_0 + sum_i a_i sin(phi_i), i = 1..harmonics,
+    with phi_i' = i omega + nu e cos(phi_i) / S, omega' = nu e cos(phi_1) / S, a_0' = eta e,
+    a_i' = eta e sin(phi_i), e = theta - theta_hat, S = sum_i |a_i| (Euler steps at the sample rate).
+    The fraction is (phi_1 - offset) / 2 pi; ``offset`` is the first harmonic's phase at heel strike of a
+    template (``from_template``). ``nu`` (1/rad), ``eta`` (1/s), ``omega0`` (rad/s) the starting frequency;
+    valid after ``lock_time`` (s) while omega stays within the stride periods ``min_stride``..``max_stride`` (s)
+    and the first harmonic exceeds ``min_amplitude`` (rad)."""
+
+    def __init__(
+        self,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        joint: int = 0,
+        offset: float = 0.0,
+        harmonics: int = 4,
+        nu: float = 10.0,
+        eta: float = 2.0,
+        omega0: float = TWO_PI / 1.1,
+        lock_time: float = 6.0,
+        min_stride: float = 0.5,
+        max_stride: float = 3.0,
+        min_amplitude: float = float(np.deg2rad(5.0)),
+    ) -> None:
+        if harmonics < 1:
+            raise ValueError(f"harmonics must be >= 1, got {harmonics}")
+        self.boundaries = _check_boundaries(boundaries)
+        self.joint, self.offset, self.harmonics = int(joint), float(offset), int(harmonics)
+        self.nu, self.eta, self.omega0, self.lock_time = float(nu), float(eta), float(omega0), float(lock_time)
+        self.min_stride, self.max_stride, self.min_amplitude = float(min_stride), float(max_stride), float(min_amplitude)
+        self.estimate = PhaseEstimate()
+        self.reset()
+
+    @classmethod
+    def from_template(cls, hip: np.ndarray, **kwargs) -> "AdaptiveOscillatorEstimator":
+        """Offset = phase of the first harmonic (as a sine) at heel strike of a template hip curve sampled
+        uniformly over one cycle from heel strike."""
+        hip = np.asarray(hip, dtype=float)
+        if hip.ndim != 1 or hip.size < 8:
+            raise ValueError("template hip curve must be 1-D with at least 8 samples over one cycle")
+        c1 = np.fft.rfft(hip)[1]
+        return cls(offset=float(np.angle(c1) + np.pi / 2), **kwargs)
+
+    def reset(self) -> None:
+        self._t = math.nan
+        self._t0 = math.nan
+        self._omega = self.omega0
+        self._phi1 = 0.0
+        self._a0 = math.nan
+        self._a = [0.0] * self.harmonics
+        self.estimate.valid = False
+        self.estimate.confidence = 0.0
+
+    def update(self, t: float, sensors: Sensors) -> PhaseEstimate:
+        theta = float(sensors.q[self.joint])
+        est = self.estimate
+        if self._t != self._t:
+            self._t = self._t0 = t
+            self._a0 = theta
+            return est
+        dt = t - self._t
+        self._t = t
+        if not 0.0 < dt < 0.1:  # a gap or time going back: integrate nothing this sample
+            return est
+        # one oscillator per harmonic locked to i phi_1 (Ronsse's pool with phase-locked harmonics)
+        phi1, a = self._phi1, self._a
+        pred = self._a0
+        for i in range(self.harmonics):
+            pred += a[i] * math.sin((i + 1) * phi1)
+        e = theta - pred
+        s = sum(abs(v) for v in a) + 1e-3
+        coupling = self.nu * e / s * math.cos(phi1)
+        self._phi1 = (phi1 + dt * (self._omega + coupling)) % TWO_PI
+        self._omega += dt * coupling
+        self._a0 += dt * self.eta * e
+        for i in range(self.harmonics):
+            a[i] += dt * self.eta * e * math.sin((i + 1) * phi1)
+        frac = ((self._phi1 - self.offset) / TWO_PI) % 1.0
+        period = TWO_PI / self._omega if self._omega > 0 else math.inf
+        est.fraction = frac
+        est.k = phase_index(frac, self.boundaries)
+        amp = abs(a[0])
+        est.confidence = min(1.0, amp / (2.0 * self.min_amplitude))
+        est.valid = (t - self._t0 >= self.lock_time and self.min_stride <= period <= self.max_stride
+                     and amp >= self.min_amplitude)
         return est

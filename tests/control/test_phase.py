@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exoctrl.control.phase import ClockPhaseEstimator, EventPhaseEstimator, PhasePortraitEstimator, phase_index
+from exoctrl.control.phase import (
+    AdaptiveOscillatorEstimator,
+    ClockPhaseEstimator,
+    EventPhaseEstimator,
+    PhasePortraitEstimator,
+    phase_index,
+)
 from exoctrl.control.synthetic import (
     evaluate_phase_estimator,
     normative_cycle,
@@ -122,3 +128,28 @@ def test_recorded_nonan_event_estimator(shared_data):
     sig = recorded_signals(read_trials(path)[0])
     r = evaluate_phase_estimator(EventPhaseEstimator(), sig)
     assert r["rms_pct"] <= 3.0 and r["valid"] > 0.99
+
+
+def test_adaptive_oscillator_accuracy(stepped, template):
+    r = evaluate_phase_estimator(AdaptiveOscillatorEstimator.from_template(template), stepped, warmup_strides=6,
+                                 step_time=20.0, tolerance=0.05)
+    assert r["valid"] > 0.95
+    assert r["rms_pct"] <= 5.0
+    assert r["recovery_strides"] is not None and r["recovery_strides"] <= 2
+
+
+def test_adaptive_oscillator_not_valid_before_lock(gcd, template):
+    sig = normative_signals(gcd, duration=8.0, seed=3)
+    est = AdaptiveOscillatorEstimator.from_template(template, lock_time=6.0)
+    s = Sensors()
+    valid = [est.update(float(sig.t[i]), sig.sensors(i, s)).valid for i in range(sig.t.size)]
+    assert not any(valid[:6000]) and all(valid[6500:])
+
+
+def test_recorded_nonan_oscillator(shared_data, template):
+    from exoctrl.gait.readers import read_trials
+
+    path = shared_data / "nonan-gaitprint" / "gaitprint_old_200Hz_with_pelvis.csv"
+    r = evaluate_phase_estimator(AdaptiveOscillatorEstimator.from_template(template),
+                                 recorded_signals(read_trials(path)[0]), warmup_strides=6)
+    assert r["rms_pct"] <= 5.0
