@@ -83,11 +83,13 @@ def _stiff_knee_window(phi: np.ndarray) -> np.ndarray:
     return w
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PatientState:
     """What one physics step leaves. Angles in rad, ``q``/``qd`` in ``JOINTS`` order; per-leg arrays are
     (left, right). ``A`` row i is leg i's task constraint (1 x 2 in its hip, knee), ``b`` its task policy;
-    ``u_intended`` is the patient's intention (Eq. 2) in JOINTS order."""
+    ``u_intended`` is the patient's intention (Eq. 2) in JOINTS order. A fresh object every step (not
+    frozen only because frozen dataclasses are slow to build at 1 kHz); ``A``, ``b``, ``u_intended`` are
+    shared between the steps of one control period, so do not modify them."""
 
     time: float
     q: np.ndarray
