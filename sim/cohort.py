@@ -7,7 +7,9 @@ Each trial writes two files into the output folder:
   strike (the left foot touching the belt after a swing), cadence in steps/min, belt speed in m/s, lengths
   in m;
 * ``<same name>.npz``: the ground truth at the same samples: ``time``, ``phase`` (left-leg cycle
-  fraction of the metronome), ``phase_k`` (n, 2), ``A`` (n, 2, 2: row per leg, 1 x 2 in its hip, knee),
+  fraction of the metronome that drives the patient), ``phase_hs`` (the same from the physical heel
+  strikes, NaN before the first and after the last; physical heel strike comes 3-7 % of a cycle after the
+  metronome's 0), ``hs_index``, ``phase_k`` (n, 2), ``A`` (n, 2, 2: row per leg, 1 x 2 in its hip, knee),
   ``b`` (n, 2), ``u_intended`` (n, 4), ``q`` / ``qd`` (n, 4, rad, JOINTS order), ``contact`` (n, 2),
   ``support_force`` (n,), ``penetration`` (n,), and scalars ``seed``, ``cadence``, ``step_length``,
   ``belt_speed``, ``pathology``.
@@ -111,8 +113,18 @@ def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
     hs_fine = heel_strikes(tf, np.asarray(contact_fine))
     hs = np.unique(np.searchsorted(out["time"], tf[hs_fine] - 1e-9))
     out["hs_index"] = hs[hs < out["time"].size]
+    out["phase_hs"] = phase_from_strikes(out["time"], out["hs_index"])
     out.update(seed=np.int64(spec.seed), cadence=np.float64(spec.cadence), step_length=np.float64(sim.step_length),
                belt_speed=np.float64(sim.belt_speed), pathology=np.str_(pathology or "none"))
+    return out
+
+
+def phase_from_strikes(time: np.ndarray, strikes: np.ndarray) -> np.ndarray:
+    """Cycle fraction from the physical left heel strikes (linear between them; NaN outside): what a gait
+    lab would compute, next to the metronome's ``phase`` that drives the patient."""
+    out = np.full(time.size, np.nan)
+    for a, b in zip(strikes[:-1], strikes[1:]):
+        out[a:b] = (time[a:b] - time[a]) / (time[b] - time[a])
     return out
 
 

@@ -50,6 +50,8 @@ def test_files_and_content(cohort):
             assert gt["contact"][i, 0]
             if i >= 30:
                 assert not gt["contact"][i - 30, 0]
+        np.testing.assert_allclose(gt["phase_hs"][events[:-1]], 0.0)
+        assert np.nanmax(gt["phase_hs"]) < 1.0
         period = np.median(np.diff(gt["time"][events]))
         assert 120.0 / period == pytest.approx(119.0, rel=0.03)
     # the abnormal trial is the ankle-mass patient
