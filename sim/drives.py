@@ -56,7 +56,8 @@ from exoctrl.joints import JointLimits
 _EPS = 1e-9  # float slack on the simulated clock (t = k dt)
 
 # Parameter frame indices (DBC value table of Parameter.Index) and the accepted value ranges.
-PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG, PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 1, 2, 3, 4, 5, 6
+PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG = 1, 2, 3
+PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 4, 5, 6
 
 DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync", "special",
                   "clamped", "param_rejected", "foreign", "bus_errors", "estops", "watchdog_events",
@@ -365,8 +366,8 @@ class DriveArray(can.Listener):
         return np.array([d.safe for d in self.nodes])
 
     def status(self) -> dict:
-        return {"foreign": self.foreign,
-                **{d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}}
+        joints = {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}
+        return {"foreign": self.foreign, **joints}
 
 
 def _floats(x) -> list[float]:

@@ -72,7 +72,8 @@ class CanConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"can.{key}: must be a positive number, got {value!r}")
         if not (isinstance(self.safe_damping, (int, float)) and 0 <= self.safe_damping <= self.damping_max):
-            raise InputError(f"can.safe_damping: must be within 0..damping_max ({self.damping_max}), got {self.safe_damping!r}")
+            raise InputError(f"can.safe_damping: must be within 0..damping_max ({self.damping_max}), "
+                             f"got {self.safe_damping!r}")
         ids = [n.node_id for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise InputError(f"can.nodes: node ids must be distinct, got {ids}")
@@ -105,7 +106,8 @@ class CanConfig:
         return next(n for n in self.nodes if n.joint == joint)
 
 
-_TOP_KEYS = {"bus", "nodes", "feedback_timeout", "safe_damping", "damping_max", "heartbeat_period", "ak_master_id", "dbc"}
+_TOP_KEYS = {"bus", "nodes", "feedback_timeout", "safe_damping", "damping_max", "heartbeat_period", "ak_master_id",
+             "dbc"}
 _NODE_KEYS = {"node_id", "protocol", "ak_model"}
 
 

@@ -112,9 +112,10 @@ class FrameLayout:
     """Encoder/decoder for one message kind, compiled from a cantools message (little-endian signals).
 
     ``encode(values, arbitration_id)`` takes physical values (missing signals are 0; out-of-range values
-    saturate; NaN becomes the signal's Invalid pattern) and fills the ``Checksum`` byte; ``decode(data, arbitration_id)`` returns physical values or raises
-    :class:`FrameError`. Reserved patterns and values outside an enumeration are rejected; the counter is
-    returned as-is (sequence checks belong to the receiver).
+    saturate; NaN becomes the signal's Invalid pattern) and fills the ``Checksum`` byte;
+    ``decode(data, arbitration_id)`` returns physical values or raises :class:`FrameError`. Reserved
+    patterns and values outside an enumeration are rejected; the counter is returned as-is (sequence
+    checks belong to the receiver).
     """
 
     def __init__(self, message) -> None:  # cantools.database.can.Message
@@ -133,7 +134,8 @@ class FrameLayout:
             choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
             reserved = frozenset(k for k, v in choices.items() if v == "Invalid")
             named = frozenset(k for k, v in choices.items() if v != "Invalid")
-            lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+            half = 1 << (sig.length - 1)
+            lo, hi = (-half, half - 1) if sig.is_signed else (0, 2 * half - 1)
             while lo in reserved:
                 lo += 1
             while hi in reserved:
@@ -175,7 +177,8 @@ class FrameLayout:
             lines += [f"    if v{i} != v{i}:", f"        {nan}", "    else:",
                       f"        r = (v{i} - {f.offset!r}) / {f.scale!r}",
                       # nearest, halves away from zero; saturate inside the reserved patterns
-                      f"        r = {lo} if r <= {lo} else {hi} if r >= {hi} else int(r + 0.5) if r >= 0 else -int(0.5 - r)",
+                      f"        r = {lo} if r <= {lo} else {hi} if r >= {hi} else "
+                      "int(r + 0.5) if r >= 0 else -int(0.5 - r)",
                       f"    raw |= (r & {mask}) << {f.start}"]
         if self.checksum_bits is None:
             lines.append(f"    return raw.to_bytes({self.length}, 'little')")
@@ -186,7 +189,8 @@ class FrameLayout:
         return ns["encode_seq"]
 
     def _compile_decoder(self):
-        ns = {"FrameError": FrameError, "frame_checksum": frame_checksum, "_u2f": _bits_float, "isfinite": math.isfinite}
+        ns = {"FrameError": FrameError, "frame_checksum": frame_checksum, "_u2f": _bits_float,
+              "isfinite": math.isfinite}
         lines = ["def decode_seq(data, arbitration_id):",
                  f"    if len(data) != {self.length}:",
                  f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')"]
@@ -257,7 +261,8 @@ class MessageSet:
             base = msg.frame_id - node
             if kind in self.layouts:
                 if base != self.bases[kind] or _layout_key(layout) != _layout_key(self.layouts[kind]):
-                    raise InputError(f"{self.path}: message {msg.name}: id or layout differs from other {kind} messages")
+                    raise InputError(f"{self.path}: message {msg.name}: id or layout differs from the other "
+                                     f"{kind} messages")
             else:
                 self.layouts[kind], self.bases[kind] = layout, base
         missing = set(KINDS) - set(self.layouts)

@@ -87,7 +87,8 @@ def test_layout_matches_cantools_on_random_values():
                     values[sig.name] = int(rng.choice([k for k, v in sig.choices.items() if v != "Invalid"]))
                 else:
                     lo, hi = layout.physical_range(sig.name)
-                    raw = int(rng.integers(round((lo - sig.offset) / sig.scale), round((hi - sig.offset) / sig.scale) + 1))
+                    raw_lo, raw_hi = (round((x - sig.offset) / sig.scale) for x in (lo, hi))
+                    raw = int(rng.integers(raw_lo, raw_hi + 1))
                     values[sig.name] = raw * sig.scale + sig.offset
             data = layout.encode(values, fid)
             ref = msg.decode(data, decode_choices=False)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import can
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 
 from exoctrl.can import JointBus, Mode, SyncDispatcher, can_config
 from exoctrl.can.config import CanConfig
-from exoctrl.can.host import FAULT_CLAMPED, FAULT_ESTOP, FAULT_WATCHDOG
+from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG
 from exoctrl.can.messages import default_message_set
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS, limit_arrays
