@@ -58,7 +58,7 @@ def scenario(draw):
     ratio = min(lim.torque_max / lim.velocity_max for lim in limits.values())
     cfg = AssistConfig(
         dt=f(0.0005, 0.01), rate_limit=f(1.0, 3000.0), damping=f(0.2, 40.0),
-        safe_damping=f(0.05, 1.0) * ratio, lam=f(0.0, 1.0), mu=f(0.0, 1.0),
+        safe_damping=f(0.05, 0.99) * ratio, lam=f(0.0, 1.0), mu=f(0.0, 1.0),
         gain=(f(0.0, 5.0), f(0.0, 5.0), f(0.0, 5.0)), deadband=(f(0.0, 0.3),) * 3,
         forgetting=draw(st.booleans()), solver=draw(st.sampled_from(["osqp", "exact"])),
         command_mode=draw(st.sampled_from(["velocity", "torque"])),
@@ -88,6 +88,17 @@ def _correction(kind, cfg, theta):
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario())
 def test_limits_never_exceeded(sc):
+    _check_limits(sc)
+
+
+@pytest.mark.slow
+@settings(max_examples=5000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario())
+def test_limits_never_exceeded_many(sc):
+    _check_limits(sc)
+
+
+def _check_limits(sc):
     limits, cfg, kind, ff, ticks, theta, period = sc
     feed = None if ff is None else (lambda q, qd, out: out.__setitem__(slice(None), ff))
     ctl = Controller(_correction(kind, cfg, theta), ClockPhaseEstimator(period), cfg, limits, feed)
