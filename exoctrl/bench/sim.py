@@ -1,7 +1,7 @@
 """``exoctrl bench sim``: speed of the patient simulation alone and its steady-walking checks.
 
 JSON keys: ``realtime_factor`` (median over runs of simulated / wall time, 1 kHz physics, one
-``PatientSim.step()`` per millisecond incl. building the state), ``realtime_factor_runs``,
+``PatientSim.step()`` per millisecond incl. building the state), ``realtime_factor_runs``, ``realtime_factor_cpu`` (the same over process CPU time),
 ``walking`` (one object per subject x cadence: ``cadence_measured``, ``cadence_error_pct``,
 ``max_penetration_mm``, ``support_saturated_fraction``, ``hs_phase_offset``, hip/knee ``_rom``, ``_min``,
 ``_max``, ``_in_band``, ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``, ``knee_rms_change``,
@@ -28,18 +28,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--processes", type=int, default=min(2, os.cpu_count() or 1))
 
 
-def _speed(seconds: float, repeats: int) -> list[float]:
+def _speed(seconds: float, repeats: int) -> tuple[list[float], list[float]]:
+    """Simulated / elapsed seconds per run: wall clock, and this process's CPU time (less sensitive to
+    other jobs on a shared machine)."""
     from sim.patient import PatientSim
 
-    out = []
+    wall, cpu = [], []
     for r in range(repeats):
         sim = PatientSim("S4", cadence=COMFORTABLE, seed=r)
         n = int(round(seconds / sim.dt))
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for _ in range(n):
             sim.step()
-        out.append(seconds / (time.perf_counter() - start))
-    return out
+        wall.append(seconds / (time.perf_counter() - start))
+        cpu.append(seconds / (time.process_time() - start_cpu))
+    return wall, cpu
 
 
 def _walk_job(job):
@@ -60,7 +63,7 @@ def run(args: argparse.Namespace) -> dict:
     duration = args.duration or (10.0 if quick else 60.0)
     subjects = args.subjects.split(",") if args.subjects else (["S4"] if quick else [f"S{i}" for i in range(1, 8)])
     cadences = (COMFORTABLE,) if quick else PAPER_CADENCES
-    rtf = _speed(5.0 if quick else 20.0, 3)
+    rtf, rtf_cpu = _speed(5.0 if quick else 20.0, 3)
     jobs = [(s, None, c, duration) for s in subjects for c in cadences]
     jobs.append(("S4", "ankle-mass", COMFORTABLE, duration))
     if args.processes > 1:
@@ -84,6 +87,7 @@ def run(args: argparse.Namespace) -> dict:
     return {
         "realtime_factor": statistics.median(rtf),
         "realtime_factor_runs": rtf,
+        "realtime_factor_cpu": statistics.median(rtf_cpu),
         "walking": walking,
         "ankle_mass": effect,
         "targets": targets,
@@ -95,7 +99,8 @@ def run(args: argparse.Namespace) -> dict:
 
 def format_table(result: dict) -> str:
     lines = [f"realtime factor (patient alone, 1 kHz): {result['realtime_factor']:.1f}x "
-             f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])})", "",
+             f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])}; "
+             f"over CPU time {result['realtime_factor_cpu']:.1f}x)", "",
              "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"]
     for w in result["walking"]:
         lines.append(
