@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -17,3 +17,23 @@ def progress(items: Iterable[T], *, total: int | None = None, desc: str = "", qu
     from tqdm import tqdm
 
     yield from tqdm(items, total=total, desc=desc, leave=False, file=sys.stderr)
+
+
+def progress_reporter(*, quiet: bool = False) -> Callable[[str, int, int], None] | None:
+    """A ``report(name, done, total)`` callback drawing one tqdm bar per name on a terminal; None when
+    quiet or piped (callers then skip reporting altogether)."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    bars: dict[str, tqdm] = {}
+
+    def report(name: str, done: int, total: int) -> None:
+        bar = bars.get(name)
+        if bar is None:
+            bar = bars[name] = tqdm(total=total, desc=name, leave=False, file=sys.stderr)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return report

@@ -269,13 +269,17 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
     return replace(Scenario(), **{k: v for k, v in values.items() if v is not None})
 
 
-def load_scenario(path: str | Path, **known: tuple[str, ...]) -> Scenario:
-    """Read and validate a scenario TOML file (see ``scenario_from_dict``)."""
+def read_scenario_file(path: str | Path) -> dict[str, Any]:
+    """The raw table of a scenario TOML file (validated by ``scenario_from_dict``)."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{path}: no such scenario file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
-    return scenario_from_dict(data, source=str(path), **known)
+
+
+def load_scenario(path: str | Path, **known: tuple[str, ...]) -> Scenario:
+    """Read and validate a scenario TOML file (see ``scenario_from_dict``)."""
+    return scenario_from_dict(read_scenario_file(path), source=str(path), **known)

@@ -1,0 +1,101 @@
+"""``exoctrl simulate``: a closed-loop assist-as-needed run through the CAN bus (see ``sim.rehab``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "Simulate a patient walking in the exoskeleton, unassisted then assisted, over the virtual CAN bus"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", help="scenario TOML file (see README: Scenario files)")
+    parser.add_argument("-o", "--output", default="exoctrl-run", help="folder for metrics.json, can.asc, figures")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--patient", help="subject S1..S7")
+    parser.add_argument("--pathology", help="NAME[:SEVERITY], e.g. ankle-mass:0.5, or none")
+    parser.add_argument("--controller", help="nullspace, path, template or none")
+    parser.add_argument("--duration", type=float, help="seconds per walk")
+    parser.add_argument("--cadence", type=float, help="steps/min")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
+                        help="bus-silence@T[:DURATION], drop:PROB, late:MS, garbage:FRAMES_PER_S, sensor-nan@T, "
+                             "stuck-sensor@T (repeatable)")
+    parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
+    parser.add_argument("--calibration", choices=("kinematic", "algorithm2"), default="kinematic",
+                        help="how the patient's per-phase constraints are estimated from the unassisted walk")
+
+
+def scenario_from_args(args: argparse.Namespace, defaults: dict | None = None):
+    """The scenario of a command line: the file (or ``defaults``), then the flags, validated together."""
+    from exoctrl.errors import InputError
+    from sim.anthropometry import SUBJECTS
+    from sim.pathology import PATHOLOGIES
+    from sim.scenario import read_scenario_file, scenario_from_dict
+
+    data: dict = read_scenario_file(args.config) if args.config else dict(defaults or {})
+    source = args.config or "command line"
+    section = lambda name: data.setdefault(name, {}) if isinstance(data.get(name, {}), dict) else {}  # noqa: E731
+    if args.patient:
+        section("patient")["subject"] = args.patient
+    if args.pathology:
+        name, _, severity = args.pathology.partition(":")
+        section("patient")["pathology"] = name
+        if severity:
+            try:
+                section("patient")["severity"] = float(severity)
+            except ValueError:
+                raise InputError(f"--pathology {args.pathology!r}: severity is not a number") from None
+    if args.controller:
+        section("controller")["kind"] = args.controller
+    if args.duration is not None:
+        data["duration"] = args.duration
+    if args.cadence is not None:
+        section("treadmill")["cadence"] = args.cadence
+    if args.seed is not None:
+        data["seed"] = args.seed
+    if args.inject:
+        data["faults"] = list(data.get("faults", [])) + list(args.inject)
+    if args.reference:
+        section("reference")["path"] = args.reference
+    return scenario_from_dict(data, source=source, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
+
+
+def run(args: argparse.Namespace) -> int:
+    from exoctrl.progress import progress_reporter
+    from sim.rehab import load_reference, run_rehab
+
+    scenario = scenario_from_args(args)
+    reference = load_reference(scenario.reference)
+    report = run_rehab(scenario, reference, out_dir=args.output, calibration=args.calibration,
+                       progress=progress_reporter(quiet=args.json))
+    if args.json:
+        print(json.dumps(report, default=str))
+    else:
+        print(format_report(report))
+    if report["interrupted"]:
+        print(f"exoctrl simulate: interrupted; what ran is written to {args.output}", file=sys.stderr)
+        return 130
+    return 0
+
+
+def format_report(report: dict) -> str:
+    """The comparison table: unassisted vs assisted, with changes."""
+    un, a, ch = report["unassisted"], report["summary"], report["changes"]
+    rows = [("APD (Eq. 9)", "apd", "{:.4f}"), ("cadence (steps/min)", "cadence", "{:.1f}"),
+            ("step length (m)", "step_length", "{:.3f}"), ("hip ROM (deg)", "hip_rom", "{:.1f}"),
+            ("knee ROM (deg)", "knee_rom", "{:.1f}")]
+    lines = [f"{'':22} {'unassisted':>11} {a['controller']:>11} {'change':>8}"]
+    for label, key, fmt in rows:
+        change = f"{ch[key]:+.1f}%" if key in ch else ""
+        lines.append(f"{label:22} {fmt.format(un[key]):>11} {fmt.format(a[key]):>11} {change:>8}")
+    lines.append(f"{'exo torque RMS (N m)':22} {un['torque_rms']:>11.2f} {a['torque_rms']:>11.2f}")
+    lines.append(f"{'exo torque peak (N m)':22} {un['torque_peak']:>11.2f} {a['torque_peak']:>11.2f}")
+    lines.append(f"limit hits {a['limit_hits']}, QP failures {a['qp_failures']}, watchdog events "
+                 f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
+                 f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "
+                 f"real-time factor {a['realtime_factor']:.1f}x")
+    for name, path in sorted(report["outputs"].items()):
+        lines.append(f"{name}: {path}")
+    return "\n".join(lines)

@@ -1,0 +1,331 @@
+"""Closed-loop assist-as-needed rehab in simulation, with the CAN bus in the loop.
+
+One simulated clock drives everything, tick by tick (``control_dt`` = ``physics_dt`` = 1 ms by default)::
+
+    host_rx.poll(t) -> feedback -> sensors (+ injected sensor faults) -> Controller.step -> commands
+    -> JointBus.send_commands (over python-can, through the injected bus faults)
+    -> DriveArray.poll / update -> joint torques -> PatientSim.step (MuJoCo) -> DriveArray.publish feedback
+
+The controller sees only what a real device sees: joint angles and velocities from the drives' CAN
+feedback and the foot switches (``PatientState.contact``). The drives see only CAN frames. Nothing uses
+the simulation's ground truth except the recording, which keeps it for evaluation (true phase, A_k).
+
+For the nullspace controller the patient's per-phase constraints N_k come from a calibration walk
+(Algorithm 2 steps 3-4 on the unassisted run's measured angles, velocities and *estimated* phase:
+``PhaseConstraints.from_calibration``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from exoctrl.can.config import can_config
+from exoctrl.can.faults import FaultyBus, random_frames
+from exoctrl.can.host import JointBus
+from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
+from exoctrl.control import types as ctl
+from exoctrl.control.config import AssistConfig
+from exoctrl.control.constraints import PhaseConstraints
+from exoctrl.control.controller import Controller
+from exoctrl.control.corrections import NullspaceCorrection, PathTracking, TemplateTracking, Transparent
+from exoctrl.control.phase import EventPhaseEstimator
+from exoctrl.errors import InputError
+from exoctrl.joints import JOINTS
+from sim.drives import DriveArray, DriveConfig
+from sim.patient import PatientSim
+from sim.reference import healthy_curves
+from sim.scenario import Scenario
+
+@dataclass
+class Trace:
+    """Everything one run recorded, one row per tick (arrays in ``JOINTS`` order)."""
+
+    time: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    contact: np.ndarray
+    torque: np.ndarray
+    delta_u: np.ndarray
+    velocity_cmd: np.ndarray
+    faults: np.ndarray
+    phase_est: np.ndarray
+    phase_true: np.ndarray
+    phase_valid: np.ndarray
+    drive_safe: np.ndarray
+    foot_x: np.ndarray  # (n, 2) ankle x relative to the hip, left and right (m)
+    constraint_true: np.ndarray  # (n, 2, 2) the patient's task constraint rows A (left, right): ground truth
+    cadence_cmd: np.ndarray
+    n: int = 0
+
+    @classmethod
+    def empty(cls, n: int) -> Trace:
+        z = lambda *shape, dtype=float: np.zeros((n, *shape), dtype=dtype)  # noqa: E731
+        return cls(time=z(), q=z(4), qd=z(4), contact=z(2, dtype=bool), torque=z(4), delta_u=z(4),
+                   velocity_cmd=z(4), faults=z(dtype=np.int64), phase_est=z(), phase_true=z(),
+                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2),
+                   cadence_cmd=z())
+
+    def trimmed(self) -> Trace:
+        """The recorded rows only (a run stopped early keeps what it has)."""
+        return Trace(**{k: (v[: self.n] if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()})
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    controller: str
+    trace: Trace
+    controller_stats: dict[str, Any]
+    host_status: dict[str, Any]
+    drive_status: dict[str, Any]
+    bus_faults: dict[str, int]
+    watchdog: dict[str, Any]
+    wall_seconds: float
+    interrupted: bool = False
+    log_path: Path | None = None
+    constraints: np.ndarray | None = None  # (2 legs, K, 2) rows used by the nullspace controller
+
+    @property
+    def realtime_factor(self) -> float:
+        return float(self.trace.time[-1] / self.wall_seconds) if self.trace.n and self.wall_seconds > 0 else 0.0
+
+
+def healthy_template(n_points: int = 100) -> np.ndarray:
+    """Mean healthy (hip, knee) over one cycle from left heel strike (rad): the normative curves of
+    ``sim.reference``, the template of the classical baselines."""
+    curves = healthy_curves()
+    phi = np.arange(n_points) / n_points
+    return np.column_stack([curves["hip"](phi), curves["knee"](phi)])
+
+
+def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
+                     constraints: PhaseConstraints | None = None, cadence: float = 106.0) -> Controller:
+    """The controller of a scenario: ``nullspace`` (needs ``reference`` and ``constraints``), ``template``
+    (impedance to the healthy template in time, at ``cadence``), ``path`` (Lokomat-style path control) or
+    ``none`` (transparent)."""
+    boundaries = tuple(reference.phase_boundaries) if reference is not None else (0.0, 0.5, 0.73)
+    estimator = EventPhaseEstimator(boundaries)
+    if kind == "nullspace":
+        if reference is None or constraints is None:
+            raise InputError("controller nullspace: needs a reference policy and the patient's constraints")
+        correction = NullspaceCorrection(reference, constraints, config)
+    elif kind == "template":
+        correction = TemplateTracking(healthy_template(), period=120.0 / cadence)
+    elif kind == "path":
+        correction = PathTracking(healthy_template())
+    elif kind == "none":
+        correction = Transparent()
+    else:
+        raise InputError(f"controller: unknown kind {kind!r} (nullspace, template, path, none)")
+    return Controller(correction, estimator, config)
+
+
+class _SensorFaults:
+    """Injected sensor faults on the controller's input: NaN readings or a frozen (stuck) sensor."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.nan = [f for f in scenario.faults if f.kind == "sensor-nan"]
+        self.stuck = [f for f in scenario.faults if f.kind == "stuck-sensor"]
+        self._held: tuple[np.ndarray, np.ndarray] | None = None
+
+    def apply(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        if any(f.active(t) for f in self.stuck):
+            if self._held is None:
+                self._held = (q.copy(), qd.copy())
+            q[:], qd[:] = self._held
+        else:
+            self._held = None
+        if any(f.active(t) for f in self.nan):
+            q[0] = qd[0] = math.nan
+
+
+class ClosedLoop:
+    """One closed-loop run of a scenario with one controller (see the module docstring).
+
+    ``controller``: overrides ``scenario.controller``; ``constraints``: the patient's N_k rows for the
+    nullspace controller; ``can_log``: a ``.asc``/``.blf`` path for every frame on the bus.
+    """
+
+    def __init__(self, scenario: Scenario, *, reference: Any = None, controller: str | None = None,
+                 constraints: PhaseConstraints | None = None, can_log: str | Path | None = None) -> None:
+        self.scenario = s = scenario
+        self.kind = controller or s.controller
+        gains = dict(s.gains)
+        gains.setdefault("dt", s.control_dt)
+        self.config = AssistConfig.from_mapping(gains)
+        if abs(s.control_dt - s.physics_dt) > 1e-12:
+            raise InputError("control_dt: the closed loop ticks once per physics step (control_dt = physics_dt)")
+        pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
+        self.patient = PatientSim(s.subject, pathology, cadence=s.cadence_at(0.0), seed=s.seed,
+                                  physics_dt=s.physics_dt)
+        self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
+                                           cadence=s.cadence_at(0.0))
+        self.constraints = constraints
+        bus_config = dict(s.bus)
+        if bus_config.get("interface") == "virtual":
+            bus_config.setdefault("preserve_timestamps", True)  # frames keep the simulated send time
+        self.can = can_config({"bus": bus_config})
+        drop = next((f.value for f in s.faults if f.kind == "drop"), 0.0)
+        late = next((f.value for f in s.faults if f.kind == "late"), 0.0) / 1000.0
+        silences = [(f.at, f.duration) for f in s.faults if f.kind == "bus-silence"]
+        self._host_raw = open_bus(bus_config)
+        self._drive_raw = open_bus(bus_config)
+        self.host_tx = FaultyBus(self._host_raw, seed=s.seed, drop=drop, delay=late, silences=silences)
+        self.drive_tx = FaultyBus(self._drive_raw, seed=s.seed + 1, drop=drop, delay=late, silences=silences)
+        self.host = JointBus(self.host_tx, self.can)
+        self.host_rx = SyncDispatcher(self._host_raw, [self.host])
+        drive = DriveConfig(safe_damping=self.can.safe_damping, damping_max=self.can.damping_max)
+        self.drives = DriveArray(self.drive_tx, self.can, drive)
+        self.garbage_rate = sum(f.value for f in s.faults if f.kind == "garbage")
+        self._garbage_bus = open_bus(bus_config) if self.garbage_rate > 0 else None
+        self._rng = np.random.default_rng(s.seed + 2)
+        self.log = BusLog(bus_config, can_log) if can_log else None
+        self.sensor_faults = _SensorFaults(s)
+        self.watchdog_timeout = drive.watchdog_timeout
+        self.silences = silences
+
+    def close(self) -> None:
+        for bus in (self._host_raw, self._drive_raw, self._garbage_bus):
+            if bus is not None:
+                bus.shutdown()
+        if self.log is not None:
+            self.log.close()
+
+    def run(self, *, on_tick: Callable[[int, int], None] | None = None) -> RunResult:
+        """Run the scenario's duration; Ctrl-C stops early and still returns (and logs) what ran."""
+        s, patient, controller, host, drives = self.scenario, self.patient, self.controller, self.host, self.drives
+        dt = s.physics_dt
+        n_ticks = int(round(s.duration / dt))
+        tr = Trace.empty(n_ticks)
+        sensors = ctl.Sensors()
+        state = patient.reset()
+        host.start(0.0)
+        drives.publish(0.0, state.q, state.qd)
+        cadence = s.cadence_at(0.0)
+        interrupted = False
+        wall0 = time.perf_counter()
+        try:
+            for i in range(n_ticks):
+                t = i * dt
+                want = s.cadence_at(t)
+                if want != cadence:
+                    patient.set_cadence(want)
+                    cadence = want
+                self.host_rx.poll(t)
+                fb = host.feedback(t)
+                sensors.t = t
+                sensors.q[:] = fb.position
+                sensors.qd[:] = fb.velocity
+                self.sensor_faults.apply(t, sensors.q, sensors.qd)
+                sensors.contact[:] = state.contact
+                cmd = controller.step(sensors)
+                host.send_commands(cmd.mode, cmd.velocity, cmd.damping, cmd.torque_ff, t)
+                self.host_tx.release(t)
+                self.drive_tx.release(t)
+                if self._garbage_bus is not None:
+                    for msg in random_frames(self._rng, int(self._rng.poisson(self.garbage_rate * dt)), t0=t):
+                        self._garbage_bus.send(msg)
+                drives.poll(t)
+                tau = drives.update(t, state.q, state.qd)
+                tr.time[i], tr.q[i], tr.qd[i], tr.contact[i] = t, state.q, state.qd, state.contact
+                tr.torque[i], tr.delta_u[i], tr.velocity_cmd[i] = tau, cmd.delta_u, cmd.velocity
+                tr.faults[i], tr.phase_est[i] = cmd.faults, cmd.phase
+                tr.phase_valid[i] = controller.estimator.estimate.valid
+                tr.phase_true[i], tr.drive_safe[i] = state.phase, drives.safe
+                tr.foot_x[i], tr.cadence_cmd[i] = state.foot_pos[:, 0], cadence
+                tr.constraint_true[i] = state.A
+                tr.n = i + 1
+                state = patient.step(tau)
+                drives.publish(t + dt, state.q, state.qd)
+                if self.log is not None:
+                    self.log.poll(t)
+                if on_tick is not None:
+                    on_tick(i, n_ticks)
+        except KeyboardInterrupt:
+            interrupted = True
+        wall = time.perf_counter() - wall0
+        trace = tr.trimmed()
+        result = RunResult(
+            scenario=s, controller=self.kind, trace=trace, controller_stats=controller.stats(),
+            host_status=host.status(), drive_status=drives.status(), bus_faults=dict(self.host_tx.counters),
+            watchdog=watchdog_report(trace, self.silences, self.watchdog_timeout, dt), wall_seconds=wall,
+            interrupted=interrupted, log_path=self.log.path if self.log else None,
+            constraints=None if self.constraints is None else self.constraints.rows_.copy())
+        self.close()
+        return result
+
+
+def watchdog_report(trace: Trace, silences: list[tuple[float, float]], timeout: float, dt: float) -> dict[str, Any]:
+    """For each injected bus silence: did every drive reach its safe state, and how long after the
+    watchdog deadline (the last command before the silence + ``timeout``)? Latency in ms and ticks."""
+    events = []
+    for start, duration in silences:
+        before = np.flatnonzero(trace.time < start)
+        if before.size == 0:
+            continue
+        deadline = trace.time[before[-1]] + timeout  # last command frame went out at the tick before
+        window = (trace.time >= start) & (trace.time < start + duration)
+        safe_at = []
+        for j in range(len(JOINTS)):
+            hit = np.flatnonzero(window & trace.drive_safe[:, j])
+            safe_at.append(float(trace.time[hit[0]]) if hit.size else math.nan)
+        latest = max(safe_at)
+        latency = latest - deadline if math.isfinite(latest) else math.nan
+        events.append({"start": start, "duration": duration, "deadline": deadline,
+                       "safe": bool(all(math.isfinite(x) for x in safe_at)),
+                       "latency_ms": latency * 1e3 if math.isfinite(latency) else None,
+                       "latency_ticks": round(latency / dt) if math.isfinite(latency) else None,
+                       "expected": duration > timeout})
+    expected = [e for e in events if e["expected"]]
+    latencies = [e["latency_ms"] for e in expected if e["latency_ms"] is not None]
+    return {"events": events, "silences": len(expected), "safe": sum(e["safe"] for e in expected),
+            "max_latency_ms": max(latencies) if latencies else None,
+            "timeout_ms": timeout * 1e3}
+
+
+FOOT_TASK_AXES = (0, 1, 0)  # per phase: ankle x (stance: belt), z (clearance), x (placement)
+
+
+def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method: str = "kinematic",
+                          subject: str = "S1", settle: float = 2.0, subsample: int = 10,
+                          random_state: int = 0) -> PhaseConstraints:
+    """The patient's constraint row a_k per leg and phase from an unassisted walk in the device, using only
+    what the controller measured (joint angles, velocities, its own phase estimate).
+
+    ``method="kinematic"`` (default): the task of each phase is known (stance: ankle moves with the belt;
+    pre/initial swing: clearance; terminal swing: placement), so a_k is the mean unit row of the ankle
+    Jacobian (Pinocchio model of the subject's legs, ``exoctrl.dynamics``) over the samples in phase k.
+    ``method="algorithm2"``: the seed paper's way, Eq. 5 then Eq. 8 on the walk (Algorithm 2 steps 3-4);
+    it needs a walk whose task policy b varies (a cadence sweep) and is reported against ground truth in
+    the README. ``subsample``: ticks per sample (1 kHz -> 100 Hz, like the gait recordings).
+    """
+    keep = (trace.time >= settle) & trace.phase_valid & ((trace.faults & ctl.SAFE_STATE_FAULTS) == 0)
+    idx = np.flatnonzero(keep)[::subsample]
+    if idx.size < 200:
+        raise InputError(f"calibration walk too short: {idx.size} usable samples after {settle} s (need 200)")
+    if method == "algorithm2":
+        return PhaseConstraints.from_calibration(trace.q[idx], trace.qd[idx], trace.phase_est[idx], boundaries,
+                                                 random_state=random_state)
+    if method != "kinematic":
+        raise InputError(f"calibration method {method!r}: use 'kinematic' or 'algorithm2'")
+    from exoctrl.dynamics import Dynamics
+
+    dyn = Dynamics.for_subject(subject)
+    jac = np.array([dyn.feet(q)[1] for q in trace.q[idx]])  # (n, leg, (x, z), (hip, knee))
+    rows = np.zeros((2, len(boundaries), 2))
+    for leg, shift in ((0, 0.0), (1, 0.5)):
+        k = np.searchsorted(boundaries, (trace.phase_est[idx] + shift) % 1.0, side="right") - 1
+        for phase, axis in enumerate(FOOT_TASK_AXES[: len(boundaries)]):
+            r = jac[k == phase, leg, axis]
+            if len(r) < 20:
+                raise InputError(f"calibration: leg {leg} phase {phase} has {len(r)} samples (< 20)")
+            r = r / np.linalg.norm(r, axis=1, keepdims=True)
+            r *= np.where(r[:, :1] < 0, -1.0, 1.0)  # a and -a are the same constraint
+            rows[leg, phase] = r.mean(axis=0)
+    return PhaseConstraints(rows)
