@@ -12,6 +12,10 @@ them; ``feedback`` = drives encode + send 4 feedback frames, host receives + dec
 builds the feedback arrays; ``roundtrip`` = both, per tick. python-can's virtual bus itself (it deep-copies
 every frame per receiver) is measured alone as ``virtual_bus_only``, and the command path without any
 bus (frames handed from host to drives directly) as ``command_path_without_bus``.
+
+Watchdog: random host silences in a closed loop (``watchdog_experiment``), judged against the injector's
+windows; the same run is logged and re-checked from the log alone by ``exoctrl replay``'s watchdog audit
+(``log_audit_*``, counted per joint).
 """
 
 from __future__ import annotations
@@ -167,20 +171,21 @@ class _ListBus:
         self.frames.append(msg)
 
 
-def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None) -> dict:
+def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None, log_path=None) -> dict:
     """Closed loop host -> bus -> drives with ``n_silences`` host silences (no command frames) at random
     times. Ground truth from the injector's windows: the last command delivered before a silence at tick
     k0 gives the timeout tick k0 + timeout/dt; latency = first tick all drives are safe minus that tick.
     After each silence the host sees the latched fault in the feedback and clears it (ClearFault=1 on the
     commands until the feedback shows it cleared), so the safe interval is known exactly and checked
-    tick by tick."""
+    tick by tick. With ``log_path`` every frame is also logged (python-can ASC/BLF) for ``exoctrl replay``."""
     from exoctrl.can.config import CanConfig
     from exoctrl.can.faults import FaultyBus
     from exoctrl.can.host import FAULT_WATCHDOG, JointBus, Mode
-    from exoctrl.can.transport import SyncDispatcher
+    from exoctrl.can.transport import BusLog, SyncDispatcher
     from sim.drives import DriveArray, DriveConfig
 
     cfg, host_bus, drive_bus = _pair(config or CanConfig())
+    log = BusLog(cfg.bus, log_path) if log_path else None
     drive = drive or DriveConfig(safe_damping=cfg.safe_damping, damping_max=cfg.damping_max)
     timeout_ticks = int(round(drive.watchdog_timeout / DT))
     rng = np.random.default_rng(seed)
@@ -216,9 +221,13 @@ def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None)
             qd = qd + DT * (tau - 0.5 * qd) / 0.05
             q = q + DT * qd
             drives.publish(t + DT, q, qd)
+            if log is not None:
+                log.poll(t)
     finally:
         host_bus.shutdown()
         drive_bus.shutdown()
+        if log is not None:
+            log.close()
     latencies, premature = [], 0
     # where the drives must be safe: tick 0 (the first frame only synchronises the counter), and from the
     # timeout to one tick after the silence (again the first frame resynchronises, the next clears)
@@ -262,7 +271,15 @@ def run(args: argparse.Namespace) -> dict:
     seed = int(getattr(args, "seed", 0))
     loads = load_table()
     timing = measure_timing(2000 if quick else 20000)
-    wd = watchdog_experiment(20 if quick else 300, seed)
+    import tempfile
+    from pathlib import Path
+
+    from exoctrl.can.replay import replay_log
+
+    with tempfile.TemporaryDirectory() as tmp:  # the same run logged and re-checked offline from the log
+        log_path = Path(tmp) / "watchdog.blf"
+        wd = watchdog_experiment(20 if quick else 300, seed, log_path=log_path)
+        audit = replay_log(log_path)["watchdog_audit"]
     cl = loads["classical_1M"]
     return {
         "bus_load": loads["configured"]["load"],
@@ -294,6 +311,9 @@ def run(args: argparse.Namespace) -> dict:
         "command_path_without_bus_cpu_p99_us": timing["command_without_bus"]["cpu_p99_us"],
         "timing_ticks": 2000 if quick else 20000,
         **wd,
+        "log_audit_silences": audit["silences"],
+        "log_audit_safe_within_1_tick": audit["safe_within_1_tick"],
+        "log_audit_missed": len(audit["missed"]),
         "quick": quick,
     }
 
@@ -322,5 +342,7 @@ def format_table(r: dict) -> str:
         f"{r['latency_ticks_histogram']}, premature trips {r['premature_trips']}, safe-law violations "
         f"{r['safe_law_violations']}, ticks safe when not expected {r['unexpected_safe_ticks']}, "
         f"not safe when expected {r['unexpected_unsafe_ticks']}",
+        f"  offline audit of the same run's CAN log (per joint): {r['log_audit_safe_within_1_tick']}/"
+        f"{r['log_audit_silences']} safe within 1 tick, {r['log_audit_missed']} missed",
     ]
     return "\n".join(lines)

@@ -34,6 +34,47 @@ class ReplayFrame:
     joint: str | None
 
 
+class WatchdogAudit:
+    """The drive watchdog re-checked from the log alone. For each joint, ``last_valid`` is the time of the
+    last command the drive would have accepted (the replay's drive node decides, exactly as online); a
+    feedback frame stamped ``t`` reports the drive update at ``t - dt`` (``dt`` = the joint's feedback
+    period, the smallest gap between its feedback frames). Once that update is ``timeout`` or more after
+    ``last_valid``, the frame must carry FaultWatchdog; the latency of a silence is how many ticks after
+    the timeout the first such frame's update came. A silence whose feedback still lacks the bit more than
+    one tick after the timeout is ``missed``."""
+
+    def __init__(self, timeout: float, n_joints: int) -> None:
+        self.timeout = timeout
+        self._last_fb = [None] * n_joints
+        self._dt = [float("inf")] * n_joints
+        self._judged: list[float | None] = [None] * n_joints  # last_valid of the silence already judged
+        self.latencies: list[int] = []
+        self.missed: list[dict] = []
+
+    def feedback(self, j: int, t: float, last_valid: float | None, faults: int) -> None:
+        prev, self._last_fb[j] = self._last_fb[j], t
+        if prev is not None and t > prev:
+            self._dt[j] = min(self._dt[j], t - prev)
+        dt = self._dt[j]
+        if last_valid is None or dt == float("inf") or self._judged[j] == last_valid:
+            return
+        silence = t - dt - last_valid
+        if silence < self.timeout - 1e-9:
+            return
+        if faults & FAULT_WATCHDOG:
+            self.latencies.append(int(round((silence - self.timeout) / dt)))
+            self._judged[j] = last_valid
+        elif silence > self.timeout + dt + 1e-9:
+            self.missed.append({"joint": JOINTS[j], "last_command_t": last_valid, "t": t})
+            self._judged[j] = last_valid
+
+    def summary(self) -> dict:
+        hist = Counter(self.latencies)
+        return {"timeout_s": self.timeout, "silences": len(self.latencies) + len(self.missed),
+                "safe_within_1_tick": sum(1 for x in self.latencies if x <= 1),
+                "latency_ticks_histogram": {str(k): v for k, v in sorted(hist.items())}, "missed": self.missed}
+
+
 def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str | None]]:
     names: dict[int, tuple[str, str | None]] = {ms.frame_id("EStop"): ("EStop", None),
                                                 ms.frame_id("Heartbeat", 0): ("Heartbeat", "host")}
@@ -48,8 +89,10 @@ def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str 
 
 
 def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
-               on_frame: Callable[[ReplayFrame, JointBus], None] | None = None) -> dict:
-    """Re-run decoding and safety checks over a log; returns the summary (see ``exoctrl replay``)."""
+               on_frame: Callable[[ReplayFrame, JointBus], None] | None = None,
+               watchdog_timeout: float = 0.010) -> dict:
+    """Re-run decoding and safety checks over a log; returns the summary (see ``exoctrl replay``).
+    ``watchdog_timeout``: the drives' timeout, for the offline watchdog audit (:class:`WatchdogAudit`)."""
     from sim.drives import DriveArray  # the drive-side checks live with the virtual drives
 
     path = Path(path)
@@ -66,6 +109,7 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
     per_id: Counter[int] = Counter()
     faults: list[dict] = []
     last_faults = [0] * len(JOINTS)
+    audit = WatchdogAudit(watchdog_timeout, len(JOINTS))
     n = errors = 0
     t_first = t_last = None
     try:
@@ -82,9 +126,13 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
             else:
                 per_id[msg.arbitration_id] += 1
                 kind, joint = names.get(msg.arbitration_id, ("unknown", None))
+            accepted_before = host.counters["accepted"]
             for lst in listeners:
                 lst.on_message_received(msg)
-            if kind in ("Feedback", "AKReply"):
+            if kind in ("Feedback", "AKReply") and host.counters["accepted"] > accepted_before:
+                j = JOINTS.index(joint) if joint else int(next(i for i, n in enumerate(config.nodes)
+                                                               if n.node_id == msg.data[0]))
+                audit.feedback(j, t, drives.nodes[j].last_valid, int(host.faults[j]))
                 for j, f in enumerate(host.faults):
                     new = int(f) & ~last_faults[j] & (FAULT_WATCHDOG | FAULT_ESTOP)
                     for bit, label in ((FAULT_WATCHDOG, "watchdog"), (FAULT_ESTOP, "estop")):
@@ -115,6 +163,7 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
                                                   "lost", "clamped", "param_rejected", "estops", "special")},
         "rejected": host.counters["rejected"] + drive_counts["rejected"],
         "faults": faults,
+        "watchdog_audit": audit.summary(),
     }
 
 
@@ -134,6 +183,10 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{fid:>6}  {entry['name']:<22} {entry['count']:>9}")
     lines.append("host (feedback checks): " + ", ".join(f"{k} {v}" for k, v in summary["host"].items()))
     lines.append("drives (command checks): " + ", ".join(f"{k} {v}" for k, v in summary["drives"].items()))
+    a = summary["watchdog_audit"]
+    lines.append(f"watchdog audit (timeout {1e3 * a['timeout_s']:.1f} ms): {a['silences']} silences, "
+                 f"{a['safe_within_1_tick']} safe within 1 tick, latency ticks {a['latency_ticks_histogram']}, "
+                 f"{len(a['missed'])} missed")
     if summary["faults"]:
         lines.append("faults reported by drives:")
         lines.extend(f"  t={f['t']:.4f} s {f['joint']}: {f['fault']}" for f in summary["faults"])

@@ -48,13 +48,13 @@ def record(buses, path, n_ticks=120):
     return host, drives
 
 
-def record_with_silence(buses, path):
+def record_with_silence(buses, path, drive=None):
     from exoctrl.can.faults import FaultyBus
 
     cfg, (hb, db) = buses(None, 2)
     host = JointBus(FaultyBus(hb, silences=[(0.0495, 0.03)]), cfg)
     rx = SyncDispatcher(hb, [host])
-    drives = DriveArray(db, cfg)
+    drives = DriveArray(db, cfg, drive)
     with BusLog(cfg.bus, path) as log:
         for k in range(100):
             t = k * DT
@@ -95,6 +95,21 @@ def test_replay_reports_watchdog_faults_and_callback(buses, tmp_path):
     # silence from tick 50: last command at tick 49 -> timeout at tick 59 -> the feedback published then
     # carries the fault (its timestamp is the next tick's time)
     assert all(f["t"] == pytest.approx(0.060) for f in s["faults"])
+    audit = s["watchdog_audit"]
+    assert audit["silences"] == 4 and audit["safe_within_1_tick"] == 4 and not audit["missed"]
+
+
+def test_watchdog_audit_catches_a_drive_that_does_not_trip(buses, tmp_path):
+    """The log of drives configured with a 50 ms watchdog, audited against the required 10 ms."""
+    from sim.drives import DriveConfig
+
+    path = tmp_path / "lazy.asc"
+    record_with_silence(buses, path, DriveConfig(watchdog_timeout=0.05))
+    audit = replay_log(path)["watchdog_audit"]
+    assert audit["safe_within_1_tick"] == 0 and len(audit["missed"]) == 4
+    assert {m["joint"] for m in audit["missed"]} == {"hip_l", "knee_l", "hip_r", "knee_r"}
+    assert all(m["last_command_t"] == pytest.approx(0.049) for m in audit["missed"])
+    assert replay_log(path, watchdog_timeout=0.05)["watchdog_audit"]["silences"] == 0  # 30 ms < 50 ms
 
 
 def test_replay_cli(buses, tmp_path, capsys):
@@ -116,3 +131,5 @@ def test_replay_cli(buses, tmp_path, capsys):
     cfg.write_text("[can]\nfeedback_timeot = 1\n")
     assert main(["replay", str(path), "--config", str(cfg)]) == 2
     assert "feedback_timeot" in capsys.readouterr().err
+    assert main(["replay", str(path), "--watchdog-timeout", "-1"]) == 2
+    assert "--watchdog-timeout" in capsys.readouterr().err

@@ -51,3 +51,15 @@ def test_a_silence_shorter_than_the_timeout_does_not_trip():
     finally:
         hb.shutdown()
         db.shutdown()
+
+
+def test_the_log_of_the_experiment_passes_the_offline_watchdog_audit(tmp_path):
+    """The same silences re-checked from the CAN log alone (``exoctrl replay``'s audit)."""
+    from exoctrl.can.replay import replay_log
+
+    path = tmp_path / "silences.blf"
+    online = watchdog_experiment(15, seed=4, log_path=path)
+    audit = replay_log(path)["watchdog_audit"]
+    assert online["silences_safe"] == 15
+    assert audit["silences"] == 15 * 4 and audit["safe_within_1_tick"] == 15 * 4 and not audit["missed"]
+    assert audit["latency_ticks_histogram"] == {"0": 60}
