@@ -54,7 +54,10 @@ FOOT_RADIUS = 0.02  # contact spheres
 SIDES = {"l": 1.0, "r": -1.0}
 HUMAN_JOINTS = ("hip", "knee", "ankle")
 HUMAN_RANGE_DEG = {"hip": (-30.0, 120.0), "knee": (-5.0, 120.0), "ankle": (-40.0, 30.0)}
-# Patient muscle servo per joint for a 70 kg person: stiffness N m/rad, damping N m s/rad, torque limit N m.
+# Patient muscle servo per joint for the reference person (70 kg, leg 0.86 m = 0.491 x 1.75 m): stiffness
+# N m/rad, damping N m s/rad, torque limit N m.
+REFERENCE_MASS = 70.0
+REFERENCE_LEG = 0.86
 MUSCLE = {"hip": (900.0, 30.0, 160.0), "knee": (700.0, 18.0, 140.0), "ankle": (400.0, 8.0, 140.0)}
 SOLREF = "0.005 1"
 EXAMPLE_DIR = Path(__file__).resolve().parents[1] / "robots" / "hipknee_exo"
@@ -68,12 +71,17 @@ class MuscleGains:
 
 
 def muscle_gains(subject: Subject, pathology: Pathology | None, side: str, joint: str) -> MuscleGains:
-    """Muscle servo of one joint, scaled with body mass; ``weakness`` weakens the left leg."""
+    """Muscle servo of one joint. Scaled from the 70 kg / 0.86 m-leg reference by dynamic similarity
+    (Hof 1996, "Scaling gait data to body size"): torques and stiffness with m g l, damping with
+    m l sqrt(g l). ``weakness`` weakens the left leg."""
     kp, kv, tmax = MUSCLE[joint]
-    scale = subject.mass / 70.0
+    length = subject.leg_length / REFERENCE_LEG
+    torque = subject.mass / REFERENCE_MASS * length
+    damping = torque * math.sqrt(length)
     if side == "l":
-        scale *= 1.0 - WEAKNESS_DROP * severity_of(pathology, "weakness")
-    return MuscleGains(kp * scale, kv * scale, tmax * scale)
+        weak = 1.0 - WEAKNESS_DROP * severity_of(pathology, "weakness")
+        torque, damping = torque * weak, damping * weak
+    return MuscleGains(kp * torque, kv * damping, tmax * torque)
 
 
 def exo_armature() -> float:
