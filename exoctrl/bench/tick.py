@@ -247,14 +247,14 @@ def format_table(r: dict) -> str:
         "phase estimation (RMS error % of cycle; misclass = wrong phase k; recovery after a 20% cadence step)",
         f"  {'estimator':<18}{'RMS %':>8}{'bias %':>8}{'misclass':>10}{'step RMS %':>12}{'recovery':>10}",
     ]
+    def num(v, width: int, digits: int) -> str:
+        return f"{'-':>{width}}" if v is None else f"{v:>{width}.{digits}f}"
+
     for name in ("event", "portrait", "portrait_linear", "oscillator"):
         p = r["phase"][name]
         rec = "never" if p["recovery_strides"] is None else f"{p['recovery_strides']} str"
-        if p["rms_pct"] is None:
-            lines.append(f"  {name:<18}{'never valid':>20}")
-            continue
-        lines.append(f"  {name:<18}{p['rms_pct']:>8.2f}{p['bias_pct']:>8.2f}{p['misclass']:>10.3f}"
-                     f"{p['step_rms_pct']:>12.2f}{rec:>10}")
+        lines.append(f"  {name:<18}{num(p['rms_pct'], 8, 2)}{num(p['bias_pct'], 8, 2)}{num(p['misclass'], 10, 3)}"
+                     f"{num(p['step_rms_pct'], 12, 2)}{rec:>10}")
         for who, v in p.get("nonan", {}).items():
-            lines.append(f"    NONAN {who:<10}{v['rms_pct']:>8.2f}{v['bias_pct']:>8.2f}{v['misclass']:>10.3f}")
+            lines.append(f"    NONAN {who:<10}{num(v['rms_pct'], 8, 2)}{num(v['bias_pct'], 8, 2)}{num(v['misclass'], 10, 3)}")
     return "\n".join(lines)

@@ -178,6 +178,8 @@ class Controller:
         q = sensors.q.tolist()
         u = sensors.qd.tolist()
         contact = sensors.contact.tolist()
+        if len(q) != 4 or len(u) != 4 or len(contact) != 2:
+            raise InputError(f"sensors: need q (4), qd (4), contact (2) values, got {len(q)}, {len(u)}, {len(contact)}")
         if not math.isfinite(t + sum(q) + sum(u) + sum(contact)):
             return self._safe_state(FAULT_NONFINITE)
         faults = 0

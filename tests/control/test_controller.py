@@ -324,6 +324,11 @@ def test_bad_sensor_gives_safe_state_and_recovers(bad, flag):
     assert ctl.step(_good(6)).faults == 0
 
 
+def test_wrong_sensor_shape_is_an_input_error():
+    with pytest.raises(InputError, match="q \\(4\\), qd \\(4\\), contact \\(2\\)"):
+        _walking_controller().step(sensors(0.0, [0.1, 0.2, 0.3], [0.0] * 4))
+
+
 def test_stale_sensors_detected_after_stale_time():
     ctl = _walking_controller()  # stale_time 0.05 s at dt 1 ms: more than 50 identical ticks
     ctl.step(_good(0))
