@@ -40,6 +40,7 @@ In real time, register the nodes with ``can.Notifier(bus, drives.nodes)`` instea
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import can
@@ -113,6 +114,7 @@ class DriveNode(ClockedListener):
         else:
             self._cmd_id, self._fb_id = node.node_id, ak_master_id
             self._par_id = self._estop_id = self._hb_id = None
+        self._lock = threading.Lock()
         self.counters = dict.fromkeys(DRIVE_COUNTERS, 0)
         self.faults = 0
         self.motor_on = node.protocol == "exo"  # AK: off until enter-motor-mode
@@ -133,27 +135,28 @@ class DriveNode(ClockedListener):
 
     # ------------------------------------------------------------------ reception
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
-            self.counters["bus_errors"] += 1
-            return
-        aid = None if msg.is_extended_id else msg.arbitration_id
-        if aid is None or aid not in (self._cmd_id, self._par_id, self._estop_id):
-            self.counters["foreign"] += 1
-            return
-        self.counters["frames_rx"] += 1
-        if aid == self._estop_id:  # any frame on the E-stop id, whatever its content
-            self.faults |= FAULT_ESTOP
-            self.counters["estops"] += 1
-            return
-        try:
-            if aid == self._par_id:
-                self._parameter(msg)
-            elif self.node.protocol == "exo":
-                self._exo_command(msg)
-            else:
-                self._ak_command(msg)
-        except FrameError as exc:
-            self._reject("special" if exc.reason == "special" else "corrupted")
+        with self._lock:  # the notifier thread and the runner may both be here
+            if msg.is_error_frame:
+                self.counters["bus_errors"] += 1
+                return
+            aid = None if msg.is_extended_id else msg.arbitration_id
+            if aid is None or aid not in (self._cmd_id, self._par_id, self._estop_id):
+                self.counters["foreign"] += 1
+                return
+            self.counters["frames_rx"] += 1
+            if aid == self._estop_id:  # any frame on the E-stop id, whatever its content
+                self.faults |= FAULT_ESTOP
+                self.counters["estops"] += 1
+                return
+            try:
+                if aid == self._par_id:
+                    self._parameter(msg)
+                elif self.node.protocol == "exo":
+                    self._exo_command(msg)
+                else:
+                    self._ak_command(msg)
+            except FrameError as exc:
+                self._reject("special" if exc.reason == "special" else "corrupted")
 
     def _reject(self, reason: str) -> None:
         self.counters[reason] += 1
@@ -254,57 +257,60 @@ class DriveNode(ClockedListener):
 
     def update(self, t: float, q: float, qd: float) -> float:
         """Joint torque (N m) to apply from time ``t`` on, given the measured joint state."""
-        dt = 0.0 if self._t_update is None else max(t - self._t_update, 0.0)
-        self._t_update = t
-        q = q - self._zero
-        self.q, self.qd = q, qd
-        if (not self.faults & FAULT_WATCHDOG and self.last_valid is not None
-                and t - self.last_valid >= self._watchdog_timeout - _EPS):
-            self.faults |= FAULT_WATCHDOG
-            self.counters["watchdog_events"] += 1
-        lim = self.limits
-        if not (math.isfinite(q) and math.isfinite(qd)):
-            self.counters["sensor_faults"] += 1
-            tau_ref = 0.0
-        elif self.safe:
-            tau_ref = -self._safe_damping * qd if self._safe_mode == "damping" else 0.0
-        elif not self.motor_on:
-            tau_ref = 0.0
-        else:
-            kp, p, kd, vdes, tff = self.command
-            if (q >= lim.position_max and vdes > 0) or (q <= lim.position_min and vdes < 0):
-                vdes = 0.0
-            tau_ref = kp * (p - q) + kd * (vdes - qd) + tff
-        tl = self.torque_limit
-        self.tau_ref = min(max(tau_ref, -tl), tl)
-        alpha = 1.0 if self._lag <= 0 else -math.expm1(-dt / self._lag)
-        self.tau = min(max(self.tau + alpha * (self.tau_ref - self.tau), -tl), tl)
-        return self.tau
+        with self._lock:  # the notifier thread and the runner may both be here
+            dt = 0.0 if self._t_update is None else max(t - self._t_update, 0.0)
+            self._t_update = t
+            q = q - self._zero
+            self.q, self.qd = q, qd
+            if (not self.faults & FAULT_WATCHDOG and self.last_valid is not None
+                    and t - self.last_valid >= self._watchdog_timeout - _EPS):
+                self.faults |= FAULT_WATCHDOG
+                self.counters["watchdog_events"] += 1
+            lim = self.limits
+            if not (math.isfinite(q) and math.isfinite(qd)):
+                self.counters["sensor_faults"] += 1
+                tau_ref = 0.0
+            elif self.safe:
+                tau_ref = -self._safe_damping * qd if self._safe_mode == "damping" else 0.0
+            elif not self.motor_on:
+                tau_ref = 0.0
+            else:
+                kp, p, kd, vdes, tff = self.command
+                if (q >= lim.position_max and vdes > 0) or (q <= lim.position_min and vdes < 0):
+                    vdes = 0.0
+                tau_ref = kp * (p - q) + kd * (vdes - qd) + tff
+            tl = self.torque_limit
+            self.tau_ref = min(max(tau_ref, -tl), tl)
+            alpha = 1.0 if self._lag <= 0 else -math.expm1(-dt / self._lag)
+            self.tau = min(max(self.tau + alpha * (self.tau_ref - self.tau), -tl), tl)
+            return self.tau
 
     def publish(self, t: float, q: float | None = None, qd: float | None = None) -> None:
         """Send the feedback frame (state ``q, qd`` if given, else the one of the last ``update``) and the
         heartbeat when due."""
-        if q is not None:
-            self.q, self.qd = q - self._zero, qd
-        if self.node.protocol == "exo":
-            layout = self._ms.layouts["Feedback"]
-            self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
-            data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
-                                      bool(self.faults & FAULT_WATCHDOG), bool(self.faults & FAULT_ESTOP),
-                                      self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
-        elif math.isfinite(self.q) and math.isfinite(self.qd):
-            data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau, self.config.temperature)
-        else:
-            data = None  # the AK reply has no "not available" pattern: send nothing, the host sees it stale
-        if data is not None:
-            self._send(self._fb_id, data, t)
-        self._rejected_flag = False
-        if self._hb_id is not None and t - self._last_hb >= self.config.heartbeat_period - _EPS:
-            self._last_hb = t
-            self._hb_counter = (self._hb_counter + 1) % 256
-            state = 0 if self.last_valid is None else 2 if self.faults else 1
-            self._send(self._hb_id, self._ms.layouts["Heartbeat"].encode({"State": state, "Counter": self._hb_counter},
-                                                                         self._hb_id), t)
+        with self._lock:  # the notifier thread and the runner may both be here
+            if q is not None:
+                self.q, self.qd = q - self._zero, qd
+            if self.node.protocol == "exo":
+                layout = self._ms.layouts["Feedback"]
+                self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
+                data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
+                                          bool(self.faults & FAULT_WATCHDOG), bool(self.faults & FAULT_ESTOP),
+                                          self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
+            elif math.isfinite(self.q) and math.isfinite(self.qd):
+                data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau,
+                                       self.config.temperature)
+            else:
+                data = None  # the AK reply has no "not available" pattern: send nothing, the host sees it stale
+            if data is not None:
+                self._send(self._fb_id, data, t)
+            self._rejected_flag = False
+            if self._hb_id is not None and t - self._last_hb >= self.config.heartbeat_period - _EPS:
+                self._last_hb = t
+                self._hb_counter = (self._hb_counter + 1) % 256
+                state = 0 if self.last_valid is None else 2 if self.faults else 1
+                hb = self._ms.layouts["Heartbeat"].encode_seq((state, self._hb_counter), self._hb_id)
+                self._send(self._hb_id, hb, t)
 
     def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
         try:
