@@ -492,6 +492,7 @@ def test_constraints_from_calibration_walk_recover_true_angles():
             assert abs(abs(got @ true) / np.linalg.norm(true) - 1.0) < 1e-2  # within ~8 degrees
 
 
+@pytest.mark.filterwarnings("ignore::UserWarning")  # a tiny cohort: identifiability is not what this checks
 def test_nullspace_controller_with_a_learned_reference():
     """The real exoctrl.learning ReferencePolicy wired in: deadband from its nullspace_spread, boundaries
     from its phase_boundaries, and the tick's correction equal to the projected error against its pi_ref."""
