@@ -85,7 +85,7 @@ class ReferencePolicy:
     constraint_dim : p, the rank of the phase constraints A_k (the paper: 1).
     metadata : dict given by the caller (units, source, ...); ``units`` defaults to rad and rad/s.
     training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
-        b_variation, identifiable, in-sample APD; Step 2 details; wall time (s).
+        task variation, ambiguity, identifiable, RMS nullspace error; Step 2 details; wall time (s).
     baselines : {"linear": DirectPolicy, "rbf": DirectPolicy} fitted on the same (X, U) (Eq. 3).
     """
 
@@ -214,14 +214,16 @@ def projection_errors(uns_hat: np.ndarray, pi_ref: np.ndarray, p: int, where: st
 def learn_reference(X: object, U: object, groups: object, *,
                     phase_boundaries: tuple[float, ...] = DEFAULT_PHASE_BOUNDARIES,
                     n_basis: int | str = "auto", random_state: int = 0, metadata: dict[str, Any] | None = None,
-                    policy_n_basis: int = 100, constraint_dim: int = 1, n_jobs: int = 2,
+                    policy_n_basis: int = 100, policy_max_samples: int = 30000, constraint_dim: int = 1,
+                    n_jobs: int = 2,
                     drop_unidentifiable: bool = True, component_options: dict[str, Any] | None = None
                     ) -> ReferencePolicy:
     """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
 
     X (n, d) states, U (n, m) actions, ``groups`` (n, 2): per sample (subject id, phase index k); subject ids
     may be ints or strings. ``n_basis`` is Step 1's (``"auto"``: held-out choice per group),
-    ``policy_n_basis`` Step 2's. Groups whose component is not identifiable (see
+    ``policy_n_basis`` Step 2's; Step 2 and the RBF baseline use a random subset of at most
+    ``policy_max_samples`` samples (the subset is recorded nowhere else: it is drawn from ``random_state``). Groups whose component is not identifiable (see
     :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (and listed in
     ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``n_jobs`` threads fit the groups. Every group is seeded from ``random_state`` and its
@@ -267,7 +269,10 @@ def learn_reference(X: object, U: object, groups: object, *,
         mask = np.zeros(len(U), dtype=bool)
         for key in used:
             mask[index[key]] = True
-        policy = NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[mask], uns_hat[mask])
+        fit_rows = np.flatnonzero(mask)
+        if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
+            fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples, replace=False))
+        policy = NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
         pi_ref = policy.predict(X)
         variance = float(pi_ref[mask].var(axis=0).sum())
         if not variance > 0:
@@ -280,14 +285,16 @@ def learn_reference(X: object, U: object, groups: object, *,
                                                f"subject {key[0]!r}, phase {key[1]}")
             group_rows.append({"subject": key[0], "phase": key[1], "n_samples": int(len(idx)),
                                "n_basis": int(comp.n_basis_), "eq5_objective": comp.objective_,
-                               "b_variation": comp.b_variation_, "identifiable": bool(comp.identifiable_),
+                               "task_variation": comp.task_variation_, "task_fraction": comp.task_fraction_, "ambiguity": comp.ambiguity_, "identifiable": bool(comp.identifiable_),
                                "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean()))})
         spread = np.array([np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
                            for k in range(len(bounds))])
         subject_apd = {s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
                        for s in sorted(set(subjects)) if np.any(mask & (subj_arr == s))}
+        base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
         baselines = {"linear": DirectPolicy("linear").fit(X, U),
-                     "rbf": DirectPolicy("rbf", n_basis=policy_n_basis, random_state=random_state).fit(X, U)}
+                     "rbf": DirectPolicy("rbf", n_basis=policy_n_basis, random_state=random_state).fit(
+                         X[base_rows], U[base_rows])}
     summary = {
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),

@@ -20,8 +20,9 @@ class IdentifiabilityWarning(UserWarning):
 
 
 def _eps(U: np.ndarray) -> float:
-    # keeps P = v v^T / |v|^2 defined where the model passes through v = 0
-    return 1e-12 * max(float(np.mean(U ** 2)), np.finfo(float).tiny)
+    # keeps P = v v^T / |v|^2 defined at v = 0 exactly. It must stay far below any real |v|^2: inside
+    # |v|^2 < eps the residual P u - v tends to 0 with v, a spurious zero-cost minimum that optimisers find.
+    return 1e-30 * max(float(np.mean(U ** 2)), np.finfo(float).tiny)
 
 
 def eq5_residuals(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) -> np.ndarray:
@@ -126,6 +127,41 @@ def levenberg_marquardt(B: np.ndarray, U: np.ndarray, W0: np.ndarray, eps: float
     return w.reshape(W0.shape), 0.5 * float((r * r).sum()), it
 
 
+def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tuple[float, float]:
+    """How far u scatters along one direction at similar states, in units of its scatter across it.
+
+    For each sample, u of its ``n_neighbours`` nearest states is fitted by a local quadratic function of x
+    (removing how u changes with the state); the residual covariance has eigenvalues l_1 <= ... <= l_m.
+    Variation of b at similar states scatters u along the columns of A^+ (l_m grows); noise alone scatters
+    it evenly. Returns (median over samples of sqrt(l_m / l_1), median of the main scatter's sd over RMS|u|):
+    the first is about 1.5 for pure noise and the ratio of task variation to noise (sd) when b varies; the
+    second is the task variation relative to the motion itself.
+    """
+    from scipy.spatial import cKDTree
+
+    n, d = X.shape
+    iu = np.triu_indices(d)
+    n_coef = 1 + d + len(iu[0])
+    k = min(n_neighbours, n)
+    if k < n_coef + 3:
+        return 0.0, 0.0
+    _, nbr = cKDTree(X).query(X, k=k)
+    dx = X[nbr] - X[:, None, :]
+    scale = np.sqrt(np.mean(dx ** 2)) + np.finfo(float).tiny
+    dx = dx / scale  # conditioning of the local design
+    quad = (dx[..., :, None] * dx[..., None, :])[..., iu[0], iu[1]]
+    Z = np.concatenate([np.ones((n, k, 1)), dx, quad], axis=2)  # (n, k, 1 + d + d(d+1)/2)
+    Un = U[nbr]
+    ZtZ = np.einsum("nki,nkj->nij", Z, Z) + 1e-9 * np.eye(n_coef)
+    coef = np.linalg.solve(ZtZ, np.einsum("nki,nka->nia", Z, Un))
+    R = Un - np.einsum("nki,nia->nka", Z, coef)
+    lam = np.linalg.eigvalsh(np.einsum("nka,nkb->nab", R, R))
+    tiny = 1e-24 * float(np.mean(U ** 2)) + np.finfo(float).tiny
+    rms = float(np.sqrt(np.mean((U ** 2).sum(axis=1)))) + np.finfo(float).tiny
+    return (float(np.median(np.sqrt(lam[:, -1] / (lam[:, 0] + tiny)))),
+            float(np.median(np.sqrt(lam[:, -1] / (k - n_coef)))) / rms)
+
+
 def _contiguous_split(n: int, rng: np.random.Generator, n_blocks: int = 8, n_val: int = 2
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Hold out whole contiguous blocks: neighbouring samples of a trajectory are near copies of each other."""
@@ -148,31 +184,42 @@ class NullspaceComponent:
        the mean removes the mean task part ``A^+ E[b | x]`` from the start);
     3. ``n_restarts`` random starts (direct regression plus Gaussian noise of the size of u).
 
+    The starts run in this order and stop early once two of them reach the same minimum (same lowest cost
+    within 0.1% and the same predictions within 1%).
+
     ``init="direct"`` drops start 2 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
     ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
 
-    ``n_basis="auto"`` chooses J among ``candidates`` (the paper's 16-100) by the Eq. 5 objective on held-out
-    contiguous blocks (1/4 of at most ``select_samples`` samples), trying J in increasing order and stopping
-    at the first that does worse than the best so far; an int fixes J. At most ``max_samples`` samples (a
-    random subset) enter the final optimisation; :meth:`predict` works for any state.
+    At most ``max_samples`` samples (a random subset) enter the optimisation; :meth:`predict` works for any
+    state. ``n_basis="auto"`` chooses J among ``candidates`` (the paper's 16-100) by the Eq. 5 objective on
+    held-out contiguous blocks (1/4 of the samples), trying J in increasing order and stopping at the first
+    that does worse than the best so far; the winner's basis (centres from the other 3/4) is kept and its
+    weights are the first start of the final fit on all samples. An int fixes J.
 
-    Identifiability: ``b_variation_`` = sqrt(lambda_max - lambda_min) / RMS|u|, the eigenvalues of the
-    covariance of u about its direct regression (the part of u's scatter at similar states that is
-    directional, i.e. not isotropic noise). Below ``min_b_variation`` every v on the circle with diameter u
-    fits equally well, so Eq. 5 cannot tell task from nullspace motion: ``identifiable_`` is False and an
-    :class:`IdentifiabilityWarning` is raised unless ``warn=False`` (the fit is still returned; it is then
-    close to the direct regression).
+    Identifiability, three numbers. ``task_variation_`` (:func:`task_variation`): the scatter of u at similar
+    states along its main direction over the scatter across it; pure noise gives ~1.5, and Eq. 5 needs b to
+    vary: below ``min_task_variation`` the component is not identifiable; ``task_fraction_``: that scatter
+    relative to RMS|u|, at least ``min_task_fraction``. And when b barely varies Eq. 5 is
+    flat along a family of solutions, so the starts stop at different members of it with (nearly) the same
+    cost: ``ambiguity_`` is the largest
+    RMS difference between the best fit and another start within ``ambiguity_cost_ratio`` x its cost,
+    relative to the best fit's RMS (0: all near-best starts agree), below ``max_ambiguity``. When a
+    test fails, ``identifiable_`` is False and an :class:`IdentifiabilityWarning` is raised unless ``warn=False``; the fit
+    is still returned, but should not be trusted. It needs at least two starts (the default has three).
 
     Fitted attributes: ``basis_``, ``weights_`` (m, J), ``n_basis_``, ``candidate_scores_`` {J: held-out E1 /
-    held-out sum |u|^2}, ``objective_`` (E1 / sum |u|^2 on the fitting samples), ``b_variation_``,
+    held-out sum |u|^2}, ``objective_`` (E1 / sum |u|^2 on the fitting samples), ``task_variation_``,
+    ``task_fraction_``, ``ambiguity_``,
     ``identifiable_``, ``n_starts_`` (starting points tried).
     """
 
     def __init__(self, n_basis: int | str = "auto", n_restarts: int = 2,
                  random_state: int | np.random.Generator | None = None, *,
-                 candidates: tuple[int, ...] = DEFAULT_CANDIDATES, max_samples: int = 1500,
-                 select_samples: int = 1000,
-                 regularisation: float = 1e-4, min_b_variation: float = 0.05, centres: str = "kmeans",
+                 candidates: tuple[int, ...] = DEFAULT_CANDIDATES, max_samples: int = 1000,
+                 regularisation: float = 1e-4, min_task_variation: float = 3.0, min_task_fraction: float = 0.02,
+                 max_ambiguity: float = 0.25,
+                 ambiguity_cost_ratio: float = 1.5,
+                 centres: str = "kmeans",
                  width: float | str = "auto", width_factor: float = 2.0, init: str = "all",
                  max_iter: int = 100, tol: float = 1e-6, warn: bool = True) -> None:
         self.n_basis = n_basis
@@ -180,9 +227,11 @@ class NullspaceComponent:
         self.random_state = random_state
         self.candidates = candidates
         self.max_samples = max_samples
-        self.select_samples = select_samples
         self.regularisation = regularisation
-        self.min_b_variation = min_b_variation
+        self.min_task_variation = min_task_variation
+        self.min_task_fraction = min_task_fraction
+        self.max_ambiguity = max_ambiguity
+        self.ambiguity_cost_ratio = ambiguity_cost_ratio
         self.centres = centres
         self.width = width
         self.width_factor = width_factor
@@ -213,77 +262,98 @@ class NullspaceComponent:
             if not feasible:
                 raise InputError(f"X{ctx}: {X.shape[0]} samples, fewer than twice the smallest basis count "
                                  f"{min(self.candidates)} (needed for the held-out choice of n_basis)")
-            self.n_basis_ = self._choose_n_basis(X, U, feasible, rng, where)
+            self.basis_, warm = self._choose_basis(X, U, feasible, rng, where)
         else:
             J = int(self.n_basis)
             if X.shape[0] < J:
                 raise InputError(f"X{ctx}: {X.shape[0]} samples, fewer than the {J} basis functions")
             self.candidate_scores_ = {}
-            self.n_basis_ = J
-        self.basis_ = self._basis(self.n_basis_, rng).fit(X, where=where)
+            self.basis_, warm = self._basis(J, rng).fit(X, where=where), []
+        self.n_basis_ = self.basis_.n_basis_
         B = self.basis_.transform(X)
-        self.weights_, cost, self.n_starts_, direct_residual = self._optimise(B, U, rng, self.n_restarts)
+        self._X_fit, self._U_fit = X, U
+        fits = self._optimise(B, U, rng, self.n_restarts, warm)
+        self.weights_, cost = min(fits, key=lambda wc: wc[1])
+        self.n_starts_ = len(fits)
         self.objective_ = 2.0 * cost / float((U ** 2).sum())
-        self._identifiability(U, direct_residual, where)
+        self._identifiability(B, fits, where)
+        del self._X_fit, self._U_fit
         return self
 
     def _basis(self, J: int, rng: np.random.Generator) -> RBFBasis:
         return RBFBasis(J, self.centres, self.width, random_state=rng, width_factor=self.width_factor)
 
-    def _choose_n_basis(self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator,
-                        where: str) -> int:
-        """Held-out Eq. 5 objective for growing J; stops at the first J that does worse than the best so far."""
-        if X.shape[0] > self.select_samples:
-            idx = np.sort(rng.choice(X.shape[0], self.select_samples, replace=False))
-            X, U = X[idx], U[idx]
+    def _choose_basis(self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator,
+                      where: str) -> tuple[RBFBasis, list[np.ndarray]]:
+        """Held-out Eq. 5 objective for growing J; stops at the first J that does worse than the best so far.
+
+        Returns the winner's basis (centres from the training blocks) and its weights as a warm start."""
         train, val = _contiguous_split(X.shape[0], rng)
         scores: dict[int, float] = {}
+        fits: dict[int, tuple[RBFBasis, np.ndarray]] = {}
         for J in sorted(feasible):
             if J > len(train):
                 break
             basis = self._basis(J, rng).fit(X[train], where=where)
-            W = self._optimise(basis.transform(X[train]), U[train], rng, 0)[0]
+            W = min(self._optimise(basis.transform(X[train]), U[train], rng, 0), key=lambda wc: wc[1])[0]
             r = eq5_residuals(W, basis.transform(X[val]), U[val], _eps(U))
             scores[J] = float((r ** 2).sum() / (U[val] ** 2).sum())
+            fits[J] = (basis, W)
             if scores[J] > min(scores.values()):
                 break
         self.candidate_scores_ = scores
-        return min(scores, key=scores.get)
+        basis, W = fits[min(scores, key=scores.get)]
+        return basis, [W]
 
-    def _optimise(self, B: np.ndarray, U: np.ndarray, rng: np.random.Generator, n_restarts: int
-                  ) -> tuple[np.ndarray, float, int, np.ndarray]:
-        """Best of the starting points (class docstring); returns W, cost (E1 / 2), starts, direct residual."""
+    def _optimise(self, B: np.ndarray, U: np.ndarray, rng: np.random.Generator, n_restarts: int,
+                  warm: list[np.ndarray] | None = None) -> list[tuple[np.ndarray, float]]:
+        """(W, E1 / 2) from each starting point run (class docstring), ``warm`` ones first."""
         m = U.shape[1]
         W0 = ridge_regression(B, U, self.regularisation)
         resid = U - B @ W0.T
         _, vecs = np.linalg.eigh(resid.T @ resid)
-        starts = [W0]
+        starts = list(warm or []) + [W0]
         if self.init == "all":
             starts += [(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)]
         scale = float(np.sqrt(np.mean(U ** 2)))
         starts += [W0 + rng.normal(scale=scale, size=W0.shape) for _ in range(n_restarts)]
         eps = _eps(U)
         ridge = self.regularisation * float(np.mean(B * B)) * len(B)  # ~ regularisation x mean diag(Jac^T Jac)
-        best_w, best_cost = W0, np.inf
+        fits: list[tuple[np.ndarray, float]] = []
         for start in starts:
-            w, cost, _ = levenberg_marquardt(B, U, start, eps, ridge=ridge, max_iter=self.max_iter, tol=self.tol)
-            if cost < best_cost:
-                best_w, best_cost = w, cost
-        return best_w, best_cost, len(starts), resid
+            fits.append(levenberg_marquardt(B, U, start, eps, ridge=ridge, max_iter=self.max_iter, tol=self.tol)[:2])
+            best_w, best = min(fits, key=lambda wc: wc[1])
+            agree = [w for w, c in fits if c <= best * (1 + 1e-3)]
+            if len(agree) >= 2 and all(np.allclose(B @ w.T, B @ best_w.T, rtol=1e-2, atol=1e-3 * np.sqrt(best / len(B)))
+                                       for w in agree):
+                break  # two starts reach the same minimum: further restarts are unlikely to beat it
+        return fits
 
-    def _identifiability(self, U: np.ndarray, resid: np.ndarray, where: str) -> None:
-        lam = np.linalg.eigvalsh(resid.T @ resid / len(resid))
-        rms = float(np.sqrt(np.mean((U ** 2).sum(axis=1))))
-        self.b_variation_ = float(np.sqrt(max(lam[-1] - lam[0], 0.0)) / rms)
-        self.identifiable_ = self.b_variation_ >= self.min_b_variation
+    def _identifiability(self, B: np.ndarray, fits: list[tuple[np.ndarray, float]], where: str) -> None:
+        """Ambiguity: the largest RMS difference, relative to the best fit's RMS, between the best fit and any
+        other start that ended within ``ambiguity_cost_ratio`` of its cost. Unidentifiable data make Eq. 5 flat
+        along a family of solutions (every v with v.(u - v) = 0 when u does not vary), so different starts stop
+        at different members with the same cost; identifiable data send them to one minimum."""
+        costs = np.array([c for _, c in fits])
+        best_w = fits[int(np.argmin(costs))][0]
+        V = B @ best_w.T
+        scale = float(np.sqrt(np.mean((V ** 2).sum(axis=1)))) + np.finfo(float).tiny
+        near = [w for w, c in fits if c <= costs.min() * self.ambiguity_cost_ratio + np.finfo(float).tiny]
+        self.ambiguity_ = max(float(np.sqrt(np.mean(((B @ (w - best_w).T) ** 2).sum(axis=1)))) / scale
+                              for w in near)
+        self.task_variation_, self.task_fraction_ = task_variation(self._X_fit, self._U_fit)
+        self.identifiable_ = (self.ambiguity_ < self.max_ambiguity and self.task_variation_ >= self.min_task_variation
+                              and self.task_fraction_ >= self.min_task_fraction)
         if not self.identifiable_ and self.warn:
             warnings.warn(self.identifiability_message(where), IdentifiabilityWarning, stacklevel=4)
 
     def identifiability_message(self, where: str = "") -> str:
         ctx = f" in {where}" if where else ""
-        return (f"nullspace component not identifiable{ctx}: directional variation of u at similar states is "
-                f"{self.b_variation_:.3g} of RMS|u| (< {self.min_b_variation}); the task policy b barely varies, "
-                f"so u_ns cannot be told from A^+ b")
+        return (f"nullspace component not identifiable{ctx}: task variation {self.task_variation_:.3g} x noise "
+                f"(need >= {self.min_task_variation}) and {self.task_fraction_:.3g} of |u| (need >= "
+                f"{self.min_task_fraction}), ambiguity {self.ambiguity_:.3g} (need < {self.max_ambiguity}); u varies "
+                f"too little at similar states (b barely changes), so Eq. 5 cannot tell the nullspace part of u "
+                f"from the task part A^+ b")
 
     def predict(self, X: object) -> np.ndarray:
         """u_ns_hat (n, m) at states X."""
