@@ -166,8 +166,9 @@ class TemplateTracking:
 
     ``template`` (n, 2) one leg's (hip, knee) mean over one cycle from heel strike (rad, uniform in phase;
     the right leg uses it half a cycle later); ``period`` (s) the template's stride period; ``clock``
-    "time": phase = time / period (a fixed cadence, the patient's timing is overridden) or "phase": the
-    estimated phase. ``stiffness`` (1/s), ``gain`` (-)."""
+    "time": phase = time / period from the first valid phase estimate on (aligned once, then a fixed
+    cadence: the patient's timing is overridden; no correction before that) or "phase": the estimated
+    phase. ``stiffness`` (1/s), ``gain`` (-)."""
 
     def __init__(
         self, template: np.ndarray, period: float, stiffness: float = 5.0, gain: float = 1.0, clock: str = "time"
@@ -192,7 +193,10 @@ class TemplateTracking:
         rows[0] = rows[1] = rows[2] = rows[3] = 0.0
         if self.clock == "time":
             if self._t0 != self._t0:
-                self._t0 = sensors.t
+                if phase is None or not phase.valid:
+                    err[0] = err[1] = 0.0
+                    return False
+                self._t0 = sensors.t - phase.fraction * self.period
             frac = ((sensors.t - self._t0) / self.period) % 1.0
         else:
             frac = phase.fraction

@@ -244,6 +244,19 @@ def test_template_tracking_by_hand():
     ctl.reset()
     q2 = q + np.array([0.1, 0.0, 0.0, -0.05])
     np.testing.assert_allclose(ctl.step(sensors(0.0, q2, qd)).delta_u, [-0.5, 0.0, 0.0, 0.25], atol=1e-9)
+    # the time clock aligns once to the first valid phase, then ignores the estimate: a patient walking
+    # slower than the template's cadence is pulled towards the template's timing
+    ctl = Controller(TemplateTracking(CYCLE, period=1.0, stiffness=5.0, clock="time"), ClockPhaseEstimator(1.25, offset=0.3), cfg, WIDE)
+    c = ctl.step(sensors(10.0, q, qd))
+    assert np.abs(c.delta_u).max() > 0.1  # estimate 0.3, template at 0.3 too, but q sits at phase 0
+    aligned = ctl.correction._t0
+    assert aligned == pytest.approx(10.0 - 0.3)
+    ctl.step(sensors(10.5, q, qd))
+    assert ctl.correction._t0 == aligned
+    # no correction before a valid phase was seen
+    lost = Controller(TemplateTracking(CYCLE, period=1.0, clock="time"), EventPhaseEstimator(), cfg, WIDE)
+    c = lost.step(sensors(0.0, q2, qd, contact=(0, 0)))
+    np.testing.assert_allclose(c.delta_u, 0.0)
 
 
 def test_path_tracking_normal_and_tunnel():
