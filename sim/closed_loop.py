@@ -163,7 +163,7 @@ class ClosedLoop:
             raise InputError("control_dt: the closed loop ticks once per physics step (control_dt = physics_dt)")
         pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
         self.patient = PatientSim(s.subject, pathology, cadence=s.cadence_at(0.0), seed=s.seed,
-                                  physics_dt=s.physics_dt)
+                                  physics_dt=s.physics_dt, strength=s.strength)
         self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
                                            cadence=s.cadence_at(0.0))
         self.constraints = constraints
@@ -184,6 +184,8 @@ class ClosedLoop:
         self.drives = DriveArray(self.drive_tx, self.can, drive)
         self.garbage_rate = sum(f.value for f in s.faults if f.kind == "garbage")
         self._garbage_bus = open_bus(bus_config) if self.garbage_rate > 0 else None
+        # the rogue node reads nothing, but its receive queue must not grow with every frame of the run
+        self._garbage_rx = SyncDispatcher(self._garbage_bus, []) if self._garbage_bus is not None else None
         self._rng = np.random.default_rng(s.seed + 2)
         self.log = BusLog(bus_config, can_log) if can_log else None
         self.sensor_faults = _SensorFaults(s)
@@ -231,6 +233,7 @@ class ClosedLoop:
                 if self._garbage_bus is not None:
                     for msg in random_frames(self._rng, int(self._rng.poisson(self.garbage_rate * dt)), t0=t):
                         self._garbage_bus.send(msg)
+                    self._garbage_rx.poll(t)
                 drives.poll(t)
                 tau = drives.update(t, state.q, state.qd)
                 tr.time[i], tr.q[i], tr.qd[i], tr.contact[i] = t, state.q, state.qd, state.contact

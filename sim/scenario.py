@@ -16,6 +16,7 @@ Example (all keys optional; these are the defaults)::
     subject = "S1"           # S1..S7 (seed paper Table II)
     pathology = "none"       # none, ankle-mass, shank-mass, weakness, stiff-knee, spasticity
     severity = 1.0           # 0..1, scales the pathology
+    strength = 1.0           # 0.05..5, scales every muscle's stiffness, damping and torque limit
 
     [treadmill]
     cadence = 106.0          # steps/min
@@ -122,6 +123,7 @@ class Scenario:
     subject: str = "S1"
     pathology: str = "none"
     severity: float = 1.0
+    strength: float = 1.0
     cadence: float = 106.0
     schedule: tuple[tuple[float, float], ...] = ()
     controller: str = "nullspace"
@@ -146,7 +148,7 @@ class Scenario:
 _TOP_KEYS = {"duration", "seed", "physics_dt", "control_dt", "faults", "patient", "treadmill", "controller",
              "reference", "bus"}
 _SECTION_KEYS = {
-    "patient": {"subject", "pathology", "severity"},
+    "patient": {"subject", "pathology", "severity", "strength"},
     "treadmill": {"cadence", "schedule"},
     "reference": {"path"},
 }
@@ -220,6 +222,8 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
                                               ("none", *pathologies) if pathologies else None)
     if "severity" in patient:
         values["severity"] = problems.number("patient.severity", patient["severity"], 0.0, 1.0)
+    if "strength" in patient:
+        values["strength"] = problems.number("patient.strength", patient["strength"], 0.05, 5.0)
 
     treadmill = data.get("treadmill", {}) if isinstance(data.get("treadmill", {}), dict) else {}
     if "cadence" in treadmill:

@@ -1,0 +1,102 @@
+"""The closed loop through the real python-can virtual bus, real MuJoCo and the real controller."""
+
+import numpy as np
+import pytest
+
+from exoctrl.control.types import FAULT_NONFINITE
+from exoctrl.joints import limit_arrays
+from sim.closed_loop import ClosedLoop, calibrate_constraints
+from sim.outcomes import limit_hits, stride_table, summarise
+from sim.rehab import load_reference
+from sim.scenario import scenario_from_dict
+
+BOUNDARIES = (0.0, 0.5, 0.73)
+
+
+def walk(duration, controller="none", faults=(), seed=0, constraints=None, reference=None, **gains):
+    s = scenario_from_dict({"duration": duration, "seed": seed, "faults": list(faults),
+                            "patient": {"subject": "S2", "pathology": "ankle-mass"},
+                            "controller": {"kind": controller, **gains}})
+    return ClosedLoop(s, reference=reference, constraints=constraints).run()
+
+
+@pytest.fixture(scope="module")
+def unassisted():
+    return walk(8.0)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return load_reference("default")
+
+
+def test_transparent_drives_barely_load_the_patient(unassisted):
+    # zero correction: velocity set-point = measured velocity, so the drives' torque is only the one-tick lag
+    tr = unassisted.trace
+    assert np.sqrt(np.mean(tr.torque**2)) < 0.1
+    assert unassisted.host_status["counters"]["rejected"] == 0
+    assert unassisted.host_status["counters"]["accepted"] >= 4 * (tr.n - 2)
+
+
+def test_kinematic_calibration_matches_the_true_task_constraint(unassisted):
+    tr = unassisted.trace
+    rows = calibrate_constraints(tr, BOUNDARIES, subject="S2").rows_
+    for leg, shift in ((0, 0.0), (1, 0.5)):
+        k = np.searchsorted(BOUNDARIES, (tr.phase_true + shift) % 1.0, side="right") - 1
+        for phase in range(3):
+            a = tr.constraint_true[(k == phase) & (tr.time > 2.0), leg]
+            a = a / np.linalg.norm(a, axis=1, keepdims=True)
+            a *= np.where(a[:, :1] < 0, -1.0, 1.0)
+            mean = a.mean(axis=0) / np.linalg.norm(a.mean(axis=0))
+            angle = np.degrees(np.arccos(min(1.0, abs(mean @ rows[leg, phase]))))
+            assert angle < 12.0, (leg, phase, angle)
+
+
+def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, reference):
+    rows = calibrate_constraints(unassisted.trace, BOUNDARIES, subject="S2")
+    run = walk(8.0, "nullspace", constraints=rows, reference=reference, gain=[3.0], deadband_scale=0.3)
+    stats = run.controller_stats
+    assert stats["qp_solved"] > 1000 and stats["qp_max_eq_residual"] <= 1e-9
+    assert np.any(run.trace.delta_u != 0.0)
+    assert limit_hits(run.trace) == {"velocity": 0, "torque": 0, "range": 0}
+    lim = limit_arrays()
+    assert np.all(np.abs(run.trace.torque) <= lim["torque_max"] + 1e-9)
+    # the correction lies in each leg's nullspace: its component along the left leg's constraint row is ~0
+    k = np.searchsorted(BOUNDARIES, run.trace.phase_est, side="right") - 1
+    along = np.einsum("ni,ni->n", rows.rows_[0][k], run.trace.delta_u[:, :2])
+    assert np.max(np.abs(along)) < 1e-6
+    base = summarise(unassisted, stride_table(unassisted, reference, rows.rows_[0]))
+    assisted = summarise(run, stride_table(run, reference, rows.rows_[0]))
+    assert assisted["apd"] < base["apd"]
+    assert abs(assisted["cadence"] - base["cadence"]) / base["cadence"] < 0.02
+
+
+def test_same_seed_same_run():
+    a, b = walk(1.5, seed=3), walk(1.5, seed=3)
+    assert np.array_equal(a.trace.q, b.trace.q) and np.array_equal(a.trace.torque, b.trace.torque)
+
+
+def test_bus_silence_puts_every_drive_in_its_safe_state_within_one_tick():
+    run = walk(2.0, faults=["bus-silence@1.0:0.05"])
+    wd = run.watchdog
+    assert wd["silences"] == 1 and wd["safe"] == 1
+    assert 0.0 <= wd["max_latency_ms"] <= 1.0 + 1e-9
+    assert run.trace.n == 2000  # the run went on
+
+
+def test_sensor_nan_gives_a_flagged_safe_command_and_recovers():
+    run = walk(2.0, faults=["sensor-nan@1.0:0.02"])
+    tr = run.trace
+    bad = (tr.time >= 1.0) & (tr.time < 1.02)
+    assert np.all(tr.faults[bad] & FAULT_NONFINITE)
+    assert np.all(tr.velocity_cmd[bad] == 0.0)
+    assert not np.any(tr.faults[tr.time > 1.1] & FAULT_NONFINITE)
+    assert run.controller_stats["nonfinite"] == int(bad.sum())
+
+
+def test_garbage_frames_are_rejected_and_counted():
+    run = walk(1.0, faults=["garbage:2000"])
+    drives = run.drive_status
+    rejected = run.host_status["counters"]["rejected"] + run.host_status["counters"]["unknown_id"] + drives["foreign"]
+    assert rejected > 500
+    assert limit_hits(run.trace) == {"velocity": 0, "torque": 0, "range": 0}
