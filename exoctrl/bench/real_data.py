@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +142,11 @@ def stiff_knee(trial, factor: float = 0.7):
     return dataclasses.replace(trial, angles=angles, condition=f"{trial.condition}-stiff", notes=[])
 
 
+# A Schreiber IK window gives ~15-30 samples per phase and leg-trial: too few for the held-out choice of the basis
+# size (it needs twice the smallest candidate, 32), so this check fixes J = 16, the paper's smallest.
+N_BASIS_WINDOWS = 16
+
+
 def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     from exoctrl.gait import PreprocessConfig, build_arrays, prepare_trial
     from exoctrl.gait.assessment import assess
@@ -157,7 +163,7 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     test = [p for p in schreiber if p.trial.subject in test_s]
     arrays = build_arrays(train)
     start = time.perf_counter()
-    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed,
+    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed, n_basis=N_BASIS_WINDOWS,
                                 metadata={"source": "bench real-data"})
     learn_s = time.perf_counter() - start
     calib = calibrate_threshold(reference)
@@ -169,9 +175,12 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     def table(preps: list) -> list[dict]:
         if not preps:
             return []
-        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition")
+        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition",
+                     n_basis=N_BASIS_WINDOWS, random_state=seed, on_error=not_assessed.append)
         return [{"subject": r.subject, "condition": r.condition, "apd": r.apd, "linear": r.baselines["linear"],
                  "rbf": r.baselines["rbf"], "abnormal": r.abnormal, "n_samples": r.n_samples} for r in res]
+
+    not_assessed: list[str] = []
 
     held = table(test)
     summary = {}
@@ -187,11 +196,13 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
                            "median_C5": float(np.median([b for _, b in pairs])),
                            "median_ratio_C5_over_C4": float(np.median(ratio)),
                            "subjects_C5_higher": int(np.sum(ratio > 1)), "subjects": len(pairs)}
-    out = {"train_subjects": train_s, "test_subjects": test_s, "train_samples": arrays.n_samples,
+    out = {"n_basis": N_BASIS_WINDOWS, "train_subjects": train_s, "test_subjects": test_s,
+           "train_samples": arrays.n_samples,
            "learn_seconds": round(learn_s, 2), "threshold": threshold,
            "training_apd_median": float(np.median(list(calib["training_apd"].values()))),
            "held_out": held, "speed_summary": summary,
-           "other_sources": table([p for p in others if not p.trial.periodic] if quick else others)}
+           "other_sources": table([p for p in others if not p.trial.periodic] if quick else others),
+           "not_assessed": not_assessed}
     if perturbed:
         stiff = table(perturbed)
         out["stiff_knee"] = stiff
@@ -204,25 +215,45 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     return out
 
 
+PAPER_VARIANTS = (("default", []), ("samples_per_cycle_25", ["--samples-per-cycle", "25"]))
+
+
 def paper_scale(quick: bool, seed: int) -> dict:
+    """learn + assess wall time (two processes each) on the paper-scale CSV, with the default options and with
+    each cycle resampled to 25 samples (a quarter of the samples at 100 Hz)."""
     from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
 
     spec = SyntheticSpec(subjects=3, cadences=(93.0, 140.0), cycles=5, seed=seed) if quick else SyntheticSpec(seed=seed)
     exe = [sys.executable, "-m", "exoctrl.cli"]
+    out: dict = {"subjects": spec.subjects, "cadences": len(spec.cadences), "cycles": spec.cycles,
+                 "target_seconds": 15.0}
     with tempfile.TemporaryDirectory() as tmp:
         csv_path, ref = Path(tmp) / "paper.csv", Path(tmp) / "paper.exo"
-        rows = write_synthetic_csv(csv_path, spec)
-        timings = {}
-        for name, cmd in (("learn", [*exe, "learn", str(csv_path), "-o", str(ref), "--json"]),
-                          ("assess", [*exe, "assess", str(csv_path), "--reference", str(ref), "--json"])):
-            start = time.perf_counter()
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            timings[name] = time.perf_counter() - start
-            if proc.returncode != 0:
-                return {"error": f"{name} exited {proc.returncode}: {proc.stderr.strip()[-300:]}"}
-    return {"rows": rows, "subjects": spec.subjects, "cadences": len(spec.cadences), "cycles": spec.cycles,
-            "learn_seconds": round(timings["learn"], 2), "assess_seconds": round(timings["assess"], 2),
-            "paper_scale_seconds": round(timings["learn"] + timings["assess"], 2), "target_seconds": 15.0}
+        out["rows"] = write_synthetic_csv(csv_path, spec)
+        for variant, extra in PAPER_VARIANTS:
+            timings = {}
+            for name, cmd in (("learn", [*exe, "learn", str(csv_path), "-o", str(ref), "--json", *extra]),
+                              ("assess", [*exe, "assess", str(csv_path), "--reference", str(ref), "--json", *extra])):
+                start = time.perf_counter()
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                timings[name] = time.perf_counter() - start
+                if proc.returncode != 0:
+                    timings["error"] = f"{name} exited {proc.returncode}: {proc.stderr.strip()[-300:]}"
+                    break
+            out[variant] = {"learn_seconds": round(timings["learn"], 2),
+                            "assess_seconds": round(timings.get("assess", float("nan")), 2),
+                            "total_seconds": round(timings["learn"] + timings.get("assess", float("nan")), 2),
+                            **({"error": timings["error"]} if "error" in timings else {})}
+    return out
+
+
+def _with_warnings(fn, *args):
+    """Run ``fn``; Python warnings (e.g. unidentifiable Step-1 groups) go into the result, not on stderr."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = fn(*args)
+    result["warnings"] = sorted({" ".join(str(w.message).split()) for w in caught})
+    return result
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -237,10 +268,10 @@ def run(args: argparse.Namespace) -> dict:
               "files_read": sum(f["status"] == "read" for f in files),
               "files_failed": sum(f["status"] == "failed" for f in files),
               "c3d_events": c3d_check(root), "heel_strike_detector": detector_check(prepared),
-              "speed_check": speed_check(prepared, args.seed, args.quick)}
+              "speed_check": _with_warnings(speed_check, prepared, args.seed, args.quick)}
     timing = paper_scale(args.quick, args.seed)
     result["paper_scale"] = timing
-    result["paper_scale_seconds"] = timing.get("paper_scale_seconds")
+    result["paper_scale_seconds"] = timing["default"]["total_seconds"]
     result["measured_under_load"] = True
     return result
 
@@ -249,7 +280,7 @@ def format_table(r: dict) -> str:
     lines = [f"data: {r['data']}  files read {r['files_read']}, failed {r['files_failed']}"]
     for f in r["files"]:
         if f["status"] == "failed":
-            lines.append(f"  FAILED {f['file']}: {f['reason']}")
+            lines.append(f"  FAILED {f['reason']}")
     c = r["c3d_events"]
     if c.get("n_files"):
         lines.append(f"C3D events: {c['n_files']} files, {c['n_events']} events, max |diff| vs table "
@@ -277,13 +308,14 @@ def format_table(r: dict) -> str:
         for o in sc["other_sources"]:
             lines.append(f"  other: {o['subject']:<18} {str(o['condition']):<8} APD {o['apd']:.3g} "
                          f"linear {o['linear']:.3g} rbf {o['rbf']:.3g} {'ABNORMAL' if o['abnormal'] else 'normal'}")
+        for message in sc["not_assessed"]:
+            lines.append(f"  not assessed: {message}")
     elif "skipped" in sc:
         lines.append(f"speed check skipped: {sc['skipped']}")
     p = r["paper_scale"]
-    if "error" in p:
-        lines.append(f"paper scale: {p['error']}")
-    else:
-        lines.append(f"paper scale ({p['subjects']}x{p['cadences']}x{p['cycles']} cycles, {p['rows']} rows): learn "
-                     f"{p['learn_seconds']:.2f} s + assess {p['assess_seconds']:.2f} s = {p['paper_scale_seconds']:.2f} s "
-                     f"(target <= {p['target_seconds']:.0f} s; measured under load)")
+    for variant, _ in PAPER_VARIANTS:
+        v = p[variant]
+        lines.append(f"paper scale {variant} ({p['subjects']}x{p['cadences']}x{p['cycles']} cycles, {p['rows']} rows): "
+                     f"learn {v['learn_seconds']:.2f} s + assess {v['assess_seconds']:.2f} s = {v['total_seconds']:.2f} s"
+                     f" (target <= {p['target_seconds']:.0f} s; measured under load)" + (f" {v['error']}" if "error" in v else ""))
     return "\n".join(lines)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 HELP = "Score gait recordings against a reference policy (Algorithm 2: APD, theta_k, baselines, verdict)"
 
@@ -46,15 +47,19 @@ def evaluate(args: argparse.Namespace):
     if not loaded.prepared:
         return reference, loaded, None, [], float(threshold)
     arrays = build_arrays(loaded.prepared)
+    def report(message: str) -> None:
+        loaded.failures.append(message)
+        print(f"exoctrl {args.command}: error: {message}", file=sys.stderr)
+
     with warnings_as_lines(args.command):
         results = assess(arrays, reference, threshold=float(threshold), group_by=args.group_by, n_basis=n_basis,
-                         random_state=args.seed)
+                         random_state=args.seed, quiet=args.json, on_error=None if args.strict else report)
     return reference, loaded, arrays, results, float(threshold)
 
 
 def run(args: argparse.Namespace) -> int:
     _, loaded, _, results, threshold = evaluate(args)
-    if not loaded.prepared:
+    if not results:
         return 2
     if args.json:
         print(json.dumps({"subjects": [r.to_json() for r in results]}))

@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.gait import figures
 
     reference, loaded, arrays, results, _ = evaluate(args)
-    if not loaded.prepared:
+    if not results:
         return 2
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)

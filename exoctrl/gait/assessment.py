@@ -4,12 +4,14 @@ difference of direct policy learning) and a verdict against a threshold."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from exoctrl.errors import InputError
 from exoctrl.gait.dataset import GaitArrays
+from exoctrl.progress import progress
 
 GROUP_BY = ("condition", "trial", "subject")
 
@@ -61,30 +63,43 @@ def _mean_meta(arrays: GaitArrays, mask: np.ndarray, key: str) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def _sources(arrays: GaitArrays, mask: np.ndarray) -> str:
+    files = list(dict.fromkeys(arrays.trials[t]["source"] for t in np.unique(arrays.trial[mask])))
+    return ", ".join(files[:2]) + (f" and {len(files) - 2} more" if len(files) > 2 else "")
+
+
 def _common_condition(arrays: GaitArrays, mask: np.ndarray) -> str | None:
     labels = {arrays.trials[t]["condition"] for t in np.unique(arrays.trial[mask])}
     return labels.pop() if len(labels) == 1 else None
 
 
 def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, group_by: str = "condition",
-           n_basis: int | str = "auto", random_state: int = 0) -> list[GroupResult]:
+           n_basis: int | str = "auto", random_state: int = 0, quiet: bool = True,
+           on_error: Callable[[str], None] | None = None) -> list[GroupResult]:
     """Algorithm 2 for each group of ``arrays`` (prepared with the reference's phase boundaries); ``n_basis``
-    is Step 1's per phase (``"auto"``: held-out choice)."""
+    is Step 1's per phase (``"auto"``: held-out choice). A progress bar unless ``quiet``. A group that cannot
+    be assessed (a phase without samples, too few samples for the basis) raises :class:`InputError`, or, with
+    ``on_error``, is reported through it and left out."""
     from exoctrl.learning import approximate_policy_difference
 
     n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
     out = []
-    for subject, label, mask in groups(arrays, group_by):
+    todo = groups(arrays, group_by)
+    for subject, label, mask in progress(todo, total=len(todo), desc="assessing", quiet=quiet):
         X, U, phase = arrays.X[mask], arrays.U[mask], arrays.phase[mask]
         where = f"subject {subject!r}" + (f" {label!r}" if label else "")
-        missing = [k for k in range(n_phases) if not np.any(phase == k)]
-        if missing:
-            raise InputError(f"{where}: no samples in phase(s) {missing}; Algorithm 2 needs every phase")
         try:
+            missing = [k for k in range(n_phases) if not np.any(phase == k)]
+            if missing:
+                raise InputError(f"no samples in phase(s) {missing}; Algorithm 2 needs every phase")
             res = approximate_policy_difference(X, U, phase, reference, return_details=True, n_basis=n_basis,
                                                 random_state=random_state)
         except ValueError as exc:
-            raise InputError(f"{where}: {exc}") from None
+            error = InputError(f"{where} ({_sources(arrays, mask)}): {exc}")
+            if on_error is None:
+                raise error from None
+            on_error(str(error))
+            continue
         baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
                      for name, model in reference.baselines.items()}  # type: ignore[attr-defined]
         apd = float(res.apd)

@@ -285,11 +285,7 @@ def _attach_events(trial: GaitTrial, path: Path, options: ReadOptions) -> None:
         info = read_c3d_events(c3d_path)
         trial.heel_strikes, trial.foot_offs = info.heel_strikes, info.foot_offs
         trial.event_source = f"C3D {c3d_path.name}"
-        lengths = [v for v in (info.leg_lengths.get("left"), info.leg_lengths.get("right")) if v]
-        if "left" in info.leg_lengths:
-            trial.leg_length = info.leg_lengths["left"]
-        elif lengths:
-            trial.leg_length = lengths[0]
+        trial.leg_length = info.leg_lengths.get("left", info.leg_lengths.get("right"))
         return
     if options.events is not None:
         table = read_events_table(options.events)
@@ -333,8 +329,6 @@ def read_c3d_events(path: str | Path) -> C3DEvents:
             subject_labels = _c3d_strings(reader, "SUBJECT:LABELS")
             subject_values = reader.get("SUBJECT:VALUES")
             values = list(subject_values.float_array) if subject_values is not None and subject_labels else []
-    except InputError:
-        raise
     except Exception as exc:  # the c3d package raises assorted errors on corrupt files
         raise InputError(f"{path}: not a readable C3D file ({type(exc).__name__}: {exc})") from None
     if times_p is None or not labels:

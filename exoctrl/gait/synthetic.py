@@ -94,3 +94,4 @@ def write_synthetic_csv(path: str | os.PathLike[str], spec: SyntheticSpec = Synt
     lines = synthetic_rows(spec)
     atomic_write(path, "\n".join(lines) + "\n")
     return len(lines) - 1
+

@@ -193,3 +193,23 @@ def test_every_shared_file_is_read_or_fails_with_a_reason(shared_data):
         for t in trials:
             assert t.sides and np.all(np.diff(t.time) > 0)
             assert all(np.all(np.abs(v) < np.deg2rad(120)) for v in t.angles.values())  # radians, not degrees
+
+
+def test_mot_takes_events_from_an_events_table(tmp_path):
+    mot = write(tmp_path, "s7_C5_01_ik.mot", mot_text([10, 40, 60]))
+    table = write(tmp_path, "events.csv", "file,side,event,time_s\ns7_s7_C5_01.c3d,Left,Foot Strike1,0.5\n"
+                                          "s7_s7_C5_01.c3d,Left,Foot Strike2,1.5\ns7_s7_C5_01.c3d,Right,Foot Off,0.1\n"
+                                          "other.c3d,Left,Foot Strike1,9\n")
+    trial = read_trials(mot, ReadOptions(events=table))[0]
+    np.testing.assert_allclose(trial.heel_strikes["left"], [0.5, 1.5])
+    np.testing.assert_allclose(trial.foot_offs["right"], [0.1])
+    assert "events table" in trial.event_source
+    assert read_trials(mot)[0].heel_strikes == {}  # no table, no sibling C3D: no events
+
+
+def test_corrupt_c3d_and_c3d_without_mot(tmp_path):
+    bad = write(tmp_path, "x.c3d", "not a c3d file at all")
+    with pytest.raises(InputError, match="not a readable C3D file"):
+        read_c3d_events(bad)
+    with pytest.raises(InputError, match="holds markers and events, not joint angles"):
+        read_trials(bad)
