@@ -182,6 +182,13 @@ def phase_figures(data: Path, quick: bool, seed: int) -> dict:
             "step_rms_pct": b["rms_pct"], "recovery_strides": b["recovery_strides"],
             "step_stride_rms_pct": b["stride_rms_pct"], "tolerance_pct": 100 * tol,
         }
+    base_period = normative_cycle(gcd)[2]  # stride period of the normative file (s)
+    for factor in (0.8, 1.25):  # slower and faster cadence than the normative one
+        sig = normative_signals(gcd, duration=duration, seed=seed + 2, period=float(base_period / factor))
+        for name, (make, _) in estimators.items():
+            warm = 6 if name == "oscillator" else 3
+            r = evaluate_phase_estimator(make(), sig, warmup_strides=warm)
+            out[name].setdefault("by_cadence", {})[f"x{factor:g}"] = {"rms_pct": r["rms_pct"], "misclass": r["misclass"]}
     nonan = sorted((data / "nonan-gaitprint").glob("*.csv"))
     if nonan and not quick:
         from exoctrl.gait.readers import read_trials
@@ -255,6 +262,8 @@ def format_table(r: dict) -> str:
         rec = "never" if p["recovery_strides"] is None else f"{p['recovery_strides']} str"
         lines.append(f"  {name:<18}{num(p['rms_pct'], 8, 2)}{num(p['bias_pct'], 8, 2)}{num(p['misclass'], 10, 3)}"
                      f"{num(p['step_rms_pct'], 12, 2)}{rec:>10}")
+        for c, v in p.get("by_cadence", {}).items():
+            lines.append(f"    cadence {c:<8}{num(v['rms_pct'], 8, 2)}{'':>8}{num(v['misclass'], 10, 3)}")
         for who, v in p.get("nonan", {}).items():
             lines.append(f"    NONAN {who:<10}{num(v['rms_pct'], 8, 2)}{num(v['bias_pct'], 8, 2)}{num(v['misclass'], 10, 3)}")
     return "\n".join(lines)
