@@ -252,13 +252,15 @@ def test_error_frames_are_counted(buses):
 
 def test_real_time_notifier_mode(buses):
     """The same listener objects driven by can.Notifier threads on the wall clock."""
-    cfg, (hb, db) = buses(None, 2)
+    # a generous feedback timeout: on a loaded machine the notifier threads may lag by more than 10 ms,
+    # and this test is about delivery through the threads, not about their timing
+    cfg, (hb, db) = buses(CanConfig(feedback_timeout=0.5), 2)
     host = JointBus(hb, cfg)
     drives = DriveArray(db, cfg)
     notifiers = [can.Notifier(hb, [host], timeout=0.01), can.Notifier(db, [drives], timeout=0.01)]
     try:
         t0 = time.time()
-        for _ in range(200):
+        for _ in range(2000):
             t = time.time()
             host.send_commands(Mode.VELOCITY, 0.5, 5.0, 0.0, t)
             drives.update(t, np.zeros(4), np.zeros(4))
