@@ -17,6 +17,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--phases", default="0,0.5,0.73", help="phase boundaries, fractions of the cycle")
     parser.add_argument("--n-basis", default="auto", help="RBFs per model: auto (held-out choice) or a number")
     parser.add_argument("--seed", type=int, default=0, help="random seed (k-means centres, restarts)")
+    parser.add_argument("--condition", metavar="LABEL",
+                        help="learn only from trials with this condition label (e.g. normal)")
 
 
 def parse_n_basis(text: str) -> str | int:
@@ -43,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
     phases = parse_phases(args.phases)
     n_basis = parse_n_basis(args.n_basis)
     loaded = load_from_args(args, phases)
+    if args.condition is not None:
+        loaded.prepared = [p for p in loaded.prepared if p.trial.condition == args.condition]
+        if not loaded.prepared:
+            raise InputError(f"--condition {args.condition!r}: no trial has this condition label")
     if not loaded.prepared:
         return 2
     from exoctrl.learning import learn_reference  # after the data checks: bad input fails fast
@@ -81,14 +87,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_summary(s: dict) -> str:
+    names = ", ".join(s["subjects"][:8]) + (", ..." if len(s["subjects"]) > 8 else "")
     lines = [f"reference written to {s['output']}",
-             f"subjects {len(s['subjects'])} ({', '.join(s['subjects'][:8])}{', ...' if len(s['subjects']) > 8 else ''})"
-             f", trials {s['trials']}, cycles {s['cycles']}, samples {s['samples']}",
+             f"subjects {len(s['subjects'])} ({names}), trials {s['trials']}, cycles {s['cycles']}, "
+             f"samples {s['samples']}",
              "samples per phase " + ", ".join(f"k={k}: {n}" for k, n in enumerate(s["samples_per_phase"]))]
     ts = s["training_summary"] or {}
-    for key, val in ts.items():
-        lines.append(f"{key}: {json.dumps(val, default=float) if not isinstance(val, str) else val}")
-    lines.append(f"APD threshold {s['apd_threshold']:.4g} (training groups, see README)")
+    groups = ts.get("groups", [])
+    if groups:
+        lines.append(f"  {'subject':<12} {'phase':>5} {'samples':>8} {'n_basis':>8} {'Eq.5 obj':>10} "
+                     f"{'|u_ns - N pi_ref| rms':>22}  identifiable")
+        for g in groups:
+            lines.append(f"  {str(g['subject']):<12} {g['phase']:>5} {g['n_samples']:>8} {g['n_basis']:>8} "
+                         f"{g['eq5_objective']:>10.3g} {g['nullspace_error_rms']:>22.3g}  "
+                         f"{'yes' if g['identifiable'] else 'NO (left out of Step 2)'}")
+    if "step2" in ts:
+        lines.append(f"Step 2: {ts['step2'].get('n_basis')} RBFs, {ts['step2'].get('n_skipped')} samples with "
+                     f"|u_ns| ~ 0 skipped; Algorithm 1 {ts.get('seconds', float('nan')):.2f} s")
+    lines.append(f"APD threshold {s['apd_threshold']:.4g} (in-sample training APDs, see README)")
     if s["files_failed"]:
         lines.append(f"{s['files_failed']} input(s) failed (listed above)")
     lines.append(f"time {s['seconds']:.2f} s")

@@ -4,6 +4,7 @@ difference of direct policy learning) and a verdict against a threshold."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -92,8 +93,12 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, gr
             missing = [k for k in range(n_phases) if not np.any(phase == k)]
             if missing:
                 raise InputError(f"no samples in phase(s) {missing}; Algorithm 2 needs every phase")
-            res = approximate_policy_difference(X, U, phase, reference, return_details=True, n_basis=n_basis,
-                                                random_state=random_state)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                res = approximate_policy_difference(X, U, phase, reference, return_details=True,
+                                                    n_basis=n_basis, random_state=random_state)
+            for w in caught:  # the learning core names the phase; add the group
+                warnings.warn(f"{where}: {w.message}", w.category, stacklevel=2)
         except ValueError as exc:
             error = InputError(f"{where} ({_sources(arrays, mask)}): {exc}")
             if on_error is None:
