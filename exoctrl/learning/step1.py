@@ -162,6 +162,15 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
             float(np.median(np.sqrt(lam[:, -1] / (k - n_coef)))) / rms)
 
 
+def _same_minimum(B: np.ndarray, fits: list[tuple[np.ndarray, float]]) -> bool:
+    """Whether another fit has the best fit's cost (within 0.1%) and predictions (RMS within 2%)."""
+    best_w, best = min(fits, key=lambda wc: wc[1])
+    V = B @ best_w.T
+    tol = 0.02 * float(np.sqrt(np.mean((V ** 2).sum(axis=1))))
+    return sum(c <= best * (1 + 1e-3) and float(np.sqrt(np.mean(((B @ w.T - V) ** 2).sum(axis=1)))) <= tol
+               for w, c in fits) >= 2
+
+
 def _contiguous_split(n: int, rng: np.random.Generator, n_blocks: int = 8, n_val: int = 2
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Hold out whole contiguous blocks: neighbouring samples of a trajectory are near copies of each other."""
@@ -178,23 +187,24 @@ class NullspaceComponent:
     Minimises ``E1 = sum_i |(v_i v_i^T / |v_i|^2) u_i - v_i|^2``, ``v_i = W beta(x_i)``, by
     Levenberg-Marquardt with the exact Jacobian (:func:`levenberg_marquardt`). Starting points, best final E1 wins:
 
-    1. direct regression of u on beta (Eq. 3), as in the paper;
-    2. the same projected off the p dominant directions of its residual covariance, p = 1..m-1 (when b varies
-       at a given x, u scatters along the columns of A^+: that scatter is the residual, so removing it from
-       the mean removes the mean task part ``A^+ E[b | x]`` from the start);
+    1. the direct regression of u on beta (Eq. 3) projected off the p dominant directions of its residual
+       covariance, p = 1..m-1 (when b varies at a given x, u scatters along the columns of A^+: that scatter
+       is the residual, so removing it from the mean removes the mean task part ``A^+ E[b | x]``);
+    2. the direct regression itself, as in the paper;
     3. ``n_restarts`` random starts (direct regression plus Gaussian noise of the size of u).
 
     The starts run in this order and stop early once two of them reach the same minimum (same lowest cost
-    within 0.1% and the same predictions within 1%).
+    within 0.1% and the same predictions within 2% RMS).
 
     ``init="direct"`` drops start 2 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
     ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
 
     At most ``max_samples`` samples (a random subset) enter the optimisation; :meth:`predict` works for any
     state. ``n_basis="auto"`` chooses J among ``candidates`` (the paper's 16-100) by the Eq. 5 objective on
-    held-out contiguous blocks (1/4 of the samples), trying J in increasing order and stopping at the first
-    that does worse than the best so far; the winner's basis (centres from the other 3/4) is kept and its
-    weights are the first start of the final fit on all samples. An int fixes J.
+    held-out contiguous blocks (1/4 of the samples; each candidate fitted from start 1 only), trying J in
+    increasing order and stopping at the first that does worse than the best so far; the winner's basis
+    (centres from the other 3/4) is kept and its weights are the first start of the final fit on all
+    samples. An int fixes J.
 
     Identifiability, three numbers. ``task_variation_`` (:func:`task_variation`): the scatter of u at similar
     states along its main direction over the scatter across it; pure noise gives ~1.5, and Eq. 5 needs b to
@@ -295,7 +305,8 @@ class NullspaceComponent:
             if J > len(train):
                 break
             basis = self._basis(J, rng).fit(X[train], where=where)
-            W = min(self._optimise(basis.transform(X[train]), U[train], rng, 0), key=lambda wc: wc[1])[0]
+            W = min(self._optimise(basis.transform(X[train]), U[train], rng, 0, first_only=True),
+                    key=lambda wc: wc[1])[0]
             r = eq5_residuals(W, basis.transform(X[val]), U[val], _eps(U))
             scores[J] = float((r ** 2).sum() / (U[val] ** 2).sum())
             fits[J] = (basis, W)
@@ -306,26 +317,26 @@ class NullspaceComponent:
         return basis, [W]
 
     def _optimise(self, B: np.ndarray, U: np.ndarray, rng: np.random.Generator, n_restarts: int,
-                  warm: list[np.ndarray] | None = None) -> list[tuple[np.ndarray, float]]:
-        """(W, E1 / 2) from each starting point run (class docstring), ``warm`` ones first."""
+                  warm: list[np.ndarray] | None = None, first_only: bool = False) -> list[tuple[np.ndarray, float]]:
+        """(W, E1 / 2) from each starting point run (class docstring), ``warm`` ones first; ``first_only``: only
+        the projected start (or the direct one with ``init="direct"``), for the quick n_basis comparison."""
         m = U.shape[1]
         W0 = ridge_regression(B, U, self.regularisation)
         resid = U - B @ W0.T
         _, vecs = np.linalg.eigh(resid.T @ resid)
-        starts = list(warm or []) + [W0]
-        if self.init == "all":
-            starts += [(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)]
+        projected = [(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)] if self.init == "all" else []
+        if first_only:
+            starts = projected[:1] or [W0]
+        else:
+            starts = list(warm or []) + projected + [W0]
         scale = float(np.sqrt(np.mean(U ** 2)))
-        starts += [W0 + rng.normal(scale=scale, size=W0.shape) for _ in range(n_restarts)]
+        starts += [W0 + rng.normal(scale=scale, size=W0.shape) for _ in range(0 if first_only else n_restarts)]
         eps = _eps(U)
         ridge = self.regularisation * float(np.mean(B * B)) * len(B)  # ~ regularisation x mean diag(Jac^T Jac)
         fits: list[tuple[np.ndarray, float]] = []
         for start in starts:
             fits.append(levenberg_marquardt(B, U, start, eps, ridge=ridge, max_iter=self.max_iter, tol=self.tol)[:2])
-            best_w, best = min(fits, key=lambda wc: wc[1])
-            agree = [w for w, c in fits if c <= best * (1 + 1e-3)]
-            if len(agree) >= 2 and all(np.allclose(B @ w.T, B @ best_w.T, rtol=1e-2, atol=1e-3 * np.sqrt(best / len(B)))
-                                       for w in agree):
+            if len(fits) >= 2 and _same_minimum(B, fits):
                 break  # two starts reach the same minimum: further restarts are unlikely to beat it
         return fits
 
