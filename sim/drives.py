@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import can
 import numpy as np
+from numpy.typing import ArrayLike
 
 from exoctrl.can import ak
 from exoctrl.can.config import CanConfig, NodeConfig
@@ -358,10 +359,10 @@ class DriveArray(can.Listener):
     def poll(self, t: float) -> int:
         return self._dispatch.poll(t)
 
-    def update(self, t: float, q, qd) -> np.ndarray:
+    def update(self, t: float, q: ArrayLike, qd: ArrayLike) -> np.ndarray:
         return np.array([d.update(t, a, b) for d, a, b in zip(self.nodes, _floats(q), _floats(qd))])
 
-    def publish(self, t: float, q=None, qd=None) -> None:
+    def publish(self, t: float, q: ArrayLike | None = None, qd: ArrayLike | None = None) -> None:
         qs = [None] * len(self.nodes) if q is None else _floats(q)
         qds = [None] * len(self.nodes) if qd is None else _floats(qd)
         for d, a, b in zip(self.nodes, qs, qds):
@@ -376,5 +377,5 @@ class DriveArray(can.Listener):
         return {"foreign": self.foreign, **joints}
 
 
-def _floats(x) -> list[float]:
+def _floats(x: ArrayLike) -> list[float]:
     return np.asarray(x, dtype=float).tolist()

@@ -23,9 +23,15 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+import os
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # heavy imports stay inside the functions
+    from exoctrl.can.config import CanConfig
+    from sim.drives import DriveConfig
 
 HELP = "CAN: bus load at 1 kHz (classical vs CAN FD), encode+send+receive+decode time, watchdog latency"
 
@@ -38,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the silence schedule")
 
 
-def load_table(config=None) -> dict:
+def load_table(config: CanConfig | None = None) -> dict:
     """Bus load of the 1 kHz traffic for the configured design and the alternatives."""
     from exoctrl.can.busload import Traffic, bus_load
     from exoctrl.can.config import CanConfig
@@ -98,7 +104,7 @@ class _Stopwatch:
         return out
 
 
-def measure_timing(n_ticks: int, config=None) -> dict:
+def measure_timing(n_ticks: int, config: CanConfig | None = None) -> dict:
     """Per-tick time of the command and feedback paths over ``n_ticks`` ticks (us: median, p99; wall
     clock and thread CPU time)."""
     import can
@@ -171,7 +177,8 @@ class _ListBus:
         self.frames.append(msg)
 
 
-def watchdog_experiment(n_silences: int, seed: int = 0, config=None, drive=None, log_path=None) -> dict:
+def watchdog_experiment(n_silences: int, seed: int = 0, config: CanConfig | None = None,
+                        drive: DriveConfig | None = None, log_path: str | os.PathLike[str] | None = None) -> dict:
     """Closed loop host -> bus -> drives with ``n_silences`` host silences (no command frames) at random
     times. Ground truth from the injector's windows: the last command delivered before a silence at tick
     k0 gives the timeout tick k0 + timeout/dt; latency = first tick all drives are safe minus that tick.

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
 import can
 import numpy as np
+from numpy.typing import ArrayLike
 
 from exoctrl.can import ak
 from exoctrl.can.config import CanConfig
@@ -58,7 +60,7 @@ VELOCITY_FACTOR = 2.0
 _MODES = frozenset(int(m) for m in Mode)
 
 
-def _vector(x, n: int) -> list:
+def _vector(x: ArrayLike, n: int) -> list[float]:
     """A scalar or length-n sequence as a list of n Python floats."""
     if isinstance(x, (int, float)) or np.ndim(x) == 0:
         return [float(x)] * n
@@ -113,7 +115,7 @@ class JointBus(ClockedListener):
     time (default ``time.time``).
     """
 
-    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, clock=None,
+    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, clock: Callable[[], float] | None = None,
                  messages: MessageSet | None = None) -> None:
         super().__init__(clock)
         self.bus = bus
@@ -285,7 +287,8 @@ class JointBus(ClockedListener):
         self._consecutive_send_errors = 0
         self.counters["frames_tx"] += 1
 
-    def send_commands(self, mode, velocity, damping, torque_ff, t: float) -> SentCommands:
+    def send_commands(self, mode: ArrayLike, velocity: ArrayLike, damping: ArrayLike, torque_ff: ArrayLike,
+                      t: float) -> SentCommands:
         """Clamp and send one command per joint (arrays in ``JOINTS`` order; ``mode`` may be a scalar
         :class:`Mode`). Also sends the host heartbeat when due. Returns what was sent."""
         n = len(JOINTS)

@@ -12,7 +12,7 @@ Two ways to run the same listener objects (:class:`~exoctrl.can.host.JointBus`, 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ class ClockedListener(can.Listener):
     """A listener that knows the receive time of the frame it is handed: ``now()`` is the simulated
     time in synchronous mode and the ``clock`` callable (default ``time.time``) in real time."""
 
-    def __init__(self, clock=None) -> None:
+    def __init__(self, clock: Callable[[], float] | None = None) -> None:
         import time
 
         self._clock = clock or time.time
