@@ -32,14 +32,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=None,
                         help="shared gait data folder (default $EXOCTRL_SHARED_DATA or ../shared/data)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policy", choices=("rbf", "analytic"), default="rbf",
+                        help="pi_ref: an RBF NullspacePolicy with 100 basis functions (default) or the analytic "
+                             "limit cycle (~1 us), to separate the controller's own cost")
 
 
-def _policy(seed: int):
+def _policy(seed: int, kind: str = "rbf"):
     """pi_ref: an RBF nullspace policy (exoctrl.learning, 100 basis functions) fitted to the analytic limit
-    cycle, so the tick pays a realistic pi_ref; the analytic policy itself if exoctrl.learning is absent."""
+    cycle, so the tick pays a realistic pi_ref; the analytic policy itself when asked or if exoctrl.learning
+    is absent."""
     from exoctrl.control.synthetic import LimitCyclePolicy
 
     analytic = LimitCyclePolicy(center=(0.3, 0.6), rho=0.45, nullspace_spread=[0.05, 0.05, 0.05])
+    if kind == "analytic":
+        return analytic, "analytic limit cycle"
     try:
         from exoctrl.learning.step2 import NullspacePolicy
     except ImportError:
@@ -214,7 +220,7 @@ def run(args: argparse.Namespace) -> dict:
     if n < 1000:
         raise InputError(f"--ticks {n}: need at least 1000")
     signals = normative_signals(gcd, duration=(n + WARMUP) / 1000.0 + 1.0, seed=args.seed)
-    policy, policy_name = _policy(args.seed)
+    policy, policy_name = _policy(args.seed, getattr(args, "policy", "rbf"))
     result: dict = {"ticks": n, "policy": policy_name, "load_note": "2-core machine shared with other jobs"}
     instances: list = []
     for solver in ("osqp", "exact"):
