@@ -11,6 +11,7 @@ _KMEANS_MAX_POINTS = 5000  # k-means on a random subset: centres of 100 RBFs nee
 # Kernels below exp(-30) ~ 1e-13 (relative to the nearest centre) are set to exactly 0: left alone they
 # underflow into denormal floats, which make every later matrix product tens of times slower.
 _MIN_EXPONENT = -30.0
+_CHUNK = 2048
 
 
 def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30) -> np.ndarray:
@@ -114,6 +115,7 @@ class RBFBasis:
 
     def _set_scratch(self) -> None:
         self._scale = -0.5 / self.width_ ** 2
+        self._c2 = (self.centres_ ** 2).sum(axis=1)[None, :]
         self._diff = np.empty_like(self.centres_)
         self._d2 = np.empty(self.n_basis_)
         self._mask = np.empty(self.n_basis_, dtype=bool)
@@ -121,15 +123,23 @@ class RBFBasis:
     def transform(self, X: object) -> np.ndarray:
         """Features (n, J) of states ``X`` (n, d); each row sums to one."""
         X = as_matrix(X, "X", cols=self.centres_.shape[1])
+        out = np.empty((X.shape[0], self.n_basis_))
+        for start in range(0, X.shape[0], _CHUNK):  # chunks stay in cache: 3x faster on 150k x 100
+            self._transform_block(X[start:start + _CHUNK], out[start:start + _CHUNK])
+        return out
+
+    def _transform_block(self, X: np.ndarray, d2: np.ndarray) -> None:
         c = self.centres_
-        d2 = (X ** 2).sum(axis=1)[:, None] - 2.0 * X @ c.T + (c ** 2).sum(axis=1)[None, :]
+        np.matmul(X, c.T, out=d2)
+        d2 *= -2.0
+        d2 += (X ** 2).sum(axis=1)[:, None]
+        d2 += self._c2
         d2 -= d2.min(axis=1, keepdims=True)
         np.maximum(d2, 0.0, out=d2)  # rounding of the expanded square
-        np.multiply(d2, self._scale, out=d2)
+        d2 *= self._scale
         d2[d2 < _MIN_EXPONENT] = -np.inf
         np.exp(d2, out=d2)
         d2 /= d2.sum(axis=1, keepdims=True)
-        return d2
 
     def transform_one(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Features of one state ``x`` (d,) written into ``out`` (J,), using preallocated scratch only.
