@@ -337,3 +337,30 @@ def test_velocity_set_point_out_of_the_range_of_motion_is_zeroed_at_the_limit(bu
         loop.k += 1
     # further flexion refused (0 torque at rest), moving back into the range allowed: 5 * (-2 - 0) = -10
     assert tau == pytest.approx([0.0, 0.0, -10.0, -10.0])
+
+
+@pytest.mark.skipif(not __import__("pathlib").Path("/sys/class/net/vcan0").exists(),
+                    reason="no vcan0 (ip link add dev vcan0 type vcan; ip link set vcan0 mtu 72 up)")
+def test_the_same_loop_on_socketcan_vcan():
+    from exoctrl.can import open_bus
+
+    cfg = can_config({"bus": {"interface": "socketcan", "channel": "vcan0", "fd": True}})
+    hb, db = open_bus(cfg.bus), open_bus(cfg.bus)
+    try:
+        host, drives = JointBus(hb, cfg), DriveArray(db, cfg)
+        rx = SyncDispatcher(hb, [host])
+        for k in range(30):
+            t = k * DT
+            rx.poll(t)
+            host.send_commands(Mode.VELOCITY, 0.5, 5.0, 0.0, t)
+            time.sleep(0.001)  # a real socket: give the kernel a moment
+            drives.poll(t)
+            drives.update(t, np.zeros(4), np.zeros(4))
+            drives.publish(t + DT, np.full(4, 0.2), np.zeros(4))
+            time.sleep(0.001)
+        rx.poll(30 * DT)
+        fb = host.feedback(30 * DT)
+        assert fb.status == ("ok",) * 4 and fb.position == pytest.approx(np.full(4, 0.2))
+    finally:
+        hb.shutdown()
+        db.shutdown()
