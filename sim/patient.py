@@ -144,6 +144,11 @@ class PatientSim:
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.model.opt.timestep = physics_dt
         self.data = mujoco.MjData(self.model)
+        # Views into MjData, cached: each attribute access builds a new wrapper (~1 us), too slow at 1 kHz.
+        d = self.data
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._geom_xpos, self._xpos, self._act_force = d.geom_xpos, d.xpos, d.actuator_force
+        self._warn_number = d.warning.number
         self.dt = physics_dt
         self._ctrl_every = max(1, int(round(control_dt / physics_dt)))
         self.dynamics = Dynamics(self.xml)
@@ -185,7 +190,10 @@ class PatientSim:
         kp = m.actuator_gainprm[:, 0]
         kv = -m.actuator_biasprm[:, 2]
         # Muscle servos in plan order: hip_l, knee_l, hip_r, knee_r, ankle_l, ankle_r.
-        self._mus_plan = mus_all
+        if not np.array_equal(mus_all, np.arange(mus_all[0], mus_all[0] + 6)):
+            raise RuntimeError("sim.world must list the muscles in plan order")
+        self._mus_slice = slice(int(mus_all[0]), int(mus_all[0]) + 6)
+        self._exo_slice = slice(int(self._exo_act[0]), int(self._exo_act[0]) + 4)
         self._lead = kv[mus_all] / kp[mus_all]
         self._kp = kp[mus_all].copy()
         self._exo_ctrl_max = m.actuator_ctrlrange[self._exo_act, 1].copy()
@@ -338,29 +346,32 @@ class PatientSim:
             ks.append(k)
         self._feedforward(u, rows)
         self._u = u
+        self._u_dt = u * self.dt
+        self._ctrl_offset = self._lead * u + self._ff
         self._A = a_rows
         self._b = b
         self._k = tuple(ks)
         self._check_warnings()
 
     def _advance(self, exo_torque: np.ndarray | None) -> None:
-        mj, m, d = self._mj, self.model, self.data
+        ctrl = self._ctrl
         if exo_torque is not None:
             tau = np.asarray(exo_torque, dtype=float)
             if tau.shape != (4,):
                 raise InputError(f"exo_torque must have 4 values (JOINTS order), got shape {tau.shape}")
             if not np.isfinite(tau).all():
-                raise InputError(f"exo_torque not finite at t={d.time:.3f} s: {tau}")
-            d.ctrl[self._exo_act] = np.clip(tau / EXO_GEAR, -self._exo_ctrl_max, self._exo_ctrl_max)
+                raise InputError(f"exo_torque not finite at t={self.data.time:.3f} s: {tau}")
+            ctrl[self._exo_slice] = np.clip(tau / EXO_GEAR, -self._exo_ctrl_max, self._exo_ctrl_max)
         else:
-            d.ctrl[self._exo_act] = 0.0
-        d.ctrl[self._mus_plan] = self._plan + self._lead * self._u + self._ff
-        mj.mj_step(m, d)
-        check = d.qpos.sum() + d.qvel.sum()
-        if not math.isfinite(check) or d.time < self._last_time:
+            ctrl[self._exo_slice] = 0.0
+        np.add(self._plan, self._ctrl_offset, out=ctrl[self._mus_slice])
+        self._mj.mj_step(self.model, self.data)
+        now = self.data.time
+        check = self._qpos.sum() + self._qvel.sum()
+        if not math.isfinite(check) or now < self._last_time:
             self._fault("state not finite or reset by MuJoCo", self._last_time + self.dt)
-        self._last_time = d.time
-        self._plan += self._u * self.dt
+        self._last_time = now
+        self._plan += self._u_dt
         new_phi = self._phi + self._freq * self.dt
         if new_phi >= 1.0:
             new_phi -= 1.0
@@ -375,9 +386,9 @@ class PatientSim:
                 decay = math.exp(-h / MOTOR_NOISE_TAU)
                 self._noise_state = decay * self._noise_state + self.noise * MOTOR_NOISE * math.sqrt(
                     1.0 - decay**2) * self._rng.standard_normal(4)
-            belt = d.qpos[self._belt_q]
+            belt = self._qpos[self._belt_q]
             if belt < -10.0:  # the box is uniform: shifting it back under the feet changes no contact
-                d.qpos[self._belt_q] = belt + 10.0
+                self._qpos[self._belt_q] = belt + 10.0
             self._update_intention()
 
     def _feedforward(self, u: np.ndarray, rows: list[np.ndarray]) -> None:
@@ -394,7 +405,9 @@ class PatientSim:
         self._ff = tau / self._kp
 
     def _check_warnings(self) -> None:
-        warned = [w for w, i in zip(_WARNINGS, self._warn_ids) if self.data.warning[i].number > 0]
+        if not self._warn_number[self._warn_ids].any():
+            return
+        warned = [w for w, i in zip(_WARNINGS, self._warn_ids) if self._warn_number[i] > 0]
         if warned:
             self._fault(f"MuJoCo warnings {', '.join(warned)}")
 
@@ -409,16 +422,15 @@ class PatientSim:
         raise FaultError(f"unstable simulation at t={t:.4f} s ({why}): qpos={q} qvel={qd} planned joints={plan}")
 
     def _state(self) -> PatientState:
-        d = self.data
-        z = d.geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
+        qpos, qvel = self._qpos, self._qvel
+        z = self._geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
         touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
-        pelvis = d.qpos[self._pelvis_q]
-        force = float(d.actuator_force[self._bws_act])
+        pelvis = qpos[self._pelvis_q]
+        force = float(self._act_force[self._bws_act])
         saturated = bool(force <= self._bws_range[0] + 1e-9 or force >= self._bws_range[1] - 1e-9
                          or pelvis <= PELVIS_RANGE[0] + 1e-4 or pelvis >= PELVIS_RANGE[1] - 1e-4)
         return PatientState(
-            time=float(d.time), q=d.qpos[self._qadr].copy(), qd=d.qvel[self._vadr].copy(),
-            ankle=d.qpos[self._ankle_q].copy(),
+            time=float(self.data.time), q=qpos[self._qadr], qd=qvel[self._vadr], ankle=qpos[self._ankle_q],
             contact=touching,
             foot_pos=self._feet_actual(), phase=self._phi, phase_k=self._k, A=self._A, b=self._b,
             u_intended=self._u[:4], support_force=force, support_saturated=saturated,
@@ -426,5 +438,5 @@ class PatientSim:
 
     def _feet_actual(self) -> np.ndarray:
         """Actual ankle positions (x, z) relative to the hips, (2, 2), from the MuJoCo state."""
-        d = self.data
-        return (d.xpos[self._body_foot] - d.xpos[self._body_thigh])[:, ::2]
+        xpos = self._xpos
+        return (xpos[self._body_foot] - xpos[self._body_thigh])[:, ::2]

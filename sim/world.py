@@ -19,7 +19,8 @@ Layout (x forward, z up, left leg at +y):
   thigh and shank links are joint-less child bodies of the thigh and shank.
 * actuators, in this order: exo motors ``exo_<joint>`` in ``exoctrl.joints.JOINTS`` order (gear
   ``EXO_GEAR``, control = motor torque, limits from ``DEFAULT_LIMITS``), the patient's muscles
-  ``mus_<joint>`` for hip, knee, ankle of each side (PD servos with torque limits), ``belt``, ``bws``.
+  ``mus_<joint>`` for the four JOINTS then ``ankle_l``, ``ankle_r`` (PD servos with torque limits),
+  ``belt``, ``bws``.
 """
 
 from __future__ import annotations
@@ -196,12 +197,12 @@ def build_xml(subject: Subject | str, pathology: Pathology | str | None = None, 
     pelvis = f'<body name="pelvis" pos="0 0 {_f(z0)}">' + ("" if human else _NO_MASS)
     belt = ""
     if human:
-        for side in SIDES:
-            for joint in HUMAN_JOINTS:
-                g = muscle_gains(subject, pathology, side, joint)
-                actuators.append(
-                    f'    <position name="mus_{joint}_{side}" joint="{joint}_{side}" kp="{_f(g.kp)}" kv="{_f(g.kv)}" '
-                    f'forcelimited="true" forcerange="{_f(-g.torque_max)} {_f(g.torque_max)}"/>')
+        # muscles in the patient's plan order (JOINTS, then the ankles) so the simulation writes one slice
+        for joint, side in [tuple(j.split("_")) for j in JOINTS] + [("ankle", "l"), ("ankle", "r")]:
+            g = muscle_gains(subject, pathology, side, joint)
+            actuators.append(
+                f'    <position name="mus_{joint}_{side}" joint="{joint}_{side}" kp="{_f(g.kp)}" kv="{_f(g.kv)}" '
+                f'forcelimited="true" forcerange="{_f(-g.torque_max)} {_f(g.torque_max)}"/>')
         actuators.append(f'    <velocity name="belt" joint="belt" kv="{_f(BELT_SERVO)}"/>')
         actuators.append(
             f'    <general name="bws" joint="pelvis_z" ctrllimited="true" ctrlrange="0 1" '

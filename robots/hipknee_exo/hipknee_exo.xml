@@ -105,9 +105,9 @@
     <motor name="exo_knee_r" joint="knee_r" gear="9" ctrllimited="true" ctrlrange="-4.44444444 4.44444444"/>
     <position name="mus_hip_l" joint="hip_l" kp="627.121747" kv="19.7285772" forcelimited="true" forcerange="-111.48831 111.48831"/>
     <position name="mus_knee_l" joint="knee_l" kp="487.761358" kv="11.8371463" forcelimited="true" forcerange="-97.5522717 97.5522717"/>
-    <position name="mus_ankle_l" joint="ankle_l" kp="278.720776" kv="5.26095392" forcelimited="true" forcerange="-97.5522717 97.5522717"/>
     <position name="mus_hip_r" joint="hip_r" kp="627.121747" kv="19.7285772" forcelimited="true" forcerange="-111.48831 111.48831"/>
     <position name="mus_knee_r" joint="knee_r" kp="487.761358" kv="11.8371463" forcelimited="true" forcerange="-97.5522717 97.5522717"/>
+    <position name="mus_ankle_l" joint="ankle_l" kp="278.720776" kv="5.26095392" forcelimited="true" forcerange="-97.5522717 97.5522717"/>
     <position name="mus_ankle_r" joint="ankle_r" kp="278.720776" kv="5.26095392" forcelimited="true" forcerange="-97.5522717 97.5522717"/>
     <velocity name="belt" joint="belt" kv="200000"/>
     <general name="bws" joint="pelvis_z" ctrllimited="true" ctrlrange="0 1" gainprm="161.163739" biastype="affine" biasprm="0 -3000 -50" forcelimited="true" forcerange="0 483.491218"/>
