@@ -13,7 +13,7 @@ from exoctrl.cli import main
 from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
 
 HEADER = "subject,trial,time,hip_flexion,knee_flexion,event\n"
-FAST = ["--n-basis", "16", "--samples-per-cycle", "40"]  # keeps the default test run short
+FAST = ["--n-basis", "16", "--samples-per-cycle", "30"]  # keeps the default test run short
 
 
 def good_rows(n: int = 300, subject: str = "S1") -> list[str]:
@@ -101,7 +101,7 @@ def test_learn_json_summary(cohort, capsys):
     assert main(["learn", str(cohort["train"]), "-o", str(out), "--json", *FAST]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["subjects"] == ["S1", "S2", "S3", "S4", "S5"]
-    assert summary["cycles"] == 5 * 3 * 6 and summary["samples"] == 5 * 3 * 6 * 40
+    assert summary["cycles"] == 5 * 3 * 6 and summary["samples"] == 5 * 3 * 6 * 30
     assert len(summary["samples_per_phase"]) == 3
     assert summary["apd_threshold"] > 0 and out.is_file()
 
