@@ -1,0 +1,49 @@
+"""``exoctrl reproduce``: the seed paper's experiment (Fig. 8, Fig. 9, ROC AUCs) on the simulated cohort, then
+the closed-loop controller comparison (see ``sim.reproduce``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "Reproduce the paper's experiment on the simulated cohort (Fig. 8, Fig. 9, AUCs) and the closed-loop table"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", default="exoctrl-reproduce",
+                        help="folder for the cohort CSVs, reference.exo, figures and reproduce.json")
+    parser.add_argument("--quick", action="store_true",
+                        help="small version: S1-S3 train, S6 held out, 1 trial of 6 s per cadence, 8 s walks")
+    parser.add_argument("--closed-loop", metavar="SCENARIO",
+                        help="scenario TOML for the closed-loop table (patient, cadence, duration, nullspace "
+                             "gains; e.g. the recommended.toml of `exoctrl tune`); default S6 ankle mass, 15 s")
+    parser.add_argument("--processes", type=int, default=2, help="worker processes (cohort, closed loop)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from exoctrl.errors import InputError
+    from sim.anthropometry import SUBJECTS
+    from sim.pathology import PATHOLOGIES
+    from sim.reproduce import QUICK, ReproduceConfig, format_report, reproduce
+    from sim.scenario import read_scenario_file, scenario_from_dict
+
+    if args.processes < 1:
+        raise InputError(f"--processes {args.processes}: must be >= 1")
+    config = QUICK if args.quick else ReproduceConfig()
+    config = replace(config, processes=args.processes)
+    if args.closed_loop:
+        base = read_scenario_file(args.closed_loop)
+        base.pop("reference", None)  # the table always uses the reference learned here
+        scenario_from_dict(base, source=args.closed_loop, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
+        config = replace(config, closed_loop=base)
+    log = None if args.json else (lambda msg: print(msg, file=sys.stderr))
+    report = reproduce(config, args.output, quiet=args.json, log=log)
+    if args.json:
+        print(json.dumps(report, default=str))
+    else:
+        print(format_report(report))
+    return 0

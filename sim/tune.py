@@ -1,0 +1,615 @@
+"""Correction-gain sweeps over a simulated cohort: what `exoctrl tune` runs.
+
+A sweep is a grid over fields of ``exoctrl.control.config.AssistConfig`` (``gain``, ``deadband_scale``,
+``damping``, ``forgetting``, ...) crossed with a cohort of simulated patients (subjects x pathologies). Each
+(gain point, patient) is one rehab trial (``sim.rehab.run_rehab``: unassisted walk, calibration, assisted
+walk) run in a worker process. Scores per run:
+
+* correction: APD reduction (%) = -change of the mean stride APD (Eq. 9) against the unassisted walk;
+* interference: max(|cadence change|, |step-length change|) in %;
+* effort: exo torque RMS (N m), and the peak;
+* safety: limit hits (device limits exceeded) and QP failures.
+
+Per gain point the cohort is summarised by the mean APD reduction, the worst (max) interference, the mean
+torque RMS, the max torque peak and the summed limit hits / QP failures.
+
+Selection rule of the recommended gain set (``select``): among gain points with no limit hit, no QP failure
+and worst interference <= ``selection.max_interference`` (default 2 %, the issue's target), the one with the
+largest mean APD reduction; ties within ``selection.tie`` percentage points go to the lower torque RMS. No
+admissible point: no recommendation (said so, nothing written).
+
+Resuming: every finished run is appended to ``results.jsonl`` as one line (one ``write`` + fsync), keyed
+by the SHA-256 of its scenario, calibration method and reference file content. A rerun skips every key
+already there; a torn last line (the process killed mid-write) is dropped before appending.
+
+File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
+
+    duration = 15.0            # s per walk (unassisted and assisted)
+    seed = 0
+    calibration = "kinematic"  # or "algorithm2" (sim.rehab)
+    processes = 2              # workers (default: the machine's cores); --processes overrides
+
+    [cohort]
+    subjects = ["S6"]
+    pathologies = ["ankle-mass"]   # NAME or NAME:SEVERITY; "none" = healthy
+    cadence = 106.0                # steps/min
+
+    [controller]
+    kind = "nullspace"             # nullspace, path, template
+    fixed = {}                     # AssistConfig values used at every point
+
+    [grid]                         # AssistConfig field -> list of values; the sweep is their product
+    gain = [1.0, 2.0, 3.0]         # a number (every phase) or a list per phase
+    deadband_scale = [0.3, 1.0]
+
+    [selection]
+    max_interference = 2.0         # %
+    tie = 0.5                      # percentage points of APD reduction
+
+    [reference]
+    path = "default"
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from exoctrl.errors import InputError
+from exoctrl.fileio import atomic_path, atomic_write
+
+RESULTS = "results.jsonl"
+_TOP = {"duration", "seed", "calibration", "processes", "cohort", "controller", "grid", "selection", "reference"}
+_SECTIONS = {"cohort": {"subjects", "pathologies", "cadence"}, "controller": {"kind", "fixed"},
+             "selection": {"max_interference", "tie"}, "reference": {"path"}}
+# Per-run measures copied from run_rehab's report (all but the wall-clock ones are deterministic).
+_RUN_KEYS = ("apd_unassisted", "apd", "apd_reduction", "cadence_change", "step_length_change", "interference",
+             "torque_rms", "torque_peak", "limit_hits", "qp_failures", "strides")
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """A validated sweep (see the module docstring)."""
+
+    grid: dict[str, list[Any]]
+    subjects: tuple[str, ...] = ("S6",)
+    pathologies: tuple[str, ...] = ("ankle-mass",)
+    cadence: float = 106.0
+    controller: str = "nullspace"
+    fixed: dict[str, Any] = field(default_factory=dict)
+    duration: float = 15.0
+    seed: int = 0
+    calibration: str = "kinematic"
+    processes: int | None = None
+    max_interference: float = 2.0
+    tie: float = 0.5
+    reference: str = "default"
+
+    def points(self) -> list[dict[str, Any]]:
+        """The grid's gain points (product of the value lists, keys in file order)."""
+        keys = list(self.grid)
+        return [dict(zip(keys, values)) for values in itertools.product(*(self.grid[k] for k in keys))]
+
+    def patients(self) -> list[tuple[str, str]]:
+        return [(s, p) for s in self.subjects for p in self.pathologies]
+
+    def scenario_dict(self, point: dict[str, Any], subject: str, pathology: str) -> dict[str, Any]:
+        """The scenario table (``sim.scenario`` format) of one run."""
+        name, _, severity = pathology.partition(":")
+        patient: dict[str, Any] = {"subject": subject, "pathology": name}
+        if severity:
+            patient["severity"] = float(severity)
+        gains = {k: _as_config_value(k, v) for k, v in {**self.fixed, **point}.items()}
+        return {"duration": self.duration, "seed": self.seed, "patient": patient,
+                "treadmill": {"cadence": self.cadence}, "controller": {"kind": self.controller, **gains},
+                "reference": {"path": self.reference}}
+
+
+def _assist_fields() -> dict[str, Any]:
+    from exoctrl.control.config import AssistConfig
+
+    return {f.name: f.default for f in fields(AssistConfig)}
+
+
+def _as_config_value(key: str, value: Any) -> Any:
+    """Per-phase tuples of AssistConfig accept one number for every phase."""
+    default = _assist_fields()[key]
+    if (isinstance(default, tuple) or key == "deadband") and isinstance(value, (int, float)):
+        return [value]
+    return value
+
+
+def _type_problem(key: str, value: Any) -> str | None:
+    default = _assist_fields()[key]
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        want = "true or false"
+    elif isinstance(default, str):
+        ok, want = isinstance(value, str), "a string"
+    elif isinstance(default, tuple) or key == "deadband":
+        ok = number(value) or (isinstance(value, list) and bool(value) and all(number(v) for v in value))
+        want = "a number or a list of numbers"
+    else:
+        ok, want = number(value), "a number"
+    return None if ok else f"expected {want}, got {value!r}"
+
+
+def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") -> TuneConfig:
+    """Validate a parsed tune table; every problem, each naming its key, in ONE InputError."""
+    from exoctrl.control.config import AssistConfig
+    from sim.anthropometry import SUBJECTS
+    from sim.pathology import parse_pathology
+    from sim.scenario import CADENCE_RANGE, CONTROLLER_KINDS
+
+    problems: list[str] = []
+    values: dict[str, Any] = {}
+    known_fields = set(_assist_fields())
+    for key in sorted(set(data) - _TOP):
+        problems.append(f"{key}: unknown key (known: {', '.join(sorted(_TOP))})")
+    tables: dict[str, dict[str, Any]] = {}
+    for section in (*_SECTIONS, "grid"):
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            problems.append(f"{section}: expected a table, got {table!r}")
+            table = {}
+        tables[section] = table
+        for key in sorted(set(table) - _SECTIONS.get(section, known_fields)):
+            known = _SECTIONS.get(section, known_fields)
+            problems.append(f"{section}.{key}: unknown key (known: {', '.join(sorted(known))})")
+
+    def number(key: str, value: Any, low: float, high: float, integer: bool = False) -> Any:
+        ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+        if isinstance(value, bool) or not ok:
+            problems.append(f"{key}: expected {'an integer' if integer else 'a number'}, got {value!r}")
+        elif not (low <= value <= high) or not math.isfinite(value):
+            problems.append(f"{key}: {value!r} is outside {low:g}..{high:g}")
+        else:
+            return value
+        return None
+
+    def strings(key: str, value: Any) -> tuple[str, ...] | None:
+        if not (isinstance(value, list) and value and all(isinstance(v, str) for v in value)):
+            problems.append(f"{key}: expected a non-empty list of strings, got {value!r}")
+            return None
+        return tuple(value)
+
+    if "duration" in data:
+        values["duration"] = number("duration", data["duration"], 5.5, 3600.0)  # calibration needs > 5 s
+    if "seed" in data:
+        values["seed"] = number("seed", data["seed"], 0, 2**32 - 1, integer=True)
+    if "processes" in data:
+        values["processes"] = number("processes", data["processes"], 1, 256, integer=True)
+    if "calibration" in data:
+        if data["calibration"] not in ("kinematic", "algorithm2"):
+            problems.append(f"calibration: {data['calibration']!r} is not 'kinematic' or 'algorithm2'")
+        else:
+            values["calibration"] = data["calibration"]
+    cohort = tables["cohort"]
+    if "subjects" in cohort and (subjects := strings("cohort.subjects", cohort["subjects"])) is not None:
+        unknown = [s for s in subjects if s not in SUBJECTS]
+        if unknown:
+            problems.append(f"cohort.subjects: unknown {', '.join(unknown)} (known: {', '.join(SUBJECTS)})")
+        values["subjects"] = subjects
+    if "pathologies" in cohort and (paths := strings("cohort.pathologies", cohort["pathologies"])) is not None:
+        for p in paths:
+            try:
+                parse_pathology(p)
+            except InputError as exc:
+                problems.append(f"cohort.pathologies: {exc}")
+        values["pathologies"] = paths
+    if "cadence" in cohort:
+        values["cadence"] = number("cohort.cadence", cohort["cadence"], *CADENCE_RANGE)
+    controller = tables["controller"]
+    if "kind" in controller:
+        kinds = tuple(k for k in CONTROLLER_KINDS if k != "none")
+        if controller["kind"] not in kinds:
+            problems.append(f"controller.kind: {controller['kind']!r} is not one of {', '.join(kinds)}")
+        else:
+            values["controller"] = controller["kind"]
+    fixed = controller.get("fixed", {})
+    if not isinstance(fixed, dict):
+        problems.append(f"controller.fixed: expected a table, got {fixed!r}")
+        fixed = {}
+    for key, value in fixed.items():
+        if key not in known_fields:
+            problems.append(f"controller.fixed.{key}: unknown key (known: {', '.join(sorted(known_fields))})")
+        elif (why := _type_problem(key, value)) is not None:
+            problems.append(f"controller.fixed.{key}: {why}")
+    values["fixed"] = dict(fixed)
+    grid = tables["grid"]
+    if not grid:
+        problems.append("grid: needs at least one AssistConfig key with a list of values")
+    for key, options in grid.items():
+        if key not in known_fields:
+            continue
+        if not isinstance(options, list) or not options:
+            problems.append(f"grid.{key}: expected a non-empty list of values, got {options!r}")
+            continue
+        for i, value in enumerate(options):
+            if (why := _type_problem(key, value)) is not None:
+                problems.append(f"grid.{key}[{i}]: {why}")
+    values["grid"] = dict(grid)
+    selection = tables["selection"]
+    if "max_interference" in selection:
+        values["max_interference"] = number("selection.max_interference", selection["max_interference"], 0, 100)
+    if "tie" in selection:
+        values["tie"] = number("selection.tie", selection["tie"], 0, 100)
+    reference = tables["reference"]
+    if "path" in reference:
+        if not isinstance(reference["path"], str):
+            problems.append(f"reference.path: expected a string, got {reference['path']!r}")
+        else:
+            values["reference"] = reference["path"]
+    if not problems:  # the values' ranges, point by point, through the controller's own checks
+        config = TuneConfig(**{k: v for k, v in values.items() if v is not None})
+        for point in config.points():
+            gains = {k: _as_config_value(k, v) for k, v in {**config.fixed, **point}.items()}
+            try:
+                AssistConfig.from_mapping(gains)
+            except InputError as exc:
+                problems.append(f"grid point {point}: {exc}")
+        if not problems:
+            return config
+    raise InputError(f"{source}: " + "; ".join(problems))
+
+
+def load_tune_config(path: str | Path | None) -> TuneConfig:
+    """Read and validate a tune TOML file; None: the built-in sweep ``DEFAULT_GRID`` (S6, ankle mass)."""
+    if path is None:
+        return tune_config_from_dict({"grid": dict(DEFAULT_GRID)}, source="default sweep")
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such tune file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    return tune_config_from_dict(data, source=str(path))
+
+
+DEFAULT_GRID = {"gain": [1.0, 2.0, 3.0], "deadband_scale": [0.3, 1.0]}
+
+
+def file_digest(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def run_key(scenario: dict[str, Any], calibration: str, reference_digest: str) -> str:
+    """The identity of one run: what it depends on, canonically serialised and hashed."""
+    blob = json.dumps({"scenario": scenario, "calibration": calibration, "reference": reference_digest},
+                      sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class Job:
+    key: str
+    point: dict[str, Any]
+    subject: str
+    pathology: str
+    scenario: dict[str, Any]
+    calibration: str
+
+
+def plan(config: TuneConfig) -> list[Job]:
+    """Every (gain point, patient) run, validated as a scenario before anything runs."""
+    from sim.anthropometry import SUBJECTS
+    from sim.pathology import PATHOLOGIES
+    from sim.rehab import DEFAULT_REFERENCE
+    from sim.scenario import scenario_from_dict
+
+    reference = DEFAULT_REFERENCE if config.reference == "default" else Path(config.reference)
+    digest = file_digest(reference)
+    jobs = []
+    for point in config.points():
+        for subject, pathology in config.patients():
+            scenario = config.scenario_dict(point, subject, pathology)
+            scenario_from_dict(scenario, source=f"grid point {point}", subjects=tuple(SUBJECTS),
+                               pathologies=PATHOLOGIES)
+            jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology, scenario,
+                            config.calibration))
+    return jobs
+
+
+_REFERENCES: dict[str, Any] = {}  # per worker process: each reference file is loaded once
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """One rehab trial -> the run's record (one line of ``results.jsonl``)."""
+    from sim.anthropometry import SUBJECTS
+    from sim.pathology import PATHOLOGIES
+    from sim.rehab import load_reference, run_rehab
+    from sim.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(job.scenario, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
+    if scenario.reference not in _REFERENCES:
+        _REFERENCES[scenario.reference] = load_reference(scenario.reference)
+    start = time.perf_counter()
+    report = run_rehab(scenario, _REFERENCES[scenario.reference], calibration=job.calibration)
+    a, un = report["summary"], report["unassisted"]
+    ch = report["changes"] or {"apd": 0.0, "cadence": 0.0, "step_length": 0.0}  # controller none: no change
+    metrics = {
+        "apd_unassisted": un["apd"], "apd": a["apd"], "apd_reduction": -ch["apd"],
+        "cadence_change": ch["cadence"], "step_length_change": ch["step_length"],
+        "interference": max(abs(ch["cadence"]), abs(ch["step_length"])),
+        "torque_rms": a["torque_rms"], "torque_peak": a["torque_peak"], "limit_hits": a["limit_hits"],
+        "qp_failures": a["qp_failures"], "strides": a["strides"],
+    }
+    return {"key": job.key, "point": job.point, "subject": job.subject, "pathology": job.pathology,
+            "metrics": metrics, "wall_seconds": round(time.perf_counter() - start, 3),
+            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def read_results(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Finished runs by key. A torn last line (a write cut short) is removed from the file."""
+    path = Path(path)
+    if not path.exists():
+        return {}
+    raw = path.read_bytes()
+    lines = raw.split(b"\n")
+    records: dict[str, dict[str, Any]] = {}
+    good: list[bytes] = []
+    for line in lines:
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            records[rec["key"]] = rec
+            good.append(line)
+        except (ValueError, KeyError, TypeError):
+            continue  # only the last line can be torn: each record is one write
+    if raw and (not raw.endswith(b"\n") or len(good) != sum(1 for ln in lines if ln.strip())):
+        atomic_write(path, b"".join(ln + b"\n" for ln in good))
+    return records
+
+
+def append_result(path: str | Path, record: dict[str, Any]) -> None:
+    """Append one record as one line in a single write, flushed to disk before returning."""
+    data = (json.dumps(record, sort_keys=True, allow_nan=True) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, data)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = None, quiet: bool = True,
+          on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run every run of ``config`` not yet in ``out_dir/results.jsonl`` (in parallel), then score, plot
+    and recommend. Returns the table, the Pareto set, the recommendation and what was computed/reused."""
+    from exoctrl.progress import progress
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / RESULTS
+    jobs = plan(config)
+    done = read_results(results_path)
+    todo = [j for j in jobs if j.key not in done]
+    computed: list[str] = []
+    workers = max(1, min(processes or config.processes or os.cpu_count() or 1, len(todo) or 1))
+    t0 = time.perf_counter()
+    if todo:
+        if workers == 1:
+            stream = map(run_job, todo)
+            pool = None
+        else:
+            pool = multiprocessing.get_context("spawn").Pool(workers)
+            stream = pool.imap_unordered(run_job, todo)
+        try:
+            for record in progress(stream, total=len(todo), desc="tune", quiet=quiet):
+                append_result(results_path, record)
+                done[record["key"]] = record
+                computed.append(record["key"])
+                if on_result is not None:
+                    on_result(record)
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+    records = [done[j.key] for j in jobs]
+    points = score(config, records)
+    front = pareto(points)
+    chosen = select(points, config.max_interference, config.tie)
+    outputs = {"results": str(results_path), "table": str(write_table(points, out / "tune.csv")),
+               "runs": str(write_runs(records, out / "runs.csv")),
+               "pareto_plot": str(pareto_plot(points, front, chosen, out / "pareto.png"))}
+    if chosen is not None:
+        outputs["recommended"] = str(write_recommended(config, points[chosen]["point"], out / "recommended.toml"))
+    return {"points": points, "pareto": front, "recommended": None if chosen is None else points[chosen],
+            "selection_rule": selection_rule(config), "outputs": outputs,
+            "runs": {"total": len(jobs), "computed": len(computed), "reused": len(jobs) - len(computed),
+                     "computed_keys": computed, "processes": workers if todo else 0,
+                     "seconds": round(time.perf_counter() - t0, 1)}}
+
+
+def score(config: TuneConfig, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per gain point: the cohort's mean APD reduction, worst interference, mean torque RMS, max
+    torque peak, summed limit hits and QP failures, and the per-patient values."""
+    import numpy as np
+
+    rows = []
+    for point in config.points():
+        mine = [r["metrics"] for r in records if r["point"] == point]
+        get = lambda key: np.array([m[key] for m in mine], dtype=float)  # noqa: E731
+        rows.append({
+            "point": point,
+            "patients": len(mine),
+            "apd_unassisted": float(get("apd_unassisted").mean()),
+            "apd": float(get("apd").mean()),
+            "apd_reduction": float(get("apd_reduction").mean()),
+            "cadence_change": float(get("cadence_change")[np.argmax(np.abs(get("cadence_change")))]),
+            "step_length_change": float(get("step_length_change")[np.argmax(np.abs(get("step_length_change")))]),
+            "interference": float(get("interference").max()),
+            "torque_rms": float(get("torque_rms").mean()),
+            "torque_peak": float(get("torque_peak").max()),
+            "limit_hits": int(get("limit_hits").sum()),
+            "qp_failures": int(get("qp_failures").sum()),
+        })
+    return rows
+
+
+def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
+    """Indices of the safe gain points (no limit hit, no QP failure) that no other safe point beats on all
+    of (APD reduction up, interference down, torque RMS down) while being strictly better on one."""
+    def vec(p: dict[str, Any]) -> tuple[float, float, float]:
+        return (-p["apd_reduction"], p["interference"], p["torque_rms"])
+
+    safe = [i for i, p in enumerate(points) if p["limit_hits"] == 0 and p["qp_failures"] == 0]
+    front = []
+    for i in safe:
+        a = vec(points[i])
+        dominated = any(all(x <= y for x, y in zip(vec(points[j]), a)) and vec(points[j]) != a
+                        for j in safe if j != i)
+        if not dominated:
+            front.append(i)
+    return front
+
+
+def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float) -> int | None:
+    """The recommended point's index (rule in the module docstring), or None when none is admissible."""
+    ok = [i for i, p in enumerate(points) if p["limit_hits"] == 0 and p["qp_failures"] == 0
+          and p["interference"] <= max_interference and math.isfinite(p["apd_reduction"])]
+    if not ok:
+        return None
+    best = max(points[i]["apd_reduction"] for i in ok)
+    close = [i for i in ok if points[i]["apd_reduction"] >= best - tie]
+    return min(close, key=lambda i: points[i]["torque_rms"])
+
+
+def selection_rule(config: TuneConfig) -> str:
+    return (f"no limit hit, no QP failure, worst |cadence| and |step length| change <= {config.max_interference:g} %;"
+            f" then the largest mean APD reduction, ties within {config.tie:g} points to the lower torque RMS")
+
+
+def _point_label(point: dict[str, Any]) -> str:
+    return " ".join(f"{k}={json.dumps(v)}" for k, v in point.items())
+
+
+_TABLE = ("apd_unassisted", "apd", "apd_reduction", "cadence_change", "step_length_change", "interference",
+          "torque_rms", "torque_peak", "limit_hits", "qp_failures")
+
+
+def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    return atomic_write(path, buf.getvalue())
+
+
+def write_table(points: Sequence[dict[str, Any]], path: Path) -> Path:
+    keys = list(points[0]["point"]) if points else []
+    return _write_csv(path, [*keys, "patients", *_TABLE],
+                      [[json.dumps(p["point"][k]) for k in keys] + [p["patients"]] + [p[c] for c in _TABLE]
+                       for p in points])
+
+
+def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
+    keys = list(records[0]["point"]) if records else []
+    return _write_csv(path, ["key", *keys, "subject", "pathology", *_RUN_KEYS, "wall_seconds"],
+                      [[r["key"], *(json.dumps(r["point"][k]) for k in keys), r["subject"], r["pathology"],
+                        *(r["metrics"][c] for c in _RUN_KEYS), r["wall_seconds"]] for r in records])
+
+
+def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: int | None, path: Path) -> Path:
+    """APD reduction against interference (left) and against torque RMS (right); Pareto points ringed,
+    the recommended one starred."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
+    for ax, key, label in ((axes[0], "interference", "worst |cadence| / |step length| change (%)"),
+                           (axes[1], "torque_rms", "exo torque RMS (N m)")):
+        for i, p in enumerate(points):
+            unsafe = p["limit_hits"] > 0 or p["qp_failures"] > 0
+            ax.plot(p[key], p["apd_reduction"], "x" if unsafe else "o", color="#c0392b" if unsafe else "#1f77b4")
+            if i in front:
+                ax.plot(p[key], p["apd_reduction"], "o", ms=12, mfc="none", color="black")
+            if i == chosen:
+                ax.plot(p[key], p["apd_reduction"], "*", ms=16, color="#e6b800")
+            ax.annotate(_point_label(p["point"]), (p[key], p["apd_reduction"]), fontsize=6,
+                        xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("APD reduction (%)")
+    fig.suptitle("gain sweep: o safe, x limit hit / QP failure, ringed = Pareto, star = recommended", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(float(value)) if isinstance(value, float) else str(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise InputError(f"cannot write {value!r} to TOML")
+
+
+def scenario_toml(scenario: dict[str, Any], comment: str = "") -> str:
+    """A scenario table (top-level scalars, then one level of tables) as TOML text."""
+    lines = [f"# {line}" for line in comment.splitlines()]
+    for key, value in scenario.items():
+        if not isinstance(value, dict):
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key, value in scenario.items():
+        if isinstance(value, dict):
+            lines.append(f"\n[{key}]")
+            lines.extend(f"{k} = {_toml_value(v)}" for k, v in value.items())
+    return "\n".join(lines) + "\n"
+
+
+def write_recommended(config: TuneConfig, point: dict[str, Any], path: Path) -> Path:
+    """The recommended gain set as a scenario for ``exoctrl simulate --config`` (first cohort patient)."""
+    subject, pathology = config.patients()[0]
+    scenario = config.scenario_dict(point, subject, pathology)
+    comment = (f"Recommended by `exoctrl tune` over {len(config.patients())} patient(s): "
+               f"{', '.join(f'{s}/{p}' for s, p in config.patients())}.\n"
+               f"Rule: {selection_rule(config)}.")
+    return atomic_write(path, scenario_toml(scenario, comment))
+
+
+def format_table(result: dict[str, Any]) -> str:
+    points = result["points"]
+    keys = list(points[0]["point"]) if points else []
+    head = (f"{' '.join(f'{k:>14}' for k in keys)} {'APD un':>8} {'APD':>8} {'red.%':>7} {'cad.%':>7} "
+            f"{'step%':>7} {'tau RMS':>8} {'tau pk':>7} {'hits':>5} {'QPf':>4}")
+    lines = [head, "-" * len(head)]
+    for i, p in enumerate(points):
+        mark = (" *" if result["recommended"] is p else "") + (" P" if i in result["pareto"] else "")
+        label = " ".join(f"{json.dumps(p['point'][k]):>14}" for k in keys)
+        lines.append(f"{label} {p['apd_unassisted']:>8.4f} "
+                     f"{p['apd']:>8.4f} {p['apd_reduction']:>7.1f} {p['cadence_change']:>+7.2f} "
+                     f"{p['step_length_change']:>+7.2f} {p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} "
+                     f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}")
+    runs = result["runs"]
+    lines.append(f"runs: {runs['total']} ({runs['computed']} computed, {runs['reused']} reused from "
+                 f"{result['outputs']['results']}) in {runs['seconds']} s; P = Pareto, * = recommended")
+    lines.append(f"rule: {result['selection_rule']}")
+    if result["recommended"] is None:
+        lines.append("no gain point meets the rule: no recommended.toml written")
+    for name, path in sorted(result["outputs"].items()):
+        lines.append(f"{name}: {path}")
+    return "\n".join(lines)

@@ -1,0 +1,90 @@
+"""exoctrl reproduce: the AUC and the per-class Eq. 9 against hand-computed values, the group summaries, bad
+input before anything runs; the whole quick experiment behind ``-m slow``."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from exoctrl.cli import main
+from sim.reproduce import group_summary, projected_apd, roc_auc
+
+
+def test_auc_hand_computed():
+    assert roc_auc([1, 2, 3], [2.5, 4]) == pytest.approx(5 / 6)  # 2.5 beats 1 and 2, 4 beats all
+    assert roc_auc([1, 2], [2, 3]) == pytest.approx(3.5 / 4)  # the tie 2 = 2 counts one half
+    assert roc_auc([5, 6], [1, 2]) == 0.0
+    assert math.isnan(roc_auc([], [1.0]))
+
+
+class _Policy:
+    """pi(x) = M x + offset, with a given variance: a stand-in for a reference with a known answer."""
+
+    def __init__(self, offset, variance):
+        self.M = np.array([[0.5, -1.0], [2.0, 0.3]])
+        self.offset = np.asarray(offset, dtype=float)
+        self.variance = variance
+
+    def predict(self, X):
+        return X @ self.M.T + self.offset
+
+
+def test_projected_apd_known_answer():
+    rng = np.random.default_rng(3)
+    n = 300
+    X = rng.normal(size=(n, 2))
+    phase = rng.integers(0, 2, n)
+    rows = np.array([[np.cos(0.4), np.sin(0.4)], [np.cos(2.0), np.sin(2.0)]])  # a_k, unit
+    N = np.eye(2)[None] - rows[:, :, None] * rows[:, None, :]
+    true = _Policy([0.0, 0.0], 1.0)
+    b = rng.normal(size=n)  # the task part varies freely: it is projected out
+    U = rows[phase] * b[:, None] + np.einsum("nij,nj->ni", N[phase], true.predict(X))
+    assert projected_apd(X, U, phase, N, true) == pytest.approx(0.0, abs=1e-24)
+    d = np.array([0.3, -0.2])
+    shifted = _Policy(d, 2.5)  # pi_ref = pi + d: APD = mean_i |N_k d|^2 / sigma^2
+    expected = np.mean([np.sum((N[k] @ d) ** 2) for k in phase]) / 2.5
+    assert projected_apd(X, U, phase, N, shifted) == pytest.approx(expected, rel=1e-12)
+
+
+def test_group_summary_geometric_means_and_aucs():
+    rows = [{"subject": "S1", "state": "normal", "apd": 0.01, "linear": 1.0, "rbf": 2.0},
+            {"subject": "S2", "state": "normal", "apd": 0.04, "linear": 3.0, "rbf": 1.0},
+            {"subject": "S1", "state": "abnormal", "apd": 0.2, "linear": 2.0, "rbf": 1.5},
+            {"subject": "S2", "state": "abnormal", "apd": 0.05, "linear": 2.0, "rbf": 0.5}]
+    g = group_summary(rows)
+    assert g["subjects"] == ["S1", "S2"]
+    assert g["normal"]["apd"] == pytest.approx(0.02) and g["abnormal"]["apd"] == pytest.approx(0.1)
+    assert g["apd_auc"] == 1.0 and g["linear_auc"] == 0.5 and g["rbf_auc"] == pytest.approx(0.25)
+    assert g["normal"]["n"] == 2 and g["abnormal"]["apd_values"] == [0.2, 0.05]
+
+
+def test_bad_input_one_line_before_anything_runs(tmp_path, capsys):
+    bad = tmp_path / "cl.toml"
+    bad.write_text('duration = "long"\n[patient]\nsubject = "S9"\n')
+    out = tmp_path / "out"
+    assert main(["reproduce", "--quick", "--closed-loop", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "duration" in err[0] and "patient.subject" in err[0]
+    assert main(["reproduce", "--quick", "--processes", "0", "-o", str(out)]) == 2
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_quick_experiment_end_to_end(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--json", "-o", str(tmp_path)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for group in (report["fig8"]["train"], report["fig8"]["heldout"], report["fig9"]["slow"]):
+        for key in ("apd_auc", "linear_auc", "rbf_auc"):
+            assert 0.0 <= group[key] <= 1.0
+        for state in ("normal", "abnormal"):
+            assert group[state]["n"] >= 1 and group[state]["apd"] > 0
+    rows = {r["controller"]: r for r in report["closed_loop"]}
+    assert set(rows) == {"none", "template", "path", "nullspace"}
+    assert len({r["apd_unassisted"] for r in rows.values()}) == 1  # one seeded patient, one unassisted walk
+    assert rows["nullspace"]["apd"] < rows["nullspace"]["apd_unassisted"]
+    assert all(r["limit_hits"] == 0 for r in rows.values())
+    for name in ("fig8_train", "fig8_heldout", "fig9", "reference", "json"):
+        assert report["outputs"][name]
