@@ -67,6 +67,8 @@ def gravity_feedforward(dynamics) -> FeedForward:
         out[:] = dynamics.gravity(q)
 
     return feedforward
+
+
 _GUARD_TOL = 1e-12  # rad/s: clips smaller than this are rounding, not a guard event
 
 
@@ -95,7 +97,8 @@ class Controller:
         self.q_min, self.q_max = lim["position_min"], lim["position_max"]
         self.v_max, self.tau_max = lim["velocity_max"], lim["torque_max"]
         if np.any(cfg.safe_damping * self.v_max > self.tau_max):
-            raise ValueError("safe_damping * velocity_max exceeds torque_max: the safe state could exceed it")
+            raise InputError(f"assist config: safe_damping = {cfg.safe_damping} N m s/rad times a joint's velocity_max "
+                             "exceeds its torque_max: the safe state could exceed the torque limit")
         self.qp = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver=cfg.solver)
         self.boundaries = tuple(estimator.boundaries)
         wanted = getattr(correction, "phase_boundaries", None)
@@ -127,8 +130,10 @@ class Controller:
         self.reset()
 
     def reset(self) -> None:
+        """Back to the state after construction (estimator, correction, counts; OSQP keeps its warm start)."""
         self.estimator.reset()
         self.correction.reset()
+        self.qp.reset_stats()
         self._d_prev[:] = [0.0] * 4
         self._q_prev: list[float] = []
         self._qd_prev: list[float] = []

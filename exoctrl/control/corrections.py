@@ -18,7 +18,7 @@ zero rows = no equality) and a per-leg error norm (2; rad/s or rad) for diagnost
 from __future__ import annotations
 
 import math
-from typing import Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 

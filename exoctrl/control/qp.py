@@ -90,10 +90,13 @@ class CorrectionQP:
         self._rows = [math.nan] * 4  # rows currently in the OSQP matrix (nan: none yet)
         self._ax = np.ones(8)
         self.fallback_exact = bool(fallback_exact)
-        self.n_solved = self.n_failed = self.n_repaired = self.n_fallback = 0
-        self.max_eq_residual = 0.0
+        self.reset_stats()
         if solver == "osqp":
             self._setup_osqp(eps, max_iter, polish)
+
+    def reset_stats(self) -> None:
+        self.n_solved = self.n_failed = self.n_repaired = self.n_fallback = 0
+        self.max_eq_residual = 0.0
 
     def _setup_osqp(self, eps: float, max_iter: int, polish: bool) -> None:
         import osqp

@@ -408,6 +408,21 @@ def test_mean_cycle():
         mean_cycle(np.zeros(5), np.zeros(5), n_points=10)
 
 
+def test_unsafe_safe_damping_rejected():
+    limits = {j: JointLimits(-1.0, 1.0, 10.0, 5.0) for j in JOINTS}  # 2 N m s/rad x 10 rad/s > 5 N m
+    with pytest.raises(InputError, match="safe_damping"):
+        Controller(Transparent(), EventPhaseEstimator(), AssistConfig(), limits)
+
+
+def test_reset_clears_counts():
+    ctl = _walking_controller()
+    for i in range(5):
+        ctl.step(_good(i))
+    assert ctl.stats()["qp_solved"] == 5 and ctl.stats()["ticks"] == 5
+    ctl.reset()
+    assert ctl.stats()["qp_solved"] == 0 and ctl.stats()["ticks"] == 0
+
+
 def test_config_errors_name_the_key():
     with pytest.raises(InputError, match="damping"):
         AssistConfig(damping=-1.0)
