@@ -153,3 +153,49 @@ def test_recorded_nonan_oscillator(shared_data, template):
     r = evaluate_phase_estimator(AdaptiveOscillatorEstimator.from_template(template),
                                  recorded_signals(read_trials(path)[0]), warmup_strides=6)
     assert r["rms_pct"] <= 5.0
+
+
+class _Oracle:
+    """Returns the true phase (plus a fixed offset) of the signals it was built on: scores are known."""
+
+    def __init__(self, signals, offset=0.0):
+        from exoctrl.control.types import PhaseEstimate
+
+        self.signals, self.offset = signals, offset
+        self.boundaries = (0.0, 0.5, 0.73)
+        self.estimate = PhaseEstimate(valid=True, confidence=1.0)
+
+    def reset(self):
+        pass
+
+    def update(self, t, sensors):
+        i = int(round((t - self.signals.t[0]) / (self.signals.t[1] - self.signals.t[0])))
+        f = (self.signals.phase[i] + self.offset) % 1.0
+        self.estimate.fraction, self.estimate.k = f, phase_index(f, self.boundaries)
+        return self.estimate
+
+
+def test_evaluation_scores_known_estimates(gcd):
+    sig = normative_signals(gcd, duration=20.0, step_time=10.0, seed=7)
+    exact = evaluate_phase_estimator(_Oracle(sig), sig, step_time=10.0)
+    assert exact["rms_pct"] == 0.0 and exact["misclass"] == 0.0 and exact["recovery_strides"] == 0
+    late = evaluate_phase_estimator(_Oracle(sig, offset=-0.02), sig)
+    assert late["rms_pct"] == pytest.approx(2.0) and late["bias_pct"] == pytest.approx(-2.0)
+    # 2% late: wrong k in the first 2% of each of the 3 phases -> 6% of the cycle's samples
+    assert late["misclass"] == pytest.approx(0.06, abs=0.005)
+
+
+def test_recorded_signals_phase_between_heel_strikes():
+    from exoctrl.gait.model import GaitTrial
+
+    t = np.arange(0, 5.0, 0.01)
+    angles = {j: np.sin(2 * np.pi * t) for j in ("hip_l", "knee_l", "hip_r", "knee_r")}
+    trial = GaitTrial(subject="s", trial="1", time=t, angles=angles,
+                      heel_strikes={"left": np.array([0.5, 1.5, 2.7, 3.7]), "right": np.array([1.0, 2.1, 3.2])},
+                      foot_offs={"left": np.array([1.1, 2.2, 3.3]), "right": np.array([0.6, 1.7, 2.8])})
+    sig = recorded_signals(trial)
+    assert sig.t[0] == pytest.approx(0.5) and sig.t[-1] < 3.7
+    i = np.searchsorted(sig.t, 2.1)
+    assert sig.phase[i] == pytest.approx((2.1 - 1.5) / 1.2)
+    assert sig.contact[np.searchsorted(sig.t, 1.0), 0] == 1.0 and sig.contact[np.searchsorted(sig.t, 1.2), 0] == 0.0
+    np.testing.assert_allclose(sig.qd[100:110, 0], 2 * np.pi * np.cos(2 * np.pi * sig.t[100:110]), rtol=2e-3)
