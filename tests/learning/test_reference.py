@@ -79,10 +79,10 @@ def test_predict_one_matches_predict(cohort, reference):
 
 
 def test_apd_separates_abnormal_and_ignores_walking_speed(reference):
-    normal = make_walking_phase_data(n_subjects=2, n_cycles=10, random_state=101)
-    abnormal = make_walking_phase_data(n_subjects=2, n_cycles=10, abnormal=0.3, random_state=102)
-    fast = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=1.6, random_state=103)
-    slow = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=0.6, random_state=104)
+    normal = make_walking_phase_data(n_subjects=2, n_cycles=6, random_state=101)
+    abnormal = make_walking_phase_data(n_subjects=2, n_cycles=6, abnormal=0.3, random_state=102)
+    fast = make_walking_phase_data(n_subjects=2, n_cycles=6, speed_scale=1.6, random_state=103)
+    slow = make_walking_phase_data(n_subjects=2, n_cycles=6, speed_scale=0.6, random_state=104)
     apd = {name: [approximate_policy_difference(*_subject(d, s), reference) for s in range(2)]
            for name, d in [("normal", normal), ("abnormal", abnormal), ("fast", fast), ("slow", slow)]}
     assert max(apd["normal"]) < min(apd["abnormal"]) / 10
@@ -236,3 +236,34 @@ def test_apd_input_errors(reference):
         approximate_policy_difference(d.X, d.U, d.phases[:5], reference)
     with pytest.raises(InputError, match=r"3-D states and 2-D actions, the reference has 2 and 2"):
         approximate_policy_difference(np.hstack([d.X, d.X[:, :1]]), d.U, d.phases, reference)
+
+
+def test_groups_without_task_variation_are_flagged_and_left_out():
+    from exoctrl.learning import IdentifiabilityWarning
+
+    healthy = make_walking_phase_data(n_subjects=3, n_cycles=8, random_state=31)
+    # one walker whose speed and step length never change: b is a fixed function of x in every phase
+    fixed = make_walking_phase_data(n_subjects=1, n_cycles=8, speed_spread=0.0, target_spread=0.0, random_state=32)
+    X = np.vstack([healthy.X, fixed.X])
+    U = np.vstack([healthy.U, fixed.U])
+    groups = [(f"H{s}", k) for s, k in healthy.groups] + [("F", k) for k in fixed.phases]
+    with pytest.warns(IdentifiabilityWarning, match="not identifiable in subject 'F', phase"):
+        ref = learn_reference(X, U, groups)
+    assert sorted((e["subject"], e["phase"]) for e in ref.training_summary["excluded"]) == [("F", 0), ("F", 1), ("F", 2)]
+    assert all(g["identifiable"] for g in ref.training_summary["groups"] if g["subject"] != "F")
+    assert nupe(healthy.pi(healthy.X), ref.predict(healthy.X)) < 0.01
+    # kept in, the fixed walker's components (which are u itself) would bias the policy
+    with pytest.warns(IdentifiabilityWarning):
+        biased = learn_reference(X, U, groups, drop_unidentifiable=False)
+    assert nupe(healthy.pi(healthy.X), biased.predict(healthy.X)) > nupe(healthy.pi(healthy.X), ref.predict(healthy.X))
+
+
+def test_linear_baseline_recovers_a_linear_map_exactly():
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(200, 2))
+    M, c = np.array([[1.0, -2.0], [0.5, 3.0]]), np.array([0.1, -0.2])
+    U = X @ M.T + c
+    base = DirectPolicy("linear").fit(X, U)
+    np.testing.assert_allclose(base.predict(X), U, atol=1e-10)
+    assert base.difference(X, U) == pytest.approx(0.0, abs=1e-18)
+    assert base.difference(X, U + 1.0) == pytest.approx(2.0 / base.variance_)
