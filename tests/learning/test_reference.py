@@ -79,10 +79,10 @@ def test_predict_one_matches_predict(cohort, reference):
 
 
 def test_apd_separates_abnormal_and_ignores_walking_speed(reference):
-    normal = make_walking_phase_data(n_subjects=2, n_cycles=6, random_state=101)
-    abnormal = make_walking_phase_data(n_subjects=2, n_cycles=6, abnormal=0.3, random_state=102)
-    fast = make_walking_phase_data(n_subjects=2, n_cycles=6, speed_scale=1.6, random_state=103)
-    slow = make_walking_phase_data(n_subjects=2, n_cycles=6, speed_scale=0.6, random_state=104)
+    normal = make_walking_phase_data(n_subjects=2, n_cycles=10, random_state=101)
+    abnormal = make_walking_phase_data(n_subjects=2, n_cycles=10, abnormal=0.3, random_state=102)
+    fast = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=1.6, random_state=103)
+    slow = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=0.6, random_state=104)
     apd = {name: [approximate_policy_difference(*_subject(d, s), reference) for s in range(2)]
            for name, d in [("normal", normal), ("abnormal", abnormal), ("fast", fast), ("slow", slow)]}
     assert max(apd["normal"]) < min(apd["abnormal"]) / 10
