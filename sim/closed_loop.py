@@ -32,8 +32,8 @@ from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
 from exoctrl.control import types as ctl
 from exoctrl.control.config import AssistConfig
 from exoctrl.control.constraints import PhaseConstraints
-from exoctrl.control.controller import Controller
-from exoctrl.control.corrections import NullspaceCorrection, PathTracking, TemplateTracking, Transparent
+from exoctrl.control.controller import Controller, nullspace_controller
+from exoctrl.control.corrections import PathTracking, TemplateTracking, Transparent
 from exoctrl.control.phase import EventPhaseEstimator
 from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS
@@ -108,22 +108,20 @@ def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
                      constraints: PhaseConstraints | None = None, cadence: float = 106.0) -> Controller:
     """The controller of a scenario: ``nullspace`` (needs ``reference`` and ``constraints``), ``template``
     (impedance to the healthy template in time, at ``cadence``), ``path`` (Lokomat-style path control) or
-    ``none`` (transparent)."""
-    boundaries = tuple(reference.phase_boundaries) if reference is not None else (0.0, 0.5, 0.73)
-    estimator = EventPhaseEstimator(boundaries)
+    ``none`` (transparent). All use the foot-contact phase estimator on the reference's phase boundaries."""
     if kind == "nullspace":
         if reference is None or constraints is None:
             raise InputError("controller nullspace: needs a reference policy and the patient's constraints")
-        correction = NullspaceCorrection(reference, constraints, config)
-    elif kind == "template":
-        correction = TemplateTracking(healthy_template(), period=120.0 / cadence)
-    elif kind == "path":
-        correction = PathTracking(healthy_template())
-    elif kind == "none":
-        correction = Transparent()
-    else:
+        return nullspace_controller(reference, constraints, config)
+    corrections = {
+        "template": lambda: TemplateTracking(healthy_template(), period=120.0 / cadence),
+        "path": lambda: PathTracking(healthy_template()),
+        "none": Transparent,
+    }
+    if kind not in corrections:
         raise InputError(f"controller: unknown kind {kind!r} (nullspace, template, path, none)")
-    return Controller(correction, estimator, config)
+    boundaries = tuple(reference.phase_boundaries) if reference is not None else (0.0, 0.5, 0.73)
+    return Controller(corrections[kind](), EventPhaseEstimator(boundaries), config)
 
 
 class _SensorFaults:
