@@ -7,9 +7,10 @@ Measures (never asserts):
   Schreiber IK windows (force-plate/marker events; the set the 3% offset was calibrated on) and NONAN
   (contact-sensor events; held out);
 - ``speed_check``: a reference learned from 12 Schreiber subjects (preferred C4 and fast C5 windows, both legs,
-  partial cycles), then APD and the baselines of the 6 held-out subjects at C4 vs C5 (the paper's claim: speed
-  should not raise APD), of NONAN and the GCD normative curve (other labs), and of the held-out windows with a
-  synthetic stiff knee (knee excursion x 0.7: a known perturbation, there is no abnormal recording here);
+  partial cycles, J = 16), then APD and the baselines of the 6 held-out subjects at C4 vs C5 (the paper's claim:
+  speed should not raise APD), of NONAN and the GCD normative curve (other labs), and of the held-out windows
+  with a synthetic stiff knee (knee excursion x 0.7: a known perturbation, there is no abnormal recording
+  here); repeated for 3 seeds (``seeds``) because the small groups make single fits noisy;
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
 """
@@ -148,10 +149,9 @@ N_BASIS_WINDOWS = 16
 
 
 def speed_check(prepared: list, seed: int, quick: bool) -> dict:
-    from exoctrl.gait import PreprocessConfig, build_arrays, prepare_trial
-    from exoctrl.gait.assessment import assess
-    from exoctrl.gait.training import calibrate_threshold
-    from exoctrl.learning import learn_reference
+    """The analysis of the first seed in full, and its summaries for ``SEEDS`` seeds (one with ``quick``):
+    with ~30 samples per phase group the Step-1 fits are noisy, so one seed alone says little."""
+    from exoctrl.gait import PreprocessConfig, prepare_trial
 
     schreiber = [p for p in prepared if "schreiber" in p.trial.source]
     subjects = sorted({p.trial.subject for p in schreiber})
@@ -161,6 +161,27 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     train_s, test_s = subjects[:n_train], subjects[n_train:]
     train = [p for p in schreiber if p.trial.subject in train_s]
     test = [p for p in schreiber if p.trial.subject in test_s]
+    others = [p for p in prepared if "schreiber" not in p.trial.source]
+    perturbed = [] if quick else [prepare_trial(stiff_knee(p.trial), PreprocessConfig(partial_cycles=True))
+                                  for p in test]
+    runs = [_speed_once(train, test, others, perturbed, train_s, test_s, seed + i, quick and i > 0)
+            for i in range(1 if quick else SEEDS)]
+    out = runs[0]
+    out["seeds"] = [{"seed": seed + i, "speed_summary": r["speed_summary"], "stiff_summary": r.get("stiff_summary")}
+                    for i, r in enumerate(runs)]
+    return out
+
+
+SEEDS = 3
+
+
+def _speed_once(train: list, test: list, others: list, perturbed: list, train_s: list, test_s: list, seed: int,
+                skip_others: bool) -> dict:
+    from exoctrl.gait import build_arrays
+    from exoctrl.gait.assessment import assess
+    from exoctrl.gait.training import calibrate_threshold
+    from exoctrl.learning import learn_reference
+
     arrays = build_arrays(train)
     start = time.perf_counter()
     reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed, n_basis=N_BASIS_WINDOWS,
@@ -168,9 +189,6 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     learn_s = time.perf_counter() - start
     calib = calibrate_threshold(reference)
     threshold = calib["apd_threshold"]
-    others = [p for p in prepared if "schreiber" not in p.trial.source]
-    perturbed = [] if quick else [prepare_trial(stiff_knee(p.trial), PreprocessConfig(partial_cycles=True))
-                                  for p in test]
 
     def table(preps: list) -> list[dict]:
         if not preps:
@@ -201,7 +219,7 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
            "learn_seconds": round(learn_s, 2), "threshold": threshold,
            "training_apd_median": float(np.median(list(calib["training_apd"].values()))),
            "held_out": held, "speed_summary": summary,
-           "other_sources": table([p for p in others if not p.trial.periodic] if quick else others),
+           "other_sources": [] if skip_others else table(others),
            "not_assessed": not_assessed}
     if perturbed:
         stiff = table(perturbed)
@@ -215,12 +233,14 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     return out
 
 
-PAPER_VARIANTS = (("default", []), ("samples_per_cycle_25", ["--samples-per-cycle", "25"]))
+PAPER_VARIANTS = (("default", []), ("samples_per_cycle_25", ["--samples-per-cycle", "25"]),
+                  ("n_basis_16_samples_per_cycle_25", ["--n-basis", "16", "--samples-per-cycle", "25"]))
 
 
 def paper_scale(quick: bool, seed: int) -> dict:
-    """learn + assess wall time (two processes each) on the paper-scale CSV, with the default options and with
-    each cycle resampled to 25 samples (a quarter of the samples at 100 Hz)."""
+    """learn + assess wall time (two processes each) on the paper-scale CSV: default options; each cycle
+    resampled to 25 samples (a quarter of the samples at 100 Hz); and that with a fixed J = 16 RBFs in Step 1
+    instead of the held-out choice."""
     from exoctrl.gait.synthetic import SyntheticSpec, write_synthetic_csv
 
     spec = SyntheticSpec(subjects=3, cadences=(93.0, 140.0), cycles=5, seed=seed) if quick else SyntheticSpec(seed=seed)
@@ -299,6 +319,15 @@ def format_table(r: dict) -> str:
         for m, s in sc["speed_summary"].items():
             lines.append(f"  {m:<8} {s['median_C4']:>10.3g} {s['median_C5']:>10.3g} "
                          f"{s['median_ratio_C5_over_C4']:>7.2f} {s['subjects_C5_higher']:>4}/{s['subjects']}")
+        for run in sc.get("seeds", []):
+            ss, st = run["speed_summary"], run.get("stiff_summary")
+            extra = (f"; stiff/normal APD {st['apd']['median_stiff'] / st['apd']['median_normal']:.2f}, flagged "
+                     f"{st['apd']['flagged_normal']} -> {st['apd']['flagged_stiff']} of {st['apd']['groups']}"
+                     if st else "")
+            lines.append(f"  seed {run['seed']}: APD C5/C4 {ss['apd']['median_ratio_C5_over_C4']:.2f} "
+                         f"({ss['apd']['subjects_C5_higher']}/{ss['apd']['subjects']} higher), rbf "
+                         f"{ss['rbf']['median_ratio_C5_over_C4']:.2f}, linear "
+                         f"{ss['linear']['median_ratio_C5_over_C4']:.2f}{extra}")
         if "stiff_summary" in sc:
             lines.append("  stiff knee (x0.7) vs normal, held-out windows:")
             for m, s in sc["stiff_summary"].items():
