@@ -21,7 +21,8 @@ The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg
 
 What drives the gait: a metronome phase oscillator at the commanded cadence (as in the paper's
 experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance task is
-enforced physically by the belt friction. The ankles track the normative ankle curve through the same attractor (no exo there).
+enforced physically by the belt friction. The ankles track the normative ankle curve through the same attractor (no exo there), with
+``SWING_DORSIFLEXION`` added in swing for toe clearance.
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ STRIDE_JITTER = 0.02  # relative SD of step length from stride to stride
 MOTOR_NOISE = 0.02  # rad/s SD of the noise added to pi (Ornstein-Uhlenbeck, 0.1 s)
 MOTOR_NOISE_TAU = 0.1
 LOAD_ADAPTATION = 0.8  # fraction of an added mass the patient's feedforward has learned
+# Extra ankle dorsiflexion in swing (raised cosine over 62-100 %, peak at 81 %): the rigid one-segment foot
+# has no toe joint and the sagittal model no hip hiking, so the normative ankle curve alone leaves ~14 mm of
+# toe clearance, and an ankle weight made the toe catch on the belt.
+SWING_DORSIFLEXION = math.radians(6.0)
 CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
 _TABLE_SIZE = 2000
 _WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL", "mjWARN_CONTACTFULL",
@@ -75,11 +80,11 @@ def _adapted(pathology: Pathology | None, adaptation: float) -> Pathology | None
     return Pathology(pathology.name, pathology.severity * adaptation)
 
 
-def _stiff_knee_window(phi: np.ndarray) -> np.ndarray:
-    """0 outside swing, a raised cosine over 55-100 % of the cycle peaking at knee flexion peak."""
+def _window(phi: np.ndarray, start: float, end: float) -> np.ndarray:
+    """Raised cosine: 0 outside [start, end], 1 in the middle."""
     w = np.zeros_like(phi)
-    inside = phi >= 0.55
-    w[inside] = 0.5 * (1.0 - np.cos(2.0 * np.pi * (phi[inside] - 0.55) / 0.45))
+    inside = (phi >= start) & (phi <= end)
+    w[inside] = 0.5 * (1.0 - np.cos(2.0 * np.pi * (phi[inside] - start) / (end - start)))
     return w
 
 
@@ -211,6 +216,9 @@ class PatientSim:
         phi = np.linspace(0.0, 1.0, _TABLE_SIZE + 1)
         hip, knee, ankle = curves["hip"](phi), curves["knee"](phi), curves["ankle"](phi)
         dhip, dknee, dankle = (curves[n].derivative(phi) for n in ("hip", "knee", "ankle"))
+        lift = SWING_DORSIFLEXION * _window(phi, 0.62, 1.0)
+        ankle = ankle + lift
+        dankle = dankle + np.gradient(lift, phi)
         feet = np.array([self.dynamics.feet(np.array([h, k, h, k]))[0][0] for h, k in zip(hip, knee)])
         dfeet = np.gradient(feet, phi, axis=0)
         self.step_length_natural = float(feet[0, 0] - feet[_TABLE_SIZE // 2, 0])
@@ -218,7 +226,7 @@ class PatientSim:
         tables = []
         for side in "lr":
             drop = STIFF_KNEE_DROP * severity_of(self.pathology, "stiff-knee") if side == "l" else 0.0
-            w = _stiff_knee_window(phi)
+            w = _window(phi, 0.55, 1.0)  # peaks at the swing knee flexion peak
             knee_s = knee * (1.0 - drop * w)
             dknee_s = np.gradient(knee_s, phi)
             # columns: hip*, knee*, dhip*, dknee*, ankle*, dankle*, x_task, z_task, dx_task, dz_task,
