@@ -115,7 +115,41 @@ def _auc(normal: list[float], abnormal: list[float]) -> float:
     return float(np.mean((a > n) + 0.5 * (a == n)))
 
 
-def _alg1(quick: bool, jobs: int) -> tuple[dict[str, Any], Any]:
+def _walking_group(job: tuple[Any, str]) -> float:
+    import warnings
+
+    from exoctrl.learning import NullspaceComponent, nupe
+
+    (X, U, u_ns, seed), config = job
+    opts = {"init": "direct", "n_restarts": 0} if config == "direct" else {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return nupe(u_ns, NullspaceComponent(random_state=seed, **opts).fit(X, U).predict(X))
+
+
+def _step1_walking(data: Any, jobs: int) -> dict[str, dict[str, float]]:
+    """Step 1 per (subject, phase) of the Algorithm 1 cohort: ours vs the paper's start alone (direct
+    regression, no restarts). In the cohort b has a non-zero mean, so Eq. 3 starts beside the answer."""
+    groups = [(data.X[m], data.U[m], data.u_ns[m], SEED0 + i) for i, m in enumerate(
+        (data.subjects == s) & (data.phases == k) for s in np.unique(data.subjects) for k in np.unique(data.phases))]
+    out = {}
+    for config in ("ours", "direct"):
+        t = time.perf_counter()
+        errors = _map(_walking_group, [(g, config) for g in groups], jobs)
+        out[config] = _stats(errors, [(time.perf_counter() - t) / len(groups)])
+    return out
+
+
+def _predict_one_us(ref: Any) -> float:
+    x, out = np.array([0.3, 0.6]), np.empty(ref.action_dim)
+    n = 20000
+    t = time.perf_counter()
+    for _ in range(n):
+        ref.predict_one(x, out)
+    return (time.perf_counter() - t) / n * 1e6
+
+
+def _alg1(quick: bool, jobs: int) -> tuple[dict[str, Any], Any, Any]:
     from exoctrl.learning import learn_reference, make_walking_phase_data, nupe
 
     cycles = 15 if quick else 72
@@ -129,7 +163,7 @@ def _alg1(quick: bool, jobs: int) -> tuple[dict[str, Any], Any]:
            "u_ns_nupe": nupe(data.u_ns, np.einsum("nij,nj->ni", N, ref.predict(data.X))),
            "n_basis_chosen": sorted(g["n_basis"] for g in ref.training_summary["groups"]),
            "unidentifiable_groups": sum(not g["identifiable"] for g in ref.training_summary["groups"])}
-    return out, ref
+    return out, ref, data
 
 
 def _apd_subject(job: tuple[Any, float, float, int]) -> tuple[float, float, float]:
@@ -186,7 +220,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         key = ("bad_" if err > FAIL else "good_") + ("missed" if (ok and err > FAIL) else
                                                       "passed" if ok else "flagged")
         confusion[key] += 1
-    alg1, ref = _alg1(quick, jobs)
+    alg1, ref, cohort = _alg1(quick, jobs)
+    walking = _step1_walking(cohort, jobs)
     apd_rows = _apd(ref, 4 if quick else 10, jobs, (0.1, 0.2, 0.3))
     main = next(r for r in apd_rows if r["perturbation"] == 0.2 and r["speed_varies"])
     return {
@@ -198,6 +233,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "eq8": _eq8(n),
         "alg1_seconds": alg1["seconds"],
         "alg1": alg1,
+        "step1_walking": walking,
+        "predict_one_us": _predict_one_us(ref),
         "apd_auc": main["apd_auc"],
         "linear_auc": main["linear_auc"],
         "rbf_auc": main["rbf_auc"],
@@ -219,11 +256,14 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(row(f"Step 1 {policy}, u_ns vs N pi", s))
     for policy, s in result["step1_ccl"].items():
         lines.append(row(f"Step 1 {policy} (CCL config)", s))
+    lines.append(row("Step 1 walking groups, ours", result["step1_walking"]["ours"]))
+    lines.append(row("Step 1 walking groups, Eq. 3 start", result["step1_walking"]["direct"]))
     e, a, i = result["eq8"], result["alg1"], result["identifiability"]
     lines += ["", f"Eq. 8 angle error, noise-free: grid max {e['grid_max_deg']:.3f} deg, exact max "
                   f"{e['exact_max_deg']:.1e} deg; 2-D constraint in 4-D: max |N_hat - N| {e['exact_4d_max_abs_error']:.1e}",
               f"Algorithm 1: {a['n_samples']} samples, {a['n_groups']} groups: {a['seconds']:.1f} s wall "
               f"({a['cpu_seconds']:.1f} s CPU of this process, {a['n_jobs']} threads); pi NUPE {a['pi_nupe']:.1e}",
+              f"ReferencePolicy.predict_one: {result['predict_one_us']:.1f} us per call",
               f"Identifiability flag on {i['n_cases']} Step-1 sets with little b variation: bad fits flagged "
               f"{i['bad_flagged']}, missed {i['bad_missed']}; good fits flagged {i['good_flagged']}, passed "
               f"{i['good_passed']}", "",

@@ -202,7 +202,7 @@ class NullspaceComponent:
     At most ``max_samples`` samples (a random subset) enter the optimisation; :meth:`predict` works for any
     state. ``n_basis="auto"`` chooses J among ``candidates`` (the paper's 16-100) by the Eq. 5 objective on
     held-out contiguous blocks (1/4 of the samples; each candidate fitted from start 1 only), trying J in
-    increasing order and stopping at the first that does worse than the best so far; the winner's basis
+    increasing order and stopping at the first that does 1.5x worse than the best so far; the winner's basis
     (centres from the other 3/4) is kept and its weights are the first start of the final fit on all
     samples. An int fixes J.
 
@@ -295,7 +295,7 @@ class NullspaceComponent:
 
     def _choose_basis(self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator,
                       where: str) -> tuple[RBFBasis, list[np.ndarray]]:
-        """Held-out Eq. 5 objective for growing J; stops at the first J that does worse than the best so far.
+        """Held-out Eq. 5 objective for growing J; stops at the first J that does 1.5x worse than the best.
 
         Returns the winner's basis (centres from the training blocks) and its weights as a warm start."""
         train, val = _contiguous_split(X.shape[0], rng)
@@ -310,8 +310,8 @@ class NullspaceComponent:
             r = eq5_residuals(W, basis.transform(X[val]), U[val], _eps(U))
             scores[J] = float((r ** 2).sum() / (U[val] ** 2).sum())
             fits[J] = (basis, W)
-            if scores[J] > min(scores.values()):
-                break
+            if scores[J] > 1.5 * min(scores.values()):
+                break  # clearly overfitting: larger J will not do better
         self.candidate_scores_ = scores
         basis, W = fits[min(scores, key=scores.get)]
         return basis, [W]
