@@ -11,7 +11,8 @@ walk) run in a worker process. Scores per run:
 * safety: limit hits (device limits exceeded) and QP failures.
 
 Per gain point the cohort is summarised by the mean APD reduction, the worst (max) interference, the mean
-torque RMS, the max torque peak and the summed limit hits / QP failures.
+torque RMS, the max torque peak and the summed limit hits / QP failures. The Pareto set is taken over the
+safe points (no limit hit, no QP failure) on (APD reduction up, interference down, torque RMS down).
 
 Selection rule of the recommended gain set (``select``): among gain points with no limit hit, no QP failure
 and worst interference <= ``selection.max_interference`` (default 2 %, the issue's target), the one with the
@@ -19,8 +20,11 @@ largest mean APD reduction; ties within ``selection.tie`` percentage points go t
 admissible point: no recommendation (said so, nothing written).
 
 Resuming: every finished run is appended to ``results.jsonl`` as one line (one ``write`` + fsync), keyed
-by the SHA-256 of its scenario, calibration method and reference file content. A rerun skips every key
-already there; a torn last line (the process killed mid-write) is dropped before appending.
+by the SHA-256 of its scenario, calibration method and reference file content. The record also holds the
+digest of the simulation's source files the run loaded (every ``sim`` / ``exoctrl`` module but this sweep
+driver): a rerun skips every key already there whose source digest still matches, and recomputes runs made
+by other code (appended again; the last line of a key wins). A torn last line (the process killed
+mid-write) is dropped before appending.
 
 File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
 
@@ -324,6 +328,45 @@ def plan(config: TuneConfig) -> list[Job]:
     return jobs
 
 
+ROOT = Path(__file__).resolve().parents[1]
+_DRIVERS = ("sim.tune", "sim.reproduce")  # the sweep's own code: not part of what a run computes
+
+
+def loaded_sources() -> list[str]:
+    """Source files (relative to the project root) of the ``sim`` and ``exoctrl`` modules loaded now."""
+    import sys
+
+    out = set()
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None)
+        if path and name.split(".")[0] in ("sim", "exoctrl") and name not in _DRIVERS:
+            out.add(Path(path).resolve().relative_to(ROOT).as_posix())
+    return sorted(out)
+
+
+def source_digest(files: Sequence[str], root: Path = ROOT) -> str:
+    """SHA-256 of the named files' paths and contents (a missing file counts as empty)."""
+    h = hashlib.sha256()
+    for rel in sorted(files):
+        path = root / rel
+        h.update(rel.encode() + b"\0" + (path.read_bytes() if path.exists() else b"") + b"\0")
+    return h.hexdigest()
+
+
+def stale(records: dict[str, dict[str, Any]], root: Path = ROOT) -> set[str]:
+    """Keys of records whose simulation source changed since they ran (or that carry no digest)."""
+    cache: dict[tuple[str, ...], str] = {}
+    out = set()
+    for key, rec in records.items():
+        code = rec.get("code") or {}
+        files = tuple(code.get("files", ()))
+        if files not in cache:
+            cache[files] = source_digest(files, root)
+        if not files or cache[files] != code.get("digest"):
+            out.add(key)
+    return out
+
+
 _REFERENCES: dict[str, Any] = {}  # per worker process: each reference file is loaded once
 
 
@@ -348,8 +391,10 @@ def run_job(job: Job) -> dict[str, Any]:
         "torque_rms": a["torque_rms"], "torque_peak": a["torque_peak"], "limit_hits": a["limit_hits"],
         "qp_failures": a["qp_failures"], "strides": a["strides"],
     }
+    files = loaded_sources()
     return {"key": job.key, "point": job.point, "subject": job.subject, "pathology": job.pathology,
-            "metrics": metrics, "wall_seconds": round(time.perf_counter() - start, 3),
+            "metrics": metrics, "code": {"files": files, "digest": source_digest(files)},
+            "wall_seconds": round(time.perf_counter() - start, 3),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
@@ -398,7 +443,8 @@ def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = No
     results_path = out / RESULTS
     jobs = plan(config)
     done = read_results(results_path)
-    todo = [j for j in jobs if j.key not in done]
+    outdated = stale({j.key: done[j.key] for j in jobs if j.key in done})
+    todo = [j for j in jobs if j.key not in done or j.key in outdated]
     computed: list[str] = []
     workers = max(1, min(processes or config.processes or os.cpu_count() or 1, len(todo) or 1))
     t0 = time.perf_counter()
@@ -432,7 +478,7 @@ def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = No
     return {"points": points, "pareto": front, "recommended": None if chosen is None else points[chosen],
             "selection_rule": selection_rule(config), "outputs": outputs,
             "runs": {"total": len(jobs), "computed": len(computed), "reused": len(jobs) - len(computed),
-                     "computed_keys": computed, "processes": workers if todo else 0,
+                     "computed_keys": computed, "stale": len(outdated), "processes": workers if todo else 0,
                      "seconds": round(time.perf_counter() - t0, 1)}}
 
 
@@ -548,7 +594,8 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("APD reduction (%)")
-    fig.suptitle("gain sweep: o safe, x limit hit / QP failure, ringed = Pareto, star = recommended", fontsize=9)
+    fig.suptitle("gain sweep: o safe, x limit hit or QP failure, ringed = Pareto (safe points), star = recommended",
+                 fontsize=9)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
@@ -605,8 +652,9 @@ def format_table(result: dict[str, Any]) -> str:
                      f"{p['step_length_change']:>+7.2f} {p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} "
                      f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}")
     runs = result["runs"]
-    lines.append(f"runs: {runs['total']} ({runs['computed']} computed, {runs['reused']} reused from "
-                 f"{result['outputs']['results']}) in {runs['seconds']} s; P = Pareto, * = recommended")
+    lines.append(f"runs: {runs['total']} ({runs['computed']} computed, of which {runs['stale']} made by older code; "
+                 f"{runs['reused']} reused from {result['outputs']['results']}) in {runs['seconds']} s; "
+                 "P = Pareto, * = recommended")
     lines.append(f"rule: {result['selection_rule']}")
     if result["recommended"] is None:
         lines.append("no gain point meets the rule: no recommended.toml written")

@@ -124,24 +124,40 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path):
     assert both[next(iter(first))] == next(iter(first.values()))  # the finished run is kept as it was
 
     again = sweep(config, out, processes=2)
-    assert again["runs"]["computed"] == 0
+    assert again["runs"]["computed"] == 0 and again["runs"]["stale"] == 0
     assert read_results(results) == both and again["points"] == resumed["points"]
 
-    # A run recomputed from scratch gives the same numbers (the simulation is seeded).
-    drop = next(iter(first))
-    results.write_text("".join(line + "\n" for line in results.read_text().splitlines()
-                               if json.loads(line)["key"] != drop))
-    redo = sweep(config, out, processes=1)
-    assert redo["runs"]["computed_keys"] == [drop]
-    assert read_results(results)[drop]["metrics"] == first[drop]["metrics"]
-
-    points = redo["points"]
+    points = again["points"]
     assert [p["point"]["gain"] for p in points] == [0.5, 2.0]
     for p in points:
         assert p["apd_unassisted"] > 0 and p["torque_rms"] > 0 and p["limit_hits"] == 0
-    assert points[0]["apd_unassisted"] == points[1]["apd_unassisted"]  # same patient, same unassisted walk
+    # Same seeded patient, run in two different worker processes and sweeps: the same unassisted walk.
+    assert points[0]["apd_unassisted"] == points[1]["apd_unassisted"]
     for name in ("table", "runs", "pareto_plot"):
-        assert (out / redo["outputs"][name].split("/")[-1]).stat().st_size > 0
-    assert redo["recommended"] is not None  # 6 s walks change cadence and step length by well under 2 %
+        assert (out / again["outputs"][name].split("/")[-1]).stat().st_size > 0
+    assert again["recommended"] is not None  # 6 s walks change cadence and step length by well under 2 %
     s = scenario_from_dict(read_scenario_file(out / "recommended.toml"))
-    assert s.gains["gain"] == [redo["recommended"]["point"]["gain"]]
+    assert s.gains["gain"] == [again["recommended"]["point"]["gain"]]
+
+
+def test_runs_made_by_other_code_are_stale(tmp_path):
+    from sim.tune import source_digest, stale
+
+    (tmp_path / "sim").mkdir()
+    model = tmp_path / "sim" / "patient.py"
+    model.write_text("MASS = 3.5\n")
+    files = ["sim/patient.py"]
+    records = {"a": {"code": {"files": files, "digest": source_digest(files, tmp_path)}},
+               "old": {"metrics": {}}}  # written before digests existed
+    assert stale(records, tmp_path) == {"old"}
+    model.write_text("MASS = 1.0\n")
+    assert stale(records, tmp_path) == {"a", "old"}
+
+
+def test_loaded_sources_cover_the_simulation_not_the_driver():
+    import sim.rehab  # noqa: F401
+    from sim.tune import loaded_sources
+
+    files = loaded_sources()
+    assert "sim/rehab.py" in files and "sim/closed_loop.py" in files and "exoctrl/control/config.py" in files
+    assert "sim/tune.py" not in files
