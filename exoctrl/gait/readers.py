@@ -53,7 +53,8 @@ Reader = Callable[[Path, ReadOptions], list[GaitTrial]]
 
 # ----------------------------------------------------------------------------------------------- CSV tables
 def _read_csv(path: Path) -> tuple[list[str], list[list[str]], list[int]]:
-    """Header, rows (padded check) and their 1-based line numbers."""
+    """Header, data rows (blank lines skipped; each must have as many fields as the header) and their 1-based
+    line numbers."""
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         try:
