@@ -116,9 +116,8 @@ class RBFBasis:
     def _set_scratch(self) -> None:
         self._scale = -0.5 / self.width_ ** 2
         self._c2 = (self.centres_ ** 2).sum(axis=1)[None, :]
-        self._diff = np.empty_like(self.centres_)
-        self._d2 = np.empty(self.n_basis_)
-        self._mask = np.empty(self.n_basis_, dtype=bool)
+        self._a = self._scale * self._c2[0]
+        self._g = -2.0 * self._scale * self.centres_
 
     def transform(self, X: object) -> np.ndarray:
         """Features (n, J) of states ``X`` (n, d); each row sums to one."""
@@ -145,20 +144,24 @@ class RBFBasis:
         """Features of one state ``x`` (d,) written into ``out`` (J,), using preallocated scratch only.
 
         For the control tick: no checks and no new arrays beyond numpy's scalars. Not thread-safe (the
-        scratch buffers are shared by the instance).
+        scratch buffers are shared by the instance). Kernels below exp(-30) of the largest are not zeroed
+        here (unlike :meth:`transform`), a difference below 1e-13.
         """
-        diff, d2 = self._diff, self._d2
-        np.subtract(self.centres_, x, out=diff)
-        np.multiply(diff, diff, out=diff)
-        np.sum(diff, axis=1, out=d2)
-        d2 -= d2.min()
-        np.multiply(d2, self._scale, out=d2)
-        np.less(d2, _MIN_EXPONENT, out=self._mask)
-        np.copyto(d2, -np.inf, where=self._mask)
-        np.exp(d2, out=out)
-        out /= out.sum()
+        out /= self.kernels_one(x, out)
         return out
 
+    def kernels_one(self, x: np.ndarray, out: np.ndarray) -> float:
+        """Unnormalised kernels of one state into ``out``, scaled so the largest is 1; returns their sum.
+
+        ``-|x - c_j|^2 / (2 s^2) = a_j + g_j . x + const(x)``, with ``a_j = -|c_j|^2 / (2 s^2)`` and
+        ``g_j = c_j / s^2`` precomputed, and the constant cancels in the normalisation: one matrix-vector
+        product, then the shift by the maximum (no overflow or 0/0 far from every centre) and the exponential.
+        """
+        np.dot(self._g, x, out=out)
+        out += self._a
+        out -= out.max()
+        np.exp(out, out=out)
+        return float(out.sum())
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that define the fitted basis (for saving)."""
         return {"centres": self.centres_, "width": np.array(self.width_)}

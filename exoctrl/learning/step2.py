@@ -69,10 +69,12 @@ class NullspacePolicy:
 
     def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """pi(x) for one state; with ``out`` given, allocation-free apart from numpy scalars."""
-        self.basis_.transform_one(x, self._feat)
+        total = self.basis_.kernels_one(x, self._feat)  # normalising after the product: J -> m divisions
         if out is None:
-            return self.weights_ @ self._feat
-        return np.dot(self.weights_, self._feat, out=out)
+            return (self.weights_ @ self._feat) / total
+        np.dot(self.weights_, self._feat, out=out)
+        out /= total
+        return out
 
     def state(self) -> dict[str, np.ndarray]:
         return {**self.basis_.state(), "weights": self.weights_}

@@ -36,7 +36,7 @@ def limit_cycle_toy(x: np.ndarray) -> np.ndarray:
 
 
 def linear_toy(x: np.ndarray) -> np.ndarray:
-    """A linear (affine) policy ``pi(x) = L x + c``, L = [[1, 2], [3, 4]]^T-style as in the CCL toy 'linear'."""
+    """A linear (affine) policy ``pi(x) = (x1 + 2 x2 - 1, 3 x1 + 4 x2)``, after the CCL toy's 'linear' one."""
     x = np.atleast_2d(x)
     return x @ np.array([[1.0, 3.0], [2.0, 4.0]]) + np.array([-1.0, 0.0])
 
@@ -156,13 +156,6 @@ class WalkingPhaseData:
     def groups(self) -> np.ndarray:
         """(n, 2) array of (subject id, phase index) for :func:`learn_reference`."""
         return np.stack([self.subjects, self.phases], axis=1)
-
-    def subset(self, mask: np.ndarray) -> WalkingPhaseData:
-        """The samples where ``mask`` holds (per-(subject, phase) truth kept whole)."""
-        per_sample = ("X", "U", "subjects", "phases", "cycles", "b", "u_ns", "u_ts")
-        kw = {k: getattr(self, k)[mask] for k in per_sample}
-        return WalkingPhaseData(**kw, A=self.A, N=self.N, pi=self.pi, subject_pi=self.subject_pi,
-                                abnormal=self.abnormal, phase_boundaries=self.phase_boundaries, units=self.units)
 
 
 def make_walking_phase_data(n_subjects: int = 7, n_phases: int = 3, n_cycles: int = 40, samples_per_cycle: int = 100,
