@@ -267,3 +267,11 @@ def test_linear_baseline_recovers_a_linear_map_exactly():
     np.testing.assert_allclose(base.predict(X), U, atol=1e-10)
     assert base.difference(X, U) == pytest.approx(0.0, abs=1e-18)
     assert base.difference(X, U + 1.0) == pytest.approx(2.0 / base.variance_)
+
+
+def test_alg1_does_not_depend_on_the_number_of_threads():
+    d = make_walking_phase_data(n_subjects=2, n_cycles=6, random_state=41)
+    one = learn_reference(d.X, d.U, d.groups, n_jobs=1, random_state=3)
+    two = learn_reference(d.X, d.U, d.groups, n_jobs=2, random_state=3)
+    np.testing.assert_array_equal(one.predict(d.X), two.predict(d.X))
+    assert one.nullspace_spread.tolist() == two.nullspace_spread.tolist()
