@@ -12,6 +12,7 @@ Two ways to run the same listener objects (:class:`~exoctrl.can.host.JointBus`, 
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -39,8 +40,6 @@ class ClockedListener(can.Listener):
     time in synchronous mode and the ``clock`` callable (default ``time.time``) in real time."""
 
     def __init__(self, clock: Callable[[], float] | None = None) -> None:
-        import time
-
         self._clock = clock or time.time
         self._sync_time: float | None = None
 
@@ -50,9 +49,6 @@ class ClockedListener(can.Listener):
     def set_time(self, t: float) -> None:
         """Synchronous mode: frames handed over from now on were received at ``t``."""
         self._sync_time = t
-
-    def on_message_received(self, msg: can.Message) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
 
 
 class SyncDispatcher:
