@@ -27,7 +27,7 @@ import numpy as np
 
 from exoctrl.can.config import can_config
 from exoctrl.can.faults import FaultyBus, random_frames
-from exoctrl.can.host import JointBus
+from exoctrl.can.host import FAULT_WATCHDOG, JointBus
 from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
 from exoctrl.control import types as ctl
 from exoctrl.control.config import AssistConfig
@@ -41,6 +41,14 @@ from sim.drives import DriveArray, DriveConfig
 from sim.patient import PatientSim
 from sim.reference import healthy_curves
 from sim.scenario import Scenario
+
+# After a watchdog trip the drives stay in their safe state until the host clears the latched fault. The
+# supervisor here does that once feedback from every drive has been fresh for this long again; an E-stop is
+# never cleared automatically.
+WATCHDOG_RECOVERY_DELAY = 0.02  # s
+# Garbage frames use every 11-bit id but the E-stop's (0x000): any frame there stops every drive by design.
+GARBAGE_IDS = np.arange(1, 0x800)
+
 
 @dataclass
 class Trace:
@@ -90,6 +98,7 @@ class RunResult:
     interrupted: bool = False
     log_path: Path | None = None
     constraints: np.ndarray | None = None  # (2 legs, K, 2) rows used by the nullspace controller
+    watchdog_recoveries: int = 0
 
     @property
     def realtime_factor(self) -> float:
@@ -208,6 +217,9 @@ class ClosedLoop:
         host.start(0.0)
         drives.publish(0.0, state.q, state.qd)
         cadence = s.cadence_at(0.0)
+        timeout = self.can.feedback_timeout
+        recover_after = int(round(WATCHDOG_RECOVERY_DELAY / dt))
+        healthy, recoveries = 0, 0
         interrupted = False
         wall0 = time.perf_counter()
         try:
@@ -219,6 +231,14 @@ class ClosedLoop:
                     cadence = want
                 self.host_rx.poll(t)
                 fb = host.feedback(t)
+                if np.any(fb.faults & FAULT_WATCHDOG) and np.all(fb.age <= timeout):
+                    healthy += 1
+                    if healthy >= recover_after:
+                        host.clear_faults(t)
+                        recoveries += 1
+                        healthy = 0
+                else:
+                    healthy = 0
                 sensors.t = t
                 sensors.q[:] = fb.position
                 sensors.qd[:] = fb.velocity
@@ -229,7 +249,8 @@ class ClosedLoop:
                 self.host_tx.release(t)
                 self.drive_tx.release(t)
                 if self._garbage_bus is not None:
-                    for msg in random_frames(self._rng, int(self._rng.poisson(self.garbage_rate * dt)), t0=t):
+                    n = int(self._rng.poisson(self.garbage_rate * dt))
+                    for msg in random_frames(self._rng, n, ids=GARBAGE_IDS, t0=t):
                         self._garbage_bus.send(msg)
                     self._garbage_rx.poll(t)
                 drives.poll(t)
@@ -257,7 +278,8 @@ class ClosedLoop:
             host_status=host.status(), drive_status=drives.status(), bus_faults=dict(self.host_tx.counters),
             watchdog=watchdog_report(trace, self.silences, self.watchdog_timeout, dt), wall_seconds=wall,
             interrupted=interrupted, log_path=self.log.path if self.log else None,
-            constraints=None if self.constraints is None else self.constraints.rows_.copy())
+            constraints=None if self.constraints is None else self.constraints.rows_.copy(),
+            watchdog_recoveries=recoveries)
         self.close()
         return result
 

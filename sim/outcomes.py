@@ -121,6 +121,7 @@ def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float
                               if k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")},
         "watchdog_events": int(watchdog_events),
         "watchdog_latency_ms": wd["max_latency_ms"],
+        "watchdog_recoveries": result.watchdog_recoveries,
         "silences_injected": wd["silences"],
         "silences_safe": wd["safe"],
         "frames_rejected": int(host["rejected"] + drive_rejected),

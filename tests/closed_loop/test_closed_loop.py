@@ -82,6 +82,9 @@ def test_bus_silence_puts_every_drive_in_its_safe_state_within_one_tick():
     assert wd["silences"] == 1 and wd["safe"] == 1
     assert 0.0 <= wd["max_latency_ms"] <= 1.0 + 1e-9
     assert run.trace.n == 2000  # the run went on
+    # once the bus is back the supervisor clears the latched watchdog fault and the drives leave the safe state
+    assert run.watchdog_recoveries == 1
+    assert not np.any(run.trace.drive_safe[run.trace.time > 1.2])
 
 
 def test_sensor_nan_gives_a_flagged_safe_command_and_recovers():
