@@ -32,11 +32,13 @@ def render_walk(output: str | Path, subject: str = "S1", pathology: str | None =
         raise InputError(f"frames {frames} outside 1-64")
     if not 0.1 <= duration <= 30 or not 1 <= fps <= 60:
         raise InputError(f"duration {duration} s (0.1-30) or fps {fps} (1-60) out of range")
+    try:
+        import mujoco  # reads MUJOCO_GL; an unknown value raises here
+    except (RuntimeError, ImportError) as exc:
+        raise RenderUnavailable(f"offscreen rendering unavailable: {exc}") from exc
     from sim.patient import PatientSim
 
     sim = PatientSim(subject, pathology, cadence=cadence, seed=seed)  # input checked before any GL work
-    import mujoco
-
     try:
         renderer = mujoco.Renderer(sim.model, height, width)
     except Exception as exc:  # the GL backends raise assorted errors

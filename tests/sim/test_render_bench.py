@@ -35,6 +35,13 @@ def test_render_png_strip(tmp_path):
     assert img.std() > 5  # not a blank frame
 
 
+def test_render_without_gl_skips_with_one_line(tmp_path):
+    res = _cli("render", "-o", str(tmp_path / "walk.png"), env_gl="no-such-backend")
+    assert res.returncode == 0
+    assert res.stderr.startswith("exoctrl render: skipped:") and res.stderr.count("\n") == 1
+    assert not (tmp_path / "walk.png").exists()
+
+
 def test_render_bad_format(tmp_path):
     res = _cli("render", "-o", str(tmp_path / "walk.mp4"))
     assert res.returncode == 2 and "mp4" in res.stderr and res.stderr.count("\n") == 1
