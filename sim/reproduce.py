@@ -59,7 +59,7 @@ class ReproduceConfig:
 
 DEFAULT_CLOSED_LOOP = {"duration": 15.0, "seed": 0, "patient": {"subject": "S6", "pathology": "ankle-mass"},
                        "treadmill": {"cadence": 106.0}}
-QUICK = ReproduceConfig(train=("S1", "S2", "S3"), heldout=("S6",), trials=1, duration=6.0, n_basis=20,
+QUICK = ReproduceConfig(train=("S1", "S2", "S3"), heldout=("S6",), trials=1, duration=10.0, n_basis=20,
                         closed_loop={**DEFAULT_CLOSED_LOOP, "duration": 8.0})
 
 
