@@ -6,6 +6,8 @@
    scenario's faults injected (the baseline stays clean so the calibration is not corrupted).
 3. Per-stride outcomes and summaries of both (``sim.outcomes``), the assisted run's changes against the
    unassisted one, the CAN log of the assisted run and the figures.
+
+``run_sessions`` repeats the trial over rehab sessions with a patient-adaptation model (see there).
 """
 
 from __future__ import annotations
@@ -75,6 +77,55 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
         report["outputs"]["metrics"] = str(metrics)
         atomic_write(metrics, json.dumps(report, indent=2, default=_jsonable))
     return report
+
+
+ADAPTIVE_PATHOLOGIES = ("stiff-knee", "weakness", "spasticity")
+
+
+def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_rate: float = 0.5,
+                 forgetting: float = 0.1, out_dir: str | Path | None = None, calibration: str = "kinematic",
+                 progress: Progress | None = None) -> dict[str, Any]:
+    """Rehab over ``sessions`` sessions with use-dependent recovery and forgetting.
+
+    Patient-adaptation model (per session s, severity sev of a neural impairment): the assistance makes the
+    patient walk with a relative APD reduction r_s = (APD_unassisted - APD_assisted) / APD_unassisted, and
+    the patient keeps part of it: ``sev_{s+1} = sev_s (1 - learning_rate r_s) + forgetting (sev_0 - sev_s)``
+    (clipped to [0, 1]; forgetting pulls back towards the initial impairment). Strapped masses do not
+    adapt, so only ``stiff-knee``, ``weakness`` and ``spasticity`` are accepted. Each session is a full
+    ``run_rehab`` (unassisted measurement walk, then assisted walk) with its own seed.
+    """
+    from exoctrl.errors import InputError
+
+    if scenario.pathology not in ADAPTIVE_PATHOLOGIES:
+        raise InputError(f"sessions: pathology {scenario.pathology!r} does not adapt; use one of "
+                         f"{', '.join(ADAPTIVE_PATHOLOGIES)}")
+    if scenario.controller == "none":
+        raise InputError("sessions: need an assisting controller (controller.kind is 'none')")
+    if not (isinstance(sessions, int) and 1 <= sessions <= 50):
+        raise InputError(f"sessions: {sessions!r} must be an integer 1..50")
+    for name, value in (("learning_rate", learning_rate), ("forgetting", forgetting)):
+        if not 0.0 <= value <= 1.0:
+            raise InputError(f"sessions: {name} {value!r} must be in [0, 1]")
+    severity0 = severity = scenario.severity
+    records = []
+    for k in range(sessions):
+        session = replace(scenario, severity=severity, seed=scenario.seed + k)
+        where = Path(out_dir) / f"session_{k + 1:02d}" if out_dir is not None else None
+        report = run_rehab(session, reference, out_dir=where, calibration=calibration, progress=progress)
+        un, a = report["unassisted"], report["summary"]
+        gain = max(0.0, (un["apd"] - a["apd"]) / un["apd"]) if un["apd"] > 0 else 0.0
+        records.append({"session": k + 1, "severity": severity, "apd_unassisted": un["apd"], "apd_assisted": a["apd"],
+                        "apd_reduction": gain, "torque_rms": a["torque_rms"], "cadence": a["cadence"],
+                        "step_length": a["step_length"], "outputs": report["outputs"]})
+        if report["interrupted"]:
+            break
+        severity = min(1.0, max(0.0, severity * (1.0 - learning_rate * gain) + forgetting * (severity0 - severity)))
+    result = {"sessions": records, "model": {"learning_rate": learning_rate, "forgetting": forgetting,
+                                             "initial_severity": severity0},
+              "interrupted": len(records) < sessions}
+    if out_dir is not None:
+        atomic_write(Path(out_dir) / "sessions.json", json.dumps(result, indent=2, default=_jsonable))
+    return result
 
 
 def _reporter(progress: Progress | None, name: str, every: int = 500) -> Callable[[int, int], None] | None:

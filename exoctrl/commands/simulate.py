@@ -23,6 +23,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="bus-silence@T[:DURATION], drop:PROB, late:MS, garbage:FRAMES_PER_S, sensor-nan@T, "
                              "stuck-sensor@T (repeatable)")
     parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
+    parser.add_argument("--sessions", type=int, help="rehab over N sessions with patient adaptation (neural "
+                        "impairments: stiff-knee, weakness, spasticity)")
+    parser.add_argument("--learning-rate", type=float, default=0.5, help="patient adaptation per session (0..1)")
+    parser.add_argument("--forgetting", type=float, default=0.1, help="pull back to the initial impairment (0..1)")
     parser.add_argument("--calibration", choices=("kinematic", "algorithm2"), default="kinematic",
                         help="how the patient's per-phase constraints are estimated from the unassisted walk")
 
@@ -64,10 +68,16 @@ def scenario_from_args(args: argparse.Namespace, defaults: dict | None = None):
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.progress import progress_reporter
-    from sim.rehab import load_reference, run_rehab
+    from sim.rehab import load_reference, run_rehab, run_sessions
 
     scenario = scenario_from_args(args)
     reference = load_reference(scenario.reference)
+    if args.sessions is not None:
+        result = run_sessions(scenario, reference, args.sessions, learning_rate=args.learning_rate,
+                              forgetting=args.forgetting, out_dir=args.output, calibration=args.calibration,
+                              progress=progress_reporter(quiet=args.json))
+        print(json.dumps(result, default=str) if args.json else format_sessions(result))
+        return 130 if result["interrupted"] else 0
     report = run_rehab(scenario, reference, out_dir=args.output, calibration=args.calibration,
                        progress=progress_reporter(quiet=args.json))
     if args.json:
@@ -98,4 +108,12 @@ def format_report(report: dict) -> str:
                  f"real-time factor {a['realtime_factor']:.1f}x")
     for name, path in sorted(report["outputs"].items()):
         lines.append(f"{name}: {path}")
+    return "\n".join(lines)
+
+
+def format_sessions(result: dict) -> str:
+    lines = [f"{'session':>7} {'severity':>8} {'APD unassisted':>15} {'APD assisted':>13} {'torque RMS':>11}"]
+    for r in result["sessions"]:
+        lines.append(f"{r['session']:>7} {r['severity']:>8.3f} {r['apd_unassisted']:>15.4f} {r['apd_assisted']:>13.4f} "
+                     f"{r['torque_rms']:>11.2f}")
     return "\n".join(lines)

@@ -103,3 +103,25 @@ def test_garbage_frames_are_rejected_and_counted():
     rejected = run.host_status["counters"]["rejected"] + run.host_status["counters"]["unknown_id"] + drives["foreign"]
     assert rejected > 500
     assert limit_hits(run.trace) == {"velocity": 0, "torque": 0, "range": 0}
+
+
+def test_sessions_follow_the_adaptation_model(reference):
+    from sim.rehab import run_sessions
+
+    s = scenario_from_dict({"duration": 6.0, "patient": {"subject": "S2", "pathology": "stiff-knee"},
+                            "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3}})
+    result = run_sessions(s, reference, 2, learning_rate=0.5, forgetting=0.1)
+    first, second = result["sessions"]
+    assert first["apd_assisted"] < first["apd_unassisted"]
+    r = (first["apd_unassisted"] - first["apd_assisted"]) / first["apd_unassisted"]
+    assert second["severity"] == pytest.approx(1.0 * (1 - 0.5 * r) + 0.1 * (1.0 - 1.0))
+    assert second["apd_unassisted"] < first["apd_unassisted"]  # a milder impairment walks closer to pi_ref
+
+
+def test_sessions_refuse_a_strapped_mass(reference):
+    from exoctrl.errors import InputError
+    from sim.rehab import run_sessions
+
+    s = scenario_from_dict({"patient": {"pathology": "ankle-mass"}})
+    with pytest.raises(InputError, match="does not adapt"):
+        run_sessions(s, reference, 2)
