@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
+from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write
 from sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
 from sim.outcomes import changes, stride_table, summarise
@@ -24,6 +25,7 @@ from sim.scenario import Scenario
 
 DEFAULT_REFERENCE = Path(__file__).resolve().parents[1] / "exoctrl" / "data" / "reference.exo"
 SETTLE = 3.0  # s at the start of each walk left out of the summaries (start-up transient)
+MIN_CALIBRATION = 2.0  # s of walking after SETTLE that calibrating N_k needs
 Progress = Callable[[str, int, int], None]
 
 
@@ -41,6 +43,9 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
 
     Returns ``{"summary", "unassisted", "changes", "strides", "strides_unassisted", "constraints",
     "outputs", "interrupted"}``; Ctrl-C during a walk keeps what ran and still writes it."""
+    if scenario.duration < SETTLE + MIN_CALIBRATION:
+        raise InputError(f"duration: {scenario.duration:g} s is too short; each walk needs at least "
+                         f"{SETTLE + MIN_CALIBRATION:g} s ({SETTLE:g} s start-up + {MIN_CALIBRATION:g} s calibration)")
     out = Path(out_dir) if out_dir is not None else None
     baseline_loop = ClosedLoop(replace(scenario, faults=()), reference=reference, controller="none")
     baseline = baseline_loop.run(on_tick=_reporter(progress, "unassisted"))
@@ -94,8 +99,6 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
     adapt, so only ``stiff-knee``, ``weakness`` and ``spasticity`` are accepted. Each session is a full
     ``run_rehab`` (unassisted measurement walk, then assisted walk) with its own seed.
     """
-    from exoctrl.errors import InputError
-
     if scenario.pathology not in ADAPTIVE_PATHOLOGIES:
         raise InputError(f"sessions: pathology {scenario.pathology!r} does not adapt; use one of "
                          f"{', '.join(ADAPTIVE_PATHOLOGIES)}")

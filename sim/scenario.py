@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
 
 CONTROLLER_KINDS = ("nullspace", "path", "template", "none")
@@ -253,7 +254,11 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
     controller = dict(controller)
     if "kind" in controller:
         values["controller"] = problems.string("controller.kind", controller.pop("kind"), CONTROLLER_KINDS)
-    values["gains"] = controller  # checked against the controller's own configuration by the runner
+    try:
+        AssistConfig.from_mapping(controller)
+    except (InputError, TypeError) as exc:
+        problems.append(f"controller: {exc}")
+    values["gains"] = controller
 
     reference = data.get("reference", {}) if isinstance(data.get("reference", {}), dict) else {}
     if "path" in reference:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
@@ -73,6 +74,11 @@ class AssistConfig:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v >= 0:
                 raise bad(key, "must be a number >= 0")
+        for key in ("weights", "gain", "deadband"):
+            v = getattr(self, key)
+            if v is not None and not (isinstance(v, tuple) and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+                raise bad(key, "must be a list of numbers")
         if not 0 <= self.boundary_fade < 0.5:
             raise bad("boundary_fade", "must be in [0, 0.5) (fraction of the cycle)")
         if not 0 <= self.min_confidence <= 1:
