@@ -34,7 +34,7 @@ from exoctrl.control.config import AssistConfig
 from exoctrl.control.constraints import PhaseConstraints
 from exoctrl.control.controller import Controller, nullspace_controller
 from exoctrl.control.corrections import PathTracking, TemplateTracking, Transparent
-from exoctrl.control.phase import EventPhaseEstimator
+from exoctrl.control.phase import EventPhaseEstimator, PhaseEstimator
 from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS
 from sim.drives import DriveArray, DriveConfig
@@ -114,14 +114,18 @@ def healthy_template(n_points: int = 100) -> np.ndarray:
 
 
 def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
-                     constraints: PhaseConstraints | None = None, cadence: float = 106.0) -> Controller:
+                     constraints: PhaseConstraints | None = None, cadence: float = 106.0,
+                     estimator: PhaseEstimator | None = None) -> Controller:
     """The controller of a scenario: ``nullspace`` (needs ``reference`` and ``constraints``), ``template``
     (impedance to the healthy template in time, at ``cadence``), ``path`` (Lokomat-style path control) or
-    ``none`` (transparent). All use the foot-contact phase estimator on the reference's phase boundaries."""
+    ``none`` (transparent). Phase from foot contact on the reference's phase boundaries unless
+    ``estimator`` is given."""
+    boundaries = tuple(reference.phase_boundaries) if reference is not None else (0.0, 0.5, 0.73)
+    estimator = estimator or EventPhaseEstimator(boundaries)
     if kind == "nullspace":
         if reference is None or constraints is None:
             raise InputError("controller nullspace: needs a reference policy and the patient's constraints")
-        return nullspace_controller(reference, constraints, config)
+        return nullspace_controller(reference, constraints, config, estimator=estimator)
     corrections = {
         "template": lambda: TemplateTracking(healthy_template(), period=120.0 / cadence),
         "path": lambda: PathTracking(healthy_template()),
@@ -129,8 +133,7 @@ def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
     }
     if kind not in corrections:
         raise InputError(f"controller: unknown kind {kind!r} (nullspace, template, path, none)")
-    boundaries = tuple(reference.phase_boundaries) if reference is not None else (0.0, 0.5, 0.73)
-    return Controller(corrections[kind](), EventPhaseEstimator(boundaries), config)
+    return Controller(corrections[kind](), estimator, config)
 
 
 class _SensorFaults:

@@ -49,3 +49,18 @@ def test_bad_flags_are_one_line_and_exit_2(tmp_path):
     for args in (["--inject", "teleport@3"], ["--pathology", "wobbly"], ["--cadence", "500"]):
         proc = exoctrl("simulate", *args, "-o", str(tmp_path / "out"))
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
+
+
+def test_replay_reruns_the_controller_on_the_logged_feedback(tmp_path):
+    from sim.closed_loop import ClosedLoop
+    from sim.scenario import scenario_from_dict
+
+    log = tmp_path / "none.asc"
+    ClosedLoop(scenario_from_dict({"duration": 2.0, "controller": {"kind": "none"}}), can_log=log).run()
+    proc = exoctrl("replay", str(log), "--controller", "none", "--json")
+    assert proc.returncode == 0, proc.stderr
+    rerun = json.loads(proc.stdout)["controller"]
+    assert rerun["ticks"] >= 1990
+    # transparent: set-point = measured velocity, so the re-run matches the log up to the 0.001 rad/s scale
+    assert rerun["setpoint_rms_difference"] < 1e-3
+    assert rerun["correction_rms"] == 0.0
