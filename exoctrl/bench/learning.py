@@ -260,7 +260,8 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append(row("Step 1 walking groups, Eq. 3 start", result["step1_walking"]["direct"]))
     e, a, i = result["eq8"], result["alg1"], result["identifiability"]
     lines += ["", f"Eq. 8 angle error, noise-free: grid max {e['grid_max_deg']:.3f} deg, exact max "
-                  f"{e['exact_max_deg']:.1e} deg; 2-D constraint in 4-D: max |N_hat - N| {e['exact_4d_max_abs_error']:.1e}",
+                  f"{e['exact_max_deg']:.1e} deg; 2-D constraint in 4-D: max |N_hat - N| "
+                  f"{e['exact_4d_max_abs_error']:.1e}",
               f"Algorithm 1: {a['n_samples']} samples, {a['n_groups']} groups: {a['seconds']:.1f} s wall "
               f"({a['cpu_seconds']:.1f} s CPU of this process, {a['n_jobs']} threads); pi NUPE {a['pi_nupe']:.1e}",
               f"ReferencePolicy.predict_one: {result['predict_one_us']:.1f} us per call",

@@ -222,8 +222,8 @@ def learn_reference(X: object, U: object, groups: object, *,
 
     X (n, d) states, U (n, m) actions, ``groups`` (n, 2): per sample (subject id, phase index k); subject ids
     may be ints or strings. ``n_basis`` is Step 1's (``"auto"``: held-out choice per group),
-    ``policy_n_basis`` Step 2's; Step 2 and the RBF baseline use a random subset of at most
-    ``policy_max_samples`` samples (the subset is recorded nowhere else: it is drawn from ``random_state``). Groups whose component is not identifiable (see
+    ``policy_n_basis`` Step 2's; Step 2 and the RBF baseline use a random subset (drawn from ``random_state``)
+    of at most ``policy_max_samples`` samples. Groups whose component is not identifiable (see
     :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (and listed in
     ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``n_jobs`` threads fit the groups. Every group is seeded from ``random_state`` and its
@@ -285,7 +285,8 @@ def learn_reference(X: object, U: object, groups: object, *,
                                                f"subject {key[0]!r}, phase {key[1]}")
             group_rows.append({"subject": key[0], "phase": key[1], "n_samples": int(len(idx)),
                                "n_basis": int(comp.n_basis_), "eq5_objective": comp.objective_,
-                               "task_variation": comp.task_variation_, "task_fraction": comp.task_fraction_, "ambiguity": comp.ambiguity_, "identifiable": bool(comp.identifiable_),
+                               "task_variation": comp.task_variation_, "task_fraction": comp.task_fraction_,
+                               "ambiguity": comp.ambiguity_, "identifiable": bool(comp.identifiable_),
                                "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean()))})
         spread = np.array([np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
                            for k in range(len(bounds))])

@@ -134,7 +134,7 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
     (removing how u changes with the state); the residual covariance has eigenvalues l_1 <= ... <= l_m.
     Variation of b at similar states scatters u along the columns of A^+ (l_m grows); noise alone scatters
     it evenly. Returns (median over samples of sqrt(l_m / l_1), median of the main scatter's sd over RMS|u|):
-    the first is about 1.5 for pure noise and the ratio of task variation to noise (sd) when b varies; the
+    the first is about 1.3-1.5 for pure noise and the ratio of task variation to noise (sd) when b varies; the
     second is the task variation relative to the motion itself.
     """
     from scipy.spatial import cKDTree
@@ -184,8 +184,9 @@ def _contiguous_split(n: int, rng: np.random.Generator, n_blocks: int = 8, n_val
 class NullspaceComponent:
     """Step 1 (Eq. 5): learn ``u_ns_hat(x) = W beta(x)`` for one subset whose constraint A is consistent.
 
-    Minimises ``E1 = sum_i |(v_i v_i^T / |v_i|^2) u_i - v_i|^2``, ``v_i = W beta(x_i)``, by
-    Levenberg-Marquardt with the exact Jacobian (:func:`levenberg_marquardt`). Starting points, best final E1 wins:
+    Minimises ``E1 = sum_i |(v_i v_i^T / |v_i|^2) u_i - v_i|^2``, ``v_i = W beta(x_i)`` (plus a ridge of
+    relative size ``regularisation`` on W) by Levenberg-Marquardt with the exact Jacobian
+    (:func:`levenberg_marquardt`). Starting points; the lowest final E1 wins:
 
     1. the direct regression of u on beta (Eq. 3) projected off the p dominant directions of its residual
        covariance, p = 1..m-1 (when b varies at a given x, u scatters along the columns of A^+: that scatter
@@ -196,7 +197,7 @@ class NullspaceComponent:
     The starts run in this order and stop early once two of them reach the same minimum (same lowest cost
     within 0.1% and the same predictions within 2% RMS).
 
-    ``init="direct"`` drops start 2 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
+    ``init="direct"`` drops start 1 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
     ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
 
     At most ``max_samples`` samples (a random subset) enter the optimisation; :meth:`predict` works for any
@@ -207,29 +208,25 @@ class NullspaceComponent:
     samples. An int fixes J.
 
     Identifiability, three numbers. ``task_variation_`` (:func:`task_variation`): the scatter of u at similar
-    states along its main direction over the scatter across it; pure noise gives ~1.5, and Eq. 5 needs b to
-    vary: below ``min_task_variation`` the component is not identifiable; ``task_fraction_``: that scatter
-    relative to RMS|u|, at least ``min_task_fraction``. And when b barely varies Eq. 5 is
-    flat along a family of solutions, so the starts stop at different members of it with (nearly) the same
-    cost: ``ambiguity_`` is the largest
-    RMS difference between the best fit and another start within ``ambiguity_cost_ratio`` x its cost,
-    relative to the best fit's RMS (0: all near-best starts agree), below ``max_ambiguity``. When a
-    test fails, ``identifiable_`` is False and an :class:`IdentifiabilityWarning` is raised unless ``warn=False``; the fit
-    is still returned, but should not be trusted. It needs at least two starts (the default has three).
+    states along its main direction over the scatter across it (pure noise gives about 1.3-1.5); Eq. 5
+    needs b to vary, so it must reach ``min_task_variation``. ``task_fraction_``: that scatter relative to
+    RMS|u|, at least ``min_task_fraction``. ``ambiguity_``: when b barely varies, Eq. 5 is flat along a
+    family of solutions and the starts stop at different members of it with (nearly) the same cost; this
+    is the largest RMS difference between the best fit and another start within ``ambiguity_cost_ratio`` x
+    its cost, relative to the best fit's RMS (0: all near-best starts agree), and must stay below
+    ``max_ambiguity``. When a test fails, ``identifiable_`` is False and an :class:`IdentifiabilityWarning`
+    is raised unless ``warn=False``; the fit is still returned, but should not be trusted.
 
     Fitted attributes: ``basis_``, ``weights_`` (m, J), ``n_basis_``, ``candidate_scores_`` {J: held-out E1 /
     held-out sum |u|^2}, ``objective_`` (E1 / sum |u|^2 on the fitting samples), ``task_variation_``,
-    ``task_fraction_``, ``ambiguity_``,
-    ``identifiable_``, ``n_starts_`` (starting points tried).
+    ``task_fraction_``, ``ambiguity_``, ``identifiable_``, ``n_starts_`` (starting points run).
     """
 
     def __init__(self, n_basis: int | str = "auto", n_restarts: int = 2,
                  random_state: int | np.random.Generator | None = None, *,
                  candidates: tuple[int, ...] = DEFAULT_CANDIDATES, max_samples: int = 1000,
                  regularisation: float = 1e-4, min_task_variation: float = 3.0, min_task_fraction: float = 0.02,
-                 max_ambiguity: float = 0.25,
-                 ambiguity_cost_ratio: float = 1.5,
-                 centres: str = "kmeans",
+                 max_ambiguity: float = 0.25, ambiguity_cost_ratio: float = 1.5, centres: str = "kmeans",
                  width: float | str = "auto", width_factor: float = 2.0, init: str = "all",
                  max_iter: int = 100, tol: float = 1e-6, warn: bool = True) -> None:
         self.n_basis = n_basis
@@ -324,7 +321,8 @@ class NullspaceComponent:
         W0 = ridge_regression(B, U, self.regularisation)
         resid = U - B @ W0.T
         _, vecs = np.linalg.eigh(resid.T @ resid)
-        projected = [(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)] if self.init == "all" else []
+        projected = ([(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)]
+                     if self.init == "all" else [])
         if first_only:
             starts = projected[:1] or [W0]
         else:

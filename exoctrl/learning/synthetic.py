@@ -29,7 +29,7 @@ def nullspace_projection(A: np.ndarray) -> np.ndarray:
 
 
 def limit_cycle_toy(x: np.ndarray) -> np.ndarray:
-    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]`` (the issue's Step 2 set)."""
+    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]`` (issue's toy sets)."""
     x = np.atleast_2d(x)
     r = 0.75 - (x ** 2).sum(axis=1)
     return -np.stack([r * x[:, 0] - x[:, 1], r * x[:, 1] + x[:, 0]], axis=1)

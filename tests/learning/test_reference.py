@@ -1,5 +1,6 @@
 """Algorithm 1, Algorithm 2 (APD), the reference file and input validation, on synthetic cohorts."""
 
+import io
 import json
 import zipfile
 
@@ -154,16 +155,17 @@ def test_truncated_foreign_and_newer_files_are_clear_errors(tmp_path, reference)
             for item in src.namelist():
                 data = src.read(item)
                 if item == "meta.json.npy":
-                    arr = np.load(__import__("io").BytesIO(data))
+                    arr = np.load(io.BytesIO(data))
                     meta = edit(json.loads(arr.tobytes().decode()))
-                    buf = __import__("io").BytesIO()
+                    buf = io.BytesIO()
                     np.save(buf, np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
                     data = buf.getvalue()
                 dst.writestr(item, data)
         return dst_path
 
     newer = rewrite("newer.exo", lambda m: {**m, "format_version": FORMAT_VERSION + 1})
-    with pytest.raises(InputError, match=rf"newer\.exo: written by a newer exoctrl \(format version {FORMAT_VERSION + 1}"):
+    newer_msg = rf"newer\.exo: written by a newer exoctrl \(format version {FORMAT_VERSION + 1}"
+    with pytest.raises(InputError, match=newer_msg):
         ReferencePolicy.load(newer)
     other = rewrite("other.exo", lambda m: {**m, "format": "something-else"})
     with pytest.raises(InputError, match=r"other\.exo: not an exoctrl reference file \(format 'something-else'"):
@@ -249,7 +251,8 @@ def test_groups_without_task_variation_are_flagged_and_left_out():
     groups = [(f"H{s}", k) for s, k in healthy.groups] + [("F", k) for k in fixed.phases]
     with pytest.warns(IdentifiabilityWarning, match="not identifiable in subject 'F', phase"):
         ref = learn_reference(X, U, groups)
-    assert sorted((e["subject"], e["phase"]) for e in ref.training_summary["excluded"]) == [("F", 0), ("F", 1), ("F", 2)]
+    excluded = sorted((e["subject"], e["phase"]) for e in ref.training_summary["excluded"])
+    assert excluded == [("F", 0), ("F", 1), ("F", 2)]
     assert all(g["identifiable"] for g in ref.training_summary["groups"] if g["subject"] != "F")
     assert nupe(healthy.pi(healthy.X), ref.predict(healthy.X)) < 0.01
     # kept in, the fixed walker's components (which are u itself) would bias the policy
