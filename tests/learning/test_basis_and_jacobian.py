@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from exoctrl.errors import InputError
 from exoctrl.learning import RBFBasis, eq5_jacobian, eq5_residuals
@@ -95,3 +97,16 @@ def test_levenberg_marquardt_reaches_the_exact_solution_of_a_consistent_problem(
     W, cost, _ = levenberg_marquardt(B, U, np.full((2, 4), 0.3), 1e-15, max_iter=200, tol=1e-14)
     assert cost < 1e-12
     np.testing.assert_allclose(B @ W.T, np.broadcast_to(v_star, (n, 2)), atol=1e-5)
+
+
+_BASIS = RBFBasis(36, random_state=0).fit(np.random.default_rng(5).uniform(-1, 2, (500, 2)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2))
+def test_features_stay_finite_and_normalised_for_any_reasonable_state(x):
+    x = np.asarray(x)
+    out = np.empty(_BASIS.n_basis_)
+    _BASIS.transform_one(x, out)
+    assert np.isfinite(out).all() and np.all(out >= 0) and out.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(out, _BASIS.transform(x[None])[0], atol=1e-9)
