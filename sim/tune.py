@@ -78,7 +78,7 @@ RESULTS = "results.jsonl"
 _TOP = {"duration", "seed", "calibration", "processes", "cohort", "controller", "grid", "selection", "reference"}
 _SECTIONS = {"cohort": {"subjects", "pathologies", "cadence"}, "controller": {"kind", "fixed"},
              "selection": {"max_interference", "tie"}, "reference": {"path"}}
-# Per-run measures copied from run_rehab's report (all but the wall-clock ones are deterministic).
+# Per-run measures taken from run_rehab's report (deterministic for a seeded scenario and fixed code).
 _RUN_KEYS = ("apd_unassisted", "apd", "apd_reduction", "cadence_change", "step_length_change", "interference",
              "torque_rms", "torque_peak", "limit_hits", "qp_failures", "strides")
 

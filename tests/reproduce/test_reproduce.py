@@ -81,6 +81,8 @@ def test_quick_experiment_end_to_end(tmp_path, capsys):
             assert 0.0 <= group[key] <= 1.0
         for state in ("normal", "abnormal"):
             assert group[state]["n"] >= 1 and group[state]["apd"] > 0
+    held = report["fig8"]["heldout"]  # the paper's claim, on the held-out subject
+    assert held["abnormal"]["apd"] > held["normal"]["apd"]
     rows = {r["controller"]: r for r in report["closed_loop"]}
     assert set(rows) == {"none", "template", "path", "nullspace"}
     assert len({r["apd_unassisted"] for r in rows.values()}) == 1  # one seeded patient, one unassisted walk
