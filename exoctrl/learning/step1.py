@@ -278,13 +278,11 @@ class NullspaceComponent:
             self.basis_, warm = self._basis(J, rng).fit(X, where=where), []
         self.n_basis_ = self.basis_.n_basis_
         B = self.basis_.transform(X)
-        self._X_fit, self._U_fit = X, U
         fits = self._optimise(B, U, rng, self.n_restarts, warm)
         self.weights_, cost = min(fits, key=lambda wc: wc[1])
         self.n_starts_ = len(fits)
         self.objective_ = 2.0 * cost / float((U ** 2).sum())
-        self._identifiability(B, fits, where)
-        del self._X_fit, self._U_fit
+        self._identifiability(X, U, B, fits, where)
         return self
 
     def _basis(self, J: int, rng: np.random.Generator) -> RBFBasis:
@@ -338,9 +336,9 @@ class NullspaceComponent:
                 break  # two starts reach the same minimum: further restarts are unlikely to beat it
         return fits
 
-    def _identifiability(self, B: np.ndarray, fits: list[tuple[np.ndarray, float]], where: str) -> None:
-        """Ambiguity: the largest RMS difference, relative to the best fit's RMS, between the best fit and any
-        other start that ended within ``ambiguity_cost_ratio`` of its cost. Unidentifiable data make Eq. 5 flat
+    def _identifiability(self, X: np.ndarray, U: np.ndarray, B: np.ndarray, fits: list[tuple[np.ndarray, float]],
+                         where: str) -> None:
+        """The three identifiability numbers (class docstring). Ambiguity: unidentifiable data make Eq. 5 flat
         along a family of solutions (every v with v.(u - v) = 0 when u does not vary), so different starts stop
         at different members with the same cost; identifiable data send them to one minimum."""
         costs = np.array([c for _, c in fits])
@@ -350,7 +348,7 @@ class NullspaceComponent:
         near = [w for w, c in fits if c <= costs.min() * self.ambiguity_cost_ratio + np.finfo(float).tiny]
         self.ambiguity_ = max(float(np.sqrt(np.mean(((B @ (w - best_w).T) ** 2).sum(axis=1)))) / scale
                               for w in near)
-        self.task_variation_, self.task_fraction_ = task_variation(self._X_fit, self._U_fit)
+        self.task_variation_, self.task_fraction_ = task_variation(X, U)
         self.identifiable_ = (self.ambiguity_ < self.max_ambiguity and self.task_variation_ >= self.min_task_variation
                               and self.task_fraction_ >= self.min_task_fraction)
         if not self.identifiable_ and self.warn:
