@@ -20,10 +20,20 @@ SEED0 = 1000
 FAIL = 0.05  # an error above this is a failed fit (the threshold)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="5 seeds, a 30k-sample Algorithm 1, 4+4 APD subjects")
-    parser.add_argument("--seeds", type=int, default=None, help="seeds per toy set (default 20, quick 5)")
-    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes")
+    parser.add_argument("--seeds", type=_positive_int, default=None, help="seeds per toy set (default 20, quick 5)")
+    parser.add_argument("--jobs", type=_positive_int, default=min(2, os.cpu_count() or 1), help="worker processes")
 
 
 def _map(fn: Callable[[Any], Any], items: Iterable[Any], jobs: int) -> list[Any]:
