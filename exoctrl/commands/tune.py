@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 HELP = "Sweep correction gains over simulated patients: table, Pareto plot, recommended scenario (resumable)"
 
@@ -19,12 +20,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
-    from sim.tune import format_table, load_tune_config, sweep
+    from pathlib import Path
+
+    from sim.tune import RESULTS, format_table, load_tune_config, read_results, sweep
 
     if args.processes is not None and args.processes < 1:
         raise InputError(f"--processes {args.processes}: must be >= 1")
     config = load_tune_config(args.config)
-    result = sweep(config, args.output, processes=args.processes, quiet=args.json)
+    try:
+        result = sweep(config, args.output, processes=args.processes, quiet=args.json)
+    except KeyboardInterrupt:
+        kept = len(read_results(Path(args.output) / RESULTS))
+        print(f"exoctrl tune: interrupted; {kept} finished run(s) kept in {Path(args.output) / RESULTS}, "
+              "the same command continues the sweep", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(result))
     else:
