@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,7 +24,7 @@ from sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
 from sim.outcomes import changes, stride_table, summarise
 from sim.scenario import Scenario
 
-DEFAULT_REFERENCE = Path(__file__).resolve().parents[1] / "exoctrl" / "data" / "reference.exo"
+DEFAULT_REFERENCE = Path(str(files("exoctrl") / "data" / "reference.exo"))
 SETTLE = 3.0  # s at the start of each walk left out of the summaries (start-up transient)
 MIN_CALIBRATION = 2.0  # s of walking after SETTLE that calibrating N_k needs
 Progress = Callable[[str, int, int], None]
