@@ -43,3 +43,16 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str, encoding: str 
             fh.flush()
             os.fsync(fh.fileno())
     return Path(path)
+
+
+def json_default(obj: object) -> object:
+    """``json.dumps(default=...)`` for numpy scalars and arrays and paths; anything else is an error."""
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")

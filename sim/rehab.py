@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from exoctrl.errors import InputError
-from exoctrl.fileio import atomic_write
+from exoctrl.fileio import atomic_write, json_default
 from sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
 from sim.outcomes import changes, stride_table, summarise
 from sim.scenario import Scenario
@@ -81,7 +81,7 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
             report["outputs"]["can_log"] = str(main.log_path)
         metrics = out / "metrics.json"
         report["outputs"]["metrics"] = str(metrics)
-        atomic_write(metrics, json.dumps(report, indent=2, default=_jsonable))
+        atomic_write(metrics, json.dumps(report, indent=2, default=json_default))
     return report
 
 
@@ -128,7 +128,7 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
                                              "initial_severity": severity0},
               "interrupted": len(records) < sessions}
     if out_dir is not None:
-        atomic_write(Path(out_dir) / "sessions.json", json.dumps(result, indent=2, default=_jsonable))
+        atomic_write(Path(out_dir) / "sessions.json", json.dumps(result, indent=2, default=json_default))
     return result
 
 
@@ -149,13 +149,3 @@ def _scenario_dict(s: Scenario) -> dict[str, Any]:
             "schedule": [list(r) for r in s.schedule], "controller": s.controller, "gains": s.gains,
             "reference": s.reference, "bus": s.bus, "duration": s.duration, "seed": s.seed,
             "faults": [f.__dict__ for f in s.faults]}
-
-
-def _jsonable(obj: Any) -> Any:
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from exoctrl.fileio import atomic_write
+from exoctrl.fileio import atomic_write, json_default
 
 CADENCE_CLASSES = (("slow", (93.0, 106.0)), ("average", (119.0,)), ("fast", (129.0, 140.0)))
 CONTROLLERS = ("none", "template", "path", "nullspace")
@@ -239,7 +239,7 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
         "timing_s": {k: round(v, 1) for k, v in timing.items()}, "outputs": outputs,
     }
     outputs["json"] = str(out / "reproduce.json")
-    atomic_write(out / "reproduce.json", json.dumps(report, indent=2, default=_jsonable))
+    atomic_write(out / "reproduce.json", json.dumps(report, indent=2, default=json_default))
     return report
 
 
@@ -270,14 +270,6 @@ def closed_loop_table(base: dict[str, Any], reference_path: Path, processes: int
     return [{"controller": r["key"], "subject": r["subject"], "pathology": r["pathology"],
              "gains": next(j.scenario["controller"] for j in jobs if j.key == r["key"]), **r["metrics"],
              "apd_change": -r["metrics"]["apd_reduction"], "wall_seconds": r["wall_seconds"]} for r in records]
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
 
 
 def format_report(report: dict[str, Any]) -> str:

@@ -101,7 +101,9 @@ class AssistConfig:
         for key in values:
             if key not in known:
                 raise InputError(f"assist config: unknown key {key!r} (known: {', '.join(sorted(known))})")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()}
+        per_phase = {"weights", "gain", "deadband"}  # a single number means the same for every phase / joint
+        kw = {k: (tuple(v) if isinstance(v, list) else (v,) if k in per_phase and isinstance(v, (int, float))
+                  and not isinstance(v, bool) else v) for k, v in values.items()}
         return cls(**kw)
 
     def per_phase(self, values: tuple[float, ...], n_phases: int, key: str) -> list[float]:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.fileio import atomic_write
+from exoctrl.fileio import atomic_write, json_default
 from exoctrl.learning._checks import pair
 from exoctrl.learning._linalg import single_threaded_blas
 from exoctrl.learning.baselines import DirectPolicy
@@ -27,14 +27,6 @@ from exoctrl.learning.step2 import NullspacePolicy
 FORMAT = "exoctrl-reference"
 FORMAT_VERSION = 1
 DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
 
 
 def check_phase_boundaries(phase_boundaries: object) -> tuple[float, ...]:
@@ -150,7 +142,7 @@ class ReferencePolicy:
             "metadata": self.metadata,
             "training_summary": self.training_summary,
         }
-        arrays["meta.json"] = np.frombuffer(json.dumps(meta, default=_json_default).encode(), dtype=np.uint8)
+        arrays["meta.json"] = np.frombuffer(json.dumps(meta, default=json_default).encode(), dtype=np.uint8)
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         return atomic_write(path, buf.getvalue())
@@ -235,7 +227,7 @@ def learn_reference(X: object, U: object, groups: object, *,
     subjects, phases = parse_groups(groups, X.shape[0], len(bounds))
     meta = {"units": {"x": "rad", "u": "rad/s"}, **(metadata or {})}
     try:
-        json.dumps(meta, default=_json_default)
+        json.dumps(meta, default=json_default)
     except (TypeError, ValueError) as exc:
         raise InputError(f"metadata: not JSON-serialisable ({exc})") from None
     subj_arr = np.asarray(subjects, dtype=object)
