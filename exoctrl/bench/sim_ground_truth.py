@@ -1,0 +1,106 @@
+"""``exoctrl bench sim-ground-truth``: the learning core on the simulated cohort, against its ground truth.
+
+The simulated patient knows its task constraint A_k at every sample, so the true nullspace component of
+the observed motion is ``N_k u`` (``N_k = I - a_k^T a_k``, the saved ``A`` rows, ``u`` the joint
+velocities). Per subject and phase (left leg, all cadences pooled, as Algorithm 1 groups them), this fits
+Step 1 (``NullspaceComponent``, Eq. 5) and reports its error against ``N_k u``, and compares a reference
+policy with the patient's healthy pi along the healthy path, inside the foot-task nullspace.
+
+JSON keys: ``step1`` (list of {subject, phase, n, nupe, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
+mean |N u|^2), ``step1_median_nupe``, ``reference`` (the file compared), ``pi_error`` (per cadence: median
+over the cycle of |N (pi_ref - pi)| / |N pi|), ``settings``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+HELP = "Step 1 and pi_ref on the simulated cohort against its ground truth (A_k, the patient's pi)"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="one subject, three cadences, 10 s trials")
+    parser.add_argument("--reference", default="default", help="reference policy to compare with the patient's pi")
+    parser.add_argument("--processes", type=int, default=2)
+
+
+def _trial(spec):
+    from sim.cohort import simulate_trial
+
+    return spec.subject, simulate_trial(spec)
+
+
+def _nullspace(rows: np.ndarray) -> np.ndarray:
+    a = rows / np.linalg.norm(rows, axis=1, keepdims=True)
+    return np.eye(2)[None] - a[:, :, None] * a[:, None, :]
+
+
+def pi_errors(reference, cadences) -> dict[str, float]:
+    """Median over the healthy cycle of |N (pi_ref - pi)| / |N pi| with N from the foot task of each phase,
+    pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi)."""
+    from exoctrl.dynamics import Dynamics
+    from sim.closed_loop import FOOT_TASK_AXES
+    from sim.reference import healthy_curves
+
+    curves = healthy_curves()
+    dyn = Dynamics.for_subject("S1")
+    phi = np.linspace(0.0, 1.0, 200, endpoint=False)
+    x = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
+    k = np.searchsorted(reference.phase_boundaries, phi, side="right") - 1
+    rows = np.array([dyn.feet(np.array([h, kn, h, kn]))[1][0, FOOT_TASK_AXES[kk]] for (h, kn), kk in zip(x, k)])
+    N = _nullspace(rows)
+    pr = reference.predict(x)
+    out = {}
+    for cadence in cadences:
+        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * cadence / 120.0
+        num = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1)
+        den = np.maximum(np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
+        out[f"{cadence:g}"] = float(np.median(num / den))
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    from exoctrl.learning import NullspaceComponent
+    from sim.cohort import PAPER_CADENCES, plan_cohort
+    from sim.rehab import load_reference
+
+    subjects = ["S1"] if args.quick else ["S1", "S3"]
+    cadences = (93.0, 119.0, 140.0) if args.quick else PAPER_CADENCES
+    duration = 10.0 if args.quick else 20.0
+    specs = plan_cohort(subjects, cadences, 1, ["normal"], duration, seed=1)
+    with ProcessPoolExecutor(max_workers=max(1, args.processes)) as pool:
+        trials = list(pool.map(_trial, specs))
+    rows = []
+    for subject in subjects:
+        data = [d for s, d in trials if s == subject]
+        x = np.concatenate([d["q"][:, :2] for d in data])
+        u = np.concatenate([d["qd"][:, :2] for d in data])
+        uns = np.einsum("nij,nj->ni", _nullspace(np.concatenate([d["A"][:, 0] for d in data])), u)
+        k = np.concatenate([d["phase_k"][:, 0] for d in data])
+        for phase in range(3):
+            m = k == phase
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                comp = NullspaceComponent(random_state=0).fit(x[m], u[m])
+            err = np.mean(np.sum((comp.predict(x[m]) - uns[m]) ** 2, axis=1)) / np.mean(np.sum(uns[m] ** 2, axis=1))
+            rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": float(err),
+                         "identifiable": bool(comp.identifiable_)})
+    reference = load_reference(args.reference)
+    return {"step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
+            "reference": str(args.reference), "pi_error": pi_errors(reference, cadences),
+            "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1}}
+
+
+def format_table(r: dict) -> str:
+    lines = ["Step 1 (Eq. 5) on the simulated cohort vs the true N_k u (left leg, cadences pooled):",
+             f"{'subject':>8} {'phase':>5} {'samples':>8} {'NUPE':>8} identifiable"]
+    for row in r["step1"]:
+        lines.append(f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} {row['identifiable']}")
+    lines.append(f"median NUPE {r['step1_median_nupe']:.3f} (1.0 = no better than predicting zero)")
+    lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| along the healthy path: "
+                 + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error"].items()))
+    return "\n".join(lines)
