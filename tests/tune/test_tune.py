@@ -3,7 +3,6 @@ atomic appends, and a real resumed sweep (2 gain points, 6 s walks, closed loop 
 
 from __future__ import annotations
 
-import json
 import math
 
 import pytest
