@@ -45,9 +45,9 @@ from typing import Any
 
 from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
+from sim.patient import CADENCE_RANGE
 
 CONTROLLER_KINDS = ("nullspace", "path", "template", "none")
-CADENCE_RANGE = (40.0, 200.0)  # steps/min, as sim.patient accepts
 
 
 @dataclass(frozen=True)
