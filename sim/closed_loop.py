@@ -315,9 +315,6 @@ def watchdog_report(trace: Trace, silences: list[tuple[float, float]], timeout: 
             "timeout_ms": timeout * 1e3}
 
 
-FOOT_TASK_AXES = (0, 1, 0)  # per phase: ankle x (stance: belt), z (clearance), x (placement)
-
-
 def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method: str = "kinematic",
                           subject: str = "S1", settle: float = 2.0, subsample: int = 10,
                           random_state: int = 0) -> PhaseConstraints:
@@ -342,16 +339,5 @@ def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method
         raise InputError(f"calibration method {method!r}: use 'kinematic' or 'algorithm2'")
     from exoctrl.dynamics import Dynamics
 
-    dyn = Dynamics.for_subject(subject)
-    jac = np.array([dyn.feet(q)[1] for q in trace.q[idx]])  # (n, leg, (x, z), (hip, knee))
-    rows = np.zeros((2, len(boundaries), 2))
-    for leg, shift in ((0, 0.0), (1, 0.5)):
-        k = np.searchsorted(boundaries, (trace.phase_est[idx] + shift) % 1.0, side="right") - 1
-        for phase, axis in enumerate(FOOT_TASK_AXES[: len(boundaries)]):
-            r = jac[k == phase, leg, axis]
-            if len(r) < 20:
-                raise InputError(f"calibration: leg {leg} phase {phase} has {len(r)} samples (< 20)")
-            r = r / np.linalg.norm(r, axis=1, keepdims=True)
-            r *= np.where(r[:, :1] < 0, -1.0, 1.0)  # a and -a are the same constraint
-            rows[leg, phase] = r.mean(axis=0)
-    return PhaseConstraints(rows)
+    return PhaseConstraints.from_foot_jacobian(Dynamics.for_subject(subject), trace.q[idx], trace.phase_est[idx],
+                                               boundaries)

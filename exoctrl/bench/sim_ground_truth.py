@@ -6,7 +6,12 @@ velocities). Per subject and phase (left leg, all cadences pooled, as Algorithm 
 Step 1 (``NullspaceComponent``, Eq. 5) and reports its error against ``N_k u``, and compares a reference
 policy with the patient's healthy pi along the healthy path, inside the foot-task nullspace.
 
-JSON keys: ``step1`` (list of {subject, phase, n, nupe, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
+It also calibrates the patient's constraints from an unassisted walk in the device that sweeps the cadence
+(0.85x, 1x, 1.15x of 106 steps/min, through the CAN loop), both ways (``calibrate_constraints``: kinematic
+and Algorithm 2), and reports the angle between each calibrated row and the mean true A_k row.
+
+JSON keys: ``calibration`` ({kinematic, algorithm2} -> angle errors in deg, left k0..K-1 then right),
+``step1`` (list of {subject, phase, n, nupe, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
 mean |N u|^2), ``step1_median_nupe``, ``reference`` (the file compared), ``pi_error`` (per cadence: median
 over the cycle of |N (pi_ref - pi)| / |N pi|), ``settings``.
 """
@@ -43,7 +48,7 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     """Median over the healthy cycle of |N (pi_ref - pi)| / |N pi| with N from the foot task of each phase,
     pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi)."""
     from exoctrl.dynamics import Dynamics
-    from sim.closed_loop import FOOT_TASK_AXES
+    from exoctrl.control.constraints import FOOT_AXES
     from sim.reference import healthy_curves
 
     curves = healthy_curves()
@@ -51,7 +56,7 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     phi = np.linspace(0.0, 1.0, 200, endpoint=False)
     x = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
     k = np.searchsorted(reference.phase_boundaries, phi, side="right") - 1
-    rows = np.array([dyn.feet(np.array([h, kn, h, kn]))[1][0, FOOT_TASK_AXES[kk]] for (h, kn), kk in zip(x, k)])
+    rows = np.array([dyn.feet(np.array([h, kn, h, kn]))[1][0, FOOT_AXES[kk]] for (h, kn), kk in zip(x, k)])
     N = _nullspace(rows)
     pr = reference.predict(x)
     out = {}
@@ -60,6 +65,38 @@ def pi_errors(reference, cadences) -> dict[str, float]:
         num = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1)
         den = np.maximum(np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
         out[f"{cadence:g}"] = float(np.median(num / den))
+    return out
+
+
+def calibration_errors(seconds: float) -> dict[str, list[float]]:
+    """Angle (deg) between calibrated and true constraint rows per leg and phase, both methods."""
+    import warnings
+
+    from sim.closed_loop import ClosedLoop, calibrate_constraints
+    from sim.scenario import scenario_from_dict
+
+    c = 106.0
+    third = seconds / 3.0
+    scenario = scenario_from_dict({"duration": seconds, "controller": {"kind": "none"},
+                                   "patient": {"subject": "S1", "pathology": "ankle-mass"},
+                                   "treadmill": {"cadence": 0.85 * c, "schedule": [[third, c], [2 * third, 1.15 * c]]}})
+    tr = ClosedLoop(scenario).run().trace
+    boundaries = (0.0, 0.5, 0.73)
+    out = {}
+    for method in ("kinematic", "algorithm2"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rows = calibrate_constraints(tr, boundaries, method=method, subject="S1").rows_
+        errors = []
+        for leg, shift in ((0, 0.0), (1, 0.5)):
+            k = np.searchsorted(boundaries, (tr.phase_true + shift) % 1.0, side="right") - 1
+            for phase in range(len(boundaries)):
+                a = tr.constraint_true[(k == phase) & (tr.time > 2.0), leg]
+                a = a / np.linalg.norm(a, axis=1, keepdims=True)
+                a *= np.where(a[:, :1] < 0, -1.0, 1.0)
+                mean = a.mean(axis=0) / np.linalg.norm(a.mean(axis=0))
+                errors.append(float(np.degrees(np.arccos(min(1.0, abs(mean @ rows[leg, phase]))))))
+        out[method] = errors
     return out
 
 
@@ -90,7 +127,8 @@ def run(args: argparse.Namespace) -> dict:
             rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": float(err),
                          "identifiable": bool(comp.identifiable_)})
     reference = load_reference(args.reference)
-    return {"step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
+    return {"calibration": calibration_errors(12.0 if args.quick else 24.0),
+            "step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
             "reference": str(args.reference), "pi_error": pi_errors(reference, cadences),
             "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1}}
 
@@ -101,6 +139,9 @@ def format_table(r: dict) -> str:
     for row in r["step1"]:
         lines.append(f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} {row['identifiable']}")
     lines.append(f"median NUPE {r['step1_median_nupe']:.3f} (1.0 = no better than predicting zero)")
+    for method, errors in r["calibration"].items():
+        lines.append(f"calibrated N_k ({method}) vs true A_k, angle error (deg), left then right legs: "
+                     + " ".join(f"{e:.1f}" for e in errors))
     lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| along the healthy path: "
                  + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error"].items()))
     return "\n".join(lines)

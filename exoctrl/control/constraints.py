@@ -22,6 +22,9 @@ import numpy as np
 from exoctrl.control.phase import DEFAULT_BOUNDARIES, phase_index
 
 
+FOOT_AXES: tuple[int, ...] = (0, 1, 0)  # per phase: 0 = ankle horizontal x, 1 = vertical z (as sim.patient)
+
+
 class ConstraintModel(Protocol):
     n_phases: int
 
@@ -114,6 +117,36 @@ class PhaseConstraints:
             rows[leg] = cls.calibrate_leg(q[:, cols], qd[:, cols], k, K, min_samples, **component_kwargs)
         return cls(rows)
 
+    @classmethod
+    def from_foot_jacobian(
+        cls,
+        dynamics,
+        q: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        axes: Sequence[int] = FOOT_AXES,
+        min_samples: int = 20,
+    ) -> "PhaseConstraints":
+        """Known tasks, constant rows: per leg and phase k the mean unit row d(ankle axes[k]) / d(hip, knee)
+        of ``dynamics.feet(q)`` (an ``exoctrl.dynamics.Dynamics`` of the patient's legs) over the walk's
+        samples in phase k; ``q`` (n, 4) JOINTS order, ``fraction`` (n,) the left leg's cycle fraction."""
+        q, fraction = np.asarray(q, float), np.asarray(fraction, float)
+        if q.ndim != 2 or q.shape[1] != 4 or fraction.shape != (q.shape[0],):
+            raise ValueError("calibration needs q of shape (n, 4) and fraction of shape (n,)")
+        jac = np.array([dynamics.feet(x)[1] for x in q])  # (n, leg, (x, z), (hip, knee))
+        K = len(boundaries)
+        rows = np.zeros((2, K, 2))
+        for leg, shift in ((0, 0.0), (1, 0.5)):
+            k = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
+            for phase in range(K):
+                r = jac[k == phase, leg, axes[phase]]
+                if len(r) < min_samples:
+                    raise ValueError(f"calibration: leg {leg} phase {phase} has {len(r)} samples (< {min_samples})")
+                r = _unit_rows(r)
+                r *= np.where(r[:, :1] < 0, -1.0, 1.0)  # a and -a are the same constraint
+                rows[leg, phase] = r.mean(axis=0)
+        return cls(rows)
+
     def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
         a = self._flat[0][k_left]
         b = self._flat[1][k_right]
@@ -132,7 +165,6 @@ class CallableConstraints:
         out[:] = r.ravel().tolist()
 
 
-FOOT_AXES: tuple[int, ...] = (0, 1, 0)  # per phase: 0 = ankle horizontal x, 1 = vertical z (as sim.patient)
 
 
 def foot_constraints(dynamics, axes: Sequence[int] = FOOT_AXES) -> CallableConstraints:
