@@ -48,6 +48,8 @@ def stride_table(result: RunResult, reference: Any, rows: np.ndarray) -> list[di
     knee range of motion (deg), APD (Eq. 9 with the left leg's calibrated N_k, ``rows`` (K, 2)), exo torque
     RMS (N m) and whether assistance was active (any correction that stride)."""
     trace = result.trace
+    if heel_strikes(trace.time, trace.contact[:, 0]).size < 2:
+        return []  # not one complete stride (e.g. a run stopped early)
     leg = _left_leg_series(trace, tuple(reference.phase_boundaries))
     N = projections_from_rows(rows)
     err = leg.u - reference.predict(leg.x)

@@ -50,15 +50,21 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
     out = Path(out_dir) if out_dir is not None else None
     baseline_loop = ClosedLoop(replace(scenario, faults=()), reference=reference, controller="none")
     baseline = baseline_loop.run(on_tick=_reporter(progress, "unassisted"))
-    rows = calibrate_constraints(baseline.trace, tuple(reference.phase_boundaries), method=calibration,
-                                 subject=scenario.subject, settle=SETTLE)
+    try:
+        rows = calibrate_constraints(baseline.trace, tuple(reference.phase_boundaries), method=calibration,
+                                     subject=scenario.subject, settle=SETTLE)
+    except InputError:
+        if not baseline.interrupted:
+            raise
+        rows = None  # stopped before the calibration walk was long enough: keep the trace, no APD
     runs: dict[str, RunResult] = {"unassisted": baseline}
-    if scenario.controller != "none" and not baseline.interrupted:
+    if scenario.controller != "none" and rows is not None:
         loop = ClosedLoop(scenario, reference=reference, constraints=rows,
                           can_log=out / "can.asc" if out else None)
         runs["assisted"] = loop.run(on_tick=_reporter(progress, scenario.controller))
     main = runs.get("assisted", baseline)
-    strides = {name: stride_table(run, reference, rows.rows_[0]) for name, run in runs.items()}
+    strides = {name: stride_table(run, reference, rows.rows_[0]) if rows is not None else []
+               for name, run in runs.items()}
     summaries = {name: summarise(run, strides[name], settle=SETTLE) for name, run in runs.items()}
     report: dict[str, Any] = {
         "summary": summaries["assisted" if "assisted" in runs else "unassisted"],
@@ -66,7 +72,7 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
         "changes": changes(summaries["assisted"], summaries["unassisted"]) if "assisted" in runs else {},
         "strides": strides["assisted" if "assisted" in runs else "unassisted"],
         "strides_unassisted": strides["unassisted"],
-        "constraints": {"method": calibration, "rows": rows.rows_.tolist()},
+        "constraints": {"method": calibration, "rows": rows.rows_.tolist() if rows is not None else None},
         "scenario": _scenario_dict(scenario),
         "watchdog": main.watchdog,
         "can": {"host": main.host_status, "drives": main.drive_status, "injected": main.bus_faults},

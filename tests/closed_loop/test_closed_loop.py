@@ -125,3 +125,21 @@ def test_sessions_refuse_a_strapped_mass(reference):
     s = scenario_from_dict({"patient": {"pathology": "ankle-mass"}})
     with pytest.raises(InputError, match="does not adapt"):
         run_sessions(s, reference, 2)
+
+
+def test_ctrl_c_keeps_and_writes_what_ran(tmp_path, reference):
+    import json
+
+    from sim.rehab import run_rehab
+
+    def progress(name, done, total):
+        if name == "nullspace" and done >= 2000:
+            raise KeyboardInterrupt
+
+    s = scenario_from_dict({"duration": 6.0, "patient": {"subject": "S2", "pathology": "ankle-mass"},
+                            "controller": {"kind": "nullspace"}})
+    report = run_rehab(s, reference, out_dir=tmp_path, progress=progress)
+    assert report["interrupted"]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["interrupted"] and metrics["summary"]["duration"] < 2.1
+    assert (tmp_path / "can.asc").stat().st_size > 0 and not list(tmp_path.glob(".*partial*"))
