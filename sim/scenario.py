@@ -29,9 +29,11 @@ Example (all keys optional; these are the defaults)::
     [reference]
     path = "default"         # "default" = the reference shipped with exoctrl
 
-    [bus]                    # python-can's own configuration keys, passed to can.Bus(**bus)
-    interface = "virtual"
-    channel = "exoctrl-sim"
+    [bus]                    # python-can's own configuration keys, passed to can.Bus(**bus); default:
+    interface = "virtual"    # exoctrl.can.config.DEFAULT_BUS (virtual, CAN FD 1 / 5 Mbit/s)
+    channel = "exoctrl"
+    fd = true
+    data_bitrate = 5000000
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from exoctrl.can.config import DEFAULT_BUS
 from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
 from sim.patient import CADENCE_RANGE
@@ -130,7 +133,7 @@ class Scenario:
     controller: str = "nullspace"
     gains: dict[str, Any] = field(default_factory=dict)
     reference: str = "default"
-    bus: dict[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "exoctrl-sim"})
+    bus: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_BUS))
     duration: float = 60.0
     seed: int = 0
     physics_dt: float = 0.001

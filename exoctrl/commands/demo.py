@@ -20,7 +20,6 @@ DEMO_SCENARIO = {
     "patient": {"subject": "S6", "pathology": "ankle-mass", "severity": 1.0},
     "treadmill": {"cadence": 106.0},
     "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3},
-    "bus": {"interface": "virtual", "channel": "exoctrl-demo"},
 }
 
 
