@@ -1,6 +1,6 @@
 """Closed-loop assist-as-needed rehab in simulation, with the CAN bus in the loop.
 
-One simulated clock drives everything, tick by tick (``control_dt`` = ``physics_dt`` = 1 ms by default)::
+One simulated clock drives everything, one controller tick per physics step (``physics_dt``, 1 ms by default)::
 
     host_rx.poll(t) -> feedback -> sensors (+ injected sensor faults) -> Controller.step -> commands
     -> JointBus.send_commands (over python-can, through the injected bus faults)
@@ -68,7 +68,6 @@ class Trace:
     drive_safe: np.ndarray
     foot_x: np.ndarray  # (n, 2) ankle x relative to the hip, left and right (m)
     constraint_true: np.ndarray  # (n, 2, 2) the patient's task constraint rows A (left, right): ground truth
-    cadence_cmd: np.ndarray
     n: int = 0
 
     @classmethod
@@ -76,8 +75,7 @@ class Trace:
         z = lambda *shape, dtype=float: np.zeros((n, *shape), dtype=dtype)  # noqa: E731
         return cls(time=z(), q=z(4), qd=z(4), contact=z(2, dtype=bool), torque=z(4), delta_u=z(4),
                    velocity_cmd=z(4), faults=z(dtype=np.int64), phase_est=z(), phase_true=z(),
-                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2),
-                   cadence_cmd=z())
+                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2))
 
     def trimmed(self) -> Trace:
         """The recorded rows only (a run stopped early keeps what it has)."""
@@ -97,7 +95,6 @@ class RunResult:
     wall_seconds: float
     interrupted: bool = False
     log_path: Path | None = None
-    constraints: np.ndarray | None = None  # (2 legs, K, 2) rows used by the nullspace controller
     watchdog_recoveries: int = 0
 
     @property
@@ -167,16 +164,13 @@ class ClosedLoop:
         self.scenario = s = scenario
         self.kind = controller or s.controller
         gains = dict(s.gains)
-        gains.setdefault("dt", s.control_dt)
+        gains.setdefault("dt", s.physics_dt)
         self.config = AssistConfig.from_mapping(gains)
-        if abs(s.control_dt - s.physics_dt) > 1e-12:
-            raise InputError("control_dt: the closed loop ticks once per physics step (control_dt = physics_dt)")
         pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
         self.patient = PatientSim(s.subject, pathology, cadence=s.cadence_at(0.0), seed=s.seed,
                                   physics_dt=s.physics_dt, strength=s.strength)
         self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
                                            cadence=s.cadence_at(0.0))
-        self.constraints = constraints
         bus_config = dict(s.bus)
         if bus_config.get("interface") == "virtual":
             bus_config.setdefault("preserve_timestamps", True)  # frames keep the simulated send time
@@ -263,7 +257,7 @@ class ClosedLoop:
                 tr.faults[i], tr.phase_est[i] = cmd.faults, cmd.phase
                 tr.phase_valid[i] = controller.estimator.estimate.valid
                 tr.phase_true[i], tr.drive_safe[i] = state.phase, drives.safe
-                tr.foot_x[i], tr.cadence_cmd[i] = state.foot_pos[:, 0], cadence
+                tr.foot_x[i] = state.foot_pos[:, 0]
                 tr.constraint_true[i] = state.A
                 tr.n = i + 1
                 state = patient.step(tau)
@@ -281,7 +275,6 @@ class ClosedLoop:
             host_status=host.status(), drive_status=drives.status(), bus_faults=dict(self.host_tx.counters),
             watchdog=watchdog_report(trace, self.silences, self.watchdog_timeout, dt), wall_seconds=wall,
             interrupted=interrupted, log_path=self.log.path if self.log else None,
-            constraints=None if self.constraints is None else self.constraints.rows_.copy(),
             watchdog_recoveries=recoveries)
         self.close()
         return result

@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from importlib.resources import files
 from pathlib import Path
 from typing import Any, Callable
@@ -73,7 +73,7 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
         "strides": strides["assisted" if "assisted" in runs else "unassisted"],
         "strides_unassisted": strides["unassisted"],
         "constraints": {"method": calibration, "rows": rows.rows_.tolist() if rows is not None else None},
-        "scenario": _scenario_dict(scenario),
+        "scenario": asdict(scenario),
         "watchdog": main.watchdog,
         "can": {"host": main.host_status, "drives": main.drive_status, "injected": main.bus_faults},
         "interrupted": any(r.interrupted for r in runs.values()),
@@ -148,10 +148,3 @@ def _reporter(progress: Progress | None, name: str, every: int = 500) -> Callabl
             progress(name, i + 1, total)
 
     return on_tick
-
-
-def _scenario_dict(s: Scenario) -> dict[str, Any]:
-    return {"subject": s.subject, "pathology": s.pathology, "severity": s.severity, "cadence": s.cadence,
-            "schedule": [list(r) for r in s.schedule], "controller": s.controller, "gains": s.gains,
-            "reference": s.reference, "bus": s.bus, "duration": s.duration, "seed": s.seed,
-            "faults": [f.__dict__ for f in s.faults]}

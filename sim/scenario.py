@@ -8,8 +8,7 @@ Example (all keys optional; these are the defaults)::
 
     duration = 60.0          # s
     seed = 0
-    physics_dt = 0.001       # s, MuJoCo step
-    control_dt = 0.001       # s, controller tick and CAN frame period
+    physics_dt = 0.001       # s, MuJoCo step = controller tick = CAN frame period
     faults = []              # e.g. ["bus-silence@10:0.05", "drop:0.01", "garbage:200", "sensor-nan@20"]
 
     [patient]
@@ -137,7 +136,6 @@ class Scenario:
     duration: float = 60.0
     seed: int = 0
     physics_dt: float = 0.001
-    control_dt: float = 0.001
     faults: tuple[Fault, ...] = ()
 
     def cadence_at(self, t: float) -> float:
@@ -149,7 +147,7 @@ class Scenario:
         return cadence
 
 
-_TOP_KEYS = {"duration", "seed", "physics_dt", "control_dt", "faults", "patient", "treadmill", "controller",
+_TOP_KEYS = {"duration", "seed", "physics_dt", "faults", "patient", "treadmill", "controller",
              "reference", "bus"}
 _SECTION_KEYS = {
     "patient": {"subject", "pathology", "severity", "strength"},
@@ -199,9 +197,8 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
         values["duration"] = problems.number("duration", data["duration"], 0.01, 3600.0)
     if "seed" in data:
         values["seed"] = problems.number("seed", data["seed"], 0, 2**32 - 1, integer=True)
-    for key in ("physics_dt", "control_dt"):
-        if key in data:
-            values[key] = problems.number(key, data[key], 1e-4, 0.01)
+    if "physics_dt" in data:
+        values["physics_dt"] = problems.number("physics_dt", data["physics_dt"], 1e-4, 0.01)
     if "faults" in data:
         faults = data["faults"]
         if not isinstance(faults, list):

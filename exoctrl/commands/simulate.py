@@ -31,14 +31,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="how the patient's per-phase constraints are estimated from the unassisted walk")
 
 
-def scenario_from_args(args: argparse.Namespace, defaults: dict | None = None):
-    """The scenario of a command line: the file (or ``defaults``), then the flags, validated together."""
+def scenario_from_args(args: argparse.Namespace):
+    """The scenario of a command line: the file, then the flags, validated together."""
     from exoctrl.errors import InputError
     from sim.anthropometry import SUBJECTS
     from sim.pathology import PATHOLOGIES
     from sim.scenario import read_scenario_file, scenario_from_dict
 
-    data: dict = read_scenario_file(args.config) if args.config else dict(defaults or {})
+    data: dict = read_scenario_file(args.config) if args.config else {}
     source = args.config or "command line"
     section = lambda name: data.setdefault(name, {}) if isinstance(data.get(name, {}), dict) else {}  # noqa: E731
     if args.patient:
