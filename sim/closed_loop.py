@@ -172,7 +172,7 @@ class ClosedLoop:
         self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
                                            cadence=s.cadence_at(0.0))
         bus_config = dict(s.bus)
-        if bus_config.get("interface") == "virtual":
+        if bus_config.get("interface") in ("exoctrl-sim", "virtual"):
             bus_config.setdefault("preserve_timestamps", True)  # frames keep the simulated send time
         self.can = can_config({"bus": bus_config})
         drop = next((f.value for f in s.faults if f.kind == "drop"), 0.0)

@@ -73,7 +73,8 @@ def _pair(config):
     from exoctrl.can.transport import open_bus
 
     channel = f"exoctrl-bench-{next(_channels)}"
-    bus_cfg = {**config.bus, "channel": channel} if config.bus.get("interface") == "virtual" else config.bus
+    bus_cfg = {**config.bus, "channel": channel} if config.bus.get("interface") in ("exoctrl-sim", "virtual") \
+        else config.bus
     cfg = CanConfig(**{**config.__dict__, "bus": bus_cfg})
     return cfg, open_bus(cfg.bus), open_bus(cfg.bus)
 

@@ -37,8 +37,8 @@ from exoctrl.joints import DEFAULT_LIMITS, JOINTS, JointLimits
 
 PROTOCOLS = ("exo", "ak")
 DEFAULT_BUS: dict[str, Any] = {
-    "interface": "virtual", "channel": "exoctrl", "bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000,
-    "preserve_timestamps": True,  # virtual bus: keep the simulated send time as the frame timestamp
+    "interface": "exoctrl-sim", "channel": "exoctrl", "bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000,
+    "preserve_timestamps": True,  # exoctrl-sim / virtual: keep the simulated send time as the frame timestamp
 }
 
 

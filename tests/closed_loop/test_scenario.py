@@ -36,7 +36,7 @@ def test_fault_window():
 def test_defaults_and_schedule():
     s = scenario_from_dict({"treadmill": {"cadence": 93, "schedule": [[10, 119], [20, 140]]}})
     assert s.cadence_at(0) == 93 and s.cadence_at(10) == 119 and s.cadence_at(25) == 140
-    assert s.controller == "nullspace" and s.bus["interface"] == "virtual"
+    assert s.controller == "nullspace" and s.bus["interface"] == "exoctrl-sim"
 
 
 def test_every_problem_is_reported_with_its_key(tmp_path):
