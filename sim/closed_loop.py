@@ -68,6 +68,8 @@ class Trace:
     drive_safe: np.ndarray
     foot_x: np.ndarray  # (n, 2) ankle x relative to the hip, left and right (m)
     constraint_true: np.ndarray  # (n, 2, 2) the patient's task constraint rows A (left, right): ground truth
+    torque_demand: np.ndarray  # (n, 4) each drive's torque law before its torque limit clamped it (N m)
+    damping_cmd: np.ndarray  # (n, 4) commanded damping (the controller lowers it at its torque limit)
     n: int = 0
 
     @classmethod
@@ -75,7 +77,8 @@ class Trace:
         z = lambda *shape, dtype=float: np.zeros((n, *shape), dtype=dtype)  # noqa: E731
         return cls(time=z(), q=z(4), qd=z(4), contact=z(2, dtype=bool), torque=z(4), delta_u=z(4),
                    velocity_cmd=z(4), faults=z(dtype=np.int64), phase_est=z(), phase_true=z(),
-                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2))
+                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2),
+                   torque_demand=z(4), damping_cmd=z(4))
 
     def trimmed(self) -> Trace:
         """The recorded rows only (a run stopped early keeps what it has)."""
@@ -259,6 +262,7 @@ class ClosedLoop:
                 tr.phase_true[i], tr.drive_safe[i] = state.phase, drives.safe
                 tr.foot_x[i] = state.foot_pos[:, 0]
                 tr.constraint_true[i] = state.A
+                tr.torque_demand[i], tr.damping_cmd[i] = drives.demand, cmd.damping
                 tr.n = i + 1
                 state = patient.step(tau)
                 drives.publish(t + dt, state.q, state.qd)

@@ -281,6 +281,7 @@ class DriveNode(ClockedListener):
                     vdes = 0.0
                 tau_ref = kp * (p - q) + kd * (vdes - qd) + tff
             tl = self.torque_limit
+            self.tau_demand = tau_ref  # before the torque limit: what the drive's law asked for
             self.tau_ref = min(max(tau_ref, -tl), tl)
             alpha = 1.0 if self._lag <= 0 else -math.expm1(-dt / self._lag)
             self.tau = min(max(self.tau + alpha * (self.tau_ref - self.tau), -tl), tl)
@@ -371,6 +372,11 @@ class DriveArray(can.Listener):
     @property
     def safe(self) -> np.ndarray:
         return np.array([d.safe for d in self.nodes])
+
+    @property
+    def demand(self) -> np.ndarray:
+        """Each drive's torque demand of its last ``update`` before its torque limit clamped it (N m)."""
+        return np.array([d.tau_demand for d in self.nodes])
 
     def status(self) -> dict:
         joints = {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}

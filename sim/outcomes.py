@@ -19,12 +19,100 @@ from typing import Any
 
 import numpy as np
 
+from exoctrl.control.types import FAULT_LIMIT_GUARD
 from exoctrl.gait import GaitTrial, PreprocessConfig, prepare_trial
+from exoctrl.gait.indices import CYCLE_POINTS, cycle_grid, gait_profile_score, gait_variable_scores, resample_cycle
 from exoctrl.joints import JOINTS, limit_arrays
 from sim.closed_loop import RunResult, Trace
 from sim.metrics import heel_strikes
 
 SAMPLE_RATE = 100.0  # Hz, like the cohort CSVs the reference was learned from
+BOUNCE = 0.05  # s: a contact onset this soon after a heel strike is the heel strike's bounce, not a touch-down
+SATURATION = 0.99  # a drive within 1 % of its torque limit is saturated
+LEG_COLUMNS = ((0, 1), (2, 3))  # (hip, knee) columns of the left and right leg in JOINTS order
+
+
+# -- events and cycles of both legs (foot switches and joint angles only) -------------------------------
+def foot_events(trace: Trace, leg: int) -> dict[str, np.ndarray]:
+    """Per foot (0 left, 1 right): ``heel_strikes`` (contact after >= 0.25 s off the belt), ``toe_offs``
+    (the start of the off-period that ends in each heel strike) and ``touchdowns`` (every other contact
+    onset more than ``BOUNCE`` s after the last heel strike: a foot touching the belt in swing, a scuff or
+    a trip). Tick indices."""
+    contact = np.asarray(trace.contact[:, leg], dtype=bool)
+    hs = heel_strikes(trace.time, contact)
+    onsets = np.flatnonzero(contact[1:] & ~contact[:-1]) + 1
+    offsets = np.flatnonzero(~contact[1:] & contact[:-1]) + 1
+    toe_offs = np.array([offsets[offsets < i][-1] for i in hs], dtype=int)
+    hs_set = set(hs.tolist())
+    touch = []
+    for i in onsets:
+        if i in hs_set:
+            continue
+        before = hs[hs < i]
+        if before.size and trace.time[i] - trace.time[before[-1]] <= BOUNCE:
+            continue
+        touch.append(i)
+    return {"heel_strikes": hs, "toe_offs": toe_offs, "touchdowns": np.array(touch, dtype=int)}
+
+
+def cycle_curve(trace: Trace, leg: int, start: int, end: int) -> np.ndarray:
+    """One leg's (hip, knee) from tick ``start`` to ``end`` (its heel strikes) on the 101-point grid (rad)."""
+    t = trace.time[start:end]
+    frac = (t - trace.time[start]) / (trace.time[end] - trace.time[start])
+    return resample_cycle(frac, trace.q[start:end][:, list(LEG_COLUMNS[leg])])
+
+
+def leg_cycles(trace: Trace, leg: int, settle: float = 0.0) -> list[tuple[int, int, np.ndarray]]:
+    """(start, end, curve (101, 2)) of each of a leg's complete cycles starting at or after ``settle`` s."""
+    hs = foot_events(trace, leg)["heel_strikes"]
+    return [(int(a), int(b), cycle_curve(trace, leg, a, b)) for a, b in zip(hs[:-1], hs[1:])
+            if trace.time[a] >= settle]
+
+
+def mean_curves(trace: Trace, settle: float = 0.0) -> np.ndarray:
+    """Mean curves (101, 4) rad, hip_l, knee_l, hip_r, knee_r, each leg over its own cycles (NaN if none)."""
+    out = np.full((CYCLE_POINTS, 4), np.nan)
+    for leg in (0, 1):
+        cycles = leg_cycles(trace, leg, settle)
+        if cycles:
+            out[:, list(LEG_COLUMNS[leg])] = np.mean([c[2] for c in cycles], axis=0)
+    return out
+
+
+def normative_mean() -> np.ndarray:
+    """The normative mean (101, 4) rad for both sides: the Fourier fit (``sim.reference``, shipped as
+    coefficients) of gaitutils' normal.gcd hip and knee curves."""
+    from sim.reference import healthy_curves
+
+    curves = healthy_curves()
+    grid = cycle_grid()
+    one = np.column_stack([curves["hip"](grid), curves["knee"](grid)])
+    return np.hstack([one, one])
+
+
+def gps(curves: np.ndarray, mean: np.ndarray) -> tuple[float, dict[str, float]]:
+    """GPS (deg) of hip and knee, both sides, and the GVS per joint, of curves (101, 4) against mean (101, 4)."""
+    gvs = gait_variable_scores(curves, mean)
+    return gait_profile_score(gvs), {j: float(g) for j, g in zip(JOINTS, gvs)}
+
+
+def _symmetry(left: float, right: float) -> float:
+    """Symmetry index (%): 100 (L - R) / ((L + R) / 2); 0 = symmetric."""
+    den = 0.5 * (left + right)
+    return float(100.0 * (left - right) / den) if den and math.isfinite(den) else math.nan
+
+
+def _torque_by_joint(torque: np.ndarray) -> dict[str, float]:
+    if not torque.size:
+        return {j: 0.0 for j in JOINTS}
+    return {j: float(v) for j, v in zip(JOINTS, np.sqrt(np.mean(torque**2, axis=0)))}
+
+
+def _saturation(torque: np.ndarray) -> float:
+    if not torque.size:
+        return 0.0
+    lim = limit_arrays()["torque_max"]
+    return float(np.mean(np.any(np.abs(torque) >= SATURATION * lim, axis=1)))
 
 
 def _left_leg_series(trace: Trace, boundaries: tuple[float, ...]):
@@ -43,10 +131,15 @@ def projections_from_rows(rows: np.ndarray) -> np.ndarray:
     return np.eye(2)[None] - rows[:, :, None] * rows[:, None, :]
 
 
-def stride_table(result: RunResult, reference: Any, rows: np.ndarray) -> list[dict[str, Any]]:
-    """One entry per complete left stride: start time (s), cadence (steps/min), step length (m), hip and
-    knee range of motion (deg), APD (Eq. 9 with the left leg's calibrated N_k, ``rows`` (K, 2)), exo torque
-    RMS (N m) and whether assistance was active (any correction that stride)."""
+def stride_table(result: RunResult, reference: Any, rows: np.ndarray,
+                 own: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """One entry per complete left stride: start time (s), cadence (steps/min), step length (m, left heel
+    strike; ``step_length_right`` at the right heel strike in the stride), hip and knee range of motion
+    (deg), APD (Eq. 9 with the left leg's calibrated N_k, ``rows`` (K, 2)), exo torque RMS (N m, and per
+    joint), ``torque_saturation``, whether assistance was active (any correction that stride), swing times
+    (s), ``swing_touchdowns`` (both feet, in the stride) and ``gps_own`` / ``gps_normative`` (deg: the
+    stride's left cycle and the right cycle starting in it against ``own`` (101, 4), the subject's healthy
+    mean curves, and against the normative mean; None without a right cycle or ``own``)."""
     trace = result.trace
     if heel_strikes(trace.time, trace.contact[:, 0]).size < 2:
         return []  # not one complete stride (e.g. a run stopped early)
@@ -56,12 +149,22 @@ def stride_table(result: RunResult, reference: Any, rows: np.ndarray) -> list[di
     ns = np.einsum("nij,nj->ni", N[leg.phase], err)
     sq = (ns**2).sum(axis=1)
     hs_idx = heel_strikes(trace.time, trace.contact[:, 0])
+    ev = [foot_events(trace, 0), foot_events(trace, 1)]
+    hs_r = ev[1]["heel_strikes"]
+    touch = np.concatenate([ev[0]["touchdowns"], ev[1]["touchdowns"]])
+    norm = normative_mean()
     out = []
     for c in np.unique(leg.cycle):
         m = leg.cycle == c
         start, end = hs_idx[c], hs_idx[c + 1]
         duration = trace.time[end] - trace.time[start]
         seg = slice(start, end)
+        right = np.flatnonzero((hs_r >= start) & (hs_r < end))
+        r0 = int(right[0]) if right.size else None
+        curves = None
+        if r0 is not None and r0 + 1 < hs_r.size:
+            curves = np.hstack([cycle_curve(trace, 0, start, end), cycle_curve(trace, 1, hs_r[r0], hs_r[r0 + 1])])
+        to_l = ev[0]["toe_offs"][c + 1]
         out.append({
             "start": round(float(trace.time[start]), 4),
             "cadence": 120.0 / duration,
@@ -72,34 +175,60 @@ def stride_table(result: RunResult, reference: Any, rows: np.ndarray) -> list[di
             "apd_per_phase": [float(sq[m & (leg.phase == k)].mean() / reference.variance)
                               if np.any(m & (leg.phase == k)) else None for k in range(len(rows))],
             "torque_rms": float(np.sqrt(np.mean(trace.torque[seg] ** 2))),
+            "torque_rms_by_joint": _torque_by_joint(trace.torque[seg]),
+            "torque_saturation": _saturation(trace.torque[seg]),
             "assisted": bool(np.any(trace.delta_u[seg] != 0.0)),
+            "step_length_right": (float(trace.foot_x[hs_r[r0], 1] - trace.foot_x[hs_r[r0], 0])
+                                  if r0 is not None else None),
+            "swing_time_left": float(trace.time[end] - trace.time[to_l]),
+            "swing_time_right": (float(trace.time[hs_r[r0]] - trace.time[ev[1]["toe_offs"][r0]])
+                                 if r0 is not None else None),
+            "swing_touchdowns": int(np.sum((touch >= start) & (touch < end))),
+            "gps_own": gps(curves, own)[0] if curves is not None and own is not None else None,
+            "gps_normative": gps(curves, norm)[0] if curves is not None else None,
         })
     return out
 
 
-def limit_hits(trace: Trace, tol: float = 1e-9) -> dict[str, int]:
-    """Ticks on which a device limit was exceeded: commanded velocity beyond ``velocity_max``, drive
-    torque beyond ``torque_max``, a joint outside its range (the patient's own motion included)."""
+def limit_hits(trace: Trace, damping: float, tol: float = 1e-9) -> dict[str, int]:
+    """Ticks on which a device limit was reached by what was asked for, counted *before* any clamp:
+
+    * ``velocity``: the controller's final guard had to clip the set-point into the velocity / range box
+      (``FAULT_LIMIT_GUARD``: the correction or the patient's own motion asked for more);
+    * ``torque``: the correction's torque ``damping x delta_u`` (``damping`` the configured drive damping D,
+      before the controller lowers it at the limit) or a drive's own torque law before its clamp
+      (``Trace.torque_demand``) beyond ``torque_max``;
+    * ``range``: a joint outside its range of motion (the patient's own motion included).
+    Set-points that reach a limit because the QP was bounded by it are not hits (``torque_saturation``
+    counts those)."""
     lim = limit_arrays()
+    tmax = lim["torque_max"] + tol
+    torque = (np.abs(damping * trace.delta_u) > tmax) | (np.abs(trace.torque_demand) > tmax)
     return {
-        "velocity": int(np.sum(np.any(np.abs(trace.velocity_cmd) > lim["velocity_max"] + tol, axis=1))),
-        "torque": int(np.sum(np.any(np.abs(trace.torque) > lim["torque_max"] + tol, axis=1))),
+        "velocity": int(np.sum((trace.faults & FAULT_LIMIT_GUARD) != 0)),
+        "torque": int(np.sum(np.any(torque, axis=1))),
         "range": int(np.sum(np.any((trace.q < lim["position_min"] - tol) | (trace.q > lim["position_max"] + tol),
                                    axis=1))),
     }
 
 
-def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float = 3.0) -> dict[str, Any]:
+def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float = 3.0,
+              own: np.ndarray | None = None) -> dict[str, Any]:
     """Run summary over the strides that start after ``settle`` s: mean APD, cadence, step length, ranges;
-    exo torque RMS and peak (N m), positive mechanical work of the exo (J), limit hits, QP failures,
-    watchdog events, rejected frames, real-time factor."""
+    exo torque RMS and peak (N m), per joint, saturation; positive mechanical work of the exo (J); limit
+    hits, QP failures, watchdog events, rejected frames, real-time factor; and the outcomes the controller
+    does not optimise (``gait_outcomes``)."""
+    from exoctrl.control.config import AssistConfig
+
     trace = result.trace
     use = [s for s in strides if s["start"] >= settle] or strides
     mean = lambda key: float(np.mean([s[key] for s in use])) if use else math.nan  # noqa: E731
     keep = trace.time >= settle
     power = (trace.torque * trace.qd)[keep]
     dt = float(trace.time[1] - trace.time[0]) if trace.n > 1 else 0.0
-    hits = limit_hits(trace)
+    gains = {k: v for k, v in result.scenario.gains.items()}
+    gains.setdefault("dt", result.scenario.physics_dt)
+    hits = limit_hits(trace, AssistConfig.from_mapping(gains).damping)
     host = result.host_status["counters"]
     drives = result.drive_status
     drive_rejected = sum(drives[j]["counters"]["rejected"] for j in JOINTS)
@@ -130,13 +259,61 @@ def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float
         "realtime_factor": result.realtime_factor,
         "duration": float(trace.time[-1]) if trace.n else 0.0,
         "interrupted": result.interrupted,
+        "torque_rms_by_joint": _torque_by_joint(trace.torque[keep]),
+        "torque_saturation": _saturation(trace.torque[keep]),
+        **gait_outcomes(trace, settle=settle, own=own),
     }
 
 
+def gait_outcomes(trace: Trace, *, settle: float = 3.0, own: np.ndarray | None = None) -> dict[str, Any]:
+    """What the controller does not optimise, over the walk after ``settle`` s: ``gps_own`` and
+    ``gvs_own`` (deg; the mean curves of each leg's cycles against ``own``, the subject's healthy mean;
+    None without it), ``gps_normative`` / ``gvs_normative`` (against the normative mean),
+    ``swing_touchdowns`` (both feet), step lengths and swing times per side and their symmetry indices
+    (%, 100 (L - R) / mean; 0 = symmetric)."""
+    curves = mean_curves(trace, settle)
+    ok = bool(np.all(np.isfinite(curves)))
+    g_own = gps(curves, own) if ok and own is not None else (None, None)
+    g_norm = gps(curves, normative_mean()) if ok else (None, None)
+    ev = [foot_events(trace, 0), foot_events(trace, 1)]
+    t = trace.time
+    steps, swings = [], []
+    for leg in (0, 1):
+        hs = ev[leg]["heel_strikes"]
+        use = t[hs] >= settle if hs.size else np.zeros(0, bool)
+        sl = trace.foot_x[hs[use], leg] - trace.foot_x[hs[use], 1 - leg]
+        sw = t[hs[use]] - t[ev[leg]["toe_offs"][use]]
+        steps.append(float(np.mean(sl)) if sl.size else math.nan)
+        swings.append(float(np.mean(sw)) if sw.size else math.nan)
+    touch = sum(int(np.sum(t[e["touchdowns"]] >= settle)) for e in ev)
+    return {
+        "gps_own": g_own[0], "gvs_own": g_own[1], "gps_normative": g_norm[0], "gvs_normative": g_norm[1],
+        "swing_touchdowns": touch,
+        "step_length_left": steps[0], "step_length_right": steps[1],
+        "step_length_symmetry": _symmetry(*steps),
+        "swing_time_left": swings[0], "swing_time_right": swings[1],
+        "swing_time_symmetry": _symmetry(*swings),
+    }
+
+
+RELATIVE_CHANGES = ("apd", "cadence", "step_length", "hip_rom", "knee_rom", "gps_own", "gps_normative",
+                    "torque_rms")
+ABSOLUTE_CHANGES = ("swing_touchdowns", "step_length_symmetry", "swing_time_symmetry", "torque_saturation")
+
+
 def changes(assisted: dict[str, Any], unassisted: dict[str, Any]) -> dict[str, float]:
-    """Relative change (%) of the assisted run's APD, cadence, step length and ranges against unassisted."""
-    out = {}
-    for key in ("apd", "cadence", "step_length", "hip_rom", "knee_rom"):
-        a, b = assisted[key], unassisted[key]
-        out[key] = float(100.0 * (a - b) / b) if b else math.nan
+    """The assisted run against the unassisted one: relative change (%) of APD, cadence, step length,
+    ranges, ``gps_own``, ``gps_normative`` and torque RMS; the difference (assisted - unassisted) of
+    ``swing_touchdowns`` (count), the symmetry indices (percentage points) and ``torque_saturation``;
+    ``torque_rms_by_joint``: the difference per joint (N m)."""
+    out: dict[str, Any] = {}
+    for key in RELATIVE_CHANGES:
+        a, b = assisted.get(key), unassisted.get(key)
+        out[key] = float(100.0 * (a - b) / b) if a is not None and b else math.nan
+    for key in ABSOLUTE_CHANGES:
+        a, b = assisted.get(key), unassisted.get(key)
+        out[key] = float(a - b) if a is not None and b is not None else math.nan
+    if "torque_rms_by_joint" in assisted and "torque_rms_by_joint" in unassisted:
+        out["torque_rms_by_joint"] = {j: assisted["torque_rms_by_joint"][j] - unassisted["torque_rms_by_joint"][j]
+                                      for j in JOINTS}
     return out

@@ -39,8 +39,12 @@ def load_reference(spec: str | Path) -> Any:
 
 
 def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None = None,
-              calibration: str = "kinematic", progress: Progress | None = None) -> dict[str, Any]:
+              calibration: str = "kinematic", progress: Progress | None = None,
+              own_reference: bool = True) -> dict[str, Any]:
     """Run the trial; write ``metrics.json``, ``can.asc`` and figures into ``out_dir`` when given.
+
+    ``own_reference``: score ``gps_own`` against the subject's healthy unassisted walk at the same cadence
+    (``sim.healthy``, simulated once and cached); False leaves ``gps_own`` None.
 
     Returns ``{"summary", "unassisted", "changes", "strides", "strides_unassisted", "constraints",
     "outputs", "interrupted"}``; Ctrl-C during a walk keeps what ran and still writes it."""
@@ -63,9 +67,14 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
                           can_log=out / "can.asc" if out else None)
         runs["assisted"] = loop.run(on_tick=_reporter(progress, scenario.controller))
     main = runs.get("assisted", baseline)
-    strides = {name: stride_table(run, reference, rows.rows_[0]) if rows is not None else []
+    own = None
+    if own_reference:
+        from sim.healthy import healthy_mean_curves
+
+        own = healthy_mean_curves(scenario)
+    strides = {name: stride_table(run, reference, rows.rows_[0], own) if rows is not None else []
                for name, run in runs.items()}
-    summaries = {name: summarise(run, strides[name], settle=SETTLE) for name, run in runs.items()}
+    summaries = {name: summarise(run, strides[name], settle=SETTLE, own=own) for name, run in runs.items()}
     report: dict[str, Any] = {
         "summary": summaries["assisted" if "assisted" in runs else "unassisted"],
         "unassisted": summaries["unassisted"],
@@ -100,8 +109,9 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
     """Rehab over ``sessions`` sessions with use-dependent recovery and forgetting.
 
     Patient-adaptation model (per session s, severity sev of a neural impairment): the assistance makes the
-    patient walk with a relative APD reduction r_s = (APD_unassisted - APD_assisted) / APD_unassisted, and
-    the patient keeps part of it: ``sev_{s+1} = sev_s (1 - learning_rate r_s) + forgetting (sev_0 - sev_s)``
+    patient walk closer to their own healthy gait, by a relative gait-deviation reduction
+    r_s = (GPS_own unassisted - GPS_own assisted) / GPS_own unassisted (``gps_own``: an outcome the
+    controller does not optimise, unlike APD), and the patient keeps part of it: ``sev_{s+1} = sev_s (1 - learning_rate r_s) + forgetting (sev_0 - sev_s)``
     (clipped to [0, 1]; forgetting pulls back towards the initial impairment). Strapped masses do not
     adapt, so only ``stiff-knee``, ``weakness`` and ``spasticity`` are accepted. Each session is a full
     ``run_rehab`` (unassisted measurement walk, then assisted walk) with its own seed.
@@ -123,10 +133,15 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
         where = Path(out_dir) / f"session_{k + 1:02d}" if out_dir is not None else None
         report = run_rehab(session, reference, out_dir=where, calibration=calibration, progress=progress)
         un, a = report["unassisted"], report["summary"]
-        gain = max(0.0, (un["apd"] - a["apd"]) / un["apd"]) if un["apd"] > 0 else 0.0
-        records.append({"session": k + 1, "severity": severity, "apd_unassisted": un["apd"], "apd_assisted": a["apd"],
-                        "apd_reduction": gain, "torque_rms": a["torque_rms"], "cadence": a["cadence"],
-                        "step_length": a["step_length"], "outputs": report["outputs"]})
+        g_un, g_a = un.get("gps_own"), a.get("gps_own")
+        gain = max(0.0, (g_un - g_a) / g_un) if g_un and g_a is not None else 0.0
+        apd_red = (un["apd"] - a["apd"]) / un["apd"] if un["apd"] > 0 else float("nan")
+        records.append({"session": k + 1, "severity": severity, "gps_own_unassisted": g_un, "gps_own_assisted": g_a,
+                        "gps_own_reduction": gain, "apd_unassisted": un["apd"], "apd_assisted": a["apd"],
+                        "apd_reduction": apd_red, "torque_rms": a["torque_rms"],
+                        "torque_rms_by_joint": a.get("torque_rms_by_joint"), "cadence": a["cadence"],
+                        "step_length": a["step_length"], "swing_touchdowns": a.get("swing_touchdowns"),
+                        "outputs": report["outputs"]})
         if report["interrupted"]:
             break
         severity = min(1.0, max(0.0, severity * (1.0 - learning_rate * gain) + forgetting * (severity0 - severity)))

@@ -93,15 +93,24 @@ def run(args: argparse.Namespace) -> int:
 def format_report(report: dict) -> str:
     """The comparison table: unassisted vs assisted, with changes."""
     un, a, ch = report["unassisted"], report["summary"], report["changes"]
-    rows = [("APD (Eq. 9)", "apd", "{:.4f}"), ("cadence (steps/min)", "cadence", "{:.1f}"),
-            ("step length (m)", "step_length", "{:.3f}"), ("hip ROM (deg)", "hip_rom", "{:.1f}"),
-            ("knee ROM (deg)", "knee_rom", "{:.1f}")]
+    rows = [("GPS own (deg)", "gps_own", "{:.2f}", "%"), ("GPS normative (deg)", "gps_normative", "{:.2f}", "%"),
+            ("APD vs reference", "apd", "{:.4f}", "%"), ("cadence (steps/min)", "cadence", "{:.1f}", "%"),
+            ("step length (m)", "step_length", "{:.3f}", "%"), ("hip ROM (deg)", "hip_rom", "{:.1f}", "%"),
+            ("knee ROM (deg)", "knee_rom", "{:.1f}", "%"), ("swing touch-downs", "swing_touchdowns", "{:d}", ""),
+            ("step length SI (%)", "step_length_symmetry", "{:+.1f}", " pt"),
+            ("swing time SI (%)", "swing_time_symmetry", "{:+.1f}", " pt")]
     lines = [f"{'':22} {'unassisted':>11} {a['controller']:>11} {'change':>8}"]
-    for label, key, fmt in rows:
-        change = f"{ch[key]:+.1f}%" if key in ch else ""
-        lines.append(f"{label:22} {fmt.format(un[key]):>11} {fmt.format(a[key]):>11} {change:>8}")
+    show = lambda fmt, v: "-" if v is None else fmt.format(v)  # noqa: E731
+    for label, key, fmt, unit in rows:
+        c = ch.get(key)
+        change = f"{c:+.1f}{unit}" if isinstance(c, float) and c == c else ""
+        lines.append(f"{label:22} {show(fmt, un.get(key)):>11} {show(fmt, a.get(key)):>11} {change:>8}")
     lines.append(f"{'exo torque RMS (N m)':22} {un['torque_rms']:>11.2f} {a['torque_rms']:>11.2f}")
+    by_joint = a.get("torque_rms_by_joint") or {}
+    if by_joint:
+        lines.append(f"{'  per joint (N m)':22} " + " ".join(f"{j} {v:.2f}" for j, v in by_joint.items()))
     lines.append(f"{'exo torque peak (N m)':22} {un['torque_peak']:>11.2f} {a['torque_peak']:>11.2f}")
+    lines.append(f"{'torque saturation':22} {un.get('torque_saturation', 0):>11.2%} {a.get('torque_saturation', 0):>11.2%}")
     lines.append(f"limit hits {a['limit_hits']}, QP failures {a['qp_failures']}, watchdog events "
                  f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
                  f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "
@@ -112,8 +121,11 @@ def format_report(report: dict) -> str:
 
 
 def format_sessions(result: dict) -> str:
-    lines = [f"{'session':>7} {'severity':>8} {'APD unassisted':>15} {'APD assisted':>13} {'torque RMS':>11}"]
+    lines = [f"{'session':>7} {'severity':>8} {'GPS own unassisted':>19} {'GPS own assisted':>17} "
+             f"{'APD unassisted':>15} {'APD assisted':>13} {'torque RMS':>11}"]
+    f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
     for r in result["sessions"]:
-        lines.append(f"{r['session']:>7} {r['severity']:>8.3f} {r['apd_unassisted']:>15.4f} {r['apd_assisted']:>13.4f} "
+        lines.append(f"{r['session']:>7} {r['severity']:>8.3f} {f(r['gps_own_unassisted'], '{:.2f}'):>19} "
+                     f"{f(r['gps_own_assisted'], '{:.2f}'):>17} {r['apd_unassisted']:>15.4f} {r['apd_assisted']:>13.4f} "
                      f"{r['torque_rms']:>11.2f}")
     return "\n".join(lines)

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 SUMMARY_KEYS = {"apd", "cadence", "step_length", "torque_rms", "torque_peak", "limit_hits", "qp_failures",
-                "watchdog_events", "watchdog_latency_ms", "frames_rejected", "realtime_factor"}
+                "watchdog_events", "watchdog_latency_ms", "frames_rejected", "realtime_factor", "gps_own",
+                "gps_normative", "swing_touchdowns", "step_length_symmetry", "swing_time_symmetry",
+                "torque_rms_by_joint", "torque_saturation"}
 
 
 def exoctrl(*args, cwd=None):
@@ -21,7 +23,10 @@ def test_simulate_json_has_the_documented_keys_and_writes_outputs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert SUMMARY_KEYS <= set(report["summary"])
-    assert report["strides"] and {"apd", "cadence", "step_length", "hip_rom", "knee_rom"} <= set(report["strides"][0])
+    assert report["strides"] and {"apd", "cadence", "step_length", "hip_rom", "knee_rom", "gps_own", "gps_normative",
+                                  "swing_touchdowns", "torque_rms_by_joint"} <= set(report["strides"][0])
+    assert set(report["summary"]["torque_rms_by_joint"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
+    assert report["summary"]["gps_own"] > 0 and "gps_own" in report["changes"]
     assert report["summary"]["silences_injected"] == 1 and report["summary"]["silences_safe"] == 1
     for path in [report["outputs"]["metrics"], report["outputs"]["can_log"], *report["outputs"]["figures"]]:
         assert Path(path).is_file() and Path(path).stat().st_size > 0

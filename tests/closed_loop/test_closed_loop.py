@@ -58,9 +58,15 @@ def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, referenc
     stats = run.controller_stats
     assert stats["qp_solved"] > 1000 and stats["qp_max_eq_residual"] <= 1e-9
     assert np.any(run.trace.delta_u != 0.0)
-    assert limit_hits(run.trace) == {"velocity": 0, "torque": 0, "range": 0}
+    hits = limit_hits(run.trace, 10.0)
+    assert hits["velocity"] == 0 and hits["range"] == 0
     lim = limit_arrays()
     assert np.all(np.abs(run.trace.torque) <= lim["torque_max"] + 1e-9)
+    # the QP keeps the correction's own torque inside the limit; the drives' law (one tick later, on the
+    # new velocity) may ask for a little more and is clamped there: those ticks are counted as torque hits
+    assert np.all(np.abs(10.0 * run.trace.delta_u) <= lim["torque_max"] + 1e-9)
+    over = np.any(np.abs(run.trace.torque_demand) > lim["torque_max"] + 1e-9, axis=1)
+    assert hits["torque"] == int(over.sum())
     # the correction lies in each leg's nullspace: its component along the left leg's constraint row is ~0
     k = np.searchsorted(BOUNDARIES, run.trace.phase_est, side="right") - 1
     along = np.einsum("ni,ni->n", rows.rows_[0][k], run.trace.delta_u[:, :2])
@@ -102,7 +108,7 @@ def test_garbage_frames_are_rejected_and_counted():
     drives = run.drive_status
     rejected = run.host_status["counters"]["rejected"] + run.host_status["counters"]["unknown_id"] + drives["foreign"]
     assert rejected > 500
-    assert limit_hits(run.trace) == {"velocity": 0, "torque": 0, "range": 0}
+    assert limit_hits(run.trace, 10.0) == {"velocity": 0, "torque": 0, "range": 0}
 
 
 def test_sessions_follow_the_adaptation_model(reference):
@@ -112,10 +118,12 @@ def test_sessions_follow_the_adaptation_model(reference):
                             "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3}})
     result = run_sessions(s, reference, 2, learning_rate=0.5, forgetting=0.1)
     first, second = result["sessions"]
-    assert first["apd_assisted"] < first["apd_unassisted"]
-    r = (first["apd_unassisted"] - first["apd_assisted"]) / first["apd_unassisted"]
+    assert first["gps_own_assisted"] < first["gps_own_unassisted"]
+    r = (first["gps_own_unassisted"] - first["gps_own_assisted"]) / first["gps_own_unassisted"]
+    assert first["gps_own_reduction"] == pytest.approx(r)
     assert second["severity"] == pytest.approx(1.0 * (1 - 0.5 * r) + 0.1 * (1.0 - 1.0))
-    assert second["apd_unassisted"] < first["apd_unassisted"]  # a milder impairment walks closer to pi_ref
+    # a milder impairment walks closer to the subject's own healthy gait
+    assert second["gps_own_unassisted"] < first["gps_own_unassisted"]
 
 
 def test_sessions_refuse_a_strapped_mass(reference):
