@@ -19,6 +19,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (k-means centres, restarts)")
     parser.add_argument("--condition", metavar="LABEL",
                         help="learn only from trials with this condition label (e.g. normal)")
+    add_constraints_argument(parser, "kinematic")
+    parser.add_argument("--score-rule", default="geometric",
+                        help="abnormality score: geometric (default: sqrt of normalised APD x GPS), max, apd or gps")
+
+
+def add_constraints_argument(parser: argparse.ArgumentParser, default: str | None) -> None:
+    parser.add_argument("--constraints", default=default, choices=("learned", "kinematic", "auto"),
+                        help="where each phase's constraint comes from: learned (the paper's Step 1 + Eq. 8), "
+                             "kinematic (the leg's ankle Jacobian) or auto (learned where identifiable); "
+                             + (f"default {default}" if default else "default: as the reference was learned"))
 
 
 def parse_n_basis(text: str) -> str | int:
@@ -39,11 +49,13 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
     from exoctrl.gait.cli_support import load_from_args, parse_phases, warnings_as_lines
     from exoctrl.gait.dataset import build_arrays
-    from exoctrl.gait.training import calibrate_threshold, training_metadata
+    from exoctrl.gait.training import RULES, calibrate, training_metadata
 
     start = time.perf_counter()
     phases = parse_phases(args.phases)
     n_basis = parse_n_basis(args.n_basis)
+    if args.score_rule not in RULES:
+        raise InputError(f"--score-rule {args.score_rule!r}: use one of {', '.join(RULES)}")
     loaded = load_from_args(args, phases)
     if args.condition is not None:
         loaded.prepared = [p for p in loaded.prepared if p.trial.condition == args.condition]
@@ -58,10 +70,12 @@ def run(args: argparse.Namespace) -> int:
     with warnings_as_lines(args.command) as warned:
         try:
             reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, phase_boundaries=phases,
-                                        n_basis=n_basis, random_state=args.seed, metadata=metadata)
+                                        n_basis=n_basis, random_state=args.seed, metadata=metadata,
+                                        constraints=args.constraints, leave_one_out=True,
+                                        task_rows=None if args.constraints == "learned" else arrays.task_rows())
         except ValueError as exc:
             raise InputError(f"learning failed: {exc}") from None
-        calibration = calibrate_threshold(reference)
+        calibration = calibrate(reference, arrays, args.score_rule)
     reference.metadata.update(calibration)
     reference.metadata["warnings"] = warned
     reference.save(args.output)
@@ -74,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
         "samples_per_phase": arrays.samples_per_phase(len(phases)),
         "phase_boundaries": list(phases),
         "training_summary": reference.training_summary,
+        "constraints": args.constraints,
         "apd_threshold": calibration["apd_threshold"],
+        "gps_threshold": calibration["score"]["gps_threshold"],
+        "score_rule": calibration["score"]["rule"],
         "files_failed": len(loaded.failures),
         "warnings": len(warned),
         "seconds": round(time.perf_counter() - start, 3),
@@ -95,16 +112,22 @@ def format_summary(s: dict) -> str:
     ts = s["training_summary"] or {}
     groups = ts.get("groups", [])
     if groups:
-        lines.append(f"  {'subject':<12} {'phase':>5} {'samples':>8} {'n_basis':>8} {'Eq.5 obj':>10} "
-                     f"{'|u_ns - N pi_ref| rms':>22}  identifiable")
+        lines.append(f"  {'subject':<12} {'phase':>5} {'samples':>8} {'constraint':>10} {'n_basis':>8} "
+                     f"{'Eq.5 obj':>10} {'|u_ns - N pi_ref| rms':>22}  identifiable")
         for g in groups:
-            lines.append(f"  {str(g['subject']):<12} {g['phase']:>5} {g['n_samples']:>8} {g['n_basis']:>8} "
-                         f"{g['eq5_objective']:>10.3g} {g['nullspace_error_rms']:>22.3g}  "
-                         f"{'yes' if g['identifiable'] else 'NO (left out of Step 2)'}")
+            learned = g["n_basis"] is not None
+            ident = "-" if g["identifiable"] is None else "yes" if g["identifiable"] else \
+                "NO (left out of Step 2)" if g["constraints"] == "learned" else "NO (kinematic used)"
+            lines.append(f"  {str(g['subject']):<12} {g['phase']:>5} {g['n_samples']:>8} {g['constraints']:>10} "
+                         f"{g['n_basis'] if learned else '-':>8} "
+                         f"{format(g['eq5_objective'], '.3g') if learned else '-':>10} "
+                         f"{g['nullspace_error_rms']:>22.3g}  {ident}")
     if "step2" in ts:
         lines.append(f"Step 2: {ts['step2'].get('n_basis')} RBFs, {ts['step2'].get('n_skipped')} samples with "
                      f"|u_ns| ~ 0 skipped; Algorithm 1 {ts.get('seconds', float('nan')):.2f} s")
-    lines.append(f"APD threshold {s['apd_threshold']:.4g} (in-sample training APDs, see README)")
+    gps = "-" if s["gps_threshold"] is None else f"{s['gps_threshold']:.3g} deg"
+    lines.append(f"constraints {s['constraints']}; score {s['score_rule']}: APD threshold {s['apd_threshold']:.4g}, "
+                 f"GPS threshold {gps} (leave-one-subject-out training values, see README)")
     if s["files_failed"]:
         lines.append(f"{s['files_failed']} input(s) failed (listed above)")
     lines.append(f"time {s['seconds']:.2f} s")

@@ -1,6 +1,9 @@
 """Algorithm 2 per subject (and per condition or trial label) on prepared gait data: APD (Eq. 9) overall and per
-phase, the estimated constraint angles theta_k (Eq. 8), the paper's baselines (Section V-B5, joint-space
-difference of direct policy learning) and a verdict against a threshold."""
+phase, the constraint angles theta_k (Eq. 8, or the kinematic rows' mean), the paper's baselines (Section V-B5,
+joint-space difference of direct policy learning), the clinical kinematic indices (GVS per joint and side, GPS,
+against speed-matched normative curves), the fraction of states outside the reference's training support, the
+abnormality ``score`` and a verdict (see ``exoctrl.gait.training`` for how the score and its threshold are
+defined)."""
 
 from __future__ import annotations
 
@@ -12,6 +15,8 @@ import numpy as np
 
 from exoctrl.errors import InputError
 from exoctrl.gait.dataset import GaitArrays
+from exoctrl.gait.indices import (INDEX_JOINTS, NormativeCurves, NormativeSet, cycle_curves, gait_profile_score,
+                                  mean_curve, partial_gvs)
 from exoctrl.progress import progress
 
 GROUP_BY = ("condition", "trial", "subject")
@@ -22,11 +27,20 @@ class GroupResult:
     subject: str
     condition: str | None
     apd: float
-    apd_per_phase: list[float]
-    theta: list[float]
+    apd_per_phase: list[float | None]
+    theta: list[float | None]
     baselines: dict[str, float]
     abnormal: bool | None
     n_samples: int
+    score: float | None = None
+    threshold: float | None = None
+    gps: float | None = None
+    gvs: dict[str, float | None] = field(default_factory=dict)
+    out_of_support: float | None = None
+    constraints: list[str | None] = field(default_factory=list)
+    evidence: dict = field(default_factory=dict)
+    curves: dict = field(default_factory=dict, repr=False)
+    normative: object = field(default=None, repr=False)
     speed: float | None = None
     cadence: float | None = None
     state: str | None = None  # the trials' condition label (normal / abnormal / ...), whatever the grouping
@@ -37,7 +51,9 @@ class GroupResult:
         """Exactly the keys of ``exoctrl assess --json``."""
         return {"subject": self.subject, "condition": self.condition, "apd": self.apd,
                 "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
-                "abnormal": self.abnormal}
+                "score": self.score, "threshold": self.threshold, "gps": self.gps, "gvs": self.gvs,
+                "out_of_support": self.out_of_support, "constraints": self.constraints,
+                "evidence": self.evidence, "abnormal": self.abnormal}
 
 
 def _label(info: dict, group_by: str) -> str | None:
@@ -74,29 +90,63 @@ def _common_condition(arrays: GaitArrays, mask: np.ndarray) -> str | None:
     return labels.pop() if len(labels) == 1 else None
 
 
-def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, group_by: str = "condition",
-           n_basis: int | str = "auto", random_state: int = 0, quiet: bool = True,
-           on_error: Callable[[str], None] | None = None) -> list[GroupResult]:
-    """Algorithm 2 for each group of ``arrays`` (prepared with the reference's phase boundaries); ``n_basis``
-    is Step 1's per phase (``"auto"``: held-out choice). A progress bar unless ``quiet``. A group that cannot
-    be assessed (a phase without samples, too few samples for the basis) raises :class:`InputError`, or, with
-    ``on_error``, is reported through it and left out."""
+def side_curves(arrays: GaitArrays, mask: np.ndarray) -> dict[str, np.ndarray]:
+    """Mean (hip, knee) curve per side over the group's cycles, (101, 2) rad, NaN where no cycle covers."""
+    out = {}
+    for side, name in ((0, "l"), (1, "r")):
+        m = mask & (arrays.side == side)
+        if m.any():
+            out[name] = mean_curve(cycle_curves(arrays.fraction[m], arrays.X[m], arrays.cycle[m]))
+    return out
+
+
+def clinical_indices(curves: dict[str, np.ndarray], normative: NormativeCurves
+                     ) -> tuple[dict[str, float | None], float | None, float]:
+    """GVS (deg) keyed hip_l, knee_l, hip_r, knee_r (None for a side without data), GPS over the available
+    ones, and the cycle coverage the scores rest on (mean over sides)."""
+    gvs: dict[str, float | None] = {f"{j}_{s}": None for s in ("l", "r") for j in INDEX_JOINTS}
+    coverage = []
+    for side, curve in curves.items():
+        values, cov = partial_gvs(curve, normative.mean)
+        coverage.append(cov)
+        for j, v in zip(INDEX_JOINTS, values):
+            gvs[f"{j}_{side}"] = None if not np.isfinite(v) else float(v)
+    present = [v for v in gvs.values() if v is not None]
+    return gvs, (gait_profile_score(present) if present else None), float(np.mean(coverage)) if coverage else 0.0
+
+
+def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = None, group_by: str = "condition",
+           n_basis: int | str = "auto", random_state: int = 0, quiet: bool = True, constraints: str = "kinematic",
+           normative: NormativeSet | None = None, on_error: Callable[[str], None] | None = None
+           ) -> list[GroupResult]:
+    """Algorithm 2 and the clinical indices for each group of ``arrays`` (prepared with the reference's
+    phase boundaries). ``constraints``: learned (the paper), kinematic (each sample's task row from its
+    trial's leg chain) or auto. ``n_basis`` is Step 1's per phase (``"auto"``: held-out choice).
+    ``normative``: the curves to score GVS/GPS against (default: those stored by ``exoctrl learn``).
+    ``threshold`` overrides the reference's score threshold (score > threshold: abnormal). Phases or cycle
+    parts without samples are left out, with a warning that says what the result rests on. A group that
+    cannot be assessed raises :class:`InputError`, or, with ``on_error``, is reported through it and left out.
+    A progress bar unless ``quiet``."""
+    from exoctrl.gait.training import ScoreRule
     from exoctrl.learning import approximate_policy_difference
 
     n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
+    rule = ScoreRule.of(reference)
+    if normative is None:
+        normative = rule.normative
+    rows = arrays.task_rows() if constraints != "learned" else None
     out = []
     todo = groups(arrays, group_by)
     for subject, label, mask in progress(todo, total=len(todo), desc="assessing", quiet=quiet):
         X, U, phase = arrays.X[mask], arrays.U[mask], arrays.phase[mask]
         where = f"subject {subject!r}" + (f" {label!r}" if label else "")
         try:
-            missing = [k for k in range(n_phases) if not np.any(phase == k)]
-            if missing:
-                raise InputError(f"no samples in phase(s) {missing}; Algorithm 2 needs every phase")
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 res = approximate_policy_difference(X, U, phase, reference, return_details=True,
-                                                    n_basis=n_basis, random_state=random_state)
+                                                    n_basis=n_basis, random_state=random_state,
+                                                    constraints=constraints,
+                                                    task_rows=None if rows is None else rows[mask])
             for w in caught:  # the learning core names the phase; add the group
                 warnings.warn(f"{where}: {w.message}", w.category, stacklevel=2)
         except ValueError as exc:
@@ -107,11 +157,26 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None, gr
             continue
         baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
                      for name, model in reference.baselines.items()}  # type: ignore[attr-defined]
-        apd = float(res.apd)
+        cadence = _mean_meta(arrays, mask, "cadence")
+        curves = side_curves(arrays, mask)
+        norm = None if normative is None else normative.matched(cadence)
+        gvs, gps, coverage = clinical_indices(curves, norm) if norm is not None else ({}, None, 0.0)
+        n_cycles = int(len(np.unique(arrays.cycle[mask])))
+        missing = [k for k in range(n_phases) if res.n_samples[k] == 0]
+        evidence = {"samples": int(mask.sum()), "cycles": n_cycles, "cycle_coverage": round(coverage, 3),
+                    "phases_missing": missing}
+        if n_cycles < 2 or coverage < 0.95 or missing:
+            warnings.warn(f"{where}: the result rests on little evidence: {int(mask.sum())} samples, {n_cycles} "
+                          f"(part-)cycle(s), {coverage:.0%} of the cycle covered"
+                          + (f", no samples in phase(s) {missing}" if missing else ""), UserWarning, stacklevel=2)
+        score = rule.score(float(res.apd), gps)
+        limit = rule.threshold if threshold is None else float(threshold)
         out.append(GroupResult(
-            subject=subject, condition=label, apd=apd, apd_per_phase=[float(v) for v in res.per_phase],
-            theta=[float(v) for v in res.theta], baselines=baselines,
-            abnormal=None if threshold is None else bool(apd > threshold), n_samples=int(mask.sum()),
-            speed=_mean_meta(arrays, mask, "speed"), cadence=_mean_meta(arrays, mask, "cadence"),
+            subject=subject, condition=label, apd=float(res.apd), apd_per_phase=res.per_phase,
+            theta=res.theta, baselines=baselines,
+            abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
+            score=score, threshold=limit, gps=gps, gvs=gvs, out_of_support=res.out_of_support,
+            constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
+            speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
             state=_common_condition(arrays, mask), mask=mask, details=res))
     return out

@@ -8,7 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from exoctrl.errors import InputError
+from exoctrl.gait.model import GaitTrial
 from exoctrl.gait.preprocess import PreparedTrial
+from exoctrl.kinematics import FOOT_AXES, LegChain
+
+DEFAULT_HEIGHT = 1.75  # m; only the thigh/shank ratio of Winter's fractions matters for the task rows
 
 
 @dataclass
@@ -60,12 +65,48 @@ class GaitArrays:
     def samples_per_phase(self, n_phases: int) -> list[int]:
         return [int(np.sum(self.phase == k)) for k in range(n_phases)]
 
+    def task_rows(self, axes: tuple[int, ...] = FOOT_AXES) -> np.ndarray:
+        """(n, 2) unit task row a_k(x) of every sample from its trial's leg chain (``exoctrl.kinematics``)."""
+        rows = np.zeros((self.n_samples, 2))
+        for t, info in enumerate(self.trials):
+            m = self.trial == t
+            if m.any():
+                rows[m] = LegChain(**info["leg_chain"]).task_rows(self.X[m], self.phase[m], axes)
+        return rows
+
+
+def leg_chain_of(trial: GaitTrial) -> tuple[LegChain, str]:
+    """The trial's sagittal leg chain and where its lengths came from: ``thigh_length`` and ``shank_length``
+    of the data, else ``leg_length`` split by Winter's fractions (a C3D ``LegLength`` in mm is converted),
+    else Winter's fractions of a 1.75 m adult (the task rows depend only on the thigh/shank ratio)."""
+    where = trial.source or trial.label
+    try:
+        if trial.thigh_length is not None or trial.shank_length is not None:
+            if trial.thigh_length is None or trial.shank_length is None:
+                missing = "shank_length" if trial.shank_length is None else "thigh_length"
+                raise InputError(f"{missing} missing beside the other segment length")
+            return LegChain(trial.thigh_length, trial.shank_length), "data (thigh_length, shank_length)"
+        if trial.leg_length is not None:
+            length = trial.leg_length / 1000.0 if trial.leg_length > 10 else trial.leg_length
+            return LegChain.from_leg_length(length), "data (leg_length, Winter's thigh/shank split)"
+    except InputError as exc:
+        raise InputError(f"{where}: subject {trial.subject!r} trial {trial.trial!r}: {exc}") from None
+    return LegChain.from_height(DEFAULT_HEIGHT), "anthropometric default (Winter's thigh/shank ratio)"
+
 
 def trial_info(prepared: PreparedTrial) -> dict:
     t = prepared.trial
+    chain, chain_source = leg_chain_of(t)
+    cadence = t.cadence
+    if cadence is None:  # from the stride times between heel strikes of the same leg
+        strides = np.concatenate([np.diff(leg.heel_strikes) for leg in prepared.legs]) if prepared.legs else []
+        cadence = float(120.0 / np.median(strides)) if len(strides) else None
     return {"subject": t.subject, "trial": t.trial, "condition": t.condition, "speed": t.speed,
-            "cadence": t.cadence, "source": t.source, "legs": [leg.side for leg in prepared.legs],
-            "event_source": sorted({leg.event_source for leg in prepared.legs}), "notes": t.notes + prepared.notes}
+            "cadence": cadence, "cadence_source": "data" if t.cadence is not None else "heel strikes",
+            "source": t.source, "legs": [leg.side for leg in prepared.legs],
+            "event_source": sorted({leg.event_source for leg in prepared.legs}), "notes": t.notes + prepared.notes,
+            "leg_chain": {"thigh": chain.thigh, "shank": chain.shank, "pelvic_tilt": chain.pelvic_tilt},
+            "leg_chain_source": chain_source}
 
 
 def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str] | None = None) -> GaitArrays:

@@ -1,22 +1,41 @@
-"""What ``exoctrl learn`` stores beside the learned policy: where the data came from and a default APD threshold.
+"""What ``exoctrl learn`` stores beside the learned policy: where the data came from, the normative curves of
+the training subjects, and the calibration of the abnormality score.
 
-Threshold rule (documented, not fitted to any test): the in-sample APD (Eq. 9) of every training subject over
-all phases, from Algorithm 1's own Step-1 components and Eq. 8 projections (:func:`training_apds`); the threshold is ``10 ** (mean + 2 * max(std,
-0.15))`` of their log10 values, i.e. two standard deviations above the geometric mean and at least a factor 2.
-The training subjects were seen by the reference, so their APDs are optimistic (low): the threshold errs
-towards calling a new person abnormal. ``exoctrl assess --threshold`` overrides it.
+**Score.** ``score = sqrt((APD / APD_threshold) * (GPS / GPS_threshold))``, the geometric mean of the two
+normalised abnormality measures (``RULES["geometric"]``); a group is abnormal when ``score > 1``. APD (Eq. 9)
+sees the nullspace motion the task leaves free, GPS (Baker et al. 2009) the joint curves against speed-matched
+norms; a pathological gait raises both, a healthy person who is unusual in one of them (e.g. states the
+reference never saw) is not flagged on that alone. Why this rule and not APD or GPS alone, or their maximum:
+README, "Abnormality score", with the measurement that chose it.
+
+**Thresholds** (documented, not fitted to any test): ``10 ** (mean + 2 * max(std, 0.15))`` of the log10 values
+of the training subjects' *leave-one-subject-out* APD (Step 2 refitted without them) and GPS (against the
+normative curves of the other subjects), i.e. two standard deviations above the healthy geometric mean and
+at least a factor 2. Leave-one-out values are what a new healthy person gets, so the thresholds are not
+optimistic. ``exoctrl assess --threshold`` overrides the score threshold (1).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from exoctrl.errors import InputError
 from exoctrl.gait.dataset import GaitArrays
+from exoctrl.gait.indices import NormativeEntry, NormativeSet
 from exoctrl.gait.pipeline import LoadResult
 
 MIN_LOG_STD = 0.15
+RULES = {
+    "geometric": lambda a, g: math.sqrt(a * g),
+    "max": max,
+    "apd": lambda a, g: a,
+    "gps": lambda a, g: g,
+}
+DEFAULT_RULE = "geometric"
 
 
 def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays,
@@ -32,18 +51,19 @@ def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: Gait
         "preprocessing": {"cutoff_hz": args.cutoff, "partial_cycles": args.partial_cycles,
                           "samples_per_cycle": args.samples_per_cycle, "velocity": "central differences",
                           "knee": args.knee, "units_csv": args.units},
+        "leg_chains": {f"{t['subject']}/{t['trial']}": {**t["leg_chain"], "source": t["leg_chain_source"]}
+                       for t in arrays.trials},
     }
 
 
-def threshold_from(apds: list[float]) -> float:
-    logs = np.log10(np.maximum(np.asarray(apds, dtype=float), 1e-12))
+def threshold_from(values: list[float]) -> float:
+    logs = np.log10(np.maximum(np.asarray(values, dtype=float), 1e-12))
     return float(10 ** (logs.mean() + 2 * max(float(logs.std()), MIN_LOG_STD)))
 
 
 def training_apds(reference: object) -> dict[str, float]:
     """In-sample APD (Eq. 9) of each training subject over all its phases, from Algorithm 1's per-group
-    nullspace errors (``training_summary["groups"]``: samples and RMS of |u_ns_hat - N_hat pi_ref|): the value
-    Algorithm 2 gives for that subject up to its own Step-1 refit, groups left out of Step 2 included."""
+    nullspace errors (``training_summary["groups"]``: samples and RMS of |u_ns_hat - N_hat pi_ref|)."""
     sums: dict[str, list[float]] = {}
     for g in reference.training_summary["groups"]:  # type: ignore[attr-defined]
         acc = sums.setdefault(str(g["subject"]), [0.0, 0.0])
@@ -53,7 +73,86 @@ def training_apds(reference: object) -> dict[str, float]:
 
 
 def calibrate_threshold(reference: object) -> dict:
-    """``apd_threshold`` from the training subjects' in-sample APDs (see module doc)."""
+    """``apd_threshold`` alone, from the training subjects' in-sample APDs (for APD-only uses such as the
+    simulated cohort of ``exoctrl reproduce``)."""
     apds = training_apds(reference)
     return {"apd_threshold": threshold_from(list(apds.values())), "training_apd": apds,
             "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 in-sample APD of the training subjects"}
+
+
+def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str = "training subjects"
+                   ) -> NormativeSet:
+    """One normative entry per training (subject, condition): the mean of both sides' mean curves."""
+    from exoctrl.gait.assessment import _mean_meta, groups, side_curves
+
+    entries = []
+    for subject, label, mask in groups(arrays, group_by):
+        curves = list(side_curves(arrays, mask).values())
+        with np.errstate(invalid="ignore"):
+            curve = np.nanmean(np.array(curves), axis=0) if len(curves) > 1 else curves[0]
+        entries.append(NormativeEntry(f"{subject}/{label}" if label else subject, curve,
+                                      _mean_meta(arrays, mask, "cadence")))
+    return NormativeSet(entries, source)
+
+
+def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition") -> dict[str, float]:
+    """GPS of each training group against the normative curves of the *other* subjects, speed-matched."""
+    from exoctrl.gait.assessment import _mean_meta, clinical_indices, groups, side_curves
+
+    out = {}
+    for subject, label, mask in groups(arrays, group_by):
+        if len({e.label.split("/")[0] for e in normative.entries} - {subject}) == 0:
+            continue
+        norm = normative.matched(_mean_meta(arrays, mask, "cadence"), exclude=subject)
+        _, gps, _ = clinical_indices(side_curves(arrays, mask), norm)
+        if gps is not None and np.isfinite(gps):
+            out[f"{subject}/{label}" if label else subject] = gps
+    return out
+
+
+def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -> dict:
+    """``normative`` and ``score`` metadata of a reference learned on ``arrays`` (see module doc)."""
+    if rule not in RULES:
+        raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
+    normative = normative_from(arrays)
+    apds = reference.training_summary.get("loo_apd") or training_apds(reference)  # type: ignore[attr-defined]
+    gps = loo_gps(arrays, normative)
+    kind = "leave-one-subject-out" if reference.training_summary.get("loo_apd") else "in-sample"  # type: ignore
+    apd_threshold = threshold_from(list(apds.values()))
+    gps_threshold = threshold_from(list(gps.values())) if len(gps) >= 2 else None
+    if gps_threshold is None and rule != "apd":
+        rule = "apd"  # one subject: no leave-one-out GPS to calibrate against
+    return {"apd_threshold": apd_threshold,
+            "normative": normative.to_state(),
+            "score": {"rule": rule, "apd_threshold": apd_threshold, "gps_threshold": gps_threshold,
+                      "threshold": 1.0, "training_apd": apds, "training_gps": gps, "calibration": kind,
+                      "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 leave-one-subject-out values"}}
+
+
+@dataclass
+class ScoreRule:
+    """The reference's abnormality score: ``score(apd, gps)``, its ``threshold`` and normative curves."""
+
+    rule: str
+    apd_threshold: float | None
+    gps_threshold: float | None
+    threshold: float | None
+    normative: NormativeSet | None
+
+    @classmethod
+    def of(cls, reference: object) -> "ScoreRule":
+        meta = reference.metadata  # type: ignore[attr-defined]
+        score = meta.get("score")
+        normative = NormativeSet.from_state(meta["normative"], "reference") if meta.get("normative") else None
+        if score is None:  # an older reference: APD against its calibrated APD threshold only
+            apd_thr = meta.get("apd_threshold")
+            return cls("apd", apd_thr, None, None if apd_thr is None else 1.0, normative)
+        return cls(score["rule"], score["apd_threshold"], score.get("gps_threshold"), score["threshold"], normative)
+
+    def score(self, apd: float, gps: float | None) -> float | None:
+        if self.apd_threshold is None:
+            return None
+        a = apd / self.apd_threshold
+        if self.rule == "apd" or gps is None or self.gps_threshold is None:
+            return a
+        return float(RULES[self.rule](a, gps / self.gps_threshold))

@@ -10,6 +10,7 @@ import numpy as np
 from exoctrl.errors import InputError
 from exoctrl.learning._checks import as_matrix, pair, seed_sequence
 from exoctrl.learning._linalg import single_threaded_blas
+from exoctrl.learning.constraints import check_constraints, known_nullspace_component
 from exoctrl.learning.projection import constraint_angle
 from exoctrl.learning.reference import ReferencePolicy, projection_errors
 from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent
@@ -22,7 +23,10 @@ class APDResult:
 
     ``apd = (1 / (I sigma^2)) sum_k sum_i |u_ns_hat_ki - N_hat_k pi_ref(x_ki)|^2``; ``per_phase[k]`` is the same
     sum over phase k divided by ``I_k sigma^2`` (so ``apd = sum_k I_k per_phase[k] / I``); ``theta[k]`` the Eq. 8
-    constraint angle (rad, 2-D actions only, else None); ``identifiable[k]`` Step 1's diagnosis.
+    constraint angle (rad, 2-D actions only, else None); ``identifiable[k]`` Step 1's diagnosis (None where
+    it did not run); ``constraints[k]`` the route used (learned or kinematic); ``out_of_support`` the fraction
+    of samples outside the reference's training support (None for an older reference without one);
+    ``sample_errors`` each sample's |u_ns_hat - N_hat pi_ref|^2 in the input order.
     """
 
     apd: float
@@ -31,17 +35,26 @@ class APDResult:
     projections: list[np.ndarray | None]
     n_samples: list[int]
     identifiable: list[bool | None] = field(default_factory=list)
+    constraints: list[str | None] = field(default_factory=list)
+    out_of_support: float | None = None
+    sample_errors: np.ndarray | None = field(default=None, repr=False)
 
 
 def approximate_policy_difference(X: object, U: object, phases: object, reference: ReferencePolicy, *,
                                   return_details: bool = False, random_state: int = 0, n_basis: int | str = "auto",
-                                  component_options: dict | None = None) -> float | APDResult:
+                                  component_options: dict | None = None, constraints: str = "learned",
+                                  task_rows: object = None) -> float | APDResult:
     """Algorithm 2: per phase k, Step 1 (Eq. 5) on the new subject's data, Eq. 8 (exact minimiser, with the
     reference's constraint dimension) for N_hat_k, then Eq. 9 against ``reference``.
 
-    X (n, d), U (n, m) of ONE subject; ``phases`` (n,) integer phase per sample in 0..K-1.
+    X (n, d), U (n, m) of ONE subject; ``phases`` (n,) integer phase per sample in 0..K-1; phases without
+    samples are left out. ``constraints`` (see ``exoctrl.learning.constraints``): ``learned`` is the paper's
+    Algorithm 2; ``kinematic`` uses the known unit ``task_rows`` (n, m): u_ns = N(x) u and the error
+    |N(x) (u - pi_ref(x))|^2, no Step 1 or Eq. 8; ``auto`` is learned in phases where Step 1 identifies
+    u_ns and kinematic elsewhere (too few samples, or not identifiable).
     """
     X, U = pair(X, U)
+    rows = check_constraints(constraints, task_rows, X.shape[0], U.shape[1])
     ph = as_matrix(phases, "phases", cols=1)[:, 0]
     if ph.shape[0] != X.shape[0]:
         raise InputError(f"phases: {ph.shape[0]} values for {X.shape[0]} samples")
@@ -58,29 +71,47 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
     theta: list[float | None] = [None] * K
     projections: list[np.ndarray | None] = [None] * K
     identifiable: list[bool | None] = [None] * K
+    used: list[str | None] = [None] * K
     n_samples = [int((ph == k).sum()) for k in range(K)]
-    total = 0.0
+    sample_errors = np.zeros(len(X))
     with single_threaded_blas():
+        pi_ref = reference.predict(X)
         for k in range(K):
             idx = np.flatnonzero(ph == k)
             if len(idx) == 0:
                 continue
-            if len(idx) < 2:
-                raise InputError(f"phase {k}: 1 sample, need at least 2")
             where = f"phase {k}"
-            comp = NullspaceComponent(n_basis, random_state=rng, warn=False, **(component_options or {}))
-            comp.fit(X[idx], U[idx], where=where)
-            if not comp.identifiable_:
-                warnings.warn(comp.identifiability_message(where), IdentifiabilityWarning, stacklevel=2)
-            uns_hat = comp.predict(X[idx])
-            N_hat, sq = projection_errors(uns_hat, reference.predict(X[idx]), reference.constraint_dim, where)
-            total += float(sq.sum())
+            N_hat = None
+            if rows is None or constraints == "auto":
+                if len(idx) < 2 and rows is None:
+                    raise InputError(f"phase {k}: 1 sample, need at least 2")
+                comp = NullspaceComponent(n_basis, random_state=rng, warn=False, **(component_options or {}))
+                try:
+                    comp.fit(X[idx], U[idx], where=where)
+                except InputError:
+                    if rows is None:
+                        raise
+                else:
+                    identifiable[k] = bool(comp.identifiable_)
+                    if comp.identifiable_ or rows is None:
+                        if not comp.identifiable_:
+                            warnings.warn(comp.identifiability_message(where), IdentifiabilityWarning, stacklevel=2)
+                        N_hat, sq = projection_errors(comp.predict(X[idx]), pi_ref[idx], reference.constraint_dim,
+                                                      where)
+            if N_hat is None:  # the known constraint of each sample
+                sq = ((known_nullspace_component(U[idx] - pi_ref[idx], rows[idx])) ** 2).sum(axis=1)
+                N_hat = np.eye(U.shape[1]) - (rows[idx].T @ rows[idx]) / len(idx)
+                used[k] = "kinematic"
+            else:
+                used[k] = "learned"
+            sample_errors[idx] = sq
             per_phase[k] = float(sq.mean() / reference.variance)
             projections[k] = N_hat
-            identifiable[k] = bool(comp.identifiable_)
             if N_hat.shape == (2, 2):
                 theta[k] = constraint_angle(N_hat)
-    apd = total / (sum(n_samples) * reference.variance)
+    apd = float(sample_errors.sum()) / (sum(n_samples) * reference.variance)
     if not return_details:
         return apd
-    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable)
+    support = getattr(reference, "support", None)
+    outside = None if support is None else float(support.outside(X, ph).mean())
+    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable, used, outside, sample_errors)

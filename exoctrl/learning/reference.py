@@ -20,12 +20,14 @@ from exoctrl.fileio import atomic_write, json_default
 from exoctrl.learning._checks import pair
 from exoctrl.learning._linalg import single_threaded_blas
 from exoctrl.learning.baselines import DirectPolicy
+from exoctrl.learning.constraints import check_constraints, known_nullspace_component
 from exoctrl.learning.projection import estimate_projection
 from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent
 from exoctrl.learning.step2 import NullspacePolicy
+from exoctrl.learning.support import StateSupport
 
 FORMAT = "exoctrl-reference"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: training support, constraint source per group, clinical-index calibration
 DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
 
 
@@ -79,11 +81,16 @@ class ReferencePolicy:
     training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
         task variation, ambiguity, identifiable, RMS nullspace error; Step 2 details; wall time (s).
     baselines : {"linear": DirectPolicy, "rbf": DirectPolicy} fitted on the same (X, U) (Eq. 3).
+    support : :class:`StateSupport`, the training states per phase (None in files of format version 1).
+    missing : what an older file lacks (empty for a current one), e.g. ``["support", "constraints"]``.
     """
 
     def __init__(self, policy: NullspacePolicy, *, variance: float, phase_boundaries: tuple[float, ...],
                  nullspace_spread: np.ndarray, baselines: dict[str, DirectPolicy], metadata: dict[str, Any],
-                 training_summary: dict[str, Any], constraint_dim: int = 1) -> None:
+                 training_summary: dict[str, Any], constraint_dim: int = 1, support: StateSupport | None = None,
+                 missing: list[str] | None = None) -> None:
+        self.support = support
+        self.missing = list(missing or [])
         self.policy = policy
         self.variance = float(variance)
         self.phase_boundaries = tuple(phase_boundaries)
@@ -96,6 +103,11 @@ class ReferencePolicy:
     @property
     def n_phases(self) -> int:
         return len(self.phase_boundaries)
+
+    @property
+    def constraints(self) -> str:
+        """How the training groups' constraints were found: learned, kinematic or auto (older files: learned)."""
+        return str(self.training_summary.get("constraints", "learned"))
 
     @property
     def state_dim(self) -> int:
@@ -127,6 +139,8 @@ class ReferencePolicy:
         for name, base in self.baselines.items():
             arrays.update({f"baseline/{name}/{k}": v for k, v in base.state().items()})
         arrays["nullspace_spread"] = self.nullspace_spread
+        if self.support is not None:
+            arrays.update({f"support/{k}": v for k, v in self.support.state().items()})
         meta = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -170,6 +184,7 @@ class ReferencePolicy:
         version = meta.get("format_version")
         if not isinstance(version, int) or version < 1:
             raise InputError(f"{path}: invalid format_version {version!r}")
+        missing = [] if version >= 2 else ["support", "constraints", "normative curves", "score calibration"]
         if version > FORMAT_VERSION:
             raise InputError(f"{path}: written by a newer exoctrl (format version {version}; this version reads "
                              f"up to {FORMAT_VERSION})")
@@ -180,7 +195,9 @@ class ReferencePolicy:
             ref = cls(policy, variance=meta["variance"], phase_boundaries=check_phase_boundaries(
                 meta["phase_boundaries"]), nullspace_spread=arrays["nullspace_spread"], baselines=baselines,
                 metadata=meta["metadata"], training_summary=meta["training_summary"],
-                constraint_dim=meta["constraint_dim"])
+                constraint_dim=meta["constraint_dim"],
+                support=StateSupport.from_state(_prefixed(arrays, "support/")) if version >= 2 else None,
+                missing=missing)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: damaged reference file (missing or bad entry {exc})") from None
         if policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_) or \
@@ -207,23 +224,31 @@ def learn_reference(X: object, U: object, groups: object, *,
                     phase_boundaries: tuple[float, ...] = DEFAULT_PHASE_BOUNDARIES,
                     n_basis: int | str = "auto", random_state: int = 0, metadata: dict[str, Any] | None = None,
                     policy_n_basis: int = 100, policy_max_samples: int = 30000, constraint_dim: int = 1,
-                    n_jobs: int = 2,
+                    n_jobs: int = 2, constraints: str = "learned", task_rows: object = None,
+                    leave_one_out: bool = False,
                     drop_unidentifiable: bool = True, component_options: dict[str, Any] | None = None
                     ) -> ReferencePolicy:
     """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
 
     X (n, d) states, U (n, m) actions, ``groups`` (n, 2): per sample (subject id, phase index k); subject ids
-    may be ints or strings. ``n_basis`` is Step 1's (``"auto"``: held-out choice per group),
-    ``policy_n_basis`` Step 2's; Step 2 and the RBF baseline use a random subset (drawn from ``random_state``)
-    of at most ``policy_max_samples`` samples. Groups whose component is not identifiable (see
-    :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (and listed in
+    may be ints or strings. ``constraints`` says where A_k comes from (``exoctrl.learning.constraints``):
+    ``learned`` (the paper: Step 1 per group, Eq. 8 for the projections), ``kinematic`` (u_ns = N(x) u from
+    the known unit ``task_rows`` (n, m), no Step 1) or ``auto`` (learned where Step 1 identifies the group,
+    kinematic otherwise). ``n_basis`` is Step 1's (``"auto"``: held-out choice per group), ``policy_n_basis``
+    Step 2's; Step 2 and the RBF baseline use a random subset (drawn from ``random_state``) of at most
+    ``policy_max_samples`` samples. With ``learned``, groups whose component is not identifiable (see
+    :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (listed in
     ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
-    the same (X, U). ``n_jobs`` threads fit the groups. Every group is seeded from ``random_state`` and its
-    position, so results do not depend on ``n_jobs``.
+    the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
+    against a Step 2 refitted without them (what Algorithm 2 gives a new healthy person, up to Step 1's
+    refit). ``n_jobs`` threads fit the groups; every group is seeded from ``random_state`` and its position,
+    so results do not depend on ``n_jobs``. The reference also stores its training support
+    (:class:`StateSupport`).
     """
     t0 = time.perf_counter()
     bounds = check_phase_boundaries(phase_boundaries)
     X, U = pair(X, U)
+    rows = check_constraints(constraints, task_rows, X.shape[0], U.shape[1])
     subjects, phases = parse_groups(groups, X.shape[0], len(bounds))
     meta = {"units": {"x": "rad", "u": "rad/s"}, **(metadata or {})}
     try:
@@ -239,32 +264,59 @@ def learn_reference(X: object, U: object, groups: object, *,
     seeds = np.random.SeedSequence(random_state).spawn(len(keys))
     opts = component_options or {}
 
-    def fit_group(i: int) -> NullspaceComponent:
+    def fit_group(i: int) -> NullspaceComponent | str:
         s, k = keys[i]
         comp = NullspaceComponent(n_basis, random_state=np.random.default_rng(seeds[i]), warn=False, **opts)
-        return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=f"subject {s!r}, phase {k}")
+        where = f"subject {s!r}, phase {k}"
+        if constraints == "learned":
+            return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=where)
+        try:  # auto: a group too small for Step 1 takes the kinematic route
+            return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=where)
+        except InputError as exc:
+            return str(exc)
 
     with single_threaded_blas():
-        with ThreadPoolExecutor(max_workers=max(1, n_jobs)) as pool:
-            components = list(pool.map(fit_group, range(len(keys))))
+        if constraints == "kinematic":
+            components: list[NullspaceComponent | str] = ["kinematic constraints chosen"] * len(keys)
+        else:
+            with ThreadPoolExecutor(max_workers=max(1, n_jobs)) as pool:
+                components = list(pool.map(fit_group, range(len(keys))))
+        source = {key: ("learned" if isinstance(c, NullspaceComponent) and (c.identifiable_ or rows is None)
+                        else "kinematic") for key, c in zip(keys, components)}
         for (s, k), comp in zip(keys, components):  # warned here: warnings machinery is not thread-safe
-            if not comp.identifiable_:
-                warnings.warn(comp.identifiability_message(f"subject {s!r}, phase {k}"), IdentifiabilityWarning,
-                              stacklevel=2)
+            if isinstance(comp, NullspaceComponent) and not comp.identifiable_:
+                tail = "; its kinematic constraint is used instead" if rows is not None else ""
+                warnings.warn(comp.identifiability_message(f"subject {s!r}, phase {k}") + tail,
+                              IdentifiabilityWarning, stacklevel=2)
         uns_hat = np.empty_like(U)
         for key, comp in zip(keys, components):
-            uns_hat[index[key]] = comp.predict(X[index[key]])
-        used = [key for key, comp in zip(keys, components) if comp.identifiable_ or not drop_unidentifiable]
+            idx = index[key]
+            uns_hat[idx] = comp.predict(X[idx]) if source[key] == "learned" else \
+                known_nullspace_component(U[idx], rows[idx])
+        used = [key for key, comp in zip(keys, components)
+                if source[key] == "kinematic" or comp.identifiable_ or not drop_unidentifiable]
         if not used:
             raise InputError("learn_reference: no group's nullspace component is identifiable (b barely varies "
-                             "at similar states in every (subject, phase)); see the IdentifiabilityWarnings")
+                             "at similar states in every (subject, phase)); use constraints='kinematic' or "
+                             "'auto', or see the IdentifiabilityWarnings")
         mask = np.zeros(len(U), dtype=bool)
         for key in used:
             mask[index[key]] = True
-        fit_rows = np.flatnonzero(mask)
-        if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
-            fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples, replace=False))
-        policy = NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
+
+        def fit_policy(fit_mask: np.ndarray) -> NullspacePolicy:
+            fit_rows = np.flatnonzero(fit_mask)
+            if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
+                fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples,
+                                                                              replace=False))
+            return NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
+
+        def errors(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
+            idx = index[key]
+            if source[key] == "kinematic":  # the known projection: |N u - N pi|^2
+                return ((uns_hat[idx] - known_nullspace_component(pi, rows[idx])) ** 2).sum(axis=1)
+            return projection_errors(uns_hat[idx], pi, constraint_dim, f"subject {key[0]!r}, phase {key[1]}")[1]
+
+        policy = fit_policy(mask)
         pi_ref = policy.predict(X)
         variance = float(pi_ref[mask].var(axis=0).sum())
         if not variance > 0:
@@ -273,17 +325,35 @@ def learn_reference(X: object, U: object, groups: object, *,
         group_rows = []
         for key, comp in zip(keys, components):
             idx = index[key]
-            _, sq_err[idx] = projection_errors(uns_hat[idx], pi_ref[idx], constraint_dim,
-                                               f"subject {key[0]!r}, phase {key[1]}")
+            sq_err[idx] = errors(pi_ref[idx], key)
+            learned = isinstance(comp, NullspaceComponent)
             group_rows.append({"subject": key[0], "phase": key[1], "n_samples": int(len(idx)),
-                               "n_basis": int(comp.n_basis_), "eq5_objective": comp.objective_,
-                               "task_variation": comp.task_variation_, "task_fraction": comp.task_fraction_,
-                               "ambiguity": comp.ambiguity_, "identifiable": bool(comp.identifiable_),
+                               "constraints": source[key],
+                               "n_basis": int(comp.n_basis_) if learned else None,
+                               "eq5_objective": comp.objective_ if learned else None,
+                               "task_variation": comp.task_variation_ if learned else None,
+                               "task_fraction": comp.task_fraction_ if learned else None,
+                               "ambiguity": comp.ambiguity_ if learned else None,
+                               "identifiable": bool(comp.identifiable_) if learned else None,
+                               "kinematic_reason": None if source[key] == "learned" else (
+                                   "Step 1: not identifiable" if learned else comp),
                                "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean()))})
         spread = np.array([np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
                            for k in range(len(bounds))])
         subject_apd = {s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
                        for s in sorted(set(subjects)) if np.any(mask & (subj_arr == s))}
+        loo_apd = {}
+        if leave_one_out:
+            for s in sorted(set(subjects)):
+                own = subj_arr == s
+                if not np.any(mask & ~own) or not np.any(mask & own):
+                    continue
+                loo = fit_policy(mask & ~own)
+                pi_loo = loo.predict(X)
+                var_loo = float(pi_loo[mask & ~own].var(axis=0).sum())
+                total = sum(float(errors(pi_loo[index[key]], key).sum()) for key in used if key[0] == s)
+                loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
+        support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
         baselines = {"linear": DirectPolicy("linear").fit(X, U),
                      "rbf": DirectPolicy("rbf", n_basis=policy_n_basis, random_state=random_state).fit(
@@ -291,9 +361,11 @@ def learn_reference(X: object, U: object, groups: object, *,
     summary = {
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),
+        "constraints": constraints,
         "groups": group_rows,
         "excluded": [{"subject": s, "phase": k} for s, k in keys if (s, k) not in set(used)],
         "subject_apd": subject_apd,
+        "loo_apd": loo_apd,
         "step2": {"n_basis": int(policy.basis_.n_basis_), "n_skipped": int(policy.n_skipped_),
                   "regularisation": policy.regularisation},
         "seconds": time.perf_counter() - t0,
@@ -301,4 +373,4 @@ def learn_reference(X: object, U: object, groups: object, *,
     }
     return ReferencePolicy(policy, variance=variance, phase_boundaries=bounds, nullspace_spread=spread,
                            baselines=baselines, metadata=meta, training_summary=summary,
-                           constraint_dim=constraint_dim)
+                           constraint_dim=constraint_dim, support=support)

@@ -112,7 +112,9 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
     assert {(r["subject"], r["condition"]) for r in rows} == {(f"S{i}", c) for i in range(1, 8)
                                                               for c in ("normal", "abnormal")}
     for r in rows:
-        assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal"}
+        assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal", "score",
+                          "threshold", "gps", "gvs", "out_of_support", "constraints", "evidence"}
+        assert r["constraints"] == ["kinematic"] * 3 and set(r["gvs"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
         assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
     # On this data single subjects do not always separate (README: findings); the cohort mean does.
     mean = {c: np.mean([r["apd"] for r in rows if r["condition"] == c]) for c in ("normal", "abnormal")}
