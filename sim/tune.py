@@ -5,18 +5,29 @@ A sweep is a grid over fields of ``exoctrl.control.config.AssistConfig`` (``gain
 (gain point, patient) is one rehab trial (``sim.rehab.run_rehab``: unassisted walk, calibration, assisted
 walk) run in a worker process. Scores per run:
 
-* correction: APD reduction (%) = -change of the mean stride APD (Eq. 9) against the unassisted walk;
+* outcome: ``gps_own`` reduction (%) = -change of the Gait Profile Score against the subject's own healthy
+  walk (``sim.healthy``), an outcome the controller does not optimise; and, for reference, the APD
+  reduction (%), the nullspace error against the reference the controller itself minimises;
 * interference: max(|cadence change|, |step-length change|) in %;
 * effort: exo torque RMS (N m), and the peak;
-* safety: limit hits (device limits exceeded) and QP failures.
+* safety: limit hits (counted before any clamp, ``sim.outcomes.limit_hits``), QP failures, and swing
+  touch-downs beyond the unassisted walk's.
 
-Per gain point the cohort is summarised by the mean APD reduction, the worst (max) interference, the mean
-torque RMS, the max torque peak and the summed limit hits / QP failures. The Pareto set is taken over the
-safe points (no limit hit, no QP failure) on (APD reduction up, interference down, torque RMS down).
+Held-out seeds: every (gain point, patient) runs on the ``selection`` seeds (``seed`` or
+``selection.seeds``) and on the ``report_seeds`` (default ``seed + 1``), which must differ. The selection
+uses only the selection seeds; the table reports the held-out ones, so the reported figures are not the
+ones the gains were picked on.
 
-Selection rule of the recommended gain set (``select``): among gain points with no limit hit, no QP failure
-and worst interference <= ``selection.max_interference`` (default 2 %, the issue's target), the one with the
-largest mean APD reduction; ties within ``selection.tie`` percentage points go to the lower torque RMS. No
+Per gain point and seed set the cohort is summarised by the mean gps_own and APD reductions, the worst
+(max) interference, the worst touch-down increase, the mean torque RMS, the max torque peak and the
+summed limit hits / QP failures. The Pareto set is taken over the safe points on the selection seeds (no
+limit hit, no QP failure, no extra touch-down) on (gps_own reduction up, interference down, torque RMS
+down).
+
+Selection rule of the recommended gain set (``select``), on the selection seeds: among gain points with no
+limit hit, no QP failure, no more swing touch-downs than unassisted for any patient and worst interference
+<= ``selection.max_interference`` (default 2 %, the issue's target), the one with the largest mean
+gps_own reduction; ties within ``selection.tie`` percentage points go to the lower torque RMS. No
 admissible point: no recommendation (said so, nothing written).
 
 Resuming: every finished run is appended to ``results.jsonl`` as one line (one ``write`` + fsync), keyed
@@ -29,7 +40,8 @@ mid-write) is dropped before appending.
 File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
 
     duration = 15.0            # s per walk (unassisted and assisted)
-    seed = 0
+    seed = 0                   # the selection seed (or selection.seeds = [...])
+    report_seeds = [1]         # held-out seeds the table reports (default: seed + 1)
     calibration = "kinematic"  # or "algorithm2" (sim.rehab)
     processes = 2              # workers (default: the machine's cores); --processes overrides
 
@@ -48,7 +60,8 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
 
     [selection]
     max_interference = 2.0         # %
-    tie = 0.5                      # percentage points of APD reduction
+    tie = 0.5                      # percentage points of gps_own reduction
+    seeds = [0]                    # optional: several selection seeds (overrides seed)
 
     [reference]
     path = "default"
@@ -75,12 +88,15 @@ from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_path, atomic_write
 
 RESULTS = "results.jsonl"
-_TOP = {"duration", "seed", "calibration", "processes", "cohort", "controller", "grid", "selection", "reference"}
+_TOP = {"duration", "seed", "report_seeds", "calibration", "processes", "cohort", "controller", "grid",
+        "selection", "reference"}
 _SECTIONS = {"cohort": {"subjects", "pathologies", "cadence"}, "controller": {"kind", "fixed"},
-             "selection": {"max_interference", "tie"}, "reference": {"path"}}
+             "selection": {"max_interference", "tie", "seeds"}, "reference": {"path"}}
 # Per-run measures taken from run_rehab's report (deterministic for a seeded scenario and fixed code).
-_RUN_KEYS = ("apd_unassisted", "apd", "apd_reduction", "cadence_change", "step_length_change", "interference",
-             "torque_rms", "torque_peak", "limit_hits", "qp_failures", "strides")
+_RUN_KEYS = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
+             "cadence_change", "step_length_change", "interference", "swing_touchdowns",
+             "swing_touchdowns_unassisted", "touchdown_increase", "torque_rms", "torque_peak",
+             "torque_saturation", "limit_hits", "qp_failures", "strides")
 
 
 @dataclass(frozen=True)
@@ -95,6 +111,8 @@ class TuneConfig:
     fixed: dict[str, Any] = field(default_factory=dict)
     duration: float = 15.0
     seed: int = 0
+    selection_seeds: tuple[int, ...] | None = None  # None: (seed,)
+    report_seeds: tuple[int, ...] | None = None  # None: (seed + 1,)
     calibration: str = "kinematic"
     processes: int | None = None
     max_interference: float = 2.0
@@ -109,14 +127,22 @@ class TuneConfig:
     def patients(self) -> list[tuple[str, str]]:
         return [(s, p) for s in self.subjects for p in self.pathologies]
 
-    def scenario_dict(self, point: dict[str, Any], subject: str, pathology: str) -> dict[str, Any]:
-        """The scenario table (``sim.scenario`` format) of one run."""
+    def seeds(self, role: str) -> tuple[int, ...]:
+        """The ``selection`` or ``report`` (held-out) seeds."""
+        if role == "selection":
+            return self.selection_seeds if self.selection_seeds is not None else (self.seed,)
+        return self.report_seeds if self.report_seeds is not None else (self.seeds("selection")[0] + 1,)
+
+    def scenario_dict(self, point: dict[str, Any], subject: str, pathology: str,
+                      seed: int | None = None) -> dict[str, Any]:
+        """The scenario table (``sim.scenario`` format) of one run (``seed``: default the selection seed)."""
         name, _, severity = pathology.partition(":")
         patient: dict[str, Any] = {"subject": subject, "pathology": name}
         if severity:
             patient["severity"] = float(severity)
         gains = {k: _as_config_value(k, v) for k, v in {**self.fixed, **point}.items()}
-        return {"duration": self.duration, "seed": self.seed, "patient": patient,
+        seed = self.seeds("selection")[0] if seed is None else seed
+        return {"duration": self.duration, "seed": seed, "patient": patient,
                 "treadmill": {"cadence": self.cadence}, "controller": {"kind": self.controller, **gains},
                 "reference": {"path": self.reference}}
 
@@ -194,6 +220,16 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
         values["duration"] = number("duration", data["duration"], 5.5, 3600.0)  # calibration needs > 5 s
     if "seed" in data:
         values["seed"] = number("seed", data["seed"], 0, 2**32 - 1, integer=True)
+
+    def seed_list(key: str, value: Any) -> tuple[int, ...] | None:
+        if not (isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool)
+                                                          and 0 <= v < 2**32 for v in value)):
+            problems.append(f"{key}: expected a non-empty list of integer seeds 0..2^32-1, got {value!r}")
+            return None
+        return tuple(value)
+
+    if "report_seeds" in data:
+        values["report_seeds"] = seed_list("report_seeds", data["report_seeds"])
     if "processes" in data:
         values["processes"] = number("processes", data["processes"], 1, 256, integer=True)
     if "calibration" in data:
@@ -251,6 +287,13 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
         values["max_interference"] = number("selection.max_interference", selection["max_interference"], 0, 100)
     if "tie" in selection:
         values["tie"] = number("selection.tie", selection["tie"], 0, 100)
+    if "seeds" in selection:
+        values["selection_seeds"] = seed_list("selection.seeds", selection["seeds"])
+    chosen = values.get("selection_seeds") or (values.get("seed") or 0,)
+    held = values.get("report_seeds") or (chosen[0] + 1,)
+    if set(chosen) & set(held):
+        problems.append(f"report_seeds: {sorted(set(chosen) & set(held))} also selection seeds; the reported "
+                        "runs must be held out from the selection")
     reference = tables["reference"]
     if "path" in reference:
         if not isinstance(reference["path"], str):
@@ -306,6 +349,8 @@ class Job:
     pathology: str
     scenario: dict[str, Any]
     calibration: str
+    seed: int = 0
+    role: str = "selection"  # or "report" (held out)
 
 
 def plan(config: TuneConfig) -> list[Job]:
@@ -320,11 +365,13 @@ def plan(config: TuneConfig) -> list[Job]:
     jobs = []
     for point in config.points():
         for subject, pathology in config.patients():
-            scenario = config.scenario_dict(point, subject, pathology)
-            scenario_from_dict(scenario, source=f"grid point {point}", subjects=tuple(SUBJECTS),
-                               pathologies=PATHOLOGIES)
-            jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology, scenario,
-                            config.calibration))
+            for role in ("selection", "report"):
+                for seed in config.seeds(role):
+                    scenario = config.scenario_dict(point, subject, pathology, seed)
+                    scenario_from_dict(scenario, source=f"grid point {point}", subjects=tuple(SUBJECTS),
+                                       pathologies=PATHOLOGIES)
+                    jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology,
+                                    scenario, config.calibration, seed, role))
     return jobs
 
 
@@ -383,8 +430,15 @@ def run_job(job: Job) -> dict[str, Any]:
     start = time.perf_counter()
     report = run_rehab(scenario, _REFERENCES[scenario.reference], calibration=job.calibration)
     a, un = report["summary"], report["unassisted"]
-    ch = report["changes"] or {"apd": 0.0, "cadence": 0.0, "step_length": 0.0}  # controller none: no change
+    ch = report["changes"] or {"apd": 0.0, "cadence": 0.0, "step_length": 0.0,  # controller none: no change
+                               "gps_own": 0.0}
+    nan = float("nan")
     metrics = {
+        "gps_own_unassisted": un["gps_own"] if un["gps_own"] is not None else nan,
+        "gps_own": a["gps_own"] if a["gps_own"] is not None else nan, "gps_own_reduction": -ch["gps_own"],
+        "swing_touchdowns": a["swing_touchdowns"], "swing_touchdowns_unassisted": un["swing_touchdowns"],
+        "touchdown_increase": a["swing_touchdowns"] - un["swing_touchdowns"],
+        "torque_saturation": a["torque_saturation"], "torque_rms_by_joint": a["torque_rms_by_joint"],
         "apd_unassisted": un["apd"], "apd": a["apd"], "apd_reduction": -ch["apd"],
         "cadence_change": ch["cadence"], "step_length_change": ch["step_length"],
         "interference": max(abs(ch["cadence"]), abs(ch["step_length"])),
@@ -393,7 +447,7 @@ def run_job(job: Job) -> dict[str, Any]:
     }
     files = loaded_sources()
     return {"key": job.key, "point": job.point, "subject": job.subject, "pathology": job.pathology,
-            "metrics": metrics, "code": {"files": files, "digest": source_digest(files)},
+            "seed": job.seed, "role": job.role, "metrics": metrics, "code": {"files": files, "digest": source_digest(files)},
             "wall_seconds": round(time.perf_counter() - start, 3),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
@@ -466,7 +520,7 @@ def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = No
             if pool is not None:
                 pool.terminate()
                 pool.join()
-    records = [done[j.key] for j in jobs]
+    records = [{**done[j.key], "role": j.role, "seed": j.seed} for j in jobs]
     points = score(config, records)
     front = pareto(points)
     chosen = select(points, config.max_interference, config.tie)
@@ -482,39 +536,65 @@ def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = No
                      "seconds": round(time.perf_counter() - t0, 1)}}
 
 
-def score(config: TuneConfig, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per gain point: the cohort's mean APD reduction, worst interference, mean torque RMS, max
-    torque peak, summed limit hits and QP failures, and the per-patient values."""
+def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The summary of one gain point's runs (see the module docstring)."""
     import numpy as np
 
+    get = lambda key: np.array([m.get(key, math.nan) for m in mine], dtype=float)  # noqa: E731
+    return {
+        "runs": len(mine),
+        "gps_own_unassisted": float(get("gps_own_unassisted").mean()),
+        "gps_own": float(get("gps_own").mean()),
+        "gps_own_reduction": float(get("gps_own_reduction").mean()),
+        "touchdown_increase": float(get("touchdown_increase").max()),
+        "swing_touchdowns": float(get("swing_touchdowns").sum()),
+        "torque_saturation": float(get("torque_saturation").max()),
+        "apd_unassisted": float(get("apd_unassisted").mean()),
+        "apd": float(get("apd").mean()),
+        "apd_reduction": float(get("apd_reduction").mean()),
+        "cadence_change": float(get("cadence_change")[np.argmax(np.abs(get("cadence_change")))]),
+        "step_length_change": float(get("step_length_change")[np.argmax(np.abs(get("step_length_change")))]),
+        "interference": float(get("interference").max()),
+        "torque_rms": float(get("torque_rms").mean()),
+        "torque_peak": float(get("torque_peak").max()),
+        "limit_hits": int(get("limit_hits").sum()),
+        "qp_failures": int(get("qp_failures").sum()),
+    }
+
+
+def score(config: TuneConfig, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per gain point: the held-out (report-seed) cohort summary at the top level and the
+    selection-seed summary under ``"selection"``, each with the cohort's mean gps_own and APD reductions,
+    worst interference and touch-down increase, mean torque RMS, max torque peak, summed limit hits and QP
+    failures."""
     rows = []
     for point in config.points():
-        mine = [r["metrics"] for r in records if r["point"] == point]
-        get = lambda key: np.array([m[key] for m in mine], dtype=float)  # noqa: E731
-        rows.append({
-            "point": point,
-            "patients": len(mine),
-            "apd_unassisted": float(get("apd_unassisted").mean()),
-            "apd": float(get("apd").mean()),
-            "apd_reduction": float(get("apd_reduction").mean()),
-            "cadence_change": float(get("cadence_change")[np.argmax(np.abs(get("cadence_change")))]),
-            "step_length_change": float(get("step_length_change")[np.argmax(np.abs(get("step_length_change")))]),
-            "interference": float(get("interference").max()),
-            "torque_rms": float(get("torque_rms").mean()),
-            "torque_peak": float(get("torque_peak").max()),
-            "limit_hits": int(get("limit_hits").sum()),
-            "qp_failures": int(get("qp_failures").sum()),
-        })
+        mine = [r for r in records if r["point"] == point]
+        sel = [r["metrics"] for r in mine if r.get("role", "selection") == "selection"]
+        held = [r["metrics"] for r in mine if r.get("role") == "report"]
+        rows.append({"point": point, "patients": len(config.patients()), **_cohort(held or sel),
+                     "held_out": bool(held), "selection": _cohort(sel)})
     return rows
 
 
-def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
-    """Indices of the safe gain points (no limit hit, no QP failure) that no other safe point beats on all
-    of (APD reduction up, interference down, torque RMS down) while being strictly better on one."""
-    def vec(p: dict[str, Any]) -> tuple[float, float, float]:
-        return (-p["apd_reduction"], p["interference"], p["torque_rms"])
+def _sel(p: dict[str, Any]) -> dict[str, Any]:
+    return p.get("selection", p)
 
-    safe = [i for i, p in enumerate(points) if p["limit_hits"] == 0 and p["qp_failures"] == 0]
+
+def _safe(p: dict[str, Any]) -> bool:
+    q = _sel(p)
+    return q["limit_hits"] == 0 and q["qp_failures"] == 0 and q.get("touchdown_increase", 0) <= 0
+
+
+def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
+    """Indices of the safe gain points (selection seeds: no limit hit, no QP failure, no extra touch-down)
+    that no other safe point beats on all of (gps_own reduction up, interference down, torque RMS down)
+    while being strictly better on one."""
+    def vec(p: dict[str, Any]) -> tuple[float, float, float]:
+        q = _sel(p)
+        return (-q["gps_own_reduction"], q["interference"], q["torque_rms"])
+
+    safe = [i for i, p in enumerate(points) if _safe(p)]
     front = []
     for i in safe:
         a = vec(points[i])
@@ -527,26 +607,29 @@ def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
 
 def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float) -> int | None:
     """The recommended point's index (rule in the module docstring), or None when none is admissible."""
-    ok = [i for i, p in enumerate(points) if p["limit_hits"] == 0 and p["qp_failures"] == 0
-          and p["interference"] <= max_interference and math.isfinite(p["apd_reduction"])]
+    ok = [i for i, p in enumerate(points) if _safe(p) and _sel(p)["interference"] <= max_interference
+          and math.isfinite(_sel(p)["gps_own_reduction"])]
     if not ok:
         return None
-    best = max(points[i]["apd_reduction"] for i in ok)
-    close = [i for i in ok if points[i]["apd_reduction"] >= best - tie]
-    return min(close, key=lambda i: points[i]["torque_rms"])
+    best = max(_sel(points[i])["gps_own_reduction"] for i in ok)
+    close = [i for i in ok if _sel(points[i])["gps_own_reduction"] >= best - tie]
+    return min(close, key=lambda i: _sel(points[i])["torque_rms"])
 
 
 def selection_rule(config: TuneConfig) -> str:
-    return (f"no limit hit, no QP failure, worst |cadence| and |step length| change <= {config.max_interference:g} %;"
-            f" then the largest mean APD reduction, ties within {config.tie:g} points to the lower torque RMS")
+    return (f"on seeds {list(config.seeds('selection'))} (reported: held-out seeds {list(config.seeds('report'))}): "
+            f"no limit hit, no QP failure, no more swing touch-downs than unassisted, worst |cadence| and "
+            f"|step length| change <= {config.max_interference:g} %; then the largest mean gps_own reduction, "
+            f"ties within {config.tie:g} points to the lower torque RMS")
 
 
 def _point_label(point: dict[str, Any]) -> str:
     return " ".join(f"{k}={json.dumps(v)}" for k, v in point.items())
 
 
-_TABLE = ("apd_unassisted", "apd", "apd_reduction", "cadence_change", "step_length_change", "interference",
-          "torque_rms", "torque_peak", "limit_hits", "qp_failures")
+_TABLE = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
+          "cadence_change", "step_length_change", "interference", "touchdown_increase", "torque_rms", "torque_peak",
+          "torque_saturation", "limit_hits", "qp_failures")
 
 
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
@@ -559,20 +642,21 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
 
 def write_table(points: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(points[0]["point"]) if points else []
-    return _write_csv(path, [*keys, "patients", *_TABLE],
+    return _write_csv(path, [*keys, "patients", *_TABLE, *(f"selection_{c}" for c in _TABLE)],
                       [[json.dumps(p["point"][k]) for k in keys] + [p["patients"]] + [p[c] for c in _TABLE]
-                       for p in points])
+                       + [p["selection"][c] for c in _TABLE] for p in points])
 
 
 def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(records[0]["point"]) if records else []
-    return _write_csv(path, ["key", *keys, "subject", "pathology", *_RUN_KEYS, "wall_seconds"],
+    return _write_csv(path, ["key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS, "wall_seconds"],
                       [[r["key"], *(json.dumps(r["point"][k]) for k in keys), r["subject"], r["pathology"],
-                        *(r["metrics"][c] for c in _RUN_KEYS), r["wall_seconds"]] for r in records])
+                        r.get("seed"), r.get("role"), *(r["metrics"].get(c) for c in _RUN_KEYS), r["wall_seconds"]]
+                       for r in records])
 
 
 def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: int | None, path: Path) -> Path:
-    """APD reduction against interference (left) and against torque RMS (right); Pareto points ringed,
+    """gps_own reduction (selection seeds) against interference (left) and against torque RMS (right); Pareto points ringed,
     the recommended one starred."""
     import matplotlib
 
@@ -583,18 +667,19 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
     for ax, key, label in ((axes[0], "interference", "worst |cadence| / |step length| change (%)"),
                            (axes[1], "torque_rms", "exo torque RMS (N m)")):
         for i, p in enumerate(points):
-            unsafe = p["limit_hits"] > 0 or p["qp_failures"] > 0
-            ax.plot(p[key], p["apd_reduction"], "x" if unsafe else "o", color="#c0392b" if unsafe else "#1f77b4")
+            unsafe = not _safe(p)
+            p = {**_sel(p), "point": p["point"]}
+            ax.plot(p[key], p["gps_own_reduction"], "x" if unsafe else "o", color="#c0392b" if unsafe else "#1f77b4")
             if i in front:
-                ax.plot(p[key], p["apd_reduction"], "o", ms=12, mfc="none", color="black")
+                ax.plot(p[key], p["gps_own_reduction"], "o", ms=12, mfc="none", color="black")
             if i == chosen:
-                ax.plot(p[key], p["apd_reduction"], "*", ms=16, color="#e6b800")
-            ax.annotate(_point_label(p["point"]), (p[key], p["apd_reduction"]), fontsize=6,
+                ax.plot(p[key], p["gps_own_reduction"], "*", ms=16, color="#e6b800")
+            ax.annotate(_point_label(p["point"]), (p[key], p["gps_own_reduction"]), fontsize=6,
                         xytext=(3, 3), textcoords="offset points")
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("APD reduction (%)")
-    fig.suptitle("gain sweep: o safe, x limit hit or QP failure, ringed = Pareto (safe points), star = recommended",
+    axes[0].set_ylabel("gps_own reduction (%), selection seeds")
+    fig.suptitle("gain sweep: o safe, x limit hit, QP failure or extra touch-down, ringed = Pareto (safe points), star = recommended",
                  fontsize=9)
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -641,16 +726,20 @@ def write_recommended(config: TuneConfig, point: dict[str, Any], path: Path) -> 
 def format_table(result: dict[str, Any]) -> str:
     points = result["points"]
     keys = list(points[0]["point"]) if points else []
-    head = (f"{' '.join(f'{k:>14}' for k in keys)} {'APD un':>8} {'APD':>8} {'red.%':>7} {'cad.%':>7} "
-            f"{'step%':>7} {'tau RMS':>8} {'tau pk':>7} {'hits':>5} {'QPf':>4}")
+    head = (f"{' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} {'GPS%':>7} "
+            f"{'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} {'sat%':>6} "
+            f"{'hits':>5} {'QPf':>4}")
     lines = [head, "-" * len(head)]
     for i, p in enumerate(points):
         mark = (" *" if result["recommended"] is p else "") + (" P" if i in result["pareto"] else "")
         label = " ".join(f"{json.dumps(p['point'][k]):>14}" for k in keys)
-        lines.append(f"{label} {p['apd_unassisted']:>8.4f} "
-                     f"{p['apd']:>8.4f} {p['apd_reduction']:>7.1f} {p['cadence_change']:>+7.2f} "
-                     f"{p['step_length_change']:>+7.2f} {p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} "
+        lines.append(f"{label} {-p['selection']['gps_own_reduction']:>+8.1f} {p['gps_own_unassisted']:>7.2f} "
+                     f"{p['gps_own']:>7.2f} {-p['gps_own_reduction']:>+7.1f} {-p['apd_reduction']:>+7.1f} "
+                     f"{p['cadence_change']:>+7.2f} {p['step_length_change']:>+7.2f} {p['touchdown_increase']:>+4.0f} "
+                     f"{p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} {100 * p['torque_saturation']:>6.2f} "
                      f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}")
+    lines.append("columns: sel.GPS% = gps_own change on the selection seeds; the rest on the held-out seeds "
+                 "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation)")
     runs = result["runs"]
     lines.append(f"runs: {runs['total']} ({runs['computed']} computed, of which {runs['stale']} made by older code; "
                  f"{runs['reused']} reused from {result['outputs']['results']}) in {runs['seconds']} s; "

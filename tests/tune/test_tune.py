@@ -35,6 +35,15 @@ def test_every_problem_named_in_one_error():
         assert part in msg, part
 
 
+def test_report_seeds_must_be_held_out():
+    with pytest.raises(InputError, match="report_seeds: .*held out"):
+        tune_config_from_dict({"grid": {"gain": [1.0]}, "seed": 3, "report_seeds": [3, 4]})
+    with pytest.raises(InputError, match="selection.seeds: expected"):
+        tune_config_from_dict({"grid": {"gain": [1.0]}, "selection": {"seeds": ["a"]}})
+    config = tune_config_from_dict({"grid": {"gain": [1.0]}, "selection": {"seeds": [0, 1]}, "report_seeds": [7]})
+    assert config.seeds("selection") == (0, 1) and config.seeds("report") == (7,)
+
+
 def test_values_checked_by_the_controller_config():
     with pytest.raises(InputError, match=r"grid point .*gain"):
         tune_config_from_dict({"grid": {"gain": [1.0, -2.0]}})
@@ -59,9 +68,12 @@ def test_example_file_is_valid():
     assert len(config.points()) == 9 and config.patients() == [("S6", "ankle-mass")]
 
 
-def _point(red, interf, tau, hits=0, qpf=0):
-    return {"point": {}, "apd_reduction": red, "interference": interf, "torque_rms": tau, "limit_hits": hits,
-            "qp_failures": qpf}
+def _point(red, interf, tau, hits=0, qpf=0, touch=0):
+    sel = {"gps_own_reduction": red, "interference": interf, "torque_rms": tau, "limit_hits": hits,
+           "qp_failures": qpf, "touchdown_increase": touch}
+    # the held-out figures are what the table reports; they must not steer the selection
+    return {"point": {}, "gps_own_reduction": -red, "interference": 0.0, "torque_rms": 0.0, "limit_hits": 0,
+            "qp_failures": 0, "touchdown_increase": 0, "selection": sel}
 
 
 def test_pareto_and_selection_rule():
@@ -70,7 +82,8 @@ def test_pareto_and_selection_rule():
               _point(40, 3.0, 9.0),   # 2: front (most reduction), too much interference
               _point(29.8, 0.5, 4.0),  # 3: front, within the 0.5 tie of 0 and cheaper
               _point(50, 0.1, 1.0, hits=2),  # 4: would dominate all, but unsafe
-              _point(30, 1.0, 5.0)]   # 5: equal to 0: neither dominates the other
+              _point(30, 1.0, 5.0),   # 5: equal to 0: neither dominates the other
+              _point(60, 0.1, 1.0, touch=1)]  # 6: more swing touch-downs than unassisted: unsafe
     assert pareto(points) == [0, 2, 3, 5]
     assert select(points, max_interference=2.0, tie=0.5) == 3
     assert select(points, max_interference=2.0, tie=0.0) == 0
@@ -117,7 +130,8 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path):
     assert len(first) == 1
 
     resumed = sweep(config, out, processes=2)
-    assert resumed["runs"]["computed"] == 1 and resumed["runs"]["reused"] == 1
+    # 2 gain points x (selection seed 0 + held-out seed 1)
+    assert resumed["runs"]["computed"] == 3 and resumed["runs"]["reused"] == 1
     assert set(resumed["runs"]["computed_keys"]).isdisjoint(first)
     both = read_results(results)
     assert both[next(iter(first))] == next(iter(first.values()))  # the finished run is kept as it was
@@ -129,9 +143,14 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path):
     points = again["points"]
     assert [p["point"]["gain"] for p in points] == [0.5, 2.0]
     for p in points:
-        assert p["apd_unassisted"] > 0 and p["torque_rms"] > 0 and p["limit_hits"] == 0
+        assert p["apd_unassisted"] > 0 and p["torque_rms"] > 0 and p["gps_own_unassisted"] > 0
+        assert p["held_out"] and p["selection"]["runs"] == 1 and p["runs"] == 1
+        # the held-out seed is another walk: its figures are not the selection's
+        assert p["gps_own_unassisted"] != p["selection"]["gps_own_unassisted"]
     # Same seeded patient, run in two different worker processes and sweeps: the same unassisted walk.
     assert points[0]["apd_unassisted"] == points[1]["apd_unassisted"]
+    seeds = {(r["seed"], r["role"]) for r in read_results(results).values()}
+    assert seeds == {(0, "selection"), (1, "report")}
     for name in ("table", "runs", "pareto_plot"):
         assert (out / again["outputs"][name].split("/")[-1]).stat().st_size > 0
     assert again["recommended"] is not None  # 6 s walks change cadence and step length by well under 2 %
