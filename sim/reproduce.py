@@ -269,7 +269,8 @@ def closed_loop_table(base: dict[str, Any], reference_path: Path, processes: int
         records = [run_job(j) for j in progress(jobs, total=len(jobs), desc="closed loop", quiet=quiet)]
     return [{"controller": r["key"], "subject": r["subject"], "pathology": r["pathology"],
              "gains": next(j.scenario["controller"] for j in jobs if j.key == r["key"]), **r["metrics"],
-             "apd_change": -r["metrics"]["apd_reduction"], "wall_seconds": r["wall_seconds"]} for r in records]
+             "apd_change": -r["metrics"]["apd_reduction"], "gps_own_change": -r["metrics"]["gps_own_reduction"],
+             "wall_seconds": r["wall_seconds"]} for r in records]
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -279,12 +280,16 @@ def format_report(report: dict[str, Any]) -> str:
                          *((f"Fig. 9 held-out, {name}", report["fig9"][name]) for name, _ in CADENCE_CLASSES)):
         lines.append(_group_line(title, group))
     lines.append("")
-    lines.append(f"{'controller':<11} {'APD un':>8} {'APD':>8} {'APD %':>7} {'cad. %':>7} {'step %':>7} "
-                 f"{'tau RMS':>8} {'tau pk':>7} {'hits':>5} {'QPf':>4}")
+    lines.append(f"{'controller':<11} {'GPS un':>7} {'GPS':>7} {'GPS %':>7} {'TD un':>6} {'TD':>4} {'cad. %':>7} "
+                 f"{'step %':>7} {'APD %':>7} {'tau RMS':>8} {'tau pk':>7} {'sat %':>6} {'hits':>5} {'QPf':>4}")
     for r in report["closed_loop"]:
-        lines.append(f"{r['controller']:<11} {r['apd_unassisted']:>8.4f} {r['apd']:>8.4f} {r['apd_change']:>+7.1f} "
-                     f"{r['cadence_change']:>+7.2f} {r['step_length_change']:>+7.2f} {r['torque_rms']:>8.2f} "
-                     f"{r['torque_peak']:>7.1f} {r['limit_hits']:>5} {r['qp_failures']:>4}")
+        lines.append(f"{r['controller']:<11} {r['gps_own_unassisted']:>7.2f} {r['gps_own']:>7.2f} "
+                     f"{r['gps_own_change']:>+7.1f} {r['swing_touchdowns_unassisted']:>6} {r['swing_touchdowns']:>4} "
+                     f"{r['cadence_change']:>+7.2f} {r['step_length_change']:>+7.2f} {r['apd_change']:>+7.1f} "
+                     f"{r['torque_rms']:>8.2f} {r['torque_peak']:>7.1f} {100 * r['torque_saturation']:>6.2f} "
+                     f"{r['limit_hits']:>5} {r['qp_failures']:>4}")
+    lines.append("GPS = gps_own (deg, against the subject's healthy walk), TD = swing touch-downs, APD % = change of "
+                 "the nullspace error against the reference (what the nullspace controller minimises)")
     lines.append("timing (s): " + ", ".join(f"{k} {v}" for k, v in report["timing_s"].items()))
     lines.extend(f"{k}: {v}" for k, v in sorted(report["outputs"].items()))
     return "\n".join(lines)

@@ -87,6 +87,8 @@ def test_quick_experiment_end_to_end(tmp_path, capsys):
     assert set(rows) == {"none", "template", "path", "nullspace"}
     assert len({r["apd_unassisted"] for r in rows.values()}) == 1  # one seeded patient, one unassisted walk
     assert rows["nullspace"]["apd"] < rows["nullspace"]["apd_unassisted"]
-    assert all(r["limit_hits"] == 0 for r in rows.values())
+    assert rows["none"]["limit_hits"] == 0 and rows["none"]["torque_rms"] < 0.5  # transparent drives
+    assert len({r["gps_own_unassisted"] for r in rows.values()}) == 1
+    assert all(r["gps_own_unassisted"] > 0 and math.isfinite(r["gps_own_change"]) for r in rows.values())
     for name in ("fig8_train", "fig8_heldout", "fig9", "reference", "json"):
         assert report["outputs"][name]
