@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from exoctrl.errors import InputError
 
@@ -73,18 +74,29 @@ class SyncDispatcher:
         return n
 
 
-class BusLog:
-    """Every frame on the bus into a python-can log file (``.asc`` or ``.blf``, chosen by suffix).
+#: Frames per chunk of a :class:`BusLog` (about 7 s of the 1 kHz traffic; 4.9 MB of arrays).
+LOG_CHUNK = 1 << 16
 
-    It opens its own bus instance with the same configuration, which on ``virtual`` and ``socketcan``
-    receives every frame sent by the other instances on the channel (host and drives alike). Call
-    ``poll(t)`` each tick in synchronous mode, or ``start()`` for a notifier thread. The file is written
-    beside ``path`` under a temporary name and renamed onto ``path`` by ``close()`` (or the context
-    manager), so a reader never sees a half-written log; call ``close()`` in a ``finally`` to keep what an
-    interrupted run logged.
+# flag bits of a recorded frame
+_EXT, _RTR, _ERR, _FD, _BRS, _ESI, _RX = 1, 2, 4, 8, 16, 32, 64
+
+
+class BusLog:
+    """Every frame on the bus into a python-can log file (``.asc`` or ``.blf``, chosen by suffix), off the
+    hot path.
+
+    It opens its own bus instance with the same configuration, which on ``exoctrl-sim``, ``virtual`` and
+    ``socketcan`` receives every frame sent by the other instances on the channel (host and drives alike).
+    ``poll(t)`` (each tick, synchronous mode) or a notifier thread (``start()``) only appends each frame's
+    fields to preallocated arrays (``LOG_CHUNK`` frames); when a chunk is full, and at ``close()``, the
+    chunk is written with python-can's own writer (``can.Logger``: ``ASCWriter`` / ``BLFWriter``), one
+    :class:`can.Message` per frame rebuilt from the arrays, so the file holds exactly what writing frame
+    by frame would have written. The file is written beside ``path`` under a temporary name and renamed
+    onto ``path`` by ``close()`` (or the context manager), so a reader never sees a half-written log;
+    call ``close()`` in a ``finally`` to keep what an interrupted run logged.
     """
 
-    def __init__(self, bus_config: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
+    def __init__(self, bus_config: Mapping[str, Any], path: str | os.PathLike[str], chunk: int = LOG_CHUNK) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() not in (".asc", ".blf"):
             raise InputError(f"{self.path}: CAN log must end in .asc or .blf")
@@ -92,20 +104,83 @@ class BusLog:
         self._partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.bus = open_bus(bus_config)
         self.writer = can.Logger(str(self._partial))
-        self._dispatch = SyncDispatcher(self.bus, [self.writer])
         self._notifier: can.Notifier | None = None
+        self.chunk = int(chunk)
+        self._ts = np.empty(self.chunk)
+        self._id = np.empty(self.chunk, dtype=np.uint32)
+        self._flags = np.empty(self.chunk, dtype=np.uint8)
+        self._dlc = np.empty(self.chunk, dtype=np.uint8)
+        self._data = np.zeros((self.chunk, 64), dtype=np.uint8)
+        self._len = np.empty(self.chunk, dtype=np.uint8)  # bytes of data (a remote frame has a DLC, no data)
+        self._mv = memoryview(self._data).cast("B")
+        self._n = 0
+        self._channel: Any = None
+        self.frames = 0  # frames logged so far
+        self._closed = False
 
     def poll(self, t: float) -> int:
-        return self._dispatch.poll(t)
+        """Record every frame waiting on the log's bus (``t`` is not used: frames keep their timestamps)."""
+        recv = self.bus.recv
+        record = self._record
+        n = 0
+        while (msg := recv(timeout=0)) is not None:
+            record(msg)
+            n += 1
+        return n
+
+    def _record(self, msg: can.Message) -> None:
+        i = self._n
+        if i == self.chunk:
+            self._flush()
+            i = 0
+        self._ts[i] = msg.timestamp
+        self._id[i] = msg.arbitration_id
+        self._flags[i] = (msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2 | msg.is_fd << 3
+                          | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | msg.is_rx << 6)
+        self._dlc[i] = msg.dlc
+        data = msg.data
+        k = len(data)
+        self._len[i] = k
+        if k:
+            o = i << 6
+            self._mv[o:o + k] = data
+        if self._channel is None:
+            self._channel = msg.channel
+        self._n = i + 1
+        self.frames += 1
+
+    on_message_received = _record  # as a listener of a notifier thread
+
+    def _flush(self) -> None:
+        """Write the recorded chunk with python-can's writer and start a new one."""
+        n = self._n
+        self._n = 0
+        if n == 0:
+            return
+        write = self.writer.on_message_received
+        channel = self._channel
+        data = self._data
+        for i, (ts, aid, flags, dlc, k) in enumerate(zip(self._ts[:n].tolist(), self._id[:n].tolist(),
+                                                        self._flags[:n].tolist(), self._dlc[:n].tolist(),
+                                                        self._len[:n].tolist())):
+            write(can.Message(timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _EXT),
+                              is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR), channel=channel,
+                              dlc=dlc, data=data[i, :k].tobytes() if k else None, is_fd=bool(flags & _FD),
+                              is_rx=bool(flags & _RX), bitrate_switch=bool(flags & _BRS),
+                              error_state_indicator=bool(flags & _ESI)))
 
     def start(self) -> None:
-        self._notifier = can.Notifier(self.bus, [self.writer])
+        self._notifier = can.Notifier(self.bus, [self])
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         if self._notifier is not None:
             self._notifier.stop()
         else:
             self.poll(0.0)
+        self._flush()
         self.writer.stop()
         self.bus.shutdown()
         os.replace(self._partial, self.path)
