@@ -141,3 +141,23 @@ def get_subject(subject: str | Subject) -> Subject:
     if subject not in SUBJECTS:
         raise InputError(f"unknown subject {subject!r}; known: {', '.join(SUBJECTS)}")
     return SUBJECTS[subject]
+
+
+DEFAULT_SEGMENT_ERROR = 0.05  # relative error of the device's segment lengths (Winter split of Table II)
+SEGMENT_ERROR_RANGE = (0.0, 0.3)
+
+
+def nominal_leg_chain(subject: str | Subject, segment_length_error: float = DEFAULT_SEGMENT_ERROR):
+    """The leg model a device could have of this subject (``exoctrl.kinematics.LegChain``): the measured
+    hip-to-ankle length (Table II upper + lower leg) split by Winter's segment ratios (not the subject's
+    own split), the normative pelvic tilt, and a segment-length error ``e``: thigh x (1 + e), shank x (1 - e)
+    (a ratio error; a common scale of both lengths leaves the unit task rows unchanged)."""
+    from exoctrl.kinematics import NORMATIVE_PELVIC_TILT, LegChain
+
+    lo, hi = SEGMENT_ERROR_RANGE
+    e = segment_length_error
+    if isinstance(e, bool) or not isinstance(e, (int, float)) or not math.isfinite(e) or not lo <= e <= hi:
+        raise InputError(f"segment_length_error: {e!r} is outside {lo:g}..{hi:g}")
+    s = get_subject(subject)
+    base = LegChain.from_leg_length(s.leg_length, NORMATIVE_PELVIC_TILT)
+    return LegChain(base.thigh * (1.0 + e), base.shank * (1.0 - e), NORMATIVE_PELVIC_TILT)

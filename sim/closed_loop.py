@@ -314,13 +314,18 @@ def watchdog_report(trace: Trace, silences: list[tuple[float, float]], timeout: 
 
 def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method: str = "kinematic",
                           subject: str = "S1", settle: float = 2.0, subsample: int = 10,
-                          random_state: int = 0) -> PhaseConstraints:
+                          random_state: int = 0, segment_length_error: float | None = None) -> PhaseConstraints:
     """The patient's constraint row a_k per leg and phase from an unassisted walk in the device, using only
     what the controller measured (joint angles, velocities, its own phase estimate).
 
     ``method="kinematic"`` (default): the task of each phase is known (stance: ankle moves with the belt;
     pre/initial swing: clearance; terminal swing: placement), so a_k is the mean unit row of the ankle
-    Jacobian (Pinocchio model of the subject's legs, ``exoctrl.dynamics``) over the samples in phase k.
+    Jacobian over the samples in phase k, from the device's own planar leg model with the subject's
+    *nominal* anthropometry (``sim.anthropometry.nominal_leg_chain``: measured leg length, Winter's segment
+    ratios, a ``segment_length_error``, default 5 %; ``PhaseConstraints.from_leg_chain``), never the
+    simulator's model of the subject.
+    ``method="simulator-model"``: the same with the simulator's own Pinocchio model of the subject (exact
+    segment lengths): what a device cannot have; kept to measure the cost of the nominal model.
     ``method="algorithm2"``: the seed paper's way, Eq. 5 then Eq. 8 on the walk (Algorithm 2 steps 3-4);
     it needs a walk whose task policy b varies (a cadence sweep) and is reported against ground truth in
     the README. ``subsample``: ticks per sample (1 kHz -> 100 Hz, like the gait recordings).
@@ -332,8 +337,14 @@ def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method
     if method == "algorithm2":
         return PhaseConstraints.from_calibration(trace.q[idx], trace.qd[idx], trace.phase_est[idx], boundaries,
                                                  random_state=random_state)
-    if method != "kinematic":
-        raise InputError(f"calibration method {method!r}: use 'kinematic' or 'algorithm2'")
+    if method == "kinematic":
+        from sim.anthropometry import DEFAULT_SEGMENT_ERROR, nominal_leg_chain
+
+        error = DEFAULT_SEGMENT_ERROR if segment_length_error is None else segment_length_error
+        return PhaseConstraints.from_leg_chain(nominal_leg_chain(subject, error), trace.q[idx],
+                                               trace.phase_est[idx], boundaries)
+    if method != "simulator-model":
+        raise InputError(f"calibration method {method!r}: use 'kinematic', 'algorithm2' or 'simulator-model'")
     from exoctrl.dynamics import Dynamics
 
     return PhaseConstraints.from_foot_jacobian(Dynamics.for_subject(subject), trace.q[idx], trace.phase_est[idx],

@@ -56,7 +56,8 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
     baseline = baseline_loop.run(on_tick=_reporter(progress, "unassisted"))
     try:
         rows = calibrate_constraints(baseline.trace, tuple(reference.phase_boundaries), method=calibration,
-                                     subject=scenario.subject, settle=SETTLE)
+                                     subject=scenario.subject, settle=SETTLE,
+                                     segment_length_error=scenario.segment_length_error)
     except InputError:
         if not baseline.interrupted:
             raise

@@ -28,6 +28,10 @@ Example (all keys optional; these are the defaults)::
     [reference]
     path = "default"         # "default" = the reference shipped with exoctrl
 
+    [calibration]
+    segment_length_error = 0.05  # 0..0.3: the device's leg model (Table II leg length, Winter's segment
+                                 # ratios) has thigh x (1 + e), shank x (1 - e)
+
     [bus]                    # python-can's own configuration keys, passed to can.Bus(**bus); default:
     interface = "virtual"    # exoctrl.can.config.DEFAULT_BUS (virtual, CAN FD 1 / 5 Mbit/s)
     channel = "exoctrl"
@@ -137,6 +141,7 @@ class Scenario:
     seed: int = 0
     physics_dt: float = 0.001
     faults: tuple[Fault, ...] = ()
+    segment_length_error: float = 0.05
 
     def cadence_at(self, t: float) -> float:
         """Commanded cadence (steps/min) at time ``t`` following the schedule."""
@@ -148,11 +153,12 @@ class Scenario:
 
 
 _TOP_KEYS = {"duration", "seed", "physics_dt", "faults", "patient", "treadmill", "controller",
-             "reference", "bus"}
+             "reference", "bus", "calibration"}
 _SECTION_KEYS = {
     "patient": {"subject", "pathology", "severity", "strength"},
     "treadmill": {"cadence", "schedule"},
     "reference": {"path"},
+    "calibration": {"segment_length_error"},
 }
 
 
@@ -263,6 +269,11 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
     reference = data.get("reference", {}) if isinstance(data.get("reference", {}), dict) else {}
     if "path" in reference:
         values["reference"] = problems.string("reference.path", reference["path"])
+
+    calibration = data.get("calibration", {}) if isinstance(data.get("calibration", {}), dict) else {}
+    if "segment_length_error" in calibration:
+        values["segment_length_error"] = problems.number("calibration.segment_length_error",
+                                                         calibration["segment_length_error"], 0.0, 0.3)
 
     if "bus" in data:
         bus = data["bus"]

@@ -7,10 +7,13 @@ Step 1 (``NullspaceComponent``, Eq. 5) and reports its error against ``N_k u``, 
 policy with the patient's healthy pi along the healthy path, inside the foot-task nullspace.
 
 It also calibrates the patient's constraints from an unassisted walk in the device that sweeps the cadence
-(0.85x, 1x, 1.15x of 106 steps/min, through the CAN loop), both ways (``calibrate_constraints``: kinematic
-and Algorithm 2), and reports the angle between each calibrated row and the mean true A_k row.
+(0.85x, 1x, 1.15x of 106 steps/min, through the CAN loop), three ways (``calibrate_constraints``:
+kinematic with the device's nominal leg model, the simulator's own model for comparison, and Algorithm 2),
+and reports the angle between each calibrated row and the mean true A_k row; and the nominal model's
+sensitivity to its segment-length error.
 
-JSON keys: ``calibration`` ({kinematic, algorithm2} -> angle errors in deg, left k0..K-1 then right),
+JSON keys: ``calibration`` ({kinematic, simulator-model, algorithm2} -> angle errors in deg, left
+k0..K-1 then right), ``calibration_sensitivity`` (segment-length error -> {max, mean} angle error, deg),
 ``step1`` (list of {subject, phase, n, nupe, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
 mean |N u|^2), ``step1_median_nupe``, ``reference`` (the file compared), ``pi_error`` (per cadence: median
 over the cycle of |N (pi_ref - pi)| / |N pi|), ``settings``.
@@ -68,8 +71,12 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     return out
 
 
-def calibration_errors(seconds: float) -> dict[str, list[float]]:
-    """Angle (deg) between calibrated and true constraint rows per leg and phase, both methods."""
+SEGMENT_ERRORS = (0.0, 0.05, 0.1, 0.2, 0.3)
+
+
+def calibration_errors(seconds: float) -> tuple[dict[str, list[float]], dict[str, dict[str, float]]]:
+    """Angle (deg) between calibrated and true constraint rows per leg and phase, each method; and the
+    kinematic method's max / mean error per segment-length error of the nominal leg model."""
     import warnings
 
     from sim.closed_loop import ClosedLoop, calibrate_constraints
@@ -82,11 +89,12 @@ def calibration_errors(seconds: float) -> dict[str, list[float]]:
                                    "treadmill": {"cadence": 0.85 * c, "schedule": [[third, c], [2 * third, 1.15 * c]]}})
     tr = ClosedLoop(scenario).run().trace
     boundaries = (0.0, 0.5, 0.73)
-    out = {}
-    for method in ("kinematic", "algorithm2"):
+
+    def errors_of(method: str, segment_length_error: float | None = None) -> list[float]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rows = calibrate_constraints(tr, boundaries, method=method, subject="S1").rows_
+            rows = calibrate_constraints(tr, boundaries, method=method, subject="S1",
+                                         segment_length_error=segment_length_error).rows_
         errors = []
         for leg, shift in ((0, 0.0), (1, 0.5)):
             k = np.searchsorted(boundaries, (tr.phase_true + shift) % 1.0, side="right") - 1
@@ -96,8 +104,14 @@ def calibration_errors(seconds: float) -> dict[str, list[float]]:
                 a *= np.where(a[:, :1] < 0, -1.0, 1.0)
                 mean = a.mean(axis=0) / np.linalg.norm(a.mean(axis=0))
                 errors.append(float(np.degrees(np.arccos(min(1.0, abs(mean @ rows[leg, phase]))))))
-        out[method] = errors
-    return out
+        return errors
+
+    out = {method: errors_of(method) for method in ("kinematic", "simulator-model", "algorithm2")}
+    sensitivity = {}
+    for e in SEGMENT_ERRORS:
+        err = errors_of("kinematic", e)
+        sensitivity[f"{e:g}"] = {"max": max(err), "mean": float(np.mean(err))}
+    return out, sensitivity
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -127,7 +141,8 @@ def run(args: argparse.Namespace) -> dict:
             rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": float(err),
                          "identifiable": bool(comp.identifiable_)})
     reference = load_reference(args.reference)
-    return {"calibration": calibration_errors(12.0 if args.quick else 24.0),
+    calibration, sensitivity = calibration_errors(12.0 if args.quick else 24.0)
+    return {"calibration": calibration, "calibration_sensitivity": sensitivity,
             "step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
             "reference": str(args.reference), "pi_error": pi_errors(reference, cadences),
             "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1}}
@@ -142,6 +157,9 @@ def format_table(r: dict) -> str:
     for method, errors in r["calibration"].items():
         lines.append(f"calibrated N_k ({method}) vs true A_k, angle error (deg), left then right legs: "
                      + " ".join(f"{e:.1f}" for e in errors))
+    lines.append("nominal leg model (kinematic) vs segment-length error: "
+                 + ", ".join(f"{e}: max {v['max']:.1f} mean {v['mean']:.1f} deg"
+                             for e, v in r["calibration_sensitivity"].items()))
     lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| along the healthy path: "
                  + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error"].items()))
     return "\n".join(lines)

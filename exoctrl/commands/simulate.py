@@ -27,8 +27,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "impairments: stiff-knee, weakness, spasticity)")
     parser.add_argument("--learning-rate", type=float, default=0.5, help="patient adaptation per session (0..1)")
     parser.add_argument("--forgetting", type=float, default=0.1, help="pull back to the initial impairment (0..1)")
-    parser.add_argument("--calibration", choices=("kinematic", "algorithm2"), default="kinematic",
-                        help="how the patient's per-phase constraints are estimated from the unassisted walk")
+    parser.add_argument("--calibration", choices=("kinematic", "algorithm2", "simulator-model"), default="kinematic",
+                        help="how the patient's per-phase constraints are estimated from the unassisted walk "
+                             "(kinematic: the nominal leg model; simulator-model: the simulator's exact one, "
+                             "for comparison only)")
 
 
 def scenario_from_args(args: argparse.Namespace):

@@ -147,6 +147,41 @@ class PhaseConstraints:
                 rows[leg, phase] = r.mean(axis=0)
         return cls(rows)
 
+    @classmethod
+    def from_leg_chain(
+        cls,
+        chain,
+        q: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        axes: Sequence[int] = FOOT_AXES,
+        min_samples: int = 20,
+    ) -> "PhaseConstraints":
+        """Known tasks, constant rows, from the device's own planar model of the legs: per leg and phase k
+        the normalised mean unit row d(ankle axes[k]) / d(hip, knee) of ``chain`` (an
+        ``exoctrl.kinematics.LegChain``, e.g. from the subject's measured leg length and a table's segment
+        ratios; or a (left, right) pair) over the walk's samples in phase k. ``q`` (n, 4) JOINTS order,
+        ``fraction`` (n,) the left leg's cycle fraction (the right leg's phases are half a cycle later).
+        No simulator, no Pinocchio."""
+        q, fraction = np.asarray(q, float), np.asarray(fraction, float)
+        if q.ndim != 2 or q.shape[1] != 4 or fraction.shape != (q.shape[0],):
+            raise ValueError("calibration needs q of shape (n, 4) and fraction of shape (n,)")
+        chains = tuple(chain) if isinstance(chain, (tuple, list)) else (chain, chain)
+        if len(chains) != 2:
+            raise ValueError("from_leg_chain: one chain, or a (left, right) pair")
+        K = len(boundaries)
+        if len(axes) != K:
+            raise ValueError(f"from_leg_chain: {len(axes)} foot axes for {K} phases")
+        rows = np.zeros((2, K, 2))
+        for leg, (cols, shift) in enumerate((((0, 1), 0.0), ((2, 3), 0.5))):
+            k = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
+            for phase in range(K):
+                n = int(np.sum(k == phase))
+                if n < min_samples:
+                    raise ValueError(f"calibration: leg {leg} phase {phase} has {n} samples (< {min_samples})")
+            rows[leg] = chains[leg].phase_rows(q[:, cols], k, K, axes)
+        return cls(rows)
+
     def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
         a = self._flat[0][k_left]
         b = self._flat[1][k_right]

@@ -57,3 +57,54 @@ def test_not_toml(tmp_path):
     path.write_text("[[[")
     with pytest.raises(InputError, match="not valid TOML"):
         load_scenario(path)
+
+
+def test_segment_length_error_key():
+    from exoctrl.errors import InputError
+    from sim.scenario import scenario_from_dict
+
+    assert scenario_from_dict({}).segment_length_error == 0.05
+    assert scenario_from_dict({"calibration": {"segment_length_error": 0.2}}).segment_length_error == 0.2
+    for bad in (0.31, -0.01, "big"):
+        with pytest.raises(InputError, match="calibration.segment_length_error"):
+            scenario_from_dict({"calibration": {"segment_length_error": bad}})
+
+
+def test_cli_bad_segment_length_error_is_one_line_exit_2(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.toml"
+    path.write_text("[calibration]\nsegment_length_error = 0.5\n")
+    proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(path), "-o",
+                           str(tmp_path / "out")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "calibration.segment_length_error" in lines[0], proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_differs_with_the_nominal():
+    import numpy as np
+
+    from exoctrl.control.constraints import PhaseConstraints
+    from exoctrl.dynamics import Dynamics
+    from exoctrl.kinematics import LegChain
+    from sim.anthropometry import get_subject, nominal_leg_chain
+    from sim.world import PELVIC_TILT
+
+    rng = np.random.default_rng(0)
+    n = 600
+    frac = np.arange(n) / n
+    q = np.column_stack([0.3 * np.sin(2 * np.pi * frac), 0.6 + 0.5 * np.sin(2 * np.pi * frac + 1),
+                         0.3 * np.sin(2 * np.pi * frac + np.pi), 0.6 + 0.5 * np.sin(2 * np.pi * frac + 1 + np.pi)])
+    q += 0.01 * rng.standard_normal(q.shape)
+    s = get_subject("S6")
+    exact = PhaseConstraints.from_leg_chain(LegChain(s.thigh_length, s.shank_length, PELVIC_TILT), q, frac)
+    pin = PhaseConstraints.from_foot_jacobian(Dynamics.for_subject("S6"), q, frac)
+    assert np.allclose(exact.rows_, pin.rows_, atol=1e-8)
+    nominal = PhaseConstraints.from_leg_chain(nominal_leg_chain("S6", 0.0), q, frac)
+    worse = PhaseConstraints.from_leg_chain(nominal_leg_chain("S6", 0.3), q, frac)
+    angle = lambda a, b: np.degrees(np.arccos(np.clip(np.abs(np.sum(a * b, axis=-1)), 0, 1)))  # noqa: E731
+    assert angle(nominal.rows_, pin.rows_).max() < angle(worse.rows_, pin.rows_).max()
+    assert angle(worse.rows_, pin.rows_).max() > 1.0  # a 30 % ratio error is visible
