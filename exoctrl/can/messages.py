@@ -2,9 +2,10 @@
 
 The DBC (``robots/hipknee_exo/exoctrl.dbc``, documented in ``robots/hipknee_exo/CAN.md``) is the single
 source of truth for ids, bit positions, scaling and reserved values. cantools parses it; the per-tick
-encode/decode then runs on a layout compiled from cantools' signal objects (integer shifts, no dict
-look-ups inside cantools), because cantools' own codec costs more than the whole per-tick budget.
-Tests check the compiled layout against cantools' codec on random frames.
+encode/decode then runs on codecs compiled at load from cantools' signal layout (one ``struct.Struct``
+per frame layout, straight-line scaling / saturation / CRC code; either byte order), because cantools' own
+codec costs more than the whole per-tick budget. Tests check the compiled codecs bit for bit against
+cantools' codec on random frames.
 
 Frame integrity (AUTOSAR E2E profile 1 style):
 - ``Checksum`` = CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final xor 0xFF; check value of b"123456789" is
@@ -60,6 +61,14 @@ def _bits_float(r: int) -> float:
     return struct.unpack("<f", r.to_bytes(4, "little"))[0]
 
 
+def _double_bits(v: float) -> int:
+    return struct.unpack("<Q", struct.pack("<d", v))[0]
+
+
+def _bits_double(r: int) -> float:
+    return struct.unpack("<d", r.to_bytes(8, "little"))[0]
+
+
 def _id_state(arbitration_id: int) -> int:
     """CRC register after the two id bytes (constant per id, so cached)."""
     state = _ID_STATE.get(arbitration_id)
@@ -106,16 +115,68 @@ class _Field:
     raw_max: int
     reserved: frozenset[int]
     allowed: frozenset[int] | None  # enumerations: only these raw values are valid
+    byte_order: str = "little_endian"
+
+
+def _bit_positions(start: int, length: int, byte_order: str) -> list[int]:
+    """Frame bit (8 * byte + bit, bit 0 = least significant) of each raw bit, LSB first, in cantools' / the
+    DBC's numbering: little-endian signals start at their LSB; big-endian (Motorola) signals at their MSB and
+    run towards bit 0 of the byte, then on to bit 7 of the next byte."""
+    if byte_order == "little_endian":
+        return [start + j for j in range(length)]
+    pos, p = [], start
+    for _ in range(length):
+        pos.append(p)
+        p = p + 15 if p % 8 == 0 else p - 1
+    return pos[::-1]
+
+
+#: CRC-8/SAE-J1850 two bytes at a time: _CRC8_2[(crc ^ b0) << 8 | b1] = table[table[crc ^ b0] ^ b1].
+_CRC8_2 = tuple(_CRC8[_CRC8[x] ^ y] for x in range(256) for y in range(256))
+_PIECES = {1: "B", 2: "H", 4: "I", 8: "Q"}
+_DIRECT = {(1, False): "B", (2, False): "H", (4, False): "I", (8, False): "Q", (1, True): "b", (2, True): "h",
+           (4, True): "i", (8, True): "q"}
+
+
+def _to_raw(v: str, f: _Field) -> str:
+    """``(v - offset) / scale`` as code, the identities (offset 0, scale 1) left out: same value, fewer steps."""
+    expr = f"({v} - {f.offset!r})" if f.offset != 0 else v
+    return f"{expr} / {f.scale!r}" if f.scale != 1 else expr
+
+
+def _to_physical(r: str, f: _Field) -> str:
+    """``r * scale + offset`` as code (a float); ``+ 0.0`` left out where it cannot change the value."""
+    expr = f"{r} * {f.scale!r}"
+    return f"{expr} + {f.offset!r}" if f.offset != 0 or f.scale < 0 else expr
+
+
+def _split(k: int) -> list[int]:
+    """A k-byte little-endian group as struct-sized pieces, largest first (3 -> 2 + 1, 7 -> 4 + 2 + 1)."""
+    out = []
+    for size in (8, 4, 2, 1):
+        while k >= size:
+            out.append(size)
+            k -= size
+    return out
 
 
 class FrameLayout:
-    """Encoder/decoder for one message kind, compiled from a cantools message (little-endian signals).
+    """Encoder/decoder for one message kind, compiled from cantools' signal layout at load.
 
     ``encode(values, arbitration_id)`` takes physical values (missing signals are 0; out-of-range values
     saturate; NaN becomes the signal's Invalid pattern) and fills the ``Checksum`` byte;
     ``decode(data, arbitration_id)`` returns physical values or raises :class:`FrameError`. Reserved
     patterns and values outside an enumeration are rejected; the counter is returned as-is (sequence
     checks belong to the receiver).
+
+    How it is compiled: the signals' bits (either byte order, positions as cantools defines them) are
+    grouped into runs of bytes shared by signals; a run that is exactly one byte-aligned 8/16/32/64-bit
+    signal is one ``struct`` item of that signal's type (``b h i q B H I Q f d``), other little-endian runs
+    are one unsigned integer packed as ``struct`` pieces (``H`` + ``B`` for 3 bytes, ...) with each signal
+    at its shift, big-endian runs are packed byte by byte; unused bytes are pad bytes. One precompiled
+    :class:`struct.Struct` packs / unpacks the whole frame (the checksum byte apart), straight-line Python
+    generated per layout does the scaling, saturation, reserved patterns and the CRC (two bytes per table
+    look-up). Tests check it bit for bit against cantools' own codec on random frames.
     """
 
     def __init__(self, message) -> None:  # cantools.database.can.Message
@@ -124,13 +185,13 @@ class FrameLayout:
         fields = []
         self.checksum_bits = None
         for sig in message.signals:
-            if sig.byte_order != "little_endian":
-                raise InputError(f"DBC message {message.name} signal {sig.name}: only little-endian signals supported")
             if sig.name == "Checksum":
-                if sig.start != 8 * (self.length - 1) or sig.length != 8:
+                if sig.byte_order != "little_endian" or sig.start != 8 * (self.length - 1) or sig.length != 8:
                     raise InputError(f"DBC message {message.name}: Checksum must be the last byte")
                 self.checksum_bits = sig.start
                 continue
+            if sig.is_float and sig.length not in (32, 64):
+                raise InputError(f"DBC message {message.name} signal {sig.name}: float signals must be 32 or 64 bits")
             choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
             reserved = frozenset(k for k, v in choices.items() if v == "Invalid")
             named = frozenset(k for k, v in choices.items() if v != "Invalid")
@@ -141,10 +202,12 @@ class FrameLayout:
             while hi in reserved:
                 hi -= 1
             fields.append(_Field(sig.name, sig.start, sig.length, bool(sig.is_signed), bool(sig.is_float),
-                                 float(sig.scale), float(sig.offset), lo, hi, reserved, named or None))
+                                 float(sig.scale), float(sig.offset), lo, hi, reserved, named or None,
+                                 str(sig.byte_order)))
         self.fields: tuple[_Field, ...] = tuple(fields)
         self.signal_names = tuple(f.name for f in fields)
         self.counter_modulo = next((1 << f.length for f in fields if f.name == "Counter"), 0)
+        self._plan(message.name)
         self.encode_seq = self._compile_encoder()
         self.decode_seq = self._compile_decoder()
 
@@ -155,56 +218,183 @@ class FrameLayout:
     def decode(self, data: bytes | bytearray, arbitration_id: int) -> dict[str, float]:
         return dict(zip(self.signal_names, self.decode_seq(data, arbitration_id)))
 
-    # The per-tick codecs are generated as straight-line Python from the DBC's fields (like
-    # ``dataclasses`` does for ``__init__``): a generic loop over the fields costs 3-4x more per frame.
-    # ``encode_seq(values, arbitration_id)`` / ``decode_seq(data, arbitration_id)`` take / return the values
-    # in ``signal_names`` order.
-    def _compile_encoder(self):
-        lines = ["def encode_seq(values, arbitration_id):",
-                 f"    {''.join(f'v{i}, ' for i in range(len(self.fields)))}= values", "    raw = 0"]
-        ns = {"_f2u": _float_bits, "frame_checksum": frame_checksum}
+    # ------------------------------------------------------------------ compilation
+    def _plan(self, message_name: str) -> None:
+        """Byte runs, their struct items and every signal's place in them."""
+        n_bytes = self.length - (1 if self.checksum_bits is not None else 0)
+        spans = []
         for i, f in enumerate(self.fields):
-            mask = (1 << f.length) - 1
+            pos = _bit_positions(f.start, f.length, f.byte_order)
+            if min(pos) < 0 or max(pos) >= 8 * n_bytes:
+                raise InputError(f"DBC message {message_name} signal {f.name}: outside the frame's data bytes")
+            spans.append((min(p // 8 for p in pos), max(p // 8 for p in pos), i, pos))
+        spans.sort()
+        groups: list[list] = []  # [first byte, last byte, [field indices]]
+        for b0, b1, i, _ in spans:
+            if groups and b0 <= groups[-1][1]:
+                groups[-1][1] = max(groups[-1][1], b1)
+                groups[-1][2].append(i)
+            else:
+                groups.append([b0, b1, [i]])
+        fmt, items = ["<"], []  # items: (group index, kind, size): kind "direct" | "le" | "be"
+        self._groups = []
+        cursor = 0
+        for g, (b0, b1, members) in enumerate(groups):
+            if b0 > cursor:
+                fmt.append(f"{b0 - cursor}x")
+            cursor = b1 + 1
+            k = b1 - b0 + 1
+            orders = {self.fields[i].byte_order for i in members}
+            if len(orders) > 1:
+                raise InputError(f"DBC message {message_name}: signals of both byte orders share bytes {b0}..{b1}")
+            order = orders.pop()
+            shifts = {}
+            for i in members:
+                pos = _bit_positions(self.fields[i].start, self.fields[i].length, order)
+                p0 = pos[0]
+                shifts[i] = p0 - 8 * b0 if order == "little_endian" else (b1 - p0 // 8) * 8 + p0 % 8
+            f = self.fields[members[0]]
+            if (len(members) == 1 and shifts[members[0]] == 0 and f.length == 8 * k and k in _PIECES
+                    and (order == "little_endian" or k == 1)):
+                code = ("f" if k == 4 else "d") if f.is_float else _DIRECT[(k, f.signed)]
+                fmt.append(code)
+                items.append((g, "direct", k))
+                kind = "direct"
+            elif order == "little_endian":
+                for size in _split(k):
+                    fmt.append(_PIECES[size])
+                    items.append((g, "le", size))
+                kind = "le"
+            else:
+                fmt.append(f"{k}B")
+                items.extend((g, "be", 1) for _ in range(k))
+                kind = "be"
+            self._groups.append((b0, b1, members, shifts, kind))
+        if n_bytes > cursor:
+            fmt.append(f"{n_bytes - cursor}x")
+        self._format = "".join(fmt)
+        self._struct = struct.Struct(self._format)
+        assert self._struct.size == n_bytes, (self._format, n_bytes)
+        self._items = items
+
+    def _crc_lines(self, data: str, indent: str) -> list[str]:
+        """Unrolled CRC over ``data[0 : length - 1]`` after the id bytes; leaves the CRC register in ``c``."""
+        n = self.length - 1
+        lines = [f"{indent}c = _ID.get(arbitration_id)", f"{indent}if c is None:",
+                 f"{indent}    c = _id_state(arbitration_id)"]
+        i = 0
+        while i + 1 < n:
+            lines.append(f"{indent}c = _T2[(c ^ {data}[{i}]) << 8 | {data}[{i + 1}]]")
+            i += 2
+        if i < n:
+            lines.append(f"{indent}c = _T[c ^ {data}[{i}]]")
+        return lines
+
+    def _compile_encoder(self):
+        ns = {"_pack": self._struct.pack, "_T": _CRC8, "_T2": _CRC8_2, "_ID": _ID_STATE, "_id_state": _id_state}
+        lines = ["def encode_seq(values, arbitration_id):"]
+        if self.fields:
+            lines.append(f"    {''.join(f'v{i}, ' for i in range(len(self.fields)))}= values")
+        for i, f in enumerate(self.fields):
             if f.is_float:
-                lines.append(f"    raw |= _f2u(v{i}) << {f.start}")
-                continue
+                continue  # packed as it is ('f' / 'd'), or its IEEE bits below
             if f.reserved:  # NaN: the reserved "not available" pattern
-                nan = f"r = {min(f.reserved)}"
+                nan = f"r{i} = {min(f.reserved)}"
             else:
                 ns[f"E{i}"] = ValueError(f"{self.name}.{f.name}: NaN and no Invalid pattern")
                 nan = f"raise E{i}"
             lo, hi = f.raw_min, f.raw_max
             lines += [f"    if v{i} != v{i}:", f"        {nan}", "    else:",
-                      f"        r = (v{i} - {f.offset!r}) / {f.scale!r}",
+                      f"        r = {_to_raw(f'v{i}', f)}",
                       # nearest, halves away from zero; saturate inside the reserved patterns
-                      f"        r = {lo} if r <= {lo} else {hi} if r >= {hi} else "
-                      "int(r + 0.5) if r >= 0 else -int(0.5 - r)",
-                      f"    raw |= (r & {mask}) << {f.start}"]
+                      f"        r{i} = {lo} if r <= {lo} else {hi} if r >= {hi} else "
+                      "int(r + 0.5) if r >= 0 else -int(0.5 - r)"]
+        args = []
+        for g, (b0, b1, members, shifts, kind) in enumerate(self._groups):
+            if kind == "direct":
+                i = members[0]
+                args.append(f"v{i}" if self.fields[i].is_float else f"r{i}")
+                continue
+            terms = []
+            for i in members:
+                f = self.fields[i]
+                if f.is_float:
+                    ns["_f2u" if f.length == 32 else "_d2u"] = _float_bits if f.length == 32 else _double_bits
+                    src = f"_f2u(v{i})" if f.length == 32 else f"_d2u(v{i})"
+                else:
+                    src = f"(r{i} & {(1 << f.length) - 1})"
+                terms.append(f"{src} << {shifts[i]}" if shifts[i] else src)
+            lines.append(f"    g{g} = {' | '.join(terms)}")
+            k = b1 - b0 + 1
+            if kind == "le":
+                off = 0
+                for size in _split(k):
+                    mask = (1 << (8 * size)) - 1
+                    args.append(f"(g{g} >> {8 * off}) & {mask}" if off else f"g{g} & {mask}")
+                    off += size
+            else:
+                args.extend(f"(g{g} >> {8 * (k - 1 - j)}) & 255" for j in range(k))
+        lines.append(f"    payload = _pack({', '.join(args)})")
         if self.checksum_bits is None:
-            lines.append(f"    return raw.to_bytes({self.length}, 'little')")
+            lines.append("    return payload")
         else:
-            lines += [f"    payload = raw.to_bytes({self.length - 1}, 'little')",
-                      "    return payload + bytes((frame_checksum(arbitration_id, payload),))"]
+            lines += self._crc_lines("payload", "    ")
+            lines.append("    return payload + _BYTE[c ^ 255]")
+            ns["_BYTE"] = tuple(bytes((i,)) for i in range(256))
         exec("\n".join(lines), ns)
         return ns["encode_seq"]
 
     def _compile_decoder(self):
-        ns = {"FrameError": FrameError, "frame_checksum": frame_checksum, "_u2f": _bits_float,
-              "isfinite": math.isfinite}
+        ns = {"FrameError": FrameError, "_unpack": self._struct.unpack_from, "_u2f": _bits_float,
+              "_u2d": _bits_double, "isfinite": math.isfinite, "_T": _CRC8, "_T2": _CRC8_2, "_ID": _ID_STATE,
+              "_id_state": _id_state}
         lines = ["def decode_seq(data, arbitration_id):",
                  f"    if len(data) != {self.length}:",
                  f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')"]
         if self.checksum_bits is not None:
-            lines += ["    if data[-1] != frame_checksum(arbitration_id, data[:-1]):",
-                      f"        raise FrameError('checksum', {self.name!r})"]
-        lines.append("    raw = int.from_bytes(data, 'little')")
+            lines += self._crc_lines("data", "    ")
+            lines += [f"    if data[{self.length - 1}] != c ^ 255:", f"        raise FrameError('checksum', {self.name!r})"]
+        names = []
+        for g, size in ((g, size) for g, _, size in self._items):
+            names.append(f"p{len(names)}")
+        if names:
+            lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = _unpack(data)")
+        # the struct items back into per-group values
+        raw_of: dict[int, str] = {}
+        item = 0
+        for g, (b0, b1, members, shifts, kind) in enumerate(self._groups):
+            k = b1 - b0 + 1
+            if kind == "direct":
+                raw_of[members[0]] = f"p{item}"
+                item += 1
+                continue
+            if kind == "le":
+                terms, off = [], 0
+                for size in _split(k):
+                    terms.append(f"p{item} << {8 * off}" if off else f"p{item}")
+                    item += 1
+                    off += size
+            else:
+                terms = [f"p{item + j} << {8 * (k - 1 - j)}" if k - 1 - j else f"p{item + j}" for j in range(k)]
+                item += k
+            lines.append(f"    g{g} = {' | '.join(terms)}")
+            for i in members:
+                f = self.fields[i]
+                shift = f"(g{g} >> {shifts[i]})" if shifts[i] else f"g{g}"
+                raw_of[i] = f"{shift} & {(1 << f.length) - 1}"
+        direct = {g[2][0] for g in self._groups if g[4] == "direct"}
         for i, f in enumerate(self.fields):
-            lines.append(f"    r = (raw >> {f.start}) & {(1 << f.length) - 1}")
             bad = f"        raise FrameError('invalid', f'{self.name}.{f.name} raw {{r}}')"
             if f.is_float:
-                lines += [f"    o{i} = _u2f(r)", f"    if not isfinite(o{i}):", bad]
+                if i in direct:
+                    lines.append(f"    o{i} = r = {raw_of[i]}")
+                else:
+                    lines.append(f"    r = {raw_of[i]}")
+                    lines.append(f"    o{i} = {'_u2f' if f.length == 32 else '_u2d'}(r)")
+                lines += [f"    if not isfinite(o{i}):", bad]
                 continue
-            if f.signed:
+            lines.append(f"    r = {raw_of[i]}")
+            if f.signed and i not in direct:
                 lines += [f"    if r & {1 << (f.length - 1)}:", f"        r -= {1 << f.length}"]
             if f.reserved:
                 ns[f"R{i}"] = f.reserved
@@ -212,7 +402,7 @@ class FrameLayout:
             if f.allowed is not None:
                 ns[f"A{i}"] = f.allowed
                 lines += [f"    if r not in A{i}:", bad]
-            lines.append(f"    o{i} = r * {f.scale!r} + {f.offset!r}")
+            lines.append(f"    o{i} = {_to_physical('r', f)}")
         lines.append(f"    return [{', '.join(f'o{i}' for i in range(len(self.fields)))}]")
         exec("\n".join(lines), ns)
         return ns["decode_seq"]
