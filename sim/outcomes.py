@@ -27,32 +27,33 @@ from sim.closed_loop import RunResult, Trace
 from sim.metrics import heel_strikes
 
 SAMPLE_RATE = 100.0  # Hz, like the cohort CSVs the reference was learned from
-BOUNCE = 0.05  # s: a contact onset this soon after a heel strike is the heel strike's bounce, not a touch-down
 SATURATION = 0.99  # a drive within 1 % of its torque limit is saturated
 LEG_COLUMNS = ((0, 1), (2, 3))  # (hip, knee) columns of the left and right leg in JOINTS order
 
 
 # -- events and cycles of both legs (foot switches and joint angles only) -------------------------------
 def foot_events(trace: Trace, leg: int) -> dict[str, np.ndarray]:
-    """Per foot (0 left, 1 right): ``heel_strikes`` (contact after >= 0.25 s off the belt), ``toe_offs``
-    (the start of the off-period that ends in each heel strike) and ``touchdowns`` (every other contact
-    onset more than ``BOUNCE`` s after the last heel strike: a foot touching the belt in swing, a scuff or
-    a trip). Tick indices."""
+    """Per foot (0 left, 1 right), tick indices: ``heel_strikes`` (contact after >= 0.25 s off the belt);
+    per cycle between two heel strikes, the stance is its longest contact period (a heel strike may bounce
+    off the belt for a few ms), ``toe_offs`` the end of that stance (one per heel strike but the first: the
+    toe-off before it), and ``touchdowns`` every contact onset after the toe-off and before the next heel
+    strike: the foot touching the belt in swing, a scuff or a trip."""
     contact = np.asarray(trace.contact[:, leg], dtype=bool)
     hs = heel_strikes(trace.time, contact)
     onsets = np.flatnonzero(contact[1:] & ~contact[:-1]) + 1
     offsets = np.flatnonzero(~contact[1:] & contact[:-1]) + 1
-    toe_offs = np.array([offsets[offsets < i][-1] for i in hs], dtype=int)
-    hs_set = set(hs.tolist())
-    touch = []
-    for i in onsets:
-        if i in hs_set:
-            continue
-        before = hs[hs < i]
-        if before.size and trace.time[i] - trace.time[before[-1]] <= BOUNCE:
-            continue
-        touch.append(i)
-    return {"heel_strikes": hs, "toe_offs": toe_offs, "touchdowns": np.array(touch, dtype=int)}
+    toe_offs, touch = [], []
+    if hs.size:
+        before = offsets[offsets < hs[0]]
+        toe_offs.append(int(before[-1]) if before.size else int(hs[0]))
+    for a, b in zip(hs[:-1], hs[1:]):
+        starts = np.concatenate([[a], onsets[(onsets > a) & (onsets < b)]])
+        ends = np.array([next(iter(offsets[offsets > st]), b) for st in starts])
+        ends = np.minimum(ends, b)
+        main = int(np.argmax(ends - starts))
+        toe_offs.append(int(ends[main]))
+        touch.extend(int(st) for st in starts[main + 1:])
+    return {"heel_strikes": hs, "toe_offs": np.array(toe_offs, dtype=int), "touchdowns": np.array(touch, dtype=int)}
 
 
 def cycle_curve(trace: Trace, leg: int, start: int, end: int) -> np.ndarray:

@@ -16,7 +16,7 @@ STANCE = 0.62  # fraction of the stride in contact
 
 
 def synthetic_walk(duration=12.0, knee_offset_deg=0.0, right_step=0.6, left_step=0.6, scuffs=(),
-                   right_swing=None):
+                   right_swing=None, bounces=()):
     """Both legs walk the normative curves exactly (right half a cycle later); contact in the first
     ``STANCE`` of each leg's cycle; ankles placed so each step length is known."""
     n = int(round(duration / DT))
@@ -39,6 +39,9 @@ def synthetic_walk(duration=12.0, knee_offset_deg=0.0, right_step=0.6, left_step
     for t in scuffs:  # the left foot touches the belt for 10 ms in swing
         i = int(round(t / DT))
         tr.contact[i:i + 10, 0] = True
+    for t in bounces:  # the left foot lifts off the belt for 18 ms in early stance
+        i = int(round(t / DT))
+        tr.contact[i:i + 18, 0] = False
     return tr
 
 
@@ -55,15 +58,19 @@ def test_gps_own_is_the_offset_a_walk_has_against_its_own_healthy_curves():
 
 
 def test_touchdowns_step_length_and_swing_time_symmetry():
-    # scuffs 0.1 s after toe-off (0.744 s into the 1.2 s stride): 3 after the settling time, 1 before
-    tr = synthetic_walk(left_step=0.66, right_step=0.54, scuffs=[0.85, 3.25, 4.45, 8.05], right_swing=0.50)
+    # scuffs 0.1 s after toe-off (0.744 s into the 1.2 s stride): 3 after the settling time, 1 before the
+    # first heel strike (outside any cycle: not counted)
+    # and heel strikes that bounce (18 ms off the belt at 10 % of the stride): not touch-downs
+    tr = synthetic_walk(left_step=0.66, right_step=0.54, scuffs=[0.85, 3.25, 4.45, 8.05], right_swing=0.50,
+                        bounces=[1.32, 3.72, 6.12])
     out = gait_outcomes(tr, settle=3.0)
     assert out["swing_touchdowns"] == 3
     ev = foot_events(tr, 0)
-    assert ev["touchdowns"].size == 4
+    assert tr.time[ev["touchdowns"]].tolist() == pytest.approx([3.25, 4.45, 8.05])
+    assert np.allclose(tr.time[ev["toe_offs"][1:]] % STRIDE, STANCE * STRIDE, atol=2e-3)  # the stance's end
     assert out["step_length_left"] == pytest.approx(0.66) and out["step_length_right"] == pytest.approx(0.54)
     assert out["step_length_symmetry"] == pytest.approx(100 * 0.12 / 0.6)
-    # swing time: toe-off to heel strike (without scuffs, which restart the off-period)
+    assert out["swing_time_left"] == pytest.approx(STRIDE * (1 - STANCE), abs=2e-3)  # scuffs do not split swing
     clean = synthetic_walk(left_step=0.66, right_step=0.54, right_swing=0.50)
     out = gait_outcomes(clean, settle=3.0)
     assert out["swing_touchdowns"] == 0
