@@ -9,7 +9,7 @@ Measures (never asserts):
 - ``speed_check``: a reference learned from 12 Schreiber subjects (preferred C4 and fast C5 windows, both legs,
   partial cycles, J = 16), then APD and the baselines of the 6 held-out subjects at C4 vs C5 (the paper's claim:
   speed should not raise APD), of NONAN and the GCD normative curve (other labs), and of the held-out windows
-  with a synthetic stiff knee (knee excursion x 0.7: a known perturbation, there is no abnormal recording
+  with a synthetic stiff knee (knee excursion x 0.55: a known perturbation, there is no abnormal recording
   here); repeated for 3 seeds (``seeds``) because the small groups make single fits noisy;
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
@@ -133,16 +133,6 @@ def detector_check(prepared: list) -> dict:
             "target_median_abs_pct": 2.0}
 
 
-def stiff_knee(trial, factor: float = 0.7):
-    """A copy of ``trial`` whose knee excursion above its minimum is scaled by ``factor``."""
-    angles = dict(trial.angles)
-    for joint in ("knee_l", "knee_r"):
-        if joint in angles:
-            k = angles[joint]
-            angles[joint] = k.min() + factor * (k - k.min())
-    return dataclasses.replace(trial, angles=angles, condition=f"{trial.condition}-stiff", notes=[])
-
-
 # A Schreiber IK window gives ~15-30 samples per phase and leg-trial: too few for the held-out choice of the basis
 # size (it needs twice the smallest candidate, 32), so this check fixes J = 16, the paper's smallest.
 N_BASIS_WINDOWS = 16
@@ -152,6 +142,7 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     """The analysis of the first seed in full, and its summaries for ``SEEDS`` seeds (one with ``quick``):
     with ~30 samples per phase group the Step-1 fits are noisy, so one seed alone says little."""
     from exoctrl.gait import PreprocessConfig, prepare_trial
+    from exoctrl.gait.synthetic import with_pathology
 
     schreiber = [p for p in prepared if "schreiber" in p.trial.source]
     subjects = sorted({p.trial.subject for p in schreiber})
@@ -162,7 +153,8 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     train = [p for p in schreiber if p.trial.subject in train_s]
     test = [p for p in schreiber if p.trial.subject in test_s]
     others = [p for p in prepared if "schreiber" not in p.trial.source]
-    perturbed = [] if quick else [prepare_trial(stiff_knee(p.trial), PreprocessConfig(partial_cycles=True))
+    perturbed = [] if quick else [prepare_trial(with_pathology(p.trial, "stiff-knee"),
+                                                PreprocessConfig(partial_cycles=True))
                                   for p in test]
     runs = [_speed_once(train, test, others, perturbed, train_s, test_s, seed + i, quick and i > 0)
             for i in range(1 if quick else SEEDS)]
@@ -185,7 +177,7 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
     arrays = build_arrays(train)
     start = time.perf_counter()
     reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed, n_basis=N_BASIS_WINDOWS,
-                                metadata={"source": "bench real-data"})
+                                metadata={"source": "bench real-data"}, constraints="learned")
     learn_s = time.perf_counter() - start
     calib = calibrate_threshold(reference)
     threshold = calib["apd_threshold"]
@@ -193,7 +185,7 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
     def table(preps: list) -> list[dict]:
         if not preps:
             return []
-        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition",
+        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition", constraints="learned",
                      n_basis=N_BASIS_WINDOWS, random_state=seed, on_error=not_assessed.append)
         return [{"subject": r.subject, "condition": r.condition, "apd": r.apd, "linear": r.baselines["linear"],
                  "rbf": r.baselines["rbf"], "abnormal": r.abnormal, "n_samples": r.n_samples} for r in res]

@@ -20,8 +20,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--condition", metavar="LABEL",
                         help="learn only from trials with this condition label (e.g. normal)")
     add_constraints_argument(parser, "kinematic")
-    parser.add_argument("--score-rule", default="geometric",
-                        help="abnormality score: geometric (default: sqrt of normalised APD x GPS), max, apd or gps")
+    parser.add_argument("--score-rule", default="combined",
+                        help="abnormality score (exoctrl.gait.training.RULES): combined (default), geometric, "
+                             "geometric-shape, max, apd, gps, gps-shape")
 
 
 def add_constraints_argument(parser: argparse.ArgumentParser, default: str | None) -> None:
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
     from exoctrl.gait.cli_support import load_from_args, parse_phases, warnings_as_lines
     from exoctrl.gait.dataset import build_arrays
-    from exoctrl.gait.training import RULES, calibrate, training_metadata
+    from exoctrl.gait.training import RULES, learn_from_arrays, training_metadata
 
     start = time.perf_counter()
     phases = parse_phases(args.phases)
@@ -63,20 +64,16 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--condition {args.condition!r}: no trial has this condition label")
     if not loaded.prepared:
         return 2
-    from exoctrl.learning import learn_reference  # after the data checks: bad input fails fast
-
     arrays = build_arrays(loaded.prepared)
     metadata = training_metadata(args, loaded, arrays, phases)
     with warnings_as_lines(args.command) as warned:
         try:
-            reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, phase_boundaries=phases,
-                                        n_basis=n_basis, random_state=args.seed, metadata=metadata,
-                                        constraints=args.constraints, leave_one_out=True,
-                                        task_rows=None if args.constraints == "learned" else arrays.task_rows())
+            reference = learn_from_arrays(arrays, constraints=args.constraints, rule=args.score_rule,
+                                          phases=phases, n_basis=n_basis, random_state=args.seed,
+                                          metadata=metadata)
         except ValueError as exc:
             raise InputError(f"learning failed: {exc}") from None
-        calibration = calibrate(reference, arrays, args.score_rule)
-    reference.metadata.update(calibration)
+    calibration = reference.metadata
     reference.metadata["warnings"] = warned
     reference.save(args.output)
     summary = {

@@ -35,6 +35,7 @@ class GroupResult:
     score: float | None = None
     threshold: float | None = None
     gps: float | None = None
+    gps_shape: float | None = None
     gvs: dict[str, float | None] = field(default_factory=dict)
     out_of_support: float | None = None
     constraints: list[str | None] = field(default_factory=list)
@@ -51,7 +52,8 @@ class GroupResult:
         """Exactly the keys of ``exoctrl assess --json``."""
         return {"subject": self.subject, "condition": self.condition, "apd": self.apd,
                 "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
-                "score": self.score, "threshold": self.threshold, "gps": self.gps, "gvs": self.gvs,
+                "score": self.score, "threshold": self.threshold, "gps": self.gps, "gps_shape": self.gps_shape,
+                "gvs": self.gvs,
                 "out_of_support": self.out_of_support, "constraints": self.constraints,
                 "evidence": self.evidence, "abnormal": self.abnormal}
 
@@ -100,19 +102,32 @@ def side_curves(arrays: GaitArrays, mask: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def clinical_indices(curves: dict[str, np.ndarray], normative: NormativeCurves
-                     ) -> tuple[dict[str, float | None], float | None, float]:
-    """GVS (deg) keyed hip_l, knee_l, hip_r, knee_r (None for a side without data), GPS over the available
-    ones, and the cycle coverage the scores rest on (mean over sides)."""
+@dataclass
+class ClinicalIndices:
+    """GVS (deg) keyed hip_l, knee_l, hip_r, knee_r (None for a side without data), the GPS over the available
+    ones, the GPS of the offset-free curves (``gps_shape``, see ``partial_gvs``) and the cycle coverage the
+    scores rest on (mean over sides)."""
+
+    gvs: dict[str, float | None]
+    gps: float | None
+    gps_shape: float | None
+    coverage: float
+
+
+def clinical_indices(curves: dict[str, np.ndarray], normative: NormativeCurves) -> ClinicalIndices:
     gvs: dict[str, float | None] = {f"{j}_{s}": None for s in ("l", "r") for j in INDEX_JOINTS}
-    coverage = []
+    shape, coverage = [], []
     for side, curve in curves.items():
-        values, cov = partial_gvs(curve, normative.mean)
+        values, offset_free, cov = partial_gvs(curve, normative.mean)
         coverage.append(cov)
-        for j, v in zip(INDEX_JOINTS, values):
+        for j, v, w in zip(INDEX_JOINTS, values, offset_free):
             gvs[f"{j}_{side}"] = None if not np.isfinite(v) else float(v)
+            if np.isfinite(w):
+                shape.append(float(w))
     present = [v for v in gvs.values() if v is not None]
-    return gvs, (gait_profile_score(present) if present else None), float(np.mean(coverage)) if coverage else 0.0
+    return ClinicalIndices(gvs, gait_profile_score(present) if present else None,
+                           gait_profile_score(shape) if shape else None,
+                           float(np.mean(coverage)) if coverage else 0.0)
 
 
 def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = None, group_by: str = "condition",
@@ -160,7 +175,8 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
         cadence = _mean_meta(arrays, mask, "cadence")
         curves = side_curves(arrays, mask)
         norm = None if normative is None else normative.matched(cadence)
-        gvs, gps, coverage = clinical_indices(curves, norm) if norm is not None else ({}, None, 0.0)
+        ind = clinical_indices(curves, norm) if norm is not None else ClinicalIndices({}, None, None, 0.0)
+        gvs, gps, coverage = ind.gvs, ind.gps, ind.coverage
         n_cycles = int(len(np.unique(arrays.cycle[mask])))
         missing = [k for k in range(n_phases) if res.n_samples[k] == 0]
         evidence = {"samples": int(mask.sum()), "cycles": n_cycles, "cycle_coverage": round(coverage, 3),
@@ -169,13 +185,13 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
             warnings.warn(f"{where}: the result rests on little evidence: {int(mask.sum())} samples, {n_cycles} "
                           f"(part-)cycle(s), {coverage:.0%} of the cycle covered"
                           + (f", no samples in phase(s) {missing}" if missing else ""), UserWarning, stacklevel=2)
-        score = rule.score(float(res.apd), gps)
+        score = rule.score(float(res.apd), gps, ind.gps_shape)
         limit = rule.threshold if threshold is None else float(threshold)
         out.append(GroupResult(
             subject=subject, condition=label, apd=float(res.apd), apd_per_phase=res.per_phase,
             theta=res.theta, baselines=baselines,
             abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
-            score=score, threshold=limit, gps=gps, gvs=gvs, out_of_support=res.out_of_support,
+            score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs, out_of_support=res.out_of_support,
             constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
             speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
             state=_common_condition(arrays, mask), mask=mask, details=res))

@@ -134,13 +134,17 @@ def mean_curve(curves: np.ndarray) -> np.ndarray:
         return np.where(counts > 0, total / np.maximum(counts, 1), np.nan)
 
 
-def partial_gvs(curve: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, float]:
-    """GVS (deg) per variable over the cycle points the curve covers, and that coverage (0..1). Gait labs
-    compute GVS on whole cycles; on a partial cycle this is the same RMS over the covered part."""
-    covered = np.all(np.isfinite(curve), axis=1)
+def partial_gvs(curve: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """GVS (deg) per variable over the cycle points the curve covers, the same with each variable's mean
+    offset removed (the curve's *shape* deviation: SD over the cycle of the difference), and the coverage
+    (0..1). Gait labs compute GVS on whole cycles; on a partial cycle this is the same RMS over the covered
+    part. The shape deviation is blind to static offsets (sensor or marker calibration, pelvic tilt)."""
+    covered = np.all(np.isfinite(curve), axis=1) & np.all(np.isfinite(mean), axis=1)
     if not covered.any():
-        return np.full(curve.shape[1], np.nan), 0.0
-    return gait_variable_scores(curve[covered], mean[covered]), float(covered.mean())
+        nan = np.full(curve.shape[1], np.nan)
+        return nan, nan, 0.0
+    diff = np.degrees(curve[covered] - mean[covered])
+    return np.sqrt(np.mean(diff**2, axis=0)), diff.std(axis=0), float(covered.mean())
 
 
 # ------------------------------------------------------------------------------------ normative sets

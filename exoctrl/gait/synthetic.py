@@ -95,3 +95,40 @@ def write_synthetic_csv(path: str | os.PathLike[str], spec: SyntheticSpec = Synt
     atomic_write(path, "\n".join(lines) + "\n")
     return len(lines) - 1
 
+
+
+# -------------------------------------------------------------- known perturbations of real recordings
+def _stiff_knee(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return hip, knee.min() + 0.55 * (knee - knee.min())  # knee excursion above its minimum x 0.55
+
+
+def _crouch(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    span = max(float(np.ptp(knee)), 1e-9)  # +25 deg at full extension, fading to 0 at the swing peak
+    return hip + np.radians(10.0), knee + np.radians(25.0) * (1.0 - (knee - knee.min()) / span)
+
+
+def _reduced_hip(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return hip.mean() + 0.6 * (hip - hip.mean()), knee  # hip excursion x 0.6 about its mean
+
+
+PATHOLOGIES = {"stiff-knee": _stiff_knee, "crouch": _crouch, "reduced-hip": _reduced_hip}
+
+
+def with_pathology(trial, kind: str, sides: tuple[str, ...] = ("left", "right")):
+    """A copy of a ``GaitTrial`` with a known perturbation of its angles (``PATHOLOGIES``) on ``sides``: a
+    stiff knee (knee excursion above its minimum x 0.55), crouch (hip +10 deg, knee +25 deg at extension
+    fading to 0 at its peak), reduced hip excursion (x 0.6). The condition label gains ``-KIND``."""
+    import dataclasses
+
+    from exoctrl.errors import InputError
+    from exoctrl.gait.model import leg_joints
+
+    if kind not in PATHOLOGIES:
+        raise InputError(f"unknown pathology {kind!r}; known: {', '.join(PATHOLOGIES)}")
+    angles = dict(trial.angles)
+    for side in sides:
+        hip_j, knee_j = leg_joints(side)
+        if hip_j in angles and knee_j in angles:
+            angles[hip_j], angles[knee_j] = PATHOLOGIES[kind](angles[hip_j], angles[knee_j])
+    label = kind if set(sides) == {"left", "right"} else f"{kind}-{'-'.join(sides)}"
+    return dataclasses.replace(trial, angles=angles, condition=f"{trial.condition or 'normal'}-{label}", notes=[])

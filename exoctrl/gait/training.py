@@ -1,12 +1,14 @@
 """What ``exoctrl learn`` stores beside the learned policy: where the data came from, the normative curves of
 the training subjects, and the calibration of the abnormality score.
 
-**Score.** ``score = sqrt((APD / APD_threshold) * (GPS / GPS_threshold))``, the geometric mean of the two
-normalised abnormality measures (``RULES["geometric"]``); a group is abnormal when ``score > 1``. APD (Eq. 9)
-sees the nullspace motion the task leaves free, GPS (Baker et al. 2009) the joint curves against speed-matched
-norms; a pathological gait raises both, a healthy person who is unusual in one of them (e.g. states the
-reference never saw) is not flagged on that alone. Why this rule and not APD or GPS alone, or their maximum:
-README, "Abnormality score", with the measurement that chose it.
+**Score** (``RULES["combined"]``, the default): with a = APD / APD_threshold, g = GPS / GPS_threshold and
+s = GPS_shape / GPS_shape_threshold (the GPS of offset-free curves), ``score = max(sqrt(a * g), s)``; a group
+is abnormal when ``score > 1``. APD (Eq. 9) sees the nullspace motion the task leaves free and GPS (Baker et
+al. 2009) the joint curves against speed-matched norms: their geometric mean needs both raised, so a healthy
+person unusual in one of them (states the reference never saw, a static offset) is not flagged on that
+alone; the shape term catches a changed curve shape (a stiff knee) that static offsets between healthy
+people hide from GPS. The other rules stay selectable (``exoctrl learn --score-rule``). Why this one:
+README, "Abnormality score", with the measurement (``exoctrl bench assessment``) that chose it.
 
 **Thresholds** (documented, not fitted to any test): ``10 ** (mean + 2 * max(std, 0.15))`` of the log10 values
 of the training subjects' *leave-one-subject-out* APD (Step 2 refitted without them) and GPS (against the
@@ -29,13 +31,17 @@ from exoctrl.gait.indices import NormativeEntry, NormativeSet
 from exoctrl.gait.pipeline import LoadResult
 
 MIN_LOG_STD = 0.15
+# Each rule maps the normalised (APD, GPS, offset-free GPS) ratios to one score; > 1 is abnormal.
 RULES = {
-    "geometric": lambda a, g: math.sqrt(a * g),
-    "max": max,
-    "apd": lambda a, g: a,
-    "gps": lambda a, g: g,
+    "combined": lambda a, g, s: max(math.sqrt(a * g), s),
+    "geometric": lambda a, g, s: math.sqrt(a * g),
+    "geometric-shape": lambda a, g, s: math.sqrt(a * s),
+    "max": lambda a, g, s: max(a, g),
+    "apd": lambda a, g, s: a,
+    "gps": lambda a, g, s: g,
+    "gps-shape": lambda a, g, s: s,
 }
-DEFAULT_RULE = "geometric"
+DEFAULT_RULE = "combined"
 
 
 def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays,
@@ -95,19 +101,24 @@ def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str 
     return NormativeSet(entries, source)
 
 
-def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition") -> dict[str, float]:
-    """GPS of each training group against the normative curves of the *other* subjects, speed-matched."""
+def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition"
+            ) -> tuple[dict[str, float], dict[str, float]]:
+    """GPS and offset-free GPS of each training group against the normative curves of the *other*
+    subjects, speed-matched."""
     from exoctrl.gait.assessment import _mean_meta, clinical_indices, groups, side_curves
 
-    out = {}
+    gps, shape = {}, {}
     for subject, label, mask in groups(arrays, group_by):
         if len({e.label.split("/")[0] for e in normative.entries} - {subject}) == 0:
             continue
         norm = normative.matched(_mean_meta(arrays, mask, "cadence"), exclude=subject)
-        _, gps, _ = clinical_indices(side_curves(arrays, mask), norm)
-        if gps is not None and np.isfinite(gps):
-            out[f"{subject}/{label}" if label else subject] = gps
-    return out
+        ind = clinical_indices(side_curves(arrays, mask), norm)
+        key = f"{subject}/{label}" if label else subject
+        if ind.gps is not None and np.isfinite(ind.gps):
+            gps[key] = ind.gps
+        if ind.gps_shape is not None and np.isfinite(ind.gps_shape):
+            shape[key] = ind.gps_shape
+    return gps, shape
 
 
 def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -> dict:
@@ -116,17 +127,38 @@ def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -
         raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
     normative = normative_from(arrays)
     apds = reference.training_summary.get("loo_apd") or training_apds(reference)  # type: ignore[attr-defined]
-    gps = loo_gps(arrays, normative)
+    gps, shape = loo_gps(arrays, normative)
     kind = "leave-one-subject-out" if reference.training_summary.get("loo_apd") else "in-sample"  # type: ignore
     apd_threshold = threshold_from(list(apds.values()))
     gps_threshold = threshold_from(list(gps.values())) if len(gps) >= 2 else None
-    if gps_threshold is None and rule != "apd":
+    shape_threshold = threshold_from(list(shape.values())) if len(shape) >= 2 else None
+    if (gps_threshold is None or shape_threshold is None) and rule != "apd":
         rule = "apd"  # one subject: no leave-one-out GPS to calibrate against
     return {"apd_threshold": apd_threshold,
             "normative": normative.to_state(),
             "score": {"rule": rule, "apd_threshold": apd_threshold, "gps_threshold": gps_threshold,
-                      "threshold": 1.0, "training_apd": apds, "training_gps": gps, "calibration": kind,
+                      "gps_shape_threshold": shape_threshold, "threshold": 1.0, "training_apd": apds,
+                      "training_gps": gps, "training_gps_shape": shape, "calibration": kind,
                       "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 leave-one-subject-out values"}}
+
+
+def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rule: str = DEFAULT_RULE,
+                      phases: tuple[float, ...] | None = None, n_basis: int | str = "auto", random_state: int = 0,
+                      metadata: dict | None = None):
+    """What ``exoctrl learn`` does after reading: Algorithm 1 with the chosen constraint source and
+    leave-one-subject-out APDs, then the normative curves and the score calibration in the metadata."""
+    from exoctrl.learning import learn_reference
+    from exoctrl.learning.reference import DEFAULT_PHASE_BOUNDARIES
+
+    if rule not in RULES:
+        raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
+    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups,
+                                phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES, n_basis=n_basis,
+                                random_state=random_state, metadata=metadata, constraints=constraints,
+                                leave_one_out=True,
+                                task_rows=None if constraints == "learned" else arrays.task_rows())
+    reference.metadata.update(calibrate(reference, arrays, rule))
+    return reference
 
 
 @dataclass
@@ -136,6 +168,7 @@ class ScoreRule:
     rule: str
     apd_threshold: float | None
     gps_threshold: float | None
+    shape_threshold: float | None
     threshold: float | None
     normative: NormativeSet | None
 
@@ -146,13 +179,14 @@ class ScoreRule:
         normative = NormativeSet.from_state(meta["normative"], "reference") if meta.get("normative") else None
         if score is None:  # an older reference: APD against its calibrated APD threshold only
             apd_thr = meta.get("apd_threshold")
-            return cls("apd", apd_thr, None, None if apd_thr is None else 1.0, normative)
-        return cls(score["rule"], score["apd_threshold"], score.get("gps_threshold"), score["threshold"], normative)
+            return cls("apd", apd_thr, None, None, None if apd_thr is None else 1.0, normative)
+        return cls(score["rule"], score["apd_threshold"], score.get("gps_threshold"),
+                   score.get("gps_shape_threshold"), score["threshold"], normative)
 
-    def score(self, apd: float, gps: float | None) -> float | None:
+    def score(self, apd: float, gps: float | None, gps_shape: float | None = None) -> float | None:
         if self.apd_threshold is None:
             return None
         a = apd / self.apd_threshold
-        if self.rule == "apd" or gps is None or self.gps_threshold is None:
+        if self.rule == "apd" or None in (gps, gps_shape, self.gps_threshold, self.shape_threshold):
             return a
-        return float(RULES[self.rule](a, gps / self.gps_threshold))
+        return float(RULES[self.rule](a, gps / self.gps_threshold, gps_shape / self.shape_threshold))

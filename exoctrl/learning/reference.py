@@ -70,7 +70,9 @@ class ReferencePolicy:
     Attributes
     ----------
     variance : sigma^2_pi_ref of Eq. 9, the total variance of pi_ref over the training states:
-        ``(1/I) sum_i |pi_ref(x_i) - mean_j pi_ref(x_j)|^2`` over all I training samples (population).
+        ``(1/I) sum_i |pi_ref(x_i) - mean_j pi_ref(x_j)|^2`` over all I training samples (population); for
+        references learned with kinematic or auto constraints, of its identified part N_i pi_ref(x_i)
+        (``training_summary["variance_of"]``).
     phase_boundaries : phase starts, fractions of the gait cycle (left heel strike = 0).
     nullspace_spread : per phase k, the healthy variability of the nullspace error: the RMS over the
         training subjects' samples in phase k of ``|u_ns_hat - N_hat_sk pi_ref(x)|`` (rad/s for gait data),
@@ -310,15 +312,33 @@ def learn_reference(X: object, U: object, groups: object, *,
                                                                               replace=False))
             return NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
 
-        def errors(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
+        projections = {key: estimate_projection(uns_hat[index[key]], constraint_dim,
+                                                where=f"subject {key[0]!r}, phase {key[1]}")
+                       for key in keys if source[key] == "learned"}  # Eq. 8 from u_ns alone
+
+        def project(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
+            """N pi of a group: the known N(x) per sample, or the group's Eq. 8 estimate."""
             idx = index[key]
-            if source[key] == "kinematic":  # the known projection: |N u - N pi|^2
-                return ((uns_hat[idx] - known_nullspace_component(pi, rows[idx])) ** 2).sum(axis=1)
-            return projection_errors(uns_hat[idx], pi, constraint_dim, f"subject {key[0]!r}, phase {key[1]}")[1]
+            return known_nullspace_component(pi, rows[idx]) if source[key] == "kinematic" else \
+                pi @ projections[key].T
+
+        def errors(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
+            return ((uns_hat[index[key]] - project(pi, key)) ** 2).sum(axis=1)
+
+        def sigma2(pi: np.ndarray, fit_mask: np.ndarray) -> float:
+            """Eq. 9's sigma^2. With known constraints pi_ref is identified only inside each sample's
+            nullspace (Eq. 7 sees N pi; its task-space part is the ridge's choice), so the variance is
+            taken of the identified part N pi_ref; ``learned`` keeps the paper's variance of pi_ref."""
+            if constraints == "learned":
+                return float(pi[fit_mask].var(axis=0).sum())
+            projected = np.zeros_like(pi)
+            for key in used:
+                projected[index[key]] = project(pi[index[key]], key)
+            return float(projected[fit_mask].var(axis=0).sum())
 
         policy = fit_policy(mask)
         pi_ref = policy.predict(X)
-        variance = float(pi_ref[mask].var(axis=0).sum())
+        variance = sigma2(pi_ref, mask)
         if not variance > 0:
             raise InputError("learn_reference: the learnt policy is constant over the training states")
         sq_err = np.zeros(len(U))
@@ -348,9 +368,8 @@ def learn_reference(X: object, U: object, groups: object, *,
                 own = subj_arr == s
                 if not np.any(mask & ~own) or not np.any(mask & own):
                     continue
-                loo = fit_policy(mask & ~own)
-                pi_loo = loo.predict(X)
-                var_loo = float(pi_loo[mask & ~own].var(axis=0).sum())
+                pi_loo = fit_policy(mask & ~own).predict(X)
+                var_loo = sigma2(pi_loo, mask & ~own)
                 total = sum(float(errors(pi_loo[index[key]], key).sum()) for key in used if key[0] == s)
                 loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
@@ -362,6 +381,7 @@ def learn_reference(X: object, U: object, groups: object, *,
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),
         "constraints": constraints,
+        "variance_of": "pi_ref" if constraints == "learned" else "N pi_ref",
         "groups": group_rows,
         "excluded": [{"subject": s, "phase": k} for s, k in keys if (s, k) not in set(used)],
         "subject_apd": subject_apd,

@@ -113,7 +113,7 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
                                                               for c in ("normal", "abnormal")}
     for r in rows:
         assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal", "score",
-                          "threshold", "gps", "gvs", "out_of_support", "constraints", "evidence"}
+                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "constraints", "evidence"}
         assert r["constraints"] == ["kinematic"] * 3 and set(r["gvs"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
         assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
     # On this data single subjects do not always separate (README: findings); the cohort mean does.
@@ -148,3 +148,57 @@ def test_report_writes_pngs(cohort, tmp_path, capsys):
     assert names == ["apd_bars.png", "apd_speed.png", "cyclogram_S6.png", "cyclogram_S7.png"]
     for p in out.iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bad_segment_lengths_and_normative_file_are_one_line(cohort, tmp_path, capsys):
+    header = "subject,trial,time,hip_flexion,knee_flexion,event,thigh_length,shank_length\n"
+    rows = [r + ",0.40,0.10" for r in good_rows()]  # thigh/shank ratio 4: impossible
+    bad = write(tmp_path, "legs.csv", rows, header)
+    assert main(["learn", str(bad), "-o", str(tmp_path / "r.exo")]) == 2
+    line = one_error_line(capsys)
+    assert "legs.csv" in line and "thigh_length / shank_length" in line
+    wrong = tmp_path / "norm.gcd"
+    wrong.write_text("!HipFlexExt\n1 2\n3 4\n")  # no KneeFlexExt
+    assert main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--normative", str(wrong)]) == 2
+    line = one_error_line(capsys)
+    assert "norm.gcd" in line and "KneeFlexExt" in line
+
+
+def test_older_reference_loads_and_says_what_it_lacks(cohort, tmp_path, capsys):
+    import io
+    import zipfile
+
+    old = tmp_path / "v1.exo"
+    with zipfile.ZipFile(io.BytesIO(cohort["ref"].read_bytes())) as zin, zipfile.ZipFile(old, "w") as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            if item == "meta.json.npy":
+                meta_arr = np.load(io.BytesIO(data))
+                meta = json.loads(meta_arr.tobytes().decode())
+                meta["format_version"] = 1
+                for key in ("score", "normative"):
+                    meta["metadata"].pop(key, None)
+                buf = io.BytesIO()
+                np.save(buf, np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+                data = buf.getvalue()
+            if not item.startswith("support/"):
+                zout.writestr(item, data)
+    assert main(["assess", str(cohort["test"]), "--reference", str(old), "--json", *FAST]) == 0
+    captured = capsys.readouterr()
+    assert "older reference file without support" in captured.err
+    rows = json.loads(captured.out)["subjects"]
+    assert all(r["out_of_support"] is None and r["gps"] is None for r in rows)
+
+
+def test_every_schreiber_window_gets_a_row(shared_data, tmp_path, capsys):
+    """One IK step window per trial (Schreiber 2019): learn on NONAN, assess all 36 windows, no refusal."""
+    ref = tmp_path / "nonan.exo"
+    assert main(["learn", str(shared_data / "nonan-gaitprint"), "-o", str(ref), "--json"]) == 0
+    capsys.readouterr()
+    folder = shared_data / "schreiber2019"
+    files = sorted(str(p) for p in folder.glob("*_ik.mot"))
+    assert main(["assess", *files, "--events", str(folder / "events_from_c3d.csv"), "--reference", str(ref),
+                 "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["subjects"]
+    assert len(rows) == 36 and all(r["score"] is not None and r["gps"] is not None for r in rows)
+    assert all(r["evidence"]["cycle_coverage"] < 0.95 for r in rows)  # the warning's case: partial windows
