@@ -45,6 +45,8 @@ class FaultyBus:
         return any(s <= t < s + d for s, d in self.silences)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not (self.silences or self.drop or self.duplicate or self.delay > 0):
+            return self.bus.send(msg, timeout)  # no fault configured: straight through
         if self.silent(msg.timestamp):
             self.counters["silenced"] += 1
             return

@@ -62,12 +62,38 @@ _MODES = frozenset(int(m) for m in Mode)
 
 def _vector(x: ArrayLike, n: int) -> list[float]:
     """A scalar or length-n sequence as a list of n Python floats."""
-    if isinstance(x, (int, float)) or np.ndim(x) == 0:
+    if isinstance(x, np.ndarray) and x.ndim == 1 and x.dtype.kind == "f":
+        out = x.tolist()  # the controller's arrays: one call instead of n numpy scalars
+    elif isinstance(x, (int, float)) or np.ndim(x) == 0:
         return [float(x)] * n
-    out = [float(v) for v in x]
+    else:
+        out = [float(v) for v in x]
     if len(out) != n:
         raise ValueError(f"expected {n} values (one per joint in {JOINTS}), got {len(out)}")
     return out
+
+
+_new = object.__new__
+_Message = can.Message
+
+
+def _frame(arbitration_id: int, data: bytes, fd: bool, t: float) -> can.Message:
+    """``can.Message(arbitration_id=, data=, is_extended_id=False, is_fd=fd, bitrate_switch=fd, timestamp=t)``,
+    the same attributes set directly (the constructor's argument handling costs more than the frame)."""
+    m = _new(_Message)
+    m.timestamp = t
+    m.arbitration_id = arbitration_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = fd
+    m.is_rx = True
+    m.bitrate_switch = fd
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
 
 
 COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync",
@@ -123,6 +149,7 @@ class JointBus(ClockedListener):
         self.messages = ms = messages or (MessageSet(config.dbc) if config.dbc else default_message_set())
         self._cmd_layout = ms.layouts["Command"]
         self._fb_layout = ms.layouts["Feedback"]
+        self._fb_decode = self._fb_layout.decode_seq
         self._par_layout = ms.layouts["Parameter"]
         self._hb_layout = ms.layouts["Heartbeat"]
         lim = limit_arrays(config.limits)
@@ -149,14 +176,19 @@ class JointBus(ClockedListener):
         self._joint_tx = list(zip(self._protocols, self._cmd_ids, self.velocity_max.tolist(),
                                   self.damping_max.tolist(), self.torque_max.tolist()))
         self._fd = config.fd
+        self._timeout = float(config.feedback_timeout)
         self._lock = threading.Lock()
         n = len(JOINTS)
-        self._pos, self._vel, self._tau = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._temp = np.full(n, np.nan)
-        self._rx_time = [-math.inf] * n  # python lists: touched per frame
+        # python lists: touched per frame (a numpy element store costs more than the frame's own checks)
+        self._pos, self._vel, self._tau = [0.0] * n, [0.0] * n, [0.0] * n
+        self._temp = [math.nan] * n
+        self._rx_time = [-math.inf] * n
         self._hw_ts = [-math.inf] * n
         self._hb_time = np.full(n, -np.inf)
-        self._faults = np.zeros(n, dtype=np.int64)
+        self._faults = [0] * n
+        self._q_lo = (self.position_min - POSITION_MARGIN).tolist()
+        self._q_hi = (self.position_max + POSITION_MARGIN).tolist()
+        self._qd_max = (VELOCITY_FACTOR * self.velocity_max).tolist()
         self._fb_seq = [Sequence(self._fb_layout.counter_modulo, config.feedback_timeout) for _ in range(n)]
         self.counters = dict.fromkeys(COUNTERS, 0)
         self._tx_counter = [0] * n
@@ -200,26 +232,31 @@ class JointBus(ClockedListener):
         self.counters["rejected"] += 1
 
     def _plausible(self, j: int, q: float, qd: float) -> bool:
-        return (self.position_min[j] - POSITION_MARGIN <= q <= self.position_max[j] + POSITION_MARGIN
-                and abs(qd) <= VELOCITY_FACTOR * self.velocity_max[j])
+        return self._q_lo[j] <= q <= self._q_hi[j] and abs(qd) <= self._qd_max[j]
 
     def _exo_feedback(self, j: int, msg: can.Message) -> None:
-        q, qd, tau, temp, f_wd, f_es, rejected, clamped, counter = self._fb_layout.decode_seq(msg.data,
-                                                                                           msg.arbitration_id)
+        q, qd, tau, temp, f_wd, f_es, rejected, clamped, counter = self._fb_decode(msg.data, msg.arbitration_id)
         if msg.timestamp < self._hw_ts[j]:
             return self._reject("late")
-        if not self._plausible(j, q, qd):
+        if not (self._q_lo[j] <= q <= self._q_hi[j] and abs(qd) <= self._qd_max[j]):
             return self._reject("implausible")
-        verdict, lost = self._fb_seq[j].check(int(counter), self.now())
+        now = self.now()
+        verdict, lost = self._fb_seq[j].check(int(counter), now)
         if verdict == "resync":
             self.counters["resync"] += 1
             return None
         if verdict != "ok":
             return self._reject(verdict)
-        self.counters["lost"] += lost
-        faults = (FAULT_WATCHDOG * int(f_wd) | FAULT_ESTOP * int(f_es) | FAULT_REJECTED * int(rejected)
-                  | FAULT_CLAMPED * int(clamped))
-        self._store(j, msg, q, qd, tau, temp, faults)
+        counters = self.counters
+        if lost:
+            counters["lost"] += lost
+        # stored as in _store, inline (once per frame)
+        self._pos[j], self._vel[j], self._tau[j], self._temp[j] = q, qd, tau, temp
+        self._faults[j] = (FAULT_WATCHDOG * int(f_wd) | FAULT_ESTOP * int(f_es) | FAULT_REJECTED * int(rejected)
+                           | FAULT_CLAMPED * int(clamped))
+        self._rx_time[j] = now
+        self._hw_ts[j] = msg.timestamp
+        counters["accepted"] += 1
 
     def _ak_feedback(self, msg: can.Message) -> None:
         if len(msg.data) < 1 or msg.data[0] not in self._ak_by_motor:
@@ -242,22 +279,23 @@ class JointBus(ClockedListener):
     # ------------------------------------------------------------------ state
     def feedback(self, t: float) -> JointFeedback:
         with self._lock:
-            age = t - np.asarray(self._rx_time)
-            status = tuple(self._status(j, age[j]) for j in range(len(JOINTS)))
-            return JointFeedback(t, self._pos.copy(), self._vel.copy(), self._tau.copy(), self._temp.copy(), age,
-                                 np.asarray(self._hw_ts), self._faults.copy(), status, self._safe, dict(self.counters))
+            ages = [t - r for r in self._rx_time]
+            status = tuple(self._status(j, a) for j, a in enumerate(ages))
+            return JointFeedback(t, np.array(self._pos), np.array(self._vel), np.array(self._tau),
+                                 np.array(self._temp), np.array(ages), np.array(self._hw_ts),
+                                 np.array(self._faults, dtype=np.int64), status, self._safe, dict(self.counters))
 
     @property
     def faults(self) -> np.ndarray:
         """FAULT_* bits of the latest accepted feedback per joint."""
         with self._lock:
-            return self._faults.copy()
+            return np.array(self._faults, dtype=np.int64)
 
     def _status(self, j: int, age: float) -> str:
-        if not math.isfinite(age):
+        if age > self._timeout:
+            return "no-feedback" if age == math.inf or age != age else "stale"
+        if age != age or age == -math.inf:
             return "no-feedback"
-        if age > self.config.feedback_timeout:
-            return "stale"
         return "fault" if self._faults[j] & LATCHED_FAULTS else "ok"
 
     def status(self) -> dict:
@@ -276,8 +314,7 @@ class JointBus(ClockedListener):
 
     # ------------------------------------------------------------------ transmission
     def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, is_fd=self._fd,
-                          bitrate_switch=self._fd, timestamp=t)
+        msg = _frame(arbitration_id, data, self._fd, t)
         try:
             self.bus.send(msg, timeout=0)
         except can.CanError:
@@ -298,9 +335,11 @@ class JointBus(ClockedListener):
         safe_d = self.config.safe_damping
         modulo = self._cmd_layout.counter_modulo
         encode = self._cmd_layout.encode_seq
-        sent = []
+        m_, v_, d_, f_ = [], [], [], []
+        send = self._send
+        tx_counter = self._tx_counter
         with self._lock:
-            unsafe = self._estopped or any(t - r > timeout for r in self._rx_time)
+            unsafe = self._estopped or t - min(self._rx_time) > timeout
             if unsafe and not self._safe:
                 self.counters["host_safe_events"] += 1
             self._safe = unsafe
@@ -309,7 +348,8 @@ class JointBus(ClockedListener):
             clamped = nonfinite = 0
             for j, (protocol, fid, vmax, dmax, tmax) in enumerate(self._joint_tx):
                 m, v, d, ff = modes[j], vs[j], ds[j], fs[j]
-                if not (math.isfinite(v) and math.isfinite(d) and math.isfinite(ff) and m in _MODES):
+                # x - x == 0 exactly when x is finite (inf - inf and nan - nan are nan)
+                if not (v - v == 0.0 and d - d == 0.0 and ff - ff == 0.0 and m in _MODES):
                     nonfinite += 1
                     m, v, d, ff = 1, 0.0, safe_d, 0.0
                 elif unsafe:
@@ -317,15 +357,19 @@ class JointBus(ClockedListener):
                 vc = -vmax if v < -vmax else vmax if v > vmax else v
                 dc = 0.0 if d < 0.0 else dmax if d > dmax else d
                 fc = -tmax if ff < -tmax else tmax if ff > tmax else ff
-                clamped += (vc != v) or (dc != d) or (fc != ff)
+                if vc != v or dc != d or fc != ff:
+                    clamped += 1
                 m = int(m)
                 if protocol == "ak":
                     data = self._ak_command(j, m, vc, dc, fc)
                 else:
-                    c = self._tx_counter[j] = (self._tx_counter[j] + 1) % modulo
+                    c = tx_counter[j] = (tx_counter[j] + 1) % modulo
                     data = encode((m, clear, c, vc, dc, fc), fid)
-                self._send(fid, data, t)
-                sent.append((m, vc, dc, fc))
+                send(fid, data, t)
+                m_.append(m)
+                v_.append(vc)
+                d_.append(dc)
+                f_.append(fc)
             self.counters["nonfinite_commands"] += nonfinite
             self.counters["clamped_commands"] += clamped
             if t - self._last_hb_tx >= self.config.heartbeat_period:
@@ -333,8 +377,7 @@ class JointBus(ClockedListener):
                 self._hb_counter = (self._hb_counter + 1) % 256
                 self._send(self.messages.frame_id("Heartbeat", 0),
                            self._hb_layout.encode_seq((2 if unsafe else 1, self._hb_counter), 0), t)
-        m_, v_, d_, f_ = zip(*sent)
-        return SentCommands(m_, v_, d_, f_, unsafe)
+        return SentCommands(tuple(m_), tuple(v_), tuple(d_), tuple(f_), unsafe)
 
     def _ak_command(self, j: int, mode: int, v: float, d: float, ff: float) -> bytes:
         """Our modes in the MIT law tau = kp (p - q) + kd (v - qd) + t, with kp = 0."""

@@ -112,10 +112,8 @@ class SimBus(BusABC):
         if timeout == 0 and self._filters is None:  # the simulation's polling path
             if not self._open:
                 raise can.CanOperationError("Cannot operate on a closed bus")
-            try:
-                return self._queue.popleft()
-            except IndexError:
-                return None
+            queue = self._queue
+            return queue.popleft() if queue else None
         return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:

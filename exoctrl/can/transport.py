@@ -62,14 +62,21 @@ class SyncDispatcher:
         self.listeners = list(listeners)
 
     def poll(self, t: float) -> int:
-        for lst in self.listeners:
+        listeners = self.listeners
+        for lst in listeners:
             if hasattr(lst, "set_time"):
                 lst.set_time(t)
         n = 0
         recv = self.bus.recv
+        if len(listeners) == 1:  # the usual case: one node array or one host per bus
+            handle = listeners[0].on_message_received
+            while (msg := recv(timeout=0)) is not None:
+                n += 1
+                handle(msg)
+            return n
         while (msg := recv(timeout=0)) is not None:
             n += 1
-            for lst in self.listeners:
+            for lst in listeners:
                 lst.on_message_received(msg)
         return n
 
