@@ -248,6 +248,8 @@ def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float
         "energy": float(np.clip(power, 0.0, None).sum() * dt),
         "limit_hits": sum(hits.values()),
         "limit_hits_by_kind": hits,
+        "torque_demand_excess_max": float(max(0.0, np.max(np.abs(trace.torque_demand) - limit_arrays()["torque_max"])))
+        if trace.n else 0.0,
         "qp_failures": int(result.controller_stats.get("qp_failures", 0)),
         "controller_faults": {k: v for k, v in result.controller_stats.items()
                               if k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")},
