@@ -1,13 +1,22 @@
 """``exoctrl bench closed-loop``: speed of the whole closed loop with the CAN bus in it, at 1 kHz.
 
 Per tick: CAN feedback reception, the controller tick (phase, pi_ref, OSQP, limits), four command frames
-out through python-can's virtual bus, the drives' reception, torque law and feedback frames, one MuJoCo
+out through the python-can bus of the scenario (``exoctrl-sim`` by default), the drives' reception, torque law and feedback frames, one MuJoCo
 step of the patient, and (optionally) the ASC log of every frame. The calibration walk is not timed.
 
 JSON keys: ``realtime_factor`` (simulated / wall seconds, nullspace controller, CAN log on),
 ``realtime_factor_cpu`` (the same over process CPU time: less sensitive to other jobs on a shared
 machine), ``realtime_factor_no_log``, ``realtime_factor_transparent`` (controller ``none``), ``tick_us``
-(wall microseconds per tick, nullspace with log), ``ticks``, ``seconds`` (simulated per run).
+(wall microseconds per tick, nullspace with log), ``ticks``, ``seconds`` (simulated per run), ``bus``
+(the interface), ``parts_us`` (mean wall microseconds per tick of each part, from one more run of the same
+scenario with every part's entry points wrapped in timers, exclusive of the parts nested in them:
+``patient`` (PatientSim.step), ``controller`` (Controller.step), ``host`` (the host's JointBus: reception,
+checks, feedback arrays, command clamping), ``drives`` (the virtual drives: reception, checks, torque law,
+feedback), ``codecs`` (every DBC encode / decode), ``bus`` (python-can send / recv and the fault
+injector), ``log`` (recording every frame, and writing the ASC file at the end), ``loop`` (the rest of the
+tick: trace recording, supervisor), ``timer_overhead`` (that run's tick minus the un-instrumented one)),
+``parts_tick_us``, ``mj_step_us`` (a bare ``mujoco.mj_step`` of the same model, measured in the same run)
+and ``tick_to_mj_step`` (``tick_us`` / ``mj_step_us``).
 """
 
 from __future__ import annotations
@@ -15,9 +24,10 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
-HELP = "Closed loop (patient + drives + virtual CAN + controller) at 1 kHz: real-time factor"
+HELP = "Closed loop (patient + drives + CAN (exoctrl-sim) + controller) at 1 kHz: real-time factor, parts"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +43,105 @@ def _timed(scenario, **kwargs) -> tuple[float, float, int]:
     result = loop.run()
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     return result.trace.time[-1] / wall, result.trace.time[-1] / cpu, result.trace.n
+
+
+class _PartTimer:
+    """Wraps methods of objects (instance attributes) so that each call's wall time is added to a part,
+    exclusive of the wrapped calls nested in it (a stack of child times)."""
+
+    def __init__(self) -> None:
+        self.exclusive: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._stack: list[float] = []
+        self._restore: list = []
+
+    def wrap(self, obj, attr: str, part: str) -> None:
+        inner = getattr(obj, attr)
+        exclusive, calls, stack, clock = self.exclusive, self.calls, self._stack, time.perf_counter
+
+        def timed(*args, **kwargs):
+            stack.append(0.0)
+            t0 = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                elapsed = clock() - t0
+                exclusive[part] += elapsed - stack.pop()
+                calls[part] += 1
+                if stack:
+                    stack[-1] += elapsed
+
+        had = attr in getattr(obj, "__dict__", {})
+        self._restore.append((obj, attr, inner if had else None))
+        setattr(obj, attr, timed)
+
+    def restore(self) -> None:
+        for obj, attr, inner in reversed(self._restore):
+            if inner is None:
+                delattr(obj, attr)
+            else:
+                setattr(obj, attr, inner)
+        self._restore.clear()
+
+
+def _parts(scenario, **kwargs) -> tuple[dict, float, int]:
+    """Mean exclusive wall us per tick of each part over one instrumented run (see the module docstring)."""
+    from sim.closed_loop import ClosedLoop
+
+    loop = ClosedLoop(scenario, **kwargs)
+    timer = _PartTimer()
+    try:
+        timer.wrap(loop.patient, "step", "patient")
+        timer.wrap(loop.controller, "step", "controller")
+        for name in ("feedback", "send_commands", "clear_faults"):
+            timer.wrap(loop.host, name, "host")
+        timer.wrap(loop.host_rx, "poll", "host")
+        for name in ("poll", "update", "publish"):
+            timer.wrap(loop.drives, name, "drives")
+        for faulty in (loop.host_tx, loop.drive_tx):
+            timer.wrap(faulty, "send", "bus")
+            timer.wrap(faulty, "release", "bus")
+        buses = [loop._host_raw, loop._drive_raw] + ([loop.log.bus] if loop.log is not None else [])
+        for bus in buses:
+            timer.wrap(bus, "send", "bus")
+            timer.wrap(bus, "recv", "bus")
+        layouts = {id(x): x for x in (*loop.host.messages.layouts.values(),
+                                      *(lay for d in loop.drives.nodes for lay in d._ms.layouts.values()))}
+        for layout in layouts.values():
+            timer.wrap(layout, "encode_seq", "codecs")
+            timer.wrap(layout, "decode_seq", "codecs")
+        timer.wrap(loop.host, "_fb_decode", "codecs")  # the host keeps the feedback decoder at hand
+        if loop.log is not None:
+            timer.wrap(loop.log, "poll", "log")
+            timer.wrap(loop.log, "close", "log")
+        wall = time.perf_counter()
+        result = loop.run()
+        wall = time.perf_counter() - wall
+    finally:
+        timer.restore()
+    n = result.trace.n
+    parts = {k: 1e6 * v / n for k, v in timer.exclusive.items()}
+    parts["loop"] = 1e6 * wall / n - sum(parts.values())
+    return parts, 1e6 * wall / n, n
+
+
+def _bare_mj_step_us(n: int = 5000) -> float:
+    """A bare ``mujoco.mj_step`` of the patient's model (S6, ankle mass), median of 5 blocks, us."""
+    import mujoco
+    import numpy as np
+
+    from sim.patient import PatientSim
+
+    patient = PatientSim("S6", "ankle-mass:1", cadence=106.0, seed=0)
+    patient.reset()
+    model, data = patient.model, patient.data
+    blocks = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n // 5):
+            mujoco.mj_step(model, data)
+        blocks.append((time.perf_counter() - t0) / (n // 5))
+    return 1e6 * float(np.median(blocks))
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -53,9 +162,15 @@ def run(args: argparse.Namespace) -> dict:
         rt, rt_cpu, ticks = _timed(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc")
     rt_no_log, _, _ = _timed(timed, reference=reference, constraints=rows)
     rt_none, _, _ = _timed(timed, controller="none")
+    with tempfile.TemporaryDirectory() as tmp:
+        parts, parts_tick, _ = _parts(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc")
+    tick_us = 1e6 * seconds / rt / ticks
+    parts["timer_overhead"] = parts_tick - tick_us
+    mj = _bare_mj_step_us()
     return {"realtime_factor": rt, "realtime_factor_cpu": rt_cpu, "realtime_factor_no_log": rt_no_log,
-            "realtime_factor_transparent": rt_none, "tick_us": 1e6 * seconds / rt / ticks, "ticks": ticks,
-            "seconds": seconds, "target_realtime_factor": 5.0}
+            "realtime_factor_transparent": rt_none, "tick_us": tick_us, "ticks": ticks,
+            "seconds": seconds, "target_realtime_factor": 5.0, "bus": scenario.bus.get("interface"),
+            "parts_us": parts, "parts_tick_us": parts_tick, "mj_step_us": mj, "tick_to_mj_step": tick_us / mj}
 
 
 def format_table(r: dict) -> str:
@@ -66,4 +181,8 @@ def format_table(r: dict) -> str:
         f"  nullspace controller, no log   : {r['realtime_factor_no_log']:6.2f}x",
         f"  transparent (controller none)  : {r['realtime_factor_transparent']:6.2f}x",
         f"  target >= {r['target_realtime_factor']:g}x: {'met' if r['realtime_factor'] >= 5 else 'NOT met'}",
+        f"  bus interface: {r['bus']}",
+        f"per tick, us (exclusive; instrumented run {r['parts_tick_us']:.0f} us/tick):",
+        *(f"  {k:<15} {v:7.1f}" for k, v in sorted(r["parts_us"].items(), key=lambda kv: -kv[1])),
+        f"  bare mj_step of the same model: {r['mj_step_us']:.1f} us; tick / mj_step = {r['tick_to_mj_step']:.1f}",
     ])

@@ -81,11 +81,65 @@ class SyncDispatcher:
         return n
 
 
-#: Frames per chunk of a :class:`BusLog` (about 7 s of the 1 kHz traffic; 4.9 MB of arrays).
-LOG_CHUNK = 1 << 16
+#: Frames per chunk of a :class:`BusLog` (about 0.9 s of the 1 kHz traffic; 650 kB of arrays).
+LOG_CHUNK = 1 << 13
 
 # flag bits of a recorded frame
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI, _RX = 1, 2, 4, 8, 16, 32, 64
+
+
+def write_frames(writer: can.Listener, channel: Any, ts, ids, flags, dlcs, lens, data) -> None:
+    """Feed recorded frames (the arrays of a :class:`BusLog` chunk) to a python-can writer, one
+    :class:`can.Message` per frame with the recorded fields."""
+    write = writer.on_message_received
+    for i, (t, aid, fl, dlc, k) in enumerate(zip(ts.tolist(), ids.tolist(), flags.tolist(), dlcs.tolist(),
+                                                lens.tolist())):
+        write(can.Message(timestamp=t, arbitration_id=aid, is_extended_id=bool(fl & _EXT),
+                          is_remote_frame=bool(fl & _RTR), is_error_frame=bool(fl & _ERR), channel=channel,
+                          dlc=dlc, data=data[i, :k].tobytes() if k else None, is_fd=bool(fl & _FD),
+                          is_rx=bool(fl & _RX), bitrate_switch=bool(fl & _BRS),
+                          error_state_indicator=bool(fl & _ESI)))
+
+
+class _WriterProcess:
+    """python-can's writer in another process (``python -m exoctrl.can.logwriter``), fed pickled chunks
+    through its stdin by a thread here, so neither the formatting (ASC: ~7 us a frame) nor a full pipe
+    ever holds up the caller. The process has its own session: a Ctrl-C at the terminal does not reach
+    it, and it finishes the file when its stdin closes."""
+
+    def __init__(self, partial: Path) -> None:
+        import queue
+        import subprocess
+        import sys
+        import threading
+
+        self.proc = subprocess.Popen([sys.executable, "-m", "exoctrl.can.logwriter", str(partial)],
+                                     stdin=subprocess.PIPE, start_new_session=True)
+        self._queue: queue.Queue = queue.Queue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._feed, name="exoctrl-can-log", daemon=True)
+        self._thread.start()
+
+    def _feed(self) -> None:
+        import pickle
+
+        stdin = self.proc.stdin
+        try:
+            while (item := self._queue.get()) is not None:
+                pickle.dump(item, stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            stdin.close()
+        except BaseException as exc:  # a dead writer process: reported by close()
+            self._error = exc
+
+    def put(self, item: tuple) -> None:
+        self._queue.put(item)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        code = self.proc.wait()
+        if self._error is not None or code != 0:
+            raise OSError(f"CAN log writer process failed (exit {code}): {self._error or 'see its stderr'}")
 
 
 class BusLog:
@@ -95,35 +149,44 @@ class BusLog:
     It opens its own bus instance with the same configuration, which on ``exoctrl-sim``, ``virtual`` and
     ``socketcan`` receives every frame sent by the other instances on the channel (host and drives alike).
     ``poll(t)`` (each tick, synchronous mode) or a notifier thread (``start()``) only appends each frame's
-    fields to preallocated arrays (``LOG_CHUNK`` frames); when a chunk is full, and at ``close()``, the
-    chunk is written with python-can's own writer (``can.Logger``: ``ASCWriter`` / ``BLFWriter``), one
-    :class:`can.Message` per frame rebuilt from the arrays, so the file holds exactly what writing frame
-    by frame would have written. The file is written beside ``path`` under a temporary name and renamed
-    onto ``path`` by ``close()`` (or the context manager), so a reader never sees a half-written log;
-    call ``close()`` in a ``finally`` to keep what an interrupted run logged.
+    fields to preallocated arrays (``chunk`` frames). A full chunk, and the last one at ``close()``, goes to
+    python-can's own writer (``can.Logger``: ``ASCWriter`` / ``BLFWriter``), one :class:`can.Message` per
+    frame rebuilt from the arrays (:func:`write_frames`), so the file holds exactly what writing frame by
+    frame would have written. With ``background=True`` (default) the writer runs in a separate process fed
+    by a thread (:class:`_WriterProcess`): on a machine with a second core the formatting costs the loop
+    nothing; ``background=False`` writes in this thread. The file is written beside ``path`` under a
+    temporary name and renamed onto ``path`` by ``close()`` (or the context manager), so a reader never
+    sees a half-written log; call ``close()`` in a ``finally`` to keep what an interrupted run logged.
     """
 
-    def __init__(self, bus_config: Mapping[str, Any], path: str | os.PathLike[str], chunk: int = LOG_CHUNK) -> None:
+    def __init__(self, bus_config: Mapping[str, Any], path: str | os.PathLike[str], chunk: int = LOG_CHUNK,
+                 background: bool = True) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() not in (".asc", ".blf"):
             raise InputError(f"{self.path}: CAN log must end in .asc or .blf")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.bus = open_bus(bus_config)
-        self.writer = can.Logger(str(self._partial))
+        self.background = bool(background)
+        self._process = _WriterProcess(self._partial) if self.background else None
+        self.writer = None if self.background else can.Logger(str(self._partial))
         self._notifier: can.Notifier | None = None
         self.chunk = int(chunk)
-        self._ts = np.empty(self.chunk)
-        self._id = np.empty(self.chunk, dtype=np.uint32)
-        self._flags = np.empty(self.chunk, dtype=np.uint8)
-        self._dlc = np.empty(self.chunk, dtype=np.uint8)
-        self._data = np.zeros((self.chunk, 64), dtype=np.uint8)
-        self._len = np.empty(self.chunk, dtype=np.uint8)  # bytes of data (a remote frame has a DLC, no data)
-        self._mv = memoryview(self._data).cast("B")
+        self._new_chunk()
         self._n = 0
         self._channel: Any = None
         self.frames = 0  # frames logged so far
         self._closed = False
+
+    def _new_chunk(self) -> None:
+        c = self.chunk
+        self._ts = np.empty(c)
+        self._id = np.empty(c, dtype=np.uint32)
+        self._flags = np.empty(c, dtype=np.uint8)
+        self._dlc = np.empty(c, dtype=np.uint8)
+        self._len = np.empty(c, dtype=np.uint8)  # bytes of data (a remote frame has a DLC, no data)
+        self._data = np.zeros((c, 64), dtype=np.uint8)
+        self._mv = memoryview(self._data).cast("B")
 
     def poll(self, t: float) -> int:
         """Record every frame waiting on the log's bus (``t`` is not used: frames keep their timestamps)."""
@@ -159,22 +222,19 @@ class BusLog:
     on_message_received = _record  # as a listener of a notifier thread
 
     def _flush(self) -> None:
-        """Write the recorded chunk with python-can's writer and start a new one."""
+        """Hand the recorded chunk to the writer and start a new one."""
         n = self._n
         self._n = 0
         if n == 0:
             return
-        write = self.writer.on_message_received
-        channel = self._channel
-        data = self._data
-        for i, (ts, aid, flags, dlc, k) in enumerate(zip(self._ts[:n].tolist(), self._id[:n].tolist(),
-                                                        self._flags[:n].tolist(), self._dlc[:n].tolist(),
-                                                        self._len[:n].tolist())):
-            write(can.Message(timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _EXT),
-                              is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR), channel=channel,
-                              dlc=dlc, data=data[i, :k].tobytes() if k else None, is_fd=bool(flags & _FD),
-                              is_rx=bool(flags & _RX), bitrate_switch=bool(flags & _BRS),
-                              error_state_indicator=bool(flags & _ESI)))
+        if self._process is not None:
+            # the arrays go to the feeding thread as they are; this side records into fresh ones
+            self._process.put((self._channel, self._ts[:n], self._id[:n], self._flags[:n], self._dlc[:n],
+                               self._len[:n], self._data[:n, :int(self._len[:n].max())]))
+            self._new_chunk()
+        else:
+            write_frames(self.writer, self._channel, self._ts[:n], self._id[:n], self._flags[:n], self._dlc[:n],
+                         self._len[:n], self._data[:n])
 
     def start(self) -> None:
         self._notifier = can.Notifier(self.bus, [self])
@@ -183,13 +243,18 @@ class BusLog:
         if self._closed:
             return
         self._closed = True
-        if self._notifier is not None:
-            self._notifier.stop()
-        else:
-            self.poll(0.0)
-        self._flush()
-        self.writer.stop()
-        self.bus.shutdown()
+        try:
+            if self._notifier is not None:
+                self._notifier.stop()
+            else:
+                self.poll(0.0)
+            self._flush()
+        finally:
+            self.bus.shutdown()
+            if self._process is not None:
+                self._process.close()
+            else:
+                self.writer.stop()
         os.replace(self._partial, self.path)
 
     def __enter__(self) -> BusLog:

@@ -40,15 +40,15 @@ def _frames(rng: np.random.Generator, n: int) -> list[can.Message]:
     return out
 
 
-@pytest.mark.parametrize("interface", ["exoctrl-sim", "virtual"])
+@pytest.mark.parametrize("interface, background", [("exoctrl-sim", True), ("exoctrl-sim", False), ("virtual", True)])
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
-def test_log_equals_frame_by_frame_log(tmp_path, interface, suffix):
+def test_log_equals_frame_by_frame_log(tmp_path, interface, background, suffix):
     cfg = {"interface": interface, "channel": f"log-{next(_channels)}", "preserve_timestamps": True}
     sender, reference_bus = open_bus(cfg), open_bus(cfg)
     reference_path = tmp_path / f"reference{suffix}"
     reference = can.Logger(str(reference_path))  # the way it was: python-can's writer, frame by frame
     ref_rx = SyncDispatcher(reference_bus, [reference])
-    log = BusLog(cfg, tmp_path / f"ours{suffix}", chunk=97)  # a small chunk: many chunk boundaries
+    log = BusLog(cfg, tmp_path / f"ours{suffix}", chunk=97, background=background)  # many chunk boundaries
     frames = _frames(np.random.default_rng(3), 1000)
     try:
         for k, msg in enumerate(frames):
@@ -90,7 +90,7 @@ def test_log_equals_frame_by_frame_log(tmp_path, interface, suffix):
 
 def test_close_is_idempotent_and_atomic(tmp_path):
     cfg = {"interface": "exoctrl-sim", "channel": f"log-{next(_channels)}"}
-    log = BusLog(cfg, tmp_path / "run.blf")
+    log = BusLog(cfg, tmp_path / "run.blf", background=False)
     assert not (tmp_path / "run.blf").exists() and list(tmp_path.glob(".run.partial.blf"))
     log.close()
     log.close()

@@ -1,0 +1,33 @@
+"""The writer process of a background :class:`~exoctrl.can.transport.BusLog`:
+``python -m exoctrl.can.logwriter PATH`` reads pickled frame chunks from stdin until it closes and
+writes them with python-can's own writer for PATH's suffix (``can.Logger``: ASC or BLF)."""
+
+from __future__ import annotations
+
+import pickle
+import signal
+import sys
+
+
+def main(path: str) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when the log ends (stdin closes)
+    import can
+
+    from exoctrl.can.transport import write_frames
+
+    writer = can.Logger(path)
+    stdin = sys.stdin.buffer
+    try:
+        while True:
+            try:
+                channel, *arrays = pickle.load(stdin)
+            except EOFError:
+                break
+            write_frames(writer, channel, *arrays)
+    finally:
+        writer.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
