@@ -1,5 +1,5 @@
-"""``exoctrl bench can``: bus load at 1 kHz, per-tick encode/send/receive/decode time on the virtual bus,
-and the drive watchdog's latency over injected bus silences.
+"""``exoctrl bench can``: bus load at 1 kHz, per-tick encode/send/receive/decode time on the simulation's bus
+(``exoctrl-sim``, the default configuration), and the drive watchdog's latency over injected bus silences.
 
 Bus load: 4 joints at 1 kHz, one command and one feedback frame (8 bytes each) per joint per tick, plus
 the 2-byte heartbeats of the host and the 4 drives every 100 ms, worst-case bit stuffing (formulas in
@@ -9,9 +9,10 @@ default bus configuration; the alternatives are computed beside it.
 
 Timing: ``command`` = host clamps + encodes + sends 4 command frames, drives receive + decode + check
 them; ``feedback`` = drives encode + send 4 feedback frames, host receives + decodes + checks them and
-builds the feedback arrays; ``roundtrip`` = both, per tick. python-can's virtual bus itself (it deep-copies
-every frame per receiver) is measured alone as ``virtual_bus_only``, and the command path without any
-bus (frames handed from host to drives directly) as ``command_path_without_bus``.
+builds the feedback arrays; ``roundtrip`` = both, per tick. The bus alone (4 frames sent and received, no
+codec) is measured for the configured interface as ``bus_only`` and for python-can's ``virtual`` (which
+deep-copies every frame per receiver) as ``virtual_bus_only``; the command path without any bus (frames
+handed from host to drives directly) as ``command_path_without_bus``.
 
 Watchdog: random host silences in a closed loop (``watchdog_experiment``), judged against the injector's
 windows; the same run is logged and re-checked from the log alone by ``exoctrl replay``'s watchdog audit
@@ -116,27 +117,37 @@ def measure_timing(n_ticks: int, config: CanConfig | None = None) -> dict:
     from sim.drives import DriveArray
 
     cfg, host_bus, drive_bus = _pair(config or CanConfig())
-    cmd, fb, bare, codec = _Stopwatch(), _Stopwatch(), _Stopwatch(), _Stopwatch()
+    _, v_tx, v_rx = _pair(CanConfig(bus={**(config or CanConfig()).bus, "interface": "virtual"}))
+    cmd, fb, bare, bare_virtual, codec = _Stopwatch(), _Stopwatch(), _Stopwatch(), _Stopwatch(), _Stopwatch()
     try:
         host = JointBus(host_bus, cfg)
         rx = SyncDispatcher(host_bus, [host])
         drives = DriveArray(drive_bus, cfg)
         q, qd = np.zeros(4), np.zeros(4)
+        clock = time.perf_counter
+        sides = np.zeros((n_ticks, 2))  # wall s per tick: host (send, receive, feedback arrays), drives (rx, tx)
         for k in range(n_ticks):
             t = k * DT
             v = [0.5 * math.sin(2 * math.pi * t + j) for j in range(4)]
             cmd.start()
+            a = clock()
             host.send_commands(Mode.VELOCITY, v, 5.0, 0.0, t)
+            b = clock()
             drives.poll(t)
+            c = clock()
             cmd.stop()
             tau = drives.update(t, q, qd)
             qd = qd + DT * (tau - 0.5 * qd) / 0.05
             q = q + DT * qd
             fb.start()
+            d = clock()
             drives.publish(t + DT, q, qd)
+            e = clock()
             rx.poll(t + DT)
             host.feedback(t + DT)
+            f = clock()
             fb.stop()
+            sides[k] = (b - a) + (f - e), (c - b) + (e - d)
         # the same command path without a bus: frames handed straight from the host to the drives
         sink = _ListBus()
         host2 = JointBus(sink, cfg)
@@ -153,19 +164,22 @@ def measure_timing(n_ticks: int, config: CanConfig | None = None) -> dict:
                 drives2.on_message_received(m)
             codec.stop()
             sink.frames.clear()
-        for k in range(n_ticks):
-            bare.start()
-            for j in range(4):
-                host_bus.send(can.Message(arbitration_id=0x101 + j, data=bytes(8), is_extended_id=False, is_fd=True,
-                                          bitrate_switch=True, timestamp=k * DT), timeout=0)
-            while drive_bus.recv(timeout=0) is not None:
-                pass
-            bare.stop()
+        for watch, tx, rx in ((bare, host_bus, drive_bus), (bare_virtual, v_tx, v_rx)):
+            for k in range(n_ticks):
+                watch.start()
+                for j in range(4):
+                    tx.send(can.Message(arbitration_id=0x101 + j, data=bytes(8), is_extended_id=False, is_fd=True,
+                                        bitrate_switch=True, timestamp=k * DT), timeout=0)
+                while rx.recv(timeout=0) is not None:
+                    pass
+                watch.stop()
     finally:
-        host_bus.shutdown()
-        drive_bus.shutdown()
-    return {"command": cmd.stats(), "feedback": fb.stats(), "roundtrip": cmd.stats(fb),
-            "virtual_bus_only": bare.stats(), "command_without_bus": codec.stats()}
+        for bus in (host_bus, drive_bus, v_tx, v_rx):
+            bus.shutdown()
+    return {"host_side_median_us": float(np.median(sides[:, 0]) * 1e6),
+            "drives_side_median_us": float(np.median(sides[:, 1]) * 1e6),
+            "command": cmd.stats(), "feedback": fb.stats(), "roundtrip": cmd.stats(fb), "bus_only": bare.stats(),
+            "virtual_bus_only": bare_virtual.stats(), "command_without_bus": codec.stats()}
 
 
 class _ListBus:
@@ -274,6 +288,12 @@ def _silence_mask(starts: np.ndarray, lengths: np.ndarray, n_ticks: int) -> np.n
     return mask
 
 
+def CanConfigDefault():  # noqa: N802 (the default configuration, imported late like the others)
+    from exoctrl.can.config import CanConfig
+
+    return CanConfig()
+
+
 def run(args: argparse.Namespace) -> dict:
     quick = bool(getattr(args, "quick", False))
     seed = int(getattr(args, "seed", 0))
@@ -309,6 +329,13 @@ def run(args: argparse.Namespace) -> dict:
         "feedback_path_p99_us": timing["feedback"]["p99_us"],
         "feedback_path_cpu_median_us": timing["feedback"]["cpu_median_us"],
         "feedback_path_cpu_p99_us": timing["feedback"]["cpu_p99_us"],
+        "interface": CanConfigDefault().bus["interface"],
+        "roundtrip_host_side_median_us": timing["host_side_median_us"],
+        "roundtrip_drives_side_median_us": timing["drives_side_median_us"],
+        "bus_only_median_us": timing["bus_only"]["median_us"],
+        "bus_only_p99_us": timing["bus_only"]["p99_us"],
+        "bus_only_cpu_median_us": timing["bus_only"]["cpu_median_us"],
+        "bus_only_cpu_p99_us": timing["bus_only"]["cpu_p99_us"],
         "virtual_bus_only_median_us": timing["virtual_bus_only"]["median_us"],
         "virtual_bus_only_p99_us": timing["virtual_bus_only"]["p99_us"],
         "virtual_bus_only_cpu_median_us": timing["virtual_bus_only"]["cpu_median_us"],
@@ -337,14 +364,18 @@ def format_table(r: dict) -> str:
         f"  CAN FD 1/2 Mbit/s, same frames           {100 * alt['fd_1M_2M']:6.1f} %",
         f"  CAN FD 1/2 Mbit/s, one 32-byte command   {100 * alt['fd_1M_2M_combined_command']:6.1f} %",
         f"  CAN FD 1/5 Mbit/s, same frames (design)  {100 * alt['fd_1M_5M']:6.1f} %",
-        f"per tick on the virtual bus ({r['timing_ticks']} ticks; us, wall median / p99 | thread CPU median / p99):",
+        f"per tick on the {r['interface']} bus ({r['timing_ticks']} ticks; us, wall median / p99 | thread CPU median "
+        "/ p99):",
         *(f"  {label:<58} {r[key + '_median_us']:7.1f} / {r[key + '_p99_us']:7.1f} | "
           f"{r[key + '_cpu_median_us']:6.1f} / {r[key + '_cpu_p99_us']:6.1f}"
           for label, key in (("command path (host encode+send, drives receive+decode)", "command_path"),
                              ("feedback path (drives encode+send, host receive+decode)", "feedback_path"),
                              ("roundtrip (both)", "roundtrip"),
+                             (f"{r['interface']} bus alone, 4 frames send+recv", "bus_only"),
                              ("python-can virtual bus alone, 4 frames send+recv", "virtual_bus_only"),
                              ("command path without the bus (our code only)", "command_path_without_bus"))),
+        f"  of the roundtrip (medians, wall, bus and codecs included): host side (JointBus) "
+        f"{r['roundtrip_host_side_median_us']:.1f} us, drives side (sim.drives) {r['roundtrip_drives_side_median_us']:.1f} us",
         f"watchdog ({r['timeout_ticks']} ticks timeout): {r['silences_safe']}/{r['silences_injected']} silences safe "
         f"within 1 tick, worst latency {r['watchdog_latency_ticks']:.0f} ticks, histogram "
         f"{r['latency_ticks_histogram']}, premature trips {r['premature_trips']}, safe-law violations "
