@@ -340,3 +340,21 @@ def test_no_deepcopy(monkeypatch):
                                                                           check_channel=False)
     a.shutdown()
     b.shutdown()
+
+
+@pytest.mark.parametrize("bus, reason", [
+    ('interface = "nosuchbus"\nchannel = "x"', 'Unknown interface type "nosuchbus"'),
+    ('interface = "socketcan"\nchannel = "nosuchcan0"', "nosuchcan0"),
+])
+def test_scenario_bus_that_cannot_open_is_one_line_exit_2(tmp_path, bus, reason):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text(f"duration = 5.0\n[bus]\n{bus}\n")
+    out = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(cfg), "-o",
+                          str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "can.bus" in lines[0] and reason in lines[0], out.stderr
+    assert not (tmp_path / "out" / "metrics.json").exists()  # nothing ran
