@@ -171,7 +171,7 @@ class ClosedLoop:
         self.config = AssistConfig.from_mapping(gains)
         pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
         self.patient = PatientSim(s.subject, pathology, cadence=s.cadence_at(0.0), seed=s.seed,
-                                  physics_dt=s.physics_dt, strength=s.strength)
+                                  physics_dt=s.physics_dt, strength=s.strength, policy=s.policy)
         self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
                                            cadence=s.cadence_at(0.0))
         bus_config = dict(s.bus)

@@ -1,6 +1,6 @@
 """The same subject's healthy unassisted walk, the reference of ``gps_own``: simulated once and cached.
 
-For a scenario, the healthy twin is the same subject (anthropometry, strength) in the same device
+For a scenario, the healthy twin is the same subject (anthropometry, strength, healthy policy) in the same device
 (drives transparent, controller ``none``), without pathology, at the same cadence schedule and physics
 step, walking ``HEALTHY_DURATION`` s (or the scenario's duration when it has a cadence schedule) with its
 own seed ``HEALTHY_SEED`` (so its motor noise is not the patient's). Its mean hip and knee curves per side
@@ -59,7 +59,7 @@ def healthy_scenario(scenario: Any) -> Any:
 
 def healthy_key(scenario: Any) -> str:
     h = healthy_scenario(scenario)
-    params = {"subject": h.subject, "strength": h.strength, "cadence": h.cadence, "schedule": list(h.schedule),
+    params = {"subject": h.subject, "strength": h.strength, "policy": h.policy, "cadence": h.cadence, "schedule": list(h.schedule),
               "duration": h.duration, "seed": h.seed, "physics_dt": h.physics_dt, "settle": SETTLE,
               "source": _source_digest()}
     return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:24]

@@ -19,7 +19,20 @@ The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg
   with torque limits (MuJoCo actuators ``mus_*``). Loads (pathology masses) and exoskeleton torques
   therefore change the actual movement, while the plan stays the patient's own.
 
-What drives the gait: a metronome phase oscillator at the commanded cadence (as in the paper's
+``policy="limit-cycle"`` (experimental, not the default): pi is an autonomous vector field of the leg
+state, ``pi(x) = f (dx*/dphi + K~ (x* - x))`` at the orbit point nearest x (tangent flow along the healthy
+orbit plus attraction to it; the nearest point is searched only ahead of the previous one, ``ORBIT_AHEAD``,
+because the orbit passes close to itself at loading response and terminal swing), scaled by the stride
+frequency f; no clock. The tasks' timing follows each leg's own orbit phase; the phase k comes from the
+leg's own events (heel strike -> 0, the other leg's heel strike -> 1, mid-swing orbit phase 0.73 -> 2). The
+metronome is a cue: at each heel strike the leg's stride frequency is corrected by ``SYNC_CORRECTION`` of
+its asynchrony to the beat; the legs are coupled in anti-phase through each other's orbit phase
+(``LEG_COUPLING``). Measured (S6, 20 s, ``sim`` README): at 106 steps/min cadence +0.6 %, ROM inside the
+normative band, gps_normative 5.8 deg (template 6.6), a 3.5 kg ankle mass changes the knee ROM by -8.8 %
+(template +2.9 %); but at 93 steps/min it does not lock to the metronome (84.9 steps/min: the stance is
+set by the belt, which the frequency correction cannot shorten), and curves still lead the norm by 4-5 %.
+
+What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in the paper's
 experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance task is
 enforced physically by the belt friction. The ankles track the normative ankle curve through the same attractor (no exo there), with
 ``SWING_DORSIFLEXION`` added in swing for toe clearance.
@@ -50,6 +63,16 @@ STRIDE_JITTER = 0.02  # relative SD of step length from stride to stride
 MOTOR_NOISE = 0.02  # rad/s SD of the noise added to pi (Ornstein-Uhlenbeck, 0.1 s)
 MOTOR_NOISE_TAU = 0.1
 LOAD_ADAPTATION = 0.8  # fraction of an added mass the patient's feedforward has learned
+POLICIES = ("limit-cycle", "template")
+# Limit-cycle policy: per control step the orbit phase of the plan is searched this far back / ahead (cycle
+# fractions) of the previous one (continuity); the metronome corrects the stride frequency at each own heel
+# strike by this fraction of the asynchrony (phase correction of sensorimotor synchronisation, Repp 2005:
+# about half the asynchrony per beat), at most MAX_FREQ_CORRECTION.
+ORBIT_BACK, ORBIT_AHEAD = 0.0, 0.04
+SYNC_CORRECTION = 0.5
+MAX_FREQ_CORRECTION = 0.15
+MIN_SWING_EVENT = 0.2  # s off the belt before a contact is the leg's own heel strike
+LEG_COUPLING = 0.1  # limit cycle: anti-phase coupling of the legs' orbit phases (relative stride-frequency gain)
 # Extra ankle dorsiflexion in swing (raised cosine over 62-100 %, peak at 81 %): the rigid one-segment foot
 # has no toe joint and the sagittal model no hip hiking, so the normative ankle curve alone leaves ~14 mm of
 # toe clearance, and an ankle weight made the toe catch on the belt.
@@ -119,6 +142,8 @@ class PatientSim:
     ``"ankle-mass:0.5"``, a ``Pathology``) walking at ``cadence`` steps/min.
 
     ``reference`` replaces the healthy curves x* of pi (keys hip, knee, ankle; ``sim.reference``).
+    ``policy``: ``"template"`` (default; pi indexed by the metronome phase, see the module docstring) or
+    ``"limit-cycle"`` (experimental, see below).
     ``step(exo_torque)`` advances ``physics_dt`` with the exoskeleton's joint torques (N m, JOINTS order,
     clipped to the drive limits) and returns a ``PatientState``.
     """
@@ -127,7 +152,7 @@ class PatientSim:
                  cadence: float = DEFAULT_CADENCE, seed: int = 0, physics_dt: float = 1e-3,
                  control_dt: float = 5e-3, step_length: float | None = None, strength: float = 1.0,
                  noise: float = 1.0, load_adaptation: float = LOAD_ADAPTATION,
-                 reference: dict[str, FourierCurve] | None = None):
+                 reference: dict[str, FourierCurve] | None = None, policy: str = "template"):
         import mujoco
 
         self._mj = mujoco
@@ -143,6 +168,9 @@ class PatientSim:
             raise InputError(f"load_adaptation {load_adaptation!r} outside 0-1")
         if step_length is not None and not (isinstance(step_length, (int, float)) and 0.1 <= step_length <= 1.2):
             raise InputError(f"step_length {step_length!r} m outside 0.1-1.2 m")
+        if policy not in POLICIES:
+            raise InputError(f"policy {policy!r}: use one of {', '.join(POLICIES)}")
+        self.policy = policy
         self.seed = int(seed)
         self.noise = float(noise)
         self.xml = build_xml(self.subject, self.pathology)
@@ -265,6 +293,10 @@ class PatientSim:
         mj.mj_resetData(m, d)
         self._rng = np.random.default_rng(self.seed)
         self._phi = 0.0
+        self._orb = [0.0, 0.5]  # limit cycle: each leg's orbit phase (of its planned state)
+        self._kev = [0, 1]  # limit cycle: each leg's phase k from its own events
+        self._off_since = [None, 0.0]  # time each foot left the belt (None: on it)
+        self._leg_freq = None
         self._jitter = 1.0
         self._noise_state = np.zeros(4)
         self._update_behaviour()
@@ -307,6 +339,7 @@ class PatientSim:
         # The treadmill keeps its speed; stride-to-stride variability moves only the foot placement.
         self._step_length = base
         self._freq = self._cadence / 120.0  # strides per second
+        self._leg_freq = [self._freq, self._freq]  # limit cycle: per leg, corrected by the metronome
         self._belt_speed = base * self._cadence / 60.0
         self._placement_offset = 0.5 * (base * self._jitter - self.step_length_natural)
         self.data.ctrl[self._belt_act] = -self._belt_speed
@@ -318,23 +351,82 @@ class PatientSim:
         table = self._tables[leg]
         return table[i] * (1.0 - frac) + table[i + 1] * frac
 
+    def _project(self, leg: int, x: np.ndarray, prev: float) -> float:
+        """The orbit phase of the leg state ``x``: the nearest point of the healthy orbit x*(phi), searched
+        near the previous phase (the orbit passes close to itself at loading response and terminal swing)."""
+        n = _TABLE_SIZE
+        i0 = int(round(prev * n))
+        idx = np.arange(i0 - int(ORBIT_BACK * n), i0 + int(ORBIT_AHEAD * n) + 1) % n
+        pts = self._tables[leg][idx, 0:2]
+        d = (pts[:, 0] - x[0]) ** 2 + (pts[:, 1] - x[1]) ** 2
+        return float(idx[int(np.argmin(d))]) / n
+
+    def _events(self) -> None:
+        """Limit cycle: each leg's phase k from its own events. Heel strike (contact after >= MIN_SWING_EVENT
+        s off the belt) -> k = 0; the other leg's heel strike -> k = 1 (pre-swing); the swing leg passing
+        orbit phase 0.73 (mid-swing) -> k = 2. Fallbacks on the orbit phase when an event does not come (a
+        missed touch-down). At each own heel strike the stride frequency is corrected towards the metronome."""
+        z = self._geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
+        touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
+        now = float(self.data.time)
+        strikes = [False, False]
+        for leg in (0, 1):
+            if not touching[leg]:
+                if self._off_since[leg] is None:
+                    self._off_since[leg] = now
+                continue
+            off = self._off_since[leg]
+            self._off_since[leg] = None
+            if off is not None and now - off >= MIN_SWING_EVENT and self._kev[leg] != 0:
+                strikes[leg] = True
+        for leg in (0, 1):
+            orb, k = self._orb[leg], self._kev[leg]
+            if strikes[leg] or (k == 2 and 0.15 <= orb < 0.5):
+                self._kev[leg] = 0
+                if strikes[leg]:
+                    beat = (self._phi + 0.5 * leg) % 1.0  # the metronome's phase for this leg
+                    asynchrony = beat - 1.0 if beat > 0.5 else beat  # > 0: the heel strike came late
+                    corr = min(MAX_FREQ_CORRECTION, max(-MAX_FREQ_CORRECTION, SYNC_CORRECTION * asynchrony))
+                    self._leg_freq[leg] = self._freq * (1.0 + corr)
+            elif k == 0 and (strikes[1 - leg] and orb >= 0.3 or 0.58 <= orb < 0.73):
+                self._kev[leg] = 1
+            elif k == 1 and 0.73 <= orb < 0.95:
+                self._kev[leg] = 2
+
     def _update_intention(self) -> None:
         """Eq. 2 per leg at the planned state: u = A_k^+ b_k + N_k pi(x)."""
         pos, jac = self.dynamics.feet(self._plan[:4])
         f = self._freq
+        cycle = self.policy == "limit-cycle"
+        if cycle:
+            self._events()
         u = np.empty(6)
         a_rows = np.empty((2, 2))
         b = np.empty(2)
         ks = []
         rows = []
         for leg in (0, 1):
-            phi = (self._phi + 0.5 * leg) % 1.0
-            k = phase_index(phi)
-            row = self._row(phi, leg)
+            x = self._plan[2 * leg:2 * leg + 2]
+            if cycle:
+                # pi(x) = f (dx*/dphi + K~ (x* - x)) at the orbit point nearest x: an autonomous vector field
+                # of the leg state (tangent flow along the healthy orbit, attraction to it), scaled by the
+                # stride frequency; no clock. The tasks' timing follows the leg's own orbit phase.
+                phi = self._orb[leg] = self._project(leg, x, self._orb[leg])
+                # the legs are coupled in anti-phase through each other's state (orbit phase), not a clock
+                rel = (self._orb[1 - leg] + 0.5 - phi) % 1.0
+                rel = rel - 1.0 if rel > 0.5 else rel
+                f = self._leg_freq[leg] * (1.0 + LEG_COUPLING * math.sin(2.0 * math.pi * rel))
+                k = self._kev[leg]
+                row = self._row(phi, leg)
+                gain = NULLSPACE_GAIN * f / (NORMATIVE_CADENCE / 120.0)
+            else:
+                phi = (self._phi + 0.5 * leg) % 1.0
+                k = phase_index(phi)
+                row = self._row(phi, leg)
+                gain = NULLSPACE_GAIN
             rows.append(row)
             u[4 + leg] = row[5] * f + NULLSPACE_GAIN * (row[4] - self._plan[4 + leg])
-            x = self._plan[2 * leg:2 * leg + 2]
-            pi = row[2:4] * f + NULLSPACE_GAIN * (row[0:2] - x) + self._noise_state[2 * leg:2 * leg + 2]
+            pi = row[2:4] * f + gain * (row[0:2] - x) + self._noise_state[2 * leg:2 * leg + 2]
             if k == 0:
                 a = jac[leg, 0]
                 bk = -self._belt_speed
@@ -342,7 +434,8 @@ class PatientSim:
                 a = jac[leg, 1]
                 bk = row[9] * f + TASK_GAIN * (row[7] - pos[leg, 1])
             else:
-                ramp = (phi - PHASE_BOUNDARIES[2]) / (1.0 - PHASE_BOUNDARIES[2])
+                ramp = min(1.0, max(0.0, (phi - PHASE_BOUNDARIES[2]) / (1.0 - PHASE_BOUNDARIES[2]))) \
+                    if phi >= 0.5 else 1.0
                 target = row[6] + self._placement_offset * ramp
                 dtarget = row[8] * f + self._placement_offset * f / (1.0 - PHASE_BOUNDARIES[2])
                 a = jac[leg, 0]
@@ -352,7 +445,7 @@ class PatientSim:
             a_rows[leg] = a
             b[leg] = bk
             ks.append(k)
-        self._feedforward(u, rows)
+        self._feedforward(u, rows, self._leg_freq if cycle else (self._freq, self._freq))
         self._u = u
         self._u_dt = u * self.dt
         self._ctrl_offset = self._lead * u + self._ff
@@ -399,12 +492,13 @@ class PatientSim:
                 self._qpos[self._belt_q] = belt + 10.0
             self._update_intention()
 
-    def _feedforward(self, u: np.ndarray, rows: list[np.ndarray]) -> None:
+    def _feedforward(self, u: np.ndarray, rows: list[np.ndarray], freq: tuple[float, float]) -> None:
         """Muscle feedforward from the internal model: tau = ID(x_plan, u, d2x*/dt2) (the healthy
         curves' acceleration: u itself jumps at phase changes), folded into the servo set-point
         (offset tau / kp) so the muscle torque limits still bound the total."""
-        f2 = self._freq**2
-        acc = np.array([rows[0][10], rows[0][11], rows[1][10], rows[1][11], rows[0][12], rows[1][12]]) * f2
+        fl, fr = freq[0] ** 2, freq[1] ** 2
+        acc = np.array([rows[0][10] * fl, rows[0][11] * fl, rows[1][10] * fr, rows[1][11] * fr, rows[0][12] * fl,
+                        rows[1][12] * fr])
         nq = self._internal.model.nq
         q, v, a = np.zeros(nq), np.zeros(nq), np.zeros(nq)
         idx = self._plan_to_model
@@ -440,7 +534,8 @@ class PatientSim:
         return PatientState(
             time=float(self.data.time), q=qpos[self._qadr], qd=qvel[self._vadr], ankle=qpos[self._ankle_q],
             contact=touching,
-            foot_pos=self._feet_actual(), phase=self._phi, phase_k=self._k, A=self._A, b=self._b,
+            foot_pos=self._feet_actual(), phase=self._orb[0] if self.policy == "limit-cycle" else self._phi,
+            phase_k=self._k, A=self._A, b=self._b,
             u_intended=self._u[:4], support_force=force, support_saturated=saturated,
             belt_speed=self._belt_speed, cadence=self._cadence, penetration=float(max(0.0, -z.min())))
 

@@ -16,6 +16,7 @@ Example (all keys optional; these are the defaults)::
     pathology = "none"       # none, ankle-mass, shank-mass, weakness, stiff-knee, spasticity
     severity = 1.0           # 0..1, scales the pathology
     strength = 1.0           # 0.05..5, scales every muscle's stiffness, damping and torque limit
+    policy = "template"      # the patient's healthy policy: template (default) or limit-cycle (experimental)
 
     [treadmill]
     cadence = 106.0          # steps/min
@@ -33,7 +34,7 @@ Example (all keys optional; these are the defaults)::
                                  # ratios) has thigh x (1 + e), shank x (1 - e)
 
     [bus]                    # python-can's own configuration keys, passed to can.Bus(**bus); default:
-    interface = "virtual"    # exoctrl.can.config.DEFAULT_BUS (virtual, CAN FD 1 / 5 Mbit/s)
+    interface = "exoctrl-sim"  # exoctrl.can.config.DEFAULT_BUS (in-process, CAN FD 1 / 5 Mbit/s)
     channel = "exoctrl"
     fd = true
     data_bitrate = 5000000
@@ -51,7 +52,7 @@ from typing import Any
 from exoctrl.can.config import DEFAULT_BUS
 from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
-from sim.patient import CADENCE_RANGE
+from sim.patient import CADENCE_RANGE, POLICIES
 
 CONTROLLER_KINDS = ("nullspace", "path", "template", "none")
 
@@ -131,6 +132,7 @@ class Scenario:
     pathology: str = "none"
     severity: float = 1.0
     strength: float = 1.0
+    policy: str = "template"
     cadence: float = 106.0
     schedule: tuple[tuple[float, float], ...] = ()
     controller: str = "nullspace"
@@ -155,7 +157,7 @@ class Scenario:
 _TOP_KEYS = {"duration", "seed", "physics_dt", "faults", "patient", "treadmill", "controller",
              "reference", "bus", "calibration"}
 _SECTION_KEYS = {
-    "patient": {"subject", "pathology", "severity", "strength"},
+    "patient": {"subject", "pathology", "severity", "strength", "policy"},
     "treadmill": {"cadence", "schedule"},
     "reference": {"path"},
     "calibration": {"segment_length_error"},
@@ -231,6 +233,8 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
         values["severity"] = problems.number("patient.severity", patient["severity"], 0.0, 1.0)
     if "strength" in patient:
         values["strength"] = problems.number("patient.strength", patient["strength"], 0.05, 5.0)
+    if "policy" in patient:
+        values["policy"] = problems.string("patient.policy", patient["policy"], POLICIES)
 
     treadmill = data.get("treadmill", {}) if isinstance(data.get("treadmill", {}), dict) else {}
     if "cadence" in treadmill:

@@ -150,3 +150,44 @@ def test_bad_input_before_simulation(kwargs, word):
         sim.set_cadence(250)
     with pytest.raises(InputError, match="4 values"):
         sim.step(np.zeros(3))
+
+
+def _intention_with_clock(sim: PatientSim, shift: float) -> np.ndarray:
+    """The intention u at the current planned state with the metronome moved by ``shift`` of a cycle
+    (the patient's other internal states restored first)."""
+    saved = (list(sim._orb), list(sim._kev), list(sim._off_since), list(sim._leg_freq), sim._phi)
+    sim._phi = (sim._phi + shift) % 1.0
+    sim._update_intention()
+    u = sim._u.copy()
+    sim._orb, sim._kev, sim._off_since, sim._leg_freq, sim._phi = saved
+    sim._update_intention()
+    return u
+
+
+def test_limit_cycle_policy_has_no_clock_and_walks_at_the_cue():
+    sim = PatientSim("S6", cadence=106, seed=2, policy="limit-cycle")
+    w = _walk(sim, 12.0)
+    # pi(x) and the tasks do not read the metronome: moving it leaves the intention unchanged ...
+    assert np.allclose(_intention_with_clock(sim, 0.0), _intention_with_clock(sim, 0.3), atol=1e-12)
+    # ... while the template follower's intention is indexed by it
+    template = PatientSim("S6", cadence=106, seed=2)
+    _walk(template, 2.0)
+    assert not np.allclose(_intention_with_clock(template, 0.0), _intention_with_clock(template, 0.3))
+    t = w["time"]
+    hs_l = heel_strikes(t, w["contact"][:, 0])
+    hs_r = heel_strikes(t, w["contact"][:, 1])
+    hs_l, hs_r = hs_l[t[hs_l] > 3.0], hs_r[t[hs_r] > 3.0]
+    assert cadence_from_strikes(t, hs_l) == pytest.approx(106.0, rel=0.02)
+    # the legs alternate: each right heel strike falls in the middle half of a left stride
+    for a, b in zip(hs_l[:-1], hs_l[1:]):
+        r = hs_r[(hs_r > a) & (hs_r < b)]
+        assert r.size == 1 and 0.35 < (t[r[0]] - t[a]) / (t[b] - t[a]) < 0.65
+    # the phase k comes from the leg's own heel strikes: stance starts at the contact
+    k = w["phase_k"][:, 0]
+    for i in hs_l:
+        assert k[i + 10] == 0 and k[i - 10] == 2
+
+
+def test_limit_cycle_policy_bad_name():
+    with pytest.raises(InputError, match="policy"):
+        PatientSim("S6", policy="metronome")
