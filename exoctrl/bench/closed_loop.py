@@ -15,6 +15,8 @@ checks, feedback arrays, command clamping), ``drives`` (the virtual drives: rece
 feedback), ``codecs`` (every DBC encode / decode), ``bus`` (python-can send / recv and the fault
 injector), ``log`` (recording every frame, and writing the ASC file at the end), ``loop`` (the rest of the
 tick: trace recording, supervisor), ``timer_overhead`` (that run's tick minus the un-instrumented one)),
+``repeats`` (timed runs per variant, interleaved; the factors are their medians, ``*_runs`` each run's),
+``log_writer_cpu_us_per_tick`` (CPU of the background log writer process, not in ``realtime_factor_cpu``),
 ``parts_tick_us``, ``mj_step_us`` (a bare ``mujoco.mj_step`` of the same model, measured in the same run)
 and ``tick_to_mj_step`` (``tick_us`` / ``mj_step_us``).
 """
@@ -27,22 +29,33 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 HELP = "Closed loop (patient + drives + CAN (exoctrl-sim) + controller) at 1 kHz: real-time factor, parts"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="3 s walks instead of 10 s")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds per timed run")
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="timed runs per variant, interleaved, medians reported (default 3, --quick 1)")
 
 
-def _timed(scenario, **kwargs) -> tuple[float, float, int]:
+def _timed(scenario, **kwargs) -> tuple[float, float, int, float]:
+    """(real-time factor over wall time, over this process's CPU time, ticks, CPU seconds of child processes
+    (the background CAN log writer) reaped during the run)."""
+    import resource
+
     from sim.closed_loop import ClosedLoop
 
     loop = ClosedLoop(scenario, **kwargs)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall, cpu = time.perf_counter(), time.process_time()
     result = loop.run()
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return result.trace.time[-1] / wall, result.trace.time[-1] / cpu, result.trace.n
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    child = (after.ru_utime + after.ru_stime) - (children.ru_utime + children.ru_stime)
+    return result.trace.time[-1] / wall, result.trace.time[-1] / cpu, result.trace.n, child
 
 
 class _PartTimer:
@@ -158,10 +171,18 @@ def run(args: argparse.Namespace) -> dict:
     calibration = ClosedLoop(scenario, controller="none").run()
     rows = calibrate_constraints(calibration.trace, tuple(reference.phase_boundaries), subject="S6")
     timed = replace(scenario, duration=seconds)
-    with tempfile.TemporaryDirectory() as tmp:
-        rt, rt_cpu, ticks = _timed(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc")
-    rt_no_log, _, _ = _timed(timed, reference=reference, constraints=rows)
-    rt_none, _, _ = _timed(timed, controller="none")
+    repeats = max(1, args.repeats or (1 if args.quick else 3))
+    runs: dict[str, list] = {"log": [], "no_log": [], "none": []}
+    for _ in range(repeats):  # interleaved, so a burst of load on a shared machine hits every variant alike
+        with tempfile.TemporaryDirectory() as tmp:
+            runs["log"].append(_timed(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc"))
+        runs["no_log"].append(_timed(timed, reference=reference, constraints=rows))
+        runs["none"].append(_timed(timed, controller="none"))
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    rt, rt_cpu = med([r[0] for r in runs["log"]]), med([r[1] for r in runs["log"]])
+    ticks = runs["log"][0][2]
+    writer_cpu_us = 1e6 * med([r[3] for r in runs["log"]]) / ticks
+    rt_no_log, rt_none = med([r[0] for r in runs["no_log"]]), med([r[0] for r in runs["none"]])
     with tempfile.TemporaryDirectory() as tmp:
         parts, parts_tick, _ = _parts(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc")
     tick_us = 1e6 * seconds / rt / ticks
@@ -170,14 +191,20 @@ def run(args: argparse.Namespace) -> dict:
     return {"realtime_factor": rt, "realtime_factor_cpu": rt_cpu, "realtime_factor_no_log": rt_no_log,
             "realtime_factor_transparent": rt_none, "tick_us": tick_us, "ticks": ticks,
             "seconds": seconds, "target_realtime_factor": 5.0, "bus": scenario.bus.get("interface"),
-            "parts_us": parts, "parts_tick_us": parts_tick, "mj_step_us": mj, "tick_to_mj_step": tick_us / mj}
+            "parts_us": parts, "parts_tick_us": parts_tick, "mj_step_us": mj, "tick_to_mj_step": tick_us / mj,
+            "repeats": repeats, "realtime_factor_runs": [r[0] for r in runs["log"]],
+            "realtime_factor_no_log_runs": [r[0] for r in runs["no_log"]],
+            "realtime_factor_transparent_runs": [r[0] for r in runs["none"]],
+            "log_writer_cpu_us_per_tick": writer_cpu_us}
 
 
 def format_table(r: dict) -> str:
     return "\n".join([
-        f"closed loop at 1 kHz, {r['seconds']:g} s simulated per run ({r['ticks']} ticks)",
+        f"closed loop at 1 kHz, {r['seconds']:g} s simulated per run ({r['ticks']} ticks), median of "
+        f"{r['repeats']} interleaved runs each",
         f"  nullspace controller + CAN log : {r['realtime_factor']:6.2f}x real time "
-        f"({r['tick_us']:.0f} us/tick; CPU-time factor {r['realtime_factor_cpu']:.2f}x)",
+        f"({r['tick_us']:.0f} us/tick; CPU-time factor {r['realtime_factor_cpu']:.2f}x; log writer process "
+        f"{r['log_writer_cpu_us_per_tick']:.0f} us CPU/tick)",
         f"  nullspace controller, no log   : {r['realtime_factor_no_log']:6.2f}x",
         f"  transparent (controller none)  : {r['realtime_factor_transparent']:6.2f}x",
         f"  target >= {r['target_realtime_factor']:g}x: {'met' if r['realtime_factor'] >= 5 else 'NOT met'}",
