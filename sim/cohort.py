@@ -55,6 +55,7 @@ class TrialSpec:
     seed: int
     duration: float
     abnormal: str = "ankle-mass"
+    policy: str = "template"  # the patient's healthy policy (sim.patient.POLICIES)
 
     @property
     def name(self) -> str:
@@ -69,7 +70,8 @@ def trial_seed(seed: int, subject: str, cadence: float, condition: str, trial: i
 
 
 def plan_cohort(subjects: Sequence[str], cadences: Sequence[float], trials: int, conditions: Sequence[str],
-                duration: float, seed: int, abnormal: str = "ankle-mass") -> list[TrialSpec]:
+                duration: float, seed: int, abnormal: str = "ankle-mass",
+                policy: str = "template") -> list[TrialSpec]:
     """Check every input (InputError naming it) and list the trials; nothing is simulated yet."""
     for s in subjects:
         get_subject(s)
@@ -84,14 +86,18 @@ def plan_cohort(subjects: Sequence[str], cadences: Sequence[float], trials: int,
         raise InputError(f"duration {duration!r} s outside 1-3600 s")
     if parse_pathology(abnormal) is None:
         raise InputError("abnormal pathology must not be 'none'")
-    return [TrialSpec(s, float(c), cond, t, trial_seed(seed, s, c, cond, t), float(duration), abnormal)
+    from sim.patient import POLICIES
+
+    if policy not in POLICIES:
+        raise InputError(f"policy {policy!r}: use one of {', '.join(POLICIES)}")
+    return [TrialSpec(s, float(c), cond, t, trial_seed(seed, s, c, cond, t), float(duration), abnormal, policy)
             for s in subjects for c in cadences for cond in conditions for t in range(1, trials + 1)]
 
 
 def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
     """Run one trial; arrays sampled at SAMPLE_RATE after the warm-up."""
     pathology = spec.abnormal if spec.condition == "abnormal" else None
-    sim = PatientSim(spec.subject, pathology, cadence=spec.cadence, seed=spec.seed)
+    sim = PatientSim(spec.subject, pathology, cadence=spec.cadence, seed=spec.seed, policy=spec.policy)
     sim.run(WARMUP)
     every = max(1, int(round(1.0 / (SAMPLE_RATE * sim.dt))))
     n = int(round(spec.duration * SAMPLE_RATE))

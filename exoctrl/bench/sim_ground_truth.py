@@ -34,6 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="one subject, three cadences, 10 s trials")
     parser.add_argument("--reference", default="default", help="reference policy to compare with the patient's pi")
     parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--policy", default="template", choices=("template", "limit-cycle"),
+                        help="the simulated patients' healthy policy (sim.patient)")
 
 
 def _trial(spec):
@@ -122,7 +124,7 @@ def run(args: argparse.Namespace) -> dict:
     subjects = ["S1"] if args.quick else ["S1", "S3"]
     cadences = (93.0, 119.0, 140.0) if args.quick else PAPER_CADENCES
     duration = 10.0 if args.quick else 20.0
-    specs = plan_cohort(subjects, cadences, 1, ["normal"], duration, seed=1)
+    specs = plan_cohort(subjects, cadences, 1, ["normal"], duration, seed=1, policy=args.policy)
     with ProcessPoolExecutor(max_workers=max(1, args.processes)) as pool:
         trials = list(pool.map(_trial, specs))
     rows = []
@@ -145,7 +147,8 @@ def run(args: argparse.Namespace) -> dict:
     return {"calibration": calibration, "calibration_sensitivity": sensitivity,
             "step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
             "reference": str(args.reference), "pi_error": pi_errors(reference, cadences),
-            "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1}}
+            "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1,
+                         "policy": args.policy}}
 
 
 def format_table(r: dict) -> str:
