@@ -17,6 +17,9 @@ injector), ``log`` (recording every frame, and writing the ASC file at the end),
 tick: trace recording, supervisor), ``timer_overhead`` (that run's tick minus the un-instrumented one)),
 ``repeats`` (timed runs per variant, interleaved; the factors are their medians, ``*_runs`` each run's),
 ``log_writer_cpu_us_per_tick`` (CPU of the background log writer process, not in ``realtime_factor_cpu``),
+``realtime_factor_virtual_inline_log`` (``_cpu``, ``_runs``: the logged run on python-can's ``virtual``
+interface with the log written in the loop's thread, as before ``exoctrl-sim``; interleaved with the others)
+and ``speedup_vs_virtual_inline_log``,
 ``parts_tick_us``, ``mj_step_us`` (a bare ``mujoco.mj_step`` of the same model, measured in the same run)
 and ``tick_to_mj_step`` (``tick_us`` / ``mj_step_us``).
 """
@@ -41,14 +44,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="timed runs per variant, interleaved, medians reported (default 3, --quick 1)")
 
 
-def _timed(scenario, **kwargs) -> tuple[float, float, int, float]:
+def _timed(scenario, inline_log: bool = False, **kwargs) -> tuple[float, float, int, float]:
     """(real-time factor over wall time, over this process's CPU time, ticks, CPU seconds of child processes
-    (the background CAN log writer) reaped during the run)."""
+    (the background CAN log writer) reaped during the run). ``inline_log``: python-can's writer in this
+    thread (``BusLog(background=False)``), as the log was written before the background writer."""
     import resource
 
+    from exoctrl.can.transport import BusLog
     from sim.closed_loop import ClosedLoop
 
     loop = ClosedLoop(scenario, **kwargs)
+    if inline_log and loop.log is not None:
+        path = loop.log.path
+        loop.log.close()
+        loop.log = BusLog(loop.can.bus, path, background=False)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall, cpu = time.perf_counter(), time.process_time()
     result = loop.run()
@@ -172,10 +181,14 @@ def run(args: argparse.Namespace) -> dict:
     rows = calibrate_constraints(calibration.trace, tuple(reference.phase_boundaries), subject="S6")
     timed = replace(scenario, duration=seconds)
     repeats = max(1, args.repeats or (1 if args.quick else 3))
-    runs: dict[str, list] = {"log": [], "no_log": [], "none": []}
+    runs: dict[str, list] = {"log": [], "no_log": [], "none": [], "virtual": []}
+    on_virtual = replace(timed, bus={**timed.bus, "interface": "virtual"})
     for _ in range(repeats):  # interleaved, so a burst of load on a shared machine hits every variant alike
         with tempfile.TemporaryDirectory() as tmp:
             runs["log"].append(_timed(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc"))
+        with tempfile.TemporaryDirectory() as tmp:  # the same on python-can's virtual bus, log written inline
+            runs["virtual"].append(_timed(on_virtual, inline_log=True, reference=reference, constraints=rows,
+                                          can_log=Path(tmp) / "can.asc"))
         runs["no_log"].append(_timed(timed, reference=reference, constraints=rows))
         runs["none"].append(_timed(timed, controller="none"))
     med = lambda xs: float(np.median(xs))  # noqa: E731
@@ -183,6 +196,8 @@ def run(args: argparse.Namespace) -> dict:
     ticks = runs["log"][0][2]
     writer_cpu_us = 1e6 * med([r[3] for r in runs["log"]]) / ticks
     rt_no_log, rt_none = med([r[0] for r in runs["no_log"]]), med([r[0] for r in runs["none"]])
+    rt_virtual = med([r[0] for r in runs["virtual"]])
+    rt_virtual_cpu = med([r[1] for r in runs["virtual"]])
     with tempfile.TemporaryDirectory() as tmp:
         parts, parts_tick, _ = _parts(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc")
     tick_us = 1e6 * seconds / rt / ticks
@@ -195,7 +210,10 @@ def run(args: argparse.Namespace) -> dict:
             "repeats": repeats, "realtime_factor_runs": [r[0] for r in runs["log"]],
             "realtime_factor_no_log_runs": [r[0] for r in runs["no_log"]],
             "realtime_factor_transparent_runs": [r[0] for r in runs["none"]],
-            "log_writer_cpu_us_per_tick": writer_cpu_us}
+            "log_writer_cpu_us_per_tick": writer_cpu_us, "realtime_factor_virtual_inline_log": rt_virtual,
+            "realtime_factor_virtual_inline_log_cpu": rt_virtual_cpu,
+            "realtime_factor_virtual_inline_log_runs": [r[0] for r in runs["virtual"]],
+            "speedup_vs_virtual_inline_log": rt / rt_virtual}
 
 
 def format_table(r: dict) -> str:
@@ -205,6 +223,9 @@ def format_table(r: dict) -> str:
         f"  nullspace controller + CAN log : {r['realtime_factor']:6.2f}x real time "
         f"({r['tick_us']:.0f} us/tick; CPU-time factor {r['realtime_factor_cpu']:.2f}x; log writer process "
         f"{r['log_writer_cpu_us_per_tick']:.0f} us CPU/tick)",
+        f"  the same on virtual, log inline: {r['realtime_factor_virtual_inline_log']:6.2f}x (CPU-time factor "
+        f"{r['realtime_factor_virtual_inline_log_cpu']:.2f}x): exoctrl-sim + background log "
+        f"{r['speedup_vs_virtual_inline_log']:.2f}x faster",
         f"  nullspace controller, no log   : {r['realtime_factor_no_log']:6.2f}x",
         f"  transparent (controller none)  : {r['realtime_factor_transparent']:6.2f}x",
         f"  target >= {r['target_realtime_factor']:g}x: {'met' if r['realtime_factor'] >= 5 else 'NOT met'}",
