@@ -36,6 +36,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="one Schreiber fold, no NONAN leave-one-out")
     parser.add_argument("--constraints", default="kinematic", choices=("learned", "kinematic", "auto"))
     parser.add_argument("--rule", default="combined", help="score rule (exoctrl.gait.training.RULES)")
+    parser.add_argument("--actions", default="phase", choices=("phase", "velocity"))
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -67,7 +68,7 @@ def fold(train: list, test: list, partial: bool, args: argparse.Namespace) -> di
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         reference = learn_from_arrays(build_arrays(_prepare(train, partial)), constraints=args.constraints,
-                                      rule=args.rule, random_state=args.seed)
+                                      rule=args.rule, actions=args.actions, random_state=args.seed)
         learn_s = time.perf_counter() - t0
         rules = {name: ScoreRule.of(reference) for name in RULES}
         for name, rule in rules.items():
@@ -78,8 +79,8 @@ def fold(train: list, test: list, partial: bool, args: argparse.Namespace) -> di
                          random_state=args.seed)
             return [{"subject": r.subject, "condition": r.condition, "score": r.score, "apd": r.apd, "gps": r.gps,
                      "out_of_support": r.out_of_support, "abnormal": r.abnormal,
-                     "gps_shape": r.gps_shape, **{f"rule_{n}": rule.score(r.apd, r.gps, r.gps_shape)
-                                                  for n, rule in rules.items()}} for r in res]
+                     "gps_shape": r.gps_shape, "apd_in_support": r.apd_in_support,
+                     **{f"rule_{n}": rule.score(r.apd, r.gps, r.gps_shape) for n, rule in rules.items()}} for r in res]
 
         healthy = rows(test)
         cases = {}
@@ -163,10 +164,21 @@ def summary(result: dict) -> dict:
         healthy = [h for f in folds for h in f["healthy"]]
         row: dict = {"healthy_n": len(healthy),
                      "healthy_flagged": {n: sum(f["healthy_flagged_by_rule"][n] for f in folds) for n in RULES}}
+        measures = ["apd", "apd_in_support", "gps", "gps_shape"] + [f"rule_{n}" for n in RULES]
+        by_subject: dict[str, dict[str, dict]] = {}
+        for h in healthy:
+            by_subject.setdefault(h["subject"], {})[h["condition"]] = h
+        pairs = [c for c in by_subject.values() if {"C4", "C5"} <= set(c)]
+        if pairs:  # fast (C5) over preferred (C4) speed, same subject: speed must not look like pathology
+            row["fast_over_preferred"] = {m: float(np.median([c["C5"][m] / c["C4"][m] for c in pairs]))
+                                          for m in ("apd", "gps", "gps_shape", "score")}
         for case in folds[0]["cases"]:
             ill = [x for f in folds for x in f["cases"][case]["rows"]]
-            measures = ["apd", "gps", "gps_shape"] + [f"rule_{n}" for n in RULES]
+            per_fold = [auc([x[m] for x in f["cases"][case]["rows"]], [h[m] for h in f["healthy"]])
+                        for f in folds if len(f["healthy"]) >= 2 for m in ("score", "apd")]
             row[case] = {"auc": {m: auc([x[m] for x in ill], [h[m] for h in healthy]) for m in measures},
+                         "per_fold_mean_auc": {"score": float(np.mean(per_fold[0::2])),
+                                               "apd": float(np.mean(per_fold[1::2]))} if per_fold else None,
                          "flagged": {n: sum(f["cases"][case]["flagged_by_rule"][n] for f in folds) for n in RULES},
                          "n": len(ill)}
         out[name] = row
@@ -178,7 +190,8 @@ def run(args: argparse.Namespace) -> dict:
 
     root = Path(args.data) if args.data else default_data_dir()
     start = time.perf_counter()
-    result: dict = {"constraints": args.constraints, "rule": args.rule, "quick": bool(args.quick)}
+    result: dict = {"constraints": args.constraints, "rule": args.rule, "actions": args.actions,
+                    "quick": bool(args.quick)}
     if root.is_dir():
         result["schreiber"] = schreiber(root, args)
         result["nonan"] = nonan(root, args)
@@ -195,15 +208,21 @@ def format_table(r: dict) -> str:
     from exoctrl.gait.training import RULES
 
     lines = [f"constraints {r['constraints']}, default score rule {r['rule']}; pooled over folds; "
-             f"AUC of apd / gps / gps_shape / rules {' / '.join(RULES)}; flagged by rules {' / '.join(RULES)}"]
+             f"AUC of apd / apd_in_support / gps / gps_shape / rules {' / '.join(RULES)}; flagged by rules {' / '.join(RULES)}"]
     for name, row in r["summary"].items():
         flags = " / ".join(str(row["healthy_flagged"][n]) for n in RULES)
         lines.append(f"{name}: healthy flagged {flags} of {row['healthy_n']}")
         for case, v in row.items():
+            if case == "fast_over_preferred":
+                lines.append("  fast / preferred speed, median per subject: " +
+                             ", ".join(f"{m} {x:.2f}" for m, x in v.items()))
+                continue
             if case in ("healthy_flagged", "healthy_n"):
                 continue
             aucs = " / ".join("-" if a is None else f"{a:.2f}" for a in v["auc"].values())
             flags = " / ".join(str(v["flagged"][n]) for n in RULES)
-            lines.append(f"  {case:<16} AUC {aucs}   flagged {flags} of {v['n']}")
+            fold_auc = "" if v["per_fold_mean_auc"] is None else \
+                f"   per-fold AUC score {v['per_fold_mean_auc']['score']:.2f} apd {v['per_fold_mean_auc']['apd']:.2f}"
+            lines.append(f"  {case:<16} AUC {aucs}   flagged {flags} of {v['n']}{fold_auc}")
     lines.append(f"total {r['total_seconds']} s")
     return "\n".join(lines)

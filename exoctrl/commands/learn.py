@@ -20,6 +20,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--condition", metavar="LABEL",
                         help="learn only from trials with this condition label (e.g. normal)")
     add_constraints_argument(parser, "kinematic")
+    parser.add_argument("--actions", default="phase", choices=("phase", "velocity"),
+                        help="learning actions: phase (default: dx/d(cycle) = velocity x stride time, so cadence "
+                             "does not scale them) or velocity (rad/s, the paper's; needed by the controller)")
     parser.add_argument("--score-rule", default="combined",
                         help="abnormality score (exoctrl.gait.training.RULES): combined (default), geometric, "
                              "geometric-shape, max, apd, gps, gps-shape")
@@ -69,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     with warnings_as_lines(args.command) as warned:
         try:
             reference = learn_from_arrays(arrays, constraints=args.constraints, rule=args.score_rule,
+                                          actions=args.actions,
                                           phases=phases, n_basis=n_basis, random_state=args.seed,
                                           metadata=metadata)
         except ValueError as exc:

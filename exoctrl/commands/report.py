@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-HELP = "Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9)"
+HELP = ("Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9), "
+        "Movement Analysis Profiles and curves on the normative band")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from exoctrl.commands.assess import evaluate
     from exoctrl.gait import figures
+    from exoctrl.gait.training import ScoreRule
 
     reference, loaded, arrays, results, _ = evaluate(args)
     if not results:
@@ -29,6 +31,8 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     written = figures.cyclograms(results, arrays, reference, out)
     written.append(figures.apd_bars(results, out))
+    written += figures.movement_analysis_profiles(results, out, ScoreRule.of(reference).gps_threshold)
+    written += figures.normative_curves(results, out)
     speed = figures.apd_speed(results, out)
     notes = []
     if speed is None:

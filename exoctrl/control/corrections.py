@@ -66,6 +66,10 @@ class NullspaceCorrection:
     needs_phase = True
 
     def __init__(self, policy: Policy, constraints: ConstraintModel, config: AssistConfig | None = None) -> None:
+        actions = (getattr(policy, "metadata", None) or {}).get("actions", "velocity")
+        if actions != "velocity":  # pi_ref in rad per cycle: the tick compares it with joint velocities
+            raise InputError(f"the reference was learned on {actions!r}-normalised actions (rad per cycle); the "
+                             f"controller needs joint velocities: learn it with `exoctrl learn --actions velocity`")
         self.policy = policy
         self.constraints = constraints
         self.config = config = AssistConfig() if config is None else config

@@ -38,6 +38,7 @@ class GroupResult:
     gps_shape: float | None = None
     gvs: dict[str, float | None] = field(default_factory=dict)
     out_of_support: float | None = None
+    apd_in_support: float | None = None
     constraints: list[str | None] = field(default_factory=list)
     evidence: dict = field(default_factory=dict)
     curves: dict = field(default_factory=dict, repr=False)
@@ -54,7 +55,8 @@ class GroupResult:
                 "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
                 "score": self.score, "threshold": self.threshold, "gps": self.gps, "gps_shape": self.gps_shape,
                 "gvs": self.gvs,
-                "out_of_support": self.out_of_support, "constraints": self.constraints,
+                "out_of_support": self.out_of_support,
+                "apd_in_support": self.apd_in_support, "constraints": self.constraints,
                 "evidence": self.evidence, "abnormal": self.abnormal}
 
 
@@ -150,10 +152,11 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
     if normative is None:
         normative = rule.normative
     rows = arrays.task_rows() if constraints != "learned" else None
+    actions = arrays.actions(reference.metadata.get("actions", "velocity"))  # type: ignore[attr-defined]
     out = []
     todo = groups(arrays, group_by)
     for subject, label, mask in progress(todo, total=len(todo), desc="assessing", quiet=quiet):
-        X, U, phase = arrays.X[mask], arrays.U[mask], arrays.phase[mask]
+        X, U, phase = arrays.X[mask], actions[mask], arrays.phase[mask]
         where = f"subject {subject!r}" + (f" {label!r}" if label else "")
         try:
             with warnings.catch_warnings(record=True) as caught:
@@ -192,6 +195,7 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
             theta=res.theta, baselines=baselines,
             abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
             score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs, out_of_support=res.out_of_support,
+            apd_in_support=res.apd_in_support,
             constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
             speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
             state=_common_condition(arrays, mask), mask=mask, details=res))

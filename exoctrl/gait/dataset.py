@@ -65,6 +65,21 @@ class GaitArrays:
     def samples_per_phase(self, n_phases: int) -> list[int]:
         return [int(np.sum(self.phase == k)) for k in range(n_phases)]
 
+    def actions(self, kind: str = "velocity") -> np.ndarray:
+        """The learning actions: joint ``velocity`` u (rad/s, the paper's), or ``phase``-normalised
+        dx/d(cycle fraction) = u x stride time (rad per cycle), which takes the cadence out of the velocity
+        scale (at a faster cadence the same curve is traversed faster)."""
+        if kind == "velocity":
+            return self.U
+        if kind != "phase":
+            raise InputError(f"actions {kind!r}: use velocity or phase")
+        stride = np.array([120.0 / t["cadence"] if t["cadence"] else np.nan for t in self.trials])
+        if self.n_samples and np.any(np.isnan(stride[self.trial])):
+            bad = next(t for t in self.trials if not t["cadence"])
+            raise InputError(f"{bad['source']}: subject {bad['subject']!r} trial {bad['trial']!r}: no cadence or "
+                             f"stride time for phase-normalised actions")
+        return self.U * stride[self.trial][:, None]
+
     def task_rows(self, axes: tuple[int, ...] = FOOT_AXES) -> np.ndarray:
         """(n, 2) unit task row a_k(x) of every sample from its trial's leg chain (``exoctrl.kinematics``)."""
         rows = np.zeros((self.n_samples, 2))

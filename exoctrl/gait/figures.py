@@ -5,7 +5,11 @@
 - ``apd_bars.png``: the paper's Fig. 8: per condition label (normal / abnormal / ...), the two baselines and
   APD, mean +- std over groups computed on log10 values (so the bars stay positive on the log axis);
 - ``apd_speed.png``: the paper's Fig. 9: the same bars split into slow / average / fast thirds of the
-  groups' speed (or cadence when no speed is recorded).
+  groups' speed (or cadence when no speed is recorded);
+- ``map_<subject>.png``: the Movement Analysis Profile (Baker et al. 2009): per group, the GVS of hip and
+  knee per side and the GPS as bars (deg), against the reference's healthy GPS threshold;
+- ``curves_<subject>.png``: each group's mean hip and knee curves per side on the normative mean +- 1 SD
+  band (the speed-matched normative curves the GVS were computed against).
 """
 
 from __future__ import annotations
@@ -76,6 +80,8 @@ def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: ob
                 colour = PHASE_COLOURS[k % len(PHASE_COLOURS)]
                 idx = np.flatnonzero(phase == k)
                 ax.plot(deg[idx, 0], deg[idx, 1], ".", ms=1.5, color=colour, label=f"phase {k}", zorder=2)
+                if res.details.projections[k] is None:  # type: ignore[attr-defined]
+                    continue
                 pick = idx[np.linspace(0, len(idx) - 1, min(arrows_per_phase, len(idx))).astype(int)]
                 field = reference.predict(X[pick]) @ np.asarray(res.details.projections[k]).T  # type: ignore
                 ax.quiver(deg[pick, 0], deg[pick, 1], field[:, 0], field[:, 1], color=colour, angles="xy",
@@ -138,3 +144,59 @@ def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
     axes[-1].legend(handles, labels, fontsize=8)
     fig.tight_layout()
     return _save(plt, fig, out_dir / "apd_speed.png")
+
+
+def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gps_threshold: float | None
+                               ) -> list[Path]:
+    """``map_<subject>.png`` per subject with clinical indices (see module doc)."""
+    written = []
+    names = ("hip_l", "hip_r", "knee_l", "knee_r")
+    for subject in dict.fromkeys(r.subject for r in results):
+        mine = [r for r in results if r.subject == subject and r.gps is not None]
+        if not mine:
+            continue
+        plt, (fig, ax) = _figure(figsize=(1.2 + 1.4 * (len(names) + 1), 3.8))
+        width = 0.8 / len(mine)
+        for i, r in enumerate(mine):
+            values = [r.gvs.get(n) or 0.0 for n in names] + [r.gps]
+            x = np.arange(len(values)) + (i - (len(mine) - 1) / 2) * width
+            ax.bar(x, values, width, label=str(r.condition or subject),
+                   color=PHASE_COLOURS[i % len(PHASE_COLOURS)], edgecolor="black", lw=0.4)
+        if gps_threshold is not None:
+            ax.axhline(gps_threshold, color="0.3", ls="--", lw=1, label=f"healthy GPS limit {gps_threshold:.1f}")
+        ax.set_xticks(range(len(names) + 1), [n.replace("_", " ") for n in names] + ["GPS"])
+        ax.set_ylabel("GVS / GPS (deg)")
+        ax.set_title(f"{subject}: Movement Analysis Profile", fontsize=10)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        written.append(_save(plt, fig, out_dir / f"map_{_safe(subject)}.png"))
+    return written
+
+
+def normative_curves(results: Sequence[GroupResult], out_dir: Path) -> list[Path]:
+    """``curves_<subject>.png`` per subject: hip and knee per side on the normative band."""
+    written = []
+    for subject in dict.fromkeys(r.subject for r in results):
+        mine = [r for r in results if r.subject == subject and r.normative is not None and r.curves]
+        if not mine:
+            continue
+        plt, (fig, axes) = _figure(len(mine), 2, figsize=(9.0, 2.8 * len(mine)), squeeze=False)
+        for row, r in zip(axes, mine, strict=True):
+            pct = np.linspace(0, 100, r.normative.mean.shape[0])
+            for j, (ax, joint) in enumerate(zip(row, ("hip", "knee"), strict=True)):
+                mean, sd = np.rad2deg(r.normative.mean[:, j]), np.rad2deg(r.normative.sd[:, j])
+                ax.fill_between(pct, mean - sd, mean + sd, color="0.85", label="normative +- 1 SD")
+                ax.plot(pct, mean, color="0.5", lw=1)
+                for side, colour in (("l", "#c0392b"), ("r", "#1f77b4")):
+                    if side in r.curves:
+                        ax.plot(pct, np.rad2deg(r.curves[side][:, j]), color=colour, lw=1.4,
+                                label=f"{'left' if side == 'l' else 'right'} (GVS "
+                                      f"{r.gvs.get(f'{joint}_{side}') or float('nan'):.1f})")
+                label = subject + (f" / {r.condition}" if r.condition else "")
+                ax.set_title(f"{label}: {joint} flexion", fontsize=9)
+                ax.set_xlabel("% of the gait cycle")
+                ax.set_ylabel("deg")
+                ax.legend(fontsize=6)
+        fig.tight_layout()
+        written.append(_save(plt, fig, out_dir / f"curves_{_safe(subject)}.png"))
+    return written

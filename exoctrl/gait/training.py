@@ -42,6 +42,7 @@ RULES = {
     "gps-shape": lambda a, g, s: s,
 }
 DEFAULT_RULE = "combined"
+DEFAULT_ACTIONS = "phase"
 
 
 def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays,
@@ -143,18 +144,22 @@ def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -
 
 
 def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rule: str = DEFAULT_RULE,
-                      phases: tuple[float, ...] | None = None, n_basis: int | str = "auto", random_state: int = 0,
-                      metadata: dict | None = None):
+                      actions: str = DEFAULT_ACTIONS, phases: tuple[float, ...] | None = None,
+                      n_basis: int | str = "auto", random_state: int = 0, metadata: dict | None = None):
     """What ``exoctrl learn`` does after reading: Algorithm 1 with the chosen constraint source and
-    leave-one-subject-out APDs, then the normative curves and the score calibration in the metadata."""
+    leave-one-subject-out APDs on the chosen actions (``GaitArrays.actions``), then the normative curves
+    and the score calibration in the metadata."""
     from exoctrl.learning import learn_reference
     from exoctrl.learning.reference import DEFAULT_PHASE_BOUNDARIES
 
     if rule not in RULES:
         raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
-    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups,
+    meta = {**(metadata or {}), "actions": actions}
+    if actions == "phase":
+        meta["units"] = {"x": "rad", "u": "rad per cycle (u x stride time)"}
+    reference = learn_reference(arrays.X, arrays.actions(actions), arrays.named_groups,
                                 phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES, n_basis=n_basis,
-                                random_state=random_state, metadata=metadata, constraints=constraints,
+                                random_state=random_state, metadata=meta, constraints=constraints,
                                 leave_one_out=True,
                                 task_rows=None if constraints == "learned" else arrays.task_rows())
     reference.metadata.update(calibrate(reference, arrays, rule))

@@ -25,7 +25,9 @@ class APDResult:
     sum over phase k divided by ``I_k sigma^2`` (so ``apd = sum_k I_k per_phase[k] / I``); ``theta[k]`` the Eq. 8
     constraint angle (rad, 2-D actions only, else None); ``identifiable[k]`` Step 1's diagnosis (None where
     it did not run); ``constraints[k]`` the route used (learned or kinematic); ``out_of_support`` the fraction
-    of samples outside the reference's training support (None for an older reference without one);
+    of samples outside the reference's training support (None for an older reference without one) and
+    ``apd_in_support`` Eq. 9 over the samples inside it only (None when none is inside), where pi_ref is
+    interpolated, not extrapolated;
     ``sample_errors`` each sample's |u_ns_hat - N_hat pi_ref|^2 in the input order.
     """
 
@@ -37,6 +39,7 @@ class APDResult:
     identifiable: list[bool | None] = field(default_factory=list)
     constraints: list[str | None] = field(default_factory=list)
     out_of_support: float | None = None
+    apd_in_support: float | None = None
     sample_errors: np.ndarray | None = field(default=None, repr=False)
 
 
@@ -113,5 +116,11 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
     if not return_details:
         return apd
     support = getattr(reference, "support", None)
-    outside = None if support is None else float(support.outside(X, ph).mean())
-    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable, used, outside, sample_errors)
+    outside, apd_in = None, None
+    if support is not None:
+        out_mask = support.outside(X, ph)
+        outside = float(out_mask.mean())
+        if not out_mask.all():
+            apd_in = float(sample_errors[~out_mask].mean() / reference.variance)
+    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable, used, outside, apd_in,
+                     sample_errors)

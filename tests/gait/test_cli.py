@@ -145,7 +145,8 @@ def test_report_writes_pngs(cohort, tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["report", str(cohort["two"]), "--reference", str(cohort["ref"]), "-o", str(out), *FAST]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["apd_bars.png", "apd_speed.png", "cyclogram_S6.png", "cyclogram_S7.png"]
+    assert names == ["apd_bars.png", "apd_speed.png", "curves_S6.png", "curves_S7.png", "cyclogram_S6.png",
+                     "cyclogram_S7.png", "map_S6.png", "map_S7.png"]
     for p in out.iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -137,3 +137,42 @@ def test_gvs_and_gps_against_hand_computed_values():
     np.testing.assert_allclose(gvs, [3.0, 4.0])
     np.testing.assert_allclose(shape, [0.0, 0.0], atol=1e-9)  # an offset is no change of shape
     assert coverage == pytest.approx(60 / 101)
+
+
+def test_phase_normalised_actions_take_the_cadence_out():
+    """The same joint curves walked at 80 and 120 steps/min: velocities differ by 1.5x, dx/d(cycle) not."""
+    from exoctrl.gait import PreprocessConfig, build_arrays, prepare_trial
+    from exoctrl.gait.model import GaitTrial
+    from exoctrl.gait.synthetic import template
+
+    trials = []
+    for cadence in (80.0, 120.0):
+        stride = 120.0 / cadence
+        t = np.arange(0, 6 * stride, 0.005)
+        hip, knee = template((t / stride) % 1.0)
+        trials.append(GaitTrial(subject="A", trial=f"c{cadence:.0f}", time=t,
+                                angles={"hip_l": np.radians(hip), "knee_l": np.radians(knee)},
+                                heel_strikes={"left": np.arange(0, 6) * stride}, cadence=cadence))
+    arrays = build_arrays([prepare_trial(t, PreprocessConfig(cutoff_hz=0, samples_per_cycle=50)) for t in trials])
+    slow, fast = arrays.trial == 0, arrays.trial == 1
+    speed = np.abs(arrays.U[fast]).mean() / np.abs(arrays.U[slow]).mean()
+    assert speed == pytest.approx(1.5, rel=0.02)
+    phase = arrays.actions("phase")
+    np.testing.assert_allclose(phase[fast], phase[slow], atol=0.02 * np.abs(phase).max())
+    with pytest.raises(InputError, match="actions"):
+        arrays.actions("per-second")
+
+
+def test_the_controller_refuses_a_phase_normalised_reference():
+    from exoctrl.control.constraints import PhaseConstraints
+    from exoctrl.control.corrections import NullspaceCorrection
+
+    class Reference:
+        metadata = {"actions": "phase"}
+        phase_boundaries = (0.0, 0.5, 0.73)
+
+        def predict_one(self, x, out=None):
+            return np.zeros(2)
+
+    with pytest.raises(InputError, match="--actions velocity"):
+        NullspaceCorrection(Reference(), PhaseConstraints.from_angles([0.0, 1.0, 0.0]))
