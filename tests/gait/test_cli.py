@@ -113,12 +113,16 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
                                                               for c in ("normal", "abnormal")}
     for r in rows:
         assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal", "score",
-                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "constraints", "evidence"}
+                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "apd_in_support", "constraints",
+                          "evidence"}
         assert r["constraints"] == ["kinematic"] * 3 and set(r["gvs"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
         assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
-    # On this data single subjects do not always separate (README: findings); the cohort mean does.
-    mean = {c: np.mean([r["apd"] for r in rows if r["condition"] == c]) for c in ("normal", "abnormal")}
-    assert mean["normal"] < mean["abnormal"], mean
+    # New subjects (other embodiments and noise): every verdict right, every abnormal row above every normal one
+    for key in ("apd", "score"):
+        normal = [r[key] for r in rows if r["condition"] == "normal"]
+        abnormal = [r[key] for r in rows if r["condition"] == "abnormal"]
+        assert max(normal) < min(abnormal), (key, normal, abnormal)
+    assert all(r["abnormal"] == (r["condition"] == "abnormal") for r in rows)
 
 
 def test_assess_keeps_going_past_a_bad_file(cohort, tmp_path, capsys):
