@@ -32,7 +32,8 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--events", metavar="CSV", help="events table file,side,event,time_s for .mot files "
                                                         "without a sibling .c3d")
     parser.add_argument("--stride-time", type=float, metavar="S",
-                        help="stride time (s) for cycle-normalised curves without cadence")
+                        help="stride time (s) for cycle-normalised curves without cadence, and to close the cycle "
+                             "of a leg with a single heel strike")
     parser.add_argument("--cutoff", type=float, default=6.0, metavar="HZ",
                         help="low-pass cut-off in Hz (zero-lag Butterworth; 0 = no filter; default 6)")
     parser.add_argument("--partial-cycles", action="store_true",
@@ -72,7 +73,7 @@ def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFA
     if args.cutoff < 0:
         raise InputError(f"--cutoff {args.cutoff}: must be >= 0")
     return PreprocessConfig(cutoff_hz=args.cutoff, phase_boundaries=phases, partial_cycles=args.partial_cycles,
-                            samples_per_cycle=args.samples_per_cycle)
+                            samples_per_cycle=args.samples_per_cycle, stride_time=args.stride_time)
 
 
 def load_from_args(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT_PHASES) -> LoadResult:

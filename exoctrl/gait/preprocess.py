@@ -144,7 +144,9 @@ def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: b
 class PreprocessConfig:
     """Choices of the pipeline: filter cut-off (Hz, 0 = none) and order, phase boundaries, whether edge samples
     get extrapolated partial cycles, resampling to ``samples_per_cycle`` points per complete cycle (None: keep
-    the recorded samples), the legs to use and whether a leg without events may use the kinematic detector."""
+    the recorded samples), the legs to use, whether a leg without events may use the kinematic detector, and
+    a ``stride_time`` (s) that closes the cycle of a leg with a single heel strike (the trial's own cadence
+    takes precedence)."""
 
     cutoff_hz: float = 6.0
     order: int = 2
@@ -153,6 +155,7 @@ class PreprocessConfig:
     samples_per_cycle: int | None = None
     sides: tuple[str, ...] = ("left", "right")
     detect: bool = True
+    stride_time: float | None = None
 
 
 @dataclass
@@ -203,7 +206,8 @@ def prepare_trial(trial: GaitTrial, config: PreprocessConfig = PreprocessConfig(
         raise InputError(f"{trial.label}: no usable leg ({'; '.join(notes)})")
     if not legs:
         detail = ", ".join(f"{s}: {n}" for s, n in counts.items()) or "no leg with hip and knee angles"
-        raise InputError(f"{trial.label}: fewer than two heel strikes ({detail}); cannot cut gait cycles")
+        hint = "; pass --stride-time S to cut one cycle from a single strike" if 1 in counts.values() else ""
+        raise InputError(f"{trial.label}: fewer than two heel strikes ({detail}); cannot cut gait cycles{hint}")
     return PreparedTrial(trial, legs, notes)
 
 
@@ -220,6 +224,10 @@ def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[
         if hs.size == 0 and config.detect and not trial.periodic:
             hs = detect_heel_strikes(trial.time, raw[:, 0], raw[:, 1], cutoff_hz=config.cutoff_hz)
             source = "kinematic detector (knee extension minimum)"
+        stride = 120.0 / trial.cadence if trial.cadence else config.stride_time
+        if hs.size == 1 and stride:  # one strike and a known stride time: one cycle (e.g. a single-cycle trial)
+            hs = np.array([hs[0], hs[0] + stride])
+            notes.append(f"{side} leg: one heel strike; its cycle ends one stride ({stride:.3f} s) later")
         counts[side] = int(hs.size)
         if hs.size < 2:
             notes.append(f"{side} leg dropped: {hs.size} heel strike(s) ({source})")
