@@ -185,6 +185,17 @@ def summary(result: dict) -> dict:
     return out
 
 
+def _refusal(fn, *fn_args) -> dict:
+    """A data set's folds, or the one-line reason the method refused it (e.g. ``learned`` constraints on
+    groups Step 1 cannot identify)."""
+    from exoctrl.errors import InputError
+
+    try:
+        return fn(*fn_args)
+    except InputError as exc:
+        return {"refused": str(exc)}
+
+
 def run(args: argparse.Namespace) -> dict:
     from exoctrl.bench.real_data import default_data_dir
 
@@ -193,12 +204,12 @@ def run(args: argparse.Namespace) -> dict:
     result: dict = {"constraints": args.constraints, "rule": args.rule, "actions": args.actions,
                     "quick": bool(args.quick)}
     if root.is_dir():
-        result["schreiber"] = schreiber(root, args)
-        result["nonan"] = nonan(root, args)
-        result["averaged_cycles"] = averaged_cycles(root, args)
+        result["schreiber"] = _refusal(schreiber, root, args)
+        result["nonan"] = _refusal(nonan, root, args)
+        result["averaged_cycles"] = _refusal(averaged_cycles, root, args)
     else:
         result["skipped_real_data"] = f"no data folder {root}"
-    result["synthetic_csv"] = synthetic_csv(args)
+    result["synthetic_csv"] = _refusal(synthetic_csv, args)
     result["summary"] = summary(result)
     result["total_seconds"] = round(time.perf_counter() - start, 1)
     return result
@@ -207,7 +218,8 @@ def run(args: argparse.Namespace) -> dict:
 def format_table(r: dict) -> str:
     from exoctrl.gait.training import RULES
 
-    lines = [f"constraints {r['constraints']}, default score rule {r['rule']}; pooled over folds; "
+    lines = [f"{name}: refused: {v['refused']}" for name, v in r.items() if isinstance(v, dict) and "refused" in v]
+    lines += [f"constraints {r['constraints']}, actions {r['actions']}, score rule {r['rule']}; pooled over folds; "
              f"AUC of apd / apd_in_support / gps / gps_shape / rules {' / '.join(RULES)}; flagged by rules {' / '.join(RULES)}"]
     for name, row in r["summary"].items():
         flags = " / ".join(str(row["healthy_flagged"][n]) for n in RULES)

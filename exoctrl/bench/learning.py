@@ -207,6 +207,51 @@ def _apd(ref: Any, n_each: int, jobs: int, perturbations: tuple[float, ...]) -> 
     return rows
 
 
+def _lm_against_scipy(seeds: Iterable[int]) -> dict[str, Any]:
+    """Step 1's own Levenberg-Marquardt (normal equations without forming the Jacobian) against
+    ``scipy.optimize.least_squares(method="lm")`` (MINPACK) with the same exact Jacobian and ridge, from the
+    same Eq. 3 start, on Step 1 limit-cycle toys (36 RBFs): wall time and final Eq. 5 cost."""
+    from scipy.optimize import least_squares
+
+    from exoctrl.learning import RBFBasis, make_toy_set
+    from exoctrl.learning.step1 import _eps, eq5_jacobian, eq5_residuals, levenberg_marquardt, ridge_regression
+
+    ours_s, scipy_s, ratio = [], [], []
+    for seed in seeds:
+        toy = make_toy_set(500, policy="limit-cycle", random_state=seed)
+        B = RBFBasis(36, random_state=seed).fit(toy.X).transform(toy.X)
+        W0, eps = ridge_regression(B, toy.U, 1e-6), _eps(toy.U)
+        ridge = 1e-6 * float(np.mean(B * B)) * len(B)
+        t = time.perf_counter()
+        _, cost, _ = levenberg_marquardt(B, toy.U, W0, eps, ridge=ridge)
+        ours_s.append(time.perf_counter() - t)
+        root = np.sqrt(ridge)
+        t = time.perf_counter()
+        fit = least_squares(lambda w: np.concatenate([eq5_residuals(w, B, toy.U, eps).ravel(), root * w]), W0.ravel(),
+                            jac=lambda w: np.vstack([eq5_jacobian(w, B, toy.U, eps), root * np.eye(w.size)]),
+                            method="lm")
+        scipy_s.append(time.perf_counter() - t)
+        ratio.append(cost / (0.5 * float((eq5_residuals(fit.x, B, toy.U, eps) ** 2).sum())))
+    return {"ours_median_s": float(np.median(ours_s)), "scipy_lm_median_s": float(np.median(scipy_s)),
+            "speedup_median": float(np.median(np.array(scipy_s) / np.array(ours_s))),
+            "cost_ratio_median": float(np.median(ratio)), "cost_ratio_max": float(np.max(ratio)), "n": len(ratio)}
+
+
+def _kmeans_seconds() -> dict[str, float]:
+    """RBF centres by k-means (``scipy.cluster.vq.kmeans2`` inside ``RBFBasis``): 100 centres on 8,000
+    noisy points of a closed curve, median of 5 seeds."""
+    from exoctrl.learning.rbf import kmeans_centres
+
+    t = np.linspace(0.0, 60.0, 8000)
+    X = np.column_stack([np.sin(t), 0.8 * np.cos(t)]) + np.random.default_rng(0).normal(0.0, 0.05, (8000, 2))
+    times = []
+    for seed in range(5):
+        start = time.perf_counter()
+        kmeans_centres(X, 100, np.random.default_rng(seed))
+        times.append(time.perf_counter() - start)
+    return {"median_s": float(np.median(times)), "k": 100, "n_points": 8000}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     quick = bool(getattr(args, "quick", False))
     n = args.seeds or (5 if quick else 20)
@@ -249,6 +294,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "linear_auc": main["linear_auc"],
         "rbf_auc": main["rbf_auc"],
         "apd": apd_rows,
+        "lm_vs_scipy": _lm_against_scipy(range(SEED0, SEED0 + (3 if quick else 10))),
+        "kmeans": _kmeans_seconds(),
         "total_seconds": time.perf_counter() - t0,
     }
 
@@ -282,5 +329,10 @@ def format_table(result: dict[str, Any]) -> str:
     for r in result["apd"]:
         lines.append(f"{'':<14}{r['perturbation']:>8.2f}{'vary' if r['speed_varies'] else 'same':>8}"
                      f"{r['apd_auc']:>7.2f}{r['linear_auc']:>8.2f}{r['rbf_auc']:>7.2f}")
+    lm, km = result["lm_vs_scipy"], result["kmeans"]
+    lines += ["", f"Step 1 LM: ours {lm['ours_median_s'] * 1e3:.0f} ms, scipy least_squares(lm) "
+                  f"{lm['scipy_lm_median_s'] * 1e3:.0f} ms (median x{lm['speedup_median']:.1f}); cost ours / scipy "
+                  f"median {lm['cost_ratio_median']:.3f}, max {lm['cost_ratio_max']:.2f} ({lm['n']} toys)",
+              f"k-means (scipy kmeans2), {km['k']} centres on {km['n_points']} points: {km['median_s'] * 1e3:.0f} ms"]
     lines.append(f"\ntotal {result['total_seconds']:.0f} s")
     return "\n".join(lines)

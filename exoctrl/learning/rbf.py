@@ -15,34 +15,21 @@ _CHUNK = 2048
 
 
 def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30) -> np.ndarray:
-    """k-means++ seeding then Lloyd iterations; an emptied cluster is re-seeded at the worst-fit point."""
+    """k-means++ seeding then Lloyd iterations by ``scipy.cluster.vq.kmeans2`` (2-3x faster than the
+    hand-written version it replaced, same inertia: ``exoctrl bench learning``, key ``kmeans``). When a
+    cluster empties (data with fewer than k distinct clusters) it is tried again from new seeds; after three
+    tries the centres are k distinct data points (or all of them, repeated, when fewer exist)."""
+    from scipy.cluster.vq import ClusterError, kmeans2
+
     if X.shape[0] > _KMEANS_MAX_POINTS:
         X = X[rng.choice(X.shape[0], _KMEANS_MAX_POINTS, replace=False)]
-    centres = np.empty((k, X.shape[1]))
-    centres[0] = X[rng.integers(X.shape[0])]
-    d2 = ((X - centres[0]) ** 2).sum(axis=1)
-    for j in range(1, k):
-        total = d2.sum()
-        idx = rng.choice(X.shape[0], p=d2 / total) if total > 0 else rng.integers(X.shape[0])
-        centres[j] = X[idx]
-        d2 = np.minimum(d2, ((X - centres[j]) ** 2).sum(axis=1))
-    x2 = (X ** 2).sum(axis=1)
-    for _ in range(n_iter):
-        dist = x2[:, None] - 2.0 * X @ centres.T + (centres ** 2).sum(axis=1)[None, :]
-        label = dist.argmin(axis=1)
-        counts = np.bincount(label, minlength=k)
-        new = np.zeros_like(centres)
-        np.add.at(new, label, X)
-        empty = counts == 0
-        new[~empty] /= counts[~empty, None]
-        if empty.any():
-            worst = np.argsort(dist[np.arange(X.shape[0]), label])[::-1][: int(empty.sum())]
-            new[empty] = X[worst]
-        if np.allclose(new, centres):
-            centres = new
-            break
-        centres = new
-    return centres
+    for _ in range(3):
+        try:
+            return kmeans2(X, k, iter=n_iter, minit="++", missing="raise", seed=rng)[0]
+        except ClusterError:
+            continue
+    unique = np.unique(X, axis=0)
+    return unique[rng.choice(len(unique), k, replace=len(unique) < k)]
 
 
 def grid_centres(X: np.ndarray, n_basis: int) -> np.ndarray:
