@@ -299,6 +299,9 @@ def run(args: argparse.Namespace) -> dict:
     seed = int(getattr(args, "seed", 0))
     loads = load_table()
     timing = measure_timing(2000 if quick else 20000)
+    from exoctrl.can.config import CanConfig
+
+    on_virtual = measure_timing(2000 if quick else 20000, CanConfig(bus={**CanConfig().bus, "interface": "virtual"}))
     import tempfile
     from pathlib import Path
 
@@ -330,6 +333,8 @@ def run(args: argparse.Namespace) -> dict:
         "feedback_path_cpu_median_us": timing["feedback"]["cpu_median_us"],
         "feedback_path_cpu_p99_us": timing["feedback"]["cpu_p99_us"],
         "interface": CanConfigDefault().bus["interface"],
+        "roundtrip_virtual_median_us": on_virtual["roundtrip"]["median_us"],
+        "roundtrip_virtual_p99_us": on_virtual["roundtrip"]["p99_us"],
         "roundtrip_host_side_median_us": timing["host_side_median_us"],
         "roundtrip_drives_side_median_us": timing["drives_side_median_us"],
         "bus_only_median_us": timing["bus_only"]["median_us"],
@@ -374,6 +379,8 @@ def format_table(r: dict) -> str:
                              (f"{r['interface']} bus alone, 4 frames send+recv", "bus_only"),
                              ("python-can virtual bus alone, 4 frames send+recv", "virtual_bus_only"),
                              ("command path without the bus (our code only)", "command_path_without_bus"))),
+        f"  the same roundtrip on python-can's virtual bus: {r['roundtrip_virtual_median_us']:.1f} / "
+        f"{r['roundtrip_virtual_p99_us']:.1f}",
         f"  of the roundtrip (medians, wall, bus and codecs included): host side (JointBus) "
         f"{r['roundtrip_host_side_median_us']:.1f} us, drives side (sim.drives) {r['roundtrip_drives_side_median_us']:.1f} us",
         f"watchdog ({r['timeout_ticks']} ticks timeout): {r['silences_safe']}/{r['silences_injected']} silences safe "
