@@ -119,3 +119,40 @@ def test_ctrl_c_keeps_the_log(tmp_path):
     feedback = [m for m in frames if 0x181 <= m.arbitration_id <= 0x184]
     assert len(commands) == 4 * 500 and len(feedback) == 4 * 501
     assert max(m.timestamp for m in frames) == pytest.approx(0.5, abs=1e-9)
+
+
+def test_terminal_ctrl_c_keeps_the_log(tmp_path):
+    """A real Ctrl-C (SIGINT to the foreground process group, as a terminal sends it) during the logged walk of
+    ``exoctrl simulate``: exit 130, and the CAN log written by the background writer process is complete up to
+    the interruption (the writer has its own session, so the signal does not stop it)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "exoctrl.cli", "simulate", "--duration", "20", "-o", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob(".can.partial.asc")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert list(out.glob(".can.partial.asc")), "the logged walk did not start"
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 130
+    assert not list(out.glob(".*partial*"))
+    frames = list(can.LogReader(str(out / "can.asc")))
+    commands = [m for m in frames if 0x101 <= m.arbitration_id <= 0x104]
+    feedback = [m for m in frames if 0x181 <= m.arbitration_id <= 0x184]
+    # the signal lands anywhere in a tick: up to one tick's frames may be missing at the end, none before it
+    assert len(commands) > 400 and abs(len(feedback) - len(commands)) <= 4
+    for fid in range(0x101, 0x105):
+        ts = np.array([m.timestamp for m in commands if m.arbitration_id == fid])
+        assert ts[0] == 0.0 and np.allclose(np.diff(ts), 0.001, atol=2e-6), hex(fid)  # every tick, no gap
+    assert max(m.timestamp for m in frames) < 20.0
