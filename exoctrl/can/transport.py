@@ -81,8 +81,9 @@ class SyncDispatcher:
         return n
 
 
-#: Frames per chunk of a :class:`BusLog` (about 0.9 s of the 1 kHz traffic; 650 kB of arrays).
-LOG_CHUNK = 1 << 13
+#: Frames per chunk of a :class:`BusLog` (about 0.23 s of the 1 kHz traffic, 160 kB of arrays: a small tail
+#: for the writer to finish at ``close()``).
+LOG_CHUNK = 1 << 11
 
 # flag bits of a recorded frame
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI, _RX = 1, 2, 4, 8, 16, 32, 64
