@@ -382,7 +382,8 @@ def format_table(r: dict) -> str:
         f"  the same roundtrip on python-can's virtual bus: {r['roundtrip_virtual_median_us']:.1f} / "
         f"{r['roundtrip_virtual_p99_us']:.1f}",
         f"  of the roundtrip (medians, wall, bus and codecs included): host side (JointBus) "
-        f"{r['roundtrip_host_side_median_us']:.1f} us, drives side (sim.drives) {r['roundtrip_drives_side_median_us']:.1f} us",
+        f"{r['roundtrip_host_side_median_us']:.1f} us, drives side (sim.drives) "
+        f"{r['roundtrip_drives_side_median_us']:.1f} us",
         f"watchdog ({r['timeout_ticks']} ticks timeout): {r['silences_safe']}/{r['silences_injected']} silences safe "
         f"within 1 tick, worst latency {r['watchdog_latency_ticks']:.0f} ticks, histogram "
         f"{r['latency_ticks_histogram']}, premature trips {r['premature_trips']}, safe-law violations "

@@ -1,8 +1,9 @@
 """``exoctrl bench closed-loop``: speed of the whole closed loop with the CAN bus in it, at 1 kHz.
 
 Per tick: CAN feedback reception, the controller tick (phase, pi_ref, OSQP, limits), four command frames
-out through the python-can bus of the scenario (``exoctrl-sim`` by default), the drives' reception, torque law and feedback frames, one MuJoCo
-step of the patient, and (optionally) the ASC log of every frame. The calibration walk is not timed.
+out through the python-can bus of the scenario (``exoctrl-sim`` by default), the drives' reception, torque
+law and feedback frames, one MuJoCo step of the patient, and (optionally) the ASC log of every frame. The
+calibration walk is not timed.
 
 JSON keys: ``realtime_factor`` (simulated / wall seconds, nullspace controller, CAN log on),
 ``realtime_factor_cpu`` (the same over process CPU time: less sensitive to other jobs on a shared

@@ -353,7 +353,8 @@ class FrameLayout:
                  f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')"]
         if self.checksum_bits is not None:
             lines += self._crc_lines("data", "    ")
-            lines += [f"    if data[{self.length - 1}] != c ^ 255:", f"        raise FrameError('checksum', {self.name!r})"]
+            lines += [f"    if data[{self.length - 1}] != c ^ 255:",
+                      f"        raise FrameError('checksum', {self.name!r})"]
         names = []
         for g, size in ((g, size) for g, _, size in self._items):
             names.append(f"p{len(names)}")

@@ -35,8 +35,8 @@ def _frames(rng: np.random.Generator, n: int) -> list[can.Message]:
         else:
             size = int(rng.choice([0, 8, 12, 16, 20, 24, 32, 48, 64]))
             out.append(can.Message(timestamp=t, arbitration_id=int(rng.integers(0, 0x800)), is_extended_id=False,
-                                   is_fd=True, bitrate_switch=bool(kind == 5), error_state_indicator=bool(rng.integers(2)),
-                                   data=rng.integers(0, 256, size).astype(np.uint8).tobytes()))
+                                   is_fd=True, bitrate_switch=bool(kind == 5),
+                                   error_state_indicator=bool(rng.integers(2)), data=rng.integers(0, 256, size).astype(np.uint8).tobytes()))
     return out
 
 
