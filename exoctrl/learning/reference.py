@@ -237,8 +237,8 @@ def learn_reference(X: object, U: object, groups: object, *,
     ``learned`` (the paper: Step 1 per group, Eq. 8 for the projections), ``kinematic`` (u_ns = N(x) u from
     the known unit ``task_rows`` (n, m), no Step 1) or ``auto`` (learned where Step 1 identifies the group,
     kinematic otherwise). ``n_basis`` is Step 1's (``"auto"``: held-out choice per group), ``policy_n_basis``
-    Step 2's; Step 2 and the RBF baseline use a random subset (drawn from ``random_state``) of at most
-    ``policy_max_samples`` samples. With ``learned``, groups whose component is not identifiable (see
+    Step 2's and the RBF baseline's (fewer where there are fewer than two distinct samples per RBF); both
+    use a random subset (drawn from ``random_state``) of at most ``policy_max_samples`` samples. With ``learned``, groups whose component is not identifiable (see
     :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (listed in
     ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
@@ -310,7 +310,9 @@ def learn_reference(X: object, U: object, groups: object, *,
             if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
                 fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples,
                                                                               replace=False))
-            return NullspacePolicy(policy_n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
+            # at least two samples per RBF: a few averaged cycles get a smaller basis rather than a refusal
+            n_basis = max(1, min(policy_n_basis, len(np.unique(X[fit_rows], axis=0)) // 2))
+            return NullspacePolicy(n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
 
         projections = {key: estimate_projection(uns_hat[index[key]], constraint_dim,
                                                 where=f"subject {key[0]!r}, phase {key[1]}")
@@ -374,8 +376,9 @@ def learn_reference(X: object, U: object, groups: object, *,
                 loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
+        base_basis = max(1, min(policy_n_basis, len(np.unique(X[base_rows], axis=0)) // 2))
         baselines = {"linear": DirectPolicy("linear").fit(X, U),
-                     "rbf": DirectPolicy("rbf", n_basis=policy_n_basis, random_state=random_state).fit(
+                     "rbf": DirectPolicy("rbf", n_basis=base_basis, random_state=random_state).fit(
                          X[base_rows], U[base_rows])}
     summary = {
         "subjects": sorted(set(subjects)),

@@ -13,6 +13,7 @@ from exoctrl.learning._linalg import ridge_regression, single_threaded_blas
 from exoctrl.learning.rbf import RBFBasis
 
 DEFAULT_CANDIDATES: tuple[int, ...] = (16, 36, 64, 100)  # the paper's range, J = 16..100
+SMALL_CANDIDATES: tuple[int, ...] = (4, 9)  # for groups with fewer than 32 samples (2 x 16)
 
 
 class IdentifiabilityWarning(UserWarning):
@@ -205,7 +206,8 @@ class NullspaceComponent:
     held-out contiguous blocks (1/4 of the samples; each candidate fitted from start 1 only), trying J in
     increasing order and stopping at the first that does 1.5x worse than the best so far; the winner's basis
     (centres from the other 3/4) is kept and its weights are the first start of the final fit on all
-    samples. An int fixes J.
+    samples. A group with fewer than 32 samples (a gait lab's one or two strides) chooses among
+    ``SMALL_CANDIDATES`` (4, 9) the same way instead of being refused. An int fixes J.
 
     Identifiability, three numbers. ``task_variation_`` (:func:`task_variation`): the scatter of u at similar
     states along its main direction over the scatter across it (pure noise gives about 1.3-1.5); Eq. 5
@@ -265,10 +267,12 @@ class NullspaceComponent:
             idx = np.sort(rng.choice(n, self.max_samples, replace=False))
             X, U = X[idx], U[idx]
         if self.n_basis == "auto":
-            feasible = [J for J in self.candidates if 2 * J <= X.shape[0]]
+            # short phases (a gait lab's one or two strides): smaller bases rather than a refusal
+            feasible = [J for J in self.candidates if 2 * J <= X.shape[0]] or \
+                [J for J in SMALL_CANDIDATES if 2 * J <= X.shape[0]]
             if not feasible:
                 raise InputError(f"X{ctx}: {X.shape[0]} samples, fewer than twice the smallest basis count "
-                                 f"{min(self.candidates)} (needed for the held-out choice of n_basis)")
+                                 f"{min(SMALL_CANDIDATES)} (needed for the held-out choice of n_basis)")
             self.basis_, warm = self._choose_basis(X, U, feasible, rng, where)
         else:
             J = int(self.n_basis)

@@ -17,14 +17,15 @@ QUANTILE = 0.99
 
 
 class StateSupport:
-    """``points[k]`` (n_k, d) training states of phase k; ``radius[k]`` (rad for gait data)."""
+    """``points[k]`` (n_k, d) training states of phase k; ``radius[k]`` (rad for gait data). A phase without
+    training states (all its groups left out of Step 2) has no support: every state there is outside."""
 
     def __init__(self, points: list[np.ndarray], radius: np.ndarray) -> None:
         self.points = [np.asarray(p, dtype=float) for p in points]
         self.radius = np.asarray(radius, dtype=float)
-        if len(self.points) != len(self.radius) or any(p.ndim != 2 or len(p) == 0 for p in self.points):
-            raise InputError("support: one non-empty (n, d) point set and one radius per phase expected")
-        self._trees = [cKDTree(p) for p in self.points]
+        if len(self.points) != len(self.radius) or any(p.ndim != 2 for p in self.points):
+            raise InputError("support: one (n, d) point set and one radius per phase expected")
+        self._trees = [cKDTree(p) if len(p) else None for p in self.points]
 
     @classmethod
     def fit(cls, X: np.ndarray, phases: np.ndarray, subjects: np.ndarray, n_phases: int,
@@ -34,7 +35,8 @@ class StateSupport:
         for k in range(n_phases):
             idx = np.flatnonzero(phases == k)
             if len(idx) == 0:
-                raise InputError(f"support: phase {k} has no training sample")
+                points.append(np.empty((0, X.shape[1])))
+                continue
             if len(idx) > MAX_POINTS:
                 idx = np.sort(rng.choice(idx, MAX_POINTS, replace=False))
             P, S = X[idx], np.asarray(subjects)[idx]
@@ -57,7 +59,7 @@ class StateSupport:
         for k, tree in enumerate(self._trees):
             m = phases == k
             if m.any():
-                out[m] = tree.query(X[m])[0] / self.radius[k]
+                out[m] = np.inf if tree is None else tree.query(X[m])[0] / self.radius[k]
         return out
 
     def outside(self, X: np.ndarray, phases: np.ndarray) -> np.ndarray:

@@ -99,9 +99,9 @@ def test_kinematic_reference_recovers_the_true_nullspace_policy_and_apd_ranks():
 def test_auto_falls_back_to_kinematic_where_step1_cannot_run():
     rng = np.random.default_rng(1)
     chain = LegChain(0.42, 0.41)
-    X, U, rows = _walk(rng, 40, lambda X: np.column_stack([X[:, 1], -X[:, 0]]), lambda X: chain.task_rows(X, 0),
+    X, U, rows = _walk(rng, 14, lambda X: np.column_stack([X[:, 1], -X[:, 0]]), lambda X: chain.task_rows(X, 0),
                        1.0)
-    groups = np.column_stack([np.repeat([0, 1], 20), np.zeros(40, int)])
+    groups = np.column_stack([np.repeat([0, 1], 7), np.zeros(14, int)])  # 7 samples: too few for Step 1
     ref = learn_reference(X, U, groups, constraints="auto", task_rows=rows, phase_boundaries=(0.0,),
                           policy_n_basis=9)
     assert {g["constraints"] for g in ref.training_summary["groups"]} == {"kinematic"}
@@ -176,3 +176,10 @@ def test_the_controller_refuses_a_phase_normalised_reference():
 
     with pytest.raises(InputError, match="--actions velocity"):
         NullspaceCorrection(Reference(), PhaseConstraints.from_angles([0.0, 1.0, 0.0]))
+
+
+def test_support_of_a_phase_without_training_states_is_empty():
+    X = np.random.default_rng(3).normal(0.0, 0.1, (200, 2))
+    support = StateSupport.fit(X, np.zeros(200, int), np.repeat([0, 1], 100), 2)
+    assert support.outside(X[:5], np.ones(5, int)).all()  # phase 1 was never seen
+    assert StateSupport.from_state(support.state()).outside(X[:5], np.ones(5, int)).all()

@@ -9,6 +9,7 @@ import pytest
 
 from exoctrl.errors import InputError
 from exoctrl.learning import (
+    IdentifiabilityWarning,
     FORMAT_VERSION,
     APDResult,
     DirectPolicy,
@@ -211,8 +212,11 @@ def test_group_errors_name_the_group():
     with pytest.raises(InputError, match=r"X in subject 'P1', phase 2: zero variance"):
         learn_reference(X, U, groups)
     X2 = np.random.default_rng(1).normal(size=(20, 2))
-    with pytest.raises(InputError, match=r"X in subject 'P1', phase 2: 20 samples, fewer than twice"):
-        learn_reference(X2, U[:20], groups[:20])
+    with pytest.warns(IdentifiabilityWarning):  # random u: a smaller basis, and rightly not identifiable
+        ref = learn_reference(X2, U[:20], groups[:20], drop_unidentifiable=False, policy_n_basis=9)
+    assert ref.training_summary["groups"][0]["n_basis"] in (4, 9)
+    with pytest.raises(InputError, match=r"X in subject 'P1', phase 2: 6 samples, fewer than twice"):
+        learn_reference(X2[:6], U[:6], groups[:6])
     with pytest.raises(InputError, match=r"X in subject 'P1', phase 2: 20 samples, fewer than the 36 basis"):
         learn_reference(X2, U[:20], groups[:20], n_basis=36)
 
