@@ -69,10 +69,14 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
         runs["assisted"] = loop.run(on_tick=_reporter(progress, scenario.controller))
     main = runs.get("assisted", baseline)
     own = None
-    if own_reference:
+    stopped = any(r.interrupted for r in runs.values())
+    if own_reference and not stopped:  # after Ctrl-C no new walk starts: gps_own stays None
         from sim.healthy import healthy_mean_curves
 
-        own = healthy_mean_curves(scenario)
+        try:
+            own = healthy_mean_curves(scenario)
+        except KeyboardInterrupt:
+            stopped = True
     strides = {name: stride_table(run, reference, rows.rows_[0], own) if rows is not None else []
                for name, run in runs.items()}
     summaries = {name: summarise(run, strides[name], settle=SETTLE, own=own) for name, run in runs.items()}
@@ -86,7 +90,7 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
         "scenario": asdict(scenario),
         "watchdog": main.watchdog,
         "can": {"host": main.host_status, "drives": main.drive_status, "injected": main.bus_faults},
-        "interrupted": any(r.interrupted for r in runs.values()),
+        "interrupted": stopped,
         "outputs": {},
     }
     if out is not None:
