@@ -220,7 +220,8 @@ def format_table(r: dict) -> str:
 
     lines = [f"{name}: refused: {v['refused']}" for name, v in r.items() if isinstance(v, dict) and "refused" in v]
     lines += [f"constraints {r['constraints']}, actions {r['actions']}, score rule {r['rule']}; pooled over folds; "
-             f"AUC of apd / apd_in_support / gps / gps_shape / rules {' / '.join(RULES)}; flagged by rules {' / '.join(RULES)}"]
+             f"AUC of apd / apd_in_support / gps / gps_shape / rules {' / '.join(RULES)}; "
+             f"flagged by rules {' / '.join(RULES)}"]
     for name, row in r["summary"].items():
         flags = " / ".join(str(row["healthy_flagged"][n]) for n in RULES)
         lines.append(f"{name}: healthy flagged {flags} of {row['healthy_n']}")

@@ -194,8 +194,8 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
             subject=subject, condition=label, apd=float(res.apd), apd_per_phase=res.per_phase,
             theta=res.theta, baselines=baselines,
             abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
-            score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs, out_of_support=res.out_of_support,
-            apd_in_support=res.apd_in_support,
+            score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs,
+            out_of_support=res.out_of_support, apd_in_support=res.apd_in_support,
             constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
             speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
             state=_common_condition(arrays, mask), mask=mask, details=res))

@@ -238,9 +238,9 @@ def learn_reference(X: object, U: object, groups: object, *,
     the known unit ``task_rows`` (n, m), no Step 1) or ``auto`` (learned where Step 1 identifies the group,
     kinematic otherwise). ``n_basis`` is Step 1's (``"auto"``: held-out choice per group), ``policy_n_basis``
     Step 2's and the RBF baseline's (fewer where there are fewer than two distinct samples per RBF); both
-    use a random subset (drawn from ``random_state``) of at most ``policy_max_samples`` samples. With ``learned``, groups whose component is not identifiable (see
-    :class:`NullspaceComponent`) are left out of Step 2 when ``drop_unidentifiable`` (listed in
-    ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
+    use a random subset (drawn from ``random_state``) of at most ``policy_max_samples`` samples. With
+    ``learned``, groups whose component is not identifiable (see :class:`NullspaceComponent`) are left out
+    of Step 2 when ``drop_unidentifiable`` (listed in ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
     against a Step 2 refitted without them (what Algorithm 2 gives a new healthy person, up to Step 1's
     refit). ``n_jobs`` threads fit the groups; every group is seeded from ``random_state`` and its position,
