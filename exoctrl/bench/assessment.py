@@ -80,6 +80,7 @@ def fold(train: list, test: list, partial: bool, args: argparse.Namespace) -> di
             return [{"subject": r.subject, "condition": r.condition, "score": r.score, "apd": r.apd, "gps": r.gps,
                      "out_of_support": r.out_of_support, "abnormal": r.abnormal,
                      "gps_shape": r.gps_shape, "apd_in_support": r.apd_in_support,
+                     "apd_max_side": max(v for v in r.apd_per_side.values() if v is not None),
                      **{f"rule_{n}": rule.score(r.apd, r.gps, r.gps_shape) for n, rule in rules.items()}} for r in res]
 
         healthy = rows(test)
@@ -164,7 +165,7 @@ def summary(result: dict) -> dict:
         healthy = [h for f in folds for h in f["healthy"]]
         row: dict = {"healthy_n": len(healthy),
                      "healthy_flagged": {n: sum(f["healthy_flagged_by_rule"][n] for f in folds) for n in RULES}}
-        measures = ["apd", "apd_in_support", "gps", "gps_shape"] + [f"rule_{n}" for n in RULES]
+        measures = ["apd", "apd_in_support", "apd_max_side", "gps", "gps_shape"] + [f"rule_{n}" for n in RULES]
         by_subject: dict[str, dict[str, dict]] = {}
         for h in healthy:
             by_subject.setdefault(h["subject"], {})[h["condition"]] = h

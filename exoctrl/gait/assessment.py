@@ -39,6 +39,7 @@ class GroupResult:
     gvs: dict[str, float | None] = field(default_factory=dict)
     out_of_support: float | None = None
     apd_in_support: float | None = None
+    apd_per_side: dict[str, float | None] = field(default_factory=dict)
     constraints: list[str | None] = field(default_factory=list)
     evidence: dict = field(default_factory=dict)
     curves: dict = field(default_factory=dict, repr=False)
@@ -56,7 +57,8 @@ class GroupResult:
                 "score": self.score, "threshold": self.threshold, "gps": self.gps, "gps_shape": self.gps_shape,
                 "gvs": self.gvs,
                 "out_of_support": self.out_of_support,
-                "apd_in_support": self.apd_in_support, "constraints": self.constraints,
+                "apd_in_support": self.apd_in_support,
+                "apd_per_side": self.apd_per_side, "constraints": self.constraints,
                 "evidence": self.evidence, "abnormal": self.abnormal}
 
 
@@ -175,6 +177,9 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
             continue
         baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
                      for name, model in reference.baselines.items()}  # type: ignore[attr-defined]
+        side = arrays.side[mask]
+        per_side = {name: (float(res.sample_errors[side == i].mean() / reference.variance)  # type: ignore
+                           if np.any(side == i) else None) for i, name in ((0, "l"), (1, "r"))}
         cadence = _mean_meta(arrays, mask, "cadence")
         curves = side_curves(arrays, mask)
         norm = None if normative is None else normative.matched(cadence)
@@ -195,7 +200,7 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
             theta=res.theta, baselines=baselines,
             abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
             score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs,
-            out_of_support=res.out_of_support, apd_in_support=res.apd_in_support,
+            out_of_support=res.out_of_support, apd_in_support=res.apd_in_support, apd_per_side=per_side,
             constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
             speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
             state=_common_condition(arrays, mask), mask=mask, details=res))
