@@ -113,7 +113,7 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
                                                               for c in ("normal", "abnormal")}
     for r in rows:
         assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal", "score",
-                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "apd_in_support", "constraints",
+                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "apd_in_support", "apd_per_side", "constraints",
                           "evidence"}
         assert r["constraints"] == ["kinematic"] * 3 and set(r["gvs"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
         assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
