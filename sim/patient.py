@@ -54,7 +54,10 @@ from sim.reference import NORMATIVE_CADENCE, FourierCurve, healthy_curves
 from sim.world import EXO_GEAR, FOOT_RADIUS, PELVIS_RANGE, build_xml
 
 PHASE_BOUNDARIES = (0.0, 0.50, 0.73)
-CADENCE_RANGE = (40.0, 200.0)
+# Cadences the simulated patients walk (measured, S1-S7 healthy, 12 s: one heel strike per stride and leg,
+# measured cadence within 1 % at 40-160 steps/min; at 170 S5's right foot touched down extra, at 180 S7
+# stopped striking, at 200 S1 did not walk at all).
+CADENCE_RANGE = (40.0, 160.0)
 DEFAULT_CADENCE = 106.0
 NULLSPACE_GAIN = 10.0  # 1/s, K of pi
 TASK_GAIN = 20.0  # 1/s, alpha of the point attractors in b_k

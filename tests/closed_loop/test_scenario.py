@@ -47,7 +47,7 @@ def test_every_problem_is_reported_with_its_key(tmp_path):
         load_scenario(path, subjects=("S1", "S2"), pathologies=("ankle-mass",))
     msg = str(info.value)
     for words in ("durration: unknown key", "seed: expected an integer", "patient.subject: unknown value 'S9'",
-                  "patient.severe: unknown key", "treadmill.cadence: 300 is outside 40..200",
+                  "patient.severe: unknown key", "treadmill.cadence: 300 is outside 40..160",
                   "controller.kind: unknown value 'magic'", str(path)):
         assert words in msg
 
@@ -108,3 +108,14 @@ def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_d
     angle = lambda a, b: np.degrees(np.arccos(np.clip(np.abs(np.sum(a * b, axis=-1)), 0, 1)))  # noqa: E731
     assert angle(nominal.rows_, pin.rows_).max() < angle(worse.rows_, pin.rows_).max()
     assert angle(worse.rows_, pin.rows_).max() > 1.0  # a 30 % ratio error is visible
+
+
+def test_a_cadence_the_patient_cannot_walk_is_refused_before_anything_runs(tmp_path):
+    import subprocess
+    import sys
+
+    # S1 does not walk at 200 steps/min (no heel strike in 12 s); the scenario says so, naming the key
+    proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--cadence", "200", "-o",
+                           str(tmp_path / "out")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "treadmill.cadence" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
