@@ -59,7 +59,8 @@ def healthy_scenario(scenario: Any) -> Any:
 
 def healthy_key(scenario: Any) -> str:
     h = healthy_scenario(scenario)
-    params = {"subject": h.subject, "strength": h.strength, "policy": h.policy, "cadence": h.cadence, "schedule": list(h.schedule),
+    params = {"subject": h.subject, "strength": h.strength, "policy": h.policy, "cadence": h.cadence,
+              "schedule": list(h.schedule),
               "duration": h.duration, "seed": h.seed, "physics_dt": h.physics_dt, "settle": SETTLE,
               "source": _source_digest()}
     return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:24]

@@ -32,10 +32,10 @@ normative band, gps_normative 5.8 deg (template 6.6), a 3.5 kg ankle mass change
 (template +2.9 %); but at 93 steps/min it does not lock to the metronome (84.9 steps/min: the stance is
 set by the belt, which the frequency correction cannot shorten), and curves still lead the norm by 4-5 %.
 
-What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in the paper's
-experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance task is
-enforced physically by the belt friction. The ankles track the normative ankle curve through the same attractor (no exo there), with
-``SWING_DORSIFLEXION`` added in swing for toe clearance.
+What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in
+the paper's experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance
+task is enforced physically by the belt friction. The ankles track the normative ankle curve through the same
+attractor (no exo there), with ``SWING_DORSIFLEXION`` added in swing for toe clearance.
 """
 
 from __future__ import annotations

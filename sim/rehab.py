@@ -116,7 +116,8 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
     Patient-adaptation model (per session s, severity sev of a neural impairment): the assistance makes the
     patient walk closer to their own healthy gait, by a relative gait-deviation reduction
     r_s = (GPS_own unassisted - GPS_own assisted) / GPS_own unassisted (``gps_own``: an outcome the
-    controller does not optimise, unlike APD), and the patient keeps part of it: ``sev_{s+1} = sev_s (1 - learning_rate r_s) + forgetting (sev_0 - sev_s)``
+    controller does not optimise, unlike APD), and the patient keeps part of it:
+    ``sev_{s+1} = sev_s (1 - learning_rate r_s) + forgetting (sev_0 - sev_s)``
     (clipped to [0, 1]; forgetting pulls back towards the initial impairment). Strapped masses do not
     adapt, so only ``stiff-knee``, ``weakness`` and ``spasticity`` are accepted. Each session is a full
     ``run_rehab`` (unassisted measurement walk, then assisted walk) with its own seed.

@@ -447,7 +447,8 @@ def run_job(job: Job) -> dict[str, Any]:
     }
     files = loaded_sources()
     return {"key": job.key, "point": job.point, "subject": job.subject, "pathology": job.pathology,
-            "seed": job.seed, "role": job.role, "metrics": metrics, "code": {"files": files, "digest": source_digest(files)},
+            "seed": job.seed, "role": job.role, "metrics": metrics,
+            "code": {"files": files, "digest": source_digest(files)},
             "wall_seconds": round(time.perf_counter() - start, 3),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
@@ -656,7 +657,8 @@ def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
 
 
 def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: int | None, path: Path) -> Path:
-    """gps_own reduction (selection seeds) against interference (left) and against torque RMS (right); Pareto points ringed,
+    """gps_own reduction (selection seeds) against interference (left) and against torque RMS (right); Pareto
+    points ringed,
     the recommended one starred."""
     import matplotlib
 
@@ -679,7 +681,8 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("gps_own reduction (%), selection seeds")
-    fig.suptitle("gain sweep: o safe, x limit hit, QP failure or extra touch-down, ringed = Pareto (safe points), star = recommended",
+    fig.suptitle("gain sweep: o safe, x limit hit, QP failure or extra touch-down, ringed = Pareto (safe points), "
+                 "star = recommended",
                  fontsize=9)
     fig.tight_layout()
     with atomic_path(path) as tmp:

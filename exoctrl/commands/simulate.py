@@ -112,9 +112,11 @@ def format_report(report: dict) -> str:
     if by_joint:
         lines.append(f"{'  per joint (N m)':22} " + " ".join(f"{j} {v:.2f}" for j, v in by_joint.items()))
     lines.append(f"{'exo torque peak (N m)':22} {un['torque_peak']:>11.2f} {a['torque_peak']:>11.2f}")
-    lines.append(f"{'torque saturation':22} {un.get('torque_saturation', 0):>11.2%} {a.get('torque_saturation', 0):>11.2%}")
+    lines.append(f"{'torque saturation':22} {un.get('torque_saturation', 0):>11.2%} "
+                 f"{a.get('torque_saturation', 0):>11.2%}")
     lines.append(f"limit hits {a['limit_hits']} {a['limit_hits_by_kind']} (before clamping; worst drive torque demand "
-                 f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']}, watchdog events "
+                 f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']}, "
+                 "watchdog events "
                  f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
                  f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "
                  f"real-time factor {a['realtime_factor']:.1f}x")
@@ -129,6 +131,7 @@ def format_sessions(result: dict) -> str:
     f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
     for r in result["sessions"]:
         lines.append(f"{r['session']:>7} {r['severity']:>8.3f} {f(r['gps_own_unassisted'], '{:.2f}'):>19} "
-                     f"{f(r['gps_own_assisted'], '{:.2f}'):>17} {r['apd_unassisted']:>15.4f} {r['apd_assisted']:>13.4f} "
+                     f"{f(r['gps_own_assisted'], '{:.2f}'):>17} {r['apd_unassisted']:>15.4f} "
+                     f"{r['apd_assisted']:>13.4f} "
                      f"{r['torque_rms']:>11.2f}")
     return "\n".join(lines)
