@@ -78,10 +78,13 @@ class DriveConfig:
     kp_max: float = 200.0
     heartbeat_period: float = 0.1
     temperature: float = 35.0
+    idle_mode: str = "safe"  # before the first valid command: "safe" (the safe law) or "zero" (transparent)
 
     def __post_init__(self) -> None:
         if self.safe_mode not in ("damping", "zero"):
             raise InputError(f"drive.safe_mode: 'damping' or 'zero', got {self.safe_mode!r}")
+        if self.idle_mode not in ("safe", "zero"):
+            raise InputError(f"drive.idle_mode: 'safe' or 'zero', got {self.idle_mode!r}")
         checks = {"watchdog_timeout": self.watchdog_timeout > 0, "torque_lag": self.torque_lag >= 0,
                   "damping_max": self.damping_max > 0, "safe_damping": 0 <= self.safe_damping <= self.damping_max,
                   "kp_max": self.kp_max >= 0, "heartbeat_period": self.heartbeat_period > 0}
@@ -271,6 +274,8 @@ class DriveNode(ClockedListener):
             if not (math.isfinite(q) and math.isfinite(qd)):
                 self.counters["sensor_faults"] += 1
                 tau_ref = 0.0
+            elif self.last_valid is None and not self.faults and self.config.idle_mode == "zero":
+                tau_ref = 0.0  # transparent until the first command arrives
             elif self.safe:
                 tau_ref = -self._safe_damping * qd if self._safe_mode == "damping" else 0.0
             elif not self.motor_on:

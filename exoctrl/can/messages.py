@@ -28,7 +28,11 @@ from pathlib import Path
 from exoctrl.errors import InputError
 
 #: Message kinds and the role of the node number n in their ids (``base + n``).
-KINDS = ("EStop", "Command", "Feedback", "Parameter", "Heartbeat")
+KINDS = ("EStop", "Command", "Feedback", "Parameter", "Heartbeat", "FootSwitch")
+#: Kinds with one fixed id (no node number); ``FootSwitch`` is optional (older DBCs lack it: a host that
+#: reads contact from the bus checks :meth:`MessageSet.has`).
+FIXED_ID_KINDS = ("EStop", "FootSwitch")
+OPTIONAL_KINDS = frozenset({"FootSwitch"})
 MAX_NODE_ID = 15
 
 
@@ -456,30 +460,35 @@ class MessageSet:
                                      f"{kind} messages")
             else:
                 self.layouts[kind], self.bases[kind] = layout, base
-        missing = set(KINDS) - set(self.layouts)
+        missing = set(KINDS) - set(self.layouts) - OPTIONAL_KINDS
         if missing:
             raise InputError(f"{self.path}: missing message kinds {sorted(missing)}")
         for kind, order in SIGNAL_ORDER.items():
-            if self.layouts[kind].signal_names != order:
+            if kind in self.layouts and self.layouts[kind].signal_names != order:
                 raise InputError(f"{self.path}: {kind} signals must be {order} (in this order), "
                                  f"got {self.layouts[kind].signal_names}")
 
+    def has(self, kind: str) -> bool:
+        """Whether the DBC defines message kind ``kind``."""
+        return kind in self.layouts
+
     def frame_id(self, kind: str, node: int = 0) -> int:
-        return self.bases[kind] + (0 if kind == "EStop" else node)
+        return self.bases[kind] + (0 if kind in FIXED_ID_KINDS else node)
 
     def classify(self, arbitration_id: int) -> tuple[str, int] | None:
         """(kind, node) of an id of this message set, or None."""
-        if arbitration_id == self.bases["EStop"]:
-            return "EStop", 0
+        for kind in FIXED_ID_KINDS:
+            if arbitration_id == self.bases.get(kind):
+                return kind, 0
         for kind, base in self.bases.items():
             node = arbitration_id - base
-            if kind != "EStop" and 0 <= node <= MAX_NODE_ID and (node > 0 or kind == "Heartbeat"):
+            if kind not in FIXED_ID_KINDS and 0 <= node <= MAX_NODE_ID and (node > 0 or kind == "Heartbeat"):
                 return kind, node
         return None
 
     def cantools_message(self, kind: str, node: int):
         """The cantools message describing ``kind`` (for tools and cross-checks)."""
-        return self.db.get_message_by_name(kind if kind == "EStop" else f"{kind}_{node}")
+        return self.db.get_message_by_name(kind if kind in FIXED_ID_KINDS else f"{kind}_{node}")
 
 
 #: Signal order the per-tick code relies on (``encode_seq`` / ``decode_seq``), checked when a DBC is loaded.
@@ -490,6 +499,7 @@ SIGNAL_ORDER = {
     "Parameter": ("Index", "Counter", "Value"),
     "Heartbeat": ("State", "Counter"),
     "EStop": ("Source", "Reason"),
+    "FootSwitch": ("ContactLeft", "ContactRight", "Counter"),
 }
 
 

@@ -30,6 +30,9 @@ class LoopStats:
     late_median_us: float = 0.0
     late_p99_us: float = 0.0
     late_max_us: float = 0.0
+    period_median_us: float = 0.0
+    period_p99_us: float = 0.0
+    period_max_us: float = 0.0
 
     def summary(self) -> str:
         return (
@@ -73,7 +76,9 @@ class RealTimeLoop:
         n_keep = self.keep if limit == math.inf else max(1, min(self.keep, int(limit)))
         work = np.zeros(n_keep)
         late = np.zeros(n_keep)
-        stats = LoopStats()
+        period = np.zeros(n_keep)
+        prev_start = None
+        stats = self.stats = LoopStats()  # live: ``loop.stats.overruns`` is current while it runs
         clock = time.perf_counter
         i = 0
         try:
@@ -95,6 +100,9 @@ class RealTimeLoop:
                     w0 = clock()
                     t = w0 - t_start
                     late[i % n_keep] = t - next_t
+                    if prev_start is not None:
+                        period[(i - 1) % n_keep] = t - prev_start
+                    prev_start = t
                     go_on = tick(t)
                     w1 = clock()
                     work[i % n_keep] = w1 - w0
@@ -121,4 +129,8 @@ class RealTimeLoop:
                 float(np.median(w)), float(np.percentile(w, 99)), float(w.max()))
             stats.late_median_us, stats.late_p99_us, stats.late_max_us = (
                 float(np.median(lt)), float(np.percentile(lt, 99)), float(lt.max()))
+            if not self.offline and i > 1:
+                p = period[:min(i - 1, n_keep)] * 1e6
+                stats.period_median_us, stats.period_p99_us, stats.period_max_us = (
+                    float(np.median(p)), float(np.percentile(p, 99)), float(p.max()))
         return stats

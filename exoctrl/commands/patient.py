@@ -1,0 +1,247 @@
+"""``exoctrl patient``: the simulated patient, the four drives and the foot switches as a separate process on
+a python-can bus, in wall-clock time (the hardware-in-the-loop counterpart of ``exoctrl run``).
+
+Every 1 ms of wall clock: hand the frames waiting on the bus to the drives (decode, checks, counters,
+watchdog: ``sim.drives``), take their torques, step MuJoCo by 1 ms, publish each drive's feedback (and its
+heartbeat every 100 ms) and the foot-switch frame. MuJoCo runs far faster than real time, so the loop
+sleeps to the clock (``RealTimeLoop``); ``lag_p99_ms`` is how late the steps started. Until the first valid
+command the drives are transparent (zero torque); after it, a drive that gets no valid command for 10 ms
+latches its watchdog fault and applies its safe law (damping) until the host clears it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+HELP = "The simulated patient and its drives as a separate process on a CAN bus, in wall-clock time"
+
+SUPPORTED_FAULTS = ("bus-silence", "drop", "garbage")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bus", help="INTERFACE[:CHANNEL], e.g. remote:ws://127.0.0.1:54701/ (or [bus] in --config)")
+    parser.add_argument("--config", help="scenario TOML file (its patient, treadmill and bus tables)")
+    parser.add_argument("--patient", help="subject S1..S7")
+    parser.add_argument("--pathology", help="NAME[:SEVERITY], e.g. ankle-mass:0.5, or none")
+    parser.add_argument("--cadence", type=float, help="steps/min")
+    parser.add_argument("--duration", type=float, help="seconds (default: until SIGINT / SIGTERM, at most 600 "
+                        "recorded for the outcomes)")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
+                        help="bus-silence@T[:DURATION] (no feedback), drop:PROB (feedback frames), "
+                             "garbage:FRAMES_PER_S (random frames on the bus); repeatable")
+    parser.add_argument("--reference", help="reference policy for the outcomes' APD (default: the shipped one)")
+    parser.add_argument("--dbc", help="CAN database (default: robots/hipknee_exo/exoctrl.dbc)")
+    parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
+    parser.add_argument("--gps-own", action="store_true", help="also score gps_own (simulates the subject's "
+                        "healthy twin once, cached)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def _scenario(args: argparse.Namespace):
+    from exoctrl.commands.simulate import scenario_from_args
+
+    ns = argparse.Namespace(config=args.config, patient=args.patient, pathology=args.pathology, controller="none",
+                            duration=args.duration, cadence=args.cadence, seed=args.seed, inject=args.inject,
+                            reference=args.reference)
+    return scenario_from_args(ns)
+
+
+def bus_config(args: argparse.Namespace, scenario) -> dict:
+    from exoctrl.errors import InputError
+    from exoctrl.host import known_interface, parse_bus
+
+    if args.bus:
+        cfg = parse_bus(args.bus, fd=not args.no_fd)
+    elif args.config and scenario.bus.get("interface") not in (None, "exoctrl-sim"):
+        cfg = dict(scenario.bus)
+    else:
+        raise InputError("--bus: required (INTERFACE[:CHANNEL]) unless --config has a [bus] table")
+    known_interface(cfg)
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from exoctrl.can.config import can_config
+    from exoctrl.can.faults import random_frames
+    from exoctrl.can.footswitch import FootSwitchSender
+    from exoctrl.can.host import FAULT_WATCHDOG
+    from exoctrl.can.messages import MessageSet, default_message_set
+    from exoctrl.can.transport import open_bus
+    from exoctrl.control.loop import RealTimeLoop
+    from exoctrl.control.phase import EventPhaseEstimator
+    from exoctrl.control.types import Sensors
+    from exoctrl.errors import InputError
+    from sim.closed_loop import GARBAGE_IDS, RunResult, Trace
+    from sim.drives import DriveArray, DriveConfig
+    from sim.patient import PatientSim
+    from sim.rehab import load_reference
+
+    scenario = _scenario(args)
+    bad = [f.kind for f in scenario.faults if f.kind not in SUPPORTED_FAULTS]
+    if bad:
+        raise InputError(f"--inject {bad[0]}: not supported by exoctrl patient (use {', '.join(SUPPORTED_FAULTS)})")
+    reference = load_reference(scenario.reference)
+    messages = MessageSet(args.dbc) if args.dbc else default_message_set()
+    if not messages.has("FootSwitch"):
+        raise InputError(f"{messages.path}: DBC has no FootSwitch message")
+    cfg_bus = bus_config(args, scenario)
+    can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
+    pathology = None if scenario.pathology == "none" else f"{scenario.pathology}:{scenario.severity:g}"
+    patient = PatientSim(scenario.subject, pathology, cadence=scenario.cadence_at(0.0), seed=scenario.seed,
+                         physics_dt=0.001, strength=scenario.strength, policy=scenario.policy)
+    bus = open_bus(cfg_bus)
+    dt = 0.001
+    try:
+        drive_cfg = DriveConfig(safe_damping=can_cfg.safe_damping, damping_max=can_cfg.damping_max, idle_mode="zero")
+        drives = DriveArray(bus, can_cfg, drive_cfg, messages)
+        feet = FootSwitchSender(bus, messages, fd=can_cfg.fd)
+        estimator = EventPhaseEstimator(tuple(reference.phase_boundaries))
+        sensors = Sensors()
+        n_rec = int(round(min(args.duration or 600.0, 600.0) / dt)) + 1
+        tr = Trace.empty(n_rec)
+        silences = [(f.at, f.duration) for f in scenario.faults if f.kind == "bus-silence"]
+        drop = next((f.value for f in scenario.faults if f.kind == "drop"), 0.0)
+        garbage_rate = sum(f.value for f in scenario.faults if f.kind == "garbage")
+        rng = np.random.default_rng(scenario.seed + 2)
+        state = patient.reset()
+        nodes = drives.nodes
+        last_faults = [0] * len(nodes)
+        latencies: list[float] = []
+        lag = np.zeros(n_rec)
+        stats = {"silenced": 0, "dropped": 0, "garbage_sent": 0}
+        loop = RealTimeLoop(dt)
+        clock = time.perf_counter
+        i_box = [0]
+        cadence = [scenario.cadence_at(0.0)]
+
+        def tick(t_loop: float) -> None:
+            nonlocal state
+            i = i_box[0]
+            t = clock() - t0
+            want = scenario.cadence_at(t)
+            if want != cadence[0]:
+                patient.set_cadence(want)
+                cadence[0] = want
+            drives.poll(t)
+            tau = drives.update(t, state.q, state.qd)
+            for j, d in enumerate(nodes):
+                wd = d.faults & FAULT_WATCHDOG
+                if wd and not last_faults[j] and d.last_valid is not None:
+                    latencies.append(1e3 * (t - d.last_valid))
+                last_faults[j] = wd
+            if i < n_rec:
+                sensors.t = t
+                sensors.contact[:] = state.contact
+                est = estimator.update(t, sensors)
+                tr.time[i], tr.q[i], tr.qd[i], tr.contact[i] = i * dt, state.q, state.qd, state.contact
+                tr.torque[i] = tau
+                tr.phase_est[i], tr.phase_valid[i] = est.fraction, est.valid
+                tr.phase_true[i], tr.drive_safe[i] = state.phase, drives.safe
+                tr.foot_x[i] = state.foot_pos[:, 0]
+                tr.constraint_true[i] = state.A
+                tr.torque_demand[i] = drives.demand
+                tr.n = i + 1
+                lag[i] = t - t_loop
+            state = patient.step(tau)
+            if any(s <= t < s + d for s, d in silences):
+                stats["silenced"] += 1
+            elif drop and rng.random() < drop:
+                stats["dropped"] += 1
+            else:
+                drives.publish(t, state.q, state.qd)
+            feet.send(bool(state.contact[0]), bool(state.contact[1]), t)
+            if garbage_rate > 0:
+                for msg in random_frames(rng, int(rng.poisson(garbage_rate * dt)), ids=GARBAGE_IDS, t0=t):
+                    bus.send(msg)
+                    stats["garbage_sent"] += 1
+            i_box[0] = i + 1
+
+        print(f"exoctrl patient: running {scenario.subject} at {cadence[0]:g} steps/min on {cfg_bus.get('interface')}"
+              f":{cfg_bus.get('channel', '')}", file=sys.stderr, flush=True)
+        wall0 = t0 = clock()
+        loop_stats = loop.run(tick, duration=args.duration)
+        wall = clock() - wall0
+    finally:
+        _shutdown(bus)
+    n = tr.n
+    status = drives.status()
+    from exoctrl.can.host import JOINTS
+
+    counters = {j: status[j]["counters"] for j in JOINTS}
+    total = lambda key: int(sum(c[key] for c in counters.values()))  # noqa: E731
+    summary = _outcomes(scenario, reference, tr.trimmed(), RunResult, status, wall, latencies, args)
+    lag_ms = lag[:n] * 1e3
+    result = {
+        "ticks": loop_stats.ticks,
+        "commands_received": total("accepted"),
+        "frames_rejected": total("rejected"),
+        "frames_foreign": int(status["foreign"]),
+        "watchdog_events": total("watchdog_events"),
+        "watchdog_latency_ms": round(max(latencies), 3) if latencies else None,
+        "watchdog_latencies_ms": [round(x, 3) for x in latencies],
+        "estops": total("estops"),
+        "lag_p99_ms": round(float(np.percentile(lag_ms, 99)), 4) if n else None,
+        "lag_max_ms": round(float(lag_ms.max()), 4) if n else None,
+        "overruns": loop_stats.overruns,
+        "period_p50_ms": round(loop_stats.period_median_us / 1e3, 4),
+        "period_p99_ms": round(loop_stats.period_p99_us / 1e3, 4),
+        "stopped_by": loop_stats.stopped_by,
+        "drives": {j: {"safe": status[j]["safe"], "faults": status[j]["faults"], "counters": counters[j]}
+                   for j in JOINTS},
+        "footswitch_frames": feet.sent,
+        "injected": stats,
+        "summary": summary,
+    }
+    if args.json:
+        print(json.dumps(result, default=lambda o: None if isinstance(o, float) and not math.isfinite(o) else str(o)))
+    else:
+        print(f"exoctrl patient: {result['ticks']} ticks ({result['stopped_by']}), {result['commands_received']} "
+              f"commands accepted, {result['frames_rejected']} rejected, {result['watchdog_events']} watchdog events "
+              f"(max latency {result['watchdog_latency_ms']} ms), lag p99 {result['lag_p99_ms']} ms; gps_normative "
+              f"{summary.get('gps_normative')}, cadence {summary.get('cadence')}")
+    sys.stdout.flush()
+    return 0
+
+
+def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, args) -> dict:
+    """The outcome keys of ``exoctrl simulate`` (``sim.outcomes.summarise``) on the recorded walk; APD with
+    the patient's N_k calibrated from the walk itself (the host's calibration is not known here)."""
+    from exoctrl.errors import InputError
+    from sim.closed_loop import calibrate_constraints
+    from sim.outcomes import stride_table, summarise
+    from sim.rehab import SETTLE
+
+    result = RunResult(scenario=scenario, controller="hil", trace=trace, controller_stats={},
+                       host_status={"counters": {"rejected": 0}}, drive_status=status, bus_faults={},
+                       watchdog={"max_latency_ms": max(latencies) if latencies else None, "silences": 0, "safe": 0},
+                       wall_seconds=wall)
+    own = None
+    if args.gps_own:
+        from sim.healthy import healthy_mean_curves
+
+        own = healthy_mean_curves(scenario)
+    try:
+        rows = calibrate_constraints(trace, tuple(reference.phase_boundaries), subject=scenario.subject,
+                                     settle=min(SETTLE, 1.0), segment_length_error=scenario.segment_length_error)
+        strides = stride_table(result, reference, rows.rows_[0], own)
+    except (InputError, ValueError, IndexError):
+        strides = []
+    try:
+        return summarise(result, strides, settle=SETTLE if trace.n * 0.001 > SETTLE + 2 else 0.0, own=own)
+    except (ValueError, IndexError, ZeroDivisionError) as exc:
+        return {"error": f"outcomes: {exc}"}
+
+
+def _shutdown(bus) -> None:
+    """Close the bus; a server that already went away (python-can-remote) is not an error here."""
+    try:
+        bus.shutdown()
+    except OSError:
+        pass

@@ -1,0 +1,170 @@
+"""``exoctrl run``: the controller as it runs on the exoskeleton's computer (``exoctrl.host.DeviceHost``) on
+any python-can bus, at 1 kHz in wall-clock time. See the README section "On the device"."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+HELP = "Run the controller in real time against the drives on a CAN bus (the device host process)"
+
+CALIBRATION_FORMAT = "exoctrl-calibration-1"
+CLEAN_STOPS = ("duration", "SIGINT", "SIGTERM")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bus", help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, pcan:PCAN_USBBUS1, "
+                        "remote:ws://127.0.0.1:54701/, ...; the channel is everything after the first colon), "
+                        "or a [bus] table in --config")
+    parser.add_argument("--config", help="scenario TOML file: its [controller] section (kind and gains) and [bus]")
+    parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
+    parser.add_argument("--controller", help="nullspace, path, template or none")
+    parser.add_argument("--patient", help="subject S1..S7: the nominal leg model for the calibration")
+    parser.add_argument("--cadence", type=float, help="steps/min (the template controller's timing)")
+    parser.add_argument("--duration", type=float, help="seconds (default: until SIGINT / SIGTERM)")
+    parser.add_argument("--calibration", type=float, metavar="S",
+                        help="seconds of unassisted walk first, to calibrate the patient's N_k (nullspace)")
+    parser.add_argument("--calibration-file", help="load a saved calibration instead of walking for it")
+    parser.add_argument("--save-calibration", default="exoctrl-calibration.json",
+                        help="where a new calibration is saved (default: %(default)s)")
+    parser.add_argument("--log", help="CAN log of every frame (.asc or .blf)")
+    parser.add_argument("--dbc", help="CAN database (default: robots/hipknee_exo/exoctrl.dbc)")
+    parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
+    parser.add_argument("--wait", type=float, default=10.0, help="seconds to wait for every drive's heartbeat")
+    parser.add_argument("--stale-stop", type=float, default=0.5,
+                        help="stop when any drive's feedback is older than this (s)")
+    parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each tick")
+    parser.add_argument("--quiet", action="store_true", help="no status line")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object at exit")
+
+
+def _scenario(args: argparse.Namespace):
+    from exoctrl.commands.simulate import scenario_from_args
+
+    ns = argparse.Namespace(config=args.config, patient=args.patient, pathology=None, controller=args.controller,
+                            duration=None, cadence=args.cadence, seed=None, inject=[], reference=args.reference)
+    return scenario_from_args(ns)
+
+
+def reference_digest(scenario) -> str:
+    from sim.rehab import DEFAULT_REFERENCE
+
+    path = Path(DEFAULT_REFERENCE if str(scenario.reference) == "default" else scenario.reference)
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for p in files:
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def load_calibration(path: str, scenario, reference, digest: str):
+    """The rows of a saved calibration; :class:`InputError` for another subject, reference or format."""
+    from exoctrl.control.constraints import PhaseConstraints
+    from exoctrl.errors import InputError
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not a calibration file ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
+        raise InputError(f"{path}: not an exoctrl calibration file (format {CALIBRATION_FORMAT})")
+    if data.get("subject") != scenario.subject:
+        raise InputError(f"{path}: calibration is for subject {data.get('subject')!r}, not {scenario.subject!r}")
+    if data.get("reference_sha256") != digest:
+        raise InputError(f"{path}: calibration was made with another reference policy ({data.get('reference')!r})")
+    if tuple(data.get("boundaries", ())) != tuple(reference.phase_boundaries):
+        raise InputError(f"{path}: phase boundaries {data.get('boundaries')} differ from the reference's")
+    try:
+        return PhaseConstraints(data["rows"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"{path}: rows: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from exoctrl.can.config import can_config
+    from exoctrl.can.messages import MessageSet, default_message_set
+    from exoctrl.can.transport import BusLog, open_bus
+    from exoctrl.commands.patient import _shutdown, bus_config
+    from exoctrl.control.config import AssistConfig
+    from exoctrl.errors import InputError
+    from exoctrl.fileio import atomic_write
+    from exoctrl.host import DeviceHost
+    from sim.closed_loop import Trace, build_controller, calibrate_constraints
+    from sim.rehab import SETTLE, load_reference
+
+    scenario = _scenario(args)
+    kind = scenario.controller
+    reference = load_reference(scenario.reference)
+    boundaries = tuple(reference.phase_boundaries)
+    digest = reference_digest(scenario)
+    messages = MessageSet(args.dbc) if args.dbc else default_message_set()
+    if not messages.has("FootSwitch"):
+        raise InputError(f"{messages.path}: DBC has no FootSwitch message (foot contact comes from the bus)")
+    gains = dict(scenario.gains)
+    gains.setdefault("dt", 0.001)
+    assist = AssistConfig.from_mapping(gains)
+    constraints = None
+    if args.calibration_file:
+        constraints = load_calibration(args.calibration_file, scenario, reference, digest)
+    elif kind == "nullspace" and not args.calibration:
+        raise InputError("--calibration S or --calibration-file: the nullspace controller needs the patient's N_k")
+    if args.calibration is not None and not 2.0 <= args.calibration <= 600.0:
+        raise InputError(f"--calibration {args.calibration:g}: seconds of walk, 2..600")
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration {args.duration:g}: must be positive")
+    cfg_bus = bus_config(args, scenario)
+    can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
+
+    def make(kind_: str, rows=None):
+        return build_controller(kind_, assist, reference=reference, constraints=rows, cadence=scenario.cadence_at(0.0))
+
+    walk = args.calibration if (args.calibration and constraints is None) else None
+    first = make("none") if walk else make(kind, constraints)
+    saved: dict = {}
+
+    def calibrate(rec: dict):
+        n = len(rec["time"])
+        tr = Trace.empty(n)
+        for key in ("time", "q", "qd", "phase_est", "phase_valid", "faults"):
+            getattr(tr, key)[:] = rec[key]
+        tr.n = n
+        rows = calibrate_constraints(tr, boundaries, subject=scenario.subject, settle=min(SETTLE, walk / 2),
+                                     segment_length_error=scenario.segment_length_error)
+        path = Path(args.save_calibration)
+        atomic_write(path, json.dumps({"format": CALIBRATION_FORMAT, "subject": scenario.subject,
+                                       "reference": str(scenario.reference), "reference_sha256": digest,
+                                       "boundaries": list(boundaries), "method": "kinematic", "walk_s": walk,
+                                       "rows": rows.rows_.tolist()}, indent=2))
+        saved["path"] = str(path)
+        return make(kind, rows)
+
+    bus = open_bus(cfg_bus)
+    log = None
+    try:
+        log = BusLog(cfg_bus, args.log) if args.log else None
+        host = DeviceHost(bus, can_cfg, messages, spin=args.spin, stale_stop=args.stale_stop, log=log,
+                          status=None if args.quiet else sys.stderr)
+        waited = host.wait_for_drives(args.wait)
+        summary = host.run(first, duration=args.duration, calibration=(walk, calibrate) if walk else None)
+        summary["waited_for_drives_s"] = round(waited, 3)
+    finally:
+        if log is not None:
+            log.close()
+        _shutdown(bus)
+    summary["controller_kind"] = kind
+    summary["calibration_file"] = saved.get("path") or args.calibration_file
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        print(f"exoctrl run: {summary['ticks']} ticks ({summary['stopped_by']}), {summary['overruns']} overruns, "
+              f"period p50 {summary['period_p50_ms']} ms p99 {summary['period_p99_ms']} ms max "
+              f"{summary['period_max_ms']} ms, watchdog events {summary['watchdog_events']}, faults {summary['faults']}")
+    sys.stdout.flush()
+    if summary["stopped_by"] not in CLEAN_STOPS:
+        print(f"exoctrl run: stopped by {summary['stopped_by']}"
+              + (f": {summary['calibration_error']}" if summary.get("calibration_error") else ""), file=sys.stderr)
+        return 1
+    return 0

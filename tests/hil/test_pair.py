@@ -1,0 +1,121 @@
+"""``exoctrl run`` + ``exoctrl patient`` as two processes on python-can-remote's server, all on 127.0.0.1.
+
+Each test starts its own server on a free loopback port, runs the pair for a few seconds and kills every
+child in a ``finally``. Behaviour only (commands applied, watchdogs tripped, E-stop seen), never timings.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("can_remote")
+
+from exoctrl.can.hil import Processes, free_port, remote_url  # noqa: E402
+
+PATIENT_S = 10  # the patient's own duration: it stops by itself
+
+
+def _last_json(text: str) -> dict:
+    lines = [ln for ln in text.splitlines() if ln.startswith("{")]
+    assert lines, text[-2000:]
+    return json.loads(lines[-1])
+
+
+@pytest.fixture
+def pair(tmp_path):
+    procs = Processes(tmp_path)
+    port = free_port()
+    try:
+        procs.server(port)
+        url = remote_url(port)
+        procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration", str(PATIENT_S),
+                                  "--json"])
+        assert procs.wait_for("patient", "exoctrl patient: running", 60), procs.text("patient", "err")
+        yield procs, url
+    finally:
+        procs.close()
+
+
+def _start_host(procs, url, *extra):
+    procs.exoctrl("host", ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", "template",
+                           "--duration", "30", "--json", *extra])
+    assert procs.wait_for("host", "exoctrl run: assisting", 30), procs.text("host", "err")
+
+
+def _garbage(url: str, seconds: float) -> list[str]:
+    code = (
+        "import can, time, numpy as np\n"
+        "from exoctrl.can.faults import random_frames\n"
+        f"bus = can.Bus(interface='remote', channel={url!r}, fd=True)\n"
+        "rng = np.random.default_rng(5)\n"
+        "ids = [0x101, 0x102, 0x103, 0x104, 0x181, 0x182, 0x183, 0x184, 0x1F0]\n"
+        f"end = time.monotonic() + {seconds}\n"
+        "while time.monotonic() < end:\n"
+        "    for m in random_frames(rng, 5, ids=ids):\n"
+        "        bus.send(m)\n"
+        "    time.sleep(0.01)\n"
+        "bus.shutdown()\n")
+    return [sys.executable, "-c", code]
+
+
+def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair):
+    procs, url = pair
+    _start_host(procs, url)
+    procs.start("garbage", _garbage(url, 1.0))
+    assert procs.wait("garbage", 30) == 0, procs.text("garbage", "err")
+    time.sleep(1.0)
+    procs.signal("host", signal.SIGINT)
+    assert procs.wait("host", 30) == 0, procs.text("host", "err")[-2000:]
+    host = _last_json(procs.text("host"))
+    assert host["stopped_by"] == "SIGINT"
+    assert host["ticks"] > 1000 and host["commands_sent"] > 4000
+    assert host["can"]["estopped"] is True
+    assert host["faults"]["frames_rejected"] > 0  # garbage on feedback / foot-switch ids
+    for key in ("ticks", "overruns", "period_p50_ms", "period_p99_ms", "period_max_ms", "faults", "watchdog_events",
+                "stopped_by", "log"):
+        assert key in host
+    assert procs.wait("patient", 60) == 0, procs.text("patient", "err")[-2000:]
+    patient = _last_json(procs.text("patient"))
+    assert patient["commands_received"] > 4000  # every drive applied commands
+    for joint, d in patient["drives"].items():
+        assert d["counters"]["accepted"] > 1000, joint
+        assert d["counters"]["estops"] >= 1, joint  # the E-stop frame reached every drive
+        assert d["safe"], joint
+    assert patient["frames_rejected"] > 0  # garbage on command ids: checksum / counter
+    for key in ("ticks", "commands_received", "frames_rejected", "watchdog_events", "watchdog_latency_ms",
+                "lag_p99_ms", "summary"):
+        assert key in patient
+    assert "gps_normative" in patient["summary"]
+
+
+def test_host_sigkill_trips_every_drive_watchdog(pair):
+    procs, url = pair
+    _start_host(procs, url)
+    time.sleep(1.0)
+    procs.signal("host", signal.SIGKILL)
+    procs.wait("host", 10)
+    assert procs.wait("patient", 60) == 0, procs.text("patient", "err")[-2000:]
+    patient = _last_json(procs.text("patient"))
+    for joint, d in patient["drives"].items():
+        assert d["counters"]["watchdog_events"] >= 1, joint
+        assert d["counters"]["estops"] == 0, joint  # nobody sent an E-stop: the watchdog did it
+        assert d["safe"], joint
+    assert patient["watchdog_events"] >= 4
+    assert patient["watchdog_latency_ms"] is not None
+
+
+def test_patient_killed_host_flags_stale_feedback_and_stops(pair):
+    procs, url = pair
+    _start_host(procs, url)
+    time.sleep(1.0)
+    procs.signal("patient", signal.SIGKILL)
+    assert procs.wait("host", 30) == 1
+    host = _last_json(procs.text("host"))
+    assert host["stopped_by"] == "stale-feedback"
+    assert host["faults"]["host_safe_events"] >= 1  # safe commands went out before the stop
+    assert host["can"]["estopped"] is True
