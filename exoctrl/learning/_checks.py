@@ -4,7 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 
-from exoctrl.errors import InputError
+from exoctrl.errors import InputError, NotFittedError
+
+
+def check_fitted(estimator: object, attribute: str) -> None:
+    """NotFittedError naming the estimator when ``attribute`` (set by ``fit``) is missing."""
+    if not hasattr(estimator, attribute):
+        raise NotFittedError(f"{type(estimator).__name__} is not fitted yet: call fit first")
+
+
+def check_param(name: str, value: object, ok: bool, expected: str, owner: str) -> None:
+    """InputError naming the hyperparameter ``name`` of ``owner`` when ``ok`` is False."""
+    if not ok:
+        raise InputError(f"{owner}: {name}={value!r} is invalid; expected {expected}")
+
+
+def is_int(value: object, minimum: int) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= minimum
+
+
+def is_number(value: object, minimum: float, strict: bool = False) -> bool:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(value) and (value > minimum if strict else value >= minimum))
 
 
 def as_matrix(a: object, name: str, *, where: str = "", cols: int | None = None, min_rows: int = 1) -> np.ndarray:

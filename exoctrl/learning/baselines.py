@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import as_matrix, not_constant, pair
+from exoctrl.learning._checks import as_matrix, check_fitted, check_param, is_int, is_number, not_constant, pair
 from exoctrl.learning._linalg import ridge_regression, single_threaded_blas
 from exoctrl.learning.rbf import RBFBasis
 
@@ -18,7 +18,7 @@ class DirectPolicy:
     ``variance_`` is the total variance of f over its training states, the analogue of sigma^2_pi_ref.
     """
 
-    def __init__(self, model: str = "linear", n_basis: int = 100, regularisation: float = 1e-6,
+    def __init__(self, model: str = "linear", *, n_basis: int = 100, regularisation: float = 1e-6,
                  random_state: int | np.random.Generator | None = 0) -> None:
         self.model = model
         self.n_basis = n_basis
@@ -31,8 +31,10 @@ class DirectPolicy:
         return self.basis_.transform(X)
 
     def fit(self, X: object, U: object) -> DirectPolicy:
-        if self.model not in ("linear", "rbf"):
-            raise InputError(f"DirectPolicy: model must be 'linear' or 'rbf', got {self.model!r}")
+        owner = "DirectPolicy"
+        check_param("model", self.model, self.model in ("linear", "rbf"), "'linear' or 'rbf'", owner)
+        check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
+        check_param("regularisation", self.regularisation, is_number(self.regularisation, 0), "a number >= 0", owner)
         X, U = pair(X, U)
         not_constant(X, "X")
         with single_threaded_blas():
@@ -46,24 +48,32 @@ class DirectPolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
+        """f(x) (n, m) at states X (n, d)."""
+        check_fitted(self, "weights_")
         X = as_matrix(X, "X", cols=self.weights_.shape[1] - 1 if self.model == "linear" else None)
         return self._features(X) @ self.weights_.T
 
     def difference(self, X: object, U: object) -> float:
         """Joint-space difference of a new subject to this baseline, normalised like the APD (Eq. 9):
         ``(1 / (I var_)) sum_i |u_i - f(x_i)|^2`` over all I samples of (X, U)."""
+        check_fitted(self, "weights_")
         X, U = pair(X, U, min_rows=1, u_cols=self.weights_.shape[0])
         return float(((U - self.predict(X)) ** 2).sum(axis=1).mean() / self.variance_)
 
     def state(self) -> dict[str, np.ndarray]:
-        out = {"weights": self.weights_, "variance": np.array(self.variance_)}
+        """Arrays of the fitted baseline and its regularisation (for saving)."""
+        check_fitted(self, "weights_")
+        out = {"weights": self.weights_, "variance": np.array(self.variance_),
+               "regularisation": np.array(self.regularisation)}
         if self.model == "rbf":
             out.update(self.basis_.state())
         return out
 
     @classmethod
     def from_state(cls, model: str, state: dict[str, np.ndarray]) -> DirectPolicy:
-        policy = cls(model=model)
+        """The baseline saved by :meth:`state` (files without the regularisation get the default)."""
+        policy = cls(model=model, regularisation=float(state["regularisation"]) if "regularisation" in state
+                     else 1e-6)
         if model == "rbf":
             policy.basis_ = RBFBasis.from_state(state)
             policy.n_basis = policy.basis_.n_basis_

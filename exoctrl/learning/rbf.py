@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import as_matrix, not_constant, seed_sequence
+from exoctrl.learning._checks import (as_matrix, check_fitted, check_param, is_int, is_number, not_constant,
+                                      seed_sequence)
 
 _KMEANS_MAX_POINTS = 5000  # k-means on a random subset: centres of 100 RBFs need no more
 # Kernels below exp(-30) ~ 1e-13 (relative to the nearest centre) are set to exactly 0: left alone they
@@ -59,8 +60,8 @@ class RBFBasis:
     exponential), so a state far from every centre still gets finite features that sum to one.
     """
 
-    def __init__(self, n_basis: int = 25, centres: str = "kmeans", width: float | str = "auto",
-                 random_state: int | np.random.Generator | None = None, *, width_factor: float = 2.0) -> None:
+    def __init__(self, n_basis: int = 25, *, centres: str = "kmeans", width: float | str = "auto",
+                 random_state: int | np.random.Generator | None = None, width_factor: float = 2.0) -> None:
         self.n_basis = n_basis
         self.centres = centres
         self.width = width
@@ -69,10 +70,7 @@ class RBFBasis:
 
     def fit(self, X: object, *, where: str = "") -> RBFBasis:
         X = as_matrix(X, "X", where=where)
-        if self.centres not in ("kmeans", "grid"):
-            raise InputError(f"RBFBasis: centres must be 'kmeans' or 'grid', got {self.centres!r}")
-        if int(self.n_basis) < 1:
-            raise InputError(f"RBFBasis: n_basis must be >= 1, got {self.n_basis}")
+        self._check_params()
         not_constant(X, "X", where=where)
         n_distinct = np.unique(X, axis=0).shape[0]
         if n_distinct < int(self.n_basis):
@@ -84,14 +82,19 @@ class RBFBasis:
             self.centres_ = grid_centres(X, int(self.n_basis))
         self.n_basis_ = self.centres_.shape[0]
         self.width_ = self._width_rule() if isinstance(self.width, str) else float(self.width)
-        if not self.width_ > 0:
-            raise InputError(f"RBFBasis: width must be positive, got {self.width}")
         self._set_scratch()
         return self
 
+    def _check_params(self) -> None:
+        owner = "RBFBasis"
+        check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
+        check_param("centres", self.centres, self.centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
+        check_param("width", self.width, self.width in ("auto", "mean-distance") or is_number(self.width, 0, True),
+                    "'auto', 'mean-distance' or a positive number", owner)
+        check_param("width_factor", self.width_factor, is_number(self.width_factor, 0, True), "a positive number",
+                    owner)
+
     def _width_rule(self) -> float:
-        if self.width not in ("auto", "mean-distance"):
-            raise InputError(f"RBFBasis: width must be 'auto', 'mean-distance' or a number, got {self.width!r}")
         if self.n_basis_ == 1:
             return 1.0
         dist = np.sqrt(((self.centres_[:, None, :] - self.centres_[None, :, :]) ** 2).sum(axis=2))
@@ -108,6 +111,7 @@ class RBFBasis:
 
     def transform(self, X: object) -> np.ndarray:
         """Features (n, J) of states ``X`` (n, d); each row sums to one."""
+        check_fitted(self, "centres_")
         X = as_matrix(X, "X", cols=self.centres_.shape[1])
         out = np.empty((X.shape[0], self.n_basis_))
         for start in range(0, X.shape[0], _CHUNK):  # chunks stay in cache: 3x faster on 150k x 100
@@ -150,15 +154,28 @@ class RBFBasis:
         np.exp(out, out=out)
         return float(out.sum())
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays that define the fitted basis (for saving)."""
-        return {"centres": self.centres_, "width": np.array(self.width_)}
+        """Arrays that define the fitted basis (for saving), with the hyperparameters it was fitted with."""
+        check_fitted(self, "centres_")
+        return {"centres": self.centres_, "width": np.array(self.width_),
+                "width_rule": np.array(str(self.width)), "centre_rule": np.array(self.centres),
+                "width_factor": np.array(self.width_factor)}
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> RBFBasis:
         centres = np.asarray(state["centres"], dtype=float)
-        basis = cls(n_basis=centres.shape[0], width=float(state["width"]))
+        width = str(state["width_rule"]) if "width_rule" in state else float(state["width"])
+        basis = cls(n_basis=centres.shape[0], width=_number_or_rule(width),
+                    centres=str(state["centre_rule"]) if "centre_rule" in state else "kmeans",
+                    width_factor=float(state["width_factor"]) if "width_factor" in state else 2.0)
         basis.centres_ = centres
         basis.n_basis_ = centres.shape[0]
         basis.width_ = float(state["width"])
         basis._set_scratch()
         return basis
+
+
+def _number_or_rule(width: str | float) -> str | float:
+    """A saved width rule: "auto" / "mean-distance", or the number it was given as."""
+    if isinstance(width, str) and width not in ("auto", "mean-distance"):
+        return float(width)
+    return width

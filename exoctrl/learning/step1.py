@@ -8,7 +8,7 @@ import numpy as np
 import scipy.linalg
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import not_constant, pair, seed_sequence
+from exoctrl.learning._checks import check_fitted, check_param, is_int, is_number, not_constant, pair, seed_sequence
 from exoctrl.learning._linalg import ridge_regression, single_threaded_blas
 from exoctrl.learning.rbf import RBFBasis
 
@@ -224,8 +224,8 @@ class NullspaceComponent:
     ``task_fraction_``, ``ambiguity_``, ``identifiable_``, ``n_starts_`` (starting points run).
     """
 
-    def __init__(self, n_basis: int | str = "auto", n_restarts: int = 2,
-                 random_state: int | np.random.Generator | None = None, *,
+    def __init__(self, n_basis: int | str = "auto", *, n_restarts: int = 2,
+                 random_state: int | np.random.Generator | None = None,
                  candidates: tuple[int, ...] = DEFAULT_CANDIDATES, max_samples: int = 1000,
                  regularisation: float = 1e-4, min_task_variation: float = 3.0, min_task_fraction: float = 0.02,
                  max_ambiguity: float = 0.25, ambiguity_cost_ratio: float = 1.5, centres: str = "kmeans",
@@ -254,7 +254,24 @@ class NullspaceComponent:
         with single_threaded_blas():
             return self._fit(X, U, where)
 
+    def _check_params(self) -> None:
+        owner = "NullspaceComponent"
+        check_param("n_basis", self.n_basis, self.n_basis == "auto" or is_int(self.n_basis, 1),
+                    "'auto' or an integer >= 1", owner)
+        check_param("n_restarts", self.n_restarts, is_int(self.n_restarts, 0), "an integer >= 0", owner)
+        check_param("init", self.init, self.init in ("all", "direct"), "'all' or 'direct'", owner)
+        check_param("candidates", self.candidates, bool(self.candidates) and all(is_int(j, 1) for j in
+                    self.candidates), "a non-empty tuple of integers >= 1", owner)
+        for name in ("max_samples", "max_iter"):
+            check_param(name, getattr(self, name), is_int(getattr(self, name), 1), "an integer >= 1", owner)
+        for name in ("regularisation", "min_task_variation", "min_task_fraction"):
+            check_param(name, getattr(self, name), is_number(getattr(self, name), 0), "a number >= 0", owner)
+        for name in ("max_ambiguity", "ambiguity_cost_ratio", "tol", "width_factor"):
+            check_param(name, getattr(self, name), is_number(getattr(self, name), 0, True), "a positive number",
+                        owner)
+
     def _fit(self, X: object, U: object, where: str) -> NullspaceComponent:
+        self._check_params()
         X, U = pair(X, U, where=where)
         ctx = f" in {where}" if where else ""
         not_constant(X, "X", where=where)
@@ -290,7 +307,7 @@ class NullspaceComponent:
         return self
 
     def _basis(self, J: int, rng: np.random.Generator) -> RBFBasis:
-        return RBFBasis(J, self.centres, self.width, random_state=rng, width_factor=self.width_factor)
+        return RBFBasis(J, centres=self.centres, width=self.width, random_state=rng, width_factor=self.width_factor)
 
     def _choose_basis(self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator,
                       where: str) -> tuple[RBFBasis, list[np.ndarray]]:
@@ -368,4 +385,5 @@ class NullspaceComponent:
 
     def predict(self, X: object) -> np.ndarray:
         """u_ns_hat (n, m) at states X."""
+        check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import not_constant, pair
+from exoctrl.learning._checks import check_fitted, check_param, is_int, is_number, not_constant, pair
 from exoctrl.learning._linalg import single_threaded_blas, solve_ridge
 from exoctrl.learning.rbf import RBFBasis
 
@@ -22,8 +22,8 @@ class NullspacePolicy:
     instead of dividing by zero.
     """
 
-    def __init__(self, n_basis: int = 100, regularisation: float = 1e-4,
-                 random_state: int | np.random.Generator | None = None, *, centres: str = "kmeans",
+    def __init__(self, n_basis: int = 100, *, regularisation: float = 1e-4,
+                 random_state: int | np.random.Generator | None = None, centres: str = "kmeans",
                  width: float | str = "auto", width_factor: float = 3.0, min_norm: float = 1e-3) -> None:
         self.n_basis = n_basis
         self.regularisation = regularisation
@@ -38,6 +38,13 @@ class NullspacePolicy:
             return self._fit(X, Uns, where)
 
     def _fit(self, X: object, Uns: object, where: str) -> NullspacePolicy:
+        owner = "NullspacePolicy"
+        check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
+        check_param("centres", self.centres, self.centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
+        check_param("width", self.width, self.width in ("auto", "mean-distance") or is_number(self.width, 0, True),
+                    "'auto', 'mean-distance' or a positive number", owner)
+        check_param("regularisation", self.regularisation, is_number(self.regularisation, 0), "a number >= 0", owner)
+        check_param("min_norm", self.min_norm, is_number(self.min_norm, 0), "a number >= 0", owner)
         X, Uns = pair(X, Uns, where=where, names=("X", "Uns"))
         norms = np.linalg.norm(Uns, axis=1)
         rms = float(np.sqrt(np.mean(norms ** 2)))
@@ -47,7 +54,7 @@ class NullspacePolicy:
             raise InputError(f"Uns{ctx}: all {len(norms)} nullspace components are ~0; Eq. 7 has no data")
         Xk, Uk = X[keep], Uns[keep]
         not_constant(Xk, "X", where=where)
-        self.basis_ = RBFBasis(self.n_basis, self.centres, self.width, self.random_state,
+        self.basis_ = RBFBasis(self.n_basis, centres=self.centres, width=self.width, random_state=self.random_state,
                                width_factor=self.width_factor).fit(Xk, where=where)
         B = self.basis_.transform(Xk)
         unit = Uk / norms[keep, None]
@@ -65,6 +72,8 @@ class NullspacePolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
+        """pi(x) (n, m) at states X (n, d)."""
+        check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T
 
     def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -77,12 +86,20 @@ class NullspacePolicy:
         return out
 
     def state(self) -> dict[str, np.ndarray]:
-        return {**self.basis_.state(), "weights": self.weights_}
+        """Arrays of the fitted policy and the hyperparameters it was fitted with (for saving)."""
+        check_fitted(self, "weights_")
+        return {**self.basis_.state(), "weights": self.weights_, "regularisation": np.array(self.regularisation),
+                "min_norm": np.array(self.min_norm)}
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> NullspacePolicy:
-        policy = cls(n_basis=len(state["centres"]))
-        policy.basis_ = RBFBasis.from_state(state)
+        """The policy saved by :meth:`state` (files without hyperparameters get the defaults)."""
+        basis = RBFBasis.from_state(state)
+        policy = cls(n_basis=len(state["centres"]), centres=basis.centres, width=basis.width,
+                     width_factor=basis.width_factor,
+                     regularisation=float(state["regularisation"]) if "regularisation" in state else 1e-4,
+                     min_norm=float(state["min_norm"]) if "min_norm" in state else 1e-3)
+        policy.basis_ = basis
         policy.weights_ = np.asarray(state["weights"], dtype=float)
         policy.n_skipped_ = 0
         policy._feat = np.empty(policy.basis_.n_basis_)

@@ -230,7 +230,7 @@ def test_estimators_reject_bad_shapes():
         NullspaceComponent(n_basis=2).fit(np.random.default_rng(0).normal(size=(10, 2)), np.arange(10.0))
     with pytest.raises(InputError, match=r"U: not numeric"):
         DirectPolicy().fit(np.zeros((3, 2)), [["a", "b"]] * 3)
-    with pytest.raises(InputError, match=r"model must be 'linear' or 'rbf'"):
+    with pytest.raises(InputError, match=r"DirectPolicy: model='tree' is invalid; expected 'linear' or 'rbf'"):
         DirectPolicy("tree").fit(np.zeros((3, 2)), np.zeros((3, 2)))
 
 
