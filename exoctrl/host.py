@@ -64,6 +64,7 @@ class DeviceHost:
         self.clock = time.perf_counter
         self._fs_id = self.feet.frame_id
         self.loop = RealTimeLoop(self.period, spin=self.spin)
+        self.command_frames = 0  # command frames handed to the bus (4 per tick)
         self.heartbeats_from: set[int] = set()  # node numbers of every Heartbeat seen (wrong ids included)
 
     # ------------------------------------------------------------------ reception
@@ -175,6 +176,7 @@ class DeviceHost:
             ctrl = state["controller"]
             cmd = ctrl.step(sensors)
             host.send_commands(cmd.mode, cmd.velocity, cmd.damping, cmd.torque_ff, t)
+            self.command_frames += n_joints
             if log is not None:
                 log.poll(t)
             # calibration walk: record, then build the assisting controller in a thread
@@ -239,6 +241,7 @@ class DeviceHost:
             "phase": state["phase"],
             "calibration_error": str(state["error"]) if state["error"] is not None else None,
             "commands_sent": int(c["frames_tx"]),
+            "command_frames_sent": self.command_frames - int(c["send_errors"]),
             "feedback_accepted": int(c["accepted"]),
             "footswitch": dict(feet.counters),
             "can": host_status,
@@ -253,6 +256,7 @@ class DeviceHost:
             t = clock()
             self.drain(t)
             host.send_commands(Mode.DAMPING, 0.0, safe_d, 0.0, t)
+            self.command_frames += len(JOINTS)
             if self.log is not None:
                 self.log.poll(t)
             time.sleep(self.period)

@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         latencies: list[float] = []
         lag = np.zeros(n_rec)
         stats = {"silenced": 0, "dropped": 0, "garbage_sent": 0}
-        loop = RealTimeLoop(dt)
+        loop = RealTimeLoop(dt, catch_up=True)  # tick i is wall-clock time i dt: no skipping
         clock = time.perf_counter
         i_box = [0]
         cadence = [scenario.cadence_at(0.0)]
@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
                 tr.constraint_true[i] = state.A
                 tr.torque_demand[i] = drives.demand
                 tr.n = i + 1
-                lag[i] = t - t_loop
+                lag[i] = t - i * dt  # behind the wall clock
             state = patient.step(tau)
             if any(s <= t < s + d for s, d in silences):
                 stats["silenced"] += 1

@@ -50,10 +50,14 @@ class RealTimeLoop:
     busy-waiting, 0 = sleep only, kinder to a shared machine). Up to ``keep`` tick timings are kept for the
     statistics (a ring beyond that)."""
 
-    def __init__(self, period: float = 0.001, offline: bool = False, spin: float = 0.0, keep: int = 1_000_000) -> None:
+    def __init__(self, period: float = 0.001, offline: bool = False, spin: float = 0.0, keep: int = 1_000_000,
+                 catch_up: bool = False) -> None:
         if not period > 0:
             raise ValueError(f"period must be positive, got {period}")
         self.period, self.offline, self.spin, self.keep = float(period), bool(offline), float(spin), int(keep)
+        # catch_up: after an overrun, run the missed ticks back to back (a simulation that must stay on the
+        # wall clock: tick i always stands for time i * period) instead of skipping them
+        self.catch_up = bool(catch_up)
         self._stop: str | None = None
 
     def stop(self, reason: str = "callback") -> None:
@@ -110,7 +114,7 @@ class RealTimeLoop:
                     behind = (w1 - t_start) - next_t
                     if behind > 0:
                         stats.overruns += 1
-                        if behind > self.period:  # resynchronise rather than burst to catch up
+                        if behind > self.period and not self.catch_up:  # resynchronise, no burst
                             skip = int(behind / self.period)
                             stats.skipped += skip
                             next_t += skip * self.period

@@ -1,0 +1,176 @@
+"""``exoctrl bench hil``: ``exoctrl run`` + ``exoctrl patient`` as two processes on python-can-remote's server
+(127.0.0.1 only), in wall-clock time.
+
+- ``pair``: one run of ``pair_s`` seconds (60; ``--quick`` 15): the host's loop period p50 / p99 / max and
+  overruns (from its ``--json`` summary), the patient's lag behind the wall clock, and every command frame the
+  host sent against those the drives counted.
+- ``sigkill``: one patient process; ``tries`` times (20; ``--quick`` 3) a fresh host starts, assists for
+  ``hold_s``, and is killed with SIGKILL; the patient reports, per drive and event, the wall-clock ms from the
+  last valid command to the safe state (``watchdog_latencies_ms``). The next host clears the latched faults.
+
+The machine's load average is recorded beside each figure (the 2-core machine is shared). Benchmarks
+measure; they never assert.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import tempfile
+import time
+
+HELP = "HIL pair on python-can-remote over 127.0.0.1: loop period, overruns, host-SIGKILL watchdog latency"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="15 s pair, 3 SIGKILL tries")
+    parser.add_argument("--pair-seconds", type=float, help="length of the pair run (default 60, quick 15)")
+    parser.add_argument("--tries", type=int, help="SIGKILL tries (default 20, quick 3)")
+    parser.add_argument("--controller", default="nullspace", help="host controller (nullspace: 8 s calibration first)")
+    parser.add_argument("--backend", default="virtual", help="the server's python-can interface (virtual, exoctrl-sim)")
+    parser.add_argument("--spin", type=float, default=0.0, help="the host's busy-wait before each tick (s)")
+    parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
+
+
+def _loadavg() -> list[float]:
+    try:
+        return [float(x) for x in open("/proc/loadavg").read().split()[:3]]
+    except OSError:
+        return []
+
+
+def _last_json(text: str) -> dict:
+    lines = [ln for ln in text.splitlines() if ln.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"no JSON summary: {text[-1500:]}")
+    return json.loads(lines[-1])
+
+
+def _host_args(url: str, controller: str, duration: float | None, spin: float, workdir: str) -> list[str]:
+    args = ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", controller, "--json",
+            "--spin", str(spin), "--save-calibration", os.path.join(workdir, "calibration.json")]
+    if controller == "nullspace":
+        args += ["--calibration", "8"]
+    if duration is not None:
+        args += ["--duration", str(duration)]
+    return args
+
+
+def pair(seconds: float, controller: str, backend: str, spin: float) -> dict:
+    from exoctrl.can.hil import Processes, free_port, remote_url
+
+    with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
+        procs = Processes(tmp)
+        try:
+            port = free_port()
+            procs.server(port, backend=backend)
+            url = remote_url(port)
+            procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration",
+                                      str(seconds + 40), "--json"])
+            if not procs.wait_for("patient", "exoctrl patient: running", 120):
+                raise RuntimeError(procs.text("patient", "err")[-1500:])
+            load0 = _loadavg()
+            procs.exoctrl("host", _host_args(url, controller, seconds, spin, tmp))
+            procs.wait("host", seconds + 60)
+            load1 = _loadavg()
+            host = _last_json(procs.text("host"))
+            procs.signal("patient", signal.SIGINT)
+            procs.wait("patient", 120)
+            patient = _last_json(procs.text("patient"))
+        finally:
+            procs.close()
+    drives = patient["drives"]
+    received = sum(d["counters"]["frames_rx"] - d["counters"]["estops"] for d in drives.values())
+    return {
+        "seconds": seconds, "controller": controller, "server_backend": backend, "spin_s": spin,
+        "ticks": host["ticks"], "overruns": host["overruns"],
+        "overrun_pct": round(100.0 * host["overruns"] / max(1, host["ticks"]), 3),
+        "skipped": host["skipped"],
+        "period_p50_ms": host["period_p50_ms"], "period_p99_ms": host["period_p99_ms"],
+        "period_max_ms": host["period_max_ms"], "tick_p50_ms": host["tick_p50_ms"], "tick_p99_ms": host["tick_p99_ms"],
+        "host_stopped_by": host["stopped_by"], "host_phase": host["phase"],
+        "host_watchdog_events": host["watchdog_events"], "host_faults": host["faults"],
+        "command_frames_sent": host["command_frames_sent"], "command_frames_received": received,
+        "commands_accepted": patient["commands_received"], "frames_rejected_at_drives": patient["frames_rejected"],
+        "patient_lag_p99_ms": patient["lag_p99_ms"], "patient_overruns": patient["overruns"],
+        "patient_ticks": patient["ticks"], "patient_watchdog_events": patient["watchdog_events"],
+        "loadavg_before": load0, "loadavg_after": load1,
+    }
+
+
+def sigkill(tries: int, hold: float, backend: str) -> dict:
+    from exoctrl.can.hil import Processes, free_port, remote_url
+
+    done = 0
+    with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
+        procs = Processes(tmp)
+        try:
+            port = free_port()
+            procs.server(port, backend=backend)
+            url = remote_url(port)
+            procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration",
+                                      str(tries * 30 + 60), "--json"])
+            if not procs.wait_for("patient", "exoctrl patient: running", 120):
+                raise RuntimeError(procs.text("patient", "err")[-1500:])
+            load0 = _loadavg()
+            for k in range(tries):
+                name = f"host{k}"
+                procs.exoctrl(name, _host_args(url, "template", None, 0.0, tmp))
+                if not procs.wait_for(name, "exoctrl run: assisting", 60):
+                    break
+                time.sleep(hold)
+                procs.signal(name, signal.SIGKILL)
+                procs.wait(name, 10)
+                time.sleep(0.1)
+                done += 1
+            load1 = _loadavg()
+            procs.signal("patient", signal.SIGINT)
+            procs.wait("patient", 120)
+            patient = _last_json(procs.text("patient"))
+        finally:
+            procs.close()
+    lat = patient["watchdog_latencies_ms"]
+    per_try = [lat[4 * k: 4 * k + 4] for k in range(len(lat) // 4)]
+    return {
+        "tries": done, "watchdog_events": patient["watchdog_events"], "latencies_ms": lat,
+        "max_latency_ms": max(lat) if lat else None,
+        "median_latency_ms": sorted(lat)[len(lat) // 2] if lat else None,
+        "tries_all_drives_safe": sum(1 for t in per_try if len(t) == 4),
+        "tries_all_within_11ms": sum(1 for t in per_try if len(t) == 4 and max(t) <= 11.0),
+        "patient_lag_p99_ms": patient["lag_p99_ms"], "loadavg_before": load0, "loadavg_after": load1,
+        "server_backend": backend,
+    }
+
+
+def run(args: argparse.Namespace) -> dict:
+    quick = bool(getattr(args, "quick", False))
+    seconds = args.pair_seconds or (15.0 if quick else 60.0)
+    tries = args.tries or (3 if quick else 20)
+    out: dict = {"quick": quick, "cpu_count": os.cpu_count()}
+    if "pair" not in args.skip:
+        out["pair"] = pair(seconds, args.controller, args.backend, args.spin)
+    if "sigkill" not in args.skip:
+        out["sigkill"] = sigkill(tries, 0.5, args.backend)
+    return out
+
+
+def format_table(r: dict) -> str:
+    lines = []
+    p = r.get("pair")
+    if p:
+        lines += [f"pair {p['seconds']:g} s ({p['controller']}, server on {p['server_backend']}, load "
+                  f"{p['loadavg_before']} -> {p['loadavg_after']}):",
+                  f"  host loop period p50 {p['period_p50_ms']} ms, p99 {p['period_p99_ms']} ms, max "
+                  f"{p['period_max_ms']} ms; overruns {p['overruns']} of {p['ticks']} ({p['overrun_pct']} %), "
+                  f"{p['skipped']} periods skipped",
+                  f"  command frames sent {p['command_frames_sent']}, counted at the drives "
+                  f"{p['command_frames_received']} (accepted {p['commands_accepted']}); patient lag p99 "
+                  f"{p['patient_lag_p99_ms']} ms"]
+    s = r.get("sigkill")
+    if s:
+        lines += [f"host SIGKILL x {s['tries']} (load {s['loadavg_before']} -> {s['loadavg_after']}): every drive safe "
+                  f"in {s['tries_all_drives_safe']} / {s['tries']}, all within 11 ms in {s['tries_all_within_11ms']}; "
+                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms"]
+    return "\n".join(lines)
