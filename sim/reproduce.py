@@ -165,8 +165,9 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
     test = arrays.select(is_test[arrays.trial])
     with warnings.catch_warnings(record=True) as assess_warnings:
         warnings.simplefilter("always")
-        results = assess(test, reference, threshold=reference.metadata["apd_threshold"], group_by="condition",
-                         n_basis=config.n_basis, random_state=config.seed)
+        # the paper's Algorithm 2 (Step 1 + Eq. 8), verdict against the reference's APD threshold
+        results = assess(test, reference, group_by="condition", constraints="learned", n_basis=config.n_basis,
+                         random_state=config.seed)
     timing["assess"] = time.perf_counter() - t0
     rows = [_row(r) for r in results]
     fig8 = {"train": group_summary([r for r in rows if r["subject"] in config.train]),
