@@ -181,11 +181,12 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
     learn_s = time.perf_counter() - start
     calib = calibrate_threshold(reference)
     threshold = calib["apd_threshold"]
+    reference.metadata.update(calib)  # the verdict: APD above this threshold (no clinical-index score here)
 
     def table(preps: list) -> list[dict]:
         if not preps:
             return []
-        res = assess(build_arrays(preps), reference, threshold=threshold, group_by="condition", constraints="learned",
+        res = assess(build_arrays(preps), reference, group_by="condition", constraints="learned",
                      n_basis=N_BASIS_WINDOWS, random_state=seed, on_error=not_assessed.append)
         return [{"subject": r.subject, "condition": r.condition, "apd": r.apd, "linear": r.baselines["linear"],
                  "rbf": r.baselines["rbf"], "abnormal": r.abnormal, "n_samples": r.n_samples} for r in res]
