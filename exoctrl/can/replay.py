@@ -1,8 +1,8 @@
 """Offline replay of a CAN log (``.asc`` / ``.blf``, read with ``can.LogReader``).
 
 Every frame goes through the same listener objects as online - a host :class:`JointBus` (feedback
-checks) and one drive node per joint from ``sim.drives`` (command / parameter / E-stop checks) - on the
-log's own timestamps, so the counts are those the live system would have made. ``replay_log`` takes a
+checks) and one drive per joint of ``exoctrl.can.drive`` (command / parameter / E-stop checks, the drives'
+own protocol code) - on the log's own timestamps, so the counts are those the live system would have made. ``replay_log`` takes a
 per-frame callback (``on_frame(frame, host)``) so a controller can be re-run on the recorded feedback.
 """
 
@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 
 from exoctrl.can.config import CanConfig
+from exoctrl.can.drive import DriveBank
 from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG, JointBus
 from exoctrl.can.messages import MessageSet, default_message_set
 from exoctrl.errors import InputError
@@ -78,6 +79,8 @@ class WatchdogAudit:
 def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str | None]]:
     names: dict[int, tuple[str, str | None]] = {ms.frame_id("EStop"): ("EStop", None),
                                                 ms.frame_id("Heartbeat", 0): ("Heartbeat", "host")}
+    if ms.has("FootSwitch"):
+        names[ms.frame_id("FootSwitch")] = ("FootSwitch", None)
     for node in config.nodes:
         if node.protocol == "ak":
             names[node.node_id] = ("AKCommand", node.joint)
@@ -93,8 +96,6 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
                watchdog_timeout: float = 0.010) -> dict:
     """Re-run decoding and safety checks over a log; returns the summary (see ``exoctrl replay``).
     ``watchdog_timeout``: the drives' timeout, for the offline watchdog audit (:class:`WatchdogAudit`)."""
-    from sim.drives import DriveArray  # the drive-side checks live with the virtual drives
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(2, "no such file", str(path))
@@ -103,7 +104,7 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
     config = config or CanConfig()
     ms = MessageSet(config.dbc) if config.dbc else default_message_set()
     host = JointBus(None, config, messages=ms)
-    drives = DriveArray(None, config, messages=ms)
+    drives = DriveBank(None, config, messages=ms)
     listeners = [host, drives]
     names = _frame_names(config, ms)
     per_id: Counter[int] = Counter()

@@ -1,0 +1,342 @@
+"""The drive side of the CAN protocol, as a drive's firmware runs it (no simulation in here).
+
+:class:`DriveProtocol` is one joint drive's protocol state machine on a python-can bus: it decodes its
+command frames (the exo DBC protocol or CubeMars AK "MIT mode"), checks each one (DLC, checksum, reserved
+patterns, undefined mode, rolling counter: duplicate / late / resync after a silence), clamps the values to
+the joint's limits, counts every frame by verdict, handles Parameter and E-stop frames, runs the watchdog
+(no valid command for ``watchdog_timeout``, default 10 ms -> FaultWatchdog latched until ClearFault) and
+encodes its feedback and heartbeat frames. :class:`DriveBank` routes the frames of one bus to the drives of
+all joints. Used by ``sim.drives`` (which adds the torque law and the current loop of a virtual drive),
+``exoctrl patient`` and the log replay (``exoctrl.can.replay``).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import can
+import numpy as np
+from numpy.typing import ArrayLike
+
+from exoctrl.can import ak
+from exoctrl.can.config import CanConfig, NodeConfig
+from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG  # the drive's latched faults, as the host sees them
+from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
+from exoctrl.can.transport import ClockedListener, SyncDispatcher
+from exoctrl.errors import InputError
+from exoctrl.joints import JointLimits
+
+_EPS = 1e-9  # float slack on the simulated clock (t = k dt)
+
+# Parameter frame indices (DBC value table of Parameter.Index) and the accepted value ranges.
+PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG = 1, 2, 3
+PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 4, 5, 6
+
+DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync", "special",
+                  "clamped", "param_rejected", "foreign", "bus_errors", "estops", "watchdog_events",
+                  "sensor_faults", "frames_tx")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Drive settings (SI units). ``safe_mode``: "damping" or "zero"."""
+
+    watchdog_timeout: float = 0.010
+    safe_mode: str = "damping"
+    safe_damping: float = 2.0
+    torque_lag: float = 0.001
+    damping_max: float = 20.0
+    kp_max: float = 200.0
+    heartbeat_period: float = 0.1
+    temperature: float = 35.0
+    idle_mode: str = "safe"  # before the first valid command: "safe" (the safe law) or "zero" (transparent)
+
+    def __post_init__(self) -> None:
+        if self.safe_mode not in ("damping", "zero"):
+            raise InputError(f"drive.safe_mode: 'damping' or 'zero', got {self.safe_mode!r}")
+        if self.idle_mode not in ("safe", "zero"):
+            raise InputError(f"drive.idle_mode: 'safe' or 'zero', got {self.idle_mode!r}")
+        checks = {"watchdog_timeout": self.watchdog_timeout > 0, "torque_lag": self.torque_lag >= 0,
+                  "damping_max": self.damping_max > 0, "safe_damping": 0 <= self.safe_damping <= self.damping_max,
+                  "kp_max": self.kp_max >= 0, "heartbeat_period": self.heartbeat_period > 0}
+        for key, ok in checks.items():
+            if not (math.isfinite(getattr(self, key)) and ok):
+                raise InputError(f"drive.{key}: out of range: {getattr(self, key)!r}")
+
+
+class DriveProtocol(ClockedListener):
+    """One drive's protocol side (see the module docstring). The torque law is the subclass's
+    (``sim.drives.DriveNode``); ``tau`` is the torque the feedback frames report."""
+
+    def __init__(self, bus: can.BusABC, node: NodeConfig, limits: JointLimits, config: DriveConfig | None = None,
+                 messages: MessageSet | None = None, fd: bool = False, ak_master_id: int = 0) -> None:
+        super().__init__()
+        self.bus, self.node, self.limits = bus, node, limits
+        self.config = config or DriveConfig()
+        self._watchdog_timeout = self.config.watchdog_timeout
+        self._safe_mode = self.config.safe_mode
+        self._safe_damping = self.config.safe_damping
+        self._lag = self.config.torque_lag
+        self.torque_limit = limits.torque_max
+        ms = messages or default_message_set()
+        self._ms = ms
+        self._fd = fd
+        if node.protocol == "exo":
+            self._cmd_id = ms.frame_id("Command", node.node_id)
+            self._par_id = ms.frame_id("Parameter", node.node_id)
+            self._fb_id = ms.frame_id("Feedback", node.node_id)
+            self._hb_id = ms.frame_id("Heartbeat", node.node_id)
+            self._estop_id = ms.frame_id("EStop")
+        else:
+            self._cmd_id, self._fb_id = node.node_id, ak_master_id
+            self._par_id = self._estop_id = self._hb_id = None
+        self._lock = threading.Lock()
+        self.counters = dict.fromkeys(DRIVE_COUNTERS, 0)
+        self.faults = 0
+        self.motor_on = node.protocol == "exo"  # AK: off until enter-motor-mode
+        self.command = (0.0, 0.0, 0.0, 0.0, 0.0)  # (kp, p_des, kd, v_des, tau_ff) after the drive's checks
+        self.last_valid: float | None = None
+        self.tau = 0.0
+        self.tau_ref = 0.0
+        self.q = self.qd = 0.0
+        self._zero = 0.0
+        self._t_update: float | None = None
+        self._cmd_seq = Sequence(ms.layouts["Command"].counter_modulo, self._watchdog_timeout)
+        self._par_seq = Sequence(ms.layouts["Parameter"].counter_modulo, None)
+        self._rejected_flag = False
+        self._clamped_flag = False
+        self._tx_counter = 0
+        self._hb_counter = 0
+        self._last_hb = -math.inf
+
+    # ------------------------------------------------------------------ reception
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:  # the notifier thread and the runner may both be here
+            if msg.is_error_frame:
+                self.counters["bus_errors"] += 1
+                return
+            aid = None if msg.is_extended_id else msg.arbitration_id
+            if aid is None or aid not in (self._cmd_id, self._par_id, self._estop_id):
+                self.counters["foreign"] += 1
+                return
+            self.counters["frames_rx"] += 1
+            if aid == self._estop_id:  # any frame on the E-stop id, whatever its content
+                self.faults |= FAULT_ESTOP
+                self.counters["estops"] += 1
+                return
+            try:
+                if aid == self._par_id:
+                    self._parameter(msg)
+                elif self.node.protocol == "exo":
+                    self._exo_command(msg)
+                else:
+                    self._ak_command(msg)
+            except FrameError as exc:
+                self._reject("special" if exc.reason == "special" else "corrupted")
+
+    def _reject(self, reason: str) -> None:
+        self.counters[reason] += 1
+        if reason != "special":
+            self.counters["rejected"] += 1
+            self._rejected_flag = True
+
+    def _sequence(self, seq: Sequence, counter: int) -> bool:
+        """Whether the frame continues its stream (see :class:`~exoctrl.can.messages.Sequence`)."""
+        verdict, lost = seq.check(counter, self.now())
+        if verdict == "resync":
+            self.counters["resync"] += 1
+            return False
+        if verdict != "ok":
+            self._reject(verdict)
+            return False
+        self.counters["lost"] += lost
+        return True
+
+    def _exo_command(self, msg: can.Message) -> None:
+        layout = self._ms.layouts["Command"]
+        mode, clear, counter, vel, d, ff = layout.decode_seq(msg.data, msg.arbitration_id)
+        if not self._sequence(self._cmd_seq, int(counter)):
+            return
+        mode = int(mode)
+        kd = d if mode in (1, 2) else 0.0
+        vdes = vel if mode == 2 else 0.0
+        tff = ff if mode in (2, 3) else 0.0
+        self._accept(0.0, 0.0, kd, vdes, tff, bool(clear))
+
+    def _ak_command(self, msg: can.Message) -> None:
+        model = self.node.ak
+        data = bytes(msg.data)
+        special = ak.SPECIAL_FRAMES.get(data)
+        if special is not None:
+            self.counters["special"] += 1
+            if special == "enter":
+                self.motor_on = True
+                self.faults = 0
+            elif special == "exit":
+                self.motor_on = False
+            else:
+                self._zero += self.q
+            return
+        p, vdes, kp, kd, tff = ak.decode_command(model, data)
+        self._accept(kp, p, kd, vdes, tff, False)
+
+    def _accept(self, kp: float, p: float, kd: float, vdes: float, tff: float, clear: bool) -> None:
+        """The drive-side range check of a decoded command: clamp to the joint's limits, flag, store."""
+        lim = self.limits
+        c = (min(max(kp, 0.0), self.config.kp_max), min(max(p, lim.position_min), lim.position_max),
+             min(max(kd, 0.0), self.config.damping_max), min(max(vdes, -lim.velocity_max), lim.velocity_max),
+             min(max(tff, -self.torque_limit), self.torque_limit))
+        self._clamped_flag = c != (kp, p, kd, vdes, tff)
+        self.counters["clamped"] += self._clamped_flag
+        self.command = c
+        self.last_valid = self.now()
+        self.counters["accepted"] += 1
+        if clear:
+            self.faults = 0
+
+    def _parameter(self, msg: can.Message) -> None:
+        layout = self._ms.layouts["Parameter"]
+        v = layout.decode(msg.data, msg.arbitration_id)
+        if not self._sequence(self._par_seq, int(v["Counter"])):
+            return
+        index, value = int(v["Index"]), float(v["Value"])
+        ok = {PARAM_SAFE_DAMPING: 0.0 <= value <= self.config.damping_max,
+              PARAM_WATCHDOG: 0.001 <= value <= 0.1,
+              PARAM_TORQUE_LAG: 0.0 <= value <= 0.05,
+              PARAM_TORQUE_LIMIT: 0.0 < value <= self.limits.torque_max,
+              PARAM_SAFE_MODE: value in (0.0, 1.0),
+              PARAM_CLEAR: True}[index]
+        if not ok:
+            self.counters["param_rejected"] += 1
+            self.counters["rejected"] += 1
+            self._rejected_flag = True
+            return
+        self.counters["accepted"] += 1
+        if index == PARAM_SAFE_DAMPING:
+            self._safe_damping = value
+        elif index == PARAM_WATCHDOG:
+            self._watchdog_timeout = self._cmd_seq.stale_after = value
+        elif index == PARAM_TORQUE_LAG:
+            self._lag = value
+        elif index == PARAM_TORQUE_LIMIT:
+            self.torque_limit = value
+        elif index == PARAM_SAFE_MODE:
+            self._safe_mode = "damping" if value else "zero"
+        else:
+            self.faults = 0
+
+    # ------------------------------------------------------------------ simulation step
+    @property
+    def safe(self) -> bool:
+        """The drive applies its safe law (latched fault, or no valid command yet)."""
+        return bool(self.faults) or self.last_valid is None
+
+    def _check_watchdog(self, t: float) -> bool:
+        """Latch FaultWatchdog when no valid command arrived for the timeout (call with the lock held);
+        returns whether the drive is in its safe state."""
+        if (not self.faults & FAULT_WATCHDOG and self.last_valid is not None
+                and t - self.last_valid >= self._watchdog_timeout - _EPS):
+            self.faults |= FAULT_WATCHDOG
+            self.counters["watchdog_events"] += 1
+        return self.safe
+
+    def check_watchdog(self, t: float) -> bool:
+        """The watchdog at time ``t`` (every drive update); returns whether the drive is in its safe state."""
+        with self._lock:
+            return self._check_watchdog(t)
+
+    def publish(self, t: float, q: float | None = None, qd: float | None = None) -> None:
+        """Send the feedback frame (state ``q, qd`` if given, else the one of the last ``update``) and the
+        heartbeat when due."""
+        with self._lock:  # the notifier thread and the runner may both be here
+            if q is not None:
+                self.q, self.qd = q - self._zero, qd
+            if self.node.protocol == "exo":
+                layout = self._ms.layouts["Feedback"]
+                self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
+                data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
+                                          bool(self.faults & FAULT_WATCHDOG), bool(self.faults & FAULT_ESTOP),
+                                          self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
+            elif math.isfinite(self.q) and math.isfinite(self.qd):
+                data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau,
+                                       self.config.temperature)
+            else:
+                data = None  # the AK reply has no "not available" pattern: send nothing, the host sees it stale
+            if data is not None:
+                self._send(self._fb_id, data, t)
+            self._rejected_flag = False
+            if self._hb_id is not None and t - self._last_hb >= self.config.heartbeat_period - _EPS:
+                self._last_hb = t
+                self._hb_counter = (self._hb_counter + 1) % 256
+                state = 0 if self.last_valid is None else 2 if self.faults else 1
+                hb = self._ms.layouts["Heartbeat"].encode_seq((state, self._hb_counter), self._hb_id)
+                self._send(self._hb_id, hb, t)
+
+    def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                                      is_fd=self._fd, bitrate_switch=self._fd, timestamp=t), timeout=0)
+            self.counters["frames_tx"] += 1
+        except can.CanError:
+            self.counters["bus_errors"] += 1
+
+
+class DriveBank(can.Listener):
+    """The drives of all joints (``JOINTS`` order) on one bus; ``node_class`` builds each one.
+
+    As a listener it routes each frame to the drive it is addressed to (E-stop and error frames to
+    every exo drive); frames for nobody are counted in ``foreign``."""
+
+    node_class: type = DriveProtocol
+
+    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, drive: DriveConfig | None = None,
+                 messages: MessageSet | None = None) -> None:
+        config = config or CanConfig()
+        drive = drive or DriveConfig(safe_damping=config.safe_damping, damping_max=config.damping_max)
+        ms = messages or (MessageSet(config.dbc) if config.dbc else default_message_set())
+        self.bus = bus
+        self.nodes = [self.node_class(bus, n, config.limits[n.joint], drive, ms, config.fd, config.ak_master_id)
+                      for n in config.nodes]
+        self._route = {i: d for d in self.nodes for i in (d._cmd_id, d._par_id) if i is not None}
+        self._broadcast = [d for d in self.nodes if d._estop_id is not None]
+        self._estop_id = ms.frame_id("EStop") if self._broadcast else None
+        self.foreign = 0
+        self._dispatch = SyncDispatcher(bus, [self])
+
+    def on_message_received(self, msg: can.Message) -> None:
+        node = None if msg.is_extended_id or msg.is_error_frame else self._route.get(msg.arbitration_id)
+        if node is not None:
+            node.on_message_received(msg)
+        elif msg.is_error_frame or (not msg.is_extended_id and msg.arbitration_id == self._estop_id):
+            for d in self._broadcast:
+                d.on_message_received(msg)
+        else:
+            self.foreign += 1
+
+    def set_time(self, t: float) -> None:
+        for d in self.nodes:
+            d.set_time(t)
+
+    def poll(self, t: float) -> int:
+        return self._dispatch.poll(t)
+
+    def publish(self, t: float, q: ArrayLike | None = None, qd: ArrayLike | None = None) -> None:
+        qs = [None] * len(self.nodes) if q is None else _floats(q)
+        qds = [None] * len(self.nodes) if qd is None else _floats(qd)
+        for d, a, b in zip(self.nodes, qs, qds):
+            d.publish(t, a, b)
+
+    @property
+    def safe(self) -> np.ndarray:
+        return np.array([d.safe for d in self.nodes])
+
+
+    def status(self) -> dict:
+        joints = {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}
+        return {"foreign": self.foreign, **joints}
+
+
+def _floats(x: ArrayLike) -> list[float]:
+    return np.asarray(x, dtype=float).tolist()
