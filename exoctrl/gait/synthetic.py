@@ -14,10 +14,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from exoctrl.fileio import atomic_write
+
+if TYPE_CHECKING:
+    from exoctrl.gait.model import GaitTrial
 
 # Seed paper Table II (cm), S1-S7.
 PAPER_LEGS_CM = ((37.7, 38.9), (41.6, 41.1), (44.2, 43.3), (42.6, 40.5), (45.1, 44.2), (42.5, 41.5), (45.8, 44.8))
@@ -114,7 +118,7 @@ def _reduced_hip(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndar
 PATHOLOGIES = {"stiff-knee": _stiff_knee, "crouch": _crouch, "reduced-hip": _reduced_hip}
 
 
-def with_pathology(trial, kind: str, sides: tuple[str, ...] = ("left", "right")):
+def with_pathology(trial: "GaitTrial", kind: str, sides: tuple[str, ...] = ("left", "right")) -> "GaitTrial":
     """A copy of a ``GaitTrial`` with a known perturbation of its angles (``PATHOLOGIES``) on ``sides``: a
     stiff knee (knee excursion above its minimum x 0.55), crouch (hip +10 deg, knee +25 deg at extension
     fading to 0 at its peak), reduced hip excursion (x 0.6). The condition label gains ``-KIND``."""

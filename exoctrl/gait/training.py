@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from exoctrl.errors import InputError
 from exoctrl.gait.dataset import GaitArrays
 from exoctrl.gait.indices import NormativeEntry, NormativeSet
 from exoctrl.gait.pipeline import LoadResult
+
+if TYPE_CHECKING:
+    from exoctrl.learning import ReferencePolicy
 
 MIN_LOG_STD = 0.15
 # Each rule maps the normalised (APD, GPS, offset-free GPS) ratios to one score; > 1 is abnormal.
@@ -145,7 +149,8 @@ def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -
 
 def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rule: str = DEFAULT_RULE,
                       actions: str = DEFAULT_ACTIONS, phases: tuple[float, ...] | None = None,
-                      n_basis: int | str = "auto", random_state: int = 0, metadata: dict | None = None):
+                      n_basis: int | str = "auto", random_state: int = 0, metadata: dict | None = None
+                      ) -> "ReferencePolicy":
     """What ``exoctrl learn`` does after reading: Algorithm 1 with the chosen constraint source and
     leave-one-subject-out APDs on the chosen actions (``GaitArrays.actions``), then the normative curves
     and the score calibration in the metadata."""
