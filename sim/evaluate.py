@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exoctrl.gait.indices import best_lag
 from sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
 from sim.patient import PatientSim
 from sim.reference import normative_curves
@@ -70,6 +71,8 @@ class WalkCheck:
     knee_min: float
     knee_max: float
     knee_in_band: bool
+    hip_lag_pct: float  # the circular shift (% of the cycle) that best aligns the mean curve with the
+    knee_lag_pct: float  # normative mean (exoctrl.gait.indices.best_lag); positive: the simulation leads
 
 
 def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
@@ -85,10 +88,12 @@ def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
         if norm is not None and np.isfinite(curve).all():
             rc = rom_check(curve, *norm[name])
             fields.update({f"{name}_rom": rc.rom, f"{name}_min": rc.min, f"{name}_max": rc.max,
-                           f"{name}_in_band": rc.inside})
+                           f"{name}_in_band": rc.inside,
+                           f"{name}_lag_pct": 100.0 * best_lag(curve, norm[name][0])})
         else:
             fields.update({f"{name}_rom": float(np.ptp(curve)), f"{name}_min": float(np.min(curve)),
-                           f"{name}_max": float(np.max(curve)), f"{name}_in_band": False})
+                           f"{name}_max": float(np.max(curve)), f"{name}_in_band": False,
+                           f"{name}_lag_pct": float("nan")})
     return WalkCheck(subject=walk.subject, pathology=walk.pathology, cadence=walk.cadence,
                      duration=float(walk.time[-1] - walk.time[0]), strides=max(0, walk.strikes.size - 1),
                      cadence_measured=measured, cadence_error_pct=100.0 * (measured - walk.cadence) / walk.cadence,
