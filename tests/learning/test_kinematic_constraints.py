@@ -183,3 +183,13 @@ def test_support_of_a_phase_without_training_states_is_empty():
     support = StateSupport.fit(X, np.zeros(200, int), np.repeat([0, 1], 100), 2)
     assert support.outside(X[:5], np.ones(5, int)).all()  # phase 1 was never seen
     assert StateSupport.from_state(support.state()).outside(X[:5], np.ones(5, int)).all()
+
+
+def test_best_lag_recovers_a_known_shift():
+    from exoctrl.gait.indices import best_lag, cycle_grid
+
+    grid = cycle_grid()
+    mean = np.sin(2 * np.pi * grid) + 0.3 * np.sin(4 * np.pi * grid)
+    for shift in (-0.1, -0.03, 0.0, 0.04, 0.2):
+        leading = np.sin(2 * np.pi * (grid + shift)) + 0.3 * np.sin(4 * np.pi * (grid + shift))
+        assert best_lag(leading, mean) == pytest.approx(shift, abs=0.006)
