@@ -322,7 +322,7 @@ def format_table(r: dict) -> str:
                          f"{ss['rbf']['median_ratio_C5_over_C4']:.2f}, linear "
                          f"{ss['linear']['median_ratio_C5_over_C4']:.2f}{extra}")
         if "stiff_summary" in sc:
-            lines.append("  stiff knee (x0.7) vs normal, held-out windows:")
+            lines.append("  stiff knee (x0.55) vs normal, held-out windows:")
             for m, s in sc["stiff_summary"].items():
                 extra = f" flagged {s['flagged_normal']}/{s['groups']} -> {s['flagged_stiff']}/{s['groups']}" \
                     if m == "apd" else ""
