@@ -27,6 +27,7 @@ At the end (SIGINT, SIGTERM, ``duration`` or one of the stops above): ``safe_tic
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections.abc import Callable
@@ -208,7 +209,12 @@ class DeviceHost:
                 self._status_line(state["phase"], cmd, fb, counts)
             return None
 
-        stats = loop.run(tick, duration=duration)
+        gc.collect()
+        gc.freeze()  # everything allocated so far never scanned again: no long collector pauses in the loop
+        try:
+            stats = loop.run(tick, duration=duration)
+        finally:
+            gc.unfreeze()
         t_end = clock()
         self.stop_safely()
         if self.status is not None:

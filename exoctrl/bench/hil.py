@@ -1,6 +1,9 @@
 """``exoctrl bench hil``: ``exoctrl run`` + ``exoctrl patient`` as two processes on python-can-remote's server
 (127.0.0.1 only), in wall-clock time.
 
+Transport: ``--transport remote`` (default) or ``unix`` (``exoctrl-unix``, this project's python-can
+interface over Unix stream sockets, no server process).
+
 - ``pair``: one run of ``pair_s`` seconds (60; ``--quick`` 15): the host's loop period p50 / p99 / max and
   overruns (from its ``--json`` summary), the patient's lag behind the wall clock, and every command frame the
   host sent against those the drives counted.
@@ -29,7 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pair-seconds", type=float, help="length of the pair run (default 60, quick 15)")
     parser.add_argument("--tries", type=int, help="SIGKILL tries (default 20, quick 3)")
     parser.add_argument("--controller", default="nullspace", help="host controller (nullspace: 8 s calibration first)")
-    parser.add_argument("--backend", default="virtual", help="the server's python-can interface (virtual, exoctrl-sim)")
+    parser.add_argument("--transport", choices=("remote", "unix"), default="remote",
+                        help="python-can-remote's server on 127.0.0.1 (default) or exoctrl-unix (Unix sockets, no server)")
+    parser.add_argument("--backend", default="virtual", help="the remote server's python-can interface (virtual, exoctrl-sim)")
     parser.add_argument("--spin", type=float, default=0.0, help="the host's busy-wait before each tick (s)")
     parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
 
@@ -49,7 +54,7 @@ def _last_json(text: str) -> dict:
 
 
 def _host_args(url: str, controller: str, duration: float | None, spin: float, workdir: str) -> list[str]:
-    args = ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", controller, "--json",
+    args = ["run", "--bus", url, "--patient", "S6", "--controller", controller, "--json",
             "--spin", str(spin), "--save-calibration", os.path.join(workdir, "calibration.json")]
     if controller == "nullspace":
         args += ["--calibration", "8"]
@@ -58,16 +63,25 @@ def _host_args(url: str, controller: str, duration: float | None, spin: float, w
     return args
 
 
-def pair(seconds: float, controller: str, backend: str, spin: float) -> dict:
-    from exoctrl.can.hil import Processes, free_port, remote_url
+def _bus(procs, tmp: str, transport: str, backend: str) -> str:
+    """The ``--bus`` of both processes: python-can-remote's server on 127.0.0.1, or an exoctrl-unix directory."""
+    from exoctrl.can.hil import free_port, remote_url
+
+    if transport == "unix":
+        return f"exoctrl-unix:{os.path.join(tmp, 'bus')}"
+    port = free_port()
+    procs.server(port, backend=backend)
+    return f"remote:{remote_url(port)}"
+
+
+def pair(seconds: float, controller: str, backend: str, spin: float, transport: str = "remote") -> dict:
+    from exoctrl.can.hil import Processes
 
     with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
         procs = Processes(tmp)
         try:
-            port = free_port()
-            procs.server(port, backend=backend)
-            url = remote_url(port)
-            procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration",
+            url = _bus(procs, tmp, transport, backend)
+            procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
                                       str(seconds + 40), "--json"])
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
@@ -84,7 +98,8 @@ def pair(seconds: float, controller: str, backend: str, spin: float) -> dict:
     drives = patient["drives"]
     received = sum(d["counters"]["frames_rx"] - d["counters"]["estops"] for d in drives.values())
     return {
-        "seconds": seconds, "controller": controller, "server_backend": backend, "spin_s": spin,
+        "seconds": seconds, "controller": controller, "transport": transport,
+        "server_backend": backend if transport == "remote" else None, "spin_s": spin,
         "ticks": host["ticks"], "overruns": host["overruns"],
         "overrun_pct": round(100.0 * host["overruns"] / max(1, host["ticks"]), 3),
         "skipped": host["skipped"],
@@ -100,17 +115,15 @@ def pair(seconds: float, controller: str, backend: str, spin: float) -> dict:
     }
 
 
-def sigkill(tries: int, hold: float, backend: str) -> dict:
-    from exoctrl.can.hil import Processes, free_port, remote_url
+def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") -> dict:
+    from exoctrl.can.hil import Processes
 
-    done = 0
+    kills: list[float] = []
     with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
         procs = Processes(tmp)
         try:
-            port = free_port()
-            procs.server(port, backend=backend)
-            url = remote_url(port)
-            procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration",
+            url = _bus(procs, tmp, transport, backend)
+            procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
                                       str(tries * 30 + 60), "--json"])
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
@@ -121,24 +134,34 @@ def sigkill(tries: int, hold: float, backend: str) -> dict:
                 if not procs.wait_for(name, "exoctrl run: assisting", 60):
                     break
                 time.sleep(hold)
+                kills.append(time.perf_counter())  # CLOCK_MONOTONIC: the patient's clock too
                 procs.signal(name, signal.SIGKILL)
                 procs.wait(name, 10)
                 time.sleep(0.1)
-                done += 1
             load1 = _loadavg()
             procs.signal("patient", signal.SIGINT)
             procs.wait("patient", 120)
             patient = _last_json(procs.text("patient"))
         finally:
             procs.close()
-    lat = patient["watchdog_latencies_ms"]
-    per_try = [lat[4 * k: 4 * k + 4] for k in range(len(lat) // 4)]
+    trips = patient["watchdog_trips"]
+    used: set[int] = set()
+    per_try = []
+    for when in kills:  # per joint, its first trip after the kill (the last command left before it)
+        got = {}
+        for i, trip in enumerate(trips):
+            if i not in used and when - 0.002 <= trip["t"] <= when + 2.0 and trip["joint"] not in got:
+                got[trip["joint"]] = trip["latency_ms"]
+                used.add(i)
+        per_try.append(got)
+    lat = [v for got in per_try for v in got.values()]
     return {
-        "tries": done, "watchdog_events": patient["watchdog_events"], "latencies_ms": lat,
+        "tries": len(kills), "watchdog_events": patient["watchdog_events"], "latencies_ms": lat,
         "max_latency_ms": max(lat) if lat else None,
         "median_latency_ms": sorted(lat)[len(lat) // 2] if lat else None,
-        "tries_all_drives_safe": sum(1 for t in per_try if len(t) == 4),
-        "tries_all_within_11ms": sum(1 for t in per_try if len(t) == 4 and max(t) <= 11.0),
+        "tries_all_drives_safe": sum(1 for got in per_try if len(got) == 4),
+        "tries_all_within_11ms": sum(1 for got in per_try if len(got) == 4 and max(got.values()) <= 11.0),
+        "trips_while_running": len(trips) - len(used), "transport": transport,
         "patient_lag_p99_ms": patient["lag_p99_ms"], "loadavg_before": load0, "loadavg_after": load1,
         "server_backend": backend,
     }
@@ -150,9 +173,9 @@ def run(args: argparse.Namespace) -> dict:
     tries = args.tries or (3 if quick else 20)
     out: dict = {"quick": quick, "cpu_count": os.cpu_count()}
     if "pair" not in args.skip:
-        out["pair"] = pair(seconds, args.controller, args.backend, args.spin)
+        out["pair"] = pair(seconds, args.controller, args.backend, args.spin, args.transport)
     if "sigkill" not in args.skip:
-        out["sigkill"] = sigkill(tries, 0.5, args.backend)
+        out["sigkill"] = sigkill(tries, 0.5, args.backend, args.transport)
     return out
 
 
@@ -160,7 +183,7 @@ def format_table(r: dict) -> str:
     lines = []
     p = r.get("pair")
     if p:
-        lines += [f"pair {p['seconds']:g} s ({p['controller']}, server on {p['server_backend']}, load "
+        lines += [f"pair {p['seconds']:g} s ({p['controller']}, {p['transport']}, server {p['server_backend']}, load "
                   f"{p['loadavg_before']} -> {p['loadavg_after']}):",
                   f"  host loop period p50 {p['period_p50_ms']} ms, p99 {p['period_p99_ms']} ms, max "
                   f"{p['period_max_ms']} ms; overruns {p['overruns']} of {p['ticks']} ({p['overrun_pct']} %), "
@@ -172,5 +195,6 @@ def format_table(r: dict) -> str:
     if s:
         lines += [f"host SIGKILL x {s['tries']} (load {s['loadavg_before']} -> {s['loadavg_after']}): every drive safe "
                   f"in {s['tries_all_drives_safe']} / {s['tries']}, all within 11 ms in {s['tries_all_within_11ms']}; "
-                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms"]
+                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms; {s['trips_while_running']} "
+                  f"trips while the host was running ({s['transport']})"]
     return "\n".join(lines)

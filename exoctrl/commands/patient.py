@@ -12,6 +12,7 @@ latches its watchdog fault and applies its safe law (damping) until the host cle
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
@@ -39,6 +40,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
     parser.add_argument("--gps-own", action="store_true", help="also score gps_own (simulates the subject's "
                         "healthy twin once, cached)")
+    parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each step")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -114,9 +116,10 @@ def run(args: argparse.Namespace) -> int:
         nodes = drives.nodes
         last_faults = [0] * len(nodes)
         latencies: list[float] = []
+        trips: list[dict] = []  # every watchdog trip: joint, perf_counter time (s, the machine's monotonic clock)
         lag = np.zeros(n_rec)
         stats = {"silenced": 0, "dropped": 0, "garbage_sent": 0}
-        loop = RealTimeLoop(dt, catch_up=True)  # tick i is wall-clock time i dt: no skipping
+        loop = RealTimeLoop(dt, catch_up=True, spin=args.spin)  # tick i is wall-clock time i dt: no skipping
         clock = time.perf_counter
         i_box = [0]
         cadence = [scenario.cadence_at(0.0)]
@@ -135,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
                 wd = d.faults & FAULT_WATCHDOG
                 if wd and not last_faults[j] and d.last_valid is not None:
                     latencies.append(1e3 * (t - d.last_valid))
+                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3)})
                 last_faults[j] = wd
             if i < n_rec:
                 sensors.t = t
@@ -165,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"exoctrl patient: running {scenario.subject} at {cadence[0]:g} steps/min on {cfg_bus.get('interface')}"
               f":{cfg_bus.get('channel', '')}", file=sys.stderr, flush=True)
+        gc.collect()
+        gc.freeze()  # the model, tables and trace are never scanned again: no long collector pauses
         wall0 = t0 = clock()
         loop_stats = loop.run(tick, duration=args.duration)
         wall = clock() - wall0
@@ -186,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
         "watchdog_events": total("watchdog_events"),
         "watchdog_latency_ms": round(max(latencies), 3) if latencies else None,
         "watchdog_latencies_ms": [round(x, 3) for x in latencies],
+        "watchdog_trips": trips,
         "estops": total("estops"),
         "lag_p99_ms": round(float(np.percentile(lag_ms, 99)), 4) if n else None,
         "lag_max_ms": round(float(lag_ms.max()), 4) if n else None,
