@@ -60,7 +60,8 @@ class DeviceHost:
         self.host = JointBus(bus, config, messages=messages)
         self.feet = FootSwitches(messages, timeout=config.feedback_timeout)
         self.period, self.spin = float(period), float(spin)
-        self.stale_stop, self.recovery_delay, self.safe_ticks = float(stale_stop), float(recovery_delay), int(safe_ticks)
+        self.stale_stop, self.recovery_delay = float(stale_stop), float(recovery_delay)
+        self.safe_ticks = int(safe_ticks)
         self.log, self.status, self.status_every = log, status, float(status_every)
         self.clock = time.perf_counter
         self._fs_id = self.feet.frame_id

@@ -33,8 +33,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tries", type=int, help="SIGKILL tries (default 20, quick 3)")
     parser.add_argument("--controller", default="nullspace", help="host controller (nullspace: 8 s calibration first)")
     parser.add_argument("--transport", choices=("remote", "unix"), default="remote",
-                        help="python-can-remote's server on 127.0.0.1 (default) or exoctrl-unix (Unix sockets, no server)")
-    parser.add_argument("--backend", default="virtual", help="the remote server's python-can interface (virtual, exoctrl-sim)")
+                        help="python-can-remote's server on 127.0.0.1 (default) or exoctrl-unix (Unix sockets, "
+                             "no server)")
+    parser.add_argument("--backend", default="virtual",
+                        help="the remote server's python-can interface (virtual, exoctrl-sim)")
     parser.add_argument("--spin", type=float, default=0.0, help="the host's busy-wait before each tick (s)")
     parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
 
@@ -195,6 +197,7 @@ def format_table(r: dict) -> str:
     if s:
         lines += [f"host SIGKILL x {s['tries']} (load {s['loadavg_before']} -> {s['loadavg_after']}): every drive safe "
                   f"in {s['tries_all_drives_safe']} / {s['tries']}, all within 11 ms in {s['tries_all_within_11ms']}; "
-                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms; {s['trips_while_running']} "
+                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms; "
+                  f"{s['trips_while_running']} "
                   f"trips while the host was running ({s['transport']})"]
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """CAN interface of the exoskeleton: DBC message set, AK-series MIT codec, python-can transport,
-host-side joint nodes, logging and replay. The drives' side (virtual drive nodes) is ``sim.drives``.
+host-side joint nodes, the drive-side protocol (``exoctrl.can.drive``; ``sim.drives`` adds a virtual
+drive's torque law), foot switches, logging and replay.
 
 Typical host use::
 

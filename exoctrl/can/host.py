@@ -12,7 +12,7 @@ The controller calls ``send_commands(mode, velocity, damping, torque_ff, t)`` ea
 - each received frame is checked (DLC, checksum, reserved patterns, counter, timestamp, plausibility);
   frames that fail are rejected and counted by reason, never used.
 
-The drives check everything again after decoding (``sim.drives``), so no frame on the bus, whoever sent
+The drives check everything again after decoding (``exoctrl.can.drive``), so no frame on the bus, whoever sent
 it, can make an actuator exceed its limits.
 """
 

@@ -40,6 +40,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
     parser.add_argument("--gps-own", action="store_true", help="also score gps_own (simulates the subject's "
                         "healthy twin once, cached)")
+    parser.add_argument("--stop-on-estop", action="store_true", help="end the walk when an E-stop frame arrives "
+                        "(the host's clean stop), so the outcomes cover only the controlled walk")
+    parser.add_argument("--outcomes-last", type=float, metavar="S",
+                        help="summarise only the last S seconds of the walk (e.g. the assisted part)")
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each step")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -73,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.can.config import can_config
     from exoctrl.can.faults import random_frames
     from exoctrl.can.footswitch import FootSwitchSender
-    from exoctrl.can.host import FAULT_WATCHDOG
+    from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG
     from exoctrl.can.messages import MessageSet, default_message_set
     from exoctrl.can.transport import open_bus
     from exoctrl.control.loop import RealTimeLoop
@@ -166,6 +170,8 @@ def run(args: argparse.Namespace) -> int:
                     bus.send(msg)
                     stats["garbage_sent"] += 1
             i_box[0] = i + 1
+            if args.stop_on_estop and any(d.faults & FAULT_ESTOP for d in nodes):
+                loop.stop("estop")
 
         print(f"exoctrl patient: running {scenario.subject} at {cadence[0]:g} steps/min on {cfg_bus.get('interface')}"
               f":{cfg_bus.get('channel', '')}", file=sys.stderr, flush=True)
@@ -234,14 +240,22 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
         from sim.healthy import healthy_mean_curves
 
         own = healthy_mean_curves(scenario)
+    cal = trace
+    if args.outcomes_last:  # N_k from the walk before the summarised part (the unassisted walk, as simulate)
+        import dataclasses
+
+        cal = dataclasses.replace(trace, n=max(0, trace.n - int(round(args.outcomes_last / 0.001)))).trimmed()
     try:
-        rows = calibrate_constraints(trace, tuple(reference.phase_boundaries), subject=scenario.subject,
+        rows = calibrate_constraints(cal, tuple(reference.phase_boundaries), subject=scenario.subject,
                                      settle=min(SETTLE, 1.0), segment_length_error=scenario.segment_length_error)
         strides = stride_table(result, reference, rows.rows_[0], own)
     except (InputError, ValueError, IndexError):
         strides = []
+    settle = SETTLE if trace.n * 0.001 > SETTLE + 2 else 0.0
+    if args.outcomes_last:
+        settle = max(settle, trace.n * 0.001 - args.outcomes_last)
     try:
-        return summarise(result, strides, settle=SETTLE if trace.n * 0.001 > SETTLE + 2 else 0.0, own=own)
+        return summarise(result, strides, settle=settle, own=own)
     except (ValueError, IndexError, ZeroDivisionError) as exc:
         return {"error": f"outcomes: {exc}"}
 

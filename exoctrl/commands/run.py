@@ -16,7 +16,8 @@ CLEAN_STOPS = ("duration", "SIGINT", "SIGTERM")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--bus", help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, pcan:PCAN_USBBUS1, "
+    parser.add_argument("--bus", help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, "
+                        "pcan:PCAN_USBBUS1, "
                         "remote:ws://127.0.0.1:54701/, ...; the channel is everything after the first colon), "
                         "or a [bus] table in --config")
     parser.add_argument("--config", help="scenario TOML file: its [controller] section (kind and gains) and [bus]")
@@ -161,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"exoctrl run: {summary['ticks']} ticks ({summary['stopped_by']}), {summary['overruns']} overruns, "
               f"period p50 {summary['period_p50_ms']} ms p99 {summary['period_p99_ms']} ms max "
-              f"{summary['period_max_ms']} ms, watchdog events {summary['watchdog_events']}, faults {summary['faults']}")
+              f"{summary['period_max_ms']} ms, watchdog events {summary['watchdog_events']}, "
+              f"faults {summary['faults']}")
     sys.stdout.flush()
     if summary["stopped_by"] not in CLEAN_STOPS:
         print(f"exoctrl run: stopped by {summary['stopped_by']}"

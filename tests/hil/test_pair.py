@@ -11,6 +11,7 @@ import signal
 import sys
 import time
 
+import can
 import pytest
 
 pytest.importorskip("can_remote")
@@ -63,9 +64,10 @@ def _garbage(url: str, seconds: float) -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair):
+def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair, tmp_path):
     procs, url = pair
-    _start_host(procs, url)
+    log = tmp_path / "host.blf"
+    _start_host(procs, url, "--log", str(log))
     procs.start("garbage", _garbage(url, 1.0))
     assert procs.wait("garbage", 30) == 0, procs.text("garbage", "err")
     time.sleep(1.0)
@@ -76,6 +78,12 @@ def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair):
     assert host["ticks"] > 1000 and host["commands_sent"] > 4000
     assert host["can"]["estopped"] is True
     assert host["faults"]["frames_rejected"] > 0  # garbage on feedback / foot-switch ids
+    assert host["log"] == str(log)
+    frames = list(can.LogReader(str(log)))
+    estop = [i for i, m in enumerate(frames) if m.arbitration_id == 0x000 and not m.is_error_frame]
+    assert estop, "no E-stop frame in the log"
+    before = [m for m in frames[:estop[0]] if m.arbitration_id == 0x101][-5:]
+    assert before and all(m.data[0] & 0x7 == 1 for m in before)  # the safe command (Damping) came first
     for key in ("ticks", "overruns", "period_p50_ms", "period_p99_ms", "period_max_ms", "faults", "watchdog_events",
                 "stopped_by", "log"):
         assert key in host
