@@ -2,8 +2,9 @@
 a python-can bus, in wall-clock time (the hardware-in-the-loop counterpart of ``exoctrl run``).
 
 Every 1 ms of wall clock: hand the frames waiting on the bus to the drives (decode, checks, counters,
-watchdog: ``sim.drives``), take their torques, step MuJoCo by 1 ms, publish each drive's feedback (and its
-heartbeat every 100 ms) and the foot-switch frame. MuJoCo runs far faster than real time, so the loop
+watchdog: ``exoctrl.can.drive`` with ``sim.drives``' torque law), take their torques, step MuJoCo by 1 ms,
+publish each drive's feedback (and its heartbeat every 100 ms) and the foot-switch frame; half-way between
+two steps the drives read the bus and run their watchdog again (a drive's loop is faster than the host's). MuJoCo runs far faster than real time, so the loop
 sleeps to the clock (``RealTimeLoop``); ``lag_p99_ms`` is how late the steps started. Until the first valid
 command the drives are transparent (zero torque); after it, a drive that gets no valid command for 10 ms
 latches its watchdog fault and applies its safe law (damping) until the host clears it.
@@ -123,13 +124,33 @@ def run(args: argparse.Namespace) -> int:
         trips: list[dict] = []  # every watchdog trip: joint, perf_counter time (s, the machine's monotonic clock)
         lag = np.zeros(n_rec)
         stats = {"silenced": 0, "dropped": 0, "garbage_sent": 0}
-        loop = RealTimeLoop(dt, catch_up=True, spin=args.spin)  # tick i is wall-clock time i dt: no skipping
+        # Two loop ticks per physics step: the drives read the bus and run their watchdog every 0.5 ms (a drive's
+        # firmware loop is faster than the host's), the patient steps MuJoCo by 1 ms on the even ticks. Tick
+        # 2 i is wall-clock time i dt: late ticks are caught up, never skipped.
+        loop = RealTimeLoop(dt / 2, catch_up=True, spin=args.spin)
         clock = time.perf_counter
         i_box = [0]
+        half = [0]
         cadence = [scenario.cadence_at(0.0)]
+
+        def watchdogs(t: float) -> None:
+            for j, d in enumerate(nodes):
+                wd = d.faults & FAULT_WATCHDOG
+                if wd and not last_faults[j] and d.last_valid is not None:
+                    latencies.append(1e3 * (t - d.last_valid))
+                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3)})
+                last_faults[j] = wd
 
         def tick(t_loop: float) -> None:
             nonlocal state
+            half[0] += 1
+            if half[0] % 2 == 0:  # the drives' half step: commands in, watchdog
+                t = clock() - t0
+                drives.poll(t)
+                for d in nodes:
+                    d.check_watchdog(t)
+                watchdogs(t)
+                return
             i = i_box[0]
             t = clock() - t0
             want = scenario.cadence_at(t)
@@ -138,12 +159,7 @@ def run(args: argparse.Namespace) -> int:
                 cadence[0] = want
             drives.poll(t)
             tau = drives.update(t, state.q, state.qd)
-            for j, d in enumerate(nodes):
-                wd = d.faults & FAULT_WATCHDOG
-                if wd and not last_faults[j] and d.last_valid is not None:
-                    latencies.append(1e3 * (t - d.last_valid))
-                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3)})
-                last_faults[j] = wd
+            watchdogs(t)
             if i < n_rec:
                 sensors.t = t
                 sensors.contact[:] = state.contact
@@ -183,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         _shutdown(bus)
     n = tr.n
+    n_steps = i_box[0]
     status = drives.status()
     from exoctrl.can.host import JOINTS
 
@@ -191,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
     summary = _outcomes(scenario, reference, tr.trimmed(), RunResult, status, wall, latencies, args)
     lag_ms = lag[:n] * 1e3
     result = {
-        "ticks": loop_stats.ticks,
+        "ticks": n_steps,
         "commands_received": total("accepted"),
         "frames_rejected": total("rejected"),
         "frames_foreign": int(status["foreign"]),
@@ -203,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         "lag_p99_ms": round(float(np.percentile(lag_ms, 99)), 4) if n else None,
         "lag_max_ms": round(float(lag_ms.max()), 4) if n else None,
         "overruns": loop_stats.overruns,
-        "period_p50_ms": round(loop_stats.period_median_us / 1e3, 4),
+        "period_p50_ms": round(loop_stats.period_median_us / 1e3, 4),  # of the 0.5 ms drive ticks
         "period_p99_ms": round(loop_stats.period_p99_us / 1e3, 4),
         "stopped_by": loop_stats.stopped_by,
         "drives": {j: {"safe": status[j]["safe"], "faults": status[j]["faults"], "counters": counters[j]}
