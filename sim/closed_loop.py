@@ -200,14 +200,24 @@ class ClosedLoop:
         self.silences = silences
 
     def close(self) -> None:
-        for bus in (self._host_raw, self._drive_raw, self._garbage_bus):
-            if bus is not None:
-                bus.shutdown()
-        if self.log is not None:
-            self.log.close()
+        """Shut the buses down and finish the CAN log; harmless when called again."""
+        try:
+            for bus in (self._host_raw, self._drive_raw, self._garbage_bus):
+                if bus is not None:
+                    bus.shutdown()
+        finally:
+            if self.log is not None:
+                self.log.close()
+
+    def __enter__(self) -> "ClosedLoop":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def run(self, *, on_tick: Callable[[int, int], None] | None = None) -> RunResult:
-        """Run the scenario's duration; Ctrl-C stops early and still returns (and logs) what ran."""
+        """Run the scenario's duration; Ctrl-C stops early and still returns (and logs) what ran; any other
+        exception closes the buses and the log, then propagates."""
         s, patient, controller, host, drives = self.scenario, self.patient, self.controller, self.host, self.drives
         dt = s.physics_dt
         n_ticks = int(round(s.duration / dt))
@@ -272,6 +282,9 @@ class ClosedLoop:
                     on_tick(i, n_ticks)
         except KeyboardInterrupt:
             interrupted = True
+        except BaseException:  # any other failure: no bus left open, the log complete up to here
+            self.close()
+            raise
         wall = time.perf_counter() - wall0
         trace = tr.trimmed()
         result = RunResult(

@@ -151,3 +151,27 @@ def test_ctrl_c_keeps_and_writes_what_ran(tmp_path, reference):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["interrupted"] and metrics["summary"]["duration"] < 2.1
     assert (tmp_path / "can.asc").stat().st_size > 0 and not list(tmp_path.glob(".*partial*"))
+
+
+def test_an_exception_mid_run_closes_every_bus_and_keeps_a_readable_log(tmp_path):
+    import can
+
+    s = scenario_from_dict({"duration": 3.0, "patient": {"subject": "S2"}, "controller": {"kind": "none"}})
+    log = tmp_path / "run.asc"
+    loop = ClosedLoop(s, can_log=log)
+    step, calls = loop.patient.step, []
+
+    def failing_step(tau):
+        calls.append(1)
+        if len(calls) == 500:
+            raise RuntimeError("simulated patient fault")
+        return step(tau)
+
+    loop.patient.step = failing_step
+    with pytest.raises(RuntimeError, match="simulated patient fault"):
+        loop.run()
+    assert loop._host_raw._is_shutdown and loop._drive_raw._is_shutdown
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) > 500 * 4  # at least the command frames of the 500 ticks that ran
+    assert not list(tmp_path.glob(".*partial*"))
+    loop.close()  # a second close is harmless
