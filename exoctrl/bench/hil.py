@@ -121,6 +121,7 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") ->
     from exoctrl.can.hil import Processes
 
     kills: list[float] = []
+    failures: list[str] = []
     with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
         procs = Processes(tmp)
         try:
@@ -134,6 +135,7 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") ->
                 name = f"host{k}"
                 procs.exoctrl(name, _host_args(url, "template", None, 0.0, tmp))
                 if not procs.wait_for(name, "exoctrl run: assisting", 60):
+                    failures.append(procs.text(name, "err")[-600:])
                     break
                 time.sleep(hold)
                 kills.append(time.perf_counter())  # CLOCK_MONOTONIC: the patient's clock too
@@ -163,7 +165,7 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") ->
         "median_latency_ms": sorted(lat)[len(lat) // 2] if lat else None,
         "tries_all_drives_safe": sum(1 for got in per_try if len(got) == 4),
         "tries_all_within_11ms": sum(1 for got in per_try if len(got) == 4 and max(got.values()) <= 11.0),
-        "trips_while_running": len(trips) - len(used), "transport": transport,
+        "trips_while_running": len(trips) - len(used), "transport": transport, "host_failures": failures,
         "patient_lag_p99_ms": patient["lag_p99_ms"], "loadavg_before": load0, "loadavg_after": load1,
         "server_backend": backend,
     }
