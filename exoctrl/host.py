@@ -13,6 +13,7 @@ contact, step the controller, send the four commands (+ the host heartbeat every
 this order of precedence:
 
 - an E-stop frame on the bus from anyone else: stop the run (``stopped_by`` "estop");
+- the bus raises (adapter gone, bridge closed): stop (``bus-error``); the drives' watchdogs take over;
 - feedback of any joint older than ``stale_stop`` (the drives or the patient process gone): stop
   (``stale-feedback``); before that, from ``feedback_timeout`` (10 ms) on, ``JointBus`` already sends every
   drive the safe command (damping);
@@ -40,6 +41,7 @@ from exoctrl.can.config import CanConfig
 from exoctrl.can.footswitch import FootSwitches
 from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG, JointBus, Mode
 from exoctrl.can.messages import MessageSet
+from exoctrl.can.transport import BUS_ERRORS
 from exoctrl.control import types as ctl
 from exoctrl.control.loop import RealTimeLoop
 from exoctrl.errors import InputError
@@ -127,7 +129,7 @@ class DeviceHost:
                "phase_est": np.zeros(n_cal), "phase_valid": np.zeros(n_cal, bool),
                "faults": np.zeros(n_cal, np.int64)} if n_cal else None
         state: dict[str, Any] = {"controller": controller, "phase": "calibrating" if n_cal else "assisting",
-                                 "i_cal": 0, "thread": None, "result": None, "error": None}
+                                 "i_cal": 0, "thread": None, "result": None, "error": None, "bus_error": None}
         counts = {"ticks": 0, "footswitch_stale": 0, "watchdog_recoveries": 0, "host_watchdog_events": 0}
         last_wd = [0] * n_joints
         healthy = [0.0]  # time since feedback fresh with a watchdog fault pending (s)
@@ -143,7 +145,15 @@ class DeviceHost:
             except Exception as exc:  # reported as the stop reason, the loop stops safely
                 state["error"] = exc
 
-        def tick(_: float) -> bool | None:
+        def tick(t_loop: float) -> bool | None:
+            try:
+                return step(t_loop)
+            except BUS_ERRORS as exc:  # the bus went away (adapter unplugged, bridge gone)
+                state["bus_error"] = f"{type(exc).__name__}: {exc}"
+                loop.stop("bus-error")
+                return None
+
+        def step(_: float) -> bool | None:
             t = clock()
             counts["ticks"] += 1
             self.drain(t)
@@ -217,7 +227,10 @@ class DeviceHost:
         finally:
             gc.unfreeze()
         t_end = clock()
-        self.stop_safely()
+        try:
+            self.stop_safely()
+        except BUS_ERRORS as exc:  # nothing more can be sent: the drives' watchdogs take over
+            state["bus_error"] = state["bus_error"] or f"{type(exc).__name__}: {exc}"
         if self.status is not None:
             self.status.write("\n")
             self.status.flush()
@@ -247,7 +260,8 @@ class DeviceHost:
             "duration_s": round(t_end - t_start, 3),
             "phase": state["phase"],
             "calibration_error": str(state["error"]) if state["error"] is not None else None,
-            "commands_sent": int(c["frames_tx"]),
+            "bus_error": state["bus_error"],
+            "frames_sent": int(c["frames_tx"]),
             "command_frames_sent": self.command_frames - int(c["send_errors"]),
             "feedback_accepted": int(c["accepted"]),
             "footswitch": dict(feet.counters),

@@ -23,6 +23,21 @@ import numpy as np
 from exoctrl.errors import InputError
 
 
+def _bus_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [OSError, can.CanError]
+    try:  # python-can-remote raises its own exception when the bridge closes the connection
+        from can_remote.websocket import WebsocketClosed
+
+        errors.append(WebsocketClosed)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+#: What a python-can bus raises when the adapter or the bridge behind it goes away.
+BUS_ERRORS = _bus_errors()
+
+
 def open_bus(config: Mapping[str, Any]) -> can.BusABC:
     """``can.Bus(**config)``; a bad interface or channel becomes an :class:`InputError` naming it."""
     config = dict(config)
@@ -248,10 +263,16 @@ class BusLog:
             if self._notifier is not None:
                 self._notifier.stop()
             else:
-                self.poll(0.0)
+                try:
+                    self.poll(0.0)
+                except BUS_ERRORS:  # the bus is gone: keep what was logged
+                    pass
             self._flush()
         finally:
-            self.bus.shutdown()
+            try:
+                self.bus.shutdown()
+            except BUS_ERRORS:
+                pass
             if self._process is not None:
                 self._process.close()
             else:

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.can.footswitch import FootSwitchSender
     from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG
     from exoctrl.can.messages import MessageSet, default_message_set
-    from exoctrl.can.transport import open_bus
+    from exoctrl.can.transport import BUS_ERRORS, open_bus
     from exoctrl.control.loop import RealTimeLoop
     from exoctrl.control.phase import EventPhaseEstimator
     from exoctrl.control.types import Sensors
@@ -141,7 +141,16 @@ def run(args: argparse.Namespace) -> int:
                     trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3)})
                 last_faults[j] = wd
 
+        bus_error: list[str] = []
+
         def tick(t_loop: float) -> None:
+            try:
+                step(t_loop)
+            except BUS_ERRORS as exc:  # the bus went away: stop and report what ran
+                bus_error.append(f"{type(exc).__name__}: {exc}")
+                loop.stop("bus-error")
+
+        def step(t_loop: float) -> None:
             nonlocal state
             half[0] += 1
             if half[0] % 2 == 0:  # the drives' half step: commands in, watchdog
@@ -223,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
         "period_p50_ms": round(loop_stats.period_median_us / 1e3, 4),  # of the 0.5 ms drive ticks
         "period_p99_ms": round(loop_stats.period_p99_us / 1e3, 4),
         "stopped_by": loop_stats.stopped_by,
+        "bus_error": bus_error[0] if bus_error else None,
         "drives": {j: {"safe": status[j]["safe"], "faults": status[j]["faults"], "counters": counters[j]}
                    for j in JOINTS},
         "footswitch_frames": feet.sent,
@@ -279,7 +289,9 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
 
 def _shutdown(bus) -> None:
     """Close the bus; a server that already went away (python-can-remote) is not an error here."""
+    from exoctrl.can.transport import BUS_ERRORS
+
     try:
         bus.shutdown()
-    except OSError:
+    except BUS_ERRORS:
         pass

@@ -167,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     if summary["stopped_by"] not in CLEAN_STOPS:
         print(f"exoctrl run: stopped by {summary['stopped_by']}"
-              + (f": {summary['calibration_error']}" if summary.get("calibration_error") else ""), file=sys.stderr)
+              + (f": {summary['calibration_error']}" if summary.get("calibration_error") else "")
+              + (f": {summary['bus_error']}" if summary.get("bus_error") else ""), file=sys.stderr)
         return 1
     return 0

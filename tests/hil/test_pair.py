@@ -75,7 +75,7 @@ def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair, tmp
     assert procs.wait("host", 30) == 0, procs.text("host", "err")[-2000:]
     host = _last_json(procs.text("host"))
     assert host["stopped_by"] == "SIGINT"
-    assert host["ticks"] > 1000 and host["commands_sent"] > 4000
+    assert host["ticks"] > 1000 and host["command_frames_sent"] > 4000
     assert host["can"]["estopped"] is True
     assert host["faults"]["frames_rejected"] > 0  # garbage on feedback / foot-switch ids
     assert host["log"] == str(log)
@@ -127,3 +127,16 @@ def test_patient_killed_host_flags_stale_feedback_and_stops(pair):
     assert host["stopped_by"] == "stale-feedback"
     assert host["faults"]["host_safe_events"] >= 1  # safe commands went out before the stop
     assert host["can"]["estopped"] is True
+
+
+def test_bridge_killed_both_stop_with_bus_error_and_report(pair):
+    procs, url = pair
+    _start_host(procs, url)
+    time.sleep(0.5)
+    procs.signal("server", signal.SIGKILL)
+    assert procs.wait("host", 30) == 1
+    host = _last_json(procs.text("host"))
+    assert host["stopped_by"] == "bus-error" and host["bus_error"]
+    assert procs.wait("patient", 30) == 0
+    patient = _last_json(procs.text("patient"))
+    assert patient["stopped_by"] == "bus-error" and patient["commands_received"] > 0
