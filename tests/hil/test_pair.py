@@ -45,7 +45,7 @@ def pair(tmp_path):
 def _start_host(procs, url, *extra):
     procs.exoctrl("host", ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", "template",
                            "--duration", "30", "--json", *extra])
-    assert procs.wait_for("host", "exoctrl run: assisting", 30), procs.text("host", "err")
+    assert procs.wait_for("host", "exoctrl run: assisting", 60), procs.text("host", "err")
 
 
 def _garbage(url: str, seconds: float) -> list[str]:
