@@ -1,6 +1,7 @@
-"""Pinocchio kinematics and dynamics of the legs and the exoskeleton, from the simulation's MJCF.
+"""Pinocchio kinematics and dynamics of the legs and the exoskeleton, from an MJCF model.
 
-Two models are useful (both from ``sim.world.build_xml`` or the static files in ``robots/hipknee_exo``):
+Two models are useful (the static files in ``robots/hipknee_exo``, or a subject's model from the simulator,
+``sim.world.subject_dynamics``; the device library itself never imports the simulator):
 
 * the whole body (``part="body"``: pelvis slide, hips, knees, ankles, human segments + exo links) for the
   foot kinematics of the gait task constraints and inverse dynamics of the patient;
@@ -53,13 +54,6 @@ class Dynamics:
         self._thigh = {leg: self.model.getFrameId(f"thigh_{s}") for leg, s in _LEG_SUFFIX.items()}
         self._leg_cols = {leg: np.ix_([0, 2], [self.model.joints[self.model.getJointId(JOINTS[k])].idx_v
                                                for k in LEGS[leg]]) for leg in _LEG_SUFFIX}
-
-    @classmethod
-    def for_subject(cls, subject, part: str = "body", pathology=None) -> Dynamics:
-        """Model of a ``sim.anthropometry`` subject (or its name, S1..S7) built by ``sim.world``."""
-        from sim.world import build_xml
-
-        return cls(build_xml(subject, pathology, part=part))
 
     # -- state handling -------------------------------------------------------------------------
     def full_q(self, q: np.ndarray) -> np.ndarray:

@@ -358,7 +358,7 @@ def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method
                                                trace.phase_est[idx], boundaries)
     if method != "simulator-model":
         raise InputError(f"calibration method {method!r}: use 'kinematic', 'algorithm2' or 'simulator-model'")
-    from exoctrl.dynamics import Dynamics
+    from sim.world import subject_dynamics
 
-    return PhaseConstraints.from_foot_jacobian(Dynamics.for_subject(subject), trace.q[idx], trace.phase_est[idx],
+    return PhaseConstraints.from_foot_jacobian(subject_dynamics(subject), trace.q[idx], trace.phase_est[idx],
                                                boundaries)

@@ -246,6 +246,13 @@ def build_xml(subject: Subject | str, pathology: Pathology | str | None = None, 
 """
 
 
+def subject_dynamics(subject: Subject | str, part: str = "body", pathology: Pathology | str | None = None):
+    """``exoctrl.dynamics.Dynamics`` (Pinocchio) of ``build_xml(subject, pathology, part)``."""
+    from exoctrl.dynamics import Dynamics
+
+    return Dynamics(build_xml(subject, pathology, part=part))
+
+
 def build_model(subject: Subject | str, pathology: Pathology | str | None = None):
     """Compiled ``mujoco.MjModel`` of ``build_xml(subject, pathology)``."""
     import mujoco

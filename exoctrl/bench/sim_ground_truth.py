@@ -52,12 +52,12 @@ def _nullspace(rows: np.ndarray) -> np.ndarray:
 def pi_errors(reference, cadences) -> dict[str, float]:
     """Median over the healthy cycle of |N (pi_ref - pi)| / |N pi| with N from the foot task of each phase,
     pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi)."""
-    from exoctrl.dynamics import Dynamics
+    from sim.world import subject_dynamics
     from exoctrl.control.constraints import FOOT_AXES
     from sim.reference import healthy_curves
 
     curves = healthy_curves()
-    dyn = Dynamics.for_subject("S1")
+    dyn = subject_dynamics("S1")
     phi = np.linspace(0.0, 1.0, 200, endpoint=False)
     x = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
     k = np.searchsorted(reference.phase_boundaries, phi, side="right") - 1

@@ -88,7 +88,7 @@ def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_d
     import numpy as np
 
     from exoctrl.control.constraints import PhaseConstraints
-    from exoctrl.dynamics import Dynamics
+    from sim.world import subject_dynamics
     from exoctrl.kinematics import LegChain
     from sim.anthropometry import get_subject, nominal_leg_chain
     from sim.world import PELVIC_TILT
@@ -101,7 +101,7 @@ def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_d
     q += 0.01 * rng.standard_normal(q.shape)
     s = get_subject("S6")
     exact = PhaseConstraints.from_leg_chain(LegChain(s.thigh_length, s.shank_length, PELVIC_TILT), q, frac)
-    pin = PhaseConstraints.from_foot_jacobian(Dynamics.for_subject("S6"), q, frac)
+    pin = PhaseConstraints.from_foot_jacobian(subject_dynamics("S6"), q, frac)
     assert np.allclose(exact.rows_, pin.rows_, atol=1e-8)
     nominal = PhaseConstraints.from_leg_chain(nominal_leg_chain("S6", 0.0), q, frac)
     worse = PhaseConstraints.from_leg_chain(nominal_leg_chain("S6", 0.3), q, frac)

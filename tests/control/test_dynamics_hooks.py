@@ -18,9 +18,9 @@ pytest.importorskip("pinocchio")
 
 @pytest.fixture(scope="module")
 def body():
-    from exoctrl.dynamics import Dynamics
+    from sim.world import subject_dynamics
 
-    return Dynamics.for_subject("S1")
+    return subject_dynamics("S1")
 
 
 def test_foot_rows_keep_the_task_coordinate_still(body):
@@ -45,9 +45,9 @@ def test_foot_rows_keep_the_task_coordinate_still(body):
 
 
 def test_gravity_feedforward_in_commands():
-    from exoctrl.dynamics import Dynamics
+    from sim.world import subject_dynamics
 
-    exo = Dynamics.for_subject("S1", part="exo")
+    exo = subject_dynamics("S1", part="exo")
     ctl = Controller(NullspaceCorrection(LimitCyclePolicy(), foot_constraints(exo), AssistConfig()),
                      ClockPhaseEstimator(1.0), feedforward=gravity_feedforward(exo))
     q = np.array([0.3, 0.5, -0.1, 0.2])

@@ -19,12 +19,11 @@ def test_leg_chain_matches_hand_computed_ankle_and_pinocchio():
     # hip 90 deg flexion, knee 90 deg: thigh forward, shank straight down from the knee
     np.testing.assert_allclose(chain.ankle(np.array([np.pi / 2, np.pi / 2])), [0.4, -0.4], atol=1e-12)
     pytest.importorskip("pinocchio")
-    from exoctrl.dynamics import Dynamics
     from sim.anthropometry import get_subject
-    from sim.world import PELVIC_TILT
+    from sim.world import PELVIC_TILT, subject_dynamics
 
     subject = get_subject("S3")
-    dyn = Dynamics.for_subject(subject)
+    dyn = subject_dynamics(subject)
     twin = LegChain(subject.thigh_length, subject.shank_length, PELVIC_TILT)
     for q in np.random.default_rng(0).uniform(-0.4, 1.2, (20, 4)):
         pos, jac = dyn.feet(q)
