@@ -20,9 +20,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from exoctrl.control.phase import DEFAULT_BOUNDARIES, phase_index
-
-
-FOOT_AXES: tuple[int, ...] = (0, 1, 0)  # per phase: 0 = ankle horizontal x, 1 = vertical z (as sim.patient)
+from exoctrl.kinematics import FOOT_AXES  # per phase: 0 = ankle horizontal x, 1 = vertical z
 
 
 class ConstraintModel(Protocol):
@@ -130,19 +128,151 @@ class PhaseConstraints:
         """Known tasks, constant rows: per leg and phase k the mean unit row d(ankle axes[k]) / d(hip, knee)
         of ``dynamics.feet(q)`` (an ``exoctrl.dynamics.Dynamics`` of the patient's legs) over the walk's
         samples in phase k; ``q`` (n, 4) JOINTS order, ``fraction`` (n,) the left leg's cycle fraction."""
-        q, fraction = np.asarray(q, float), np.asarray(fraction, float)
-        if q.ndim != 2 or q.shape[1] != 4 or fraction.shape != (q.shape[0],):
-            raise ValueError("calibration needs q of shape (n, 4) and fraction of shape (n,)")
+        q, phases = _walk_phases(q, fraction, boundaries, min_samples)
         jac = np.array([dynamics.feet(x)[1] for x in q])  # (n, leg, (x, z), (hip, knee))
+        rows = np.zeros((2, len(boundaries), 2))
+        for leg, k in enumerate(phases):
+            for phase in range(len(boundaries)):
+                r = _unit_rows(jac[k == phase, leg, axes[phase]])
+                r *= np.where(r[:, :1] < 0, -1.0, 1.0)  # a and -a are the same constraint
+                rows[leg, phase] = r.mean(axis=0)
+        return cls(rows)
+
+    @classmethod
+    def from_leg_chain(
+        cls,
+        chain,
+        q: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        axes: Sequence[int] = FOOT_AXES,
+        min_samples: int = 20,
+    ) -> "PhaseConstraints":
+        """Known tasks, constant rows, from the device's own planar model of the legs: per leg and phase k
+        the normalised mean unit row d(ankle axes[k]) / d(hip, knee) of ``chain`` (an
+        ``exoctrl.kinematics.LegChain``, e.g. from the subject's measured leg length and a table's segment
+        ratios; or a (left, right) pair) over the walk's samples in phase k. ``q`` (n, 4) JOINTS order,
+        ``fraction`` (n,) the left leg's cycle fraction (the right leg's phases are half a cycle later).
+        No simulator, no Pinocchio."""
+        chains = tuple(chain) if isinstance(chain, (tuple, list)) else (chain, chain)
+        if len(chains) != 2:
+            raise ValueError("from_leg_chain: one chain, or a (left, right) pair")
+        if len(axes) != len(boundaries):
+            raise ValueError(f"from_leg_chain: {len(axes)} foot axes for {len(boundaries)} phases")
+        q, phases = _walk_phases(q, fraction, boundaries, min_samples)
+        rows = np.zeros((2, len(boundaries), 2))
+        for leg, (cols, k) in enumerate(zip(((0, 1), (2, 3)), phases)):
+            rows[leg] = chains[leg].phase_rows(q[:, cols], k, len(boundaries), axes)
+        return cls(rows)
+
+    def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None: ...
+
+
+def _unit_rows(rows: np.ndarray) -> np.ndarray:
+    rows = np.array(rows, dtype=float)
+    norm = np.linalg.norm(rows, axis=-1, keepdims=True)
+    return np.divide(rows, norm, out=np.zeros_like(rows), where=norm > 1e-12)
+
+
+def row_from_projection(N: np.ndarray) -> np.ndarray:
+    """The constraint row of a rank-1-deficient 2x2 projection N = I - a^T a: the eigenvector of N's
+    smallest eigenvalue (sign fixed: first nonzero component positive)."""
+    N = np.asarray(N, dtype=float)
+    if N.shape != (2, 2) or not np.all(np.isfinite(N)):
+        raise ValueError(f"projection must be a finite 2x2 matrix, got {N!r}")
+    w, v = np.linalg.eigh(0.5 * (N + N.T))
+    a = v[:, 0]
+    return a if (a[0] > 0 or (a[0] == 0 and a[1] > 0)) else -a
+
+
+class PhaseConstraints:
+    """Constant unit rows per leg and phase: ``rows_`` (2 legs, K phases, 2)."""
+
+    def __init__(self, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim == 2:
+            rows = np.stack([rows, rows])  # same constraint for both legs
+        if rows.ndim != 3 or rows.shape[0] != 2 or rows.shape[2] != 2 or not np.all(np.isfinite(rows)):
+            raise ValueError(f"constraint rows must be (K, 2) or (2, K, 2) and finite, got shape {rows.shape}")
+        self.rows_ = _unit_rows(rows)
+        self.n_phases = rows.shape[1]
+        self._flat = [[(float(r[0]), float(r[1])) for r in leg] for leg in self.rows_]
+
+    @classmethod
+    def from_angles(cls, theta: Sequence[float] | np.ndarray) -> "PhaseConstraints":
+        """a_k = [cos theta_k, sin theta_k] (rad); theta (K,) for both legs or (2, K)."""
+        th = np.asarray(theta, dtype=float)
+        return cls(np.stack([np.cos(th), np.sin(th)], axis=-1))
+
+    @classmethod
+    def from_projections(cls, N: np.ndarray) -> "PhaseConstraints":
+        """From projection matrices N_k: (K, 2, 2) for both legs or (2, K, 2, 2)."""
+        N = np.asarray(N, dtype=float)
+        flat = N.reshape(-1, 2, 2)
+        return cls(np.array([row_from_projection(n) for n in flat]).reshape(N.shape[:-1]))
+
+    @staticmethod
+    def calibrate_leg(x: np.ndarray, u: np.ndarray, k: np.ndarray, n_phases: int, min_samples: int = 20,
+                      **component_kwargs) -> np.ndarray:
+        """Rows (K, 2) of one leg from its calibration samples: states ``x`` (n, 2), actions ``u`` (n, 2),
+        phase index ``k`` (n,). Per phase: u_ns by Eq. 5 (``exoctrl.learning.NullspaceComponent``), then
+        N_hat by Eq. 8 (``exoctrl.learning.estimate_projection``, p = 1) and its constraint row."""
+        from exoctrl.learning import NullspaceComponent, estimate_projection
+
+        x, u, k = np.asarray(x, float), np.asarray(u, float), np.asarray(k)
+        if x.ndim != 2 or x.shape[1] != 2 or u.shape != x.shape or k.shape != (x.shape[0],):
+            raise ValueError("calibration needs x, u of shape (n, 2) and k of shape (n,)")
+        rows = np.zeros((n_phases, 2))
+        for phase in range(n_phases):
+            m = k == phase
+            if m.sum() < min_samples:
+                raise ValueError(f"calibration: phase {phase} has {int(m.sum())} samples (< {min_samples})")
+            uns = NullspaceComponent(**component_kwargs).fit(x[m], u[m], where=f"phase {phase}").predict(x[m])
+            rows[phase] = row_from_projection(estimate_projection(uns, p=1))
+        return rows
+
+    @classmethod
+    def from_calibration(
+        cls,
+        q: np.ndarray,
+        qd: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        min_samples: int = 20,
+        **component_kwargs,
+    ) -> "PhaseConstraints":
+        """Algorithm 2 steps 3-4 on a calibration walk of the patient in the device, both legs (see
+        ``calibrate_leg``). ``q``/``qd`` (n, 4) in JOINTS order, ``fraction`` (n,) the left leg's cycle
+        fraction (e.g. from the event estimator); the right leg's phases are half a cycle later."""
+        q, qd, fraction = np.asarray(q, float), np.asarray(qd, float), np.asarray(fraction, float)
+        if q.ndim != 2 or q.shape[1] != 4 or qd.shape != q.shape or fraction.shape != (q.shape[0],):
+            raise ValueError("calibration needs q, qd of shape (n, 4) and fraction of shape (n,)")
         K = len(boundaries)
         rows = np.zeros((2, K, 2))
-        for leg, shift in ((0, 0.0), (1, 0.5)):
+        for leg, (cols, shift) in enumerate((((0, 1), 0.0), ((2, 3), 0.5))):
             k = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
-            for phase in range(K):
-                r = jac[k == phase, leg, axes[phase]]
-                if len(r) < min_samples:
-                    raise ValueError(f"calibration: leg {leg} phase {phase} has {len(r)} samples (< {min_samples})")
-                r = _unit_rows(r)
+            rows[leg] = cls.calibrate_leg(q[:, cols], qd[:, cols], k, K, min_samples, **component_kwargs)
+        return cls(rows)
+
+    @classmethod
+    def from_foot_jacobian(
+        cls,
+        dynamics,
+        q: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        axes: Sequence[int] = FOOT_AXES,
+        min_samples: int = 20,
+    ) -> "PhaseConstraints":
+        """Known tasks, constant rows: per leg and phase k the mean unit row d(ankle axes[k]) / d(hip, knee)
+        of ``dynamics.feet(q)`` (an ``exoctrl.dynamics.Dynamics`` of the patient's legs) over the walk's
+        samples in phase k; ``q`` (n, 4) JOINTS order, ``fraction`` (n,) the left leg's cycle fraction."""
+        q, phases = _walk_phases(q, fraction, boundaries, min_samples)
+        jac = np.array([dynamics.feet(x)[1] for x in q])  # (n, leg, (x, z), (hip, knee))
+        rows = np.zeros((2, len(boundaries), 2))
+        for leg, k in enumerate(phases):
+            for phase in range(len(boundaries)):
+                r = _unit_rows(jac[k == phase, leg, axes[phase]])
                 r *= np.where(r[:, :1] < 0, -1.0, 1.0)  # a and -a are the same constraint
                 rows[leg, phase] = r.mean(axis=0)
         return cls(rows)
@@ -186,6 +316,24 @@ class PhaseConstraints:
         a = self._flat[0][k_left]
         b = self._flat[1][k_right]
         out[0], out[1], out[2], out[3] = a[0], a[1], b[0], b[1]
+
+
+def _walk_phases(q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float], min_samples: int
+                 ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A calibration walk's joint angles (n, 4) and each leg's phase index per sample (the right leg half a
+    cycle after the left), with at least ``min_samples`` samples in every (leg, phase)."""
+    q, fraction = np.asarray(q, float), np.asarray(fraction, float)
+    if q.ndim != 2 or q.shape[1] != 4 or fraction.shape != (q.shape[0],):
+        raise ValueError("calibration needs q of shape (n, 4) and fraction of shape (n,)")
+    phases = []
+    for leg, shift in ((0, 0.0), (1, 0.5)):
+        k = np.array([phase_index((f + shift) % 1.0, boundaries) for f in fraction])
+        for phase in range(len(boundaries)):
+            n = int(np.sum(k == phase))
+            if n < min_samples:
+                raise ValueError(f"calibration: leg {leg} phase {phase} has {n} samples (< {min_samples})")
+        phases.append(k)
+    return q, phases
 
 
 class CallableConstraints:
