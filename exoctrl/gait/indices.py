@@ -138,8 +138,8 @@ def partial_gvs(curve: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.nda
     if not covered.any():
         nan = np.full(curve.shape[1], np.nan)
         return nan, nan, 0.0
-    diff = np.degrees(curve[covered] - mean[covered])
-    return np.sqrt(np.mean(diff**2, axis=0)), diff.std(axis=0), float(covered.mean())
+    offset_free = np.degrees(curve[covered] - mean[covered]).std(axis=0)
+    return gait_variable_scores(curve[covered], mean[covered]), offset_free, float(covered.mean())
 
 
 # ------------------------------------------------------------------------------------ normative sets

@@ -33,6 +33,18 @@ def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int 
     return unique[rng.choice(len(unique), k, replace=len(unique) < k)]
 
 
+def check_basis_params(estimator: object, owner: str) -> None:
+    """The basis hyperparameters of ``estimator`` (``n_basis``, ``centres``, ``width``, ``width_factor``),
+    an InputError naming ``owner`` and the parameter when one is invalid."""
+    n_basis, centres = estimator.n_basis, estimator.centres  # type: ignore[attr-defined]
+    width, factor = estimator.width, estimator.width_factor  # type: ignore[attr-defined]
+    check_param("n_basis", n_basis, is_int(n_basis, 1), "an integer >= 1", owner)
+    check_param("centres", centres, centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
+    check_param("width", width, width in ("auto", "mean-distance") or is_number(width, 0, True),
+                "'auto', 'mean-distance' or a positive number", owner)
+    check_param("width_factor", factor, is_number(factor, 0, True), "a positive number", owner)
+
+
 def grid_centres(X: np.ndarray, n_basis: int) -> np.ndarray:
     """A regular grid over the bounding box of ``X`` with round(n_basis^(1/d)) points per dimension."""
     d = X.shape[1]
@@ -86,13 +98,7 @@ class RBFBasis:
         return self
 
     def _check_params(self) -> None:
-        owner = "RBFBasis"
-        check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
-        check_param("centres", self.centres, self.centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
-        check_param("width", self.width, self.width in ("auto", "mean-distance") or is_number(self.width, 0, True),
-                    "'auto', 'mean-distance' or a positive number", owner)
-        check_param("width_factor", self.width_factor, is_number(self.width_factor, 0, True), "a positive number",
-                    owner)
+        check_basis_params(self, "RBFBasis")
 
     def _width_rule(self) -> float:
         if self.n_basis_ == 1:

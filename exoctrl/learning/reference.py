@@ -215,6 +215,12 @@ def _prefixed(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.nda
     return out
 
 
+def _basis_size(n_basis: int, X: np.ndarray) -> int:
+    """``n_basis`` RBFs, fewer where there are fewer than two distinct states per RBF (a few averaged
+    cycles get a smaller basis rather than a refusal)."""
+    return max(1, min(n_basis, len(np.unique(X, axis=0)) // 2))
+
+
 def projection_errors(uns_hat: np.ndarray, pi_ref: np.ndarray, p: int, where: str
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 8 projection of one (subject, phase) and the squared nullspace errors |u_ns - N_hat pi_ref|^2."""
@@ -270,12 +276,12 @@ def learn_reference(X: object, U: object, groups: object, *,
         s, k = keys[i]
         comp = NullspaceComponent(n_basis, random_state=np.random.default_rng(seeds[i]), warn=False, **opts)
         where = f"subject {s!r}, phase {k}"
-        if constraints == "learned":
-            return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=where)
-        try:  # auto: a group too small for Step 1 takes the kinematic route
+        try:
             return comp.fit(X[index[keys[i]]], U[index[keys[i]]], where=where)
         except InputError as exc:
-            return str(exc)
+            if constraints == "learned":
+                raise
+            return str(exc)  # auto: a group too small for Step 1 takes the kinematic route
 
     with single_threaded_blas():
         if constraints == "kinematic":
@@ -310,9 +316,7 @@ def learn_reference(X: object, U: object, groups: object, *,
             if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
                 fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples,
                                                                               replace=False))
-            # at least two samples per RBF: a few averaged cycles get a smaller basis rather than a refusal
-            n_basis = max(1, min(policy_n_basis, len(np.unique(X[fit_rows], axis=0)) // 2))
-            return NullspacePolicy(n_basis, random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
+            return NullspacePolicy(_basis_size(policy_n_basis, X[fit_rows]), random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
 
         projections = {key: estimate_projection(uns_hat[index[key]], constraint_dim,
                                                 where=f"subject {key[0]!r}, phase {key[1]}")
@@ -376,9 +380,9 @@ def learn_reference(X: object, U: object, groups: object, *,
                 loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
-        base_basis = max(1, min(policy_n_basis, len(np.unique(X[base_rows], axis=0)) // 2))
         baselines = {"linear": DirectPolicy("linear").fit(X, U),
-                     "rbf": DirectPolicy("rbf", n_basis=base_basis, random_state=random_state).fit(
+                     "rbf": DirectPolicy("rbf", n_basis=_basis_size(policy_n_basis, X[base_rows]),
+                                         random_state=random_state).fit(
                          X[base_rows], U[base_rows])}
     summary = {
         "subjects": sorted(set(subjects)),

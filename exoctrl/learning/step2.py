@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import check_fitted, check_param, is_int, is_number, not_constant, pair
+from exoctrl.learning._checks import check_fitted, check_param, is_number, not_constant, pair
 from exoctrl.learning._linalg import single_threaded_blas, solve_ridge
-from exoctrl.learning.rbf import RBFBasis
+from exoctrl.learning.rbf import RBFBasis, check_basis_params
 
 
 class NullspacePolicy:
@@ -39,10 +39,7 @@ class NullspacePolicy:
 
     def _fit(self, X: object, Uns: object, where: str) -> NullspacePolicy:
         owner = "NullspacePolicy"
-        check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
-        check_param("centres", self.centres, self.centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
-        check_param("width", self.width, self.width in ("auto", "mean-distance") or is_number(self.width, 0, True),
-                    "'auto', 'mean-distance' or a positive number", owner)
+        check_basis_params(self, owner)
         check_param("regularisation", self.regularisation, is_number(self.regularisation, 0), "a number >= 0", owner)
         check_param("min_norm", self.min_norm, is_number(self.min_norm, 0), "a number >= 0", owner)
         X, Uns = pair(X, Uns, where=where, names=("X", "Uns"))
