@@ -1,8 +1,10 @@
 """MJCF builder: a subject's lower body in the hip-knee exoskeleton on a moving treadmill belt.
 
-One function makes the XML (``build_xml``), one compiles it (``build_model``). The same XML loads in
-Pinocchio (``pin.buildModelFromMJCF``), which is how ``exoctrl.dynamics`` gets its twin; every body has an
-explicit ``<inertial>`` so both engines read identical inertias.
+The robot MJCF (``robot_xml``) and a scene that includes it (``scene_xml``: the treadmill rig, options, light,
+camera) are MuJoCo Menagerie's layout (``robots/hipknee_exo``, ``python -m sim.world``); ``build_xml`` is the two
+as one text, which the simulator compiles (``build_model``) and ``exoctrl.dynamics`` loads in Pinocchio for its
+twin (``pin.buildModelFromMJCF`` follows no include); every body has an explicit ``<inertial>`` so both engines
+read identical inertias.
 
 Layout (x forward, z up, left leg at +y):
 
@@ -26,14 +28,17 @@ Layout (x forward, z up, left leg at +y):
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS
-from sim.anthropometry import G, Subject, get_subject
+from sim.anthropometry import G, Segment, Subject, get_subject
 from sim.reference import healthy_curves
 from sim.pathology import (ANKLE_MASS, SHANK_MASS, SPASTIC_DAMPING, WEAKNESS_DROP, Pathology,
                            parse_pathology, severity_of)
@@ -99,151 +104,245 @@ def nominal_pelvis_height(subject: Subject) -> float:
     return float(subject.ankle_height + legs.mean())
 
 
-# Exo-only model: human segments keep their frames but no mass (Pinocchio wants an inertial per body).
-_NO_MASS = '<inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>'
+# -- MJCF text --------------------------------------------------------------------------------------------------
+# Menagerie's layout: the robot file (patient and exo) and a scene that includes it (the treadmill rig, physics
+# options, light, camera). The simulator loads both as one text, ``build_xml``: Pinocchio follows no <include>.
+ROBOT_FILE = "hipknee_exo.xml"
+HOME_PHASE = 0.3  # the home keyframe: both legs at mid-stance of the healthy cycle, feet flat on the belt
+FRICTION = "1 0.005 0.0001"  # sliding, torsional, rolling: feet and belt
+# Per leg segment: skin capsule radius (m, for a 1.75 m person), exo link mass (kg), and as fractions of the
+# segment length below its joint: the link's centre of mass, its box centre and half-length.
+SEGMENT_LOOK = {"thigh": (0.06, EXO_THIGH_MASS, 0.6, 0.5, 0.45), "shank": (0.045, EXO_SHANK_MASS, 0.35, 0.35, 0.3)}
 
 
 def _f(x: float) -> str:
     return f"{x:.9g}"
 
 
-def _inertial(pos_z: float, mass: float, iyy: float, pos_y: float = 0.0) -> str:
+def _el(parent: ET.Element, tag: str, **attrs: str | float | Sequence[float]) -> ET.Element:
+    """Child ``tag`` of ``parent`` with ``attrs`` in the order given (``class_`` is MJCF's ``class``); numbers
+    are written with 9 significant digits."""
+    text = {key.rstrip("_"): value if isinstance(value, str) else " ".join(map(_f, np.atleast_1d(value)))
+            for key, value in attrs.items()}
+    return ET.SubElement(parent, tag, text)
+
+
+def _inertial(body: ET.Element, pos_z: float, mass: float, iyy: float, pos_y: float = 0.0) -> None:
     # Sagittal rotation is what matters; the other axes get a rod-like value so the body is physical.
-    return (f'<inertial pos="0 {_f(pos_y)} {_f(pos_z)}" mass="{_f(mass)}" '
-            f'diaginertia="{_f(iyy)} {_f(iyy)} {_f(max(iyy * 0.1, 1e-5))}"/>')
+    _el(body, "inertial", pos=(0.0, pos_y, pos_z), mass=mass, diaginertia=(iyy, iyy, max(iyy * 0.1, 1e-5)))
 
 
-def _leg(subject: Subject, pathology: Pathology | None, side: str, human: bool) -> str:
-    sign = SIDES[side]
-    thigh, shank, foot = (subject.segment(s) for s in ("thigh", "shank", "foot"))
-    arm = exo_armature()
-    lo_h, hi_h = (DEFAULT_LIMITS[f"hip_{side}"].position_min, DEFAULT_LIMITS[f"hip_{side}"].position_max)
-    lo_k, hi_k = (DEFAULT_LIMITS[f"knee_{side}"].position_min, DEFAULT_LIMITS[f"knee_{side}"].position_max)
-    lo_a, hi_a = (math.radians(v) for v in HUMAN_RANGE_DEG["ankle"])
+def _no_mass(body: ET.Element) -> None:
+    # Exo-only model: human segments keep their frames but no mass (Pinocchio wants an inertial per body).
+    _el(body, "inertial", pos="0 0 0", mass="0", diaginertia="0 0 0")
+
+
+def _defaults(root: ET.Element, human: bool) -> None:
+    """Class ``hipknee_exo`` (the pelvis' childclass: geoms only look) and below it ``hinge`` (sagittal joints,
+    flexion positive about -y), ``drive`` (a hinge moved by an exo drive: armature, motor gear), ``skin``,
+    ``exo_link`` and, with the human, ``contact`` (the foot spheres, the only geoms that touch the belt)."""
+    top = _el(_el(root, "default"), "default", class_="hipknee_exo")
+    _el(top, "geom", contype=0, conaffinity=0)
+    hinge = _el(top, "default", class_="hinge")
+    _el(hinge, "joint", type="hinge", axis="0 -1 0", damping=0.5)
+    drive = _el(hinge, "default", class_="drive")
+    _el(drive, "joint", armature=exo_armature())
+    _el(drive, "motor", gear=EXO_GEAR)
+    _el(_el(top, "default", class_="skin"), "geom", type="capsule", rgba="0.85 0.7 0.6 1")
+    _el(_el(top, "default", class_="exo_link"), "geom", type="box", rgba="0.2 0.3 0.8 1")
+    if human:
+        _el(_el(top, "default", class_="contact"), "geom", type="sphere", size=FOOT_RADIUS, conaffinity=1,
+            friction=FRICTION, solref=SOLREF, rgba="0.3 0.3 0.3 1")
+
+
+def _segment(body: ET.Element, subject: Subject, name: str, side: str, human: bool) -> Segment:
+    """A leg segment's mass (none in the exo-only model), its skin and its exo link (a joint-less child)."""
+    seg = subject.segment(name)
+    radius, exo_mass, exo_com, box_centre, box_half = SEGMENT_LOOK[name]
+    exo_y = SIDES[side] * 0.09
+    if human:
+        _inertial(body, -seg.com, seg.mass, seg.inertia)
+    else:
+        _no_mass(body)
+    _el(body, "geom", class_="skin", fromto=(0, 0, 0, 0, 0, -seg.length), size=radius * subject.height / 1.75)
+    link = _el(body, "body", name=f"exo_{name}_{side}")
+    _inertial(link, -exo_com * seg.length, exo_mass, exo_mass * seg.length**2 / 12, exo_y)
+    _el(link, "geom", class_="exo_link", pos=(0, exo_y, -box_centre * seg.length),
+        size=(0.015, 0.01, box_half * seg.length))
+    return seg
+
+
+def _leg(pelvis: ET.Element, subject: Subject, pathology: Pathology | None, side: str, human: bool) -> None:
+    hip, knee = DEFAULT_LIMITS[f"hip_{side}"], DEFAULT_LIMITS[f"knee_{side}"]
+    half_tilt = PELVIC_TILT / 2
+    body = _el(pelvis, "body", name=f"thigh_{side}", pos=(0, SIDES[side] * subject.hip_width / 2, 0),
+               quat=(math.cos(half_tilt), 0, math.sin(half_tilt), 0))
+    _el(body, "joint", name=f"hip_{side}", class_="drive", range=(hip.position_min, hip.position_max))
+    thigh = _segment(body, subject, "thigh", side, human)
+    body = _el(body, "body", name=f"shank_{side}", pos=(0, 0, -thigh.length))
     knee_damping = 0.5 + (SPASTIC_DAMPING * severity_of(pathology, "spasticity") if side == "l" else 0.0)
-    exo_y = sign * 0.09
-    loads = ""
+    _el(body, "joint", name=f"knee_{side}", class_="drive", axis="0 1 0", range=(knee.position_min, knee.position_max),
+        damping=knee_damping)
+    shank = _segment(body, subject, "shank", side, human)
     if side == "l" and human:
         for name, mass, z in (("ankle", ANKLE_MASS * severity_of(pathology, "ankle-mass"), 0.95 * shank.length),
                               ("shank", SHANK_MASS * severity_of(pathology, "shank-mass"), 0.5 * shank.length)):
             if mass > 0:
                 r = 0.05
-                loads += (f'<body name="load_{name}_l" pos="0 0 {_f(-z)}">'
-                          f'{_inertial(0.0, mass, 0.4 * mass * r * r)}'
-                          f'<geom type="sphere" size="{r}" rgba="0.8 0.2 0.1 1" contype="0" conaffinity="0"/>'
-                          f'</body>')
+                load = _el(body, "body", name=f"load_{name}_l", pos=(0, 0, -z))
+                _inertial(load, 0.0, mass, 0.4 * mass * r * r)
+                _el(load, "geom", type="sphere", size=r, rgba="0.8 0.2 0.1 1")
+    body = _el(body, "body", name=f"foot_{side}", pos=(0, 0, -shank.length))
+    if not human:
+        _no_mass(body)
+        return
+    foot = subject.segment("foot")
     heel_x = -0.2 * foot.length
     toe_x = 0.55 * foot.length  # metatarsal heads (push-off contact), heel at -0.2 foot lengths
     sole_z = -subject.ankle_height + FOOT_RADIUS
-    tilt_q = f"{_f(math.cos(PELVIC_TILT / 2))} 0 {_f(math.sin(PELVIC_TILT / 2))} 0"
-    foot = f"""          <body name="foot_{side}" pos="0 0 {_f(-shank.length)}">
-            <joint name="ankle_{side}" type="hinge" axis="0 -1 0" range="{_f(lo_a)} {_f(hi_a)}" limited="true"
-                   damping="0.5"/>
-            <inertial pos="{_f(heel_x + foot.com)} 0 {_f(-0.5 * subject.ankle_height)}" mass="{_f(foot.mass)}"
-                      diaginertia="{_f(0.2 * foot.inertia)} {_f(foot.inertia)} {_f(foot.inertia)}"/>
-            <geom name="heel_{side}" type="sphere" pos="{_f(heel_x)} 0 {_f(sole_z)}" size="{FOOT_RADIUS}"
-                  contype="0" conaffinity="1" friction="1 0.005 0.0001" solref="{SOLREF}" rgba="0.3 0.3 0.3 1"/>
-            <geom name="toe_{side}" type="sphere" pos="{_f(toe_x)} 0 {_f(sole_z)}" size="{FOOT_RADIUS}"
-                  contype="0" conaffinity="1" friction="1 0.005 0.0001" solref="{SOLREF}" rgba="0.3 0.3 0.3 1"/>
-            <geom type="capsule" fromto="{_f(heel_x)} 0 {_f(sole_z)} {_f(toe_x)} 0 {_f(sole_z)}"
-                  size="{FOOT_RADIUS}" rgba="0.4 0.4 0.45 1" contype="0" conaffinity="0"/>
-          </body>""" if human else f'<body name="foot_{side}" pos="0 0 {_f(-shank.length)}">{_NO_MASS}</body>'
-    return f"""
-      <body name="thigh_{side}" pos="0 {_f(sign * subject.hip_width / 2)} 0" quat="{tilt_q}">
-        <joint name="hip_{side}" type="hinge" axis="0 -1 0" range="{_f(lo_h)} {_f(hi_h)}" limited="true"
-               armature="{_f(arm)}" damping="0.5"/>
-        {_inertial(-thigh.com, thigh.mass, thigh.inertia) if human else _NO_MASS}
-        <geom type="capsule" fromto="0 0 0 0 0 {_f(-thigh.length)}" size="{_f(0.06 * subject.height / 1.75)}"
-              rgba="0.85 0.7 0.6 1" contype="0" conaffinity="0"/>
-        <body name="exo_thigh_{side}">
-          {_inertial(-0.6 * thigh.length, EXO_THIGH_MASS, EXO_THIGH_MASS * thigh.length**2 / 12, exo_y)}
-          <geom type="box" pos="0 {_f(exo_y)} {_f(-0.5 * thigh.length)}" size="0.015 0.01 {_f(0.45 * thigh.length)}"
-                rgba="0.2 0.3 0.8 1" contype="0" conaffinity="0"/>
-        </body>
-        <body name="shank_{side}" pos="0 0 {_f(-thigh.length)}">
-          <joint name="knee_{side}" type="hinge" axis="0 1 0" range="{_f(lo_k)} {_f(hi_k)}" limited="true"
-                 armature="{_f(arm)}" damping="{_f(knee_damping)}"/>
-          {_inertial(-shank.com, shank.mass, shank.inertia) if human else _NO_MASS}
-          <geom type="capsule" fromto="0 0 0 0 0 {_f(-shank.length)}" size="{_f(0.045 * subject.height / 1.75)}"
-                rgba="0.85 0.7 0.6 1" contype="0" conaffinity="0"/>
-          <body name="exo_shank_{side}">
-            {_inertial(-0.35 * shank.length, EXO_SHANK_MASS, EXO_SHANK_MASS * shank.length**2 / 12, exo_y)}
-            <geom type="box" pos="0 {_f(exo_y)} {_f(-0.35 * shank.length)}" size="0.015 0.01 {_f(0.3 * shank.length)}"
-                  rgba="0.2 0.3 0.8 1" contype="0" conaffinity="0"/>
-          </body>
-          {loads}
-          {foot}
-        </body>
-      </body>"""
+    _el(body, "joint", name=f"ankle_{side}", class_="hinge", range=tuple(map(math.radians, HUMAN_RANGE_DEG["ankle"])))
+    _el(body, "inertial", pos=(heel_x + foot.com, 0, -0.5 * subject.ankle_height), mass=foot.mass,
+        diaginertia=(0.2 * foot.inertia, foot.inertia, foot.inertia))
+    for name, x in (("heel", heel_x), ("toe", toe_x)):
+        _el(body, "geom", name=f"{name}_{side}", class_="contact", pos=(x, 0, sole_z))
+    _el(body, "geom", type="capsule", fromto=(heel_x, 0, sole_z, toe_x, 0, sole_z), size=FOOT_RADIUS,
+        rgba="0.4 0.4 0.45 1")
 
 
-def build_xml(subject: Subject | str, pathology: Pathology | str | None = None, part: str = "body") -> str:
-    """The MJCF text of ``subject`` (name S1..S7 or a Subject) wearing the exo, with ``pathology``.
+def home_qpos(subject: Subject | str, part: str = "body") -> np.ndarray:
+    """The ``home`` keyframe of ``robot_xml(subject, part=part)``: both legs at ``HOME_PHASE`` of the healthy
+    curves, feet flat, the pelvis at the height where heel and toe rest on the belt."""
+    subject = get_subject(subject)
+    curves = healthy_curves()
+    hip, knee = (float(curves[j](np.array([HOME_PHASE]))[0]) for j in ("hip", "knee"))
+    if part == "exo":
+        return np.array([hip, knee, hip, knee])
+    thigh = hip - PELVIC_TILT  # from vertical, forward positive, as in nominal_pelvis_height
+    shank = thigh - knee
+    hip_z = subject.ankle_height + subject.thigh_length * math.cos(thigh) + subject.shank_length * math.cos(shank)
+    leg = [hip, knee, -shank]  # dorsiflexion -shank keeps the sole level
+    return np.array([hip_z - nominal_pelvis_height(subject), *leg, *leg])
 
-    ``part="body"``: the simulation world (patient, exo, belt, actuators). ``part="exo"``: the exoskeleton's
-    links alone on a fixed pelvis (joints ``JOINTS`` only, no human mass), for transparency compensation.
-    """
+
+def _robot(subject: Subject | str, pathology: Pathology | str | None, part: str) -> ET.Element:
     if part not in ("body", "exo"):
         raise InputError(f"unknown model part {part!r}; use 'body' or 'exo'")
     subject = get_subject(subject)
     pathology = parse_pathology(pathology)
     human = part == "body"
-    z0 = nominal_pelvis_height(subject)
-    weight = subject.mass * G
-    actuators = [
-        f'    <motor name="exo_{j}" joint="{j}" gear="{_f(EXO_GEAR)}" ctrllimited="true" '
-        f'ctrlrange="{_f(-DEFAULT_LIMITS[j].torque_max / EXO_GEAR)} {_f(DEFAULT_LIMITS[j].torque_max / EXO_GEAR)}"/>'
-        for j in JOINTS]
-    pelvis = f'<body name="pelvis" pos="0 0 {_f(z0)}">' + ("" if human else _NO_MASS)
-    belt = ""
+    label = f"{subject.name} {part}" + (f" {pathology.name}:{pathology.severity:g}" if pathology else "")
+    root = ET.Element("mujoco", model=f"hipknee_exo {label}")
+    root.append(ET.Comment(
+        f"Generated by sim.world (python -m sim.world): subject {subject.name}, height {subject.height:.3f} m, mass "
+        f"{subject.mass:.1f} kg, thigh {subject.thigh_length:.3f} m, shank {subject.shank_length:.3f} m (Winter 2009)"))
+    _el(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
+    _defaults(root, human)
+    pelvis = _el(_el(root, "worldbody"), "body", name="pelvis", pos=(0, 0, nominal_pelvis_height(subject)),
+                 childclass="hipknee_exo")
+    if human:
+        _el(pelvis, "joint", name="pelvis_z", type="slide", axis="0 0 1", range=PELVIS_RANGE)
+        _inertial(pelvis, 0.0, subject.trunk_mass, 0.05 * subject.trunk_mass)
+    else:
+        _no_mass(pelvis)
+    _el(pelvis, "geom", type="box", size=(0.09, subject.hip_width / 2 + 0.03, 0.08), pos="0 0 0.06",
+        rgba="0.6 0.6 0.7 1")
+    for side in SIDES:
+        _leg(pelvis, subject, pathology, side, human)
+    actuator = _el(root, "actuator")
+    for j in JOINTS:
+        limit = DEFAULT_LIMITS[j].torque_max / EXO_GEAR
+        _el(actuator, "motor", name=f"exo_{j}", class_="drive", joint=j, ctrlrange=(-limit, limit))
     if human:
         # muscles in the patient's plan order (JOINTS, then the ankles) so the simulation writes one slice
         for joint, side in [tuple(j.split("_")) for j in JOINTS] + [("ankle", "l"), ("ankle", "r")]:
             g = muscle_gains(subject, pathology, side, joint)
-            actuators.append(
-                f'    <position name="mus_{joint}_{side}" joint="{joint}_{side}" kp="{_f(g.kp)}" kv="{_f(g.kv)}" '
-                f'forcelimited="true" forcerange="{_f(-g.torque_max)} {_f(g.torque_max)}"/>')
-        actuators.append(f'    <velocity name="belt" joint="belt" kv="{_f(BELT_SERVO)}"/>')
-        actuators.append(
-            f'    <general name="bws" joint="pelvis_z" ctrllimited="true" ctrlrange="0 1" '
-            f'gainprm="{_f(BWS_FRACTION * weight)}" biastype="affine" '
-            f'biasprm="0 {_f(-BWS_STIFFNESS)} {_f(-BWS_DAMPING)}" forcelimited="true" '
-            f'forcerange="0 {_f(BWS_MAX_FRACTION * weight)}"/>')
-        pelvis += f"""
-      <joint name="pelvis_z" type="slide" axis="0 0 1" range="{_f(PELVIS_RANGE[0])} {_f(PELVIS_RANGE[1])}"/>
-      {_inertial(0.0, subject.trunk_mass, 0.05 * subject.trunk_mass)}"""
-        belt = f"""
-    <body name="belt" pos="0 0 -0.02">
-      <joint name="belt" type="slide" axis="1 0 0"/>
-      <inertial pos="0 0 0" mass="{_f(BELT_MASS)}" diaginertia="1e5 1e5 1e5"/>
-      <geom name="belt" type="box" size="{_f(BELT_HALF_LENGTH)} 0.45 0.02" material="belt"
-            contype="1" conaffinity="0" friction="1 0.005 0.0001" solref="{SOLREF}"/>
-    </body>"""
-    label = f"{subject.name} {part}" + (f" {pathology.name}:{pathology.severity:g}" if pathology else "")
-    legs = _leg(subject, pathology, "l", human) + _leg(subject, pathology, "r", human)
-    return f"""<mujoco model="hipknee_exo {label}">
-  <!-- Generated by sim.world.build_xml: subject {subject.name}, height {subject.height:.3f} m, mass {subject.mass:.1f} kg,
-       thigh {subject.thigh_length:.3f} m, shank {subject.shank_length:.3f} m (Winter 2009 Table 4.1). -->
-  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" gravity="0 0 {_f(-G)}" cone="elliptic"/>
-  <visual><global offwidth="640" offheight="480"/></visual>
-  <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.25 0.25 0.25" rgb2="0.35 0.35 0.35" width="64" height="64"/>
-    <material name="belt" texture="grid" texrepeat="100 2"/>
-  </asset>
-  <worldbody>
-    <light pos="0 -2 3" dir="0 0.6 -0.8" directional="true"/>
-    <camera name="side" pos="0.1 -1.7 {_f(0.55 * z0)}" xyaxes="1 0 0 0 0 1" fovy="45"/>
-    {pelvis}
-      <geom type="box" size="0.09 {_f(subject.hip_width / 2 + 0.03)} 0.08" pos="0 0 0.06" rgba="0.6 0.6 0.7 1"
-            contype="0" conaffinity="0"/>{legs}
-    </body>{belt}
-  </worldbody>
-  <actuator>
-{chr(10).join(actuators)}
-  </actuator>
-</mujoco>
-"""
+            _el(actuator, "position", name=f"mus_{joint}_{side}", joint=f"{joint}_{side}", kp=g.kp, kv=g.kv,
+                forcerange=(-g.torque_max, g.torque_max))
+    _el(_el(root, "keyframe"), "key", name="home", qpos=home_qpos(subject, part))
+    return root
+
+
+def _scene(subject: Subject | str) -> ET.Element:
+    subject = get_subject(subject)
+    weight = subject.mass * G
+    root = ET.Element("mujoco", model=f"hipknee_exo {subject.name} scene")
+    root.append(ET.Comment(f"The treadmill rig of {ROBOT_FILE}: belt and its servo, body-weight support (bws)"))
+    _el(root, "include", file=ROBOT_FILE)
+    _el(root, "option", timestep=0.001, integrator="implicitfast", gravity=(0, 0, -G), cone="elliptic")
+    _el(_el(root, "visual"), "global", offwidth=640, offheight=480)
+    asset = _el(root, "asset")
+    _el(asset, "texture", name="grid", type="2d", builtin="checker", rgb1="0.25 0.25 0.25", rgb2="0.35 0.35 0.35",
+        width=64, height=64)
+    _el(asset, "material", name="belt", texture="grid", texrepeat="100 2")
+    world = _el(root, "worldbody")
+    _el(world, "light", pos="0 -2 3", dir="0 0.6 -0.8", directional="true")
+    _el(world, "camera", name="side", pos=(0.1, -1.7, 0.55 * nominal_pelvis_height(subject)), xyaxes="1 0 0 0 0 1",
+        fovy=45)
+    belt = _el(world, "body", name="belt", pos="0 0 -0.02")
+    _el(belt, "joint", name="belt", type="slide", axis="1 0 0")
+    _el(belt, "inertial", pos="0 0 0", mass=BELT_MASS, diaginertia="1e5 1e5 1e5")
+    _el(belt, "geom", name="belt", type="box", size=(BELT_HALF_LENGTH, 0.45, 0.02), material="belt", contype=1,
+        conaffinity=0, friction=FRICTION, solref=SOLREF)
+    actuator = _el(root, "actuator")
+    _el(actuator, "velocity", name="belt", joint="belt", kv=BELT_SERVO)
+    _el(actuator, "general", name="bws", joint="pelvis_z", ctrlrange="0 1", gainprm=BWS_FRACTION * weight,
+        biastype="affine", biasprm=(0, -BWS_STIFFNESS, -BWS_DAMPING), forcerange=(0, BWS_MAX_FRACTION * weight))
+    return root
+
+
+def _with_robot(scene: ET.Element, robot: ET.Element) -> ET.Element:
+    """``scene`` with ``robot`` in place of its <include>, as MuJoCo reads it, in one tree: a section both have
+    (asset, worldbody, actuator) becomes one, the robot's part first, so bodies and actuators keep their order."""
+    world = ET.Element("mujoco", robot.attrib)
+    for section in [*robot, *(s for s in scene if s.tag != "include")]:
+        same = world.find(section.tag) if isinstance(section.tag, str) else None
+        if same is None:
+            world.append(section)
+        else:
+            same.extend(section)
+    return world
+
+
+def _lines(el: ET.Element, depth: int = 0) -> Iterator[str]:
+    pad = "  " * depth
+    if el.tag is ET.Comment:
+        yield f"{pad}<!-- {el.text} -->"
+        return
+    head = pad + " ".join([f"<{el.tag}", *(f'{k}={quoteattr(v)}' for k, v in el.attrib.items())])
+    if len(el):
+        yield head + ">"
+        for child in el:
+            yield from _lines(child, depth + 1)
+        yield f"{pad}</{el.tag}>"
+    else:
+        yield head + "/>"
+
+
+def _text(root: ET.Element) -> str:
+    return "\n".join(_lines(root)) + "\n"
+
+
+def robot_xml(subject: Subject | str, pathology: Pathology | str | None = None, part: str = "body") -> str:
+    """The robot MJCF of ``subject`` (name S1..S7 or a Subject) wearing the exo, with ``pathology``.
+
+    ``part="body"``: patient and exo, the exo motors and the patient's muscles. ``part="exo"``: the
+    exoskeleton's links alone on a fixed pelvis (joints ``JOINTS`` only, no human mass), for transparency
+    compensation. Both carry the ``home`` keyframe (``home_qpos``) and no scene.
+    """
+    return _text(_robot(subject, pathology, part))
+
+
+def scene_xml(subject: Subject | str) -> str:
+    """The scene of ``subject``'s robot: includes ``ROBOT_FILE`` and adds the belt, the body-weight support,
+    the physics options, light and the ``side`` camera."""
+    return _text(_scene(subject))
+
+
+def build_xml(subject: Subject | str, pathology: Pathology | str | None = None, part: str = "body") -> str:
+    """The model the simulator and ``exoctrl.dynamics`` load, as one text: for ``part="body"`` the scene with the
+    robot in place of its include (what MuJoCo compiles from ``scene.xml``), for ``part="exo"`` the exo alone."""
+    robot = _robot(subject, pathology, part)
+    return _text(robot if part == "exo" else _with_robot(_scene(subject), robot))
 
 
 def subject_dynamics(subject: Subject | str, part: str = "body", pathology: Pathology | str | None = None):
@@ -260,9 +359,26 @@ def build_model(subject: Subject | str, pathology: Pathology | str | None = None
     return mujoco.MjModel.from_xml_string(build_xml(subject, pathology))
 
 
+def load_scene(path: str | Path):
+    """Compiled ``mujoco.MjModel`` of a scene file that includes the robot (``robots/hipknee_exo/scene.xml`` or
+    one of your own); ``InputError`` naming the file if it does not compile or holds no hipknee_exo robot."""
+    import mujoco
+
+    try:
+        model = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:  # MuJoCo's parse and compile errors, over several lines
+        raise InputError(f"scene {path}: {' '.join(str(exc).split())}") from exc
+    joints = {model.joint(i).name for i in range(model.njnt)}
+    missing = [j for j in JOINTS if j not in joints]
+    if missing:
+        raise InputError(f"scene {path} has no hipknee_exo robot (no joints {', '.join(missing)}): "
+                         f"include {ROBOT_FILE}")
+    return model
+
+
 def write_examples(folder=None) -> list[str]:
-    """Write the static examples in ``robots/hipknee_exo``: S1's world, S1's exo-only model and the
-    subject table (``python -m sim.world``)."""
+    """Write the static examples in ``robots/hipknee_exo``: S1's robot, scene and exo-only model and the subject
+    table (``python -m sim.world``)."""
     from exoctrl.fileio import atomic_write
     from sim.anthropometry import SUBJECTS
 
@@ -275,8 +391,8 @@ def write_examples(folder=None) -> list[str]:
             s.segment("thigh").mass, s.segment("shank").mass, s.segment("foot").mass, s.trunk_mass,
             nominal_pelvis_height(s))]))
     written = []
-    for name, text in (("hipknee_exo.xml", build_xml("S1")), ("hipknee_exo_only.xml", build_xml("S1", part="exo")),
-                       ("anthropometry.csv", "\n".join(rows) + "\n")):
+    for name, text in ((ROBOT_FILE, robot_xml("S1")), ("scene.xml", scene_xml("S1")),
+                       ("hipknee_exo_only.xml", robot_xml("S1", part="exo")), ("anthropometry.csv", "\n".join(rows) + "\n")):
         written.append(str(atomic_write(folder / name, text)))
     return written
 

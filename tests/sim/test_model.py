@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 
 import mujoco
 import numpy as np
@@ -12,7 +13,8 @@ from exoctrl.dynamics import Dynamics
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS
 from sim.anthropometry import SUBJECTS, WINTER, get_subject, make_subject
-from sim.world import EXAMPLE_DIR, EXO_GEAR, EXO_SHANK_MASS, EXO_THIGH_MASS, PELVIC_TILT, build_model, build_xml
+from sim.world import (EXAMPLE_DIR, EXO_GEAR, EXO_SHANK_MASS, EXO_THIGH_MASS, FOOT_RADIUS, PELVIC_TILT, PELVIS_RANGE,
+                       ROBOT_FILE, build_model, build_xml, home_qpos, load_scene, robot_xml, scene_xml)
 
 
 @pytest.fixture(scope="module", params=[("S1", None), ("S7", "ankle-mass")])
@@ -119,6 +121,57 @@ def test_unknown_names():
 
 def test_static_example_is_current():
     """robots/hipknee_exo/*.xml are what the builder makes (regenerate: python -m sim.world)."""
-    for part in ("body", "exo"):
-        path = EXAMPLE_DIR / ("hipknee_exo.xml" if part == "body" else "hipknee_exo_only.xml")
-        assert path.read_text() == build_xml("S1", part=part)
+    for name, text in ((ROBOT_FILE, robot_xml("S1")), ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
+                       ("scene.xml", scene_xml("S1"))):
+        assert (EXAMPLE_DIR / name).read_text() == text, name
+
+
+def _arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
+    return {k: getattr(m, k) for k in dir(m) if not k.startswith(("_", "name")) and isinstance(getattr(m, k), np.ndarray)}
+
+
+def test_scene_file_is_the_simulation_world():
+    """MuJoCo's include of the static files compiles to the model the simulator builds from one text."""
+    files, world = _arrays(load_scene(EXAMPLE_DIR / "scene.xml")), _arrays(build_model("S1"))
+    assert files.keys() == world.keys()
+    assert [k for k in files if not np.array_equal(files[k], world[k])] == []
+    assert Dynamics(EXAMPLE_DIR / ROBOT_FILE).joint_names == Dynamics(build_xml("S1")).joint_names
+
+
+def test_model_files_in_menagerie_form():
+    scene_only = {"option", "visual", "asset", "light", "camera"}
+    for name in (ROBOT_FILE, "hipknee_exo_only.xml"):
+        text = (EXAMPLE_DIR / name).read_text()
+        assert scene_only.isdisjoint(el.tag for el in ET.fromstring(text).iter()), name
+        assert "limited=" not in text  # autolimits: a range implies the limit
+    scene = ET.fromstring(scene_xml("S1"))
+    assert [el.get("file") for el in scene.iter("include")] == [ROBOT_FILE]
+    for text in (robot_xml("S1"), robot_xml("S1", part="exo"), scene_xml("S1"), build_xml("S7", "ankle-mass")):
+        lines = text.splitlines()
+        assert all(line == line.rstrip() and (len(line) - len(line.lstrip())) % 2 == 0 for line in lines)
+
+
+@pytest.mark.parametrize("subject", ["S1", "S7"])
+def test_home_keyframe_stands_on_the_belt(subject):
+    m = build_model(subject)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    mujoco.mj_forward(m, d)
+    assert PELVIS_RANGE[0] < d.qpos[0] < PELVIS_RANGE[1]
+    feet = [d.geom(f"{end}_{side}").xpos[2] for end in ("heel", "toe") for side in "lr"]
+    np.testing.assert_allclose(feet, FOOT_RADIUS, atol=1e-8)  # sphere bottoms on the belt top (z = 0)
+    exo = mujoco.MjModel.from_xml_string(robot_xml(subject, part="exo"))
+    assert [exo.joint(i).name for i in range(exo.njnt)] == list(JOINTS)
+    np.testing.assert_allclose(exo.key("home").qpos, home_qpos(subject)[[1, 2, 4, 5]], rtol=1e-8)
+
+
+def test_scene_without_the_robot(tmp_path):
+    empty = tmp_path / "empty.xml"
+    empty.write_text('<mujoco><worldbody><geom type="plane" size="1 1 0.1"/></worldbody></mujoco>')
+    with pytest.raises(InputError, match=r"empty\.xml has no hipknee_exo robot .*hip_l.*include hipknee_exo\.xml"):
+        load_scene(empty)
+    lost = tmp_path / "lost.xml"
+    lost.write_text(scene_xml("S1"))  # its include is not beside it
+    with pytest.raises(InputError, match=r"lost\.xml: .*hipknee_exo\.xml") as err:
+        load_scene(lost)
+    assert "\n" not in str(err.value)
