@@ -392,7 +392,8 @@ def write_examples(folder=None) -> list[str]:
             nominal_pelvis_height(s))]))
     written = []
     for name, text in ((ROBOT_FILE, robot_xml("S1")), ("scene.xml", scene_xml("S1")),
-                       ("hipknee_exo_only.xml", robot_xml("S1", part="exo")), ("anthropometry.csv", "\n".join(rows) + "\n")):
+                       ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
+                       ("anthropometry.csv", "\n".join(rows) + "\n")):
         written.append(str(atomic_write(folder / name, text)))
     return written
 

@@ -13,8 +13,22 @@ from exoctrl.dynamics import Dynamics
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS
 from sim.anthropometry import SUBJECTS, WINTER, get_subject, make_subject
-from sim.world import (EXAMPLE_DIR, EXO_GEAR, EXO_SHANK_MASS, EXO_THIGH_MASS, FOOT_RADIUS, PELVIC_TILT, PELVIS_RANGE,
-                       ROBOT_FILE, build_model, build_xml, home_qpos, load_scene, robot_xml, scene_xml)
+from sim.world import (
+    EXAMPLE_DIR,
+    EXO_GEAR,
+    EXO_SHANK_MASS,
+    EXO_THIGH_MASS,
+    FOOT_RADIUS,
+    PELVIC_TILT,
+    PELVIS_RANGE,
+    ROBOT_FILE,
+    build_model,
+    build_xml,
+    home_qpos,
+    load_scene,
+    robot_xml,
+    scene_xml,
+)
 
 
 @pytest.fixture(scope="module", params=[("S1", None), ("S7", "ankle-mass")])
@@ -59,9 +73,10 @@ def test_exo_model_gravity_matches_hand_computation():
     for hip, knee in (q[:2], q[2:]):
         thigh = hip - PELVIC_TILT
         shank = thigh - knee
+        shank_x = 0.35 * s.shank_length * math.sin(shank)  # exo shank COM ahead of the knee
         expected += [EXO_THIGH_MASS * g * 0.6 * s.thigh_length * math.sin(thigh)
-                     + EXO_SHANK_MASS * g * (s.thigh_length * math.sin(thigh) + 0.35 * s.shank_length * math.sin(shank)),
-                     -EXO_SHANK_MASS * g * 0.35 * s.shank_length * math.sin(shank)]
+                     + EXO_SHANK_MASS * g * (s.thigh_length * math.sin(thigh) + shank_x),
+                     -EXO_SHANK_MASS * g * shank_x]
     np.testing.assert_allclose(dyn.gravity(q), expected, atol=1e-10)
     # inertia includes the drives' reflected rotor inertia on the diagonal
     m_q = dyn.mass_matrix(q)
@@ -127,7 +142,8 @@ def test_static_example_is_current():
 
 
 def _arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
-    return {k: getattr(m, k) for k in dir(m) if not k.startswith(("_", "name")) and isinstance(getattr(m, k), np.ndarray)}
+    arrays = {k: getattr(m, k) for k in dir(m) if not k.startswith(("_", "name"))}
+    return {k: v for k, v in arrays.items() if isinstance(v, np.ndarray)}
 
 
 def test_scene_file_is_the_simulation_world():
