@@ -29,7 +29,34 @@ _LEG_SUFFIX = {"left": "l", "right": "r"}
 
 
 class Dynamics:
-    """A Pinocchio model loaded from MJCF (a file path or the XML text itself)."""
+    """A Pinocchio model of the legs and the exoskeleton, loaded from MJCF.
+
+    Parameters
+    ----------
+    mjcf : str or os.PathLike
+        The MJCF text itself (starting with ``<``) or a file path, e.g. ``robots/hipknee_exo/hipknee_exo.xml``
+        or ``sim.world.build_xml(...)``. Pinocchio reads the first body tree of ``worldbody`` and follows no
+        ``<include>``, so give it a robot file, not a scene.
+
+    Attributes
+    ----------
+    model, data : pinocchio.Model, pinocchio.Data
+        The Pinocchio model and its workspace.
+    joint_names : tuple of str
+        The model's joints in model order; ``JOINTS`` are among them.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``mjcf`` is a path that does not exist.
+    InputError
+        If the model lacks one of ``JOINTS``.
+
+    Notes
+    -----
+    Every method takes ``q`` either as 4 values in ``JOINTS`` order (other DOFs at 0; the result is then
+    restricted to ``JOINTS`` too) or as ``model.nq`` values in model order.
+    """
 
     def __init__(self, mjcf: str | os.PathLike[str]):
         text = str(mjcf)
@@ -57,7 +84,22 @@ class Dynamics:
 
     # -- state handling -------------------------------------------------------------------------
     def full_q(self, q: np.ndarray) -> np.ndarray:
-        """``q`` of 4 values (JOINTS order; other DOFs at 0) or ``model.nq`` values (model order)."""
+        """A joint vector in model order.
+
+        Parameters
+        ----------
+        q : array_like
+            4 values (``JOINTS`` order; the other DOFs are set to 0) or ``model.nq`` values (model order).
+
+        Returns
+        -------
+        ndarray, shape (model.nq,)
+
+        Raises
+        ------
+        InputError
+            For any other shape.
+        """
         q = np.asarray(q, dtype=float)
         if q.shape == (self.model.nq,):
             return q
@@ -76,8 +118,20 @@ class Dynamics:
 
     # -- kinematics -----------------------------------------------------------------------------
     def feet(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Both feet at once: positions ``(2, 2)`` [leg (left, right), (x, z)] of the ankle relative to the
-        hip, and Jacobians ``(2, 2, 2)`` [leg, (x, z), (hip, knee) of that leg]."""
+        """Both feet at once: ankle positions relative to the hips and their Jacobians.
+
+        Parameters
+        ----------
+        q : array_like
+            Joint vector (see ``full_q``).
+
+        Returns
+        -------
+        pos : ndarray, shape (2, 2)
+            [leg (left, right), (x, z)]: the ankle joint centre relative to that leg's hip, m, world-aligned axes.
+        jac : ndarray, shape (2, 2, 2)
+            [leg, (x, z), (hip, knee) of that leg]: ``d pos / d q``, m/rad.
+        """
         model, data = self.model, self.data
         qf = self.full_q(q)
         pin.computeJointJacobians(model, data, qf)
@@ -93,28 +147,96 @@ class Dynamics:
         return pos, jac
 
     def foot_position(self, q: np.ndarray, leg: str) -> np.ndarray:
-        """Ankle (x, z) relative to the hip of ``leg`` ("left"/"right"), m."""
+        """Ankle (x, z) of one leg relative to its hip.
+
+        Parameters
+        ----------
+        q : array_like
+            Joint vector (see ``full_q``).
+        leg : {"left", "right"}
+
+        Returns
+        -------
+        ndarray, shape (2,)
+            m.
+
+        Raises
+        ------
+        InputError
+            For an unknown ``leg``.
+        """
         return self.feet(q)[0][_leg_index(leg)]
 
     def foot_jacobian(self, q: np.ndarray, leg: str) -> np.ndarray:
-        """d(ankle x, z) / d(hip, knee) of ``leg``: 2 x 2."""
+        """``d(ankle x, z) / d(hip, knee)`` of one leg.
+
+        Parameters
+        ----------
+        q : array_like
+            Joint vector (see ``full_q``).
+        leg : {"left", "right"}
+
+        Returns
+        -------
+        ndarray, shape (2, 2)
+            m/rad.
+
+        Raises
+        ------
+        InputError
+            For an unknown ``leg``.
+        """
         return self.feet(q)[1][_leg_index(leg)]
 
     # -- dynamics -------------------------------------------------------------------------------
     def gravity(self, q: np.ndarray) -> np.ndarray:
-        """Generalised gravity torque g(q) (N m): the torque that holds the model still."""
+        """Generalised gravity torque g(q): the torque that holds the model still.
+
+        Parameters
+        ----------
+        q : array_like
+            Joint vector (see ``full_q``).
+
+        Returns
+        -------
+        ndarray
+            N m, in the layout of ``q`` (4 values or ``model.nq``).
+        """
         four = np.asarray(q).shape == (4,)
         return self._restrict(pin.computeGeneralizedGravity(self.model, self.data, self.full_q(q)).copy(), four)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Joint-space inertia M(q) including drive armature (symmetric)."""
+        """Joint-space inertia M(q), drive armature included.
+
+        Parameters
+        ----------
+        q : array_like
+            Joint vector (see ``full_q``).
+
+        Returns
+        -------
+        ndarray
+            Symmetric, (4, 4) for a 4-value ``q``, else (model.nv, model.nv); kg m^2.
+        """
         four = np.asarray(q).shape == (4,)
         m = pin.crba(self.model, self.data, self.full_q(q))
         m = np.triu(m) + np.triu(m, 1).T
         return self._restrict(m, four)
 
     def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """tau = M(q) qdd + C(q, qd) qd + g(q) (RNEA, armature included), same layout as ``q``."""
+        """Inverse dynamics ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (RNEA, armature included).
+
+        Parameters
+        ----------
+        q, qd, qdd : array_like
+            Positions (rad), velocities (rad/s) and accelerations (rad/s^2), each as in ``full_q`` and with the
+            same layout.
+
+        Returns
+        -------
+        ndarray
+            Joint torques, N m, in the layout of ``q``.
+        """
         four = np.asarray(q).shape == (4,)
         tau = pin.rnea(self.model, self.data, self.full_q(q), self.full_q(qd), self.full_q(qdd))
         return self._restrict(tau.copy(), four)

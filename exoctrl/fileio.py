@@ -13,8 +13,21 @@ from pathlib import Path
 def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
 
-    For writers that want a file name (``np.savez``, ``savefig``). On error the temporary file is removed
-    and ``path`` is left as it was. ``suffix`` defaults to ``path``'s own, as some writers look at it.
+    For writers that want a file name (``np.savez``, ``savefig``). On error the temporary file is removed and
+    ``path`` is left as it was.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder is created if missing.
+    suffix : str, optional
+        Suffix of the temporary file; defaults to ``path``'s own, as some writers look at it.
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary file to write to. On leaving the ``with`` block without an exception it gets the mode a
+        plain ``open()`` would give and replaces ``path``.
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -35,7 +48,22 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
 
 
 def atomic_write(path: str | os.PathLike[str], data: bytes | str, encoding: str = "utf-8") -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder is created if missing.
+    data : bytes or str
+        The content; a str is encoded with ``encoding``.
+    encoding : str, default "utf-8"
+        Encoding of a str ``data``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
     raw = data.encode(encoding) if isinstance(data, str) else data
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
@@ -46,7 +74,23 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str, encoding: str 
 
 
 def json_default(obj: object) -> object:
-    """``json.dumps(default=...)`` for numpy scalars and arrays and paths; anything else is an error."""
+    """``json.dumps(default=...)`` for numpy scalars and arrays and paths.
+
+    Parameters
+    ----------
+    obj : object
+        An object ``json`` cannot serialise itself.
+
+    Returns
+    -------
+    object
+        A Python scalar for a numpy scalar, a nested list for an array, a str for a path.
+
+    Raises
+    ------
+    TypeError
+        For anything else, naming its type.
+    """
     import numpy as np
 
     if isinstance(obj, np.generic):

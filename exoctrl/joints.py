@@ -18,7 +18,22 @@ LEGS: dict[str, tuple[int, int]] = {"left": (0, 1), "right": (2, 3)}
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Physical limits of one exoskeleton joint (SI units: rad, rad/s, N m)."""
+    """Physical limits of one exoskeleton joint (SI units).
+
+    Parameters
+    ----------
+    position_min, position_max : float
+        Range of motion, rad (flexion positive); ``position_min`` must be below ``position_max``.
+    velocity_max : float
+        Largest speed, rad/s, positive.
+    torque_max : float
+        Largest joint torque, N m, positive.
+
+    Raises
+    ------
+    ValueError
+        For a range with ``position_min >= position_max`` or a speed or torque limit that is not positive.
+    """
 
     position_min: float
     position_max: float
@@ -44,8 +59,18 @@ DEFAULT_LIMITS: dict[str, JointLimits] = {
 
 
 def limit_arrays(limits: dict[str, JointLimits] | None = None) -> dict[str, np.ndarray]:
-    """Limits as arrays in ``JOINTS`` order: keys ``position_min``, ``position_max``, ``velocity_max``,
-    ``torque_max``."""
+    """Joint limits as arrays in ``JOINTS`` order.
+
+    Parameters
+    ----------
+    limits : dict of str to JointLimits, optional
+        Limits per joint name; ``DEFAULT_LIMITS`` when omitted.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Keys ``position_min``, ``position_max``, ``velocity_max``, ``torque_max``, each of shape (4,).
+    """
     limits = DEFAULT_LIMITS if limits is None else limits
     return {
         field: np.array([getattr(limits[j], field) for j in JOINTS], dtype=float)

@@ -39,8 +39,22 @@ NORMATIVE_PELVIC_TILT = math.radians(10.0)
 
 @dataclass(frozen=True)
 class LegChain:
-    """A leg's sagittal hip-knee-ankle chain: thigh (hip-knee) and shank (knee-ankle) lengths in m, and the
-    pelvis's forward tilt (rad) against which hip flexion is measured."""
+    """A leg's sagittal hip-knee-ankle chain.
+
+    Parameters
+    ----------
+    thigh : float
+        Hip-to-knee length, m.
+    shank : float
+        Knee-to-ankle length, m; ``thigh / shank`` must lie in ``THIGH_SHANK_RATIO_RANGE``.
+    pelvic_tilt : float, default NORMATIVE_PELVIC_TILT
+        Forward tilt of the pelvis against which hip flexion is measured, rad, within +-45 deg.
+
+    Raises
+    ------
+    InputError
+        For a length that is not a positive finite number, an implausible thigh/shank ratio or tilt.
+    """
 
     thigh: float
     shank: float
@@ -60,14 +74,50 @@ class LegChain:
 
     @classmethod
     def from_height(cls, height: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> "LegChain":
-        """Anthropometric default from body height (Winter's fractions)."""
+        """Anthropometric default chain from body height (Winter's fractions).
+
+        Parameters
+        ----------
+        height : float
+            Body height, m.
+        pelvic_tilt : float, default NORMATIVE_PELVIC_TILT
+            Pelvic tilt, rad.
+
+        Returns
+        -------
+        LegChain
+            Thigh ``THIGH_FRACTION * height``, shank ``SHANK_FRACTION * height``.
+
+        Raises
+        ------
+        InputError
+            If ``height`` is not positive and finite.
+        """
         if not (math.isfinite(height) and height > 0):
             raise InputError(f"height must be positive (m), got {height!r}")
         return cls(THIGH_FRACTION * height, SHANK_FRACTION * height, pelvic_tilt)
 
     @classmethod
     def from_leg_length(cls, leg_length: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> "LegChain":
-        """Split a hip-to-ankle length (m) into thigh and shank by Winter's fractions."""
+        """Split a hip-to-ankle length into thigh and shank by Winter's fractions.
+
+        Parameters
+        ----------
+        leg_length : float
+            Hip-to-ankle length, m.
+        pelvic_tilt : float, default NORMATIVE_PELVIC_TILT
+            Pelvic tilt, rad.
+
+        Returns
+        -------
+        LegChain
+            Thigh and shank in the ratio ``THIGH_FRACTION : SHANK_FRACTION``, summing to ``leg_length``.
+
+        Raises
+        ------
+        InputError
+            If ``leg_length`` is not positive and finite.
+        """
         if not (math.isfinite(leg_length) and leg_length > 0):
             raise InputError(f"leg_length must be positive (m), got {leg_length!r}")
         total = THIGH_FRACTION + SHANK_FRACTION
@@ -83,28 +133,82 @@ class LegChain:
 
     @property
     def length(self) -> float:
+        """Hip-to-ankle length (thigh + shank), m."""
         return self.thigh + self.shank
 
     def as_dict(self) -> dict[str, float]:
+        """The chain as plain floats.
+
+        Returns
+        -------
+        dict of str to float
+            ``thigh_length``, ``shank_length`` (m) and ``pelvic_tilt`` (rad), e.g. for a calibration file.
+        """
         return {"thigh_length": float(self.thigh), "shank_length": float(self.shank),
                 "pelvic_tilt": float(self.pelvic_tilt)}
 
     def ankle(self, x: np.ndarray) -> np.ndarray:
-        """Ankle (x, z) relative to the hip, m: ``x`` (..., 2) = (hip, knee) -> (..., 2)."""
+        """Ankle position relative to the hip.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 2)
+            Leg states (hip, knee), rad.
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+            Ankle (x, z), m: x forward, z up.
+
+        Raises
+        ------
+        InputError
+            If the last axis of ``x`` is not of length 2.
+        """
         h, s = self._angles(x)
         return np.stack([self.thigh * np.sin(h) + self.shank * np.sin(s),
                          -self.thigh * np.cos(h) - self.shank * np.cos(s)], axis=-1)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """d(ankle x, z) / d(hip, knee): ``x`` (..., 2) -> (..., 2, 2) [(x, z), (hip, knee)]."""
+        """Jacobian of the ankle position with respect to the joint angles.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 2)
+            Leg states (hip, knee), rad.
+
+        Returns
+        -------
+        ndarray, shape (..., 2, 2)
+            ``d(ankle x, z) / d(hip, knee)``: rows (x, z), columns (hip, knee), m/rad.
+        """
         h, s = self._angles(x)
         ct, st = self.thigh * np.cos(h), self.thigh * np.sin(h)
         cs, ss = self.shank * np.cos(s), self.shank * np.sin(s)
         return np.stack([np.stack([ct + cs, -cs], axis=-1), np.stack([st + ss, -ss], axis=-1)], axis=-2)
 
     def task_rows(self, x: np.ndarray, phase: np.ndarray | int, axes: Sequence[int] = FOOT_AXES) -> np.ndarray:
-        """Unit task rows a_k(x) (..., 2) of each sample's phase, sign fixed (first component >= 0: a and -a
-        are the same constraint)."""
+        """Unit task rows a_k(x) of each sample's phase.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 2)
+            Leg states (hip, knee), rad.
+        phase : array_like of int or int
+            Phase index per sample, ``0 <= phase < len(axes)``; broadcast against ``x.shape[:-1]``.
+        axes : sequence of int, default FOOT_AXES
+            Per phase the ankle velocity component of the task: 0 horizontal, 1 vertical.
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+            Unit rows with their sign fixed (first nonzero component positive: a and -a are the same constraint).
+
+        Raises
+        ------
+        InputError
+            For a phase index out of range or axes other than 0 and 1.
+        """
         axes_arr = np.asarray(_check_axes(axes))
         x = np.asarray(x, dtype=float)
         k = np.broadcast_to(np.asarray(phase), x.shape[:-1])
@@ -116,8 +220,24 @@ class LegChain:
 
     def phase_rows(self, x: np.ndarray, phase: np.ndarray, n_phases: int | None = None,
                    axes: Sequence[int] = FOOT_AXES) -> np.ndarray:
-        """One constant row per phase (K, 2): the normalised mean of the samples' unit task rows. A phase
-        without samples gets the row at the mean state of all samples."""
+        """One constant task row per phase: the normalised mean of the samples' unit task rows.
+
+        Parameters
+        ----------
+        x : array_like, shape (n, 2)
+            Leg states (hip, knee), rad.
+        phase : array_like of int, shape (n,)
+            Phase index per sample.
+        n_phases : int, optional
+            Number of phases K; ``len(axes)`` when omitted.
+        axes : sequence of int, default FOOT_AXES
+            Per phase the ankle velocity component of the task: 0 horizontal, 1 vertical.
+
+        Returns
+        -------
+        ndarray, shape (K, 2)
+            Unit rows, sign fixed. A phase without samples gets the row at the mean state of all samples.
+        """
         axes = _check_axes(axes)
         K = len(axes) if n_phases is None else int(n_phases)
         x, phase = np.asarray(x, dtype=float), np.asarray(phase)
@@ -131,13 +251,35 @@ class LegChain:
 
 
 def nullspace(rows: np.ndarray) -> np.ndarray:
-    """N = I - a^T a for unit rows ``a`` (..., 2) -> (..., 2, 2) (Eq. 2 with A^+ A = a^T a)."""
+    """Nullspace projectors of unit task rows.
+
+    Parameters
+    ----------
+    rows : array_like, shape (..., 2)
+        Unit rows a.
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 2)
+        ``N = I - a^T a`` (Eq. 2 with ``A^+ A = a^T a`` for a unit row).
+    """
     rows = np.asarray(rows, dtype=float)
     return np.eye(2) - rows[..., :, None] * rows[..., None, :]
 
 
 def unit_rows(rows: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero), sign fixed so the first nonzero component is > 0."""
+    """Rows scaled to unit length with a fixed sign.
+
+    Parameters
+    ----------
+    rows : array_like, shape (..., 2)
+        Any rows.
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+        Unit rows whose first nonzero component is positive; zero (or near-zero) rows stay zero.
+    """
     rows = np.array(rows, dtype=float)
     norm = np.linalg.norm(rows, axis=-1, keepdims=True)
     rows = np.divide(rows, norm, out=np.zeros_like(rows), where=norm > 1e-12)

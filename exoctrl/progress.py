@@ -10,7 +10,25 @@ T = TypeVar("T")
 
 
 def progress(items: Iterable[T], *, total: int | None = None, desc: str = "", quiet: bool = False) -> Iterator[T]:
-    """Iterate ``items`` with a tqdm bar on stderr when it is a terminal and ``quiet`` is false."""
+    """Iterate ``items`` with a progress bar on a terminal.
+
+    Parameters
+    ----------
+    items : iterable
+        What to iterate over.
+    total : int, optional
+        Number of items, for the bar when ``items`` has no length.
+    desc : str, default ""
+        Label of the bar.
+    quiet : bool, default False
+        No bar even on a terminal (e.g. when the caller prints JSON).
+
+    Yields
+    ------
+    object
+        The items of ``items``, unchanged. A tqdm bar is drawn on stderr only when stderr is a terminal and
+        ``quiet`` is false.
+    """
     if quiet or not sys.stderr.isatty():
         yield from items
         return
@@ -20,8 +38,20 @@ def progress(items: Iterable[T], *, total: int | None = None, desc: str = "", qu
 
 
 def progress_reporter(*, quiet: bool = False) -> Callable[[str, int, int], None] | None:
-    """A ``report(name, done, total)`` callback drawing one tqdm bar per name on a terminal; None when
-    quiet or piped (callers then skip reporting altogether)."""
+    """A progress callback for long computations that report by name.
+
+    Parameters
+    ----------
+    quiet : bool, default False
+        No callback even on a terminal.
+
+    Returns
+    -------
+    callable or None
+        ``report(name, done, total)``, drawing one tqdm bar per ``name`` on stderr and closing it when ``done``
+        reaches ``total``; None when ``quiet`` or when stderr is not a terminal (callers then skip reporting
+        altogether).
+    """
     if quiet or not sys.stderr.isatty():
         return None
     from tqdm import tqdm
