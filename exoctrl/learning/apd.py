@@ -18,17 +18,35 @@ from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent
 
 @dataclass
 class APDResult:
-    """Eq. 9 and its parts. Lists are indexed by phase k; a phase absent from the data has ``None`` in
-    ``per_phase``, ``theta`` and ``projections`` and 0 in ``n_samples``.
+    """Eq. 9 and its parts, as returned by ``approximate_policy_difference(..., return_details=True)``.
 
-    ``apd = (1 / (I sigma^2)) sum_k sum_i |u_ns_hat_ki - N_hat_k pi_ref(x_ki)|^2``; ``per_phase[k]`` is the same
-    sum over phase k divided by ``I_k sigma^2`` (so ``apd = sum_k I_k per_phase[k] / I``); ``theta[k]`` the Eq. 8
-    constraint angle (rad, 2-D actions only, else None); ``identifiable[k]`` Step 1's diagnosis (None where
-    it did not run); ``constraints[k]`` the route used (learned or kinematic); ``out_of_support`` the fraction
-    of samples outside the reference's training support (None for an older reference without one) and
-    ``apd_in_support`` Eq. 9 over the samples inside it only (None when none is inside), where pi_ref is
-    interpolated, not extrapolated;
-    ``sample_errors`` each sample's |u_ns_hat - N_hat pi_ref|^2 in the input order.
+    Lists are indexed by phase k; a phase absent from the data has ``None`` in ``per_phase``, ``theta`` and
+    ``projections`` and 0 in ``n_samples``.
+
+    Attributes
+    ----------
+    apd : float
+        ``(1 / (I sigma^2)) sum_k sum_i |u_ns_hat_ki - N_hat_k pi_ref(x_ki)|^2`` over all I samples, sigma^2 the
+        reference's variance.
+    per_phase : list of float or None
+        The same sum over phase k divided by ``I_k sigma^2`` (so ``apd = sum_k I_k per_phase[k] / I``).
+    theta : list of float or None
+        The Eq. 8 constraint angle per phase, rad (2-D actions only, else None).
+    projections : list of ndarray or None
+        The estimated nullspace projection N_hat_k per phase, (m, m).
+    n_samples : list of int
+        I_k, samples per phase.
+    identifiable : list of bool or None
+        Step 1's diagnosis per phase (None where it did not run).
+    constraints : list of str or None
+        The route used per phase: ``"learned"`` or ``"kinematic"``.
+    out_of_support : float or None
+        Fraction of samples outside the reference's training support (None for a reference without one).
+    apd_in_support : float or None
+        Eq. 9 over the samples inside the support only, where pi_ref is interpolated, not extrapolated (None
+        when no sample is inside).
+    sample_errors : ndarray or None
+        Each sample's ``|u_ns_hat - N_hat pi_ref|^2``, shape (n,), in the input order.
     """
 
     apd: float
@@ -47,14 +65,53 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
                                   return_details: bool = False, random_state: int = 0, n_basis: int | str = "auto",
                                   component_options: dict | None = None, constraints: str = "learned",
                                   task_rows: object = None) -> float | APDResult:
-    """Algorithm 2: per phase k, Step 1 (Eq. 5) on the new subject's data, Eq. 8 (exact minimiser, with the
-    reference's constraint dimension) for N_hat_k, then Eq. 9 against ``reference``.
+    """Algorithm 2: the approximate policy difference (APD, Eq. 9) of one subject's data to the reference.
 
-    X (n, d), U (n, m) of ONE subject; ``phases`` (n,) integer phase per sample in 0..K-1; phases without
-    samples are left out. ``constraints`` (see ``exoctrl.learning.constraints``): ``learned`` is the paper's
-    Algorithm 2; ``kinematic`` uses the known unit ``task_rows`` (n, m): u_ns = N(x) u and the error
-    |N(x) (u - pi_ref(x))|^2, no Step 1 or Eq. 8; ``auto`` is learned in phases where Step 1 identifies
-    u_ns and kinematic elsewhere (too few samples, or not identifiable).
+    Per phase k: Step 1 (Eq. 5) on the subject's data, Eq. 8 (exact minimiser, with the reference's constraint
+    dimension) for N_hat_k, then Eq. 9 against ``reference``.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, d)
+        States of ONE subject.
+    U : array_like, shape (n, m)
+        Actions at those states.
+    phases : array_like of int, shape (n,)
+        Phase per sample in ``0 .. reference.n_phases - 1``; phases without samples are left out.
+    reference : ReferencePolicy
+        The learned healthy reference (``learn_reference``).
+    return_details : bool, default False
+        Return an ``APDResult`` instead of the APD alone.
+    random_state : int, default 0
+        Seed of Step 1's basis and restarts.
+    n_basis : int or "auto", default "auto"
+        Step 1's number of basis functions per phase.
+    component_options : dict, optional
+        More keyword arguments of ``NullspaceComponent``.
+    constraints : {"learned", "kinematic", "auto"}, default "learned"
+        Where A_k comes from (see ``exoctrl.learning.constraints``): ``learned`` is the paper's Algorithm 2;
+        ``kinematic`` uses the known ``task_rows``: ``u_ns = N(x) u`` and the error ``|N(x) (u - pi_ref(x))|^2``,
+        no Step 1 or Eq. 8; ``auto`` is learned in phases where Step 1 identifies u_ns and kinematic elsewhere
+        (too few samples, or not identifiable).
+    task_rows : array_like, shape (n, m), optional
+        Each sample's unit task row a_k(x); needed by ``kinematic`` and ``auto``.
+
+    Returns
+    -------
+    float or APDResult
+        The APD, or all its parts with ``return_details``.
+
+    Raises
+    ------
+    InputError
+        For data of the wrong shape, non-finite values, phases that are not integers in range, states or actions
+        of another dimension than the reference's, a phase with one sample under ``learned``, or a bad
+        ``constraints`` / ``task_rows``.
+
+    Warns
+    -----
+    IdentifiabilityWarning
+        When Step 1 cannot identify a phase's nullspace component and the learned route is used anyway.
     """
     X, U = pair(X, U)
     rows = check_constraints(constraints, task_rows, X.shape[0], U.shape[1])

@@ -13,9 +13,31 @@ from exoctrl.learning.rbf import RBFBasis
 class DirectPolicy:
     """Direct regression ``u ~ f(x)`` minimising Eq. 3, ``sum_i |u_i - f(x_i)|^2``: the "average template".
 
-    ``model="linear"``: ``f(x) = W [x; 1]`` (least squares). ``model="rbf"``: ``f(x) = W beta(x)`` with
-    ``n_basis`` normalised Gaussian RBFs (k-means centres) and a scale-free ridge ``regularisation``.
-    ``variance_`` is the total variance of f over its training states, the analogue of sigma^2_pi_ref.
+    Parameters
+    ----------
+    model : {"linear", "rbf"}, default "linear"
+        ``linear``: ``f(x) = W [x; 1]`` (least squares). ``rbf``: ``f(x) = W beta(x)`` with ``n_basis``
+        normalised Gaussian RBFs (k-means centres) and a scale-free ridge.
+    n_basis : int, default 100
+        Number of RBFs (``rbf`` only).
+    regularisation : float, default 1e-6
+        Ridge strength relative to the mean diagonal of the normal equations (``rbf`` only), >= 0.
+    random_state : int, numpy.random.Generator or None, default 0
+        Seed of the k-means centres.
+
+    Attributes
+    ----------
+    weights_ : ndarray, shape (m, n_features)
+        W.
+    basis_ : RBFBasis
+        The fitted RBFs (``rbf`` only).
+    variance_ : float
+        Total variance of f over its training states, the analogue of sigma^2_pi_ref.
+
+    Notes
+    -----
+    Hyperparameters are checked in ``fit``, which raises ``InputError`` naming a bad one; ``predict`` and the
+    others raise ``NotFittedError`` before ``fit``.
     """
 
     def __init__(self, model: str = "linear", *, n_basis: int = 100, regularisation: float = 1e-6,
@@ -31,6 +53,26 @@ class DirectPolicy:
         return self.basis_.transform(X)
 
     def fit(self, X: object, U: object) -> DirectPolicy:
+        """Fit f to the states ``X`` and actions ``U``.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States; not constant.
+        U : array_like, shape (n, m)
+            Actions.
+
+        Returns
+        -------
+        DirectPolicy
+            self.
+
+        Raises
+        ------
+        InputError
+            For a bad hyperparameter (named), data of the wrong shape or not finite, constant states, or a fit that
+            is constant over the training states.
+        """
         owner = "DirectPolicy"
         check_param("model", self.model, self.model in ("linear", "rbf"), "'linear' or 'rbf'", owner)
         check_param("n_basis", self.n_basis, is_int(self.n_basis, 1), "an integer >= 1", owner)
@@ -48,20 +90,64 @@ class DirectPolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
-        """f(x) (n, m) at states X (n, d)."""
+        """The fitted policy at some states.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (n, m)
+            f(x).
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         X = as_matrix(X, "X", cols=self.weights_.shape[1] - 1 if self.model == "linear" else None)
         return self._features(X) @ self.weights_.T
 
     def difference(self, X: object, U: object) -> float:
-        """Joint-space difference of a new subject to this baseline, normalised like the APD (Eq. 9):
-        ``(1 / (I var_)) sum_i |u_i - f(x_i)|^2`` over all I samples of (X, U)."""
+        """Joint-space difference of a new subject to this baseline, normalised like the APD (Eq. 9).
+
+        Parameters
+        ----------
+        X : array_like, shape (I, d)
+            The subject's states.
+        U : array_like, shape (I, m)
+            The subject's actions.
+
+        Returns
+        -------
+        float
+            ``(1 / (I variance_)) sum_i |u_i - f(x_i)|^2``.
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         X, U = pair(X, U, min_rows=1, u_cols=self.weights_.shape[0])
         return float(((U - self.predict(X)) ** 2).sum(axis=1).mean() / self.variance_)
 
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays of the fitted baseline and its regularisation (for saving)."""
+        """Arrays of the fitted baseline and its regularisation, for saving.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``weights``, ``variance``, ``regularisation`` and, for ``rbf``, the basis (``RBFBasis.state``).
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         out = {"weights": self.weights_, "variance": np.array(self.variance_),
                "regularisation": np.array(self.regularisation)}
@@ -71,7 +157,20 @@ class DirectPolicy:
 
     @classmethod
     def from_state(cls, model: str, state: dict[str, np.ndarray]) -> DirectPolicy:
-        """The baseline saved by :meth:`state` (files without the regularisation get the default)."""
+        """The baseline saved by :meth:`state`.
+
+        Parameters
+        ----------
+        model : {"linear", "rbf"}
+            The saved baseline's model.
+        state : dict of str to ndarray
+            What :meth:`state` returned; files without the regularisation get the default.
+
+        Returns
+        -------
+        DirectPolicy
+            Fitted, with the saved hyperparameters.
+        """
         policy = cls(model=model, regularisation=float(state["regularisation"]) if "regularisation" in state
                      else 1e-6)
         if model == "rbf":

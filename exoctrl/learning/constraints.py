@@ -17,7 +17,29 @@ CONSTRAINT_SOURCES = ("learned", "kinematic", "auto")
 
 
 def check_constraints(constraints: str, task_rows: object, n: int, action_dim: int) -> np.ndarray | None:
-    """Validate the choice; returns the (n, m) unit task rows (None for ``learned``)."""
+    """Validate a constraint source and its task rows.
+
+    Parameters
+    ----------
+    constraints : {"learned", "kinematic", "auto"}
+        Where each phase's A_k comes from.
+    task_rows : array_like or None
+        Each sample's task row a_k(x), shape (n, action_dim); needed unless ``constraints`` is ``learned``.
+    n : int
+        Number of samples.
+    action_dim : int
+        Dimension m of the actions.
+
+    Returns
+    -------
+    ndarray, shape (n, m), or None
+        The rows scaled to unit length; None for ``learned``.
+
+    Raises
+    ------
+    InputError
+        For an unknown source, missing rows, rows of the wrong shape or not finite, or a zero row.
+    """
     if constraints not in CONSTRAINT_SOURCES:
         raise InputError(f"constraints {constraints!r}: use one of {', '.join(CONSTRAINT_SOURCES)}")
     if constraints == "learned":
@@ -34,5 +56,18 @@ def check_constraints(constraints: str, task_rows: object, n: int, action_dim: i
 
 
 def known_nullspace_component(U: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """u_ns = N u = u - a (a . u) per sample, for unit rows ``a`` (n, m)."""
+    """The nullspace component under known unit task rows.
+
+    Parameters
+    ----------
+    U : ndarray, shape (n, m)
+        Actions.
+    rows : ndarray, shape (n, m)
+        Unit task rows a, one per sample.
+
+    Returns
+    -------
+    ndarray, shape (n, m)
+        ``u_ns = N u = u - a (a . u)`` per sample.
+    """
     return U - np.sum(U * rows, axis=1, keepdims=True) * rows

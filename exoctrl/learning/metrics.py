@@ -37,19 +37,52 @@ def _per_sample_projections(N: object, n: int, m: int) -> np.ndarray:
 
 
 def nupe(F: object, Fp: object) -> float:
-    """Normalised unconstrained policy error: ``(1/n) sum_i |F_i - Fp_i|^2 / var(F)``.
+    """Normalised unconstrained policy error ``(1/n) sum_i |F_i - Fp_i|^2 / var(F)``.
 
-    F: true values (a policy pi, or a true nullspace component u_ns when scoring Step 1), Fp: the estimate.
+    Parameters
+    ----------
+    F : array_like, shape (n, m)
+        True values: a policy pi, or a true nullspace component u_ns when scoring Step 1.
+    Fp : array_like, shape (n, m)
+        The estimate at the same states.
+
+    Returns
+    -------
+    float
+        0 for a perfect estimate; var(F) is the total variance (summed over the m columns).
+
+    Raises
+    ------
+    InputError
+        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
     """
     F, Fp = _pair(F, Fp, ("F", "Fp"))
     return float(((F - Fp) ** 2).sum(axis=1).mean() / _total_variance(F, "F"))
 
 
 def ncpe(F: object, Fp: object, N: object) -> float:
-    """Normalised constrained policy error: ``(1/n) sum_i |N_i F_i - N_i Fp_i|^2 / var(F)``.
+    """Normalised constrained policy error ``(1/n) sum_i |N_i F_i - N_i Fp_i|^2 / var(F)``.
 
-    The policy error seen through the true projections N_i ((m, m) or (n, m, m)); normalised by the variance
-    of the unconstrained true policy F, as in the CCL library.
+    The policy error seen through the true projections; normalised by the variance of the unconstrained true
+    policy F, as in the CCL library.
+
+    Parameters
+    ----------
+    F : array_like, shape (n, m)
+        The true policy.
+    Fp : array_like, shape (n, m)
+        The estimate.
+    N : array_like, shape (m, m) or (n, m, m)
+        The true nullspace projection(s), one for all samples or one per sample.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
     """
     F, Fp = _pair(F, Fp, ("F", "Fp"))
     N = _per_sample_projections(N, *F.shape)
@@ -58,10 +91,27 @@ def ncpe(F: object, Fp: object, N: object) -> float:
 
 
 def nppe(Uns: object, N_hat: object, F: object) -> float:
-    """Normalised projected policy error: ``(1/n) sum_i |u_ns_i - N_hat_i F_i|^2 / var(F)``.
+    """Normalised projected policy error ``(1/n) sum_i |u_ns_i - N_hat_i F_i|^2 / var(F)``.
 
-    Uns: true nullspace components, N_hat: estimated projection(s), F: the true policy at the same states.
     Measures the estimated projection: zero when N_hat F reproduces the true nullspace motion.
+
+    Parameters
+    ----------
+    Uns : array_like, shape (n, m)
+        True nullspace components.
+    N_hat : array_like, shape (m, m) or (n, m, m)
+        Estimated projection(s).
+    F : array_like, shape (n, m)
+        The true policy at the same states.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
     """
     Uns, F = _pair(Uns, F, ("Uns", "F"))
     N = _per_sample_projections(N_hat, *F.shape)
@@ -70,10 +120,26 @@ def nppe(Uns: object, N_hat: object, F: object) -> float:
 
 
 def npe(U: object, Uns_hat: object) -> float:
-    """Normalised projection error (Eq. 5 normalised): ``(1/n) sum_i |P_i u_i - uhat_i|^2 / var(U)``.
+    """Normalised projection error (Eq. 5 normalised) ``(1/n) sum_i |P_i u_i - uhat_i|^2 / var(U)``.
 
-    ``P_i = uhat_i uhat_i^T / |uhat_i|^2`` (a zero uhat_i gives P_i = 0); U: observed actions, Uns_hat:
-    learnt nullspace components. Needs no ground truth: the criterion Step 1 minimises.
+    ``P_i = uhat_i uhat_i^T / |uhat_i|^2`` (a zero uhat_i gives P_i = 0). Needs no ground truth: it is the
+    criterion Step 1 minimises.
+
+    Parameters
+    ----------
+    U : array_like, shape (n, m)
+        Observed actions.
+    Uns_hat : array_like, shape (n, m)
+        Learnt nullspace components uhat.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
     """
     U, Uh = _pair(U, Uns_hat, ("U", "Uns_hat"))
     sq = (Uh * Uh).sum(axis=1)

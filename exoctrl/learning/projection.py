@@ -10,13 +10,33 @@ from exoctrl.learning._checks import as_matrix
 
 def estimate_projection(Uns: object, p: int = 1, method: str = "exact", *, n_grid: int = 1801,
                         where: str = "") -> np.ndarray:
-    """N_hat (m, m) minimising Eq. 8, ``E(N) = sum_i |N u_ns_i - u_ns_i|^2``, over rank-(m - p) projections.
+    """Eq. 8: the projection N_hat minimising ``E(N) = sum_i |N u_ns_i - u_ns_i|^2`` over rank-(m - p) projections.
 
-    ``method="exact"``: with ``S = sum_i u_i u_i^T``, ``E = trace((I - N) S)`` is minimal when I - N projects
-    onto the p eigenvectors of S with the smallest eigenvalues (the constraint rows A), so
-    ``N = I - V_p V_p^T``; any m and p < m. ``method="grid"``: the paper's search, 2-D and p = 1 only:
-    ``A = [cos t, sin t]`` for ``n_grid`` values of t evenly in [0, pi] (step 0.1 deg by default), and
-    ``N = I - A^T A`` at the best t.
+    Parameters
+    ----------
+    Uns : array_like, shape (n, m)
+        Nullspace components of one phase.
+    p : int, default 1
+        Constraint dimension, ``1 <= p < m``.
+    method : {"exact", "grid"}, default "exact"
+        ``exact``: with ``S = sum_i u_i u_i^T``, ``E = trace((I - N) S)`` is minimal when I - N projects onto the
+        p eigenvectors of S with the smallest eigenvalues (the constraint rows A), so ``N = I - V_p V_p^T``; any
+        m and p < m. ``grid``: the paper's search, m = 2 and p = 1 only: ``A = [cos t, sin t]`` for ``n_grid``
+        values of t evenly in [0, pi], and ``N = I - A^T A`` at the best t.
+    n_grid : int, default 1801
+        Grid size of ``grid`` (a step of 0.1 deg).
+    where : str, default ""
+        Names the group in error messages.
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+        N_hat.
+
+    Raises
+    ------
+    InputError
+        For p out of range, all-zero components, ``grid`` with m != 2 or p != 1, or an unknown method.
     """
     U = as_matrix(Uns, "Uns", where=where)
     m = U.shape[1]
@@ -43,7 +63,23 @@ def estimate_projection(Uns: object, p: int = 1, method: str = "exact", *, n_gri
 
 
 def constraint_angle(N: object) -> float:
-    """theta in [0, pi) of the 1-D constraint A = [cos theta, sin theta] of a 2-D projection N = I - A^T A."""
+    """The angle of the 1-D constraint of a 2-D projection.
+
+    Parameters
+    ----------
+    N : array_like, shape (2, 2)
+        ``N = I - A^T A`` with ``A = [cos theta, sin theta]``.
+
+    Returns
+    -------
+    float
+        theta in [0, pi), rad.
+
+    Raises
+    ------
+    InputError
+        For anything but a finite 2 x 2 matrix.
+    """
     N = np.asarray(N, dtype=float)
     if N.shape != (2, 2) or not np.all(np.isfinite(N)):
         raise InputError(f"constraint_angle: expected a finite 2 x 2 projection, got shape {N.shape}")
@@ -53,6 +89,17 @@ def constraint_angle(N: object) -> float:
 
 
 def angle_difference(theta1: float, theta2: float) -> float:
-    """Smallest |theta1 - theta2| between two constraint angles (A and -A are the same constraint)."""
+    """Smallest difference between two constraint angles (A and -A are the same constraint).
+
+    Parameters
+    ----------
+    theta1, theta2 : float
+        Constraint angles, rad.
+
+    Returns
+    -------
+    float
+        ``|theta1 - theta2|`` modulo pi, folded into [0, pi / 2].
+    """
     d = abs(theta1 - theta2) % np.pi
     return float(min(d, np.pi - d))

@@ -16,10 +16,29 @@ _CHUNK = 2048
 
 
 def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int = 30) -> np.ndarray:
-    """k-means++ seeding then Lloyd iterations by ``scipy.cluster.vq.kmeans2`` (2-3x faster than the
-    hand-written version it replaced, same inertia: ``exoctrl bench learning``, key ``kmeans``). When a
-    cluster empties (data with fewer than k distinct clusters) it is tried again from new seeds; after three
-    tries the centres are k distinct data points (or all of them, repeated, when fewer exist)."""
+    """k-means centres of some states: k-means++ seeding, then Lloyd iterations.
+
+    By ``scipy.cluster.vq.kmeans2`` (2-3x faster than the hand-written version it replaced, same inertia:
+    ``exoctrl bench learning``, key ``kmeans``), on a random subset of at most 5000 states.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, d)
+        States.
+    k : int
+        Number of centres.
+    rng : numpy.random.Generator
+        Randomness of the seeding and the subset.
+    n_iter : int, default 30
+        Lloyd iterations.
+
+    Returns
+    -------
+    ndarray, shape (k, d)
+        The centres. When a cluster empties (data with fewer than k distinct clusters) k-means is tried again
+        from new seeds; after three tries the centres are k distinct data points (or all of them, repeated,
+        when fewer exist).
+    """
     from scipy.cluster.vq import ClusterError, kmeans2
 
     if X.shape[0] > _KMEANS_MAX_POINTS:
@@ -34,8 +53,20 @@ def kmeans_centres(X: np.ndarray, k: int, rng: np.random.Generator, n_iter: int 
 
 
 def check_basis_params(estimator: object, owner: str) -> None:
-    """The basis hyperparameters of ``estimator`` (``n_basis``, ``centres``, ``width``, ``width_factor``),
-    an InputError naming ``owner`` and the parameter when one is invalid."""
+    """Check the basis hyperparameters of an estimator that builds an ``RBFBasis``.
+
+    Parameters
+    ----------
+    estimator : object
+        Has ``n_basis``, ``centres``, ``width`` and ``width_factor`` (``RBFBasis``, ``NullspacePolicy``, ...).
+    owner : str
+        The estimator's name, for the message.
+
+    Raises
+    ------
+    InputError
+        Naming ``owner`` and the parameter when one is invalid.
+    """
     n_basis, centres = estimator.n_basis, estimator.centres  # type: ignore[attr-defined]
     width, factor = estimator.width, estimator.width_factor  # type: ignore[attr-defined]
     check_param("n_basis", n_basis, is_int(n_basis, 1), "an integer >= 1", owner)
@@ -46,7 +77,20 @@ def check_basis_params(estimator: object, owner: str) -> None:
 
 
 def grid_centres(X: np.ndarray, n_basis: int) -> np.ndarray:
-    """A regular grid over the bounding box of ``X`` with round(n_basis^(1/d)) points per dimension."""
+    """A regular grid over the bounding box of some states.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, d)
+        States.
+    n_basis : int
+        Wanted number of centres J.
+
+    Returns
+    -------
+    ndarray, shape (g**d, d)
+        ``g = max(2, round(J^(1/d)))`` points per dimension.
+    """
     d = X.shape[1]
     per_dim = max(2, int(round(n_basis ** (1.0 / d))))
     axes = [np.linspace(X[:, i].min(), X[:, i].max(), per_dim) for i in range(d)]
@@ -58,18 +102,35 @@ class RBFBasis:
 
     Parameters
     ----------
-    n_basis : number of centres J. With ``centres="grid"`` the grid has round(J^(1/d)) points per state
-        dimension, so ``n_basis_`` (the fitted count) may differ from J when J is not a d-th power.
-    centres : ``"kmeans"`` (k-means++ then Lloyd, any dimension) or ``"grid"`` (bounding box of the data).
-    width : the kernel width s. ``"auto"`` (the width rule): s = ``width_factor`` x the mean distance from each
-        centre to its nearest other centre, so that neighbouring kernels overlap and beta is smooth between
-        centres (factor 2 for a 10 x 10 grid on [-1, 1]^2 gives s = 0.44). ``"mean-distance"``: the CCL
-        library's rule, s = mean distance over all pairs of centres (much wider). A float sets s (state units).
-    width_factor : the factor of the ``"auto"`` rule (2.0 chosen on development seeds of the toy sets).
-    random_state : seed of the k-means initialisation.
+    n_basis : int, default 25
+        Number of centres J. With ``centres="grid"`` the grid has round(J^(1/d)) points per state dimension, so
+        ``n_basis_`` may differ from J when J is not a d-th power.
+    centres : {"kmeans", "grid"}, default "kmeans"
+        ``kmeans``: k-means++ then Lloyd, any dimension; ``grid``: the bounding box of the data.
+    width : {"auto", "mean-distance"} or float, default "auto"
+        The kernel width s. ``auto``: s = ``width_factor`` x the mean distance from each centre to its nearest
+        other centre, so that neighbouring kernels overlap and beta is smooth between centres (factor 2 for a
+        10 x 10 grid on [-1, 1]^2 gives s = 0.44). ``mean-distance``: the CCL library's rule, s = mean distance
+        over all pairs of centres (much wider). A float sets s (state units).
+    random_state : int, numpy.random.Generator or None, default None
+        Seed of the k-means initialisation.
+    width_factor : float, default 2.0
+        The factor of the ``auto`` rule (chosen on development seeds of the toy sets).
 
+    Attributes
+    ----------
+    centres_ : ndarray, shape (n_basis_, d)
+        The fitted centres.
+    n_basis_ : int
+        Their number.
+    width_ : float
+        The kernel width s used.
+
+    Notes
+    -----
     The normalisation is evaluated stably (squared distances are shifted by their row minimum before the
     exponential), so a state far from every centre still gets finite features that sum to one.
+    Hyperparameters are checked in ``fit``; ``transform`` and ``state`` raise ``NotFittedError`` before it.
     """
 
     def __init__(self, n_basis: int = 25, *, centres: str = "kmeans", width: float | str = "auto",
@@ -81,6 +142,25 @@ class RBFBasis:
         self.width_factor = width_factor
 
     def fit(self, X: object, *, where: str = "") -> RBFBasis:
+        """Place the centres and choose the width.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States; not constant, with at least ``n_basis`` distinct rows.
+        where : str, default ""
+            Names the group in error messages.
+
+        Returns
+        -------
+        RBFBasis
+            self.
+
+        Raises
+        ------
+        InputError
+            For a bad hyperparameter (named), bad or constant data, or fewer distinct states than basis functions.
+        """
         X = as_matrix(X, "X", where=where)
         self._check_params()
         not_constant(X, "X", where=where)
@@ -116,7 +196,23 @@ class RBFBasis:
         self._g = -2.0 * self._scale * self.centres_
 
     def transform(self, X: object) -> np.ndarray:
-        """Features (n, J) of states ``X`` (n, d); each row sums to one."""
+        """Features of some states.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (n, n_basis_)
+            beta(x); each row sums to one. Kernels below exp(-30) of a row's largest are exactly 0.
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "centres_")
         X = as_matrix(X, "X", cols=self.centres_.shape[1])
         out = np.empty((X.shape[0], self.n_basis_))
@@ -138,21 +234,45 @@ class RBFBasis:
         d2 /= d2.sum(axis=1, keepdims=True)
 
     def transform_one(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Features of one state ``x`` (d,) written into ``out`` (J,), using preallocated scratch only.
+        """Features of one state, written into a preallocated array.
 
-        For the control tick: no checks and no new arrays beyond numpy's scalars. Not thread-safe (the
-        scratch buffers are shared by the instance). Kernels below exp(-30) of the largest are not zeroed
-        here (unlike :meth:`transform`), a difference below 1e-13.
+        For the control tick: no checks and no new arrays beyond numpy's scalars. Not thread-safe (the scratch
+        buffers are shared by the instance). Kernels below exp(-30) of the largest are not zeroed here (unlike
+        :meth:`transform`), a difference below 1e-13.
+
+        Parameters
+        ----------
+        x : ndarray, shape (d,)
+            The state.
+        out : ndarray, shape (n_basis_,)
+            Receives beta(x).
+
+        Returns
+        -------
+        ndarray
+            ``out``.
         """
         out /= self.kernels_one(x, out)
         return out
 
     def kernels_one(self, x: np.ndarray, out: np.ndarray) -> float:
-        """Unnormalised kernels of one state into ``out``, scaled so the largest is 1; returns their sum.
+        """Unnormalised kernels of one state, scaled so the largest is 1.
 
         ``-|x - c_j|^2 / (2 s^2) = a_j + g_j . x + const(x)``, with ``a_j = -|c_j|^2 / (2 s^2)`` and
-        ``g_j = c_j / s^2`` precomputed, and the constant cancels in the normalisation: one matrix-vector
-        product, then the shift by the maximum (no overflow or 0/0 far from every centre) and the exponential.
+        ``g_j = c_j / s^2`` precomputed, and the constant cancels in the normalisation: one matrix-vector product,
+        then the shift by the maximum (no overflow or 0/0 far from every centre) and the exponential.
+
+        Parameters
+        ----------
+        x : ndarray, shape (d,)
+            The state.
+        out : ndarray, shape (n_basis_,)
+            Receives the kernels.
+
+        Returns
+        -------
+        float
+            Their sum (divide ``out`` by it for beta(x)).
         """
         np.dot(self._g, x, out=out)
         out += self._a
@@ -160,7 +280,18 @@ class RBFBasis:
         np.exp(out, out=out)
         return float(out.sum())
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays that define the fitted basis (for saving), with the hyperparameters it was fitted with."""
+        """Arrays that define the fitted basis, with the hyperparameters it was fitted with, for saving.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``centres``, ``width``, ``width_rule``, ``centre_rule``, ``width_factor``.
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "centres_")
         return {"centres": self.centres_, "width": np.array(self.width_),
                 "width_rule": np.array(str(self.width)), "centre_rule": np.array(self.centres),
@@ -168,6 +299,18 @@ class RBFBasis:
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> RBFBasis:
+        """The basis saved by :meth:`state`.
+
+        Parameters
+        ----------
+        state : dict of str to ndarray
+            What :meth:`state` returned; older files without the rules get the defaults.
+
+        Returns
+        -------
+        RBFBasis
+            Fitted, with the saved hyperparameters.
+        """
         centres = np.asarray(state["centres"], dtype=float)
         width = str(state["width_rule"]) if "width_rule" in state else float(state["width"])
         basis = cls(n_basis=centres.shape[0], width=_number_or_rule(width),

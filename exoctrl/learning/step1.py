@@ -17,7 +17,11 @@ SMALL_CANDIDATES: tuple[int, ...] = (4, 9)  # for groups with fewer than 32 samp
 
 
 class IdentifiabilityWarning(UserWarning):
-    """The data of a subset cannot identify its nullspace component (too little variation of b)."""
+    """The data of a subset cannot identify its nullspace component (too little variation of b).
+
+    Issued by ``NullspaceComponent.fit`` (unless ``warn=False``) and by Algorithm 1 and 2 when they use such a
+    fit anyway.
+    """
 
 
 def _eps(U: np.ndarray) -> float:
@@ -27,9 +31,22 @@ def _eps(U: np.ndarray) -> float:
 
 
 def eq5_residuals(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    """Residuals of Eq. 5, ``r_i = (v_i v_i^T / |v_i|^2) u_i - v_i`` with ``v_i = W beta_i``; shape (n, m).
+    """Residuals of Eq. 5, ``r_i = (v_i v_i^T / |v_i|^2) u_i - v_i`` with ``v_i = W beta_i``.
 
-    ``W`` (m, J) or flat (m*J,) row-major; ``B`` (n, J) features; ``U`` (n, m) observed actions.
+    Parameters
+    ----------
+    W : ndarray, shape (m, J) or (m*J,)
+        Weights, flat ones row-major.
+    B : ndarray, shape (n, J)
+        Features beta(x_i).
+    U : ndarray, shape (n, m)
+        Observed actions.
+    eps : float, default 0.0
+        Added to ``|v_i|^2`` so a zero v_i gives no division by zero.
+
+    Returns
+    -------
+    ndarray, shape (n, m)
     """
     W = W.reshape(U.shape[1], B.shape[1])
     V = B @ W.T
@@ -48,10 +65,19 @@ def _residual_and_derivative(V: np.ndarray, U: np.ndarray, eps: float) -> tuple[
 
 
 def eq5_jacobian(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    """Exact Jacobian of the flattened Eq. 5 residuals w.r.t. the flat row-major W; shape (n*m, m*J).
+    """Exact Jacobian of the flattened Eq. 5 residuals with respect to the flat row-major W.
 
     With ``s = |v|^2 + eps`` and ``alpha = v.u / s``: ``dr/dv = (alpha - 1) I + v (u - 2 alpha v)^T / s`` and
     ``dv_c / dW_aj = delta_ca beta_j``, so row (i, c), column (a, j) is ``(dr_i/dv_i)[c, a] beta_ij``.
+
+    Parameters
+    ----------
+    W, B, U, eps
+        As in :func:`eq5_residuals`.
+
+    Returns
+    -------
+    ndarray, shape (n*m, m*J)
     """
     n, m = U.shape
     J = B.shape[1]
@@ -61,11 +87,23 @@ def eq5_jacobian(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) 
 
 def eq5_normal_equations(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0
                          ) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(Jac^T Jac, Jac^T r, cost)`` of Eq. 5 without forming the Jacobian (cost = E1 / 2).
+    """``(Jac^T Jac, Jac^T r, cost)`` of Eq. 5 without forming the Jacobian.
 
     Block (a, b) of ``Jac^T Jac`` is ``B^T diag(G_ab) B`` with ``G_i = D_i^T D_i``, and ``Jac^T r`` is
     ``vec(B^T q)`` with ``q_i = D_i^T r_i``: m(m+1)/2 products of (J x n)(n x J) instead of an (n m) x (m J)
     Jacobian, which is what makes Step 1 fast enough for Algorithm 1 on paper-size data.
+
+    Parameters
+    ----------
+    W, B, U, eps
+        As in :func:`eq5_residuals`.
+
+    Returns
+    -------
+    JtJ : ndarray, shape (m*J, m*J)
+    Jtr : ndarray, shape (m*J,)
+    cost : float
+        E1 / 2.
     """
     m, J = U.shape[1], B.shape[1]
     r, D = _residual_and_derivative(B @ W.reshape(m, J).T, U, eps)
@@ -86,8 +124,31 @@ def levenberg_marquardt(B: np.ndarray, U: np.ndarray, W0: np.ndarray, eps: float
 
     Marquardt's diagonal scaling, Nielsen's damping update, the exact Jacobian through
     :func:`eq5_normal_equations`. The ridge keeps the weights of RBFs that see almost no data bounded (without
-    it those directions are flat and LM crawls). Stops when an accepted step lowers the cost by less than
-    ``tol`` relative, or after ``max_iter`` steps. Returns W, E1 / 2 (without the ridge term), iterations.
+    it those directions are flat and LM crawls).
+
+    Parameters
+    ----------
+    B : ndarray, shape (n, J)
+        Features.
+    U : ndarray, shape (n, m)
+        Observed actions.
+    W0 : ndarray, shape (m, J)
+        Starting weights.
+    eps : float
+        As in :func:`eq5_residuals`.
+    ridge : float, default 0.0
+        Tikhonov weight.
+    max_iter : int, default 100
+        Most steps.
+    tol : float, default 1e-6
+        Stop when an accepted step lowers the cost by less than this, relative.
+
+    Returns
+    -------
+    W : ndarray, shape (m, J)
+    cost : float
+        E1 / 2, without the ridge term.
+    iterations : int
     """
     w = W0.ravel().copy()
     eye = np.eye(w.size)
@@ -133,10 +194,25 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
 
     For each sample, u of its ``n_neighbours`` nearest states is fitted by a local quadratic function of x
     (removing how u changes with the state); the residual covariance has eigenvalues l_1 <= ... <= l_m.
-    Variation of b at similar states scatters u along the columns of A^+ (l_m grows); noise alone scatters
-    it evenly. Returns (median over samples of sqrt(l_m / l_1), median of the main scatter's sd over RMS|u|):
-    the first is about 1.3-1.5 for pure noise and the ratio of task variation to noise (sd) when b varies; the
-    second is the task variation relative to the motion itself.
+    Variation of b at similar states scatters u along the columns of A^+ (l_m grows); noise alone scatters it
+    evenly.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, d)
+        States.
+    U : ndarray, shape (n, m)
+        Actions.
+    n_neighbours : int, default 30
+        Neighbourhood size.
+
+    Returns
+    -------
+    ratio : float
+        Median over samples of ``sqrt(l_m / l_1)``: about 1.3-1.5 for pure noise, and the ratio of task
+        variation to noise (sd) when b varies.
+    fraction : float
+        Median of the main scatter's sd over RMS|u|: the task variation relative to the motion itself.
     """
     from scipy.spatial import cKDTree
 
@@ -187,7 +263,7 @@ class NullspaceComponent:
 
     Minimises ``E1 = sum_i |(v_i v_i^T / |v_i|^2) u_i - v_i|^2``, ``v_i = W beta(x_i)`` (plus a ridge of
     relative size ``regularisation`` on W) by Levenberg-Marquardt with the exact Jacobian
-    (:func:`levenberg_marquardt`). Starting points; the lowest final E1 wins:
+    (:func:`levenberg_marquardt`), from several starting points; the lowest final E1 wins:
 
     1. the direct regression of u on beta (Eq. 3) projected off the p dominant directions of its residual
        covariance, p = 1..m-1 (when b varies at a given x, u scatters along the columns of A^+: that scatter
@@ -198,30 +274,76 @@ class NullspaceComponent:
     The starts run in this order and stop early once two of them reach the same minimum (same lowest cost
     within 0.1% and the same predictions within 2% RMS).
 
-    ``init="direct"`` drops start 1 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
-    ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
+    Parameters
+    ----------
+    n_basis : int or "auto", default "auto"
+        Number of RBFs J. ``auto`` chooses J among ``candidates`` by the Eq. 5 objective on held-out contiguous
+        blocks (1/4 of the samples; each candidate fitted from start 1 only), trying J in increasing order and
+        stopping at the first that does 1.5x worse than the best so far; the winner's basis (centres from the
+        other 3/4) is kept and its weights are the first start of the final fit on all samples. A group with
+        fewer than 32 samples (a gait lab's one or two strides) chooses among ``SMALL_CANDIDATES`` (4, 9) the
+        same way instead of being refused.
+    n_restarts : int, default 2
+        Random starts, >= 0.
+    random_state : int, numpy.random.Generator or None, default None
+        Seed of the centres, the subset and the random starts.
+    candidates : tuple of int, default DEFAULT_CANDIDATES
+        J to choose from with ``n_basis="auto"`` (the paper's 16-100).
+    max_samples : int, default 1000
+        At most this many samples (a random subset) enter the optimisation; :meth:`predict` works for any state.
+    regularisation : float, default 1e-4
+        Relative ridge on W.
+    min_task_variation : float, default 3.0
+        Identifiability: ``task_variation_`` must reach it.
+    min_task_fraction : float, default 0.02
+        Identifiability: ``task_fraction_`` must reach it.
+    max_ambiguity : float, default 0.25
+        Identifiability: ``ambiguity_`` must stay below it.
+    ambiguity_cost_ratio : float, default 1.5
+        Starts within this factor of the best cost count for ``ambiguity_``.
+    centres : {"kmeans", "grid"}, default "kmeans"
+        Centre placement (see ``RBFBasis``).
+    width : {"auto", "mean-distance"} or float, default "auto"
+        Kernel width rule (see ``RBFBasis``).
+    width_factor : float, default 2.0
+        Factor of the ``auto`` width rule.
+    init : {"all", "direct"}, default "all"
+        ``direct`` drops start 1 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
+        ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
+    max_iter : int, default 100
+        Levenberg-Marquardt steps per start.
+    tol : float, default 1e-6
+        Relative cost decrease that stops a start.
+    warn : bool, default True
+        Issue an ``IdentifiabilityWarning`` when a test fails.
 
-    At most ``max_samples`` samples (a random subset) enter the optimisation; :meth:`predict` works for any
-    state. ``n_basis="auto"`` chooses J among ``candidates`` (the paper's 16-100) by the Eq. 5 objective on
-    held-out contiguous blocks (1/4 of the samples; each candidate fitted from start 1 only), trying J in
-    increasing order and stopping at the first that does 1.5x worse than the best so far; the winner's basis
-    (centres from the other 3/4) is kept and its weights are the first start of the final fit on all
-    samples. A group with fewer than 32 samples (a gait lab's one or two strides) chooses among
-    ``SMALL_CANDIDATES`` (4, 9) the same way instead of being refused. An int fixes J.
+    Attributes
+    ----------
+    basis_ : RBFBasis
+    weights_ : ndarray, shape (m, n_basis_)
+    n_basis_ : int
+    candidate_scores_ : dict of int to float
+        Held-out E1 / held-out sum |u|^2 per J tried.
+    objective_ : float
+        E1 / sum |u|^2 on the fitting samples.
+    task_variation_ : float
+        The scatter of u at similar states along its main direction over the scatter across it
+        (:func:`task_variation`; pure noise gives about 1.3-1.5). Eq. 5 needs b to vary.
+    task_fraction_ : float
+        That scatter relative to RMS|u|.
+    ambiguity_ : float
+        When b barely varies, Eq. 5 is flat along a family of solutions and the starts stop at different
+        members of it with (nearly) the same cost: the largest RMS difference between the best fit and another
+        start within ``ambiguity_cost_ratio`` x its cost, relative to the best fit's RMS (0: all agree).
+    identifiable_ : bool
+        All three tests passed. When one fails the fit is still returned, but should not be trusted.
+    n_starts_ : int
+        Starting points run.
 
-    Identifiability, three numbers. ``task_variation_`` (:func:`task_variation`): the scatter of u at similar
-    states along its main direction over the scatter across it (pure noise gives about 1.3-1.5); Eq. 5
-    needs b to vary, so it must reach ``min_task_variation``. ``task_fraction_``: that scatter relative to
-    RMS|u|, at least ``min_task_fraction``. ``ambiguity_``: when b barely varies, Eq. 5 is flat along a
-    family of solutions and the starts stop at different members of it with (nearly) the same cost; this
-    is the largest RMS difference between the best fit and another start within ``ambiguity_cost_ratio`` x
-    its cost, relative to the best fit's RMS (0: all near-best starts agree), and must stay below
-    ``max_ambiguity``. When a test fails, ``identifiable_`` is False and an :class:`IdentifiabilityWarning`
-    is raised unless ``warn=False``; the fit is still returned, but should not be trusted.
-
-    Fitted attributes: ``basis_``, ``weights_`` (m, J), ``n_basis_``, ``candidate_scores_`` {J: held-out E1 /
-    held-out sum |u|^2}, ``objective_`` (E1 / sum |u|^2 on the fitting samples), ``task_variation_``,
-    ``task_fraction_``, ``ambiguity_``, ``identifiable_``, ``n_starts_`` (starting points run).
+    Notes
+    -----
+    Hyperparameters are checked in ``fit`` (``InputError`` naming the bad one); ``predict`` raises
+    ``NotFittedError`` before it.
     """
 
     def __init__(self, n_basis: int | str = "auto", *, n_restarts: int = 2,
@@ -250,7 +372,32 @@ class NullspaceComponent:
         self.warn = warn
 
     def fit(self, X: object, U: object, *, where: str = "") -> NullspaceComponent:
-        """Fit on states X (n, d) and actions U (n, m); ``where`` names the subset in error messages."""
+        """Fit on one subset's states and actions.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+        U : array_like, shape (n, m)
+            Actions.
+        where : str, default ""
+            Names the subset in error messages and the warning.
+
+        Returns
+        -------
+        NullspaceComponent
+            self.
+
+        Raises
+        ------
+        InputError
+            For a bad hyperparameter (named) or bad data.
+
+        Warns
+        -----
+        IdentifiabilityWarning
+            When the identifiability tests fail and ``warn`` is true.
+        """
         with single_threaded_blas():
             return self._fit(X, U, where)
 
@@ -376,6 +523,17 @@ class NullspaceComponent:
             warnings.warn(self.identifiability_message(where), IdentifiabilityWarning, stacklevel=4)
 
     def identifiability_message(self, where: str = "") -> str:
+        """One line saying why the fitted component is not identifiable, with the three numbers and their limits.
+
+        Parameters
+        ----------
+        where : str, default ""
+            Names the subset.
+
+        Returns
+        -------
+        str
+        """
         ctx = f" in {where}" if where else ""
         return (f"nullspace component not identifiable{ctx}: task variation {self.task_variation_:.3g} x noise "
                 f"(need >= {self.min_task_variation}) and {self.task_fraction_:.3g} of |u| (need >= "
@@ -384,6 +542,22 @@ class NullspaceComponent:
                 f"from the task part A^+ b")
 
     def predict(self, X: object) -> np.ndarray:
-        """u_ns_hat (n, m) at states X."""
+        """The learnt nullspace component at some states.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (n, m)
+            u_ns_hat(x).
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T

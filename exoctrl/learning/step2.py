@@ -11,15 +11,45 @@ from exoctrl.learning.rbf import RBFBasis, check_basis_params
 
 
 class NullspacePolicy:
-    """Minimiser of Eq. 7, ``E2[pi] = sum_i |P_i pi(x_i) - u_ns_i|^2`` with ``P_i = u_ns_i u_ns_i^T / |u_ns_i|^2``.
+    """Step 2: the policy minimising Eq. 7, ``E2[pi] = sum_i |P_i pi(x_i) - u_ns_i|^2``.
 
-    Eq. 7 is linear in W, so the minimiser is closed form: with ``w = vec(W)`` (row-major, W is m x J) the
-    normal equations are ``(sum_i P_i (x) beta_i beta_i^T + lam I) w = sum_i u_ns_i (x) beta_i`` (P_i u_ns_i =
-    u_ns_i). ``lam = regularisation x mean(diag)`` (scale-free ridge). Defaults (100 RBFs, width factor 3,
-    regularisation 1e-4) were chosen on development seeds of the Step 2 toy set; the benchmark uses others.
+    ``P_i = u_ns_i u_ns_i^T / |u_ns_i|^2`` and ``pi(x) = W beta(x)`` with normalised Gaussian RBFs. Eq. 7 is
+    linear in W, so the minimiser is closed form: with ``w = vec(W)`` (row-major, W is m x J) the normal
+    equations are ``(sum_i P_i (x) beta_i beta_i^T + lam I) w = sum_i u_ns_i (x) beta_i`` (P_i u_ns_i = u_ns_i),
+    with ``lam = regularisation x mean(diag)`` (scale-free ridge).
 
-    Samples with ``|u_ns_i| <= min_norm x RMS(|u_ns|)`` carry no direction and are skipped (``n_skipped_``),
-    instead of dividing by zero.
+    Parameters
+    ----------
+    n_basis : int, default 100
+        Number of RBFs.
+    regularisation : float, default 1e-4
+        Ridge strength, >= 0.
+    random_state : int, numpy.random.Generator or None, default None
+        Seed of the k-means centres.
+    centres : {"kmeans", "grid"}, default "kmeans"
+        Centre placement (see ``RBFBasis``).
+    width : {"auto", "mean-distance"} or float, default "auto"
+        Kernel width rule (see ``RBFBasis``).
+    width_factor : float, default 3.0
+        Factor of the ``auto`` width rule.
+    min_norm : float, default 1e-3
+        Samples with ``|u_ns_i| <= min_norm x RMS(|u_ns|)`` carry no direction and are skipped instead of
+        dividing by zero.
+
+    Attributes
+    ----------
+    basis_ : RBFBasis
+        The fitted features.
+    weights_ : ndarray, shape (m, n_basis_)
+        W.
+    n_skipped_ : int
+        Samples skipped by ``min_norm``.
+
+    Notes
+    -----
+    The defaults (100 RBFs, width factor 3, regularisation 1e-4) were chosen on development seeds of the Step 2
+    toy set; the benchmark uses others. Hyperparameters are checked in ``fit``; ``predict`` and ``state``
+    raise ``NotFittedError`` before it.
     """
 
     def __init__(self, n_basis: int = 100, *, regularisation: float = 1e-4,
@@ -34,6 +64,27 @@ class NullspacePolicy:
         self.random_state = random_state
 
     def fit(self, X: object, Uns: object, *, where: str = "") -> NullspacePolicy:
+        """Fit pi to the states ``X`` and nullspace components ``Uns``.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+        Uns : array_like, shape (n, m)
+            Nullspace components (Step 1's output, or known ones).
+        where : str, default ""
+            Names the group in error messages.
+
+        Returns
+        -------
+        NullspacePolicy
+            self.
+
+        Raises
+        ------
+        InputError
+            For a bad hyperparameter (named), bad data, all components ~0, or constant states.
+        """
         with single_threaded_blas():
             return self._fit(X, Uns, where)
 
@@ -69,12 +120,41 @@ class NullspacePolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
-        """pi(x) (n, m) at states X (n, d)."""
+        """The policy at some states.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, d)
+            States.
+
+        Returns
+        -------
+        ndarray, shape (n, m)
+            pi(x).
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T
 
     def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """pi(x) for one state; with ``out`` given, allocation-free apart from numpy scalars."""
+        """The policy at one state, for the control tick.
+
+        Parameters
+        ----------
+        x : ndarray, shape (d,)
+            The state; not checked.
+        out : ndarray, shape (m,), optional
+            Receives pi(x); with it the call is allocation-free apart from numpy scalars.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            pi(x) (``out`` when given).
+        """
         total = self.basis_.kernels_one(x, self._feat)  # normalising after the product: J -> m divisions
         if out is None:
             return (self.weights_ @ self._feat) / total
@@ -83,14 +163,36 @@ class NullspacePolicy:
         return out
 
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays of the fitted policy and the hyperparameters it was fitted with (for saving)."""
+        """Arrays of the fitted policy and the hyperparameters it was fitted with, for saving.
+
+        Returns
+        -------
+        dict of str to ndarray
+            The basis (``RBFBasis.state``), ``weights``, ``regularisation``, ``min_norm``.
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         check_fitted(self, "weights_")
         return {**self.basis_.state(), "weights": self.weights_, "regularisation": np.array(self.regularisation),
                 "min_norm": np.array(self.min_norm)}
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> NullspacePolicy:
-        """The policy saved by :meth:`state` (files without hyperparameters get the defaults)."""
+        """The policy saved by :meth:`state`.
+
+        Parameters
+        ----------
+        state : dict of str to ndarray
+            What :meth:`state` returned; files without hyperparameters get the defaults.
+
+        Returns
+        -------
+        NullspacePolicy
+            Fitted, with the saved hyperparameters.
+        """
         basis = RBFBasis.from_state(state)
         policy = cls(n_basis=len(state["centres"]), centres=basis.centres, width=basis.width,
                      width_factor=basis.width_factor,

@@ -17,8 +17,25 @@ QUANTILE = 0.99
 
 
 class StateSupport:
-    """``points[k]`` (n_k, d) training states of phase k; ``radius[k]`` (rad for gait data). A phase without
-    training states (all its groups left out of Step 2) has no support: every state there is outside."""
+    """Where the reference was learned: per phase, the training states and the radius of its support.
+
+    Parameters
+    ----------
+    points : list of ndarray
+        ``points[k]``, shape (n_k, d): training states of phase k (possibly none).
+    radius : ndarray, shape (K,)
+        Per phase the distance beyond which a state is outside (rad for gait data).
+
+    Raises
+    ------
+    InputError
+        Unless there is one (n, d) point set per radius.
+
+    Notes
+    -----
+    A phase without training states (all its groups left out of Step 2) has no support: every state there is
+    outside.
+    """
 
     def __init__(self, points: list[np.ndarray], radius: np.ndarray) -> None:
         self.points = [np.asarray(p, dtype=float) for p in points]
@@ -30,6 +47,27 @@ class StateSupport:
     @classmethod
     def fit(cls, X: np.ndarray, phases: np.ndarray, subjects: np.ndarray, n_phases: int,
             random_state: int = 0) -> "StateSupport":
+        """The support of training data, with leave-one-subject-out radii.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n, d)
+            Training states.
+        phases : ndarray of int, shape (n,)
+            Phase per state.
+        subjects : ndarray, shape (n,)
+            Subject per state.
+        n_phases : int
+            K.
+        random_state : int, default 0
+            Seed of the subsample (at most ``MAX_POINTS`` states per phase are kept).
+
+        Returns
+        -------
+        StateSupport
+            Radius per phase: the ``QUANTILE`` quantile of each subject's nearest-neighbour distance to the other
+            subjects (one subject only: 3 x that of its own second neighbours).
+        """
         rng = np.random.default_rng(random_state)
         points, radius = [], np.zeros(n_phases)
         for k in range(n_phases):
@@ -53,7 +91,20 @@ class StateSupport:
         return cls(points, np.maximum(radius, 1e-9))
 
     def distance(self, X: np.ndarray, phases: np.ndarray) -> np.ndarray:
-        """Distance of each state to its phase's nearest training state, in units of that phase's radius."""
+        """Distance of each state to its phase's nearest training state, in units of that phase's radius.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n, d)
+            States.
+        phases : ndarray of int, shape (n,)
+            Phase per state.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            inf in a phase without support.
+        """
         X, phases = np.asarray(X, dtype=float), np.asarray(phases)
         out = np.zeros(len(X))
         for k, tree in enumerate(self._trees):
@@ -63,14 +114,44 @@ class StateSupport:
         return out
 
     def outside(self, X: np.ndarray, phases: np.ndarray) -> np.ndarray:
+        """Whether each state is out of support (``distance > 1``).
+
+        Parameters
+        ----------
+        X : ndarray, shape (n, d)
+            States.
+        phases : ndarray of int, shape (n,)
+            Phase per state.
+
+        Returns
+        -------
+        ndarray of bool, shape (n,)
+        """
         return self.distance(X, phases) > 1.0
 
     def state(self) -> dict[str, np.ndarray]:
+        """Arrays for saving: ``points_<k>`` per phase and ``radius``.
+
+        Returns
+        -------
+        dict of str to ndarray
+        """
         out = {f"points_{k}": p for k, p in enumerate(self.points)}
         out["radius"] = self.radius
         return out
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> "StateSupport":
+        """The support saved by :meth:`state`.
+
+        Parameters
+        ----------
+        state : dict of str to ndarray
+            What :meth:`state` returned.
+
+        Returns
+        -------
+        StateSupport
+        """
         radius = np.asarray(state["radius"], dtype=float)
         return cls([state[f"points_{k}"] for k in range(len(radius))], radius)

@@ -17,32 +17,78 @@ Policy = Callable[[np.ndarray], np.ndarray]
 
 
 def unit_constraint(theta: np.ndarray | float) -> np.ndarray:
-    """1-D constraints A = [cos theta, sin theta] in the plane; shape (..., 1, 2)."""
+    """1-D constraints in the plane, ``A = [cos theta, sin theta]``.
+
+    Parameters
+    ----------
+    theta : float or ndarray
+        Constraint angles, rad.
+
+    Returns
+    -------
+    ndarray, shape (..., 1, 2)
+    """
     theta = np.asarray(theta, dtype=float)
     return np.stack([np.cos(theta), np.sin(theta)], axis=-1)[..., None, :]
 
 
 def nullspace_projection(A: np.ndarray) -> np.ndarray:
-    """N = I - A^+ A for one A (p, m) or a stack (..., p, m)."""
+    """``N = I - A^+ A`` for one constraint or a stack.
+
+    Parameters
+    ----------
+    A : ndarray, shape (p, m) or (..., p, m)
+
+    Returns
+    -------
+    ndarray, shape (m, m) or (..., m, m)
+    """
     m = A.shape[-1]
     return np.eye(m) - np.linalg.pinv(A) @ A
 
 
 def limit_cycle_toy(x: np.ndarray) -> np.ndarray:
-    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]`` (issue's toy sets)."""
+    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
     x = np.atleast_2d(x)
     r = 0.75 - (x ** 2).sum(axis=1)
     return -np.stack([r * x[:, 0] - x[:, 1], r * x[:, 1] + x[:, 0]], axis=1)
 
 
 def linear_toy(x: np.ndarray) -> np.ndarray:
-    """A linear (affine) policy ``pi(x) = (x1 + 2 x2 - 1, 3 x1 + 4 x2)``, after the CCL toy's 'linear' one."""
+    """A linear (affine) policy ``pi(x) = (x1 + 2 x2 - 1, 3 x1 + 4 x2)``, after the CCL toy's 'linear' one.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
     x = np.atleast_2d(x)
     return x @ np.array([[1.0, 3.0], [2.0, 4.0]]) + np.array([-1.0, 0.0])
 
 
 def point_attractor_toy(x: np.ndarray) -> np.ndarray:
-    """A point attractor ``pi(x) = 0.5 (x* - x)`` with target x* = (0.3, -0.2)."""
+    """A point attractor ``pi(x) = 0.5 (x* - x)`` with target x* = (0.3, -0.2).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, 2)
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
     x = np.atleast_2d(x)
     return 0.5 * (np.array([0.3, -0.2]) - x)
 
@@ -56,7 +102,21 @@ TOY_POLICIES: dict[str, Policy] = {
 
 @dataclass
 class ToySet:
-    """Toy data ``u = A^+ b + N pi(x) + noise`` with the truth: ``N`` per sample (n, m, m), ``u_ns = N pi``."""
+    """Toy data ``u = A^+ b + N pi(x) + noise`` with the truth.
+
+    Attributes
+    ----------
+    X : ndarray, shape (n, 2)
+        States.
+    U : ndarray, shape (n, 2)
+        Observed actions.
+    N : ndarray, shape (n, 2, 2)
+        True nullspace projection per sample.
+    u_ns : ndarray, shape (n, 2)
+        True nullspace components ``N pi(x)``.
+    pi : callable
+        The true policy.
+    """
 
     X: np.ndarray
     U: np.ndarray
@@ -68,11 +128,30 @@ class ToySet:
 def make_toy_set(n: int = 500, *, policy: str | Policy = "limit-cycle", constraint: str = "fixed",
                  b_range: float = 2.0, noise: float = 0.01,
                  random_state: int | np.random.Generator | None = None, theta: float | None = None) -> ToySet:
-    """The issue's toy sets on x ~ U[-1, 1]^2.
+    """The issue's toy sets on ``x ~ U[-1, 1]^2``.
 
-    ``constraint="fixed"``: one random 1-D constraint for the whole set (Step 1 set; ``theta`` fixes it),
-    b ~ U[-b_range, b_range] per point. ``constraint="per-point"``: a new random 1-D constraint per point and
-    b = 0 (Step 2 set: the observations are nullspace components). Noise: N(0, noise^2) on every u entry.
+    Parameters
+    ----------
+    n : int, default 500
+        Samples.
+    policy : str or callable, default "limit-cycle"
+        A name in ``TOY_POLICIES`` or a function (n, 2) -> (n, 2).
+    constraint : {"fixed", "per-point"}, default "fixed"
+        ``fixed``: one random 1-D constraint for the whole set (the Step 1 set), ``b ~ U[-b_range, b_range]``
+        per point. ``per-point``: a new random 1-D constraint per point and b = 0 (the Step 2 set: the
+        observations are nullspace components).
+    b_range : float, default 2.0
+        Range of the task values of ``fixed``.
+    noise : float, default 0.01
+        Standard deviation of the Gaussian noise on every u entry.
+    random_state : int, numpy.random.Generator or None, default None
+        Seed.
+    theta : float, optional
+        Fixes the constraint angle of ``fixed``, rad.
+
+    Returns
+    -------
+    ToySet
     """
     rng = seed_sequence(random_state)
     pi = TOY_POLICIES[policy] if isinstance(policy, str) else policy
@@ -99,7 +178,24 @@ class WalkingPolicy:
     In normalised coordinates ``y = (x - centre) / scale``: ``y' = gamma (1 - |y|^2) y + omega R y`` with R the
     rotation by -90 deg (clockwise in hip-knee space), then ``pi = scale * y'`` (rad/s). An abnormal subject
     adds ``perturbation * omega * scale * (y + d)`` with d = (0.6, -0.8): a larger, shifted loop, as a weight
-    strapped to a shank would cause. Units: x in rad, pi in rad/s.
+    strapped to a shank would cause.
+
+    Parameters
+    ----------
+    centre : tuple of float, default (0.25, 0.55)
+        Centre of the loop, rad.
+    scale : tuple of float, default (0.35, 0.5)
+        Half-widths of the loop, rad.
+    omega : float, default 2 pi
+        Angular speed around the loop, rad/s.
+    gamma : float, default 3.0
+        Attraction to the loop.
+    perturbation : float, default 0.0
+        Size of the abnormal subject's change (0 = healthy).
+
+    Notes
+    -----
+    Calling the policy on states x (n, 2), rad, gives pi(x) (n, 2), rad/s.
     """
 
     def __init__(self, centre: tuple[float, float] = (0.25, 0.55), scale: tuple[float, float] = (0.35, 0.5),
@@ -120,7 +216,20 @@ class WalkingPolicy:
         return dy * self.scale
 
     def state_at(self, angle: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Joint angles on the loop at cycle angle ``angle`` and normalised radius ``radius``."""
+        """Joint angles on the loop.
+
+        Parameters
+        ----------
+        angle : ndarray
+            Cycle angle, rad.
+        radius : ndarray
+            Normalised radius (1 = the limit cycle).
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+            (hip, knee), rad.
+        """
         y = np.stack([radius * np.cos(angle), -radius * np.sin(angle)], axis=-1)
         return self.centre + y * self.scale
 
@@ -129,11 +238,33 @@ class WalkingPolicy:
 class WalkingPhaseData:
     """A synthetic cohort with its ground truth (Eq. 1-2).
 
-    Per sample: ``X`` (n, 2) joint angles (rad), ``U`` (n, 2) joint velocities (rad/s), ``subjects``,
-    ``phases``, ``cycles`` (n,), ``b`` (n,) task-space velocity, ``u_ns`` (n, 2) = N pi(x) true nullspace
-    component, ``u_ts`` (n, 2) = A^+ b. Per (subject, phase): ``A`` (S, K, 1, 2), ``N`` (S, K, 2, 2).
-    ``pi`` is the shared healthy policy, ``subject_pi[s]`` the one subject s follows (perturbed when
-    ``abnormal[s]``). ``phase_boundaries`` are the phase starts as fractions of the cycle.
+    Attributes
+    ----------
+    X : ndarray, shape (n, 2)
+        Joint angles, rad.
+    U : ndarray, shape (n, 2)
+        Joint velocities, rad/s.
+    subjects, phases, cycles : ndarray, shape (n,)
+        Subject, phase and cycle index per sample.
+    b : ndarray, shape (n,)
+        Task-space velocity.
+    u_ns : ndarray, shape (n, 2)
+        True nullspace component ``N pi(x)``.
+    u_ts : ndarray, shape (n, 2)
+        True task component ``A^+ b``.
+    A : ndarray, shape (S, K, 1, 2)
+        Constraint per (subject, phase).
+    N : ndarray, shape (S, K, 2, 2)
+        Nullspace projection per (subject, phase).
+    pi : WalkingPolicy
+        The shared healthy policy.
+    subject_pi : list of WalkingPolicy
+        The policy subject s follows (perturbed when ``abnormal[s]``).
+    abnormal : ndarray of bool, shape (S,)
+    phase_boundaries : tuple of float
+        Phase starts as fractions of the cycle.
+    units : dict of str to str
+        ``{"x": "rad", "u": "rad/s"}``.
     """
 
     X: np.ndarray
@@ -154,7 +285,12 @@ class WalkingPhaseData:
 
     @property
     def groups(self) -> np.ndarray:
-        """(n, 2) array of (subject id, phase index) for :func:`learn_reference`."""
+        """The (subject, phase) group of every sample, for :func:`learn_reference`.
+
+        Returns
+        -------
+        ndarray of int, shape (n, 2)
+        """
         return np.stack([self.subjects, self.phases], axis=1)
 
 
@@ -165,14 +301,41 @@ def make_walking_phase_data(n_subjects: int = 7, n_phases: int = 3, n_cycles: in
                             random_state: int | np.random.Generator | None = None) -> WalkingPhaseData:
     """A cohort walking with one shared limit-cycle pi under per-(subject, phase) constraints (Eq. 1-2).
 
-    Each cycle is sampled along the loop: ``samples_per_cycle`` cycle angles, at a radius that varies per
-    cycle (step size) and a little per sample. In phase k subject s is constrained by ``A_sk = [cos t, sin t]``
-    with ``t = t_k + embodiment_spread * N(0, 1)`` (t_k spaced over [0, pi) by phase). The task policy is a
-    point attractor in task space ``b = alpha_c (xi*_c - A x)`` whose gain alpha_c (speed; mean 2 x
-    ``speed_scale``, relative spread ``speed_spread``) and target xi*_c (step length: the task value at the
-    phase's end plus ``target_spread`` N(0, 1) rad) change every cycle. ``abnormal``: False, a perturbation
-    size for every subject, or a per-subject array of sizes (0 = healthy); see :class:`WalkingPolicy`.
-    ``noise``: N(0, noise^2) rad/s on every u entry.
+    Each cycle is sampled along the loop: ``samples_per_cycle`` cycle angles, at a radius that varies per cycle
+    (step size) and a little per sample. In phase k subject s is constrained by ``A_sk = [cos t, sin t]`` with
+    ``t = t_k + embodiment_spread * N(0, 1)`` (t_k spaced over [0, pi) by phase). The task policy is a point
+    attractor in task space ``b = alpha_c (xi*_c - A x)`` whose gain alpha_c (speed) and target xi*_c (step
+    length: the task value at the phase's end plus noise) change every cycle.
+
+    Parameters
+    ----------
+    n_subjects : int, default 7
+    n_phases : int, default 3
+    n_cycles : int, default 40
+        Cycles per subject.
+    samples_per_cycle : int, default 100
+    abnormal : bool, float or ndarray, default False
+        False, a perturbation size for every subject, or a per-subject array of sizes (0 = healthy); see
+        :class:`WalkingPolicy`.
+    speed_scale : float, default 1.0
+        The mean task gain is 2 x ``speed_scale``.
+    speed_spread : float, default 0.3
+        Relative spread of the gain between cycles.
+    target_spread : float, default 0.15
+        Standard deviation of the task target between cycles, rad.
+    embodiment_spread : float, default 0.35
+        Standard deviation of each subject's constraint angle about the phase's, rad.
+    noise : float, default 0.02
+        Standard deviation of the Gaussian noise on every u entry, rad/s.
+    phase_boundaries : tuple of float, optional
+        Phase starts as fractions of the cycle; when omitted (0, 0.5, 0.73) for 3 phases (the gait phases),
+        else evenly spaced.
+    random_state : int, numpy.random.Generator or None, default None
+        Seed.
+
+    Returns
+    -------
+    WalkingPhaseData
     """
     rng = seed_sequence(random_state)
     if phase_boundaries is None:
