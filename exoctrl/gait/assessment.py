@@ -24,6 +24,51 @@ GROUP_BY = ("condition", "trial", "subject")
 
 @dataclass
 class GroupResult:
+    """The assessment of one group (subject, and condition or trial label), as ``assess`` returns it.
+
+    Attributes
+    ----------
+    subject : str
+    condition : str or None
+        The group's label (condition, or condition/trial), None when grouped per subject or unlabelled.
+    apd : float
+        Eq. 9 over the group's samples.
+    apd_per_phase : list of float or None
+        Eq. 9 per phase (None where the group has no samples).
+    theta : list of float or None
+        Constraint angle per phase, rad (Eq. 8, or the mean of the kinematic rows).
+    baselines : dict of str to float
+        Joint-space difference to each of the reference's direct-policy baselines (Section V-B5).
+    abnormal : bool or None
+        ``score > threshold``; None when there is no score or threshold.
+    n_samples : int
+    score, threshold : float or None
+        The abnormality score and the limit it was compared with (``exoctrl.gait.training``).
+    gps, gps_shape : float or None
+        Gait profile score over the available GVS, and of the offset-free curves, deg.
+    gvs : dict of str to float or None
+        GVS per joint and side (``hip_l``, ``knee_l``, ``hip_r``, ``knee_r``), deg.
+    out_of_support, apd_in_support : float or None
+        See ``APDResult``.
+    apd_per_side : dict of str to float or None
+        Eq. 9 over each side's samples (``l``, ``r``).
+    constraints : list of str or None
+        The constraint route used per phase.
+    evidence : dict
+        What the result rests on: ``samples``, ``cycles``, ``cycle_coverage``, ``phases_missing``.
+    curves : dict of str to ndarray
+        Mean (hip, knee) curve per side, (101, 2) rad.
+    normative : NormativeCurves or None
+        The speed-matched curves the GVS were scored against.
+    speed, cadence : float or None
+        Mean over the group's trials (m/s, steps/min).
+    state : str or None
+        The trials' condition label (normal / abnormal / ...) when they share one, whatever the grouping.
+    mask : ndarray of bool
+        The group's samples in the assessed ``GaitArrays``.
+    details : APDResult
+        Algorithm 2's full result.
+    """
     subject: str
     condition: str | None
     apd: float
@@ -51,7 +96,13 @@ class GroupResult:
     details: object = field(default=None, repr=False)
 
     def to_json(self) -> dict:
-        """Exactly the keys of ``exoctrl assess --json``."""
+        """The result as ``exoctrl assess --json`` prints it.
+
+        Returns
+        -------
+        dict
+            Exactly the keys of ``exoctrl assess --json`` (no curves, mask or details).
+        """
         return {"subject": self.subject, "condition": self.condition, "apd": self.apd,
                 "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
                 "score": self.score, "threshold": self.threshold, "gps": self.gps, "gps_shape": self.gps_shape,
@@ -71,8 +122,25 @@ def _label(info: dict, group_by: str) -> str | None:
 
 
 def groups(arrays: GaitArrays, group_by: str = "condition") -> list[tuple[str, str | None, np.ndarray]]:
-    """(subject, label, sample mask) in order of appearance. ``condition``: per subject and condition label
-    (None when unlabelled); ``trial``: per subject and trial; ``subject``: per subject."""
+    """The groups to assess, in order of appearance.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+    group_by : {"condition", "trial", "subject"}, default "condition"
+        ``condition``: per subject and condition label (None when unlabelled); ``trial``: per subject and trial;
+        ``subject``: per subject.
+
+    Returns
+    -------
+    list of (str, str or None, ndarray of bool)
+        (subject, label, sample mask).
+
+    Raises
+    ------
+    InputError
+        For an unknown ``group_by``.
+    """
     if group_by not in GROUP_BY:
         raise InputError(f"--group-by {group_by!r}: use one of {', '.join(GROUP_BY)}")
     keys: dict[tuple[str, str | None], list[int]] = {}
@@ -97,7 +165,19 @@ def _common_condition(arrays: GaitArrays, mask: np.ndarray) -> str | None:
 
 
 def side_curves(arrays: GaitArrays, mask: np.ndarray) -> dict[str, np.ndarray]:
-    """Mean (hip, knee) curve per side over the group's cycles, (101, 2) rad, NaN where no cycle covers."""
+    """Mean (hip, knee) curve per side over a group's cycles.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+    mask : ndarray of bool
+        The group's samples.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``l`` and/or ``r``: (101, 2) rad over 0..100 % of the cycle, NaN where no cycle covers.
+    """
     out = {}
     for side, name in ((0, "l"), (1, "r")):
         m = mask & (arrays.side == side)
@@ -108,9 +188,19 @@ def side_curves(arrays: GaitArrays, mask: np.ndarray) -> dict[str, np.ndarray]:
 
 @dataclass
 class ClinicalIndices:
-    """GVS (deg) keyed hip_l, knee_l, hip_r, knee_r (None for a side without data), the GPS over the available
-    ones, the GPS of the offset-free curves (``gps_shape``, see ``partial_gvs``) and the cycle coverage the
-    scores rest on (mean over sides)."""
+    """The clinical kinematic indices of one group.
+
+    Attributes
+    ----------
+    gvs : dict of str to float or None
+        GVS (deg) keyed hip_l, knee_l, hip_r, knee_r (None for a side without data).
+    gps : float or None
+        The GPS over the available GVS.
+    gps_shape : float or None
+        The GPS of the offset-free curves (see ``partial_gvs``).
+    coverage : float
+        The cycle coverage the scores rest on (mean over sides, 0..1).
+    """
 
     gvs: dict[str, float | None]
     gps: float | None
@@ -119,6 +209,19 @@ class ClinicalIndices:
 
 
 def clinical_indices(curves: dict[str, np.ndarray], normative: NormativeCurves) -> ClinicalIndices:
+    """GVS, GPS and coverage of a group's mean curves against normative ones.
+
+    Parameters
+    ----------
+    curves : dict of str to ndarray
+        Mean (hip, knee) curve per side, (101, 2) rad (``side_curves``).
+    normative : NormativeCurves
+        The normative mean to score against.
+
+    Returns
+    -------
+    ClinicalIndices
+    """
     gvs: dict[str, float | None] = {f"{j}_{s}": None for s in ("l", "r") for j in INDEX_JOINTS}
     shape, coverage = [], []
     for side, curve in curves.items():
@@ -138,14 +241,46 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
            n_basis: int | str = "auto", random_state: int = 0, quiet: bool = True, constraints: str = "kinematic",
            normative: NormativeSet | None = None, on_error: Callable[[str], None] | None = None
            ) -> list[GroupResult]:
-    """Algorithm 2 and the clinical indices for each group of ``arrays`` (prepared with the reference's
-    phase boundaries). ``constraints``: learned (the paper), kinematic (each sample's task row from its
-    trial's leg chain) or auto. ``n_basis`` is Step 1's per phase (``"auto"``: held-out choice).
-    ``normative``: the curves to score GVS/GPS against (default: those stored by ``exoctrl learn``).
-    ``threshold`` overrides the reference's score threshold (score > threshold: abnormal). Phases or cycle
-    parts without samples are left out, with a warning that says what the result rests on. A group that
-    cannot be assessed raises :class:`InputError`, or, with ``on_error``, is reported through it and left out.
-    A progress bar unless ``quiet``."""
+    """Algorithm 2 and the clinical indices for each group of ``arrays``.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+        Gait data prepared with the reference's phase boundaries.
+    reference : ReferencePolicy
+        From ``exoctrl learn`` (``exoctrl.gait.training``).
+    threshold : float, optional
+        Overrides the reference's score threshold (score > threshold: abnormal).
+    group_by : {"condition", "trial", "subject"}, default "condition"
+        See :func:`groups`.
+    n_basis : int or "auto", default "auto"
+        Step 1's number of basis functions per phase (``auto``: held-out choice).
+    random_state : int, default 0
+    constraints : {"learned", "kinematic", "auto"}, default "kinematic"
+        learned (the paper), kinematic (each sample's task row from its trial's leg chain) or auto.
+    normative : NormativeSet, optional
+        The curves to score GVS/GPS against (default: those stored by ``exoctrl learn``).
+    quiet : bool, default True
+        No progress bar.
+    on_error : callable, optional
+        ``on_error(message)`` for a group that cannot be assessed, which is then left out; without it such a
+        group raises.
+
+    Returns
+    -------
+    list of GroupResult
+
+    Raises
+    ------
+    InputError
+        For a group that cannot be assessed (naming it and its files), unless ``on_error`` is given.
+
+    Warns
+    -----
+    UserWarning
+        When phases or cycle parts have no samples, saying what the result rests on; Algorithm 2's warnings are
+        passed on with the group named.
+    """
     from exoctrl.gait.training import ScoreRule
     from exoctrl.learning import approximate_policy_difference
 

@@ -23,6 +23,12 @@ if TYPE_CHECKING:  # the readers and filters load scipy: only when a command run
 
 
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the DATA arguments and the reading options shared by ``learn``, ``assess`` and ``report``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
     parser.add_argument("data", nargs="+", metavar="DATA",
                         help="gait files (.csv long format or NONAN, .mot/.sto, .c3d, .gcd, .json) or folders")
     parser.add_argument("--units", default="deg", help="angle units of long-format CSV files: deg (default) or rad")
@@ -45,7 +51,22 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_phases(text: str) -> tuple[float, ...]:
-    """``"0,0.5,0.73"`` -> boundaries, validated."""
+    """Phase boundaries from the command line.
+
+    Parameters
+    ----------
+    text : str
+        Comma-separated fractions, e.g. ``"0,0.5,0.73"``.
+
+    Returns
+    -------
+    tuple of float
+
+    Raises
+    ------
+    InputError
+        For text that is not numbers or boundaries that are invalid (``check_boundaries``).
+    """
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
@@ -54,6 +75,22 @@ def parse_phases(text: str) -> tuple[float, ...]:
 
 
 def read_options(args: argparse.Namespace) -> ReadOptions:
+    """The reader options of parsed arguments.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From a parser with :func:`add_data_arguments`.
+
+    Returns
+    -------
+    ReadOptions
+
+    Raises
+    ------
+    InputError
+        For unknown ``--units`` or ``--knee`` or a non-positive ``--stride-time``.
+    """
     from exoctrl.gait.readers import ReadOptions
 
     if args.units not in ("deg", "rad"):
@@ -66,6 +103,24 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
 
 
 def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT_PHASES) -> PreprocessConfig:
+    """The preprocessing configuration of parsed arguments.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From a parser with :func:`add_data_arguments`.
+    phases : tuple of float, default DEFAULT_PHASES
+        Phase boundaries.
+
+    Returns
+    -------
+    PreprocessConfig
+
+    Raises
+    ------
+    InputError
+        For ``--samples-per-cycle`` below 4 or a negative ``--cutoff``.
+    """
     from exoctrl.gait.preprocess import PreprocessConfig
 
     if args.samples_per_cycle is not None and args.samples_per_cycle < 4:
@@ -77,9 +132,26 @@ def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFA
 
 
 def load_from_args(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT_PHASES) -> LoadResult:
-    """Read every DATA file; each failure is printed as one line at once. When nothing is usable and nothing
-    failed (e.g. an empty folder) raise :class:`InputError`; when everything failed, the caller exits 2 (the
-    lines are out already: no extra summary line)."""
+    """Read and prepare every DATA file of parsed arguments; each failure is printed as one line at once.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From a parser with :func:`add_data_arguments` (and ``command``).
+    phases : tuple of float, default DEFAULT_PHASES
+        Phase boundaries.
+
+    Returns
+    -------
+    LoadResult
+        When everything failed it has no trials, and the caller exits 2 (the lines are out already: no extra
+        summary line).
+
+    Raises
+    ------
+    InputError
+        When nothing is usable and nothing failed (e.g. an empty folder).
+    """
     from exoctrl.gait.pipeline import load_trials
 
     options, config = read_options(args), preprocess_config(args, phases)
@@ -95,8 +167,21 @@ def load_from_args(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT
 
 @contextlib.contextmanager
 def warnings_as_lines(command: str) -> Iterator[list[str]]:
-    """Turn Python warnings raised inside (e.g. a subset whose nullspace component is not identifiable) into
-    one ``exoctrl CMD: warning: ...`` line each on stderr, duplicates dropped; yields the list of messages."""
+    """Print the Python warnings raised inside as one line each.
+
+    E.g. a subset whose nullspace component is not identifiable: one ``exoctrl CMD: warning: ...`` line each on
+    stderr, duplicates dropped.
+
+    Parameters
+    ----------
+    command : str
+        The command's name, for the lines.
+
+    Yields
+    ------
+    list of str
+        The messages (filled when the block ends).
+    """
     messages: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

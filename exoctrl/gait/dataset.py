@@ -18,12 +18,34 @@ DEFAULT_HEIGHT = 1.75  # m; only the thigh/shank ratio of Winter's fractions mat
 
 @dataclass
 class GaitArrays:
-    """Samples of many trials, legs pooled (each leg in its own phase, left heel strike = 0% for the left leg,
-    right heel strike for the right leg).
+    """Samples of many trials, legs pooled: the learning arrays of the seed paper (Section V-B1).
 
-    ``subject`` indexes ``subject_names``; ``cycle`` is a global cycle id; ``trial`` indexes ``trials`` (one
-    entry per prepared trial: its subject, trial, condition, speed, cadence, source); ``side`` is 0 left, 1
-    right."""
+    Each leg is in its own phase: the left heel strike is 0 % for the left leg, the right heel strike for the
+    right leg.
+
+    Attributes
+    ----------
+    X : ndarray, shape (n, 2)
+        (hip, knee) angles, rad.
+    U : ndarray, shape (n, 2)
+        (hip, knee) velocities, rad/s.
+    subject : ndarray of int, shape (n,)
+        Index into ``subject_names``.
+    phase : ndarray of int, shape (n,)
+        Phase k.
+    cycle : ndarray of int, shape (n,)
+        Global cycle id.
+    trial : ndarray of int, shape (n,)
+        Index into ``trials``.
+    side : ndarray of int, shape (n,)
+        0 left, 1 right.
+    fraction : ndarray, shape (n,)
+        Fraction of the cycle, 0..1.
+    subject_names : list of str
+    trials : list of dict
+        One entry per prepared trial (``trial_info``): its subject, trial, condition, speed, cadence, source,
+        leg chain, ...
+    """
 
     X: np.ndarray
     U: np.ndarray
@@ -51,24 +73,61 @@ class GaitArrays:
 
     @property
     def n_samples(self) -> int:
+        """Number of samples n."""
         return len(self.X)
 
     @property
     def n_cycles(self) -> int:
+        """Number of distinct cycles."""
         return len(np.unique(self.cycle))
 
     def select(self, mask: np.ndarray) -> GaitArrays:
-        """The samples where ``mask`` holds (labels and tables kept as they are)."""
+        """The samples where ``mask`` holds.
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shape (n,)
+
+        Returns
+        -------
+        GaitArrays
+            Labels and tables (``subject_names``, ``trials``) kept as they are.
+        """
         return GaitArrays(self.X[mask], self.U[mask], self.subject[mask], self.phase[mask], self.cycle[mask],
                           self.trial[mask], self.side[mask], self.fraction[mask], self.subject_names, self.trials)
 
     def samples_per_phase(self, n_phases: int) -> list[int]:
+        """Number of samples in each phase.
+
+        Parameters
+        ----------
+        n_phases : int
+
+        Returns
+        -------
+        list of int
+        """
         return [int(np.sum(self.phase == k)) for k in range(n_phases)]
 
     def actions(self, kind: str = "velocity") -> np.ndarray:
-        """The learning actions: joint ``velocity`` u (rad/s, the paper's), or ``phase``-normalised
-        dx/d(cycle fraction) = u x stride time (rad per cycle), which takes the cadence out of the velocity
-        scale (at a faster cadence the same curve is traversed faster)."""
+        """The learning actions.
+
+        Parameters
+        ----------
+        kind : {"velocity", "phase"}, default "velocity"
+            ``velocity``: the joint velocities u (rad/s, the paper's). ``phase``: phase-normalised
+            dx/d(cycle fraction) = u x stride time (rad per cycle), which takes the cadence out of the velocity
+            scale (at a faster cadence the same curve is traversed faster).
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+
+        Raises
+        ------
+        InputError
+            For an unknown ``kind``, or ``phase`` with a trial without cadence (naming it).
+        """
         if kind == "velocity":
             return self.U
         if kind != "phase":
@@ -81,7 +140,17 @@ class GaitArrays:
         return self.U * stride[self.trial][:, None]
 
     def task_rows(self, axes: tuple[int, ...] = FOOT_AXES) -> np.ndarray:
-        """(n, 2) unit task row a_k(x) of every sample from its trial's leg chain (``exoctrl.kinematics``)."""
+        """The unit task row a_k(x) of every sample from its trial's leg chain (``exoctrl.kinematics``).
+
+        Parameters
+        ----------
+        axes : tuple of int, default FOOT_AXES
+            Per phase the ankle velocity component of the task.
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+        """
         rows = np.zeros((self.n_samples, 2))
         for t, info in enumerate(self.trials):
             m = self.trial == t
@@ -91,9 +160,26 @@ class GaitArrays:
 
 
 def leg_chain_of(trial: GaitTrial) -> tuple[LegChain, str]:
-    """The trial's sagittal leg chain and where its lengths came from: ``thigh_length`` and ``shank_length``
-    of the data, else ``leg_length`` split by Winter's fractions (a C3D ``LegLength`` in mm is converted),
-    else Winter's fractions of a 1.75 m adult (the task rows depend only on the thigh/shank ratio)."""
+    """A trial's sagittal leg chain and where its lengths came from.
+
+    Parameters
+    ----------
+    trial : GaitTrial
+
+    Returns
+    -------
+    chain : LegChain
+        ``thigh_length`` and ``shank_length`` of the data, else ``leg_length`` split by Winter's fractions (a
+        C3D ``LegLength`` in mm is converted), else Winter's fractions of a 1.75 m adult (the task rows depend
+        only on the thigh/shank ratio).
+    source : str
+        Which of the three.
+
+    Raises
+    ------
+    InputError
+        Naming the trial, for one segment length without the other or implausible lengths.
+    """
     where = trial.source or trial.label
     try:
         if trial.thigh_length is not None or trial.shank_length is not None:
@@ -110,6 +196,19 @@ def leg_chain_of(trial: GaitTrial) -> tuple[LegChain, str]:
 
 
 def trial_info(prepared: PreparedTrial) -> dict:
+    """The table entry of one prepared trial in ``GaitArrays.trials``.
+
+    Parameters
+    ----------
+    prepared : PreparedTrial
+
+    Returns
+    -------
+    dict
+        ``subject``, ``trial``, ``condition``, ``speed``, ``cadence`` (from the data, else from the median stride
+        time between heel strikes), ``cadence_source``, ``source``, ``legs``, ``event_source``, ``notes``,
+        ``leg_chain`` (thigh, shank, pelvic_tilt) and ``leg_chain_source``.
+    """
     t = prepared.trial
     chain, chain_source = leg_chain_of(t)
     cadence = t.cadence
@@ -125,8 +224,18 @@ def trial_info(prepared: PreparedTrial) -> dict:
 
 
 def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str] | None = None) -> GaitArrays:
-    """Stack the legs of ``prepared`` trials. ``subject_names`` fixes the subject numbering (default: order of
-    first appearance)."""
+    """Stack the legs of prepared trials into learning arrays.
+
+    Parameters
+    ----------
+    prepared : iterable of PreparedTrial
+    subject_names : sequence of str, optional
+        Fixes the subject numbering (default: order of first appearance; new subjects are appended).
+
+    Returns
+    -------
+    GaitArrays
+    """
     names = list(subject_names) if subject_names is not None else []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("X", "U", "subject", "phase", "cycle", "trial", "side",
                                                            "fraction")}

@@ -50,11 +50,34 @@ def _safe(name: str) -> str:
 
 
 def value(result: GroupResult, method: str) -> float:
+    """A group's difference by one method.
+
+    Parameters
+    ----------
+    result : GroupResult
+    method : {"linear", "rbf", "apd"}
+        A baseline or the APD.
+
+    Returns
+    -------
+    float
+    """
     return result.apd if method == "apd" else result.baselines[method]
 
 
 def log_mean_std(values: Sequence[float]) -> tuple[float, float, float]:
-    """Geometric mean and its one-std band (10 ** (mean -+ std) of log10 values)."""
+    """Geometric mean and its one-std band.
+
+    Parameters
+    ----------
+    values : sequence of float
+        Positive values.
+
+    Returns
+    -------
+    mean, low, high : float
+        ``10 ** m``, ``10 ** (m - s)``, ``10 ** (m + s)`` with m and s the mean and std of the log10 values.
+    """
     logs = np.log10(np.maximum(np.asarray(values, dtype=float), 1e-12))
     m, s = float(logs.mean()), float(logs.std())
     return 10**m, 10 ** (m - s), 10 ** (m + s)
@@ -62,6 +85,25 @@ def log_mean_std(values: Sequence[float]) -> tuple[float, float, float]:
 
 def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: object, out_dir: Path,
                arrows_per_phase: int = 12, columns: int = 3) -> list[Path]:
+    """``cyclogram_<subject>.png`` per subject: each group's hip-knee cyclogram with N_k pi_ref(x) as arrows.
+
+    Parameters
+    ----------
+    results : sequence of GroupResult
+        From ``assess``.
+    arrays : GaitArrays
+        The assessed arrays (the results' masks index them).
+    reference : ReferencePolicy
+    out_dir : pathlib.Path
+    arrows_per_phase : int, default 12
+    columns : int, default 3
+        Panels per row.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
     written = []
     for subject in dict.fromkeys(r.subject for r in results):
         mine = [r for r in results if r.subject == subject]
@@ -115,6 +157,18 @@ def _bars(ax, results: Sequence[GroupResult], title: str) -> None:
 
 
 def apd_bars(results: Sequence[GroupResult], out_dir: Path) -> Path:
+    """``apd_bars.png``: per condition label, the two baselines and the APD (the paper's Fig. 8).
+
+    Parameters
+    ----------
+    results : sequence of GroupResult
+        From ``assess``.
+    out_dir : pathlib.Path
+
+    Returns
+    -------
+    pathlib.Path
+    """
     plt, (fig, ax) = _figure(figsize=(5.5, 4.0))
     _bars(ax, results, f"difference to the reference ({len(results)} groups)")
     ax.legend(fontsize=8)
@@ -123,7 +177,19 @@ def apd_bars(results: Sequence[GroupResult], out_dir: Path) -> Path:
 
 
 def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
-    """None when no group has a speed or cadence."""
+    """``apd_speed.png``: the bars of :func:`apd_bars` split into slow / average / fast thirds (the paper's Fig. 9).
+
+    Parameters
+    ----------
+    results : sequence of GroupResult
+        From ``assess``.
+    out_dir : pathlib.Path
+
+    Returns
+    -------
+    pathlib.Path or None
+        None when no group has a speed or cadence.
+    """
     key = "speed" if all(r.speed is not None for r in results) else "cadence"
     if any(getattr(r, key) is None for r in results) or len(results) < 3:
         return None
@@ -148,7 +214,20 @@ def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
 
 def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gps_threshold: float | None
                                ) -> list[Path]:
-    """``map_<subject>.png`` per subject with clinical indices (see module doc)."""
+    """``map_<subject>.png`` per subject: GVS per joint and side and GPS as bars (see the module doc).
+
+    Parameters
+    ----------
+    results : sequence of GroupResult
+        From ``assess``.
+    out_dir : pathlib.Path
+    gps_threshold : float or None
+        The reference's healthy GPS threshold, drawn as a line.
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
     written = []
     names = ("hip_l", "hip_r", "knee_l", "knee_r")
     for subject in dict.fromkeys(r.subject for r in results):
@@ -174,7 +253,18 @@ def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gp
 
 
 def normative_curves(results: Sequence[GroupResult], out_dir: Path) -> list[Path]:
-    """``curves_<subject>.png`` per subject: hip and knee per side on the normative band."""
+    """``curves_<subject>.png`` per subject: hip and knee per side on the normative band.
+
+    Parameters
+    ----------
+    results : sequence of GroupResult
+        From ``assess``.
+    out_dir : pathlib.Path
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
     written = []
     for subject in dict.fromkeys(r.subject for r in results):
         mine = [r for r in results if r.subject == subject and r.normative is not None and r.curves]

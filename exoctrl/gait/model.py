@@ -17,18 +17,59 @@ SIDES: tuple[str, ...] = ("left", "right")
 
 
 def leg_joints(side: str) -> tuple[str, str]:
-    """(hip, knee) joint names of one leg, e.g. ``("hip_l", "knee_l")``."""
+    """The (hip, knee) joint names of one leg.
+
+    Parameters
+    ----------
+    side : {"left", "right"}
+
+    Returns
+    -------
+    tuple of str
+        e.g. ``("hip_l", "knee_l")``.
+    """
     hip, knee = LEGS[side]
     return JOINTS[hip], JOINTS[knee]
 
 
 @dataclass
 class GaitTrial:
-    """One trial of one subject.
+    """One trial of one subject, as a reader returns it.
 
-    ``heel_strikes`` / ``foot_offs`` map a side (``"left"``/``"right"``) to event times in seconds (they may
-    lie outside ``time``, e.g. C3D events around a cut IK window). ``periodic`` marks a degenerate trial made
-    from one cycle-normalised curve: its last sample is followed by its first.
+    Parameters
+    ----------
+    subject, trial : str
+    time : ndarray, shape (n,)
+        s.
+    angles : dict of str to ndarray
+        Joint name (``JOINTS``) to angles (n,), rad, flexion positive.
+    heel_strikes, foot_offs : dict of str to ndarray, optional
+        Side (``"left"`` / ``"right"``) to event times, s (they may lie outside ``time``, e.g. C3D events around a
+        cut IK window).
+    condition : str, optional
+        Label such as normal / abnormal.
+    speed : float, optional
+        m/s.
+    cadence : float, optional
+        steps/min.
+    leg_length, thigh_length, shank_length : float, optional
+        m.
+    source : str, default ""
+        The file.
+    units : str, default "rad"
+        Unit of the source file; stored angles are always rad.
+    knee_convention : str, default "flexion positive"
+    event_source : str, default "none"
+        Where the events came from.
+    periodic : bool, default False
+        A degenerate trial made from one cycle-normalised curve: its last sample is followed by its first.
+    notes : list of str, optional
+        What the reader assumed or changed.
+
+    Raises
+    ------
+    ValueError
+        For unknown joint names or angles not shaped like ``time``.
     """
 
     subject: str
@@ -74,9 +115,20 @@ class GaitTrial:
 
     @property
     def sample_rate(self) -> float:
+        """Mean sample rate, Hz (0 with fewer than two samples)."""
         return float((len(self.time) - 1) / (self.time[-1] - self.time[0])) if len(self.time) > 1 else 0.0
 
     def leg(self, side: str) -> np.ndarray:
-        """(n, 2) hip and knee angles of one leg, rad."""
+        """Hip and knee angles of one leg.
+
+        Parameters
+        ----------
+        side : {"left", "right"}
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+            rad.
+        """
         hip, knee = leg_joints(side)
         return np.column_stack([self.angles[hip], self.angles[knee]])

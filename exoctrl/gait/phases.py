@@ -13,7 +13,22 @@ DEFAULT_PHASES: tuple[float, ...] = (0.0, 0.5, 0.73)
 
 
 def check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
-    """Phase boundaries must start at 0, increase strictly and stay below 1."""
+    """Validate phase boundaries.
+
+    Parameters
+    ----------
+    boundaries : sequence of float
+        Phase starts as fractions of the cycle.
+
+    Returns
+    -------
+    tuple of float
+
+    Raises
+    ------
+    InputError
+        Unless they start at 0, increase strictly and stay below 1.
+    """
     b = tuple(float(v) for v in boundaries)
     if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:], strict=False)) or b[-1] >= 1.0:
         raise InputError(f"phase boundaries {list(b)} must start at 0, increase strictly and stay below 1")
@@ -21,7 +36,19 @@ def check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
 
 
 def phase_index(fraction: np.ndarray, boundaries: Sequence[float] = DEFAULT_PHASES) -> np.ndarray:
-    """Phase k of each cycle fraction (``-1`` where the fraction is NaN)."""
+    """Phase k of each cycle fraction.
+
+    Parameters
+    ----------
+    fraction : ndarray
+        Cycle fractions.
+    boundaries : sequence of float, default DEFAULT_PHASES
+
+    Returns
+    -------
+    ndarray of int
+        ``-1`` where the fraction is NaN.
+    """
     b = np.asarray(check_boundaries(boundaries))
     fraction = np.asarray(fraction, dtype=float)
     k = np.searchsorted(b, np.nan_to_num(fraction, nan=-1.0), side="right") - 1

@@ -15,13 +15,31 @@ from exoctrl.progress import progress
 
 @dataclass
 class LoadResult:
+    """What :func:`load_trials` read.
+
+    Attributes
+    ----------
+    prepared : list of PreparedTrial
+    failures : list of str
+        One line each: file, row/column or trial, problem.
+    files_read : list of str
+    """
     prepared: list[PreparedTrial] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)  # one line each: file, row/column or trial, problem
     files_read: list[str] = field(default_factory=list)
 
 
 def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
-    """Files as given; a directory stands for its files of a registered type (recursively, sorted)."""
+    """Files as given; a directory stands for its files of a registered type (recursively, sorted).
+
+    Parameters
+    ----------
+    paths : iterable of str or os.PathLike
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -34,9 +52,35 @@ def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
 def load_trials(paths: Iterable[str | os.PathLike[str]], options: ReadOptions = ReadOptions(),
                 config: PreprocessConfig = PreprocessConfig(), *, strict: bool = False, quiet: bool = True,
                 on_failure: Callable[[str], None] | None = None) -> LoadResult:
-    """Read and prepare every trial of ``paths``. A bad file or trial adds one line to ``failures`` (and calls
-    ``on_failure``) and the rest goes on; ``strict`` re-raises the first :class:`InputError`. A ``.c3d`` whose
-    ``.mot`` was read already (or the reverse) is read once."""
+    """Read and prepare every trial of ``paths``.
+
+    A bad file or trial adds one line to ``failures`` (and calls ``on_failure``) and the rest goes on. A
+    ``.c3d`` whose ``.mot`` was read already (or the reverse) is read once.
+
+    Parameters
+    ----------
+    paths : iterable of str or os.PathLike
+        Files or folders (:func:`expand_paths`).
+    options : ReadOptions, optional
+        How to read.
+    config : PreprocessConfig, optional
+        How to prepare.
+    strict : bool, default False
+        Re-raise the first :class:`InputError`.
+    quiet : bool, default True
+        No progress bar.
+    on_failure : callable, optional
+        ``on_failure(line)`` at each failure.
+
+    Returns
+    -------
+    LoadResult
+
+    Raises
+    ------
+    InputError
+        With ``strict``, the first bad file's.
+    """
     result = LoadResult()
     seen: set[str] = set()
     files = expand_paths(paths)

@@ -35,8 +35,29 @@ NOMINAL_STRIDE = 1.1  # s; only scales HS_KNEE_OFFSET when fewer than two strike
 
 
 def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 6.0, order: int = 2, periodic: bool = False) -> np.ndarray:
-    """Zero-lag Butterworth low-pass along axis 0 (forward-backward, see module doc). ``cutoff_hz <= 0`` or
-    ``None`` returns ``x`` unchanged."""
+    """Zero-lag Butterworth low-pass along axis 0 (forward-backward, see the module doc).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, ...)
+    fs : float
+        Sample rate, Hz.
+    cutoff_hz : float or None, default 6.0
+        ``<= 0`` or None returns ``x`` unchanged.
+    order : int, default 2
+    periodic : bool, default False
+        Treat ``x`` as one period (wrapped at its ends).
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``x``.
+
+    Raises
+    ------
+    InputError
+        For a cut-off not below the Nyquist frequency.
+    """
     x = np.asarray(x, dtype=float)
     if not cutoff_hz or cutoff_hz <= 0:
         return x.copy()
@@ -53,8 +74,31 @@ def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 6.0, order: int = 2, pe
 
 
 def differentiate(x: np.ndarray, time: np.ndarray, periodic: bool = False, period: float | None = None) -> np.ndarray:
-    """d x / d t along axis 0 by central differences (see module doc). A periodic series of one cycle
-    (``period`` seconds) is wrapped so its ends use the other end as neighbours."""
+    """``d x / d t`` along axis 0 by central differences (see the module doc).
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, ...)
+        At least 3 samples.
+    time : ndarray, shape (n,)
+        s.
+    periodic : bool, default False
+        A series of one cycle, wrapped so its ends use the other end as neighbours.
+    period : float, optional
+        The cycle's duration, s; needed when ``periodic``.
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``x``.
+
+    Raises
+    ------
+    InputError
+        For fewer than 3 samples.
+    ValueError
+        For ``periodic`` without ``period``.
+    """
     x = np.asarray(x, dtype=float)
     time = np.asarray(time, dtype=float)
     if periodic:
@@ -70,14 +114,38 @@ def differentiate(x: np.ndarray, time: np.ndarray, periodic: bool = False, perio
 
 def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, cutoff_hz: float = 6.0,
                         stride_time: float | None = None, offset: float = HS_KNEE_OFFSET) -> np.ndarray:
-    """Heel strikes of one leg from its knee angle alone (rad; ``hip`` is accepted for a uniform signature
-    and used only to check shapes).
+    """Heel strikes of one leg from its knee angle alone.
 
     After each swing (a knee flexion peak in the top 40% of the trial's knee range, 5th-95th percentile), the
-    knee extends by at least half that range and reaches a minimum just before the heel touches down; the strike is that minimum (sub-sample
-    by a parabola through three samples) plus ``offset`` of a stride. The stride is the median interval between
-    detections, else ``stride_time``, else ``NOMINAL_STRIDE``. A swing whose minimum is not inside the data
-    (the series ends while the knee still extends) gives no strike. Filtered at ``cutoff_hz`` first.
+    knee extends by at least half that range and reaches a minimum just before the heel touches down; the strike
+    is that minimum (sub-sample by a parabola through three samples) plus ``offset`` of a stride. The stride is
+    the median interval between detections, else ``stride_time``, else ``NOMINAL_STRIDE``. A swing whose
+    minimum is not inside the data (the series ends while the knee still extends) gives no strike.
+
+    Parameters
+    ----------
+    time : ndarray, shape (n,)
+        s.
+    hip : ndarray, shape (n,)
+        rad; accepted for a uniform signature and used only to check shapes.
+    knee : ndarray, shape (n,)
+        rad, flexion positive.
+    cutoff_hz : float, default 6.0
+        Low-pass applied first.
+    stride_time : float, optional
+        s, when the detections give no interval.
+    offset : float, default HS_KNEE_OFFSET
+        Fraction of a stride from the knee minimum to the strike.
+
+    Returns
+    -------
+    ndarray
+        Strike times, s.
+
+    Raises
+    ------
+    ValueError
+        When the three series differ in shape.
     """
     time = np.asarray(time, dtype=float)
     knee = np.asarray(knee, dtype=float)
@@ -115,11 +183,28 @@ def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, 
 
 def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: bool = False
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Per sample: index of its cycle (-1 outside every cycle) and its fraction of the cycle in [0, 1).
+    """Per sample: its cycle and its fraction of the cycle.
 
-    Cycle ``i`` runs from ``heel_strikes[i]`` to ``heel_strikes[i+1]``. With ``partial_cycles`` the samples
-    before the first strike get a cycle ``-2`` starting one first-stride earlier, and those after the last a
-    cycle ``len(heel_strikes)-1`` lasting one last-stride (an extrapolation; the caller says so)."""
+    Cycle ``i`` runs from ``heel_strikes[i]`` to ``heel_strikes[i+1]``.
+
+    Parameters
+    ----------
+    time : ndarray, shape (n,)
+        s.
+    heel_strikes : ndarray
+        Strike times, s, increasing.
+    partial_cycles : bool, default False
+        The samples before the first strike get a cycle ``-2`` starting one first-stride earlier, and those
+        after the last a cycle ``len(heel_strikes)-1`` lasting one last-stride (an extrapolation; the caller
+        says so).
+
+    Returns
+    -------
+    cycle : ndarray of int, shape (n,)
+        -1 outside every cycle.
+    fraction : ndarray, shape (n,)
+        In [0, 1).
+    """
     time = np.asarray(time, dtype=float)
     hs = np.sort(np.asarray(heel_strikes, dtype=float))
     cycle = np.full(len(time), -1, dtype=int)
@@ -142,11 +227,26 @@ def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: b
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """Choices of the pipeline: filter cut-off (Hz, 0 = none) and order, phase boundaries, whether edge samples
-    get extrapolated partial cycles, resampling to ``samples_per_cycle`` points per complete cycle (None: keep
-    the recorded samples), the legs to use, whether a leg without events may use the kinematic detector, and
-    a ``stride_time`` (s) that closes the cycle of a leg with a single heel strike (the trial's own cadence
-    takes precedence)."""
+    """Choices of the preprocessing pipeline.
+
+    Parameters
+    ----------
+    cutoff_hz : float, default 6.0
+        Low-pass cut-off, Hz (0 = none).
+    order : int, default 2
+        Filter order.
+    phase_boundaries : tuple of float, default DEFAULT_PHASES
+    partial_cycles : bool, default False
+        Edge samples get extrapolated partial cycles.
+    samples_per_cycle : int, optional
+        Resample each complete cycle to this many points (None: keep the recorded samples).
+    sides : tuple of str, default ("left", "right")
+        The legs to use.
+    detect : bool, default True
+        A leg without events may use the kinematic detector.
+    stride_time : float, optional
+        s; closes the cycle of a leg with a single heel strike (the trial's own cadence takes precedence).
+    """
 
     cutoff_hz: float = 6.0
     order: int = 2
@@ -160,8 +260,28 @@ class PreprocessConfig:
 
 @dataclass
 class LegSeries:
-    """One leg of one trial after preprocessing: angles x (n, 2) rad, velocities u (n, 2) rad/s, the cycle of
-    each sample (trial-local index), its fraction of the cycle and phase k."""
+    """One leg of one trial after preprocessing.
+
+    Attributes
+    ----------
+    side : str
+    time : ndarray, shape (n,)
+        s.
+    x : ndarray, shape (n, 2)
+        Angles, rad.
+    u : ndarray, shape (n, 2)
+        Velocities, rad/s.
+    cycle : ndarray of int, shape (n,)
+        Trial-local cycle index per sample.
+    fraction : ndarray, shape (n,)
+        Fraction of the cycle.
+    phase : ndarray of int, shape (n,)
+        Phase k.
+    heel_strikes : ndarray
+        s.
+    event_source : str
+        Where the strikes came from.
+    """
 
     side: str
     time: np.ndarray
@@ -176,20 +296,43 @@ class LegSeries:
 
 @dataclass
 class PreparedTrial:
+    """A trial after preprocessing: its usable legs and what was noted on the way.
+
+    Attributes
+    ----------
+    trial : GaitTrial
+    legs : list of LegSeries
+    notes : list of str
+    """
     trial: GaitTrial
     legs: list[LegSeries]
     notes: list[str] = field(default_factory=list)
 
     @property
     def n_cycles(self) -> int:
+        """Number of cycles over all legs."""
         return sum(len(np.unique(leg.cycle)) for leg in self.legs)
 
 
 def prepare_trial(trial: GaitTrial, config: PreprocessConfig = PreprocessConfig()) -> PreparedTrial:
-    """Filter, differentiate, segment and phase-label each usable leg of ``trial``.
+    """Filter, differentiate, segment and phase-label each usable leg of a trial.
 
-    A leg uses its own heel-strike events; without them the kinematic detector (``config.detect``). A leg
-    with fewer than two heel strikes is dropped with a note; no usable leg at all raises :class:`InputError`.
+    A leg uses its own heel-strike events; without them the kinematic detector (``config.detect``). A leg with
+    fewer than two heel strikes is dropped with a note.
+
+    Parameters
+    ----------
+    trial : GaitTrial
+    config : PreprocessConfig, optional
+
+    Returns
+    -------
+    PreparedTrial
+
+    Raises
+    ------
+    InputError
+        Naming the trial, when no leg is usable.
     """
     boundaries = check_boundaries(config.phase_boundaries)
     period = None
@@ -277,9 +420,28 @@ def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray,
 
 
 def heel_strike_errors(detected: np.ndarray, reference: np.ndarray, stride: float | None = None) -> np.ndarray:
-    """Signed error (detected - reference) in % of the stride for each reference strike that has a detection
-    within half a stride. The stride is the local interval of ``reference`` (mean of the neighbouring
-    intervals), or ``stride`` when given / when ``reference`` holds a single strike."""
+    """Signed error of detected heel strikes against reference ones, in % of the stride.
+
+    Parameters
+    ----------
+    detected : ndarray
+        s.
+    reference : ndarray
+        s.
+    stride : float, optional
+        s; the stride is otherwise the local interval of ``reference`` (mean of the neighbouring intervals).
+        Needed when ``reference`` holds a single strike.
+
+    Returns
+    -------
+    ndarray
+        ``detected - reference`` for each reference strike with a detection within half a stride.
+
+    Raises
+    ------
+    ValueError
+        For a single reference strike without ``stride``.
+    """
     detected = np.sort(np.asarray(detected, dtype=float))
     reference = np.sort(np.asarray(reference, dtype=float))
     if detected.size == 0 or reference.size == 0:

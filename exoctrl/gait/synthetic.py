@@ -36,7 +36,24 @@ def _bump(f: np.ndarray, centre: float, width: float) -> np.ndarray:
 
 def template(f: np.ndarray, *, hip_scale: float = 1.0, knee_scale: float = 1.0, hip_offset: float = 0.0,
              knee_offset: float = 0.0, abnormal: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Hip and knee flexion (deg) at cycle fractions ``f`` (left heel strike = 0)."""
+    """Textbook-shaped hip and knee flexion over the cycle.
+
+    Parameters
+    ----------
+    f : ndarray
+        Cycle fractions (left heel strike = 0).
+    hip_scale, knee_scale : float, default 1.0
+        Range-of-motion factors.
+    hip_offset, knee_offset : float, default 0.0
+        deg.
+    abnormal : float, default 0.0
+        Severity of the shank-mass perturbation (see the module doc).
+
+    Returns
+    -------
+    hip, knee : ndarray
+        deg.
+    """
     hip = hip_offset + 10.0 + hip_scale * (20.0 * np.cos(2 * np.pi * (f - 0.92)) + 3.0 * np.cos(4 * np.pi * (f - 0.1)))
     swing_peak = 57.0 * (1.0 - 0.35 * abnormal)
     knee = (knee_offset + 3.0 + knee_scale * (13.0 * _bump(f, 0.15, 0.06) + swing_peak
@@ -47,6 +64,26 @@ def template(f: np.ndarray, *, hip_scale: float = 1.0, knee_scale: float = 1.0, 
 
 @dataclass(frozen=True)
 class SyntheticSpec:
+    """What :func:`synthetic_rows` generates.
+
+    Parameters
+    ----------
+    subjects : int, default 7
+        Leg lengths cycle through the seed paper's Table II.
+    cadences : tuple of float, default PAPER_CADENCES
+        steps/min; one trial each.
+    cycles : int, default 20
+        Strides per trial.
+    rate : float, default 100.0
+        Hz.
+    conditions : tuple of str, default ("normal",)
+        Any other label gets the abnormal perturbation.
+    severity : float, default 1.0
+        Of that perturbation.
+    noise_deg : float, default 0.3
+        Gaussian noise on every angle, deg.
+    seed : int, default 0
+    """
     subjects: int = 7
     cadences: tuple[float, ...] = PAPER_CADENCES
     cycles: int = 20
@@ -58,7 +95,17 @@ class SyntheticSpec:
 
 
 def synthetic_rows(spec: SyntheticSpec) -> list[str]:
-    """CSV lines (header first): one trial per subject x condition x cadence, ``cycles`` strides each."""
+    """The synthetic recordings as long-format CSV lines.
+
+    Parameters
+    ----------
+    spec : SyntheticSpec
+
+    Returns
+    -------
+    list of str
+        Header first; one trial per subject x condition x cadence, ``cycles`` strides each.
+    """
     rng = np.random.default_rng(spec.seed)
     lines = ["subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,"
              "thigh_length,shank_length"]
@@ -94,7 +141,18 @@ def synthetic_rows(spec: SyntheticSpec) -> list[str]:
 
 
 def write_synthetic_csv(path: str | os.PathLike[str], spec: SyntheticSpec = SyntheticSpec()) -> int:
-    """Write the CSV atomically; returns the number of data rows."""
+    """Write the synthetic CSV atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    spec : SyntheticSpec, optional
+
+    Returns
+    -------
+    int
+        The number of data rows.
+    """
     lines = synthetic_rows(spec)
     atomic_write(path, "\n".join(lines) + "\n")
     return len(lines) - 1
@@ -119,9 +177,26 @@ PATHOLOGIES = {"stiff-knee": _stiff_knee, "crouch": _crouch, "reduced-hip": _red
 
 
 def with_pathology(trial: "GaitTrial", kind: str, sides: tuple[str, ...] = ("left", "right")) -> "GaitTrial":
-    """A copy of a ``GaitTrial`` with a known perturbation of its angles (``PATHOLOGIES``) on ``sides``: a
-    stiff knee (knee excursion above its minimum x 0.55), crouch (hip +10 deg, knee +25 deg at extension
-    fading to 0 at its peak), reduced hip excursion (x 0.6). The condition label gains ``-KIND``."""
+    """A copy of a trial with a known perturbation of its angles.
+
+    Parameters
+    ----------
+    trial : GaitTrial
+    kind : str
+        One of ``PATHOLOGIES``: a stiff knee (knee excursion above its minimum x 0.55), crouch (hip +10 deg,
+        knee +25 deg at extension fading to 0 at its peak), reduced hip excursion (x 0.6).
+    sides : tuple of str, default ("left", "right")
+
+    Returns
+    -------
+    GaitTrial
+        Its condition label gains ``-KIND``.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``kind``.
+    """
     import dataclasses
 
     from exoctrl.errors import InputError

@@ -15,7 +15,25 @@ _MISSING = {"", "nan", "NaN", "NAN", "na", "NA", "null"}
 
 def parse_numeric(path: str, column: str, cells: Sequence[str], rows: Sequence[int]) -> np.ndarray:
     """Floats of one column; empty / ``nan`` cells become NaN (checked by :func:`check_no_gaps`).
-    A non-numeric cell raises :class:`InputError` naming the row and column."""
+
+    Parameters
+    ----------
+    path : str
+        The file, for messages.
+    column : str
+    cells : sequence of str
+    rows : sequence of int
+        The file's row number of each cell.
+
+    Returns
+    -------
+    ndarray
+
+    Raises
+    ------
+    InputError
+        For a non-numeric or infinite cell, naming the row and column.
+    """
     out = np.empty(len(cells))
     for i, cell in enumerate(cells):
         text = cell.strip()
@@ -32,7 +50,19 @@ def parse_numeric(path: str, column: str, cells: Sequence[str], rows: Sequence[i
 
 
 def check_no_gaps(path: str, column: str, values: np.ndarray, rows: Sequence[int]) -> None:
-    """Raise naming the first run of missing values (a NaN gap), e.g. ``rows 12-15``."""
+    """Refuse a column with missing values.
+
+    Parameters
+    ----------
+    path, column : str
+    values : ndarray
+    rows : sequence of int
+
+    Raises
+    ------
+    InputError
+        Naming the first run of missing values (a NaN gap), e.g. ``rows 12-15``.
+    """
     bad = np.flatnonzero(np.isnan(values))
     if bad.size == 0:
         return
@@ -44,7 +74,22 @@ def check_no_gaps(path: str, column: str, values: np.ndarray, rows: Sequence[int
 
 
 def check_time(path: str, time: np.ndarray, rows: Sequence[int], what: str = "", column: str = "time") -> None:
-    """Time must strictly increase and be sampled evenly (the filter assumes a constant step)."""
+    """Time must strictly increase and be sampled evenly (the filter assumes a constant step).
+
+    Parameters
+    ----------
+    path : str
+    time : ndarray
+    rows : sequence of int
+    what : str, default ""
+        Prefix naming the trial.
+    column : str, default "time"
+
+    Raises
+    ------
+    InputError
+        For fewer than 2 samples, time that does not increase or uneven sampling, naming the row.
+    """
     if len(time) < 2:
         raise InputError(f"{path}: {what}only {len(time)} sample(s); need a time series")
     dt = np.diff(time)
@@ -63,7 +108,22 @@ def check_time(path: str, time: np.ndarray, rows: Sequence[int], what: str = "",
 
 
 def angle_scale(path: str, units: str) -> float:
-    """Factor from the named unit to radians."""
+    """Factor from the named angle unit to radians.
+
+    Parameters
+    ----------
+    path : str
+    units : {"deg", "rad"}
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        For unknown units.
+    """
     if units == "deg":
         return math.pi / 180.0
     if units == "rad":

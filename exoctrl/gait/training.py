@@ -51,6 +51,21 @@ DEFAULT_ACTIONS = "phase"
 
 def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays,
                       phases: tuple[float, ...]) -> dict:
+    """What ``exoctrl learn`` stores about the training data in the reference's metadata.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The command's arguments (reading and preprocessing options).
+    loaded : LoadResult
+    arrays : GaitArrays
+    phases : tuple of float
+
+    Returns
+    -------
+    dict
+        Files read and failed, subjects, cycles, phase boundaries, preprocessing and leg chains.
+    """
     return {
         "created_by": "exoctrl learn",
         "units": {"x": "rad", "u": "rad/s"},
@@ -68,13 +83,34 @@ def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: Gait
 
 
 def threshold_from(values: list[float]) -> float:
+    """``10 ** (mean + 2 * max(std, MIN_LOG_STD))`` of the log10 values (see the module doc).
+
+    Parameters
+    ----------
+    values : list of float
+
+    Returns
+    -------
+    float
+    """
     logs = np.log10(np.maximum(np.asarray(values, dtype=float), 1e-12))
     return float(10 ** (logs.mean() + 2 * max(float(logs.std()), MIN_LOG_STD)))
 
 
 def training_apds(reference: object) -> dict[str, float]:
-    """In-sample APD (Eq. 9) of each training subject over all its phases, from Algorithm 1's per-group
-    nullspace errors (``training_summary["groups"]``: samples and RMS of |u_ns_hat - N_hat pi_ref|)."""
+    """In-sample APD (Eq. 9) of each training subject over all its phases.
+
+    From Algorithm 1's per-group nullspace errors (``training_summary["groups"]``: samples and RMS of
+    ``|u_ns_hat - N_hat pi_ref|``).
+
+    Parameters
+    ----------
+    reference : ReferencePolicy
+
+    Returns
+    -------
+    dict of str to float
+    """
     sums: dict[str, list[float]] = {}
     for g in reference.training_summary["groups"]:  # type: ignore[attr-defined]
         acc = sums.setdefault(str(g["subject"]), [0.0, 0.0])
@@ -84,8 +120,19 @@ def training_apds(reference: object) -> dict[str, float]:
 
 
 def calibrate_threshold(reference: object) -> dict:
-    """``apd_threshold`` alone, from the training subjects' in-sample APDs (for APD-only uses such as the
-    simulated cohort of ``exoctrl reproduce``)."""
+    """The APD threshold alone, from the training subjects' in-sample APDs.
+
+    For APD-only uses such as the simulated cohort of ``exoctrl reproduce``.
+
+    Parameters
+    ----------
+    reference : ReferencePolicy
+
+    Returns
+    -------
+    dict
+        ``apd_threshold``, ``training_apd``, ``threshold_rule``.
+    """
     apds = training_apds(reference)
     return {"apd_threshold": threshold_from(list(apds.values())), "training_apd": apds,
             "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 in-sample APD of the training subjects"}
@@ -93,7 +140,19 @@ def calibrate_threshold(reference: object) -> dict:
 
 def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str = "training subjects"
                    ) -> NormativeSet:
-    """One normative entry per training (subject, condition): the mean of both sides' mean curves."""
+    """Normative curves of the training subjects.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+    group_by : str, default "condition"
+    source : str, default "training subjects"
+
+    Returns
+    -------
+    NormativeSet
+        One entry per training (subject, condition): the mean of both sides' mean curves.
+    """
     from exoctrl.gait.assessment import _mean_meta, groups, side_curves
 
     entries = []
@@ -108,8 +167,19 @@ def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str 
 
 def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition"
             ) -> tuple[dict[str, float], dict[str, float]]:
-    """GPS and offset-free GPS of each training group against the normative curves of the *other*
-    subjects, speed-matched."""
+    """GPS and offset-free GPS of each training group against the other subjects' normative curves, speed-matched.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+    normative : NormativeSet
+    group_by : str, default "condition"
+
+    Returns
+    -------
+    gps, gps_shape : dict of str to float
+        Keyed ``subject`` or ``subject/label``.
+    """
     from exoctrl.gait.assessment import _mean_meta, clinical_indices, groups, side_curves
 
     gps, shape = {}, {}
@@ -127,7 +197,26 @@ def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condit
 
 
 def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -> dict:
-    """``normative`` and ``score`` metadata of a reference learned on ``arrays`` (see module doc)."""
+    """The ``normative`` and ``score`` metadata of a reference learned on ``arrays`` (see the module doc).
+
+    Parameters
+    ----------
+    reference : ReferencePolicy
+    arrays : GaitArrays
+        Its training data.
+    rule : str, default DEFAULT_RULE
+        A key of ``RULES``; with a single subject (no leave-one-out GPS) it falls back to ``apd``.
+
+    Returns
+    -------
+    dict
+        ``apd_threshold``, ``normative`` and ``score``.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``rule``.
+    """
     if rule not in RULES:
         raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
     normative = normative_from(arrays)
@@ -151,9 +240,35 @@ def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rul
                       actions: str = DEFAULT_ACTIONS, phases: tuple[float, ...] | None = None,
                       n_basis: int | str = "auto", random_state: int = 0, metadata: dict | None = None
                       ) -> "ReferencePolicy":
-    """What ``exoctrl learn`` does after reading: Algorithm 1 with the chosen constraint source and
-    leave-one-subject-out APDs on the chosen actions (``GaitArrays.actions``), then the normative curves
-    and the score calibration in the metadata."""
+    """What ``exoctrl learn`` does after reading.
+
+    Algorithm 1 with the chosen constraint source and leave-one-subject-out APDs on the chosen actions, then
+    the normative curves and the score calibration in the metadata.
+
+    Parameters
+    ----------
+    arrays : GaitArrays
+    constraints : {"learned", "kinematic", "auto"}, default "kinematic"
+    rule : str, default DEFAULT_RULE
+        The score rule (``RULES``).
+    actions : {"velocity", "phase"}, default DEFAULT_ACTIONS
+        See ``GaitArrays.actions``.
+    phases : tuple of float, optional
+        Phase boundaries (default: the reference's).
+    n_basis : int or "auto", default "auto"
+    random_state : int, default 0
+    metadata : dict, optional
+        Stored beside the calibration.
+
+    Returns
+    -------
+    ReferencePolicy
+
+    Raises
+    ------
+    InputError
+        For an unknown ``rule`` or what Algorithm 1 refuses.
+    """
     from exoctrl.learning import learn_reference
     from exoctrl.learning.reference import DEFAULT_PHASE_BOUNDARIES
 
@@ -165,7 +280,7 @@ def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rul
     reference = learn_reference(arrays.X, arrays.actions(actions), arrays.named_groups,
                                 phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES, n_basis=n_basis,
                                 random_state=random_state, metadata=meta, constraints=constraints,
-                                leave_one_out=True,
+                                leave_one_out=True, fractions=arrays.fraction,
                                 task_rows=None if constraints == "learned" else arrays.task_rows())
     reference.metadata.update(calibrate(reference, arrays, rule))
     return reference
@@ -173,7 +288,18 @@ def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rul
 
 @dataclass
 class ScoreRule:
-    """The reference's abnormality score: ``score(apd, gps)``, its ``threshold`` and normative curves."""
+    """A reference's abnormality score, its threshold and normative curves.
+
+    Attributes
+    ----------
+    rule : str
+        A key of ``RULES``.
+    apd_threshold, gps_threshold, shape_threshold : float or None
+        The normalisers of APD, GPS and offset-free GPS.
+    threshold : float or None
+        Score above which a group is abnormal (1; None without an APD threshold).
+    normative : NormativeSet or None
+    """
 
     rule: str
     apd_threshold: float | None
@@ -184,6 +310,17 @@ class ScoreRule:
 
     @classmethod
     def of(cls, reference: object) -> "ScoreRule":
+        """The score rule stored in a reference's metadata.
+
+        Parameters
+        ----------
+        reference : ReferencePolicy
+
+        Returns
+        -------
+        ScoreRule
+            An older reference without a score gets the APD against its calibrated APD threshold.
+        """
         meta = reference.metadata  # type: ignore[attr-defined]
         score = meta.get("score")
         normative = NormativeSet.from_state(meta["normative"], "reference") if meta.get("normative") else None
@@ -194,6 +331,20 @@ class ScoreRule:
                    score.get("gps_shape_threshold"), score["threshold"], normative)
 
     def score(self, apd: float, gps: float | None, gps_shape: float | None = None) -> float | None:
+        """The abnormality score of one group.
+
+        Parameters
+        ----------
+        apd : float
+        gps, gps_shape : float or None
+            deg.
+
+        Returns
+        -------
+        float or None
+            ``RULES[rule]`` of the normalised values; the normalised APD alone when the rule is ``apd`` or a GPS or
+            its threshold is missing; None without an APD threshold.
+        """
         if self.apd_threshold is None:
             return None
         a = apd / self.apd_threshold
