@@ -55,11 +55,16 @@ class UnixBus(can.BusABC):
                  fd: bool = False, rescan: float = 0.1, **kwargs: Any) -> None:
         self._dir = channel_dir(channel)
         os.makedirs(self._dir, mode=0o700, exist_ok=True)
-        self._path = os.path.join(self._dir, f"{os.getpid()}-{next(_ids)}.sock")
+        name = f"{os.getpid()}-{next(_ids)}"
+        self._path = os.path.join(self._dir, f"{name}.sock")
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            sock.bind(self._path)
+            # bound and listening under a name peers ignore, then renamed: a peer that scanned between bind and
+            # listen would be refused and take the socket for a dead one (it unlinks those)
+            hidden = os.path.join(self._dir, f".{name}.new")
+            sock.bind(hidden)
             sock.listen(64)
+            os.rename(hidden, self._path)
         except OSError as exc:
             sock.close()
             raise can.CanInitializationError(f"exoctrl-unix: cannot bind {self._path}: {exc}") from exc

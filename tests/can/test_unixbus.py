@@ -61,3 +61,29 @@ def test_closed_bus_raises():
     bus.shutdown()
     with pytest.raises(can.CanOperationError):
         bus.send(can.Message(arbitration_id=1))
+
+
+def test_a_peer_scanning_while_a_bus_starts_does_not_take_it_for_dead(tmp_path, monkeypatch):
+    """A peer that reads the channel directory between a new bus's bind and listen (a host starting next to a
+    running patient) must neither be refused nor unlink the newcomer's socket."""
+    import socket
+
+    channel = str(tmp_path / "bus")
+    old = can.Bus(interface="exoctrl-unix", channel=channel)
+    real_listen = socket.socket.listen
+
+    def listen_after_a_scan(sock, *args):
+        old._scan()  # the running peer looks at the directory now
+        return real_listen(sock, *args)
+
+    monkeypatch.setattr(socket.socket, "listen", listen_after_a_scan)
+    new = can.Bus(interface="exoctrl-unix", channel=channel)
+    monkeypatch.setattr(socket.socket, "listen", real_listen)
+    try:
+        assert os.path.exists(new._path)
+        old.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        got = new.recv(timeout=2.0)
+        assert got is not None and got.arbitration_id == 0x123
+    finally:
+        old.shutdown()
+        new.shutdown()
