@@ -18,7 +18,7 @@ A configuration is a plain mapping (a TOML table in a scenario file), e.g.::
 
     [can.nodes.knee_l]              # per joint; defaults: node ids 1..4 in JOINTS order, protocol "exo"
     node_id = 2
-    protocol = "ak"                 # "exo" (robots/hipknee_exo/exoctrl.dbc) or "ak" (CubeMars MIT mode)
+    protocol = "ak"                 # a name in exoctrl.can.protocols.PROTOCOLS: "exo" (the DBC), "ak" (CubeMars MIT)
     ak_model = "AK80-9"             # or a table {p_max=, v_max=, t_max=, kp_max=, kd_max=}
 
 Joint order and limits come from :mod:`exoctrl.joints`.
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from exoctrl.can.ak import AKModel, ak_model
+from exoctrl.can.protocols import PROTOCOLS, protocol
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS, JointLimits
 
-PROTOCOLS = ("exo", "ak")
 DEFAULT_BUS: dict[str, Any] = {
     "interface": "exoctrl-sim", "channel": "exoctrl", "bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000,
     "preserve_timestamps": True,  # exoctrl-sim / virtual: keep the simulated send time as the frame timestamp
@@ -80,23 +80,31 @@ class CanConfig:
         for n in self.nodes:
             if not isinstance(n.node_id, int) or not 1 <= n.node_id <= 15:
                 raise InputError(f"can.nodes.{n.joint}.node_id: must be an integer 1..15, got {n.node_id!r}")
-            if n.protocol not in PROTOCOLS:
-                raise InputError(f"can.nodes.{n.joint}.protocol: must be one of {PROTOCOLS}, got {n.protocol!r}")
-            if n.protocol == "ak" and n.ak is None:
-                raise InputError(f"can.nodes.{n.joint}.ak_model: required for protocol 'ak'")
-        protocols = {n.protocol for n in self.nodes}
+            codec = protocol(n.protocol, f"can.nodes.{n.joint}.protocol")
+            if codec.needs_model and n.ak is None:
+                raise InputError(f"can.nodes.{n.joint}.ak_model: required for protocol {n.protocol!r}")
         if not isinstance(self.ak_master_id, int) or not 0 <= self.ak_master_id <= 0x7FF:
             raise InputError(f"can.ak_master_id: must be an 11-bit id, got {self.ak_master_id!r}")
-        if protocols == {"exo", "ak"}:
-            from exoctrl.can.messages import MessageSet, default_message_set
+        if len({n.protocol for n in self.nodes}) > 1:
+            self._check_ids()
 
-            ms = MessageSet(self.dbc) if self.dbc else default_message_set()
-            taken = {ms.frame_id("EStop")} | {ms.frame_id(k, n.node_id) for n in self.nodes
-                                              for k in ("Command", "Feedback", "Parameter", "Heartbeat")}
-            clash = ({self.ak_master_id} | {n.node_id for n in self.nodes if n.protocol == "ak"}) & taken
-            if clash:
-                raise InputError(f"can.ak_master_id / AK node ids {sorted(hex(c) for c in clash)} collide with "
-                                 "exo message ids (the E-stop is 0x000): reconfigure the AK master id")
+    def _check_ids(self) -> None:
+        """Nodes of different protocols on one bus must not share an id (the E-stop's included)."""
+        from exoctrl.can.messages import MessageSet, default_message_set
+
+        ms = MessageSet(self.dbc) if self.dbc else default_message_set()
+        used: dict[str, set[int]] = {}
+        for n in self.nodes:
+            codec = PROTOCOLS[n.protocol]
+            ids = {i for i in codec.ids(ms, n, self.ak_master_id) if i is not None}
+            used.setdefault(n.protocol, set()).update(ids | ({ms.frame_id("EStop")} if codec.estop_frame else set()))
+        names = sorted(used)
+        for a, name_a in enumerate(names):
+            for name_b in names[a + 1:]:
+                clash = used[name_a] & used[name_b]
+                if clash:
+                    raise InputError(f"can.nodes: ids {sorted(hex(c) for c in clash)} of {name_a} and {name_b} nodes "
+                                     "collide (the E-stop is 0x000): reconfigure can.ak_master_id or the node ids")
 
     @property
     def fd(self) -> bool:

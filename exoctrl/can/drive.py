@@ -20,10 +20,9 @@ import can
 import numpy as np
 from numpy.typing import ArrayLike
 
-from exoctrl.can import ak
 from exoctrl.can.config import CanConfig, NodeConfig
-from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG  # the drive's latched faults, as the host sees them
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
+from exoctrl.can.protocols import FAULT_ESTOP, FAULT_WATCHDOG, PROTOCOLS  # the latched faults, as the host sees them
 from exoctrl.can.transport import ClockedListener, SyncDispatcher
 from exoctrl.errors import InputError
 from exoctrl.joints import JointLimits
@@ -83,19 +82,13 @@ class DriveProtocol(ClockedListener):
         ms = messages or default_message_set()
         self._ms = ms
         self._fd = fd
-        if node.protocol == "exo":
-            self._cmd_id = ms.frame_id("Command", node.node_id)
-            self._par_id = ms.frame_id("Parameter", node.node_id)
-            self._fb_id = ms.frame_id("Feedback", node.node_id)
-            self._hb_id = ms.frame_id("Heartbeat", node.node_id)
-            self._estop_id = ms.frame_id("EStop")
-        else:
-            self._cmd_id, self._fb_id = node.node_id, ak_master_id
-            self._par_id = self._estop_id = self._hb_id = None
+        self._codec = codec = PROTOCOLS[node.protocol]
+        self._cmd_id, self._fb_id, self._par_id, self._hb_id = codec.ids(ms, node, ak_master_id)
+        self._estop_id = ms.frame_id("EStop") if codec.estop_frame else None
         self._lock = threading.Lock()
         self.counters = dict.fromkeys(DRIVE_COUNTERS, 0)
         self.faults = 0
-        self.motor_on = node.protocol == "exo"  # AK: off until enter-motor-mode
+        self.motor_on = codec.motor_on_at_start  # AK: off until enter-motor-mode
         self.command = (0.0, 0.0, 0.0, 0.0, 0.0)  # (kp, p_des, kd, v_des, tau_ff) after the drive's checks
         self.last_valid: float | None = None
         self.tau = 0.0
@@ -129,10 +122,8 @@ class DriveProtocol(ClockedListener):
             try:
                 if aid == self._par_id:
                     self._parameter(msg)
-                elif self.node.protocol == "exo":
-                    self._exo_command(msg)
                 else:
-                    self._ak_command(msg)
+                    self._codec.drive_command(self, msg)
             except FrameError as exc:
                 self._reject("special" if exc.reason == "special" else "corrupted")
 
@@ -153,34 +144,6 @@ class DriveProtocol(ClockedListener):
             return False
         self.counters["lost"] += lost
         return True
-
-    def _exo_command(self, msg: can.Message) -> None:
-        layout = self._ms.layouts["Command"]
-        mode, clear, counter, vel, d, ff = layout.decode_seq(msg.data, msg.arbitration_id)
-        if not self._sequence(self._cmd_seq, int(counter)):
-            return
-        mode = int(mode)
-        kd = d if mode in (1, 2) else 0.0
-        vdes = vel if mode == 2 else 0.0
-        tff = ff if mode in (2, 3) else 0.0
-        self._accept(0.0, 0.0, kd, vdes, tff, bool(clear))
-
-    def _ak_command(self, msg: can.Message) -> None:
-        model = self.node.ak
-        data = bytes(msg.data)
-        special = ak.SPECIAL_FRAMES.get(data)
-        if special is not None:
-            self.counters["special"] += 1
-            if special == "enter":
-                self.motor_on = True
-                self.faults = 0
-            elif special == "exit":
-                self.motor_on = False
-            else:
-                self._zero += self.q
-            return
-        p, vdes, kp, kd, tff = ak.decode_command(model, data)
-        self._accept(kp, p, kd, vdes, tff, False)
 
     def _accept(self, kp: float, p: float, kd: float, vdes: float, tff: float, clear: bool) -> None:
         """The drive-side range check of a decoded command: clamp to the joint's limits, flag, store."""
@@ -253,17 +216,7 @@ class DriveProtocol(ClockedListener):
         with self._lock:  # the notifier thread and the runner may both be here
             if q is not None:
                 self.q, self.qd = q - self._zero, qd
-            if self.node.protocol == "exo":
-                layout = self._ms.layouts["Feedback"]
-                self._tx_counter = (self._tx_counter + 1) % layout.counter_modulo
-                data = layout.encode_seq((self.q, self.qd, self.tau, self.config.temperature,
-                                          bool(self.faults & FAULT_WATCHDOG), bool(self.faults & FAULT_ESTOP),
-                                          self._rejected_flag, self._clamped_flag, self._tx_counter), self._fb_id)
-            elif math.isfinite(self.q) and math.isfinite(self.qd):
-                data = ak.encode_reply(self.node.ak, self.node.node_id, self.q, self.qd, self.tau,
-                                       self.config.temperature)
-            else:
-                data = None  # the AK reply has no "not available" pattern: send nothing, the host sees it stale
+            data = self._codec.drive_feedback(self)
             if data is not None:
                 self._send(self._fb_id, data, t)
             self._rejected_flag = False

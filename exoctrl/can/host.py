@@ -22,34 +22,20 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntEnum
 
 import can
 import numpy as np
 from numpy.typing import ArrayLike
 
-from exoctrl.can import ak
 from exoctrl.can.config import CanConfig
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
+from exoctrl.can.protocols import (  # noqa: F401  (the fault bits, re-exported: the host's terms)
+    FAULT_CLAMPED, FAULT_DRIVE_ERROR, FAULT_ESTOP, FAULT_REJECTED, FAULT_WATCHDOG, PROTOCOLS)
 from exoctrl.can.transport import ClockedListener
+from exoctrl.control.types import Mode  # the drive modes: one enum for the controller and the frames
 from exoctrl.joints import JOINTS, limit_arrays
 
 
-class Mode(IntEnum):
-    """Drive modes of the command frame (``Mode`` signal)."""
-
-    ZERO_TORQUE = 0  # tau = 0
-    DAMPING = 1  # tau = -damping qd
-    VELOCITY = 2  # tau = damping (v_cmd - qd) + tau_ff
-    TORQUE = 3  # tau = tau_ff
-
-
-# Fault bits of JointFeedback.faults (the first four mirror the exo feedback frame's status bits).
-FAULT_WATCHDOG = 1
-FAULT_ESTOP = 2
-FAULT_REJECTED = 4
-FAULT_CLAMPED = 8
-FAULT_DRIVE_ERROR = 16  # AK error code != 0
 LATCHED_FAULTS = FAULT_WATCHDOG | FAULT_ESTOP | FAULT_DRIVE_ERROR
 
 #: Feedback outside the joint's range by more than this (rad), or faster than this many times the
@@ -157,23 +143,22 @@ class JointBus(ClockedListener):
         self.velocity_max = lim["velocity_max"].copy()
         self.torque_max = lim["torque_max"].copy()
         self.damping_max = np.full(len(JOINTS), float(config.damping_max))
+        self._codecs = tuple(PROTOCOLS[n.protocol] for n in config.nodes)
         self._cmd_ids: list[int] = []
-        self._routes: dict[int, tuple[str, int]] = {}
-        self._ak_by_motor: dict[int, int] = {}
-        for j, node in enumerate(config.nodes):
-            if node.protocol == "ak":
-                self.velocity_max[j] = min(self.velocity_max[j], node.ak.v_max)
-                self.torque_max[j] = min(self.torque_max[j], node.ak.t_max)
-                self.damping_max[j] = min(self.damping_max[j], node.ak.kd_max)
-                self._cmd_ids.append(node.node_id)
-                self._ak_by_motor[node.node_id] = j
-                self._routes[config.ak_master_id] = ("ak", -1)
-            else:
-                self._cmd_ids.append(ms.frame_id("Command", node.node_id))
-                self._routes[ms.frame_id("Feedback", node.node_id)] = ("fb", j)
-                self._routes[ms.frame_id("Heartbeat", node.node_id)] = ("hb", j)
-        self._protocols = tuple(n.protocol for n in config.nodes)
-        self._joint_tx = list(zip(self._protocols, self._cmd_ids, self.velocity_max.tolist(),
+        # id -> (handler(host, joint, msg), joint): the codec's feedback decoder, or the heartbeat
+        self._routes: dict[int, tuple[Callable[[JointBus, int, can.Message], None], int]] = {}
+        self._joint_of_motor = {node.node_id: j for j, node in enumerate(config.nodes)}
+        encoders = []
+        for j, (node, codec) in enumerate(zip(config.nodes, self._codecs)):
+            self.velocity_max[j], self.damping_max[j], self.torque_max[j] = codec.command_limits(
+                node, float(self.velocity_max[j]), float(self.damping_max[j]), float(self.torque_max[j]))
+            ids = codec.ids(ms, node, config.ak_master_id)
+            self._cmd_ids.append(ids.command)
+            self._routes[ids.feedback] = (codec.host_feedback, j)
+            if ids.heartbeat is not None:
+                self._routes[ids.heartbeat] = (JointBus._heartbeat, j)
+            encoders.append(codec.command_encoder(ms, node))
+        self._joint_tx = list(zip(encoders, self._cmd_ids, self.velocity_max.tolist(),
                                   self.damping_max.tolist(), self.torque_max.tolist()))
         self._fd = config.fd
         self._timeout = float(config.feedback_timeout)
@@ -214,18 +199,16 @@ class JointBus(ClockedListener):
                 else:
                     self.counters["unknown_id"] += 1
                 return
-            kind, j = route
+            handler, j = route
             try:
-                if kind == "fb":
-                    self._exo_feedback(j, msg)
-                elif kind == "hb":
-                    self._hb_layout.decode(msg.data, msg.arbitration_id)
-                    self._hb_time[j] = self.now()
-                    self.counters["accepted"] += 1
-                else:
-                    self._ak_feedback(msg)
+                handler(self, j, msg)
             except FrameError:
                 self._reject("corrupted")
+
+    def _heartbeat(self, j: int, msg: can.Message) -> None:
+        self._hb_layout.decode(msg.data, msg.arbitration_id)
+        self._hb_time[j] = self.now()
+        self.counters["accepted"] += 1
 
     def _reject(self, reason: str) -> None:
         self.counters[reason] += 1
@@ -234,45 +217,12 @@ class JointBus(ClockedListener):
     def _plausible(self, j: int, q: float, qd: float) -> bool:
         return self._q_lo[j] <= q <= self._q_hi[j] and abs(qd) <= self._qd_max[j]
 
-    def _exo_feedback(self, j: int, msg: can.Message) -> None:
-        q, qd, tau, temp, f_wd, f_es, rejected, clamped, counter = self._fb_decode(msg.data, msg.arbitration_id)
-        if msg.timestamp < self._hw_ts[j]:
-            return self._reject("late")
-        if not (self._q_lo[j] <= q <= self._q_hi[j] and abs(qd) <= self._qd_max[j]):
-            return self._reject("implausible")
-        now = self.now()
-        verdict, lost = self._fb_seq[j].check(int(counter), now)
-        if verdict == "resync":
-            self.counters["resync"] += 1
-            return None
-        if verdict != "ok":
-            return self._reject(verdict)
-        counters = self.counters
-        if lost:
-            counters["lost"] += lost
-        # stored as in _store, inline (once per frame)
-        self._pos[j], self._vel[j], self._tau[j], self._temp[j] = q, qd, tau, temp
-        self._faults[j] = (FAULT_WATCHDOG * int(f_wd) | FAULT_ESTOP * int(f_es) | FAULT_REJECTED * int(rejected)
-                           | FAULT_CLAMPED * int(clamped))
-        self._rx_time[j] = now
-        self._hw_ts[j] = msg.timestamp
-        counters["accepted"] += 1
-
-    def _ak_feedback(self, msg: can.Message) -> None:
-        if len(msg.data) < 1 or msg.data[0] not in self._ak_by_motor:
-            return self._reject("corrupted")
-        j = self._ak_by_motor[msg.data[0]]
-        r = ak.decode_reply(self.config.nodes[j].ak, msg.data)
-        if msg.timestamp < self._hw_ts[j]:
-            return self._reject("late")
-        if not self._plausible(j, r.position, r.velocity):
-            return self._reject("implausible")
-        self._store(j, msg, r.position, r.velocity, r.torque, r.temperature, FAULT_DRIVE_ERROR if r.error else 0)
-
-    def _store(self, j: int, msg: can.Message, q: float, qd: float, tau: float, temp: float, faults: int) -> None:
+    def _store(self, j: int, msg: can.Message, q: float, qd: float, tau: float, temp: float, faults: int,
+               now: float) -> None:
+        """Keep an accepted feedback frame's values (the codecs call it)."""
         self._pos[j], self._vel[j], self._tau[j], self._temp[j] = q, qd, tau, temp
         self._faults[j] = faults
-        self._rx_time[j] = self.now()
+        self._rx_time[j] = now
         self._hw_ts[j] = msg.timestamp
         self.counters["accepted"] += 1
 
@@ -334,7 +284,6 @@ class JointBus(ClockedListener):
         timeout = self.config.feedback_timeout
         safe_d = self.config.safe_damping
         modulo = self._cmd_layout.counter_modulo
-        encode = self._cmd_layout.encode_seq
         m_, v_, d_, f_ = [], [], [], []
         send = self._send
         tx_counter = self._tx_counter
@@ -346,7 +295,7 @@ class JointBus(ClockedListener):
             clear = self._clear
             self._clear = False
             clamped = nonfinite = 0
-            for j, (protocol, fid, vmax, dmax, tmax) in enumerate(self._joint_tx):
+            for j, (encode, fid, vmax, dmax, tmax) in enumerate(self._joint_tx):
                 m, v, d, ff = modes[j], vs[j], ds[j], fs[j]
                 # x - x == 0 exactly when x is finite (inf - inf and nan - nan are nan)
                 if not (v - v == 0.0 and d - d == 0.0 and ff - ff == 0.0 and m in _MODES):
@@ -360,12 +309,8 @@ class JointBus(ClockedListener):
                 if vc != v or dc != d or fc != ff:
                     clamped += 1
                 m = int(m)
-                if protocol == "ak":
-                    data = self._ak_command(j, m, vc, dc, fc)
-                else:
-                    c = tx_counter[j] = (tx_counter[j] + 1) % modulo
-                    data = encode((m, clear, c, vc, dc, fc), fid)
-                send(fid, data, t)
+                c = tx_counter[j] = (tx_counter[j] + 1) % modulo
+                send(fid, encode(m, vc, dc, fc, c, clear), t)
                 m_.append(m)
                 v_.append(vc)
                 d_.append(dc)
@@ -379,43 +324,33 @@ class JointBus(ClockedListener):
                            self._hb_layout.encode_seq((2 if unsafe else 1, self._hb_counter), 0), t)
         return SentCommands(tuple(m_), tuple(v_), tuple(d_), tuple(f_), unsafe)
 
-    def _ak_command(self, j: int, mode: int, v: float, d: float, ff: float) -> bytes:
-        """Our modes in the MIT law tau = kp (p - q) + kd (v - qd) + t, with kp = 0."""
-        model = self.config.nodes[j].ak
-        if mode == Mode.ZERO_TORQUE:
-            v = d = ff = 0.0
-        elif mode == Mode.DAMPING:
-            v = ff = 0.0
-        elif mode == Mode.TORQUE:
-            v = d = 0.0
-        return ak.encode_command(model, 0.0, v, 0.0, d, ff)
+    def _each_node(self, frame: str, t: float) -> None:
+        """Send every node whose codec has one its ``frame`` ("start_frame" / "stop_frame"; lock held)."""
+        for fid, codec in zip(self._cmd_ids, self._codecs):
+            data = getattr(codec, frame)
+            if data is not None:
+                self._send(fid, data, t)
 
     def start(self, t: float) -> None:
-        """Put AK actuators into motor mode (exo drives need no start frame)."""
+        """Each node's start frame (AK actuators: enter motor mode; exo drives need none)."""
         with self._lock:
-            for j, p in enumerate(self._protocols):
-                if p == "ak":
-                    self._send(self._cmd_ids[j], ak.ENTER_MOTOR_MODE, t)
+            self._each_node("start_frame", t)
 
     def disable(self, t: float) -> None:
         """Zero-torque command to every joint, AK actuators out of motor mode (end of a session)."""
         self.send_commands(Mode.ZERO_TORQUE, 0.0, 0.0, 0.0, t)
         with self._lock:
-            for j, p in enumerate(self._protocols):
-                if p == "ak":
-                    self._send(self._cmd_ids[j], ak.EXIT_MOTOR_MODE, t)
+            self._each_node("stop_frame", t)
 
     def estop(self, t: float, reason: int = 1) -> None:
         """Emergency stop: the E-stop frame (highest priority) for exo drives, exit-motor-mode for AK
         actuators; the host then sends only safe commands until ``clear_faults``."""
         with self._lock:
             self._estopped = True
-            if "exo" in self._protocols:
+            if any(codec.estop_frame for codec in self._codecs):
                 self._send(self.messages.frame_id("EStop"),
                            self.messages.layouts["EStop"].encode({"Source": 0, "Reason": reason}, 0), t)
-            for j, p in enumerate(self._protocols):
-                if p == "ak":
-                    self._send(self._cmd_ids[j], ak.EXIT_MOTOR_MODE, t)
+            self._each_node("stop_frame", t)
 
     def clear_faults(self, t: float) -> None:
         """Leave the host E-stop and have the next command frames carry ClearFault=1 (clears the drives'
@@ -428,10 +363,9 @@ class JointBus(ClockedListener):
     def set_parameter(self, joint: str, index: int, value: float, t: float) -> None:
         """Send a Parameter frame (index as in the DBC's value table, e.g. 1 SafeDamping) to an exo drive."""
         j = JOINTS.index(joint)
-        if self._protocols[j] != "exo":
-            raise ValueError(f"{joint}: parameter frames exist only for exo drives")
-        node = self.config.nodes[j].node_id
-        fid = self.messages.frame_id("Parameter", node)
+        fid = self._codecs[j].ids(self.messages, self.config.nodes[j], self.config.ak_master_id).parameter
+        if fid is None:
+            raise ValueError(f"{joint}: its drive protocol {self._codecs[j].name!r} has no parameter frames")
         with self._lock:
             c = self._par_counter[j] = (self._par_counter[j] + 1) % self._par_layout.counter_modulo
             self._send(fid, self._par_layout.encode({"Index": index, "Counter": c, "Value": value}, fid), t)

@@ -20,6 +20,7 @@ from exoctrl.can.config import CanConfig
 from exoctrl.can.drive import DriveBank
 from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG, JointBus
 from exoctrl.can.messages import MessageSet, default_message_set
+from exoctrl.can.protocols import PROTOCOLS
 from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS
 
@@ -82,12 +83,7 @@ def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str 
     if ms.has("FootSwitch"):
         names[ms.frame_id("FootSwitch")] = ("FootSwitch", None)
     for node in config.nodes:
-        if node.protocol == "ak":
-            names[node.node_id] = ("AKCommand", node.joint)
-            names[config.ak_master_id] = ("AKReply", None)
-        else:
-            for kind in ("Command", "Feedback", "Parameter", "Heartbeat"):
-                names[ms.frame_id(kind, node.node_id)] = (kind, node.joint)
+        names.update(PROTOCOLS[node.protocol].frame_names(ms, node, config.ak_master_id))
     return names
 
 

@@ -20,7 +20,7 @@ Guarantees (whatever the input), checked by the hypothesis property test:
   change that turns the nullspace further than the rate limit allows) gives zero correction that tick,
   flagged and counted; the guard still applies, so a set-point the patient's motion pushes beyond a limit is
   clipped (FAULT_LIMIT_GUARD) even though that may exceed the rate limit: limits first.
-Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (MODE_DAMPING: set-point 0,
+Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (Mode.DAMPING: set-point 0,
 safe_damping, no feed-forward; the CAN layer's own safe command); phase lost (for a correction that needs the phase) -> zero correction. Each is flagged
 in ``Commands.faults`` and counted; the next good tick recovers by itself.
 """
@@ -45,12 +45,10 @@ from exoctrl.control.types import (
     FAULT_QP_FAILED,
     FAULT_RANGE,
     FAULT_STALE,
-    MODE_DAMPING,
-    MODE_TORQUE,
-    MODE_VELOCITY,
     QP_SKIPPED,
     QP_SOLVED,
     Commands,
+    Mode,
     Sensors,
 )
 from exoctrl.errors import InputError
@@ -165,7 +163,7 @@ class Controller:
 
     def _safe_state(self, faults: int) -> Commands:
         c = self.commands
-        c.mode.fill(MODE_DAMPING)
+        c.mode.fill(Mode.DAMPING)
         c.velocity.fill(0.0)
         c.damping.fill(self.config.safe_damping)
         c.torque_ff.fill(0.0)
@@ -256,11 +254,11 @@ class Controller:
         c.delta_u[:] = dv
         c.error_norm[:] = err
         if self._torque_mode:
-            c.mode.fill(MODE_TORQUE)
+            c.mode.fill(Mode.TORQUE)
             c.torque_ff[:] = tau
             c.damping.fill(0.0)
         else:
-            c.mode.fill(MODE_VELOCITY)
+            c.mode.fill(Mode.VELOCITY)
             c.torque_ff[:] = ff
             c.damping[:] = damping
         return self._finish(faults)

@@ -23,6 +23,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from exoctrl.control.types import PhaseEstimate, Sensors
+from exoctrl.errors import InputError
 
 DEFAULT_BOUNDARIES: tuple[float, ...] = (0.0, 0.50, 0.73)
 TWO_PI = 2.0 * math.pi
@@ -45,10 +46,29 @@ def phase_index(fraction: float, boundaries: Sequence[float]) -> int:
     return k
 
 
-def _check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
-    b = tuple(float(v) for v in boundaries)
-    if not b or b[0] != 0.0 or any(not b[i] < b[i + 1] for i in range(len(b) - 1)) or b[-1] >= 1.0:
-        raise ValueError(f"phase boundaries must start at 0 and ascend below 1, got {b}")
+def check_phase_boundaries(phase_boundaries: object) -> tuple[float, ...]:
+    """Phase starts as fractions of the gait cycle, checked: first 0, strictly increasing, all below 1.
+
+    Parameters
+    ----------
+    phase_boundaries : sequence of numbers
+
+    Returns
+    -------
+    tuple of float
+        The boundaries as floats.
+
+    Raises
+    ------
+    InputError
+        Naming ``phase_boundaries`` and what is wrong with them.
+    """
+    try:
+        b = tuple(float(v) for v in phase_boundaries)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise InputError(f"phase_boundaries: expected a sequence of numbers, got {phase_boundaries!r}") from None
+    if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:])) or b[-1] >= 1.0:
+        raise InputError(f"phase_boundaries: must start at 0, increase strictly and stay below 1, got {b}")
     return b
 
 
@@ -81,7 +101,7 @@ class EventPhaseEstimator:
             raise ValueError(f"n_strides must be >= 1, got {n_strides}")
         if not 0 < min_stride < max_stride:
             raise ValueError(f"need 0 < min_stride < max_stride, got {min_stride}, {max_stride}")
-        self.boundaries = _check_boundaries(boundaries)
+        self.boundaries = check_phase_boundaries(boundaries)
         self.n_strides = int(n_strides)
         self.min_stride = float(min_stride)
         self.max_stride = float(max_stride)
@@ -185,7 +205,7 @@ class PhasePortraitEstimator:
         min_amplitude: float = float(np.deg2rad(8.0)),
         min_radius: float = 0.2,
     ) -> None:
-        self.boundaries = _check_boundaries(boundaries)
+        self.boundaries = check_phase_boundaries(boundaries)
         self.joint = int(joint)
         self.offset = float(offset)
         self.table = None if table is None else (np.asarray(table[0], float), np.asarray(table[1], float))
@@ -313,7 +333,7 @@ class ClockPhaseEstimator:
             raise ValueError(f"period must be positive, got {period}")
         self.period = float(period)
         self.offset = float(offset)
-        self.boundaries = _check_boundaries(boundaries)
+        self.boundaries = check_phase_boundaries(boundaries)
         self.estimate = PhaseEstimate()
         self.reset()
 
@@ -357,7 +377,7 @@ class AdaptiveOscillatorEstimator:
     ) -> None:
         if harmonics < 1:
             raise ValueError(f"harmonics must be >= 1, got {harmonics}")
-        self.boundaries = _check_boundaries(boundaries)
+        self.boundaries = check_phase_boundaries(boundaries)
         self.joint, self.offset, self.harmonics = int(joint), float(offset), int(harmonics)
         self.nu, self.eta, self.omega0, self.lock_time = float(nu), float(eta), float(omega0), float(lock_time)
         self.min_stride, self.max_stride, self.min_amplitude = float(min_stride), float(max_stride), float(min_amplitude)

@@ -8,19 +8,25 @@ N m, N m s/rad). ``Commands`` holds exactly the per-joint arrays the CAN layer s
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum
 
 import numpy as np
 
 N_JOINTS = 4
 
-# Drive modes (per joint), the same codes as the CAN layer's ``exoctrl.can.host.Mode``.
-# DAMPING: tau = -damping * measured velocity (the safe state). VELOCITY: the drive tracks ``velocity`` with
-# gain ``damping`` and adds ``torque_ff`` (tau = damping * (velocity - measured velocity) + torque_ff).
-# TORQUE: the drive applies ``torque_ff`` only (``velocity`` is informative, ``damping`` is 0).
-MODE_ZERO_TORQUE = 0
-MODE_DAMPING = 1
-MODE_VELOCITY = 2
-MODE_TORQUE = 3
+class Mode(IntEnum):
+    """Drive mode per joint: the codes of the command frame's ``Mode`` signal (the CAN layer sends these).
+
+    DAMPING: tau = -damping * measured velocity (the safe state). VELOCITY: the drive tracks ``velocity``
+    with gain ``damping`` and adds ``torque_ff`` (tau = damping * (velocity - measured velocity) +
+    torque_ff). TORQUE: the drive applies ``torque_ff`` only (``velocity`` is informative, ``damping`` 0).
+    """
+
+    ZERO_TORQUE = 0  # tau = 0
+    DAMPING = 1
+    VELOCITY = 2
+    TORQUE = 3
+
 
 # Fault / event bits in ``Commands.faults`` (a bit set means: this tick had it).
 FAULT_NONFINITE = 1 << 0  # NaN or inf in a sensor value

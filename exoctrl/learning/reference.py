@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from exoctrl.control.phase import check_phase_boundaries
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
 from exoctrl.learning._checks import pair
@@ -29,17 +30,6 @@ from exoctrl.learning.support import StateSupport
 FORMAT = "exoctrl-reference"
 FORMAT_VERSION = 2  # 2: training support, constraint source per group, clinical-index calibration
 DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
-
-
-def check_phase_boundaries(phase_boundaries: object) -> tuple[float, ...]:
-    """Phase starts as fractions of the gait cycle: first 0, strictly increasing, all below 1."""
-    try:
-        b = tuple(float(v) for v in phase_boundaries)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise InputError(f"phase_boundaries: expected a sequence of numbers, got {phase_boundaries!r}") from None
-    if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:])) or b[-1] >= 1.0:
-        raise InputError(f"phase_boundaries: must start at 0, increase strictly and stay below 1, got {b}")
-    return b
 
 
 def parse_groups(groups: object, n: int, n_phases: int) -> tuple[list[str], np.ndarray]:

@@ -230,6 +230,8 @@ def test_config_errors():
         can_config({"nodes": {"ankle": {}}})
     with pytest.raises(InputError, match="ak_model"):
         can_config({"nodes": {"hip_l": {"protocol": "ak"}}})
+    with pytest.raises(InputError, match=r"can.nodes.hip_r.protocol: unknown drive protocol 'canopen' \(known: exo, ak"):
+        can_config({"nodes": {"hip_r": {"protocol": "canopen"}}})
     with pytest.raises(InputError, match="interface"):
         can_config({"bus": {"channel": "vcan0"}})
     with pytest.raises(InputError, match="safe_mode"):

@@ -133,3 +133,7 @@ def test_replay_cli(buses, tmp_path, capsys):
     assert "feedback_timeot" in capsys.readouterr().err
     assert main(["replay", str(path), "--watchdog-timeout", "-1"]) == 2
     assert "--watchdog-timeout" in capsys.readouterr().err
+    cfg.write_text('[can.nodes.knee_l]\nprotocol = "canopen"\n')
+    assert main(["replay", str(path), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "can.nodes.knee_l.protocol" in err and "'canopen'" in err

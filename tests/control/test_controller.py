@@ -27,10 +27,8 @@ from exoctrl.control.types import (
     FAULT_PHASE_LOST,
     FAULT_RANGE,
     FAULT_STALE,
-    MODE_DAMPING,
-    MODE_TORQUE,
-    MODE_VELOCITY,
     QP_SOLVED,
+    Mode,
     PhaseEstimate,
     Sensors,
     fault_names,
@@ -113,10 +111,10 @@ def _check_limits(sc):
         assert np.all(nxt >= qmin - 1e-12) and np.all(nxt <= qmax + 1e-12)
         assert np.all(c.damping >= 0.0)
         if cfg.command_mode == "torque":
-            assert np.all(c.mode == MODE_TORQUE) and np.all(c.damping == 0.0)
+            assert np.all(c.mode == Mode.TORQUE) and np.all(c.damping == 0.0)
             tau = c.torque_ff
         else:
-            assert np.all(c.mode == MODE_VELOCITY)
+            assert np.all(c.mode == Mode.VELOCITY)
             tau = c.damping * (v - np.asarray(qd)) + c.torque_ff
         assert np.all(np.abs(tau) <= tmax + 1e-9)
         np.testing.assert_allclose(c.delta_u, v - np.asarray(qd), atol=1e-12)
@@ -276,10 +274,17 @@ def test_path_tracking_normal_and_tunnel():
     np.testing.assert_allclose(c.delta_u[2:], 0.0, atol=1e-12)
 
 
-def test_mode_codes_match_the_can_layer():
-    from exoctrl.can.host import Mode
+def test_one_mode_enum_matching_the_dbc():
+    import cantools
 
-    assert (MODE_DAMPING, MODE_VELOCITY, MODE_TORQUE) == (Mode.DAMPING, Mode.VELOCITY, Mode.TORQUE)
+    from exoctrl.can import host
+    from exoctrl.can.messages import default_message_set
+
+    assert host.Mode is Mode  # the controller and the CAN layer share one enum
+    db = cantools.database.load_file(default_message_set().path)
+    choices = db.get_message_by_frame_id(257).get_signal_by_name("Mode").choices
+    names = {int(k): str(v) for k, v in choices.items()}
+    assert names == {m.value: m.name.title().replace("_", "") for m in Mode}
 
 
 def test_transparent_follows_the_patient():
@@ -301,7 +306,7 @@ def test_torque_mode_and_feedforward():
     c = ctl.step(sensors(0.0, [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]))
     assert np.abs(c.delta_u).max() > 0.01
     np.testing.assert_allclose(c.torque_ff, 3.0 * c.delta_u + gravity)
-    assert np.all(c.mode == MODE_TORQUE) and np.all(c.damping == 0.0)
+    assert np.all(c.mode == Mode.TORQUE) and np.all(c.damping == 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ faults
@@ -329,7 +334,7 @@ def test_bad_sensor_gives_safe_state_and_recovers(bad, flag):
     bad(s)
     c = ctl.step(s)
     assert c.faults & flag
-    assert np.all(c.mode == MODE_DAMPING)
+    assert np.all(c.mode == Mode.DAMPING)
     np.testing.assert_allclose(c.velocity, 0.0)
     np.testing.assert_allclose(c.damping, ctl.config.safe_damping)
     np.testing.assert_allclose(c.torque_ff, 0.0)

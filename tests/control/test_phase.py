@@ -199,3 +199,15 @@ def test_recorded_signals_phase_between_heel_strikes():
     assert sig.phase[i] == pytest.approx((2.1 - 1.5) / 1.2)
     assert sig.contact[np.searchsorted(sig.t, 1.0), 0] == 1.0 and sig.contact[np.searchsorted(sig.t, 1.2), 0] == 0.0
     np.testing.assert_allclose(sig.qd[100:110, 0], 2 * np.pi * np.cos(2 * np.pi * sig.t[100:110]), rtol=2e-3)
+
+
+@pytest.mark.parametrize("bad", [(0.1, 0.5), (0.0, 0.5, 0.5), (0.0, 1.0), (), ("zero",), 3])
+def test_one_phase_boundary_check_for_estimators_and_the_reference(bad):
+    from exoctrl.control.phase import check_phase_boundaries
+    from exoctrl.errors import InputError
+    from exoctrl.learning import reference
+
+    assert reference.check_phase_boundaries is check_phase_boundaries
+    for make in (lambda: EventPhaseEstimator(bad), lambda: ClockPhaseEstimator(1.0, bad)):
+        with pytest.raises(InputError, match=r"^phase_boundaries: "):
+            make()
