@@ -147,76 +147,32 @@ class Dynamics:
         return pos, jac
 
     def foot_position(self, q: np.ndarray, leg: str) -> np.ndarray:
-        """Ankle (x, z) of one leg relative to its hip.
+        """Ankle (x, z) of ``leg`` ("left" or "right") relative to its hip, m, shape (2,): one leg of :meth:`feet`.
 
-        Parameters
-        ----------
-        q : array_like
-            Joint vector (see ``full_q``).
-        leg : {"left", "right"}
-
-        Returns
-        -------
-        ndarray, shape (2,)
-            m.
-
-        Raises
-        ------
-        InputError
-            For an unknown ``leg``.
+        An unknown ``leg`` is an ``InputError``.
         """
         return self.feet(q)[0][_leg_index(leg)]
 
     def foot_jacobian(self, q: np.ndarray, leg: str) -> np.ndarray:
-        """``d(ankle x, z) / d(hip, knee)`` of one leg.
+        """``d(ankle x, z) / d(hip, knee)`` of ``leg`` ("left" or "right"), m/rad, shape (2, 2).
 
-        Parameters
-        ----------
-        q : array_like
-            Joint vector (see ``full_q``).
-        leg : {"left", "right"}
-
-        Returns
-        -------
-        ndarray, shape (2, 2)
-            m/rad.
-
-        Raises
-        ------
-        InputError
-            For an unknown ``leg``.
+        One leg of :meth:`feet`.
         """
         return self.feet(q)[1][_leg_index(leg)]
 
     # -- dynamics -------------------------------------------------------------------------------
     def gravity(self, q: np.ndarray) -> np.ndarray:
-        """Generalised gravity torque g(q): the torque that holds the model still.
-
-        Parameters
-        ----------
-        q : array_like
-            Joint vector (see ``full_q``).
-
-        Returns
-        -------
-        ndarray
-            N m, in the layout of ``q`` (4 values or ``model.nq``).
-        """
+        """Generalised gravity torque g(q), N m: the torque that holds the model still, in the layout of ``q``."""
         four = np.asarray(q).shape == (4,)
         return self._restrict(pin.computeGeneralizedGravity(self.model, self.data, self.full_q(q)).copy(), four)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """Joint-space inertia M(q), drive armature included.
-
-        Parameters
-        ----------
-        q : array_like
-            Joint vector (see ``full_q``).
+        """Joint-space inertia M(q), drive armature included, kg m^2.
 
         Returns
         -------
         ndarray
-            Symmetric, (4, 4) for a 4-value ``q``, else (model.nv, model.nv); kg m^2.
+            Symmetric; (4, 4) for a 4-value ``q``, else (model.nv, model.nv).
         """
         four = np.asarray(q).shape == (4,)
         m = pin.crba(self.model, self.data, self.full_q(q))

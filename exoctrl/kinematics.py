@@ -170,17 +170,9 @@ class LegChain:
                          -self.thigh * np.cos(h) - self.shank * np.cos(s)], axis=-1)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """Jacobian of the ankle position with respect to the joint angles.
+        """Jacobian ``d(ankle x, z) / d(hip, knee)`` at leg states ``x`` (..., 2), shape (..., 2, 2).
 
-        Parameters
-        ----------
-        x : array_like, shape (..., 2)
-            Leg states (hip, knee), rad.
-
-        Returns
-        -------
-        ndarray, shape (..., 2, 2)
-            ``d(ankle x, z) / d(hip, knee)``: rows (x, z), columns (hip, knee), m/rad.
+        Rows (x, z), columns (hip, knee), m/rad.
         """
         h, s = self._angles(x)
         ct, st = self.thigh * np.cos(h), self.thigh * np.sin(h)
@@ -220,23 +212,10 @@ class LegChain:
 
     def phase_rows(self, x: np.ndarray, phase: np.ndarray, n_phases: int | None = None,
                    axes: Sequence[int] = FOOT_AXES) -> np.ndarray:
-        """One constant task row per phase: the normalised mean of the samples' unit task rows.
+        """One constant task row per phase: the normalised mean of the samples' unit task rows, shape (K, 2).
 
-        Parameters
-        ----------
-        x : array_like, shape (n, 2)
-            Leg states (hip, knee), rad.
-        phase : array_like of int, shape (n,)
-            Phase index per sample.
-        n_phases : int, optional
-            Number of phases K; ``len(axes)`` when omitted.
-        axes : sequence of int, default FOOT_AXES
-            Per phase the ankle velocity component of the task: 0 horizontal, 1 vertical.
-
-        Returns
-        -------
-        ndarray, shape (K, 2)
-            Unit rows, sign fixed. A phase without samples gets the row at the mean state of all samples.
+        ``x`` (n, 2) and ``phase`` (n,) as in :meth:`task_rows`; ``n_phases`` is K (``len(axes)`` when omitted). A
+        phase without samples gets the row at the mean state of all samples. Rows are unit with their sign fixed.
         """
         axes = _check_axes(axes)
         K = len(axes) if n_phases is None else int(n_phases)

@@ -51,21 +51,9 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_phases(text: str) -> tuple[float, ...]:
-    """Phase boundaries from the command line.
+    """Phase boundaries from a ``--phases`` text such as ``"0,0.5,0.73"``, checked by ``check_boundaries``.
 
-    Parameters
-    ----------
-    text : str
-        Comma-separated fractions, e.g. ``"0,0.5,0.73"``.
-
-    Returns
-    -------
-    tuple of float
-
-    Raises
-    ------
-    InputError
-        For text that is not numbers or boundaries that are invalid (``check_boundaries``).
+    Text that is not comma-separated numbers, or invalid boundaries, is an ``InputError``.
     """
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())

@@ -157,18 +157,7 @@ def _bars(ax, results: Sequence[GroupResult], title: str) -> None:
 
 
 def apd_bars(results: Sequence[GroupResult], out_dir: Path) -> Path:
-    """``apd_bars.png``: per condition label, the two baselines and the APD (the paper's Fig. 8).
-
-    Parameters
-    ----------
-    results : sequence of GroupResult
-        From ``assess``.
-    out_dir : pathlib.Path
-
-    Returns
-    -------
-    pathlib.Path
-    """
+    """``apd_bars.png`` in ``out_dir``: per condition label, the two baselines and the APD (the paper's Fig. 8)."""
     plt, (fig, ax) = _figure(figsize=(5.5, 4.0))
     _bars(ax, results, f"difference to the reference ({len(results)} groups)")
     ax.legend(fontsize=8)
@@ -177,18 +166,10 @@ def apd_bars(results: Sequence[GroupResult], out_dir: Path) -> Path:
 
 
 def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
-    """``apd_speed.png``: the bars of :func:`apd_bars` split into slow / average / fast thirds (the paper's Fig. 9).
+    """``apd_speed.png`` in ``out_dir``: the bars of :func:`apd_bars` split into slow / average / fast thirds.
 
-    Parameters
-    ----------
-    results : sequence of GroupResult
-        From ``assess``.
-    out_dir : pathlib.Path
-
-    Returns
-    -------
-    pathlib.Path or None
-        None when no group has a speed or cadence.
+    The paper's Fig. 9; the thirds are of the groups' speed, or cadence when no speed is recorded. None when no
+    group has either.
     """
     key = "speed" if all(r.speed is not None for r in results) else "cadence"
     if any(getattr(r, key) is None for r in results) or len(results) < 3:
@@ -214,19 +195,10 @@ def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
 
 def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gps_threshold: float | None
                                ) -> list[Path]:
-    """``map_<subject>.png`` per subject: GVS per joint and side and GPS as bars (see the module doc).
+    """``map_<subject>.png`` per subject in ``out_dir``: GVS per joint and side and GPS as bars (see the module doc).
 
-    Parameters
-    ----------
-    results : sequence of GroupResult
-        From ``assess``.
-    out_dir : pathlib.Path
-    gps_threshold : float or None
-        The reference's healthy GPS threshold, drawn as a line.
-
-    Returns
-    -------
-    list of pathlib.Path
+    ``gps_threshold`` (deg), the reference's healthy GPS threshold, is drawn as a line when given. Returns the
+    files written.
     """
     written = []
     names = ("hip_l", "hip_r", "knee_l", "knee_r")
@@ -253,17 +225,9 @@ def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gp
 
 
 def normative_curves(results: Sequence[GroupResult], out_dir: Path) -> list[Path]:
-    """``curves_<subject>.png`` per subject: hip and knee per side on the normative band.
+    """``curves_<subject>.png`` per subject in ``out_dir``: hip and knee per side on the normative band.
 
-    Parameters
-    ----------
-    results : sequence of GroupResult
-        From ``assess``.
-    out_dir : pathlib.Path
-
-    Returns
-    -------
-    list of pathlib.Path
+    Returns the files written.
     """
     written = []
     for subject in dict.fromkeys(r.subject for r in results):

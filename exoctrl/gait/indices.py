@@ -362,22 +362,9 @@ class NormativeSet:
 
     @classmethod
     def from_state(cls, state: dict, where: str = "") -> "NormativeSet":
-        """The set saved by :meth:`to_state`.
+        """The set saved by :meth:`to_state`; ``where`` names the file in error messages.
 
-        Parameters
-        ----------
-        state : dict
-        where : str, default ""
-            Names the file in error messages.
-
-        Returns
-        -------
-        NormativeSet
-
-        Raises
-        ------
-        InputError
-            For malformed entries or curves not all of shape (points, 2).
+        Malformed entries, or curves not all of shape (points, 2), are an ``InputError``.
         """
         try:
             entries = [NormativeEntry(str(e["label"]), np.array(e["curve"], float), e.get("cadence"),

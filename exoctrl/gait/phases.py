@@ -13,21 +13,9 @@ DEFAULT_PHASES: tuple[float, ...] = (0.0, 0.5, 0.73)
 
 
 def check_boundaries(boundaries: Sequence[float]) -> tuple[float, ...]:
-    """Validate phase boundaries.
+    """Validated phase boundaries (phase starts as fractions of the cycle), as a tuple of floats.
 
-    Parameters
-    ----------
-    boundaries : sequence of float
-        Phase starts as fractions of the cycle.
-
-    Returns
-    -------
-    tuple of float
-
-    Raises
-    ------
-    InputError
-        Unless they start at 0, increase strictly and stay below 1.
+    ``InputError`` unless they start at 0, increase strictly and stay below 1.
     """
     b = tuple(float(v) for v in boundaries)
     if not b or b[0] != 0.0 or any(y <= x for x, y in zip(b, b[1:], strict=False)) or b[-1] >= 1.0:

@@ -74,30 +74,18 @@ def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 6.0, order: int = 2, pe
 
 
 def differentiate(x: np.ndarray, time: np.ndarray, periodic: bool = False, period: float | None = None) -> np.ndarray:
-    """``d x / d t`` along axis 0 by central differences (see the module doc).
+    """``d x / d t`` along axis 0 by central differences (see the module doc), same shape as ``x``.
 
     Parameters
     ----------
-    x : ndarray, shape (n, ...)
-        At least 3 samples.
-    time : ndarray, shape (n,)
-        s.
+    x : ndarray
+        At least 3 samples along axis 0 (else ``InputError``).
+    time : ndarray
+        Sample times, s.
     periodic : bool, default False
         A series of one cycle, wrapped so its ends use the other end as neighbours.
     period : float, optional
-        The cycle's duration, s; needed when ``periodic``.
-
-    Returns
-    -------
-    ndarray
-        Same shape as ``x``.
-
-    Raises
-    ------
-    InputError
-        For fewer than 3 samples.
-    ValueError
-        For ``periodic`` without ``period``.
+        The cycle's duration, s; ``periodic`` without it is a ``ValueError``.
     """
     x = np.asarray(x, dtype=float)
     time = np.asarray(time, dtype=float)

@@ -108,22 +108,7 @@ def check_time(path: str, time: np.ndarray, rows: Sequence[int], what: str = "",
 
 
 def angle_scale(path: str, units: str) -> float:
-    """Factor from the named angle unit to radians.
-
-    Parameters
-    ----------
-    path : str
-    units : {"deg", "rad"}
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    InputError
-        For unknown units.
-    """
+    """Factor from the named angle unit (``deg`` or ``rad``) to radians; other units are an ``InputError``."""
     if units == "deg":
         return math.pi / 180.0
     if units == "rad":

@@ -90,23 +90,7 @@ class DirectPolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
-        """The fitted policy at some states.
-
-        Parameters
-        ----------
-        X : array_like, shape (n, d)
-            States.
-
-        Returns
-        -------
-        ndarray, shape (n, m)
-            f(x).
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
-        """
+        """The fitted policy f(x), (n, m), at states ``X`` (n, d)."""
         check_fitted(self, "weights_")
         X = as_matrix(X, "X", cols=self.weights_.shape[1] - 1 if self.model == "linear" else None)
         return self._features(X) @ self.weights_.T
@@ -114,39 +98,17 @@ class DirectPolicy:
     def difference(self, X: object, U: object) -> float:
         """Joint-space difference of a new subject to this baseline, normalised like the APD (Eq. 9).
 
-        Parameters
-        ----------
-        X : array_like, shape (I, d)
-            The subject's states.
-        U : array_like, shape (I, m)
-            The subject's actions.
-
-        Returns
-        -------
-        float
-            ``(1 / (I variance_)) sum_i |u_i - f(x_i)|^2``.
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
+        ``(1 / (I variance_)) sum_i |u_i - f(x_i)|^2`` over the subject's I states ``X`` (I, d) and actions ``U``
+        (I, m).
         """
         check_fitted(self, "weights_")
         X, U = pair(X, U, min_rows=1, u_cols=self.weights_.shape[0])
         return float(((U - self.predict(X)) ** 2).sum(axis=1).mean() / self.variance_)
 
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays of the fitted baseline and its regularisation, for saving.
+        """Arrays of the fitted baseline, for saving.
 
-        Returns
-        -------
-        dict of str to ndarray
-            ``weights``, ``variance``, ``regularisation`` and, for ``rbf``, the basis (``RBFBasis.state``).
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
+        ``weights``, ``variance``, ``regularisation`` and, for ``rbf``, the basis (``RBFBasis.state``).
         """
         check_fitted(self, "weights_")
         out = {"weights": self.weights_, "variance": np.array(self.variance_),

@@ -1,7 +1,8 @@
 """Normalised errors of the constraint-consistent-learning literature (Howard et al.; the CCL library).
 
 Notation: n samples, ``var(F) = sum_d (1/n) sum_i (F_id - mean_d F)^2`` is the total (population, ddof 0)
-variance of a set of m-vectors. All return a float; a zero normalising variance is an InputError.
+variance of a set of m-vectors. All take (n, m) arrays and return a float; arrays of different or wrong
+shapes, non-finite values and a zero normalising variance are an InputError.
 """
 
 from __future__ import annotations
@@ -44,17 +45,7 @@ def nupe(F: object, Fp: object) -> float:
     F : array_like, shape (n, m)
         True values: a policy pi, or a true nullspace component u_ns when scoring Step 1.
     Fp : array_like, shape (n, m)
-        The estimate at the same states.
-
-    Returns
-    -------
-    float
-        0 for a perfect estimate; var(F) is the total variance (summed over the m columns).
-
-    Raises
-    ------
-    InputError
-        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
+        The estimate at the same states; 0 for a perfect one.
     """
     F, Fp = _pair(F, Fp, ("F", "Fp"))
     return float(((F - Fp) ** 2).sum(axis=1).mean() / _total_variance(F, "F"))
@@ -63,26 +54,9 @@ def nupe(F: object, Fp: object) -> float:
 def ncpe(F: object, Fp: object, N: object) -> float:
     """Normalised constrained policy error ``(1/n) sum_i |N_i F_i - N_i Fp_i|^2 / var(F)``.
 
-    The policy error seen through the true projections; normalised by the variance of the unconstrained true
-    policy F, as in the CCL library.
-
-    Parameters
-    ----------
-    F : array_like, shape (n, m)
-        The true policy.
-    Fp : array_like, shape (n, m)
-        The estimate.
-    N : array_like, shape (m, m) or (n, m, m)
-        The true nullspace projection(s), one for all samples or one per sample.
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    InputError
-        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
+    The policy error seen through the true projections ``N`` ((m, m) for all samples or (n, m, m), one each)
+    between the true policy ``F`` and the estimate ``Fp`` (both (n, m)); normalised by the variance of the
+    unconstrained true policy, as in the CCL library.
     """
     F, Fp = _pair(F, Fp, ("F", "Fp"))
     N = _per_sample_projections(N, *F.shape)
@@ -93,25 +67,9 @@ def ncpe(F: object, Fp: object, N: object) -> float:
 def nppe(Uns: object, N_hat: object, F: object) -> float:
     """Normalised projected policy error ``(1/n) sum_i |u_ns_i - N_hat_i F_i|^2 / var(F)``.
 
-    Measures the estimated projection: zero when N_hat F reproduces the true nullspace motion.
-
-    Parameters
-    ----------
-    Uns : array_like, shape (n, m)
-        True nullspace components.
-    N_hat : array_like, shape (m, m) or (n, m, m)
-        Estimated projection(s).
-    F : array_like, shape (n, m)
-        The true policy at the same states.
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    InputError
-        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
+    Scores an estimated projection ``N_hat`` ((m, m) or (n, m, m)) against the true nullspace components
+    ``Uns`` and the true policy ``F`` at the same states (both (n, m)): zero when N_hat F reproduces the true
+    nullspace motion.
     """
     Uns, F = _pair(Uns, F, ("Uns", "F"))
     N = _per_sample_projections(N_hat, *F.shape)
@@ -122,24 +80,9 @@ def nppe(Uns: object, N_hat: object, F: object) -> float:
 def npe(U: object, Uns_hat: object) -> float:
     """Normalised projection error (Eq. 5 normalised) ``(1/n) sum_i |P_i u_i - uhat_i|^2 / var(U)``.
 
-    ``P_i = uhat_i uhat_i^T / |uhat_i|^2`` (a zero uhat_i gives P_i = 0). Needs no ground truth: it is the
-    criterion Step 1 minimises.
-
-    Parameters
-    ----------
-    U : array_like, shape (n, m)
-        Observed actions.
-    Uns_hat : array_like, shape (n, m)
-        Learnt nullspace components uhat.
-
-    Returns
-    -------
-    float
-
-    Raises
-    ------
-    InputError
-        For arrays of different or wrong shapes, non-finite values, or a normaliser with zero variance.
+    ``P_i = uhat_i uhat_i^T / |uhat_i|^2`` (a zero uhat_i gives P_i = 0), ``U`` the observed actions and
+    ``Uns_hat`` the learnt nullspace components uhat (both (n, m)). Needs no ground truth: it is the criterion
+    Step 1 minimises.
     """
     U, Uh = _pair(U, Uns_hat, ("U", "Uns_hat"))
     sq = (Uh * Uh).sum(axis=1)

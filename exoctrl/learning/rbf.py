@@ -196,22 +196,9 @@ class RBFBasis:
         self._g = -2.0 * self._scale * self.centres_
 
     def transform(self, X: object) -> np.ndarray:
-        """Features of some states.
+        """Features beta(x), (n, n_basis_), of states ``X`` (n, d).
 
-        Parameters
-        ----------
-        X : array_like, shape (n, d)
-            States.
-
-        Returns
-        -------
-        ndarray, shape (n, n_basis_)
-            beta(x); each row sums to one. Kernels below exp(-30) of a row's largest are exactly 0.
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
+        Each row sums to one; kernels below exp(-30) of a row's largest are exactly 0.
         """
         check_fitted(self, "centres_")
         X = as_matrix(X, "X", cols=self.centres_.shape[1])
@@ -280,17 +267,9 @@ class RBFBasis:
         np.exp(out, out=out)
         return float(out.sum())
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays that define the fitted basis, with the hyperparameters it was fitted with, for saving.
+        """Arrays that define the fitted basis with its hyperparameters, for saving.
 
-        Returns
-        -------
-        dict of str to ndarray
-            ``centres``, ``width``, ``width_rule``, ``centre_rule``, ``width_factor``.
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
+        ``centres``, ``width``, ``width_rule``, ``centre_rule``, ``width_factor``.
         """
         check_fitted(self, "centres_")
         return {"centres": self.centres_, "width": np.array(self.width_),

@@ -65,19 +65,11 @@ def _residual_and_derivative(V: np.ndarray, U: np.ndarray, eps: float) -> tuple[
 
 
 def eq5_jacobian(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) -> np.ndarray:
-    """Exact Jacobian of the flattened Eq. 5 residuals with respect to the flat row-major W.
+    """Exact Jacobian of the flattened Eq. 5 residuals with respect to the flat row-major W, shape (n*m, m*J).
 
-    With ``s = |v|^2 + eps`` and ``alpha = v.u / s``: ``dr/dv = (alpha - 1) I + v (u - 2 alpha v)^T / s`` and
-    ``dv_c / dW_aj = delta_ca beta_j``, so row (i, c), column (a, j) is ``(dr_i/dv_i)[c, a] beta_ij``.
-
-    Parameters
-    ----------
-    W, B, U, eps
-        As in :func:`eq5_residuals`.
-
-    Returns
-    -------
-    ndarray, shape (n*m, m*J)
+    Arguments as :func:`eq5_residuals`. With ``s = |v|^2 + eps`` and ``alpha = v.u / s``:
+    ``dr/dv = (alpha - 1) I + v (u - 2 alpha v)^T / s`` and ``dv_c / dW_aj = delta_ca beta_j``, so row (i, c),
+    column (a, j) is ``(dr_i/dv_i)[c, a] beta_ij``.
     """
     n, m = U.shape
     J = B.shape[1]
@@ -87,23 +79,11 @@ def eq5_jacobian(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) 
 
 def eq5_normal_equations(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0
                          ) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(Jac^T Jac, Jac^T r, cost)`` of Eq. 5 without forming the Jacobian.
+    """``(Jac^T Jac, Jac^T r, E1 / 2)`` of Eq. 5 without forming the Jacobian; arguments as :func:`eq5_residuals`.
 
     Block (a, b) of ``Jac^T Jac`` is ``B^T diag(G_ab) B`` with ``G_i = D_i^T D_i``, and ``Jac^T r`` is
     ``vec(B^T q)`` with ``q_i = D_i^T r_i``: m(m+1)/2 products of (J x n)(n x J) instead of an (n m) x (m J)
     Jacobian, which is what makes Step 1 fast enough for Algorithm 1 on paper-size data.
-
-    Parameters
-    ----------
-    W, B, U, eps
-        As in :func:`eq5_residuals`.
-
-    Returns
-    -------
-    JtJ : ndarray, shape (m*J, m*J)
-    Jtr : ndarray, shape (m*J,)
-    cost : float
-        E1 / 2.
     """
     m, J = U.shape[1], B.shape[1]
     r, D = _residual_and_derivative(B @ W.reshape(m, J).T, U, eps)
@@ -199,10 +179,8 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
 
     Parameters
     ----------
-    X : ndarray, shape (n, d)
-        States.
-    U : ndarray, shape (n, m)
-        Actions.
+    X, U : ndarray, shapes (n, d) and (n, m)
+        States and the actions at them.
     n_neighbours : int, default 30
         Neighbourhood size.
 
@@ -301,12 +279,8 @@ class NullspaceComponent:
         Identifiability: ``ambiguity_`` must stay below it.
     ambiguity_cost_ratio : float, default 1.5
         Starts within this factor of the best cost count for ``ambiguity_``.
-    centres : {"kmeans", "grid"}, default "kmeans"
-        Centre placement (see ``RBFBasis``).
-    width : {"auto", "mean-distance"} or float, default "auto"
-        Kernel width rule (see ``RBFBasis``).
-    width_factor : float, default 2.0
-        Factor of the ``auto`` width rule.
+    centres, width, width_factor
+        The basis' centre placement and width rule, as in ``RBFBasis`` (same defaults).
     init : {"all", "direct"}, default "all"
         ``direct`` drops start 1 (with ``n_restarts=0``, ``n_basis=16``, ``centres="grid"``,
         ``width="mean-distance"`` this is the CCL library's toy configuration, kept for the benchmark).
@@ -542,22 +516,6 @@ class NullspaceComponent:
                 f"from the task part A^+ b")
 
     def predict(self, X: object) -> np.ndarray:
-        """The learnt nullspace component at some states.
-
-        Parameters
-        ----------
-        X : array_like, shape (n, d)
-            States.
-
-        Returns
-        -------
-        ndarray, shape (n, m)
-            u_ns_hat(x).
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
-        """
+        """The learnt nullspace component u_ns_hat(x), (n, m), at states ``X`` (n, d)."""
         check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T

@@ -26,12 +26,8 @@ class NullspacePolicy:
         Ridge strength, >= 0.
     random_state : int, numpy.random.Generator or None, default None
         Seed of the k-means centres.
-    centres : {"kmeans", "grid"}, default "kmeans"
-        Centre placement (see ``RBFBasis``).
-    width : {"auto", "mean-distance"} or float, default "auto"
-        Kernel width rule (see ``RBFBasis``).
-    width_factor : float, default 3.0
-        Factor of the ``auto`` width rule.
+    centres, width, width_factor
+        The basis' centre placement and width rule, as in ``RBFBasis``; ``width_factor`` is 3.0 by default here.
     min_norm : float, default 1e-3
         Samples with ``|u_ns_i| <= min_norm x RMS(|u_ns|)`` carry no direction and are skipped instead of
         dividing by zero.
@@ -120,23 +116,7 @@ class NullspacePolicy:
         return self
 
     def predict(self, X: object) -> np.ndarray:
-        """The policy at some states.
-
-        Parameters
-        ----------
-        X : array_like, shape (n, d)
-            States.
-
-        Returns
-        -------
-        ndarray, shape (n, m)
-            pi(x).
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
-        """
+        """The policy pi(x), (n, m), at states ``X`` (n, d)."""
         check_fitted(self, "weights_")
         return self.basis_.transform(X) @ self.weights_.T
 
@@ -163,17 +143,9 @@ class NullspacePolicy:
         return out
 
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays of the fitted policy and the hyperparameters it was fitted with, for saving.
+        """Arrays of the fitted policy with its hyperparameters, for saving.
 
-        Returns
-        -------
-        dict of str to ndarray
-            The basis (``RBFBasis.state``), ``weights``, ``regularisation``, ``min_norm``.
-
-        Raises
-        ------
-        NotFittedError
-            Before ``fit``.
+        The basis (``RBFBasis.state``), ``weights``, ``regularisation`` and ``min_norm``.
         """
         check_fitted(self, "weights_")
         return {**self.basis_.state(), "weights": self.weights_, "regularisation": np.array(self.regularisation),

@@ -114,19 +114,7 @@ class StateSupport:
         return out
 
     def outside(self, X: np.ndarray, phases: np.ndarray) -> np.ndarray:
-        """Whether each state is out of support (``distance > 1``).
-
-        Parameters
-        ----------
-        X : ndarray, shape (n, d)
-            States.
-        phases : ndarray of int, shape (n,)
-            Phase per state.
-
-        Returns
-        -------
-        ndarray of bool, shape (n,)
-        """
+        """Whether each state is out of support: ``distance(X, phases) > 1``, bool (n,)."""
         return self.distance(X, phases) > 1.0
 
     def state(self) -> dict[str, np.ndarray]:

@@ -48,47 +48,20 @@ def nullspace_projection(A: np.ndarray) -> np.ndarray:
 
 
 def limit_cycle_toy(x: np.ndarray) -> np.ndarray:
-    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]``.
-
-    Parameters
-    ----------
-    x : ndarray, shape (n, 2)
-
-    Returns
-    -------
-    ndarray, shape (n, 2)
-    """
+    """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]``, (n, 2) -> (n, 2)."""
     x = np.atleast_2d(x)
     r = 0.75 - (x ** 2).sum(axis=1)
     return -np.stack([r * x[:, 0] - x[:, 1], r * x[:, 1] + x[:, 0]], axis=1)
 
 
 def linear_toy(x: np.ndarray) -> np.ndarray:
-    """A linear (affine) policy ``pi(x) = (x1 + 2 x2 - 1, 3 x1 + 4 x2)``, after the CCL toy's 'linear' one.
-
-    Parameters
-    ----------
-    x : ndarray, shape (n, 2)
-
-    Returns
-    -------
-    ndarray, shape (n, 2)
-    """
+    """An affine policy ``pi(x) = (x1 + 2 x2 - 1, 3 x1 + 4 x2)``, (n, 2) -> (n, 2), after the CCL toy's 'linear' one."""
     x = np.atleast_2d(x)
     return x @ np.array([[1.0, 3.0], [2.0, 4.0]]) + np.array([-1.0, 0.0])
 
 
 def point_attractor_toy(x: np.ndarray) -> np.ndarray:
-    """A point attractor ``pi(x) = 0.5 (x* - x)`` with target x* = (0.3, -0.2).
-
-    Parameters
-    ----------
-    x : ndarray, shape (n, 2)
-
-    Returns
-    -------
-    ndarray, shape (n, 2)
-    """
+    """A point attractor ``pi(x) = 0.5 (x* - x)`` with target x* = (0.3, -0.2), (n, 2) -> (n, 2)."""
     x = np.atleast_2d(x)
     return 0.5 * (np.array([0.3, -0.2]) - x)
 
