@@ -38,10 +38,18 @@ import numpy as np
 
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS
+from robots import ROOT as ROBOTS_ROOT
 from sim.anthropometry import G, Segment, Subject, get_subject
+from sim.pathology import (
+    ANKLE_MASS,
+    SHANK_MASS,
+    SPASTIC_DAMPING,
+    WEAKNESS_DROP,
+    Pathology,
+    parse_pathology,
+    severity_of,
+)
 from sim.reference import healthy_curves
-from sim.pathology import (ANKLE_MASS, SHANK_MASS, SPASTIC_DAMPING, WEAKNESS_DROP, Pathology,
-                           parse_pathology, severity_of)
 
 PELVIC_TILT = math.radians(10.0)
 EXO_GEAR = 9.0  # AK80-9 class drive
@@ -66,7 +74,7 @@ REFERENCE_MASS = 70.0
 REFERENCE_LEG = 0.86
 MUSCLE = {"hip": (900.0, 30.0, 160.0), "knee": (700.0, 18.0, 140.0), "ankle": (400.0, 8.0, 140.0)}
 SOLREF = "0.005 1"
-EXAMPLE_DIR = Path(__file__).resolve().parents[1] / "robots" / "hipknee_exo"
+EXAMPLE_DIR = ROBOTS_ROOT / "hipknee_exo"
 
 
 @dataclass(frozen=True)
