@@ -29,6 +29,7 @@ At the end (SIGINT, SIGTERM, ``duration`` or one of the stops above): ``safe_tic
 from __future__ import annotations
 
 import gc
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -41,6 +42,7 @@ from exoctrl.can.config import CanConfig
 from exoctrl.can.footswitch import FootSwitches
 from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG, JointBus, Mode
 from exoctrl.can.messages import MessageSet
+from exoctrl.can.protocols import PROTOCOLS
 from exoctrl.can.transport import BUS_ERRORS
 from exoctrl.control import types as ctl
 from exoctrl.control.loop import RealTimeLoop
@@ -56,7 +58,7 @@ class DeviceHost:
     """See the module docstring. ``clock``: monotonic seconds (``time.perf_counter``)."""
 
     def __init__(self, bus: can.BusABC, config: CanConfig, messages: MessageSet, *, period: float = 0.001,
-                 spin: float = 0.0, stale_stop: float = 0.5, recovery_delay: float = 0.02, safe_ticks: int = 20,
+                 spin: float = 0.0, priority: int = 0, stale_stop: float = 0.5, recovery_delay: float = 0.02, safe_ticks: int = 20,
                  log: Any = None, status: TextIO | None = None, status_every: float = 1.0) -> None:
         self.bus, self.config, self.messages = bus, config, messages
         self.host = JointBus(bus, config, messages=messages)
@@ -67,7 +69,7 @@ class DeviceHost:
         self.log, self.status, self.status_every = log, status, float(status_every)
         self.clock = time.perf_counter
         self._fs_id = self.feet.frame_id
-        self.loop = RealTimeLoop(self.period, spin=self.spin)
+        self.loop = RealTimeLoop(self.period, spin=self.spin, priority=priority)
         self.command_frames = 0  # command frames handed to the bus (4 per tick)
         self.heartbeats_from: set[int] = set()  # node numbers of every Heartbeat seen (wrong ids included)
 
@@ -91,7 +93,8 @@ class DeviceHost:
         """Listen (sending nothing) until every drive's heartbeat arrived; returns the seconds it took.
         Raises :class:`InputError` naming the drives missing after ``timeout`` s (and any heartbeat heard
         from a node id that is not configured: a drive answering with the wrong node id)."""
-        expected = {n.node_id: n.joint for n in self.config.nodes if n.protocol == "exo"}
+        expected = {n.node_id: n.joint for n in self.config.nodes
+                    if PROTOCOLS[n.protocol].ids(self.messages, n, self.config.ak_master_id).heartbeat is not None}
         hb_base = self.messages.frame_id("Heartbeat", 0)
         seen: set[int] = set()
         t0 = self.clock()
@@ -140,6 +143,8 @@ class DeviceHost:
         log = self.log
 
         def build() -> None:
+            if self.loop.priority:  # a thread inherits SCHED_FIFO from the loop: the calibration must not compete
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             try:
                 state["result"] = make(rec)
             except Exception as exc:  # reported as the stop reason, the loop stops safely

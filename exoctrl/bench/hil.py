@@ -9,7 +9,15 @@ interface over Unix stream sockets, no server process).
   host sent against those the drives counted.
 - ``sigkill``: one patient process; ``tries`` times (20; ``--quick`` 3) a fresh host starts, assists for
   ``hold_s``, and is killed with SIGKILL; the patient reports, per drive and event, the wall-clock ms from the
-  last valid command to the safe state (``watchdog_latencies_ms``). The next host clears the latched faults.
+  last valid command to the safe state (``watchdog_latencies_ms``), and for the latest drive of each try how
+  late its check ran, the gap since the check before, the CPU time used in that gap and the patient's wait
+  in the kernel's run queue since the last valid command (``worst_trip_per_try``). The next host clears the
+  latched faults.
+
+The patient process plays the drives' firmware, which on the device runs on its own microcontroller: it runs
+under SCHED_FIFO (``--drive-priority``, default 50) so that other processes on the shared machine cannot hold
+it off a CPU; ``--drive-priority 0`` measures it as an ordinary process. The host is an ordinary process
+unless ``--host-priority`` is given.
 
 The machine's load average is recorded beside each figure (the 2-core machine is shared). Benchmarks
 measure; they never assert.
@@ -38,6 +46,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="virtual",
                         help="the remote server's python-can interface (virtual, exoctrl-sim)")
     parser.add_argument("--spin", type=float, default=0.0, help="the host's busy-wait before each tick (s)")
+    parser.add_argument("--drive-priority", type=int, default=50,
+                        help="SCHED_FIFO priority of the patient process, which plays the drives' firmware "
+                             "(default 50; 0 = an ordinary process)")
+    parser.add_argument("--host-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of exoctrl run (default 0: an ordinary process, as exoctrl run's "
+                             "own default)")
     parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
 
 
@@ -55,9 +69,10 @@ def _last_json(text: str) -> dict:
     return json.loads(lines[-1])
 
 
-def _host_args(url: str, controller: str, duration: float | None, spin: float, workdir: str) -> list[str]:
-    args = ["run", "--bus", url, "--patient", "S6", "--controller", controller, "--json",
-            "--spin", str(spin), "--save-calibration", os.path.join(workdir, "calibration.json")]
+def _host_args(url: str, controller: str, duration: float | None, spin: float, workdir: str,
+               priority: int = 0) -> list[str]:
+    args = ["run", "--bus", url, "--patient", "S6", "--controller", controller, "--json", "--spin", str(spin),
+            "--save-calibration", os.path.join(workdir, "calibration.json"), "--realtime-priority", str(priority)]
     if controller == "nullspace":
         args += ["--calibration", "8"]
     if duration is not None:
@@ -76,7 +91,8 @@ def _bus(procs, tmp: str, transport: str, backend: str) -> str:
     return f"remote:{remote_url(port)}"
 
 
-def pair(seconds: float, controller: str, backend: str, spin: float, transport: str = "remote") -> dict:
+def pair(seconds: float, controller: str, backend: str, spin: float, transport: str = "remote",
+         priority: int = 0, host_priority: int = 0) -> dict:
     from exoctrl.can.hil import Processes
 
     with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
@@ -84,11 +100,11 @@ def pair(seconds: float, controller: str, backend: str, spin: float, transport: 
         try:
             url = _bus(procs, tmp, transport, backend)
             procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
-                                      str(seconds + 40), "--json"])
+                                      str(seconds + 40), "--json", "--realtime-priority", str(priority)])
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
             load0 = _loadavg()
-            procs.exoctrl("host", _host_args(url, controller, seconds, spin, tmp))
+            procs.exoctrl("host", _host_args(url, controller, seconds, spin, tmp, host_priority))
             procs.wait("host", seconds + 60)
             load1 = _loadavg()
             host = _last_json(procs.text("host"))
@@ -101,7 +117,8 @@ def pair(seconds: float, controller: str, backend: str, spin: float, transport: 
     received = sum(d["counters"]["frames_rx"] - d["counters"]["estops"] for d in drives.values())
     return {
         "seconds": seconds, "controller": controller, "transport": transport,
-        "server_backend": backend if transport == "remote" else None, "spin_s": spin,
+        "server_backend": backend if transport == "remote" else None, "spin_s": spin, "drive_priority": priority,
+        "host_priority": host_priority,
         "ticks": host["ticks"], "overruns": host["overruns"],
         "overrun_pct": round(100.0 * host["overruns"] / max(1, host["ticks"]), 3),
         "skipped": host["skipped"],
@@ -117,7 +134,8 @@ def pair(seconds: float, controller: str, backend: str, spin: float, transport: 
     }
 
 
-def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") -> dict:
+def sigkill(tries: int, hold: float, backend: str, transport: str = "remote", priority: int = 0,
+            host_priority: int = 0) -> dict:
     from exoctrl.can.hil import Processes
 
     kills: list[float] = []
@@ -127,13 +145,13 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") ->
         try:
             url = _bus(procs, tmp, transport, backend)
             procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
-                                      str(tries * 30 + 60), "--json"])
+                                      str(tries * 30 + 60), "--json", "--realtime-priority", str(priority)])
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
             load0 = _loadavg()
             for k in range(tries):
                 name = f"host{k}"
-                procs.exoctrl(name, _host_args(url, "template", None, 0.0, tmp))
+                procs.exoctrl(name, _host_args(url, "template", None, 0.0, tmp, host_priority))
                 if not procs.wait_for(name, "exoctrl run: assisting", 60):
                     failures.append(procs.text(name, "err")[-600:])
                     break
@@ -155,19 +173,25 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote") ->
         got = {}
         for i, trip in enumerate(trips):
             if i not in used and when - 0.002 <= trip["t"] <= when + 2.0 and trip["joint"] not in got:
-                got[trip["joint"]] = trip["latency_ms"]
+                got[trip["joint"]] = trip
                 used.add(i)
         per_try.append(got)
-    lat = [v for got in per_try for v in got.values()]
+    lat = [trip["latency_ms"] for got in per_try for trip in got.values()]
+    # the latest drive of each try, with the patient's attribution (check lateness, run-queue wait)
+    worst = [max(got.values(), key=lambda trip: trip["latency_ms"]) for got in per_try if got]
     return {
         "tries": len(kills), "watchdog_events": patient["watchdog_events"], "latencies_ms": lat,
         "max_latency_ms": max(lat) if lat else None,
         "median_latency_ms": sorted(lat)[len(lat) // 2] if lat else None,
         "tries_all_drives_safe": sum(1 for got in per_try if len(got) == 4),
-        "tries_all_within_11ms": sum(1 for got in per_try if len(got) == 4 and max(got.values()) <= 11.0),
+        "tries_all_within_11ms": sum(1 for got in per_try if len(got) == 4
+                                     and max(trip["latency_ms"] for trip in got.values()) <= 11.0),
+        "worst_trip_per_try": [{k: trip.get(k) for k in ("latency_ms", "late_ms", "gap_ms", "gap_cpu_ms",
+                                                           "runqueue_ms")}
+                               for trip in worst],
         "trips_while_running": len(trips) - len(used), "transport": transport, "host_failures": failures,
         "patient_lag_p99_ms": patient["lag_p99_ms"], "loadavg_before": load0, "loadavg_after": load1,
-        "server_backend": backend,
+        "server_backend": backend, "drive_priority": priority, "host_priority": host_priority,
     }
 
 
@@ -177,9 +201,10 @@ def run(args: argparse.Namespace) -> dict:
     tries = args.tries or (3 if quick else 20)
     out: dict = {"quick": quick, "cpu_count": os.cpu_count()}
     if "pair" not in args.skip:
-        out["pair"] = pair(seconds, args.controller, args.backend, args.spin, args.transport)
+        out["pair"] = pair(seconds, args.controller, args.backend, args.spin, args.transport, args.drive_priority,
+                           args.host_priority)
     if "sigkill" not in args.skip:
-        out["sigkill"] = sigkill(tries, 0.5, args.backend, args.transport)
+        out["sigkill"] = sigkill(tries, 0.5, args.backend, args.transport, args.drive_priority, args.host_priority)
     return out
 
 

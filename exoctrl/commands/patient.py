@@ -46,6 +46,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--outcomes-last", type=float, metavar="S",
                         help="summarise only the last S seconds of the walk (e.g. the assisted part)")
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each step")
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG
     from exoctrl.can.messages import MessageSet, default_message_set
     from exoctrl.can.transport import BUS_ERRORS, open_bus
-    from exoctrl.control.loop import RealTimeLoop
+    from exoctrl.control.loop import RealTimeLoop, check_priority
     from exoctrl.control.phase import EventPhaseEstimator
     from exoctrl.control.types import Sensors
     from exoctrl.errors import InputError
@@ -100,10 +102,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{messages.path}: DBC has no FootSwitch message")
     cfg_bus = bus_config(args, scenario)
     can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
+    check_priority(args.realtime_priority, "--realtime-priority")
     pathology = None if scenario.pathology == "none" else f"{scenario.pathology}:{scenario.severity:g}"
     patient = PatientSim(scenario.subject, pathology, cadence=scenario.cadence_at(0.0), seed=scenario.seed,
                          physics_dt=0.001, strength=scenario.strength, policy=scenario.policy)
     bus = open_bus(cfg_bus)
+    runqueue = _RunQueueClock()
     dt = 0.001
     try:
         drive_cfg = DriveConfig(safe_damping=can_cfg.safe_damping, damping_max=can_cfg.damping_max, idle_mode="zero")
@@ -127,19 +131,35 @@ def run(args: argparse.Namespace) -> int:
         # Two loop ticks per physics step: the drives read the bus and run their watchdog every 0.5 ms (a drive's
         # firmware loop is faster than the host's), the patient steps MuJoCo by 1 ms on the even ticks. Tick
         # 2 i is wall-clock time i dt: late ticks are caught up, never skipped.
-        loop = RealTimeLoop(dt / 2, catch_up=True, spin=args.spin)
+        loop = RealTimeLoop(dt / 2, catch_up=True, spin=args.spin, priority=args.realtime_priority)
         clock = time.perf_counter
         i_box = [0]
         half = [0]
         cadence = [scenario.cadence_at(0.0)]
 
-        def watchdogs(t: float) -> None:
+        # Attribution of each trip's latency: how late its check started against the loop's schedule, the time
+        # since the check before it, and how long this process waited for a CPU (run queue, from the kernel's
+        # schedstat) between the drive's last valid command and the trip; the CPU time it used since the check
+        # before (computing, not waiting, when it is close to the gap).
+        last_valid = [None] * len(nodes)
+        rq_at_valid = [0.0] * len(nodes)
+        prev_check = [0.0, 0.0]  # wall and thread CPU time of the check before
+        cpu_clock = time.thread_time
+
+        def watchdogs(t: float, late: float) -> None:
+            rq, cpu = runqueue(), cpu_clock()
             for j, d in enumerate(nodes):
+                if d.last_valid != last_valid[j]:
+                    last_valid[j], rq_at_valid[j] = d.last_valid, rq
                 wd = d.faults & FAULT_WATCHDOG
                 if wd and not last_faults[j] and d.last_valid is not None:
                     latencies.append(1e3 * (t - d.last_valid))
-                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3)})
+                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3),
+                                  "late_ms": round(1e3 * late, 3), "gap_ms": round(1e3 * (t - prev_check[0]), 3),
+                                  "gap_cpu_ms": round(1e3 * (cpu - prev_check[1]), 3),
+                                  "runqueue_ms": round(1e3 * (rq - rq_at_valid[j]), 3)})
                 last_faults[j] = wd
+            prev_check[0], prev_check[1] = t, cpu
 
         bus_error: list[str] = []
 
@@ -153,12 +173,13 @@ def run(args: argparse.Namespace) -> int:
         def step(t_loop: float) -> None:
             nonlocal state
             half[0] += 1
+            late = t_loop - (half[0] - 1) * dt / 2  # behind this tick's slot in the schedule
             if half[0] % 2 == 0:  # the drives' half step: commands in, watchdog
                 t = clock() - t0
                 drives.poll(t)
                 for d in nodes:
                     d.check_watchdog(t)
-                watchdogs(t)
+                watchdogs(t, late)
                 return
             i = i_box[0]
             t = clock() - t0
@@ -168,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
                 cadence[0] = want
             drives.poll(t)
             tau = drives.update(t, state.q, state.qd)
-            watchdogs(t)
+            watchdogs(t, late)
             if i < n_rec:
                 sensors.t = t
                 sensors.contact[:] = state.contact
@@ -206,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         loop_stats = loop.run(tick, duration=args.duration)
         wall = clock() - wall0
     finally:
+        runqueue.close()
         _shutdown(bus)
     n = tr.n
     n_steps = i_box[0]
@@ -285,6 +307,32 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
         return summarise(result, strides, settle=settle, own=own)
     except (ValueError, IndexError, ZeroDivisionError) as exc:
         return {"error": f"outcomes: {exc}"}
+
+
+class _RunQueueClock:
+    """Seconds this thread has spent runnable but waiting for a CPU (``/proc/thread-self/schedstat``, Linux);
+    always 0 where the kernel does not report it."""
+
+    def __init__(self) -> None:
+        import os
+
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+        self._pread = os.pread
+
+    def __call__(self) -> float:
+        if self._fd is None:
+            return 0.0
+        return int(self._pread(self._fd, 64, 0).split()[1]) * 1e-9
+
+    def close(self) -> None:
+        import os
+
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 def _shutdown(bus) -> None:

@@ -38,6 +38,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stale-stop", type=float, default=0.5,
                         help="stop when any drive's feedback is older than this (s)")
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each tick")
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no")
     parser.add_argument("--quiet", action="store_true", help="no status line")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object at exit")
 
@@ -90,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.can.transport import BusLog, open_bus
     from exoctrl.commands.patient import _shutdown, bus_config
     from exoctrl.control.config import AssistConfig
+    from exoctrl.control.loop import check_priority
     from exoctrl.errors import InputError
     from exoctrl.fileio import atomic_write
     from exoctrl.host import DeviceHost
@@ -118,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--duration {args.duration:g}: must be positive")
     cfg_bus = bus_config(args, scenario)
     can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
+    check_priority(args.realtime_priority, "--realtime-priority")
 
     def make(kind_: str, rows=None):
         return build_controller(kind_, assist, reference=reference, constraints=rows, cadence=scenario.cadence_at(0.0))
@@ -146,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     log = None
     try:
         log = BusLog(cfg_bus, args.log) if args.log else None
-        host = DeviceHost(bus, can_cfg, messages, spin=args.spin, stale_stop=args.stale_stop, log=log,
+        host = DeviceHost(bus, can_cfg, messages, spin=args.spin, priority=args.realtime_priority,
+                          stale_stop=args.stale_stop, log=log,
                           status=None if args.quiet else sys.stderr)
         waited = host.wait_for_drives(args.wait)
         summary = host.run(first, duration=args.duration, calibration=(walk, calibrate) if walk else None)

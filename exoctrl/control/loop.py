@@ -4,6 +4,7 @@ SIGTERM; an offline mode (simulated clock, no sleeping) for simulation."""
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
@@ -11,6 +12,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+
+from exoctrl.errors import InputError
 
 
 @dataclass
@@ -42,18 +45,49 @@ class LoopStats:
         )
 
 
+def _set_fifo(priority: int, where: str = "realtime priority") -> tuple[int, int]:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (0: SCHED_OTHER); returns the previous
+    (policy, priority). :class:`InputError` when the kernel refuses."""
+    previous = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:  # no CAP_SYS_NICE / RLIMIT_RTPRIO, or not Linux
+        raise InputError(f"{where} {priority}: the kernel refused SCHED_FIFO ({exc})") from None
+    return previous
+
+
+def _valid_priority(priority: object, where: str = "realtime priority") -> int:
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+        raise InputError(f"{where}: an integer 0..99 (0 = none), got {priority!r}")
+    return priority
+
+
+def check_priority(priority: int, where: str = "realtime priority") -> None:
+    """:class:`InputError` (naming ``where``, e.g. the option) unless ``priority`` is 0 (none) or 1..99 and
+    this process may take SCHED_FIFO at it (tried once, then undone): bad input is found before anything
+    runs."""
+    if _valid_priority(priority, where):
+        previous = _set_fifo(priority, where)
+        os.sched_setscheduler(0, previous[0], os.sched_param(previous[1]))
+
+
 class RealTimeLoop:
     """Call ``tick(t) -> bool | None`` every ``period`` seconds (returning False stops the loop).
 
     ``offline``: t = i * period with no sleeping (simulation as fast as it goes). Otherwise t is the
     monotonic clock time since start; the loop sleeps until each tick's start time (the last ``spin`` s by
     busy-waiting, 0 = sleep only, kinder to a shared machine). Up to ``keep`` tick timings are kept for the
-    statistics (a ring beyond that)."""
+    statistics (a ring beyond that). ``priority`` 1..99: the wall-clock loop runs under SCHED_FIFO at that
+    priority (the thread's policy is restored when it ends): a runnable loop thread then never waits behind
+    ordinary processes for a CPU; it sleeps between ticks, and the kernel's real-time throttling keeps 5 % of
+    each CPU for everything else even if it did not."""
 
     def __init__(self, period: float = 0.001, offline: bool = False, spin: float = 0.0, keep: int = 1_000_000,
-                 catch_up: bool = False) -> None:
+                 catch_up: bool = False, priority: int = 0) -> None:
         if not period > 0:
             raise ValueError(f"period must be positive, got {period}")
+        self.priority = _valid_priority(priority)
         self.period, self.offline, self.spin, self.keep = float(period), bool(offline), float(spin), int(keep)
         # catch_up: after an overrun, run the missed ticks back to back (a simulation that must stay on the
         # wall clock: tick i always stands for time i * period) instead of skipping them
@@ -85,7 +119,10 @@ class RealTimeLoop:
         stats = self.stats = LoopStats()  # live: ``loop.stats.overruns`` is current while it runs
         clock = time.perf_counter
         i = 0
+        previous = None
         try:
+            if self.priority and not self.offline:
+                previous = _set_fifo(self.priority)
             t_start = clock()
             next_t = 0.0
             while i < limit and self._stop is None:
@@ -124,6 +161,8 @@ class RealTimeLoop:
         finally:
             for sig, h in handlers.items():
                 signal.signal(sig, h)
+            if previous is not None:
+                os.sched_setscheduler(0, previous[0], os.sched_param(previous[1]))
         stats.ticks = i
         stats.stopped_by = self._stop or limit_reason
         n = min(i, n_keep)

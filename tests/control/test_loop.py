@@ -55,3 +55,30 @@ def test_callback_can_stop():
     seen = []
     stats = RealTimeLoop(period=0.001, offline=True).run(lambda t: seen.append(t) or len(seen) < 30)
     assert stats.stopped_by == "callback" and stats.ticks == 30
+
+
+def test_priority_is_checked_and_the_policy_restored():
+    from exoctrl.control.loop import check_priority
+    from exoctrl.errors import InputError
+
+    for bad in (100, -1, True, 1.5):
+        with pytest.raises(InputError, match="realtime priority"):
+            RealTimeLoop(0.001, priority=bad)
+        with pytest.raises(InputError, match="realtime priority"):
+            check_priority(bad)
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    try:
+        check_priority(10)
+    except InputError as exc:  # an unprivileged process: refused as bad input, nothing changed
+        assert "SCHED_FIFO" in str(exc)
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+        return
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    seen = []
+    RealTimeLoop(0.001, priority=10).run(
+        lambda t: seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)), n_ticks=3)
+    assert seen == [(os.SCHED_FIFO, 10)] * 3
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    offline = []
+    RealTimeLoop(0.001, offline=True, priority=10).run(lambda t: offline.append(os.sched_getscheduler(0)), n_ticks=2)
+    assert offline == [before[0]] * 2  # the simulated clock needs no priority

@@ -37,6 +37,14 @@ def test_unknown_interface():
     _one_line(_exoctrl("patient", "--bus", "nosuchcan:0", "--duration", "1"), "nosuchcan")
 
 
+def test_realtime_priority_out_of_range(tmp_path):
+    bus = f"exoctrl-unix:{tmp_path / 'bus'}"
+    _one_line(_exoctrl("run", "--bus", bus, "--controller", "template", "--realtime-priority", "100"),
+              "--realtime-priority", "100")
+    _one_line(_exoctrl("patient", "--bus", bus, "--duration", "1", "--realtime-priority", "-1"),
+              "--realtime-priority", "-1")
+
+
 def test_channel_that_cannot_be_opened():
     port = free_port()  # nothing listens there
     _one_line(_exoctrl("run", "--bus", f"remote:{remote_url(port)}", "--controller", "template"), "remote", str(port))
