@@ -28,7 +28,7 @@ class AssistConfig:
     Assist-as-needed
       gain [-] = (1.0,): K per phase k (one value: all phases); target correction = K_k e (rad/s per rad/s).
       deadband [rad/s] = None: per-phase deadband on |e| per leg; None: deadband_scale * the reference's
-        nullspace_spread (0 if it has none).  deadband_scale [-] = 1.
+        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 1.
       forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
         - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
       forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.

@@ -60,21 +60,30 @@ class NullspaceCorrection:
     quantity the APD of Eq. 9 accumulates); e is soft-thresholded by the phase's deadband
     (e_db = e max(0, 1 - db_k / |e|): no command inside the healthy variability, continuous outside) and
     scaled by alpha_leg K_k and faded to 0 near phase boundaries (``boundary_fade``; ``phase_boundaries``
-    from the policy, default 0 / 0.5 / 0.73). ``policy`` needs ``predict_one(x, out=)``; its ``nullspace_spread`` (per phase,
-    rad/s) gives the default deadband. See ``AssistConfig`` for every parameter."""
+    from the policy, default 0 / 0.5 / 0.73). ``policy`` needs ``predict_one(x, out=)``; the default deadband
+    is ``deadband_scale`` times its ``nullspace_band`` (the healthy error per 5 % of the cycle, at the leg's
+    own cycle fraction) or, for a reference without one, its ``nullspace_spread`` (per phase). A reference on
+    phase-normalised actions (rad per cycle) and its band are scaled by the estimated stride frequency. See
+    ``AssistConfig`` for every parameter."""
 
     needs_phase = True
 
     def __init__(self, policy: Policy, constraints: ConstraintModel, config: AssistConfig | None = None) -> None:
         actions = (getattr(policy, "metadata", None) or {}).get("actions", "velocity")
-        if actions != "velocity":  # pi_ref in rad per cycle: the tick compares it with joint velocities
-            raise InputError(f"the reference was learned on {actions!r}-normalised actions (rad per cycle); the "
-                             f"controller needs joint velocities: learn it with `exoctrl learn --actions velocity`")
+        if actions not in ("velocity", "phase"):
+            raise InputError(f"the reference's actions {actions!r}: the controller knows 'velocity' and 'phase'")
+        # A reference on phase-normalised actions (rad per cycle, dx/dphi) is cadence-free: the tick scales it
+        # and its deadband by the estimated stride frequency, so a faster or slower walk is not corrected.
+        self.per_cycle = actions == "phase"
         self.policy = policy
         self.constraints = constraints
         self.config = config = AssistConfig() if config is None else config
         K = constraints.n_phases
         self.gain = config.per_phase(config.gain, K, "gain")
+        self._spread_deadband = config.deadband is None
+        band = getattr(policy, "nullspace_band", None) if config.deadband is None else None
+        # the phase-resolved healthy band (per 5 % of the cycle) replaces the per-phase deadband when known
+        self.band = None if band is None else [config.deadband_scale * float(v) for v in band]
         if config.deadband is not None:
             self.deadband = config.per_phase(config.deadband, K, "deadband")
         else:
@@ -100,23 +109,29 @@ class NullspaceCorrection:
 
     def reset(self) -> None:
         self.alpha = [1.0, 1.0]
-
     def target(self, sensors, phase, k_left, k_right, out, rows, err) -> bool:
         q, qd = sensors.q, sensors.qd
         self.constraints.rows(k_left, k_right, q, rows)
         cfg = self.config
+        scale_ref = phase.stride_frequency if self.per_cycle else 1.0
+        scale_db = scale_ref if self._spread_deadband else 1.0  # a deadband given in rad/s stays as given
+        if not scale_ref > 0.0:  # no stride frequency yet: a per-cycle reference has no velocity
+            err[0] = err[1] = 0.0
+            return False
         for leg, k in ((0, k_left), (1, k_right)):
             i = 2 * leg
-            fade = self._fade((phase.fraction + 0.5 * leg) % 1.0)
+            fraction = (phase.fraction + 0.5 * leg) % 1.0
+            fade = self._fade(fraction)
             ref = self.policy.predict_one(q[i : i + 2], out=self._ref[leg])
-            r0 = float(ref[0]) - float(qd[i])
-            r1 = float(ref[1]) - float(qd[i + 1])
+            r0 = float(ref[0]) * scale_ref - float(qd[i])
+            r1 = float(ref[1]) * scale_ref - float(qd[i + 1])
             a0, a1 = rows[i], rows[i + 1]
             s = a0 * r0 + a1 * r1
             e0, e1 = r0 - a0 * s, r1 - a1 * s
             norm = math.sqrt(e0 * e0 + e1 * e1)
             err[leg] = norm
-            db = self.deadband[k]
+            band = self.band
+            db = (band[min(int(fraction * len(band)), len(band) - 1)] if band is not None else self.deadband[k]) * scale_db
             scale = 0.0 if norm <= db else 1.0 - db / norm
             if cfg.forgetting:
                 drive = min(norm * scale / cfg.error_ref, 1.0)

@@ -177,6 +177,7 @@ class EventPhaseEstimator:
         est.confidence = 1.0 if overdue <= 0.0 else max(0.0, 1.0 - overdue)
         est.fraction = min(fraction, 0.9999)  # overdue: hold at the end of the cycle
         est.k = phase_index(est.fraction, self.boundaries)
+        est.stride_frequency = 1.0 / period
         est.valid = True
         return est
 
@@ -317,6 +318,7 @@ class PhasePortraitEstimator:
             frac = 0.0
         radius = math.sqrt(an * an + vn * vn)
         est.fraction = frac
+        est.stride_frequency = 1.0 / self._period
         est.k = phase_index(frac, self.boundaries)
         est.confidence = min(1.0, radius)
         est.valid = self._turns >= 1.0 and half_a >= self.min_amplitude and radius >= self.min_radius
@@ -346,6 +348,7 @@ class ClockPhaseEstimator:
         est = self.estimate
         est.fraction = ((t - self._t0) / self.period + self.offset) % 1.0
         est.k = phase_index(est.fraction, self.boundaries)
+        est.stride_frequency = 1.0 / self.period
         est.confidence = 1.0
         est.valid = True
         return est
@@ -432,6 +435,7 @@ class AdaptiveOscillatorEstimator:
         period = TWO_PI / self._omega if self._omega > 0 else math.inf
         est.fraction = frac
         est.k = phase_index(frac, self.boundaries)
+        est.stride_frequency = max(0.0, self._omega / TWO_PI)
         amp = abs(a[0])
         est.confidence = min(1.0, amp / (2.0 * self.min_amplitude))
         est.valid = (t - self._t0 >= self.lock_time and self.min_stride <= period <= self.max_stride

@@ -71,12 +71,15 @@ class Sensors:
 @dataclass
 class PhaseEstimate:
     """Gait phase of the LEFT leg: ``fraction`` of the cycle in [0, 1) (left heel strike = 0), phase index
-    ``k``, ``confidence`` in [0, 1], ``valid`` False while the estimator has no lock."""
+    ``k``, ``confidence`` in [0, 1], ``valid`` False while the estimator has no lock, and
+    ``stride_frequency`` (strides/s, the estimator's current rate; 0 while unknown), which scales a reference
+    learned on phase-normalised actions (rad per cycle) to joint velocities."""
 
     fraction: float = 0.0
     k: int = 0
     confidence: float = 0.0
     valid: bool = False
+    stride_frequency: float = 0.0
 
 
 @dataclass

@@ -280,7 +280,7 @@ def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rul
     reference = learn_reference(arrays.X, arrays.actions(actions), arrays.named_groups,
                                 phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES, n_basis=n_basis,
                                 random_state=random_state, metadata=meta, constraints=constraints,
-                                leave_one_out=True,
+                                leave_one_out=True, fractions=arrays.fraction,
                                 task_rows=None if constraints == "learned" else arrays.task_rows())
     reference.metadata.update(calibrate(reference, arrays, rule))
     return reference

@@ -30,6 +30,10 @@ from exoctrl.learning.support import StateSupport
 FORMAT = "exoctrl-reference"
 FORMAT_VERSION = 2  # 2: training support, constraint source per group, clinical-index calibration
 DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
+# The phase-resolved healthy band of the nullspace error: 5 % bins of the cycle, the 95th percentile (the
+# +-2 SD convention of normative gait bands) of a new healthy person's error.
+BAND_BINS = 20
+BAND_QUANTILE = 0.95
 
 
 def parse_groups(groups: object, n: int, n_phases: int) -> tuple[list[str], np.ndarray]:
@@ -68,6 +72,11 @@ class ReferencePolicy:
         training subjects' samples in phase k of ``|u_ns_hat - N_hat_sk pi_ref(x)|`` (rad/s for gait data),
         where u_ns_hat is subject s's Step-1 component and N_hat_sk its Eq. 8 projection (exact minimiser).
         A patient's error of this size is within healthy variation (the controller's deadband).
+    nullspace_band : None, or per bin of the gait cycle (``BAND_BINS`` equal bins from heel strike) the
+        ``BAND_QUANTILE`` quantile of the same error norm, each training subject's against a pi_ref fitted
+        without them (leave-one-subject-out; in-sample when learnt without ``leave_one_out``): how far a
+        new healthy person's motion lies from pi_ref at that point of the cycle. The controller's
+        phase-resolved deadband: the healthy error is small in mid-stance and large around heel strike.
     constraint_dim : p, the rank of the phase constraints A_k (the paper: 1).
     metadata : dict given by the caller (units, source, ...); ``units`` defaults to rad and rad/s.
     training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
@@ -80,8 +89,9 @@ class ReferencePolicy:
     def __init__(self, policy: NullspacePolicy, *, variance: float, phase_boundaries: tuple[float, ...],
                  nullspace_spread: np.ndarray, baselines: dict[str, DirectPolicy], metadata: dict[str, Any],
                  training_summary: dict[str, Any], constraint_dim: int = 1, support: StateSupport | None = None,
-                 missing: list[str] | None = None) -> None:
+                 missing: list[str] | None = None, nullspace_band: np.ndarray | None = None) -> None:
         self.support = support
+        self.nullspace_band = None if nullspace_band is None else np.asarray(nullspace_band, dtype=float)
         self.missing = list(missing or [])
         self.policy = policy
         self.variance = float(variance)
@@ -131,6 +141,8 @@ class ReferencePolicy:
         for name, base in self.baselines.items():
             arrays.update({f"baseline/{name}/{k}": v for k, v in base.state().items()})
         arrays["nullspace_spread"] = self.nullspace_spread
+        if self.nullspace_band is not None:
+            arrays["nullspace_band"] = self.nullspace_band
         if self.support is not None:
             arrays.update({f"support/{k}": v for k, v in self.support.state().items()})
         meta = {
@@ -189,11 +201,12 @@ class ReferencePolicy:
                 metadata=meta["metadata"], training_summary=meta["training_summary"],
                 constraint_dim=meta["constraint_dim"],
                 support=StateSupport.from_state(_prefixed(arrays, "support/")) if version >= 2 else None,
-                missing=missing)
+                missing=missing, nullspace_band=arrays.get("nullspace_band"))
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: damaged reference file (missing or bad entry {exc})") from None
         if policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_) or \
-                ref.nullspace_spread.shape != (ref.n_phases,):
+                ref.nullspace_spread.shape != (ref.n_phases,) or (
+                    ref.nullspace_band is not None and ref.nullspace_band.shape != (BAND_BINS,)):
             raise InputError(f"{path}: damaged reference file (array shapes do not match meta.json)")
         return ref
 
@@ -223,7 +236,7 @@ def learn_reference(X: object, U: object, groups: object, *,
                     n_basis: int | str = "auto", random_state: int = 0, metadata: dict[str, Any] | None = None,
                     policy_n_basis: int = 100, policy_max_samples: int = 30000, constraint_dim: int = 1,
                     n_jobs: int = 2, constraints: str = "learned", task_rows: object = None,
-                    leave_one_out: bool = False,
+                    leave_one_out: bool = False, fractions: object = None,
                     drop_unidentifiable: bool = True, component_options: dict[str, Any] | None = None
                     ) -> ReferencePolicy:
     """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
@@ -239,7 +252,9 @@ def learn_reference(X: object, U: object, groups: object, *,
     of Step 2 when ``drop_unidentifiable`` (listed in ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
     against a Step 2 refitted without them (what Algorithm 2 gives a new healthy person, up to Step 1's
-    refit). ``n_jobs`` threads fit the groups; every group is seeded from ``random_state`` and its position,
+    refit). ``fractions`` (n,) each sample's gait-cycle fraction adds the phase-resolved
+    ``nullspace_band`` (from the leave-one-subject-out errors when ``leave_one_out``). ``n_jobs`` threads
+    fit the groups; every group is seeded from ``random_state`` and its position,
     so results do not depend on ``n_jobs``. The reference also stores its training support
     (:class:`StateSupport`).
     """
@@ -248,6 +263,11 @@ def learn_reference(X: object, U: object, groups: object, *,
     X, U = pair(X, U)
     rows = check_constraints(constraints, task_rows, X.shape[0], U.shape[1])
     subjects, phases = parse_groups(groups, X.shape[0], len(bounds))
+    if fractions is not None:
+        frac = np.asarray(fractions, dtype=float)
+        if frac.shape != (X.shape[0],) or not np.all((frac >= 0.0) & (frac < 1.0)):
+            raise InputError(f"fractions: need one gait-cycle fraction in [0, 1) per sample ({X.shape[0]}), "
+                             f"got shape {frac.shape}")
     meta = {"units": {"x": "rad", "u": "rad/s"}, **(metadata or {})}
     try:
         json.dumps(meta, default=json_default)
@@ -359,6 +379,7 @@ def learn_reference(X: object, U: object, groups: object, *,
         subject_apd = {s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
                        for s in sorted(set(subjects)) if np.any(mask & (subj_arr == s))}
         loo_apd = {}
+        band_sq_err = sq_err.copy()  # replaced by each subject's error against pi_ref without them
         if leave_one_out:
             for s in sorted(set(subjects)):
                 own = subj_arr == s
@@ -366,8 +387,13 @@ def learn_reference(X: object, U: object, groups: object, *,
                     continue
                 pi_loo = fit_policy(mask & ~own).predict(X)
                 var_loo = sigma2(pi_loo, mask & ~own)
-                total = sum(float(errors(pi_loo[index[key]], key).sum()) for key in used if key[0] == s)
+                total = 0.0
+                for key in used:
+                    if key[0] == s:
+                        band_sq_err[index[key]] = err = errors(pi_loo[index[key]], key)
+                        total += float(err.sum())
                 loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
+        band = None if fractions is None else _band(np.sqrt(band_sq_err[mask]), frac[mask])
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
         baselines = {"linear": DirectPolicy("linear").fit(X, U),
@@ -390,4 +416,15 @@ def learn_reference(X: object, U: object, groups: object, *,
     }
     return ReferencePolicy(policy, variance=variance, phase_boundaries=bounds, nullspace_spread=spread,
                            baselines=baselines, metadata=meta, training_summary=summary,
-                           constraint_dim=constraint_dim, support=support)
+                           constraint_dim=constraint_dim, support=support, nullspace_band=band)
+
+
+def _band(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """``BAND_QUANTILE`` of ``error`` per ``BAND_BINS`` equal bins of the cycle; an empty bin takes its
+    nearest non-empty neighbour's value (bins wrap around: 0 % follows 100 %)."""
+    bins = np.minimum((fraction * BAND_BINS).astype(np.int64), BAND_BINS - 1)
+    filled = np.flatnonzero(np.bincount(bins, minlength=BAND_BINS))
+    values = {b: float(np.quantile(error[bins == b], BAND_QUANTILE)) for b in filled}
+    gap = np.abs(np.arange(BAND_BINS)[:, None] - filled[None, :])
+    nearest = filled[np.argmin(np.minimum(gap, BAND_BINS - gap), axis=1)]
+    return np.array([values[b] for b in nearest])

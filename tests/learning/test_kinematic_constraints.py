@@ -162,19 +162,54 @@ def test_phase_normalised_actions_take_the_cadence_out():
         arrays.actions("per-second")
 
 
-def test_the_controller_refuses_a_phase_normalised_reference():
+def test_the_controller_scales_a_phase_normalised_reference_by_the_stride_frequency():
+    """pi_ref in rad per cycle: the tick's target is that of a velocity reference f * pi_ref, with the
+    spread-derived deadband scaled alike; a walk f times faster that follows f * pi_ref gets no correction;
+    no stride frequency yet: no correction; unknown actions: InputError."""
+    from exoctrl.control.config import AssistConfig
     from exoctrl.control.constraints import PhaseConstraints
     from exoctrl.control.corrections import NullspaceCorrection
+    from exoctrl.control.types import PhaseEstimate, Sensors
+
+    pi_cycle = np.array([1.3, -2.1])  # rad per cycle
 
     class Reference:
-        metadata = {"actions": "phase"}
-        phase_boundaries = (0.0, 0.5, 0.73)
+        def __init__(self, actions, scale):
+            self.metadata = {"actions": actions}
+            self.scale = scale
+            self.phase_boundaries = (0.0, 0.5, 0.73)
+            self.nullspace_spread = np.array([0.2, 0.2, 0.2]) * scale
 
         def predict_one(self, x, out=None):
-            return np.zeros(2)
+            return pi_cycle * self.scale
 
-    with pytest.raises(InputError, match="--actions velocity"):
-        NullspaceCorrection(Reference(), PhaseConstraints.from_angles([0.0, 1.0, 0.0]))
+    constraints = PhaseConstraints.from_angles([0.3, 1.0, 0.2])
+    config = AssistConfig(gain=(2.0,))
+    f = 1.4  # strides per second
+    sensors = Sensors(q=np.array([0.2, 0.4, -0.1, 0.3]), qd=np.array([0.5, -1.0, 2.0, 0.1]),
+                      contact=np.array([1.0, 0.0]))
+    phase = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=f)
+
+    def target(reference, sensors, phase):
+        out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
+        active = NullspaceCorrection(reference, constraints, config).target(sensors, phase, 0, 1, out, rows, err)
+        return active, np.array(out)
+
+    active, per_cycle = target(Reference("phase", 1.0), sensors, phase)
+    _, per_second = target(Reference("velocity", f), sensors, phase)
+    assert active and np.abs(per_cycle).max() > 0.1
+    np.testing.assert_allclose(per_cycle, per_second, atol=1e-12)
+    # expected by hand for the left leg: e = N (f pi - qd), soft deadband, gain 2
+    a = np.array([np.cos(0.3), np.sin(0.3)])
+    e = (np.eye(2) - np.outer(a, a)) @ (f * pi_cycle - sensors.qd[:2])
+    db = f * 0.2
+    np.testing.assert_allclose(per_cycle[:2], 2.0 * e * (1.0 - db / np.linalg.norm(e)), atol=1e-12)
+    following = Sensors(q=sensors.q, qd=np.tile(f * pi_cycle, 2), contact=sensors.contact)
+    np.testing.assert_allclose(target(Reference("phase", 1.0), following, phase)[1], 0.0, atol=1e-12)
+    unknown = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=0.0)
+    assert target(Reference("phase", 1.0), sensors, unknown) == (False, pytest.approx(np.zeros(4)))
+    with pytest.raises(InputError, match="per-second"):
+        NullspaceCorrection(Reference("per-second", 1.0), constraints)
 
 
 def test_support_of_a_phase_without_training_states_is_empty():
@@ -192,3 +227,60 @@ def test_best_lag_recovers_a_known_shift():
     for shift in (-0.1, -0.03, 0.0, 0.04, 0.2):
         leading = np.sin(2 * np.pi * (grid + shift)) + 0.3 * np.sin(4 * np.pi * (grid + shift))
         assert best_lag(leading, mean) == pytest.approx(shift, abs=0.006)
+
+
+def test_the_nullspace_band_follows_the_healthy_error_along_the_cycle(tmp_path):
+    """Known constraint a = (1, 0) (N keeps the knee component), pi = (0, -0.8 hip), and nullspace noise
+    of SD 0.5 in the first 10 % of the cycle, 0.05 elsewhere: the band (95th percentile of the error norm,
+    leave-one-subject-out) is 1.96 SD in each bin within the fit's error, and it survives save / load."""
+    from exoctrl.learning.reference import BAND_BINS, ReferencePolicy
+
+    rng = np.random.default_rng(4)
+    n_per, subjects = 1500, 4
+    frac = rng.uniform(0.0, 1.0, n_per * subjects)
+    X = np.column_stack([0.4 * np.sin(2 * np.pi * frac), 0.6 * np.cos(2 * np.pi * frac)])
+    sd = np.where(frac < 0.1, 0.5, 0.05)
+    U = np.column_stack([rng.normal(0.0, 1.0, len(frac)), -0.8 * X[:, 0] + sd * rng.normal(size=len(frac))])
+    groups = np.column_stack([np.repeat(np.arange(subjects), n_per), (frac >= 0.5).astype(int)])
+    ref = learn_reference(X, U, groups, phase_boundaries=(0.0, 0.5), constraints="kinematic",
+                          task_rows=np.tile([1.0, 0.0], (len(frac), 1)), leave_one_out=True, fractions=frac,
+                          policy_n_basis=30)
+    assert ref.nullspace_band.shape == (BAND_BINS,)
+    expected = 1.96 * np.where(np.arange(BAND_BINS) < 2, 0.5, 0.05)  # |N(0,sd)|: 95th pct = 1.96 sd
+    np.testing.assert_allclose(ref.nullspace_band, expected, rtol=0.25)
+    ref.save(tmp_path / "band.exo")
+    np.testing.assert_array_equal(ReferencePolicy.load(tmp_path / "band.exo").nullspace_band, ref.nullspace_band)
+    with pytest.raises(InputError, match="fractions"):
+        learn_reference(X, U, groups, phase_boundaries=(0.0, 0.5), constraints="kinematic",
+                        task_rows=np.tile([1.0, 0.0], (len(frac), 1)), fractions=frac[:10])
+
+
+def test_the_controller_deadband_is_the_band_at_the_legs_own_cycle_fraction():
+    from exoctrl.control.config import AssistConfig
+    from exoctrl.control.constraints import PhaseConstraints
+    from exoctrl.control.corrections import NullspaceCorrection
+    from exoctrl.control.types import PhaseEstimate, Sensors
+
+    band = np.full(20, 0.1)
+    band[6] = 50.0  # the left leg at 30 % of its cycle: inside the band, no correction
+
+    class Reference:
+        metadata = {"actions": "velocity"}
+        phase_boundaries = (0.0, 0.5, 0.73)
+        nullspace_spread = np.array([0.0, 0.0, 0.0])
+        nullspace_band = band
+
+        def predict_one(self, x, out=None):
+            return np.array([1.0, -2.0])
+
+    constraints = PhaseConstraints.from_angles([0.3, 1.0, 0.2])
+    sensors = Sensors(q=np.zeros(4), qd=np.zeros(4), contact=np.array([1.0, 0.0]))
+    phase = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=1.0)
+    out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
+    NullspaceCorrection(Reference(), constraints, AssistConfig(deadband_scale=2.0)).target(
+        sensors, phase, 0, 1, out, rows, err)
+    assert out[0] == out[1] == 0.0 and err[0] > 1.0
+    # the right leg is at 80 % (band 0.1, scaled 2x): soft threshold of its own error, by hand
+    a = np.array([np.cos(1.0), np.sin(1.0)])  # the right leg is in phase 1: angle 1.0 rad
+    e = (np.eye(2) - np.outer(a, a)) @ np.array([1.0, -2.0])
+    np.testing.assert_allclose(out[2:4], e * (1.0 - 0.2 / np.linalg.norm(e)), atol=1e-12)
