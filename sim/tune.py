@@ -1,9 +1,11 @@
-"""Correction-gain sweeps over a simulated cohort: what `exoctrl tune` runs.
+"""Correction-gain searches over a simulated cohort: what `exoctrl tune` runs.
 
-A sweep is a grid over fields of ``exoctrl.control.config.AssistConfig`` (``gain``, ``deadband_scale``,
-``damping``, ``forgetting``, ...) crossed with a cohort of simulated patients (subjects x pathologies). Each
-(gain point, patient) is one rehab trial (``sim.rehab.run_rehab``: unassisted walk, calibration, assisted
-walk) run in a worker process. Scores per run:
+A search is an Optuna study (``sim.study``) over fields of ``exoctrl.control.config.AssistConfig``
+(``gain``, ``deadband_scale``, ``damping``, ``forgetting``, ...): every point of a ``[grid]`` (method
+``grid``), or ``trials`` points drawn from a ``[space]`` by Optuna's ``random``, ``tpe`` or ``cmaes``
+sampler. One trial = one gain point crossed with a cohort of simulated patients (subjects x pathologies);
+each (gain point, patient, seed) is one rehab run (``sim.rehab.run_rehab``: unassisted walk, calibration,
+assisted walk) on a backend (``sim.tune_backends``: local worker processes or Ray). Scores per run:
 
 * outcome: ``gps_own`` reduction (%) = -change of the Gait Profile Score against the subject's own healthy
   walk (``sim.healthy``), an outcome the controller does not optimise; and, for reference, the APD
@@ -30,14 +32,12 @@ limit hit, no QP failure, no more swing touch-downs than unassisted for any pati
 gps_own reduction; ties within ``selection.tie`` percentage points go to the lower torque RMS. No
 admissible point: no recommendation (said so, nothing written).
 
-Resuming: every finished run is appended to ``results.jsonl`` as one line (one ``write`` + fsync), keyed
-by the SHA-256 of its scenario, calibration method and reference file content. The record also holds the
-digest of the simulation's source files the run loaded (every ``sim`` / ``exoctrl`` module but this sweep
-driver): a rerun skips every key already there whose source digest still matches, and recomputes runs made
-by other code (appended again; the last line of a key wins). A torn last line (the process killed
-mid-write) is dropped before appending.
+The Optuna objective is the selection quantity on the selection seeds (the cohort's mean gps_own
+reduction; with ``search.objectives`` also its worst interference and mean torque RMS), and the safety and
+interference rules are the trial's constraints. Resuming, kill -9 and runs made by other simulation code:
+see ``sim.study``.
 
-File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
+File format (``examples/tune.toml``; all keys optional except ``[grid]`` (method grid) or ``[space]``)::
 
     duration = 15.0            # s per walk (unassisted and assisted)
     seed = 0                   # the selection seed (or selection.seeds = [...])
@@ -54,9 +54,21 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]``)::
     kind = "nullspace"             # nullspace, path, template
     fixed = {}                     # AssistConfig values used at every point
 
-    [grid]                         # AssistConfig field -> list of values; the sweep is their product
-    gain = [1.0, 2.0, 3.0]         # a number (every phase) or a list per phase
+    [grid]                         # method grid: AssistConfig field -> list of values; every point of
+    gain = [1.0, 2.0, 3.0]         # their product is a trial (a number: every phase, or a list per phase)
     deadband_scale = [0.3, 1.0]
+
+    [search]                       # optional; without it: method grid
+    method = "tpe"                 # grid, random, tpe, cmaes
+    trials = 20                    # finished trials that make the study complete (not for grid)
+    seed = 0                       # the sampler's
+    objectives = ["gps_own_reduction"]  # + "interference", "torque_rms": multi-objective (not cmaes)
+    startup_trials = 10            # tpe: random trials first (Optuna's default 10)
+
+    [space]                        # random / tpe / cmaes: field -> a range or a list of values
+    gain = {low = 0.5, high = 3.0, log = true}
+    deadband_scale = {low = 0.0, high = 1.5, step = 0.1}
+    forgetting = [true, false]
 
     [selection]
     max_interference = 2.0         # %
@@ -75,8 +87,6 @@ import io
 import itertools
 import json
 import math
-import multiprocessing
-import os
 import time
 import tomllib
 from collections.abc import Callable, Sequence
@@ -87,11 +97,15 @@ from typing import Any
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_path, atomic_write
 
-RESULTS = "results.jsonl"
 _TOP = {"duration", "seed", "report_seeds", "calibration", "processes", "cohort", "controller", "grid",
-        "selection", "reference"}
+        "search", "space", "selection", "reference"}
 _SECTIONS = {"cohort": {"subjects", "pathologies", "cadence"}, "controller": {"kind", "fixed"},
+             "search": {"method", "trials", "seed", "objectives", "startup_trials"},
              "selection": {"max_interference", "tie", "seeds"}, "reference": {"path"}}
+METHODS = ("grid", "random", "tpe", "cmaes")
+# What a trial can be scored on (selection seeds), and which way is better. The first objective is always
+# the selection quantity, gps_own_reduction; the others make the search multi-objective.
+OBJECTIVES = {"gps_own_reduction": "maximize", "interference": "minimize", "torque_rms": "minimize"}
 # Per-run measures taken from run_rehab's report (deterministic for a seeded scenario and fixed code).
 _RUN_KEYS = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
              "cadence_change", "step_length_change", "interference", "swing_touchdowns",
@@ -103,7 +117,7 @@ _RUN_KEYS = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassist
 class TuneConfig:
     """A validated sweep (see the module docstring)."""
 
-    grid: dict[str, list[Any]]
+    grid: dict[str, list[Any]] = field(default_factory=dict)
     subjects: tuple[str, ...] = ("S6",)
     pathologies: tuple[str, ...] = ("ankle-mass",)
     cadence: float = 106.0
@@ -118,11 +132,23 @@ class TuneConfig:
     max_interference: float = 2.0
     tie: float = 0.5
     reference: str = "default"
+    method: str = "grid"
+    trials: int | None = None  # None: every grid point (grid), 20 (other methods)
+    search_seed: int = 0
+    objectives: tuple[str, ...] = ("gps_own_reduction",)
+    startup_trials: int | None = None  # tpe's random start (None: Optuna's default)
+    space: dict[str, Any] = field(default_factory=dict)  # field -> {"low", "high", "log", "step"} or values
 
     def points(self) -> list[dict[str, Any]]:
         """The grid's gain points (product of the value lists, keys in file order)."""
         keys = list(self.grid)
         return [dict(zip(keys, values)) for values in itertools.product(*(self.grid[k] for k in keys))]
+
+    def budget(self) -> int:
+        """How many finished trials make the study complete."""
+        if self.method == "grid":
+            return len(self.points())
+        return self.trials if self.trials is not None else 20
 
     def patients(self) -> list[tuple[str, str]]:
         return [(s, p) for s in self.subjects for p in self.pathologies]
@@ -190,7 +216,7 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     for key in sorted(set(data) - _TOP):
         problems.append(f"{key}: unknown key (known: {', '.join(sorted(_TOP))})")
     tables: dict[str, dict[str, Any]] = {}
-    for section in (*_SECTIONS, "grid"):
+    for section in (*_SECTIONS, "grid", "space"):
         table = data.get(section, {})
         if not isinstance(table, dict):
             problems.append(f"{section}: expected a table, got {table!r}")
@@ -269,19 +295,55 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
         elif (why := _type_problem(key, value)) is not None:
             problems.append(f"controller.fixed.{key}: {why}")
     values["fixed"] = dict(fixed)
-    grid = tables["grid"]
-    if not grid:
+    search = tables["search"]
+    method = search.get("method", "grid")
+    if method not in METHODS:
+        problems.append(f"search.method: {method!r} is not one of {', '.join(METHODS)}")
+    values["method"] = method
+    if "trials" in search:
+        values["trials"] = number("search.trials", search["trials"], 1, 100000, integer=True)
+        if method == "grid":
+            problems.append("search.trials: method grid runs every [grid] point; set trials for random, tpe "
+                            "or cmaes")
+    if "seed" in search:
+        values["search_seed"] = number("search.seed", search["seed"], 0, 2**32 - 1, integer=True)
+    if "startup_trials" in search:
+        values["startup_trials"] = number("search.startup_trials", search["startup_trials"], 1, 100000,
+                                          integer=True)
+    if "objectives" in search:
+        objectives = strings("search.objectives", search["objectives"])
+        if objectives is not None:
+            if unknown := [o for o in objectives if o not in OBJECTIVES]:
+                problems.append(f"search.objectives: unknown {', '.join(unknown)} (known: {', '.join(OBJECTIVES)})")
+            elif objectives[0] != "gps_own_reduction" or len(set(objectives)) != len(objectives):
+                problems.append(f"search.objectives: {list(objectives)} must start with gps_own_reduction (the "
+                                "selection quantity) and name each objective once")
+            elif method == "cmaes" and len(objectives) > 1:
+                problems.append("search.objectives: cmaes is single-objective; use tpe, random or grid")
+            values["objectives"] = objectives
+    grid, space = tables["grid"], tables["space"]
+    if method == "grid" and not grid:
         problems.append("grid: needs at least one AssistConfig key with a list of values")
-    for key, options in grid.items():
-        if key not in known_fields:
-            continue
-        if not isinstance(options, list) or not options:
-            problems.append(f"grid.{key}: expected a non-empty list of values, got {options!r}")
-            continue
-        for i, value in enumerate(options):
-            if (why := _type_problem(key, value)) is not None:
-                problems.append(f"grid.{key}[{i}]: {why}")
-    values["grid"] = dict(grid)
+    if method != "grid" and method in METHODS:
+        if grid:
+            problems.append(f"grid: method {method} searches [space]; [grid] is for method grid")
+        if not space:
+            problems.append(f"space: method {method} needs at least one AssistConfig key (a range or values)")
+    for section, table in (("grid", grid), ("space", space)):
+        for key, options in table.items():
+            if key not in known_fields:
+                continue
+            if section == "space" and isinstance(options, dict):
+                problems.extend(_range_problems(key, options))
+                continue
+            if not isinstance(options, list) or not options:
+                problems.append(f"{section}.{key}: expected a non-empty list of values"
+                                f"{' or a {low, high} range' if section == 'space' else ''}, got {options!r}")
+                continue
+            for i, value in enumerate(options):
+                if (why := _type_problem(key, value)) is not None:
+                    problems.append(f"{section}.{key}[{i}]: {why}")
+    values["grid"], values["space"] = dict(grid), dict(space)
     selection = tables["selection"]
     if "max_interference" in selection:
         values["max_interference"] = number("selection.max_interference", selection["max_interference"], 0, 100)
@@ -302,15 +364,45 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
             values["reference"] = reference["path"]
     if not problems:  # the values' ranges, point by point, through the controller's own checks
         config = TuneConfig(**{k: v for k, v in values.items() if v is not None})
-        for point in config.points():
+        for point in config.points() if config.method == "grid" else _space_corners(config.space):
             gains = {k: _as_config_value(k, v) for k, v in {**config.fixed, **point}.items()}
             try:
                 AssistConfig.from_mapping(gains)
             except InputError as exc:
-                problems.append(f"grid point {point}: {exc}")
+                problems.append(f"{config.method} point {point}: {exc}")
         if not problems:
             return config
     raise InputError(f"{source}: " + "; ".join(problems))
+
+
+def _range_problems(key: str, spec: dict[str, Any]) -> list[str]:
+    """What is wrong with one ``[space]`` range ``{low, high, log, step}`` (empty: nothing)."""
+    name = f"space.{key}"
+    if (extra := set(spec) - {"low", "high", "log", "step"}):
+        return [f"{name}.{sorted(extra)[0]}: unknown key (known: high, log, low, step)"]
+    if _type_problem(key, 1.0) is not None:
+        return [f"{name}: {key} is not a number; give a list of values"]
+    num = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+    if not (num(spec.get("low")) and num(spec.get("high"))):
+        return [f"{name}: needs numbers low and high, got {spec!r}"]
+    low, high, log, step = spec["low"], spec["high"], spec.get("log", False), spec.get("step")
+    if not isinstance(log, bool):
+        return [f"{name}.log: expected true or false, got {log!r}"]
+    if low >= high:
+        return [f"{name}: low {low!r} >= high {high!r}"]
+    if log and low <= 0:
+        return [f"{name}: a log range must be > 0, got low {low!r}"]
+    if step is not None and (not num(step) or step <= 0 or log):
+        return [f"{name}.step: expected a number > 0 (and no log), got {step!r}"]
+    return []
+
+
+def _space_corners(space: dict[str, Any]) -> list[dict[str, Any]]:
+    """One point per range end and listed value (the rest at their first value), to check every bound."""
+    first = {k: v["low"] if isinstance(v, dict) else v[0] for k, v in space.items()}
+    ends = [(k, v) for k, spec in space.items()
+            for v in ((spec["low"], spec["high"]) if isinstance(spec, dict) else spec)]
+    return [{**first, k: v} for k, v in ends]
 
 
 def load_tune_config(path: str | Path | None) -> TuneConfig:
@@ -353,30 +445,34 @@ class Job:
     role: str = "selection"  # or "report" (held out)
 
 
-def plan(config: TuneConfig) -> list[Job]:
-    """Every (gain point, patient) run, validated as a scenario before anything runs."""
+def reference_digest(config: TuneConfig) -> str:
+    """SHA-256 of the reference file the runs load (part of every run's identity)."""
+    from sim.rehab import DEFAULT_REFERENCE
+
+    return file_digest(DEFAULT_REFERENCE if config.reference == "default" else Path(config.reference))
+
+
+def jobs_for(config: TuneConfig, point: dict[str, Any], digest: str) -> list[Job]:
+    """One gain point's runs (every patient on the selection and the held-out seeds), each validated as a
+    scenario."""
     from sim.anthropometry import SUBJECTS
     from sim.pathology import PATHOLOGIES
-    from sim.rehab import DEFAULT_REFERENCE
     from sim.scenario import scenario_from_dict
 
-    reference = DEFAULT_REFERENCE if config.reference == "default" else Path(config.reference)
-    digest = file_digest(reference)
     jobs = []
-    for point in config.points():
-        for subject, pathology in config.patients():
-            for role in ("selection", "report"):
-                for seed in config.seeds(role):
-                    scenario = config.scenario_dict(point, subject, pathology, seed)
-                    scenario_from_dict(scenario, source=f"grid point {point}", subjects=tuple(SUBJECTS),
-                                       pathologies=PATHOLOGIES)
-                    jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology,
-                                    scenario, config.calibration, seed, role))
+    for subject, pathology in config.patients():
+        for role in ("selection", "report"):
+            for seed in config.seeds(role):
+                scenario = config.scenario_dict(point, subject, pathology, seed)
+                scenario_from_dict(scenario, source=f"point {point}", subjects=tuple(SUBJECTS),
+                                   pathologies=PATHOLOGIES)
+                jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology,
+                                scenario, config.calibration, seed, role))
     return jobs
 
 
 ROOT = Path(__file__).resolve().parents[1]
-_DRIVERS = ("sim.tune", "sim.reproduce")  # the sweep's own code: not part of what a run computes
+_DRIVERS = ("sim.tune", "sim.study", "sim.tune_backends", "sim.reproduce")  # the search, not what a run computes
 
 
 def loaded_sources() -> list[str]:
@@ -453,88 +549,47 @@ def run_job(job: Job) -> dict[str, Any]:
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
-def read_results(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Finished runs by key. A torn last line (a write cut short) is removed from the file."""
-    path = Path(path)
-    if not path.exists():
-        return {}
-    raw = path.read_bytes()
-    lines = raw.split(b"\n")
-    records: dict[str, dict[str, Any]] = {}
-    good: list[bytes] = []
-    for line in lines:
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-            records[rec["key"]] = rec
-            good.append(line)
-        except (ValueError, KeyError, TypeError):
-            continue  # only the last line can be torn: each record is one write
-    if raw and (not raw.endswith(b"\n") or len(good) != sum(1 for ln in lines if ln.strip())):
-        atomic_write(path, b"".join(ln + b"\n" for ln in good))
-    return records
-
-
-def append_result(path: str | Path, record: dict[str, Any]) -> None:
-    """Append one record as one line in a single write, flushed to disk before returning."""
-    data = (json.dumps(record, sort_keys=True, allow_nan=True) + "\n").encode()
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    try:
-        os.write(fd, data)
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def sweep(config: TuneConfig, out_dir: str | Path, *, processes: int | None = None, quiet: bool = True,
-          on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Run every run of ``config`` not yet in ``out_dir/results.jsonl`` (in parallel), then score, plot
-    and recommend. Returns the table, the Pareto set, the recommendation and what was computed/reused."""
-    from exoctrl.progress import progress
+def sweep(config: TuneConfig, out_dir: str | Path, *, backend: str = "local", workers: int | None = None,
+          address: str | None = None, storage: str | None = None, quiet: bool = True,
+          on_trial: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run the study of ``config`` (resuming it from ``storage``, default ``out_dir/study.db``) on
+    ``backend``, then score, plot and recommend. Bad storage or backend input raises InputError before any
+    trial runs. Returns the trials, the Pareto set, the recommendation and what was run / reused."""
+    from sim import study as st
+    from sim.tune_backends import open_backend
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results_path = out / RESULTS
-    jobs = plan(config)
-    done = read_results(results_path)
-    outdated = stale({j.key: done[j.key] for j in jobs if j.key in done})
-    todo = [j for j in jobs if j.key not in done or j.key in outdated]
-    computed: list[str] = []
-    workers = max(1, min(processes or config.processes or os.cpu_count() or 1, len(todo) or 1))
-    t0 = time.perf_counter()
-    if todo:
-        if workers == 1:
-            stream = map(run_job, todo)
-            pool = None
-        else:
-            pool = multiprocessing.get_context("spawn").Pool(workers)
-            stream = pool.imap_unordered(run_job, todo)
-        try:
-            for record in progress(stream, total=len(todo), desc="tune", quiet=quiet):
-                append_result(results_path, record)
-                done[record["key"]] = record
-                computed.append(record["key"])
-                if on_result is not None:
-                    on_result(record)
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
-    records = [{**done[j.key], "role": j.role, "seed": j.seed} for j in jobs]
-    points = score(config, records)
-    front = pareto(points)
-    chosen = select(points, config.max_interference, config.tie)
-    outputs = {"results": str(results_path), "table": str(write_table(points, out / "tune.csv")),
-               "runs": str(write_runs(records, out / "runs.csv")),
-               "pareto_plot": str(pareto_plot(points, front, chosen, out / "pareto.png"))}
+    digest = reference_digest(config)
+    for point in config.points() if config.method == "grid" else _space_corners(config.space):
+        jobs_for(config, point, digest)  # every scenario valid before anything runs
+    url = storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    with open_backend(backend, workers or config.processes, address) as engine:
+        out.mkdir(parents=True, exist_ok=True)
+        study, stale_trials = st.load_study(config, st.open_storage(url), digest)
+        t0 = time.perf_counter()
+        ran, reused = st.run_study(study, config, engine, lambda point: jobs_for(config, point, digest),
+                                   quiet=quiet, on_trial=on_trial)
+    trials = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
+    rows = score(config, trials)
+    front = pareto(rows)
+    chosen = select(rows, config.max_interference, config.tie)
+    outputs = {"table": str(write_table(rows, out / "tune.csv")),
+               "runs": str(write_runs([r for t in trials for r in t.user_attrs["runs"]], out / "runs.csv")),
+               "pareto_plot": str(pareto_plot(rows, front, chosen, out / "pareto.png"))}
+    if (importance := st.importance_plot(study, out / "importance.png")) is not None:
+        outputs["importance_plot"] = str(importance)
     if chosen is not None:
-        outputs["recommended"] = str(write_recommended(config, points[chosen]["point"], out / "recommended.toml"))
-    return {"points": points, "pareto": front, "recommended": None if chosen is None else points[chosen],
+        outputs["recommended"] = str(write_recommended(config, rows[chosen]["params"], out / "recommended.toml"))
+    for i, row in enumerate(rows):
+        row["pareto"], row["reused"] = i in front, row["number"] not in ran
+    return {"backend": {"name": backend, "workers": engine.workers, "address": address},
+            "search": {"method": config.method, "trials": config.budget(), "seed": config.search_seed,
+                       "objectives": list(config.objectives), "space": config.space or config.grid},
+            "storage": st.display_url(url), "study": study.study_name, "trials": rows,
+            "best": None if chosen is None else rows[chosen], "pareto": front,
+            "trials_run": len(ran), "trials_reused": reused, "trials_stale": stale_trials,
             "selection_rule": selection_rule(config), "outputs": outputs,
-            "runs": {"total": len(jobs), "computed": len(computed), "reused": len(jobs) - len(computed),
-                     "computed_keys": computed, "stale": len(outdated), "processes": workers if todo else 0,
-                     "seconds": round(time.perf_counter() - t0, 1)}}
+            "seconds": round(time.perf_counter() - t0, 1)}
 
 
 def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -563,18 +618,21 @@ def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def score(config: TuneConfig, records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per gain point: the held-out (report-seed) cohort summary at the top level and the
-    selection-seed summary under ``"selection"``, each with the cohort's mean gps_own and APD reductions,
-    worst interference and touch-down increase, mean torque RMS, max torque peak, summed limit hits and QP
-    failures."""
+def score(config: TuneConfig, trials: Sequence[Any]) -> list[dict[str, Any]]:
+    """One row per finished trial (an Optuna ``FrozenTrial`` whose ``user_attrs["runs"]`` holds its run
+    records): the held-out (report-seed) cohort summary at the top level and the selection-seed summary
+    under ``"selection"`` (see ``_cohort``). Grid rows in the grid's order, others by trial number."""
     rows = []
-    for point in config.points():
-        mine = [r for r in records if r["point"] == point]
-        sel = [r["metrics"] for r in mine if r.get("role", "selection") == "selection"]
-        held = [r["metrics"] for r in mine if r.get("role") == "report"]
-        rows.append({"point": point, "patients": len(config.patients()), **_cohort(held or sel),
-                     "held_out": bool(held), "selection": _cohort(sel)})
+    for trial in trials:
+        runs = trial.user_attrs["runs"]
+        sel = [r["metrics"] for r in runs if r["role"] == "selection"]
+        held = [r["metrics"] for r in runs if r["role"] == "report"]
+        rows.append({"number": trial.number, "params": runs[0]["point"],
+                     "patient": [f"{s}/{p}" for s, p in config.patients()], "patients": len(config.patients()),
+                     **_cohort(held or sel), "held_out": bool(held), "selection": _cohort(sel)})
+    if config.method == "grid":
+        order = config.points()
+        rows.sort(key=lambda r: order.index(r["params"]))
     return rows
 
 
@@ -624,8 +682,12 @@ def selection_rule(config: TuneConfig) -> str:
             f"ties within {config.tie:g} points to the lower torque RMS")
 
 
+def _value_label(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else json.dumps(value)
+
+
 def _point_label(point: dict[str, Any]) -> str:
-    return " ".join(f"{k}={json.dumps(v)}" for k, v in point.items())
+    return " ".join(f"{k}={_value_label(v)}" for k, v in point.items())
 
 
 _TABLE = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
@@ -642,16 +704,18 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
 
 
 def write_table(points: Sequence[dict[str, Any]], path: Path) -> Path:
-    keys = list(points[0]["point"]) if points else []
-    return _write_csv(path, [*keys, "patients", *_TABLE, *(f"selection_{c}" for c in _TABLE)],
-                      [[json.dumps(p["point"][k]) for k in keys] + [p["patients"]] + [p[c] for c in _TABLE]
+    keys = list(points[0]["params"]) if points else []
+    return _write_csv(path, ["trial", *keys, "patients", *_TABLE, *(f"selection_{c}" for c in _TABLE)],
+                      [[p["number"], *(json.dumps(p["params"][k]) for k in keys), p["patients"]]
+                       + [p[c] for c in _TABLE]
                        + [p["selection"][c] for c in _TABLE] for p in points])
 
 
 def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(records[0]["point"]) if records else []
-    return _write_csv(path, ["key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS, "wall_seconds"],
-                      [[r["key"], *(json.dumps(r["point"][k]) for k in keys), r["subject"], r["pathology"],
+    return _write_csv(path, ["trial", "key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS,
+                             "wall_seconds"],
+                      [[r["trial"], r["key"], *(json.dumps(r["point"][k]) for k in keys), r["subject"], r["pathology"],
                         r.get("seed"), r.get("role"), *(r["metrics"].get(c) for c in _RUN_KEYS), r["wall_seconds"]]
                        for r in records])
 
@@ -670,13 +734,13 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
                            (axes[1], "torque_rms", "exo torque RMS (N m)")):
         for i, p in enumerate(points):
             unsafe = not _safe(p)
-            p = {**_sel(p), "point": p["point"]}
+            p = {**_sel(p), "params": p["params"]}
             ax.plot(p[key], p["gps_own_reduction"], "x" if unsafe else "o", color="#c0392b" if unsafe else "#1f77b4")
             if i in front:
                 ax.plot(p[key], p["gps_own_reduction"], "o", ms=12, mfc="none", color="black")
             if i == chosen:
                 ax.plot(p[key], p["gps_own_reduction"], "*", ms=16, color="#e6b800")
-            ax.annotate(_point_label(p["point"]), (p[key], p["gps_own_reduction"]), fontsize=6,
+            ax.annotate(_point_label(p["params"]), (p[key], p["gps_own_reduction"]), fontsize=6,
                         xytext=(3, 3), textcoords="offset points")
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
@@ -727,29 +791,32 @@ def write_recommended(config: TuneConfig, point: dict[str, Any], path: Path) -> 
 
 
 def format_table(result: dict[str, Any]) -> str:
-    points = result["points"]
-    keys = list(points[0]["point"]) if points else []
-    head = (f"{' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} {'GPS%':>7} "
-            f"{'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} {'sat%':>6} "
-            f"{'hits':>5} {'QPf':>4}")
+    points = result["trials"]
+    keys = list(points[0]["params"]) if points else []
+    head = (f"{'trial':>5} {' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} "
+            f"{'GPS%':>7} {'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} "
+            f"{'sat%':>6} {'hits':>5} {'QPf':>4}")
     lines = [head, "-" * len(head)]
-    for i, p in enumerate(points):
-        mark = (" *" if result["recommended"] is p else "") + (" P" if i in result["pareto"] else "")
-        label = " ".join(f"{json.dumps(p['point'][k]):>14}" for k in keys)
-        lines.append(f"{label} {-p['selection']['gps_own_reduction']:>+8.1f} {p['gps_own_unassisted']:>7.2f} "
+    for p in points:
+        mark = (" *" if result["best"] is p else "") + (" P" if p["pareto"] else "")
+        label = " ".join(f"{_value_label(p['params'][k]):>14}" for k in keys)
+        lines.append(f"{p['number']:>5} {label} {-p['selection']['gps_own_reduction']:>+8.1f} "
+                     f"{p['gps_own_unassisted']:>7.2f} "
                      f"{p['gps_own']:>7.2f} {-p['gps_own_reduction']:>+7.1f} {-p['apd_reduction']:>+7.1f} "
                      f"{p['cadence_change']:>+7.2f} {p['step_length_change']:>+7.2f} {p['touchdown_increase']:>+4.0f} "
                      f"{p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} {100 * p['torque_saturation']:>6.2f} "
                      f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}")
     lines.append("columns: sel.GPS% = gps_own change on the selection seeds; the rest on the held-out seeds "
                  "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation)")
-    runs = result["runs"]
-    lines.append(f"runs: {runs['total']} ({runs['computed']} computed, of which {runs['stale']} made by older code; "
-                 f"{runs['reused']} reused from {result['outputs']['results']}) in {runs['seconds']} s; "
-                 "P = Pareto, * = recommended")
+    backend = result["backend"]
+    lines.append(f"{result['search']['method']} study {result['study']} in {result['storage']}: {len(points)} "
+                 f"trial(s), {result['trials_run']} run now on {backend['name']} ({backend['workers']} worker(s)) "
+                 f"in {result['seconds']} s, {result['trials_reused']} reused"
+                 + (f", {result['trials_stale']} made by older code not reused" if result["trials_stale"] else "")
+                 + "; P = Pareto, * = recommended")
     lines.append(f"rule: {result['selection_rule']}")
-    if result["recommended"] is None:
-        lines.append("no gain point meets the rule: no recommended.toml written")
+    if result["best"] is None:
+        lines.append("no trial meets the rule: no recommended.toml written")
     for name, path in sorted(result["outputs"].items()):
         lines.append(f"{name}: {path}")
     return "\n".join(lines)

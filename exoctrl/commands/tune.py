@@ -1,4 +1,5 @@
-"""``exoctrl tune``: sweep correction gains over a simulated cohort, resumably (see ``sim.tune``)."""
+"""``exoctrl tune``: search correction gains over a simulated cohort, as a resumable Optuna study (see
+``sim.tune`` and ``sim.study``)."""
 
 from __future__ import annotations
 
@@ -6,36 +7,39 @@ import argparse
 import json
 import sys
 
-HELP = "Sweep correction gains over simulated patients: table, Pareto plot, recommended scenario (resumable)"
+HELP = ("Search correction gains over simulated patients (grid, random, tpe, cmaes): table, Pareto plot, "
+        "recommended scenario; a resumable study, on local processes or Ray")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="tune TOML file (see examples/tune.toml); default: a 6-point sweep on S6")
+    parser.add_argument("--config", help="tune TOML file (see examples/tune.toml); default: a 6-point grid on S6")
     parser.add_argument("-o", "--output", default="exoctrl-tune",
-                        help="folder for results.jsonl (resumed when present), tune.csv, runs.csv, pareto.png, "
-                             "recommended.toml")
-    parser.add_argument("--processes", type=int, help="worker processes (default: the file's, else all cores)")
+                        help="folder for study.db (the default storage), tune.csv, runs.csv, pareto.png, "
+                             "importance.png, recommended.toml")
+    parser.add_argument("--storage", help="study database URL (default: sqlite:///OUTPUT/study.db; a "
+                                          "postgresql:// or mysql:// URL for a study shared between machines)")
+    parser.add_argument("--backend", default="local", help="local (worker processes, default) or ray")
+    parser.add_argument("--workers", "--processes", dest="workers", type=int,
+                        help="runs at a time (default: the file's processes, else all cores; ray joined to a "
+                             "cluster: its CPUs)")
+    parser.add_argument("--address", help="with --backend ray: auto or HOST:PORT of a running Ray cluster "
+                                          "(default: start one on 127.0.0.1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
-    from pathlib import Path
+    from sim.tune import format_table, load_tune_config, sweep
 
-    from sim.tune import RESULTS, format_table, load_tune_config, read_results, sweep
-
-    if args.processes is not None and args.processes < 1:
-        raise InputError(f"--processes {args.processes}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers {args.workers}: must be >= 1")
     config = load_tune_config(args.config)
     try:
-        result = sweep(config, args.output, processes=args.processes, quiet=args.json)
+        result = sweep(config, args.output, backend=args.backend, workers=args.workers, address=args.address,
+                       storage=args.storage, quiet=args.json)
     except KeyboardInterrupt:
-        kept = len(read_results(Path(args.output) / RESULTS))
-        print(f"exoctrl tune: interrupted; {kept} finished run(s) kept in {Path(args.output) / RESULTS}, "
-              "the same command continues the sweep", file=sys.stderr)
+        print("exoctrl tune: interrupted; the finished trials are kept in the study, the same command "
+              "continues it", file=sys.stderr)
         return 130
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(format_table(result))
+    print(json.dumps(result) if args.json else format_table(result))
     return 0

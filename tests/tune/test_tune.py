@@ -1,25 +1,15 @@
-"""exoctrl tune: validation before anything runs, Pareto / selection on hand-made points, the results file's
-atomic appends, and a real resumed sweep (2 gain points, 6 s walks, closed loop through the virtual bus)."""
+"""exoctrl tune: validation before anything runs, Pareto / selection on hand-made points, and a real resumed
+grid study (2 gain points, 6 s walks, closed loop through the virtual bus). The search strategies, the study
+database and the backends are in test_study.py."""
 
 from __future__ import annotations
-
-import math
 
 import pytest
 
 from exoctrl.cli import main
 from exoctrl.errors import InputError
 from sim.scenario import read_scenario_file, scenario_from_dict
-from sim.tune import (
-    append_result,
-    load_tune_config,
-    pareto,
-    read_results,
-    select,
-    sweep,
-    tune_config_from_dict,
-    write_recommended,
-)
+from sim.tune import load_tune_config, pareto, select, sweep, tune_config_from_dict, write_recommended
 
 
 def test_every_problem_named_in_one_error():
@@ -103,45 +93,39 @@ def test_recommended_toml_is_a_scenario(tmp_path):
     assert s.gains == {"damping": 12.0, "gain": [2.0], "deadband_scale": 0.3, "forgetting": True}
 
 
-def test_torn_last_line_is_dropped_and_appends_continue(tmp_path):
-    path = tmp_path / "results.jsonl"
-    append_result(path, {"key": "a", "v": 1})
-    append_result(path, {"key": "b", "v": math.nan})
-    with open(path, "ab") as fh:
-        fh.write(b'{"key": "c", "v"')  # a write cut short
-    assert set(read_results(path)) == {"a", "b"}
-    assert path.read_bytes().endswith(b"\n")
-    append_result(path, {"key": "c", "v": 3})
-    assert read_results(path)["c"]["v"] == 3 and len(path.read_text().splitlines()) == 3
+def _complete(out):
+    import optuna
+
+    storage = f"sqlite:///{out / 'study.db'}"
+    (name,) = optuna.get_all_study_names(storage)
+    return optuna.load_study(study_name=name, storage=storage).get_trials(states=(optuna.trial.TrialState.COMPLETE,))
 
 
-def test_interrupted_sweep_resumes_without_recomputing(tmp_path):
+def test_interrupted_grid_resumes_without_recomputing(tmp_path):
     config = tune_config_from_dict({"grid": {"gain": [0.5, 2.0], "deadband_scale": [0.3]}, "duration": 6.0,
                                     "cohort": {"subjects": ["S6"], "pathologies": ["ankle-mass"]}})
     out = tmp_path / "sweep"
-    results = out / "results.jsonl"
 
-    def stop(_record):
-        raise KeyboardInterrupt  # Ctrl-C right after the first run is written
+    def stop(_number):
+        raise KeyboardInterrupt  # Ctrl-C right after the first trial is told
 
     with pytest.raises(KeyboardInterrupt):
-        sweep(config, out, processes=2, on_result=stop)
-    first = read_results(results)
-    assert len(first) == 1
+        sweep(config, out, workers=2, on_trial=stop)
+    (first,) = _complete(out)
 
-    resumed = sweep(config, out, processes=2)
-    # 2 gain points x (selection seed 0 + held-out seed 1)
-    assert resumed["runs"]["computed"] == 3 and resumed["runs"]["reused"] == 1
-    assert set(resumed["runs"]["computed_keys"]).isdisjoint(first)
-    both = read_results(results)
-    assert both[next(iter(first))] == next(iter(first.values()))  # the finished run is kept as it was
+    resumed = sweep(config, out, workers=2)
+    assert resumed["trials_run"] == 1 and resumed["trials_reused"] == 1
+    kept = [t for t in _complete(out) if t.number == first.number]
+    assert kept and kept[0].values == first.values and kept[0].user_attrs == first.user_attrs  # kept as it was
 
-    again = sweep(config, out, processes=2)
-    assert again["runs"]["computed"] == 0 and again["runs"]["stale"] == 0
-    assert read_results(results) == both and again["points"] == resumed["points"]
+    again = sweep(config, out, workers=2)
+    assert again["trials_run"] == 0 and again["trials_reused"] == 2 and again["trials_stale"] == 0
+    unflagged = lambda rows: [{k: v for k, v in r.items() if k != "reused"} for r in rows]  # noqa: E731
+    assert len(_complete(out)) == 2 and unflagged(again["trials"]) == unflagged(resumed["trials"])
+    assert [r["reused"] for r in again["trials"]] == [True, True]
 
-    points = again["points"]
-    assert [p["point"]["gain"] for p in points] == [0.5, 2.0]
+    points = again["trials"]
+    assert [p["params"]["gain"] for p in points] == [0.5, 2.0]  # the grid's order
     for p in points:
         assert p["apd_unassisted"] > 0 and p["torque_rms"] > 0 and p["gps_own_unassisted"] > 0
         assert p["held_out"] and p["selection"]["runs"] == 1 and p["runs"] == 1
@@ -149,13 +133,13 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path):
         assert p["gps_own_unassisted"] != p["selection"]["gps_own_unassisted"]
     # Same seeded patient, run in two different worker processes and sweeps: the same unassisted walk.
     assert points[0]["apd_unassisted"] == points[1]["apd_unassisted"]
-    seeds = {(r["seed"], r["role"]) for r in read_results(results).values()}
+    seeds = {(r["seed"], r["role"]) for t in _complete(out) for r in t.user_attrs["runs"]}
     assert seeds == {(0, "selection"), (1, "report")}
     for name in ("table", "runs", "pareto_plot"):
         assert (out / again["outputs"][name].split("/")[-1]).stat().st_size > 0
-    assert again["recommended"] is not None  # 6 s walks change cadence and step length by well under 2 %
+    assert again["best"] is not None  # 6 s walks change cadence and step length by well under 2 %
     s = scenario_from_dict(read_scenario_file(out / "recommended.toml"))
-    assert s.gains["gain"] == [again["recommended"]["point"]["gain"]]
+    assert s.gains["gain"] == [again["best"]["params"]["gain"]]
 
 
 def test_runs_made_by_other_code_are_stale(tmp_path):
