@@ -3,8 +3,11 @@
 The simulated patient knows its task constraint A_k at every sample, so the true nullspace component of
 the observed motion is ``N_k u`` (``N_k = I - a_k^T a_k``, the saved ``A`` rows, ``u`` the joint
 velocities). Per subject and phase (left leg, all cadences pooled, as Algorithm 1 groups them), this fits
-Step 1 (``NullspaceComponent``, Eq. 5) and reports its error against ``N_k u``, and compares a reference
-policy with the patient's healthy pi along the healthy path, inside the foot-task nullspace.
+Step 1 (``NullspaceComponent``, Eq. 5) on the phase-normalised actions ``u x stride time`` that ``exoctrl
+learn`` feeds Algorithm 1 by default, and on the velocities themselves, and reports each fit's error
+against ``N_k u`` in the same units. It compares a reference policy with the patient's healthy pi on the
+states a held-out healthy subject (S6, not in the shipped reference's cohort) actually visits, inside the
+true foot-task nullspace, and, as before, along the ideal healthy path.
 
 It also calibrates the patient's constraints from an unassisted walk in the device that sweeps the cadence
 (0.85x, 1x, 1.15x of 106 steps/min, through the CAN loop), three ways (``calibrate_constraints``:
@@ -14,9 +17,13 @@ sensitivity to its segment-length error.
 
 JSON keys: ``calibration`` ({kinematic, simulator-model, algorithm2} -> angle errors in deg, left
 k0..K-1 then right), ``calibration_sensitivity`` (segment-length error -> {max, mean} angle error, deg),
-``step1`` (list of {subject, phase, n, nupe, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
-mean |N u|^2), ``step1_median_nupe``, ``reference`` (the file compared), ``pi_error`` (per cadence: median
-over the cycle of |N (pi_ref - pi)| / |N pi|), ``settings``.
+``step1`` (list of {subject, phase, n, nupe, nupe_velocity, identifiable}; nupe = mean |u_ns_hat - N u|^2 /
+mean |N u|^2 on phase-normalised actions, nupe_velocity the same fitted on velocities),
+``step1_median_nupe``, ``step1_velocity_median_nupe``, ``reference`` (the file compared), ``pi_error`` (per
+cadence: median over the held-out subject's samples of |N (pi_ref - pi)| / |N pi|, pi the patient's policy
+at the visited state: f dx*/dphi + K (x* - x) at its recorded phase), ``pi_error_by_phase`` (the same per
+phase k), ``pi_error_ideal_path`` (the median along x = x*(phi), where pi = f dx*/dphi), ``settings``. A
+reference on phase-normalised actions is scaled by the stride frequency f, as the controller scales it.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 HELP = "Step 1 and pi_ref on the simulated cohort against its ground truth (A_k, the patient's pi)"
+HELD_OUT = "S6"  # not in the shipped reference's cohort (S1-S5)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -49,9 +57,42 @@ def _nullspace(rows: np.ndarray) -> np.ndarray:
     return np.eye(2)[None] - a[:, :, None] * a[:, None, :]
 
 
+def _per_cycle(reference) -> bool:
+    return (getattr(reference, "metadata", None) or {}).get("actions", "velocity") == "phase"
+
+
+def pi_errors_visited(reference, trials: list[dict]) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """Per cadence (and per phase k): median over the samples of held-out healthy walks of
+    |N (pi_ref(x) - pi(x))| / |N pi(x)|, N from the true A_k, pi the patient's nullspace policy at the state
+    it visits (``sim.patient``: f dx*/dphi + K (x* - x) at the recorded phase; the limit-cycle patient's K
+    scales with f)."""
+    from sim.patient import NULLSPACE_GAIN
+    from sim.reference import NORMATIVE_CADENCE, healthy_curves
+
+    curves = healthy_curves()
+    total, by_phase = {}, {}
+    for d in trials:
+        f = float(d["cadence"]) / 120.0
+        phi, x = d["phase"], d["q"][:, :2]
+        gain = NULLSPACE_GAIN * (f / (NORMATIVE_CADENCE / 120.0) if d.get("policy") == "limit-cycle" else 1.0)
+        star = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
+        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * f + gain * (star - x)
+        N = _nullspace(d["A"][:, 0])
+        pr = reference.predict(x) * (f if _per_cycle(reference) else 1.0)
+        ratio = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1) / np.maximum(
+            np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
+        key = f"{float(d['cadence']):g}"
+        total[key] = float(np.median(ratio))
+        k = d["phase_k"][:, 0]
+        by_phase[key] = [float(np.median(ratio[k == phase])) for phase in range(3)]
+    return total, by_phase
+
+
 def pi_errors(reference, cadences) -> dict[str, float]:
     """Median over the healthy cycle of |N (pi_ref - pi)| / |N pi| with N from the foot task of each phase,
-    pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi)."""
+    pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi). A reference
+    learned on phase-normalised actions (rad per cycle) is scaled by the stride frequency f, as the
+    controller scales it."""
     from sim.world import subject_dynamics
     from exoctrl.control.constraints import FOOT_AXES
     from sim.reference import healthy_curves
@@ -63,10 +104,12 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     k = np.searchsorted(reference.phase_boundaries, phi, side="right") - 1
     rows = np.array([dyn.feet(np.array([h, kn, h, kn]))[1][0, FOOT_AXES[kk]] for (h, kn), kk in zip(x, k)])
     N = _nullspace(rows)
-    pr = reference.predict(x)
+    per_cycle = _per_cycle(reference)
     out = {}
     for cadence in cadences:
-        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * cadence / 120.0
+        f = cadence / 120.0  # strides per second
+        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * f
+        pr = reference.predict(x) * (f if per_cycle else 1.0)
         num = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1)
         den = np.maximum(np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
         out[f"{cadence:g}"] = float(np.median(num / den))
@@ -124,7 +167,7 @@ def run(args: argparse.Namespace) -> dict:
     subjects = ["S1"] if args.quick else ["S1", "S3"]
     cadences = (93.0, 119.0, 140.0) if args.quick else PAPER_CADENCES
     duration = 10.0 if args.quick else 20.0
-    specs = plan_cohort(subjects, cadences, 1, ["normal"], duration, seed=1, policy=args.policy)
+    specs = plan_cohort(subjects + [HELD_OUT], cadences, 1, ["normal"], duration, seed=1, policy=args.policy)
     with ProcessPoolExecutor(max_workers=max(1, args.processes)) as pool:
         trials = list(pool.map(_trial, specs))
     rows = []
@@ -132,37 +175,55 @@ def run(args: argparse.Namespace) -> dict:
         data = [d for s, d in trials if s == subject]
         x = np.concatenate([d["q"][:, :2] for d in data])
         u = np.concatenate([d["qd"][:, :2] for d in data])
-        uns = np.einsum("nij,nj->ni", _nullspace(np.concatenate([d["A"][:, 0] for d in data])), u)
+        stride_time = np.concatenate([np.full(len(d["q"]), 120.0 / float(d["cadence"])) for d in data])
+        nullspace = _nullspace(np.concatenate([d["A"][:, 0] for d in data]))
         k = np.concatenate([d["phase_k"][:, 0] for d in data])
         for phase in range(3):
             m = k == phase
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                comp = NullspaceComponent(random_state=0).fit(x[m], u[m])
-            err = np.mean(np.sum((comp.predict(x[m]) - uns[m]) ** 2, axis=1)) / np.mean(np.sum(uns[m] ** 2, axis=1))
-            rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": float(err),
-                         "identifiable": bool(comp.identifiable_)})
+            nupe, identifiable = {}, {}
+            for name, actions in (("phase", u * stride_time[:, None]), ("velocity", u)):
+                uns = np.einsum("nij,nj->ni", nullspace[m], actions[m])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    comp = NullspaceComponent(random_state=0).fit(x[m], actions[m])
+                nupe[name] = float(np.mean(np.sum((comp.predict(x[m]) - uns) ** 2, axis=1))
+                                   / np.mean(np.sum(uns**2, axis=1)))
+                identifiable[name] = bool(comp.identifiable_)
+            rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": nupe["phase"],
+                         "nupe_velocity": nupe["velocity"], "identifiable": identifiable["phase"]})
     reference = load_reference(args.reference)
+    held_out = [dict(d, policy=args.policy) for s, d in trials if s == HELD_OUT]
+    visited, visited_by_phase = pi_errors_visited(reference, held_out)
     calibration, sensitivity = calibration_errors(12.0 if args.quick else 24.0)
     return {"calibration": calibration, "calibration_sensitivity": sensitivity,
             "step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
-            "reference": str(args.reference), "pi_error": pi_errors(reference, cadences),
+            "step1_velocity_median_nupe": float(np.median([r["nupe_velocity"] for r in rows])),
+            "reference": str(args.reference), "pi_error": visited, "pi_error_by_phase": visited_by_phase,
+            "pi_error_ideal_path": pi_errors(reference, cadences),
             "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1,
                          "policy": args.policy}}
 
 
 def format_table(r: dict) -> str:
     lines = ["Step 1 (Eq. 5) on the simulated cohort vs the true N_k u (left leg, cadences pooled):",
-             f"{'subject':>8} {'phase':>5} {'samples':>8} {'NUPE':>8} identifiable"]
+             "(NUPE on phase-normalised actions, as `exoctrl learn` uses them; velocity: fitted on u)",
+             f"{'subject':>8} {'phase':>5} {'samples':>8} {'NUPE':>8} {'velocity':>8} identifiable"]
     for row in r["step1"]:
-        lines.append(f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} {row['identifiable']}")
-    lines.append(f"median NUPE {r['step1_median_nupe']:.3f} (1.0 = no better than predicting zero)")
+        lines.append(f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} "
+                     f"{row['nupe_velocity']:>8.3f} {row['identifiable']}")
+    lines.append(f"median NUPE {r['step1_median_nupe']:.3f} on phase-normalised actions, "
+                 f"{r['step1_velocity_median_nupe']:.3f} on velocities (1.0 = no better than predicting zero)")
     for method, errors in r["calibration"].items():
         lines.append(f"calibrated N_k ({method}) vs true A_k, angle error (deg), left then right legs: "
                      + " ".join(f"{e:.1f}" for e in errors))
     lines.append("nominal leg model (kinematic) vs segment-length error: "
                  + ", ".join(f"{e}: max {v['max']:.1f} mean {v['mean']:.1f} deg"
                              for e, v in r["calibration_sensitivity"].items()))
-    lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| along the healthy path: "
-                 + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error"].items()))
+    by_phase = r["pi_error_by_phase"]
+    lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| on the states {HELD_OUT} visits "
+                 "(phases 0/1/2): " + ", ".join(
+                     f"{c} steps/min {e:.2f} ({'/'.join(f'{v:.2f}' for v in by_phase[c])})"
+                     for c, e in r["pi_error"].items()))
+    lines.append("  along the ideal healthy path x*(phi): "
+                 + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error_ideal_path"].items()))
     return "\n".join(lines)

@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_bench_sim_ground_truth_prints_its_keys():
     proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "bench", "sim-ground-truth", "--quick", "--json"],
@@ -12,3 +14,38 @@ def test_bench_sim_ground_truth_prints_its_keys():
     assert len(r["step1"]) == 3 and all(row["n"] > 100 for row in r["step1"])
     assert set(r["pi_error"]) == {"93", "119", "140"}
     assert {len(v) for v in r["calibration"].values()} == {6}
+    assert set(r["pi_error_by_phase"]) == {"93", "119", "140"} and set(r["pi_error_ideal_path"]) == {"93", "119", "140"}
+    assert "step1_velocity_median_nupe" in r
+
+
+def test_pi_error_on_visited_states_is_zero_for_the_true_policy_and_scales_with_its_error():
+    """A walk exactly on x*(phi) at 119 steps/min: a per-cycle reference returning dx*/dphi has error 0, one
+    returning 1.1 dx*/dphi has 0.1 in every phase; a velocity reference must carry the stride frequency."""
+    import numpy as np
+
+    from exoctrl.bench.sim_ground_truth import pi_errors_visited
+    from sim.reference import healthy_curves
+
+    curves = healthy_curves()
+    phi = np.linspace(0.0, 1.0, 400, endpoint=False)
+    x = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
+    dxdphi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)])
+    angle = np.where(phi < 0.5, 0.3, np.where(phi < 0.73, 1.2, 0.4))
+    rows = np.column_stack([np.cos(angle), np.sin(angle)])
+    trial = {"cadence": 119.0, "phase": phi, "q": np.column_stack([x, x]), "A": np.stack([rows, rows], axis=1),
+             "phase_k": np.column_stack([np.searchsorted([0.0, 0.5, 0.73], phi, side="right") - 1] * 2)}
+
+    class Reference:
+        def __init__(self, actions, values):
+            self.metadata, self.values = {"actions": actions}, values
+
+        def predict(self, X):
+            np.testing.assert_array_equal(X, x)
+            return self.values
+
+    f = 119.0 / 120.0
+    for reference, expected in ((Reference("phase", dxdphi), 0.0), (Reference("phase", 1.1 * dxdphi), 0.1),
+                                (Reference("velocity", f * dxdphi), 0.0), (Reference("velocity", dxdphi), 1 / f - 1)):
+        total, by_phase = pi_errors_visited(reference, [trial])
+        assert total["119"] == pytest.approx(expected, abs=1e-9)
+        assert by_phase["119"] == pytest.approx([expected] * 3, abs=1e-9)

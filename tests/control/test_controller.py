@@ -536,7 +536,7 @@ def test_nullspace_controller_with_a_learned_reference():
     ref = learn_reference(data.X, data.U, data.groups, phase_boundaries=data.phase_boundaries, n_basis=20,
                           policy_n_basis=30, random_state=0)
     cons = PhaseConstraints(data.A[0, :, 0])
-    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0)
+    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0, deadband_scale=1.0)
     ctl = nullspace_controller(ref, cons, cfg, estimator=ClockPhaseEstimator(1.0, ref.phase_boundaries), limits=WIDE)
     assert ctl.correction.deadband == pytest.approx(list(ref.nullspace_spread))
     q = np.array([0.3, 0.5, 0.2, 0.7])

@@ -184,7 +184,7 @@ def test_the_controller_scales_a_phase_normalised_reference_by_the_stride_freque
             return pi_cycle * self.scale
 
     constraints = PhaseConstraints.from_angles([0.3, 1.0, 0.2])
-    config = AssistConfig(gain=(2.0,))
+    config = AssistConfig(gain=(2.0,), deadband_scale=1.0)
     f = 1.4  # strides per second
     sensors = Sensors(q=np.array([0.2, 0.4, -0.1, 0.3]), qd=np.array([0.5, -1.0, 2.0, 0.1]),
                       contact=np.array([1.0, 0.0]))
