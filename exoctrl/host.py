@@ -135,6 +135,7 @@ class DeviceHost:
                                  "i_cal": 0, "thread": None, "result": None, "error": None, "bus_error": None}
         counts = {"ticks": 0, "footswitch_stale": 0, "watchdog_recoveries": 0, "host_watchdog_events": 0}
         last_wd = [0] * n_joints
+        fb_buf = host.feedback(0.0)  # filled in place each tick
         healthy = [0.0]  # time since feedback fresh with a watchdog fault pending (s)
         timeout = self.config.feedback_timeout
         stale_stop = self.stale_stop
@@ -162,7 +163,7 @@ class DeviceHost:
             t = clock()
             counts["ticks"] += 1
             self.drain(t)
-            fb = host.feedback(t)
+            fb = host.feedback(t, fb_buf)
             faults = fb.faults.tolist()
             # drive watchdog events seen by the host, and recovery once feedback is fresh again
             wd_pending = False

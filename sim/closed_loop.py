@@ -230,6 +230,7 @@ class ClosedLoop:
         timeout = self.can.feedback_timeout
         recover_after = int(round(WATCHDOG_RECOVERY_DELAY / dt))
         healthy, recoveries = 0, 0
+        fb = host.feedback(0.0)  # filled in place each tick
         interrupted = False
         wall0 = time.perf_counter()
         try:
@@ -240,8 +241,10 @@ class ClosedLoop:
                     patient.set_cadence(want)
                     cadence = want
                 self.host_rx.poll(t)
-                fb = host.feedback(t)
-                if np.any(fb.faults & FAULT_WATCHDOG) and np.all(fb.age <= timeout):
+                host.feedback(t, fb)
+                # a drive's watchdog tripped, and every joint's feedback is fresh again (four values: plain Python)
+                if (any(f & FAULT_WATCHDOG for f in fb.faults.tolist())
+                        and all(a <= timeout for a in fb.age.tolist())):
                     healthy += 1
                     if healthy >= recover_after:
                         host.clear_faults(t)

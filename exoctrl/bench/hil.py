@@ -16,8 +16,9 @@ interface over Unix stream sockets, no server process).
 
 The patient process plays the drives' firmware, which on the device runs on its own microcontroller: it runs
 under SCHED_FIFO (``--drive-priority``, default 50) so that other processes on the shared machine cannot hold
-it off a CPU; ``--drive-priority 0`` measures it as an ordinary process. The host is an ordinary process
-unless ``--host-priority`` is given.
+it off a CPU; ``--drive-priority 0`` measures it as an ordinary process. The host runs under SCHED_FIFO too
+(``--host-priority``, default 40), as a device runs its control loop: an ordinary host stalled by other jobs
+for more than 10 ms trips the drives before it is killed.
 
 The machine's load average is recorded beside each figure (the 2-core machine is shared). Benchmarks
 measure; they never assert.
@@ -49,9 +50,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drive-priority", type=int, default=50,
                         help="SCHED_FIFO priority of the patient process, which plays the drives' firmware "
                              "(default 50; 0 = an ordinary process)")
-    parser.add_argument("--host-priority", type=int, default=0,
-                        help="SCHED_FIFO priority of exoctrl run (default 0: an ordinary process, as exoctrl run's "
-                             "own default)")
+    parser.add_argument("--host-priority", type=int, default=40,
+                        help="SCHED_FIFO priority of exoctrl run, as on the device (default 40, below the drives; "
+                             "0 = an ordinary process, exoctrl run's own default)")
     parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
 
 

@@ -87,12 +87,13 @@ COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "dupl
             "clamped_commands", "host_safe_events")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class JointFeedback:
     """Latest accepted feedback per joint (``JOINTS`` order) at time ``t``. ``age`` = t - receive time
     (inf before the first frame); ``timestamp`` = the frame's own (hardware / simulated) timestamp;
     ``faults`` = FAULT_* bits; ``status`` = "ok" | "stale" | "no-feedback" | "fault" per joint;
-    ``safe`` = the host is commanding its safe state; ``counters`` = totals since start."""
+    ``safe`` = the host is commanding its safe state; ``counters`` = totals since start (a copy, or the
+    bus's live dict when :meth:`JointBus.feedback` filled this object in place)."""
 
     t: float
     position: np.ndarray
@@ -227,13 +228,22 @@ class JointBus(ClockedListener):
         self.counters["accepted"] += 1
 
     # ------------------------------------------------------------------ state
-    def feedback(self, t: float) -> JointFeedback:
+    def feedback(self, t: float, out: JointFeedback | None = None) -> JointFeedback:
+        """The latest accepted feedback at time ``t``: a new :class:`JointFeedback`, or ``out`` (one an
+        earlier call returned) filled in place, so that a tick allocates no arrays; its ``counters`` is then
+        this bus's live dict."""
         with self._lock:
             ages = [t - r for r in self._rx_time]
             status = tuple(self._status(j, a) for j, a in enumerate(ages))
-            return JointFeedback(t, np.array(self._pos), np.array(self._vel), np.array(self._tau),
-                                 np.array(self._temp), np.array(ages), np.array(self._hw_ts),
-                                 np.array(self._faults, dtype=np.int64), status, self._safe, dict(self.counters))
+            if out is None:
+                return JointFeedback(t, np.array(self._pos), np.array(self._vel), np.array(self._tau),
+                                     np.array(self._temp), np.array(ages), np.array(self._hw_ts),
+                                     np.array(self._faults, dtype=np.int64), status, self._safe, dict(self.counters))
+            out.t, out.status, out.safe, out.counters = t, status, self._safe, self.counters
+            out.position[:], out.velocity[:], out.torque[:] = self._pos, self._vel, self._tau
+            out.temperature[:], out.age[:], out.timestamp[:] = self._temp, ages, self._hw_ts
+            out.faults[:] = self._faults
+            return out
 
     @property
     def faults(self) -> np.ndarray:

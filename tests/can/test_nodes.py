@@ -366,3 +366,20 @@ def test_the_same_loop_on_socketcan_vcan():
     finally:
         hb.shutdown()
         db.shutdown()
+
+
+def test_feedback_filled_in_place_equals_a_fresh_one(buses):
+    loop = Loop(buses)
+    buf = loop.host.feedback(0.0)
+    arrays = [buf.position, buf.velocity, buf.torque, buf.temperature, buf.age, buf.timestamp, buf.faults]
+    for k in range(30):
+        loop.step(v=0.3 * math.sin(k / 5))
+        t = loop.k * DT
+        loop.rx.poll(t)
+        fb = loop.host.feedback(t)
+        assert loop.host.feedback(t, buf) is buf
+        for name in ("position", "velocity", "torque", "temperature", "age", "timestamp", "faults"):
+            np.testing.assert_array_equal(getattr(buf, name), getattr(fb, name), err_msg=name)
+        assert (buf.t, buf.status, buf.safe, buf.counters) == (fb.t, fb.status, fb.safe, fb.counters)
+    reused = [buf.position, buf.velocity, buf.torque, buf.temperature, buf.age, buf.timestamp, buf.faults]
+    assert all(a is b for a, b in zip(arrays, reused))  # filled, never replaced: no allocation per tick
