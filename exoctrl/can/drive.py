@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 from exoctrl.can.config import CanConfig, NodeConfig
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.protocols import FAULT_ESTOP, FAULT_WATCHDOG, PROTOCOLS  # the latched faults, as the host sees them
-from exoctrl.can.transport import ClockedListener, SyncDispatcher
+from exoctrl.can.transport import ClockedListener, SyncDispatcher, frame
 from exoctrl.errors import InputError
 from exoctrl.joints import JointLimits
 
@@ -229,8 +229,7 @@ class DriveProtocol(ClockedListener):
 
     def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
         try:
-            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                                      is_fd=self._fd, bitrate_switch=self._fd, timestamp=t), timeout=0)
+            self.bus.send(frame(arbitration_id, data, self._fd, t), timeout=0)
             self.counters["frames_tx"] += 1
         except can.CanError:
             self.counters["bus_errors"] += 1

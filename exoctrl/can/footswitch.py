@@ -15,7 +15,7 @@ import threading
 import can
 
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
-from exoctrl.can.transport import ClockedListener
+from exoctrl.can.transport import ClockedListener, frame
 from exoctrl.errors import InputError
 
 FOOTSWITCH_COUNTERS = ("accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync")
@@ -91,8 +91,7 @@ class FootSwitchSender:
         self._counter = (self._counter + 1) % self._layout.counter_modulo
         data = self._layout.encode_seq((int(bool(left)), int(bool(right)), self._counter), self.frame_id)
         try:
-            self.bus.send(can.Message(arbitration_id=self.frame_id, data=data, is_extended_id=False, is_fd=self._fd,
-                                      bitrate_switch=self._fd, timestamp=t), timeout=0)
+            self.bus.send(frame(self.frame_id, data, self._fd, t), timeout=0)
             self.sent += 1
         except can.CanError:
             self.errors += 1

@@ -31,7 +31,7 @@ from exoctrl.can.config import CanConfig
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.protocols import (  # noqa: F401  (the fault bits, re-exported: the host's terms)
     FAULT_CLAMPED, FAULT_DRIVE_ERROR, FAULT_ESTOP, FAULT_REJECTED, FAULT_WATCHDOG, PROTOCOLS)
-from exoctrl.can.transport import ClockedListener
+from exoctrl.can.transport import ClockedListener, frame
 from exoctrl.control.types import Mode  # the drive modes: one enum for the controller and the frames
 from exoctrl.joints import JOINTS, limit_arrays
 
@@ -57,29 +57,6 @@ def _vector(x: ArrayLike, n: int) -> list[float]:
     if len(out) != n:
         raise ValueError(f"expected {n} values (one per joint in {JOINTS}), got {len(out)}")
     return out
-
-
-_new = object.__new__
-_Message = can.Message
-
-
-def _frame(arbitration_id: int, data: bytes, fd: bool, t: float) -> can.Message:
-    """``can.Message(arbitration_id=, data=, is_extended_id=False, is_fd=fd, bitrate_switch=fd, timestamp=t)``,
-    the same attributes set directly (the constructor's argument handling costs more than the frame)."""
-    m = _new(_Message)
-    m.timestamp = t
-    m.arbitration_id = arbitration_id
-    m.is_extended_id = False
-    m.is_remote_frame = False
-    m.is_error_frame = False
-    m.channel = None
-    m.is_fd = fd
-    m.is_rx = True
-    m.bitrate_switch = fd
-    m.error_state_indicator = False
-    m.data = bytearray(data)
-    m.dlc = len(data)
-    return m
 
 
 COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync",
@@ -274,7 +251,7 @@ class JointBus(ClockedListener):
 
     # ------------------------------------------------------------------ transmission
     def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
-        msg = _frame(arbitration_id, data, self._fd, t)
+        msg = frame(arbitration_id, data, self._fd, t)
         try:
             self.bus.send(msg, timeout=0)
         except can.CanError:

@@ -51,6 +51,30 @@ def open_bus(config: Mapping[str, Any]) -> can.BusABC:
                          f"{config.get('channel')!r}: {exc}") from exc
 
 
+_new = object.__new__
+_Message = can.Message
+
+
+def frame(arbitration_id: int, data: bytes, fd: bool, t: float) -> can.Message:
+    """``can.Message(arbitration_id=, data=, is_extended_id=False, is_fd=fd, bitrate_switch=fd, timestamp=t)``,
+    the same attributes set directly (the constructor's argument handling costs more than the frame): every
+    standard-id frame the host and the drives send."""
+    m = _new(_Message)
+    m.timestamp = t
+    m.arbitration_id = arbitration_id
+    m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.is_fd = fd
+    m.is_rx = True
+    m.bitrate_switch = fd
+    m.error_state_indicator = False
+    m.data = bytearray(data)
+    m.dlc = len(data)
+    return m
+
+
 class ClockedListener(can.Listener):
     """A listener that knows the receive time of the frame it is handed: ``now()`` is the simulated
     time in synchronous mode and the ``clock`` callable (default ``time.time``) in real time."""
