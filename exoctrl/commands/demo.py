@@ -19,10 +19,10 @@ DEMO_SCENARIO = {
     "seed": 0,
     "patient": {"subject": "S6", "pathology": "ankle-mass", "severity": 1.0},
     "treadmill": {"cadence": 106.0},
-    # boundary_fade 0.05 (the library's default is 0.02): with gain 3 the correction near a phase boundary
-    # is too large for the rate limit to bring to ~0 within a 2 % fade, and the tick where A_k turns is
-    # infeasible (15 one-tick QP failures in 30 s, all at heel strikes; 0 with 0.05; README, QP failures)
-    "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3, "boundary_fade": 0.05},
+    # the library's defaults (gain 1, deadband 2 x the reference's healthy band), chosen on held-out runs
+    # (README, Findings); the demo's former gain 3 / deadband 0.3 halved APD but not gps_own (-9 %), had 3
+    # one-tick QP failures and sat at the torque limit 3.5 % of the time
+    "controller": {"kind": "nullspace"},
 }
 
 
