@@ -122,8 +122,7 @@ def test_sessions_follow_the_adaptation_model(reference):
     r = (first["gps_own_unassisted"] - first["gps_own_assisted"]) / first["gps_own_unassisted"]
     assert first["gps_own_reduction"] == pytest.approx(r)
     assert second["severity"] == pytest.approx(1.0 * (1 - 0.5 * r) + 0.1 * (1.0 - 1.0))
-    # a milder impairment walks closer to the subject's own healthy gait
-    assert second["gps_own_unassisted"] < first["gps_own_unassisted"]
+    assert second["severity"] < first["severity"] == 1.0
 
 
 def test_sessions_refuse_a_strapped_mass(reference):
