@@ -255,13 +255,13 @@ def _run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callabl
 
 
 def importance_plot(study: optuna.Study, path: Path) -> Path | None:
-    """Optuna's parameter-importance figure (PED-ANOVA: no scikit-learn needed); None when the study cannot
-    say (fewer than 2 parameters or finished trials, or no spread)."""
+    """Optuna's parameter-importance figure (fANOVA, Optuna's default evaluator, seeded so a rerun draws the
+    same figure); None when the study cannot say (fewer than 2 parameters or finished trials, or no spread)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from optuna.importance import PedAnovaImportanceEvaluator
+    from optuna.importance import FanovaImportanceEvaluator
     from optuna.visualization.matplotlib import plot_param_importances
 
     done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -269,7 +269,7 @@ def importance_plot(study: optuna.Study, path: Path) -> Path | None:
         return None
     try:
         with _quiet():  # every objective, each the way its study direction says is better
-            ax = plot_param_importances(study, evaluator=PedAnovaImportanceEvaluator())
+            ax = plot_param_importances(study, evaluator=FanovaImportanceEvaluator(seed=0))
     except (ValueError, RuntimeError, ZeroDivisionError):
         return None
     ax.figure.tight_layout()

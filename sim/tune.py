@@ -552,9 +552,35 @@ def run_job(job: Job) -> dict[str, Any]:
 def sweep(config: TuneConfig, out_dir: str | Path, *, backend: str = "local", workers: int | None = None,
           address: str | None = None, storage: str | None = None, quiet: bool = True,
           on_trial: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Run the study of ``config`` (resuming it from ``storage``, default ``out_dir/study.db``) on
-    ``backend``, then score, plot and recommend. Bad storage or backend input raises InputError before any
-    trial runs. Returns the trials, the Pareto set, the recommendation and what was run / reused."""
+    """Run (or resume) the study of ``config``, then score, plot and recommend.
+
+    Parameters
+    ----------
+    config : TuneConfig
+        The search.
+    out_dir : str or Path
+        Folder of the outputs and of the default storage ``study.db``.
+    backend, workers, address : str, int or None, str or None
+        Where the runs execute (``sim.tune_backends.open_backend``).
+    storage : str or None
+        Study database URL; None: ``sqlite:///out_dir/study.db``.
+    quiet : bool
+        No progress bar.
+    on_trial : callable or None
+        Called with each trial's number once it is told (tests interrupt there).
+
+    Returns
+    -------
+    dict
+        ``backend``, ``search``, ``storage``, ``study``, ``trials`` (one row per finished trial, see
+        ``score``), ``best`` (the recommended row or None), ``pareto``, ``trials_run``, ``trials_reused``,
+        ``trials_stale``, ``selection_rule``, ``outputs``, ``seconds``.
+
+    Raises
+    ------
+    InputError
+        Bad scenario, storage or backend input, before any trial runs.
+    """
     from sim import study as st
     from sim.tune_backends import open_backend
 

@@ -116,8 +116,8 @@ class RayBackend:
             kwargs["_node_ip_address"] = "127.0.0.1"
         try:
             with _env(no_probe):
-                if address is None:
-                    ray.init(num_cpus=workers or os.cpu_count() or 1, **kwargs)
+                if address is None:  # "local": a new cluster even when `ray start` left one running
+                    ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, **kwargs)
                 else:
                     ray.init(address=address, **kwargs)
         except (ConnectionError, ValueError, RuntimeError) as exc:

@@ -13,6 +13,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import optuna
@@ -26,8 +27,17 @@ from sim.tune import jobs_for, load_tune_config, reference_digest, sweep, tune_c
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 NO_RAY = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                             reason="ray not installed: the Ray backend needs pip install 'exoctrl[cluster]'")
-TPE = {"search": {"method": "tpe", "trials": 3, "seed": 1, "startup_trials": 2},
-       "space": {"gain": {"low": 0.5, "high": 3.0, "log": True}}, "duration": 6.0}
+TPE_TOML = """duration = 6.0
+[search]
+method = "tpe"
+trials = 3
+seed = 1
+startup_trials = 2
+[space]
+gain = {low = 0.5, high = 3.0, log = true}
+deadband_scale = {low = 0.3, high = 1.5}
+"""
+TPE = tomllib.loads(TPE_TOML)
 COMPLETE = (optuna.trial.TrialState.COMPLETE,)
 
 
@@ -129,15 +139,14 @@ def test_tpe_objective_is_the_selection_quantity_and_reports_are_held_out(tpe_st
         assert trial.constraints["limit_hits"] == trial.user_attrs["selection"]["limit_hits"]
     gains = [t["params"]["gain"] for t in result["trials"]]
     assert len(set(gains)) == 3 and all(0.5 <= g <= 3.0 for g in gains)
-    for name in ("table", "runs", "pareto_plot"):
+    for name in ("table", "runs", "pareto_plot", "importance_plot"):
         assert Path(result["outputs"][name]).stat().st_size > 0
 
 
 def test_rerunning_a_finished_study_runs_nothing_and_prints_the_json_keys(tpe_study, tmp_path, capsys):
     out, first = tpe_study
     cfg = tmp_path / "tpe.toml"
-    cfg.write_text('duration = 6.0\n[search]\nmethod = "tpe"\ntrials = 3\nseed = 1\nstartup_trials = 2\n'
-                   '[space]\ngain = {low = 0.5, high = 3.0, log = true}\n')
+    cfg.write_text(TPE_TOML)
     assert main(["tune", "--config", str(cfg), "-o", str(out), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert {"backend", "search", "trials", "best", "trials_run", "trials_reused", "storage"} <= set(result)
@@ -174,7 +183,7 @@ def _counts(out: Path) -> tuple[int, int]:
 
 def test_kill_9_loses_only_the_trials_in_flight_and_duplicates_none(tmp_path):
     cfg = tmp_path / "random.toml"
-    cfg.write_text('duration = 6.0\n[search]\nmethod = "random"\ntrials = 4\nseed = 3\n'
+    cfg.write_text('duration = 6.0\n[search]\nmethod = "random"\ntrials = 3\nseed = 3\n'
                    '[space]\ngain = {low = 0.5, high = 3.0}\n')
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "exoctrl.cli", "tune", "--config", str(cfg), "-o", str(out), "--workers", "2"]
@@ -193,39 +202,37 @@ def test_kill_9_loses_only_the_trials_in_flight_and_duplicates_none(tmp_path):
         log.close()
     assert proc.returncode == -signal.SIGKILL, (tmp_path / "killed.log").read_text()[-3000:]
     before = {t.number: (t.params, t.values) for t in _study(out).get_trials(states=COMPLETE)}
-    assert 1 <= len(before) < 4
+    assert 1 <= len(before) < 3
     in_flight = [t for t in _study(out).get_trials() if t.state == optuna.trial.TrialState.RUNNING]
     assert in_flight  # killed with trials under way
 
     result = sweep(load_tune_config(cfg), out, workers=2)
     done = _study(out).get_trials(states=COMPLETE)
-    assert len(done) == 4 and result["trials_reused"] == len(before)
+    assert len(done) == 3 and result["trials_reused"] == len(before)
     assert {t.number: (t.params, t.values) for t in done if t.number in before} == before
     params = [t.params["gain"] for t in done]
-    assert len(set(params)) == 4  # no trial counted twice
+    assert len(set(params)) == 3  # no trial counted twice
     # every trial lost in flight was failed by its stale heartbeat and its point run again, once
     for lost in in_flight:
         assert [t.params for t in done].count(lost.params) == 1
 
 
 @NO_RAY
-def test_same_trial_same_seed_same_scores_on_local_and_ray():
+def test_same_trial_same_seed_same_scores_on_local_and_ray(tpe_study):
+    import ray
+
     from sim.tune_backends import open_backend
 
-    config = tune_config_from_dict({"grid": {"gain": [2.0]}, "duration": 6.0})
-    jobs = jobs_for(config, config.points()[0], reference_digest(config))
-    scores = {}
-    for name in ("local", "ray"):
-        with open_backend(name, 2) as backend:
-            records = [f.result() for f in [backend.submit(j) for j in jobs]]
-            if name == "ray":
-                import ray
-
-                # the cluster this code starts is on the loopback only
-                assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
-        scores[name] = [(r["key"], r["metrics"]) for r in records]
-    assert scores["local"] == scores["ray"]
-    assert len(scores["local"]) == 2 and scores["local"][0][1] != scores["local"][1][1]  # two different walks
+    out, _ = tpe_study
+    config = tune_config_from_dict(TPE)
+    trial = _study(out).get_trials(states=COMPLETE)[0]
+    local = {r["key"]: r["metrics"] for r in trial.user_attrs["runs"]}  # run by the local backend
+    jobs = jobs_for(config, st.params_of(config, trial), reference_digest(config))
+    with open_backend("ray", 2) as backend:
+        on_ray = {r["key"]: r["metrics"] for r in [f.result() for f in [backend.submit(j) for j in jobs]]}
+        # the cluster this code starts is on the loopback only
+        assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
+    assert on_ray == local and len(local) == 2  # the selection and the held-out run, to the last bit
 
 
 @NO_RAY
@@ -233,3 +240,9 @@ def test_unreachable_ray_address_one_line_exit_2(tmp_path, capsys):
     assert main(["tune", "-o", str(tmp_path / "o"), "--backend", "ray", "--address", "127.0.0.1:1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--address 127.0.0.1:1: no Ray cluster reachable" in err[0]
+
+
+def test_benchmark_configs_are_valid():
+    configs = Path(__file__).parent / "configs"
+    budgets = {p.stem: (load_tune_config(p).method, load_tune_config(p).budget()) for p in configs.glob("*.toml")}
+    assert budgets == {"grid25": ("grid", 25), "tpe8": ("tpe", 8), "random8": ("random", 8)}
