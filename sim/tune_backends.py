@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from concurrent.futures import Future
 from typing import Any, Protocol
 
-from exoctrl.errors import InputError
+from exoctrl.errors import ExoctrlError, InputError
 
 BACKENDS = ("local", "ray")
 _LOOPBACK_HOSTS = ("localhost", "auto")
@@ -124,6 +124,10 @@ class RayBackend:
             raise InputError(f"--address {address or 'local'}: cannot start or join Ray: "
                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
         self._ray = ray
+        if local and (nodes := {n["NodeManagerAddress"] for n in ray.nodes()}) != {"127.0.0.1"}:
+            ray.shutdown()  # ray was imported before the variable above was set: refuse rather than leave lo
+            raise ExoctrlError(f"Ray put this machine's nodes on {sorted(nodes)}, not 127.0.0.1: start exoctrl "
+                               "with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 or before importing ray")
         self.workers = workers or int(ray.cluster_resources().get("CPU", 1))
         from sim.tune import run_job
 

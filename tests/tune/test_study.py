@@ -112,7 +112,7 @@ def test_study_of_older_code_is_not_reused(tmp_path):
     digest = reference_digest(config)
     old = optuna.create_study(storage=storage, study_name=st.study_name(config, digest), direction="maximize")
     old.add_trial(optuna.create_trial(  # a trial whose runs were computed by other simulation code
-        value=10.0, params={"gain": 1.0}, distributions=st.distributions(config),
+        value=10.0, params={"gain": 1.0, "deadband_scale": 1.0}, distributions=st.distributions(config),
         user_attrs={"runs": [{"code": {"files": ["sim/patient.py"], "digest": "0" * 64}}]}))
     study, skipped = st.load_study(config, storage, digest)
     assert skipped == 1 and study.study_name == f"{old.study_name}.1" and not study.trials
@@ -219,8 +219,6 @@ def test_kill_9_loses_only_the_trials_in_flight_and_duplicates_none(tmp_path):
 
 @NO_RAY
 def test_same_trial_same_seed_same_scores_on_local_and_ray(tpe_study):
-    import ray
-
     from sim.tune_backends import open_backend
 
     out, _ = tpe_study
@@ -230,6 +228,8 @@ def test_same_trial_same_seed_same_scores_on_local_and_ray(tpe_study):
     jobs = jobs_for(config, st.params_of(config, trial), reference_digest(config))
     with open_backend("ray", 2) as backend:
         on_ray = {r["key"]: r["metrics"] for r in [f.result() for f in [backend.submit(j) for j in jobs]]}
+        import ray  # after the backend: it sets what ray reads on import
+
         # the cluster this code starts is on the loopback only
         assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
     assert on_ray == local and len(local) == 2  # the selection and the held-out run, to the last bit
