@@ -66,7 +66,14 @@ def display_url(url: str) -> str:
 
 
 def open_storage(url: str) -> RDBStorage:
-    """The study database at ``url`` (created when new), with heartbeats and retry of lost trials."""
+    """The study database at ``url`` (created when new), with heartbeats and retry of lost trials.
+
+    Raises
+    ------
+    InputError
+        The URL cannot be opened (bad URL, missing driver, unreachable server, unwritable path), named with
+        its password masked.
+    """
     try:
         with _quiet():
             return RDBStorage(url, heartbeat_interval=HEARTBEAT, grace_period=GRACE,
@@ -97,7 +104,13 @@ def distributions(config: Any) -> dict[str, BaseDistribution]:
 
 
 def params_of(config: Any, trial: FrozenTrial | optuna.Trial) -> dict[str, Any]:
-    """The trial's gain point with list values decoded, keys in the config's order."""
+    """The trial's gain point, keys in the config's order.
+
+    Returns
+    -------
+    dict
+        ``AssistConfig`` field -> value, per-phase lists decoded from their categorical JSON text.
+    """
     table = config.grid if config.method == "grid" else config.space
     point = {}
     for key, spec in table.items():
@@ -134,7 +147,22 @@ def study_name(config: Any, reference_digest: str) -> str:
 
 
 def load_study(config: Any, storage: RDBStorage, reference_digest: str) -> tuple[optuna.Study, int]:
-    """The study to continue (or a new one) and how many finished trials older code made (not reused)."""
+    """The study to continue, or a new one.
+
+    Parameters
+    ----------
+    config : sim.tune.TuneConfig
+    storage : optuna.storages.RDBStorage
+    reference_digest : str
+        Part of the study's name (``study_name``).
+
+    Returns
+    -------
+    study : optuna.Study
+        With the method's sampler; for a grid, every point enqueued once.
+    skipped : int
+        Finished trials of older simulation code, in studies of the same name not reused.
+    """
     from sim.tune import stale
 
     base = study_name(config, reference_digest)
@@ -170,10 +198,30 @@ def _finished(trial: FrozenTrial) -> bool:
 def run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callable[[dict[str, Any]], list[Any]],
               *, quiet: bool = True, on_trial: Callable[[int], None] | None = None) -> tuple[set[int], int]:
     """Ask, run and tell trials until ``config.budget()`` of them are finished (with any other driver of the
-    same study). Returns the numbers of the trials finished here and how many finished trials were reused.
+    same study).
 
     New trials are asked while fewer runs than ``backend.workers`` are in flight, so a trial's runs spread
-    over the workers. ``on_trial(number)`` is called after each trial is told (tests interrupt there)."""
+    over the workers.
+
+    Parameters
+    ----------
+    study : optuna.Study
+    config : sim.tune.TuneConfig
+    backend : sim.tune_backends.Backend
+    jobs_for : callable
+        Gain point -> its runs (``sim.tune.Job``).
+    quiet : bool
+        No progress bar.
+    on_trial : callable or None
+        Called with each trial's number after it is told (tests interrupt there).
+
+    Returns
+    -------
+    ran : set of int
+        Numbers of the trials finished here.
+    reused : int
+        Finished trials found in the study at the start.
+    """
     with _quiet():
         return _run_study(study, config, backend, jobs_for, quiet=quiet, on_trial=on_trial)
 

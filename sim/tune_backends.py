@@ -148,7 +148,22 @@ class RayBackend:
 
 @contextlib.contextmanager
 def open_backend(name: str, workers: int | None, address: str | None = None) -> Iterator[Backend]:
-    """The named backend, closed (in-flight runs abandoned) on leaving the block."""
+    """The named backend, closed (in-flight runs abandoned) on leaving the block.
+
+    Parameters
+    ----------
+    name : str
+        ``local`` or ``ray``.
+    workers : int or None
+        Runs at a time; None: all cores (local, a new Ray cluster) or the joined cluster's CPUs.
+    address : str or None
+        Ray only: ``auto`` or ``HOST:PORT`` of a running cluster; None: start one on 127.0.0.1.
+
+    Raises
+    ------
+    InputError
+        Unknown backend, ``address`` without ray, Ray not installed, an unreachable address.
+    """
     if name not in BACKENDS:
         raise InputError(f"--backend {name!r}: not one of {', '.join(BACKENDS)}")
     if address is not None and name != "ray":
