@@ -58,7 +58,8 @@ class DeviceHost:
     """See the module docstring. ``clock``: monotonic seconds (``time.perf_counter``)."""
 
     def __init__(self, bus: can.BusABC, config: CanConfig, messages: MessageSet, *, period: float = 0.001,
-                 spin: float = 0.0, priority: int = 0, stale_stop: float = 0.5, recovery_delay: float = 0.02, safe_ticks: int = 20,
+                 spin: float = 0.0, priority: int = 0, stale_stop: float = 0.5, recovery_delay: float = 0.02,
+                 safe_ticks: int = 20,
                  log: Any = None, status: TextIO | None = None, status_every: float = 1.0) -> None:
         self.bus, self.config, self.messages = bus, config, messages
         self.host = JointBus(bus, config, messages=messages)
@@ -288,10 +289,18 @@ class DeviceHost:
                 self.log.poll(t)
             time.sleep(self.period)
         t = clock()
+        log = self.log
+        before = log.frames if log is not None else 0
         host.estop(t)
-        if self.log is not None:
-            time.sleep(0.02)
-            self.log.poll(clock())
+        if log is not None:
+            # the log's own bus gets the E-stop back through the bus (a bridge relays it late on a loaded
+            # machine): record until it is in the log, 1 s at most
+            estop_id, deadline = self.messages.frame_id("EStop"), clock() + 1.0
+            while True:
+                time.sleep(0.01)
+                log.poll(clock())
+                if log.recorded_since(before, estop_id) or clock() > deadline:
+                    break
 
     def _status_line(self, phase: str, cmd: Any, fb: Any, counts: dict) -> None:
         st = self.loop.stats

@@ -30,11 +30,16 @@ from numpy.typing import ArrayLike
 from exoctrl.can.config import CanConfig
 from exoctrl.can.messages import FrameError, MessageSet, Sequence, default_message_set
 from exoctrl.can.protocols import (  # noqa: F401  (the fault bits, re-exported: the host's terms)
-    FAULT_CLAMPED, FAULT_DRIVE_ERROR, FAULT_ESTOP, FAULT_REJECTED, FAULT_WATCHDOG, PROTOCOLS)
+    FAULT_CLAMPED,
+    FAULT_DRIVE_ERROR,
+    FAULT_ESTOP,
+    FAULT_REJECTED,
+    FAULT_WATCHDOG,
+    PROTOCOLS,
+)
 from exoctrl.can.transport import ClockedListener, frame
 from exoctrl.control.types import Mode  # the drive modes: one enum for the controller and the frames
 from exoctrl.joints import JOINTS, limit_arrays
-
 
 LATCHED_FAULTS = FAULT_WATCHDOG | FAULT_ESTOP | FAULT_DRIVE_ERROR
 

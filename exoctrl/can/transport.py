@@ -261,6 +261,12 @@ class BusLog:
 
     on_message_received = _record  # as a listener of a notifier thread
 
+    def recorded_since(self, frames: int, arbitration_id: int) -> bool:
+        """Whether a frame on ``arbitration_id`` was recorded after the log's first ``frames`` frames (looked
+        for in the chunk not yet handed to the writer: a just-sent frame's echo)."""
+        start = max(0, self._n - (self.frames - frames))
+        return bool(np.any(self._id[start:self._n] == arbitration_id))
+
     def _flush(self) -> None:
         """Hand the recorded chunk to the writer and start a new one."""
         n = self._n

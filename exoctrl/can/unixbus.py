@@ -19,7 +19,6 @@ the shared 2-core machine that server was a third busy process (see ``exoctrl be
 
 from __future__ import annotations
 
-import errno
 import itertools
 import os
 import select

@@ -21,14 +21,15 @@ Guarantees (whatever the input), checked by the hypothesis property test:
   flagged and counted; the guard still applies, so a set-point the patient's motion pushes beyond a limit is
   clipped (FAULT_LIMIT_GUARD) even though that may exceed the rate limit: limits first.
 Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (Mode.DAMPING: set-point 0,
-safe_damping, no feed-forward; the CAN layer's own safe command); phase lost (for a correction that needs the phase) -> zero correction. Each is flagged
+safe_damping, no feed-forward; the CAN layer's own safe command); phase lost (for a correction that needs the phase)
+-> zero correction. Each is flagged
 in ``Commands.faults`` and counted; the next good tick recovers by itself.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -101,7 +102,8 @@ class Controller:
         self.boundaries = tuple(estimator.boundaries)
         wanted = getattr(correction, "phase_boundaries", None)
         if wanted is not None and tuple(wanted) != self.boundaries:
-            raise InputError(f"phase estimator boundaries {self.boundaries} differ from the correction's {tuple(wanted)}")
+            raise InputError(f"phase estimator boundaries {self.boundaries} differ from the correction's "
+                             f"{tuple(wanted)}")
         # the hot path works on Python floats: 4-element numpy operations cost more than they save
         inv_dt = 1.0 / cfg.dt
         self._inv_dt = inv_dt

@@ -8,8 +8,8 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -98,7 +98,8 @@ class RealTimeLoop:
         """Ask the loop to stop after the current tick (thread- and signal-safe)."""
         self._stop = reason
 
-    def run(self, tick: Callable[[float], bool | None], n_ticks: int | None = None, duration: float | None = None) -> LoopStats:
+    def run(self, tick: Callable[[float], bool | None], n_ticks: int | None = None,
+            duration: float | None = None) -> LoopStats:
         self._stop = None
         limit = math.inf if n_ticks is None else int(n_ticks)
         if duration is not None:

@@ -18,7 +18,8 @@ a cycle for the right leg. Estimators reuse one ``PhaseEstimate`` instance (no p
 from __future__ import annotations
 
 import math
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -81,7 +82,8 @@ class EventPhaseEstimator:
     is ignored (contact chatter); ``lost_factor``: no strike for ``lost_factor`` periods -> not valid;
     ``use_opposite``: at the right heel strike the phase is the opposite-contact fraction learned online
     (starts at 0.5), which halves the extrapolation horizon: a phase behind it jumps forward, one ahead
-    of it slows down to reach 1 when the next left strike is due (never backwards); ``threshold`` contact level counted as ground;
+    of it slows down to reach 1 when the next left strike is due (never backwards); ``threshold`` contact level
+    counted as ground;
     ``min_off`` (s): a strike counts only after the foot was off the ground that long (switch bounce).
     """
 
@@ -222,7 +224,7 @@ class PhasePortraitEstimator:
         self.reset()
 
     @classmethod
-    def from_template(cls, hip: np.ndarray, use_table: bool = True, **kwargs) -> "PhasePortraitEstimator":
+    def from_template(cls, hip: np.ndarray, use_table: bool = True, **kwargs) -> PhasePortraitEstimator:
         """Offset (and monotone map) from a template hip curve sampled uniformly over one cycle starting at
         heel strike (rad or deg: only its shape matters)."""
         hip = np.asarray(hip, dtype=float)
@@ -383,12 +385,13 @@ class AdaptiveOscillatorEstimator:
         self.boundaries = check_phase_boundaries(boundaries)
         self.joint, self.offset, self.harmonics = int(joint), float(offset), int(harmonics)
         self.nu, self.eta, self.omega0, self.lock_time = float(nu), float(eta), float(omega0), float(lock_time)
-        self.min_stride, self.max_stride, self.min_amplitude = float(min_stride), float(max_stride), float(min_amplitude)
+        self.min_stride, self.max_stride = float(min_stride), float(max_stride)
+        self.min_amplitude = float(min_amplitude)
         self.estimate = PhaseEstimate()
         self.reset()
 
     @classmethod
-    def from_template(cls, hip: np.ndarray, **kwargs) -> "AdaptiveOscillatorEstimator":
+    def from_template(cls, hip: np.ndarray, **kwargs) -> AdaptiveOscillatorEstimator:
         """Offset = phase of the first harmonic (as a sine) at heel strike of a template hip curve sampled
         uniformly over one cycle from heel strike."""
         hip = np.asarray(hip, dtype=float)

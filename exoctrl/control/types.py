@@ -102,7 +102,7 @@ class Commands:
     error_norm: np.ndarray = field(default_factory=lambda: np.zeros(2))
     qp_status: int = QP_SKIPPED
 
-    def copy(self) -> "Commands":
+    def copy(self) -> Commands:
         return Commands(
             self.mode.copy(), self.velocity.copy(), self.damping.copy(), self.torque_ff.copy(), self.faults,
             self.delta_u.copy(), self.phase, self.k.copy(), self.error_norm.copy(), self.qp_status,

@@ -98,6 +98,26 @@ def test_close_is_idempotent_and_atomic(tmp_path):
     assert list(can.LogReader(str(tmp_path / "run.blf"))) == []
 
 
+def test_recorded_since_finds_a_frame_only_after_the_mark(tmp_path):
+    cfg = {"interface": "exoctrl-sim", "channel": f"log-{next(_channels)}"}
+    log = BusLog(cfg, tmp_path / "run.asc", chunk=8, background=False)
+    bus = open_bus(cfg)
+    try:
+        send = lambda aid: bus.send(can.Message(arbitration_id=aid, data=b"\x01", is_extended_id=False))  # noqa: E731
+        for aid in (0x000, 0x181, 0x182):
+            send(aid)
+        log.poll(0.0)
+        mark = log.frames
+        assert not log.recorded_since(mark, 0x000)  # the earlier E-stop does not count
+        for aid in (0x183, 0x184, 0x000):
+            send(aid)
+        log.poll(0.0)
+        assert log.recorded_since(mark, 0x000) and not log.recorded_since(mark, 0x181)
+    finally:
+        bus.shutdown()
+        log.close()
+
+
 def test_ctrl_c_keeps_the_log(tmp_path):
     """An interrupted closed-loop run keeps every frame up to the interruption in the log."""
     from sim.closed_loop import ClosedLoop

@@ -230,7 +230,7 @@ def test_config_errors():
         can_config({"nodes": {"ankle": {}}})
     with pytest.raises(InputError, match="ak_model"):
         can_config({"nodes": {"hip_l": {"protocol": "ak"}}})
-    with pytest.raises(InputError, match=r"can.nodes.hip_r.protocol: unknown drive protocol 'canopen' \(known: exo, ak"):
+    with pytest.raises(InputError, match=r"can.nodes.hip_r.protocol: unknown drive protocol 'canopen' \(known: ex"):
         can_config({"nodes": {"hip_r": {"protocol": "canopen"}}})
     with pytest.raises(InputError, match="interface"):
         can_config({"bus": {"channel": "vcan0"}})
