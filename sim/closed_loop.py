@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from exoctrl.can.host import FAULT_WATCHDOG, JointBus
 from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
 from exoctrl.control import types as ctl
 from exoctrl.control.config import AssistConfig
-from exoctrl.control.constraints import PhaseConstraints
+from exoctrl.control.constraints import ConstraintModel, LegChainConstraints, PhaseConstraints
 from exoctrl.control.controller import Controller, nullspace_controller
 from exoctrl.control.corrections import PathTracking, TemplateTracking, Transparent
 from exoctrl.control.phase import EventPhaseEstimator, PhaseEstimator
@@ -114,7 +115,7 @@ def healthy_template(n_points: int = 100) -> np.ndarray:
 
 
 def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
-                     constraints: PhaseConstraints | None = None, cadence: float = 106.0,
+                     constraints: ConstraintModel | None = None, cadence: float = 106.0,
                      estimator: PhaseEstimator | None = None) -> Controller:
     """The controller of a scenario: ``nullspace`` (needs ``reference`` and ``constraints``), ``template``
     (impedance to the healthy template in time, at ``cadence``), ``path`` (Lokomat-style path control) or
@@ -163,7 +164,7 @@ class ClosedLoop:
     """
 
     def __init__(self, scenario: Scenario, *, reference: Any = None, controller: str | None = None,
-                 constraints: PhaseConstraints | None = None, can_log: str | Path | None = None) -> None:
+                 constraints: ConstraintModel | None = None, can_log: str | Path | None = None) -> None:
         self.scenario = s = scenario
         self.kind = controller or s.controller
         gains = dict(s.gains)
@@ -209,7 +210,7 @@ class ClosedLoop:
             if self.log is not None:
                 self.log.close()
 
-    def __enter__(self) -> "ClosedLoop":
+    def __enter__(self) -> ClosedLoop:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -330,16 +331,17 @@ def watchdog_report(trace: Trace, silences: list[tuple[float, float]], timeout: 
 
 def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method: str = "kinematic",
                           subject: str = "S1", settle: float = 2.0, subsample: int = 10,
-                          random_state: int = 0, segment_length_error: float | None = None) -> PhaseConstraints:
+                          random_state: int = 0, segment_length_error: float | None = None) -> PhaseConstraints | LegChainConstraints:
     """The patient's constraint row a_k per leg and phase from an unassisted walk in the device, using only
     what the controller measured (joint angles, velocities, its own phase estimate).
 
     ``method="kinematic"`` (default): the task of each phase is known (stance: ankle moves with the belt;
-    pre/initial swing: clearance; terminal swing: placement), so a_k is the mean unit row of the ankle
-    Jacobian over the samples in phase k, from the device's own planar leg model with the subject's
+    pre/initial swing: clearance; terminal swing: placement), so a_k(x) is the unit row of the ankle
+    Jacobian at the leg's current state, from the device's own planar leg model with the subject's
     *nominal* anthropometry (``sim.anthropometry.nominal_leg_chain``: measured leg length, Winter's segment
-    ratios, a ``segment_length_error``, default 5 %; ``PhaseConstraints.from_leg_chain``), never the
-    simulator's model of the subject.
+    ratios, a ``segment_length_error``, default 5 %; ``LegChainConstraints``, whose ``rows_`` are the phase
+    means over the walk), never the simulator's model of the subject. The walk only checks that every phase
+    was seen.
     ``method="simulator-model"``: the same with the simulator's own Pinocchio model of the subject (exact
     segment lengths): what a device cannot have; kept to measure the cost of the nominal model.
     ``method="algorithm2"``: the seed paper's way, Eq. 5 then Eq. 8 on the walk (Algorithm 2 steps 3-4);
@@ -357,8 +359,8 @@ def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method
         from sim.anthropometry import DEFAULT_SEGMENT_ERROR, nominal_leg_chain
 
         error = DEFAULT_SEGMENT_ERROR if segment_length_error is None else segment_length_error
-        return PhaseConstraints.from_leg_chain(nominal_leg_chain(subject, error), trace.q[idx],
-                                               trace.phase_est[idx], boundaries)
+        return LegChainConstraints.from_walk(nominal_leg_chain(subject, error), trace.q[idx],
+                                             trace.phase_est[idx], boundaries)
     if method != "simulator-model":
         raise InputError(f"calibration method {method!r}: use 'kinematic', 'algorithm2' or 'simulator-model'")
     from sim.world import subject_dynamics

@@ -23,6 +23,7 @@ from exoctrl.control.types import FAULT_LIMIT_GUARD
 from exoctrl.gait import GaitTrial, PreprocessConfig, prepare_trial
 from exoctrl.gait.indices import CYCLE_POINTS, cycle_grid, gait_profile_score, gait_variable_scores, resample_cycle
 from exoctrl.joints import JOINTS, limit_arrays
+from exoctrl.kinematics import nullspace
 from sim.closed_loop import RunResult, Trace
 from sim.metrics import heel_strikes
 
@@ -132,11 +133,18 @@ def projections_from_rows(rows: np.ndarray) -> np.ndarray:
     return np.eye(2)[None] - rows[:, :, None] * rows[:, None, :]
 
 
-def stride_table(result: RunResult, reference: Any, rows: np.ndarray,
+def left_leg_rows(constraints: Any) -> Any:
+    """What :func:`stride_table` takes as the left leg's constraints: a state-dependent model
+    (``LegChainConstraints``) as it is, constant rows as their left leg's (K, 2)."""
+    return constraints if getattr(constraints, "chains", None) is not None else constraints.rows_[0]
+
+
+def stride_table(result: RunResult, reference: Any, rows: Any,
                  own: np.ndarray | None = None) -> list[dict[str, Any]]:
     """One entry per complete left stride: start time (s), cadence (steps/min), step length (m, left heel
     strike; ``step_length_right`` at the right heel strike in the stride), hip and knee range of motion
-    (deg), APD (Eq. 9 with the left leg's calibrated N_k, ``rows`` (K, 2)), exo torque RMS (N m, and per
+    (deg), APD (Eq. 9 with the left leg's calibrated N_k: ``rows`` (K, 2) constant rows, or the controller's
+    ``LegChainConstraints``, whose N(x) is taken at every sample), exo torque RMS (N m, and per
     joint), ``torque_saturation``, whether assistance was active (any correction that stride), swing times
     (s), ``swing_touchdowns`` (both feet, in the stride) and ``gps_own`` / ``gps_normative`` (deg: the
     stride's left cycle and the right cycle starting in it against ``own`` (101, 4), the subject's healthy
@@ -145,11 +153,22 @@ def stride_table(result: RunResult, reference: Any, rows: np.ndarray,
     if heel_strikes(trace.time, trace.contact[:, 0]).size < 2:
         return []  # not one complete stride (e.g. a run stopped early)
     leg = _left_leg_series(trace, tuple(reference.phase_boundaries))
-    N = projections_from_rows(rows)
-    err = leg.u - reference.predict(leg.x)
-    ns = np.einsum("nij,nj->ni", N[leg.phase], err)
-    sq = (ns**2).sum(axis=1)
+    chains = getattr(rows, "chains", None)
+    if chains is not None:  # state-dependent rows (LegChainConstraints): the controller's own N(x) per sample
+        N = nullspace(chains[0].task_rows(leg.x, leg.phase, rows.axes))
+        n_phases = rows.n_phases
+    else:
+        N = projections_from_rows(rows)[leg.phase]
+        n_phases = len(rows)
     hs_idx = heel_strikes(trace.time, trace.contact[:, 0])
+    actions = leg.u
+    if (getattr(reference, "metadata", None) or {}).get("actions") == "phase":
+        # a reference on phase-normalised actions: u x the stride's own duration (rad per cycle)
+        stride_time = np.diff(trace.time[hs_idx])
+        actions = leg.u * stride_time[leg.cycle][:, None]
+    err = actions - reference.predict(leg.x)
+    ns = np.einsum("nij,nj->ni", N, err)
+    sq = (ns**2).sum(axis=1)
     ev = [foot_events(trace, 0), foot_events(trace, 1)]
     hs_r = ev[1]["heel_strikes"]
     touch = np.concatenate([ev[0]["touchdowns"], ev[1]["touchdowns"]])
@@ -174,7 +193,7 @@ def stride_table(result: RunResult, reference: Any, rows: np.ndarray,
             "knee_rom": float(np.degrees(np.ptp(leg.x[m, 1]))),
             "apd": float(sq[m].mean() / reference.variance),
             "apd_per_phase": [float(sq[m & (leg.phase == k)].mean() / reference.variance)
-                              if np.any(m & (leg.phase == k)) else None for k in range(len(rows))],
+                              if np.any(m & (leg.phase == k)) else None for k in range(n_phases)],
             "torque_rms": float(np.sqrt(np.mean(trace.torque[seg] ** 2))),
             "torque_rms_by_joint": _torque_by_joint(trace.torque[seg]),
             "torque_saturation": _saturation(trace.torque[seg]),

@@ -21,7 +21,7 @@ from typing import Any, Callable
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
 from sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
-from sim.outcomes import changes, stride_table, summarise
+from sim.outcomes import changes, left_leg_rows, stride_table, summarise
 from sim.scenario import Scenario
 
 DEFAULT_REFERENCE = Path(str(files("exoctrl") / "data" / "reference.exo"))
@@ -77,7 +77,7 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
             own = healthy_mean_curves(scenario)
         except KeyboardInterrupt:
             stopped = True
-    strides = {name: stride_table(run, reference, rows.rows_[0], own) if rows is not None else []
+    strides = {name: stride_table(run, reference, left_leg_rows(rows), own) if rows is not None else []
                for name, run in runs.items()}
     summaries = {name: summarise(run, strides[name], settle=SETTLE, own=own) for name, run in runs.items()}
     report: dict[str, Any] = {

@@ -277,7 +277,7 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
     the patient's N_k calibrated from the walk itself (the host's calibration is not known here)."""
     from exoctrl.errors import InputError
     from sim.closed_loop import calibrate_constraints
-    from sim.outcomes import stride_table, summarise
+    from sim.outcomes import left_leg_rows, stride_table, summarise
     from sim.rehab import SETTLE
 
     result = RunResult(scenario=scenario, controller="hil", trace=trace, controller_stats={},
@@ -297,7 +297,7 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
     try:
         rows = calibrate_constraints(cal, tuple(reference.phase_boundaries), subject=scenario.subject,
                                      settle=min(SETTLE, 1.0), segment_length_error=scenario.segment_length_error)
-        strides = stride_table(result, reference, rows.rows_[0], own)
+        strides = stride_table(result, reference, left_leg_rows(rows), own)
     except (InputError, ValueError, IndexError):
         strides = []
     settle = SETTLE if trace.n * 0.001 > SETTLE + 2 else 0.0

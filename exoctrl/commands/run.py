@@ -65,8 +65,11 @@ def reference_digest(scenario) -> str:
 
 def load_calibration(path: str, scenario, reference, digest: str):
     """The rows of a saved calibration; :class:`InputError` for another subject, reference or format."""
-    from exoctrl.control.constraints import PhaseConstraints
+    import numpy as np
+
+    from exoctrl.control.constraints import LegChainConstraints, PhaseConstraints
     from exoctrl.errors import InputError
+    from exoctrl.kinematics import LegChain
 
     try:
         data = json.loads(Path(path).read_text())
@@ -81,9 +84,14 @@ def load_calibration(path: str, scenario, reference, digest: str):
     if tuple(data.get("boundaries", ())) != tuple(reference.phase_boundaries):
         raise InputError(f"{path}: phase boundaries {data.get('boundaries')} differ from the reference's")
     try:
+        if "leg_chains" in data:  # the kinematic calibration: rows of the current state, from these chains
+            chains = [LegChain(c["thigh_length"], c["shank_length"], c["pelvic_tilt"]) for c in data["leg_chains"]]
+            model = LegChainConstraints(chains)
+            model.rows_ = np.asarray(data["rows"], dtype=float)
+            return model
         return PhaseConstraints(data["rows"])
     except (KeyError, ValueError, TypeError) as exc:
-        raise InputError(f"{path}: rows: {exc}") from None
+        raise InputError(f"{path}: rows or leg_chains: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -142,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
         atomic_write(path, json.dumps({"format": CALIBRATION_FORMAT, "subject": scenario.subject,
                                        "reference": str(scenario.reference), "reference_sha256": digest,
                                        "boundaries": list(boundaries), "method": "kinematic", "walk_s": walk,
-                                       "rows": rows.rows_.tolist()}, indent=2))
+                                       "rows": rows.rows_.tolist(),
+                                       "leg_chains": [c.as_dict() for c in rows.chains]}, indent=2))
         saved["path"] = str(path)
         return make(kind, rows)
 

@@ -15,6 +15,7 @@ projection (Eq. 2).
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
@@ -189,6 +190,50 @@ def _walk_phases(q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float
                 raise ValueError(f"calibration: leg {leg} phase {phase} has {n} samples (< {min_samples})")
         phases.append(k)
     return q, phases
+
+
+class LegChainConstraints:
+    """Known tasks, rows of the current state: per tick and leg the unit row d(ankle axes[k]) / d(hip, knee)
+    of the device's planar leg model (``exoctrl.kinematics.LegChain``, or a (left, right) pair) at the leg's
+    measured (hip, knee), as ``learn --constraints kinematic`` computes them per sample. The row turns within
+    a phase (most in pre/initial swing, where a constant per-phase row is up to 10 deg off), so a constant
+    row lets task-space velocity into the nullspace error. ``rows_`` (2, K, 2) are the phase-mean rows of a
+    calibration walk when built by :meth:`from_walk`, for reports and APD (zeros otherwise). No allocation
+    per tick."""
+
+    def __init__(self, chain, axes: Sequence[int] = FOOT_AXES) -> None:
+        chains = tuple(chain) if isinstance(chain, (tuple, list)) else (chain, chain)
+        if len(chains) != 2:
+            raise ValueError("LegChainConstraints: one chain, or a (left, right) pair")
+        self.chains = chains
+        self.axes = tuple(int(a) for a in axes)
+        if any(a not in (0, 1) for a in self.axes):
+            raise ValueError(f"LegChainConstraints: axes must be 0 (horizontal) or 1 (vertical), got {axes}")
+        self.n_phases = len(self.axes)
+        self._geometry = [(c.thigh, c.shank, c.pelvic_tilt) for c in chains]
+        self.rows_ = np.zeros((2, self.n_phases, 2))
+
+    @classmethod
+    def from_walk(cls, chain, q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+                  axes: Sequence[int] = FOOT_AXES, min_samples: int = 20) -> "LegChainConstraints":
+        """The model with ``rows_`` set to the phase-mean rows over a walk (``PhaseConstraints.from_leg_chain``)."""
+        model = cls(chain, axes)
+        model.rows_ = PhaseConstraints.from_leg_chain(chain, q, fraction, boundaries, axes, min_samples).rows_
+        return model
+
+    def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
+        for leg, k in ((0, k_left), (1, k_right)):
+            thigh, shank, tilt = self._geometry[leg]
+            t = float(q[2 * leg]) - tilt
+            s = t - float(q[2 * leg + 1])
+            if self.axes[k] == 0:  # d(ankle x): l_t cos t + l_s cos s, -l_s cos s
+                a0, a1 = thigh * math.cos(t) + shank * math.cos(s), -shank * math.cos(s)
+            else:  # d(ankle z): l_t sin t + l_s sin s, -l_s sin s
+                a0, a1 = thigh * math.sin(t) + shank * math.sin(s), -shank * math.sin(s)
+            norm = math.sqrt(a0 * a0 + a1 * a1)
+            if norm > 1e-12:
+                a0, a1 = a0 / norm, a1 / norm
+            out[2 * leg], out[2 * leg + 1] = a0, a1
 
 
 class CallableConstraints:

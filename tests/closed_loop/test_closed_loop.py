@@ -6,7 +6,7 @@ import pytest
 from exoctrl.control.types import FAULT_NONFINITE
 from exoctrl.joints import limit_arrays
 from sim.closed_loop import ClosedLoop, calibrate_constraints
-from sim.outcomes import limit_hits, stride_table, summarise
+from sim.outcomes import left_leg_rows, limit_hits, stride_table, summarise
 from sim.rehab import load_reference
 from sim.scenario import scenario_from_dict
 
@@ -67,12 +67,15 @@ def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, referenc
     assert np.all(np.abs(10.0 * run.trace.delta_u) <= lim["torque_max"] + 1e-9)
     over = np.any(np.abs(run.trace.torque_demand) > lim["torque_max"] + 1e-9, axis=1)
     assert hits["torque"] == int(over.sum())
-    # the correction lies in each leg's nullspace: its component along the left leg's constraint row is ~0
+    # the correction lies in each leg's nullspace: its component along the left leg's constraint row (the
+    # leg chain's task row at that tick's joint angles) is ~0; the controller saw the angles through the CAN
+    # encoding, so the row it used differs from the one at the true angles by < 0.06 deg
     k = np.searchsorted(BOUNDARIES, run.trace.phase_est, side="right") - 1
-    along = np.einsum("ni,ni->n", rows.rows_[0][k], run.trace.delta_u[:, :2])
-    assert np.max(np.abs(along)) < 1e-6
-    base = summarise(unassisted, stride_table(unassisted, reference, rows.rows_[0]))
-    assisted = summarise(run, stride_table(run, reference, rows.rows_[0]))
+    d = run.trace.delta_u[:, :2]
+    along = np.einsum("ni,ni->n", rows.chains[0].task_rows(run.trace.q[:, :2], k), d)
+    assert np.max(np.abs(along) / np.maximum(np.linalg.norm(d, axis=1), 1e-12)) < 1e-3
+    base = summarise(unassisted, stride_table(unassisted, reference, left_leg_rows(rows)))
+    assisted = summarise(run, stride_table(run, reference, left_leg_rows(rows)))
     assert assisted["apd"] < base["apd"]
     assert abs(assisted["cadence"] - base["cadence"]) / base["cadence"] < 0.02
 
