@@ -19,9 +19,8 @@ DEMO_SCENARIO = {
     "seed": 0,
     "patient": {"subject": "S6", "pathology": "ankle-mass", "severity": 1.0},
     "treadmill": {"cadence": 106.0},
-    # the library's defaults (gain 1, deadband 2 x the reference's healthy band), chosen on held-out runs
-    # (README, Findings); the demo's former gain 3 / deadband 0.3 halved APD but not gps_own (-9 %), had 3
-    # one-tick QP failures and sat at the torque limit 3.5 % of the time
+    # the library's defaults (gain 1, deadband = the reference's healthy band), chosen on held-out runs
+    # (README, Findings)
     "controller": {"kind": "nullspace"},
 }
 

@@ -28,10 +28,10 @@ class AssistConfig:
     Assist-as-needed
       gain [-] = (1.0,): K per phase k (one value: all phases); target correction = K_k e (rad/s per rad/s).
       deadband [rad/s] = None: per-phase deadband on |e| per leg; None: deadband_scale * the reference's
-        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 2: chosen on held-out
-        runs (S7, seed 3, 20 s; README "Choosing the defaults"): with the band of the shipped reference the
-        healthy walker's torque RMS falls from 1.5-1.8 N m (scale 1) to 1.0-1.2 N m, and no scale or gain
-        tried moved gps_own of the ankle-mass or stiff-knee patient by more than 3 %.
+        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 1: chosen on held-out
+        runs (S7, seed 3, 20 s; README "Closed-loop results"): of scales 1 and 2 and gains 1 and 3, scale 1
+        with gain 1 reduced gps_own most (-5 % ankle mass, -5 % stiff knee) with no limit hit, no QP failure
+        and 0.5-0.7 N m torque RMS on the healthy walker; gain 3 hit the torque limit and failed QPs.
       forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
         - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
       forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.
@@ -55,7 +55,7 @@ class AssistConfig:
     solver: str = "osqp"
     gain: tuple[float, ...] = (1.0,)
     deadband: tuple[float, ...] | None = None
-    deadband_scale: float = 2.0
+    deadband_scale: float = 1.0
     forgetting: bool = False
     forget_tau: float = 5.0
     growth: float = 0.4
