@@ -79,8 +79,10 @@ class Dynamics:
         self._idx4 = np.array([self.model.joints[self.model.getJointId(j)].idx_q for j in JOINTS])
         self._foot = {leg: self.model.getFrameId(f"foot_{s}") for leg, s in _LEG_SUFFIX.items()}
         self._thigh = {leg: self.model.getFrameId(f"thigh_{s}") for leg, s in _LEG_SUFFIX.items()}
-        self._leg_cols = {leg: np.ix_([0, 2], [self.model.joints[self.model.getJointId(JOINTS[k])].idx_v
-                                               for k in LEGS[leg]]) for leg in _LEG_SUFFIX}
+        self._leg_cols = {
+            leg: np.ix_([0, 2], [self.model.joints[self.model.getJointId(JOINTS[k])].idx_v for k in LEGS[leg]])
+            for leg in _LEG_SUFFIX
+        }
 
     # -- state handling -------------------------------------------------------------------------
     def full_q(self, q: np.ndarray) -> np.ndarray:

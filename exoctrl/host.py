@@ -57,10 +57,22 @@ MakeController = Callable[[CalibrationData], Any]
 class DeviceHost:
     """See the module docstring. ``clock``: monotonic seconds (``time.perf_counter``)."""
 
-    def __init__(self, bus: can.BusABC, config: CanConfig, messages: MessageSet, *, period: float = 0.001,
-                 spin: float = 0.0, priority: int = 0, stale_stop: float = 0.5, recovery_delay: float = 0.02,
-                 safe_ticks: int = 20,
-                 log: Any = None, status: TextIO | None = None, status_every: float = 1.0) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: CanConfig,
+        messages: MessageSet,
+        *,
+        period: float = 0.001,
+        spin: float = 0.0,
+        priority: int = 0,
+        stale_stop: float = 0.5,
+        recovery_delay: float = 0.02,
+        safe_ticks: int = 20,
+        log: Any = None,
+        status: TextIO | None = None,
+        status_every: float = 1.0,
+    ) -> None:
         self.bus, self.config, self.messages = bus, config, messages
         self.host = JointBus(bus, config, messages=messages)
         self.feet = FootSwitches(messages, timeout=config.feedback_timeout)
@@ -94,8 +106,11 @@ class DeviceHost:
         """Listen (sending nothing) until every drive's heartbeat arrived; returns the seconds it took.
         Raises :class:`InputError` naming the drives missing after ``timeout`` s (and any heartbeat heard
         from a node id that is not configured: a drive answering with the wrong node id)."""
-        expected = {n.node_id: n.joint for n in self.config.nodes
-                    if PROTOCOLS[n.protocol].ids(self.messages, n, self.config.ak_master_id).heartbeat is not None}
+        expected = {
+            n.node_id: n.joint
+            for n in self.config.nodes
+            if PROTOCOLS[n.protocol].ids(self.messages, n, self.config.ak_master_id).heartbeat is not None
+        }
         hb_base = self.messages.frame_id("Heartbeat", 0)
         seen: set[int] = set()
         t0 = self.clock()
@@ -118,8 +133,9 @@ class DeviceHost:
                 raise InputError(f"can: no heartbeat in {timeout:g} s from {', '.join(missing)}{extra}")
 
     # ------------------------------------------------------------------ the run
-    def run(self, controller: Any, *, duration: float | None = None,
-            calibration: tuple[float, MakeController] | None = None) -> dict[str, Any]:
+    def run(
+        self, controller: Any, *, duration: float | None = None, calibration: tuple[float, MakeController] | None = None
+    ) -> dict[str, Any]:
         """Run until SIGINT / SIGTERM / ``duration`` / a safety stop; returns the summary (see
         ``exoctrl run --json``). ``calibration=(seconds, make)``: ``controller`` runs the first ``seconds``
         (an unassisted walk: pass a transparent controller), recording what it measured; then
@@ -129,11 +145,27 @@ class DeviceHost:
         sensors = ctl.Sensors()
         cal_s, make = calibration if calibration is not None else (0.0, None)
         n_cal = int(round(cal_s / self.period)) if make is not None else 0
-        rec = {"time": np.zeros(n_cal), "q": np.zeros((n_cal, n_joints)), "qd": np.zeros((n_cal, n_joints)),
-               "phase_est": np.zeros(n_cal), "phase_valid": np.zeros(n_cal, bool),
-               "faults": np.zeros(n_cal, np.int64)} if n_cal else None
-        state: dict[str, Any] = {"controller": controller, "phase": "calibrating" if n_cal else "assisting",
-                                 "i_cal": 0, "thread": None, "result": None, "error": None, "bus_error": None}
+        rec = (
+            {
+                "time": np.zeros(n_cal),
+                "q": np.zeros((n_cal, n_joints)),
+                "qd": np.zeros((n_cal, n_joints)),
+                "phase_est": np.zeros(n_cal),
+                "phase_valid": np.zeros(n_cal, bool),
+                "faults": np.zeros(n_cal, np.int64),
+            }
+            if n_cal
+            else None
+        )
+        state: dict[str, Any] = {
+            "controller": controller,
+            "phase": "calibrating" if n_cal else "assisting",
+            "i_cal": 0,
+            "thread": None,
+            "result": None,
+            "error": None,
+            "bus_error": None,
+        }
         counts = {"ticks": 0, "footswitch_stale": 0, "watchdog_recoveries": 0, "host_watchdog_events": 0}
         last_wd = [0] * n_joints
         fb_buf = host.feedback(0.0)  # filled in place each tick
@@ -243,12 +275,19 @@ class DeviceHost:
             self.status.flush()
         host_status = host.status()
         ctrl_stats = state["controller"].stats()
-        faults = {k: int(ctrl_stats.get(k, 0)) for k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed",
-                                                        "limit_guard")}
+        faults = {
+            k: int(ctrl_stats.get(k, 0))
+            for k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")
+        }
         c = host.counters
-        faults.update({"frames_rejected": int(c["rejected"]) + int(feet.counters["rejected"]),
-                       "host_safe_events": int(c["host_safe_events"]), "send_errors": int(c["send_errors"]),
-                       "footswitch_stale_ticks": counts["footswitch_stale"]})
+        faults.update(
+            {
+                "frames_rejected": int(c["rejected"]) + int(feet.counters["rejected"]),
+                "host_safe_events": int(c["host_safe_events"]),
+                "send_errors": int(c["send_errors"]),
+                "footswitch_stale_ticks": counts["footswitch_stale"],
+            }
+        )
         ms = lambda us: round(us / 1000.0, 4)  # noqa: E731
         return {
             "ticks": stats.ticks,
@@ -306,9 +345,11 @@ class DeviceHost:
         st = self.loop.stats
         n_faults = int(self.host.counters["rejected"]) + counts["footswitch_stale"]
         worst = [s for s in fb.status if s != "ok"]
-        line = (f"exoctrl run: {phase:<11} ticks {counts['ticks']:>7}  "
-                f"overruns {st.overruns:>5}  phase {cmd.phase:5.2f}  faults {n_faults:>4}  watchdog "
-                f"{counts['host_watchdog_events']:>2}  drives {'ok' if not worst else ','.join(sorted(set(worst)))}")
+        line = (
+            f"exoctrl run: {phase:<11} ticks {counts['ticks']:>7}  "
+            f"overruns {st.overruns:>5}  phase {cmd.phase:5.2f}  faults {n_faults:>4}  watchdog "
+            f"{counts['host_watchdog_events']:>2}  drives {'ok' if not worst else ','.join(sorted(set(worst)))}"
+        )
         end = "\r" if getattr(self.status, "isatty", lambda: False)() else "\n"
         self.status.write(line + end)
         self.status.flush()
@@ -332,6 +373,7 @@ def known_interface(config: dict[str, Any]) -> None:
     """:class:`InputError` for an interface name python-can does not know (before anything is opened)."""
     name = config.get("interface")
     if name not in can.interfaces.VALID_INTERFACES:
-        raise InputError(f"can.bus: unknown python-can interface {name!r} (known: "
-                         f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
-
+        raise InputError(
+            f"can.bus: unknown python-can interface {name!r} (known: "
+            f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})"
+        )

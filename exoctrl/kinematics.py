@@ -19,8 +19,8 @@ vertical velocity (toe clearance), terminal swing the horizontal velocity (foot 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -67,13 +67,15 @@ class LegChain:
         ratio = self.thigh / self.shank
         lo, hi = THIGH_SHANK_RATIO_RANGE
         if not lo <= ratio <= hi:
-            raise InputError(f"thigh_length / shank_length = {ratio:.3g} is outside {lo}-{hi}: "
-                             f"thigh {self.thigh:g} m, shank {self.shank:g} m")
+            raise InputError(
+                f"thigh_length / shank_length = {ratio:.3g} is outside {lo}-{hi}: "
+                f"thigh {self.thigh:g} m, shank {self.shank:g} m"
+            )
         if not (math.isfinite(self.pelvic_tilt) and abs(self.pelvic_tilt) < math.radians(45)):
             raise InputError(f"pelvic_tilt must be within +-45 deg (rad), got {self.pelvic_tilt!r}")
 
     @classmethod
-    def from_height(cls, height: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> "LegChain":
+    def from_height(cls, height: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> LegChain:
         """Anthropometric default chain from body height (Winter's fractions).
 
         Parameters
@@ -98,7 +100,7 @@ class LegChain:
         return cls(THIGH_FRACTION * height, SHANK_FRACTION * height, pelvic_tilt)
 
     @classmethod
-    def from_leg_length(cls, leg_length: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> "LegChain":
+    def from_leg_length(cls, leg_length: float, pelvic_tilt: float = NORMATIVE_PELVIC_TILT) -> LegChain:
         """Split a hip-to-ankle length into thigh and shank by Winter's fractions.
 
         Parameters
@@ -144,8 +146,11 @@ class LegChain:
         dict of str to float
             ``thigh_length``, ``shank_length`` (m) and ``pelvic_tilt`` (rad), e.g. for a calibration file.
         """
-        return {"thigh_length": float(self.thigh), "shank_length": float(self.shank),
-                "pelvic_tilt": float(self.pelvic_tilt)}
+        return {
+            "thigh_length": float(self.thigh),
+            "shank_length": float(self.shank),
+            "pelvic_tilt": float(self.pelvic_tilt),
+        }
 
     def ankle(self, x: np.ndarray) -> np.ndarray:
         """Ankle position relative to the hip.
@@ -166,8 +171,9 @@ class LegChain:
             If the last axis of ``x`` is not of length 2.
         """
         h, s = self._angles(x)
-        return np.stack([self.thigh * np.sin(h) + self.shank * np.sin(s),
-                         -self.thigh * np.cos(h) - self.shank * np.cos(s)], axis=-1)
+        return np.stack(
+            [self.thigh * np.sin(h) + self.shank * np.sin(s), -self.thigh * np.cos(h) - self.shank * np.cos(s)], axis=-1
+        )
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Jacobian ``d(ankle x, z) / d(hip, knee)`` at leg states ``x`` (..., 2), shape (..., 2, 2).
@@ -210,8 +216,9 @@ class LegChain:
         rows = np.take_along_axis(jac, axes_arr[k][..., None, None], axis=-2)[..., 0, :]
         return unit_rows(rows)
 
-    def phase_rows(self, x: np.ndarray, phase: np.ndarray, n_phases: int | None = None,
-                   axes: Sequence[int] = FOOT_AXES) -> np.ndarray:
+    def phase_rows(
+        self, x: np.ndarray, phase: np.ndarray, n_phases: int | None = None, axes: Sequence[int] = FOOT_AXES
+    ) -> np.ndarray:
         """One constant task row per phase: the normalised mean of the samples' unit task rows, shape (K, 2).
 
         ``x`` (n, 2) and ``phase`` (n,) as in :meth:`task_rows`; ``n_phases`` is K (``len(axes)`` when omitted). A

@@ -115,8 +115,9 @@ def validate_subject(s: Subject) -> None:
         raise InputError(f"subject {s.name!r}: mass {s.mass} kg outside 20-200 kg")
 
 
-def make_subject(name: str, thigh_length: float, shank_length: float, height: float | None = None,
-                 mass: float | None = None) -> Subject:
+def make_subject(
+    name: str, thigh_length: float, shank_length: float, height: float | None = None, mass: float | None = None
+) -> Subject:
     """A subject from leg lengths (m); height and mass default to Winter / BMI 22.5 estimates."""
     for field, value in (("thigh_length", thigh_length), ("shank_length", shank_length)):
         if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
@@ -125,8 +126,13 @@ def make_subject(name: str, thigh_length: float, shank_length: float, height: fl
         height = (thigh_length + shank_length) / (LENGTH_FRACTION["thigh"] + LENGTH_FRACTION["shank"])
     if mass is None:
         mass = BMI_DEFAULT * height**2
-    return Subject(name=name, height=float(height), mass=float(mass), thigh_length=float(thigh_length),
-                   shank_length=float(shank_length))
+    return Subject(
+        name=name,
+        height=float(height),
+        mass=float(mass),
+        thigh_length=float(thigh_length),
+        shank_length=float(shank_length),
+    )
 
 
 SUBJECTS: dict[str, Subject] = {

@@ -76,10 +76,24 @@ class Trace:
     @classmethod
     def empty(cls, n: int) -> Trace:
         z = lambda *shape, dtype=float: np.zeros((n, *shape), dtype=dtype)  # noqa: E731
-        return cls(time=z(), q=z(4), qd=z(4), contact=z(2, dtype=bool), torque=z(4), delta_u=z(4),
-                   velocity_cmd=z(4), faults=z(dtype=np.int64), phase_est=z(), phase_true=z(),
-                   phase_valid=z(dtype=bool), drive_safe=z(4, dtype=bool), foot_x=z(2), constraint_true=z(2, 2),
-                   torque_demand=z(4), damping_cmd=z(4))
+        return cls(
+            time=z(),
+            q=z(4),
+            qd=z(4),
+            contact=z(2, dtype=bool),
+            torque=z(4),
+            delta_u=z(4),
+            velocity_cmd=z(4),
+            faults=z(dtype=np.int64),
+            phase_est=z(),
+            phase_true=z(),
+            phase_valid=z(dtype=bool),
+            drive_safe=z(4, dtype=bool),
+            foot_x=z(2),
+            constraint_true=z(2, 2),
+            torque_demand=z(4),
+            damping_cmd=z(4),
+        )
 
     def trimmed(self) -> Trace:
         """The recorded rows only (a run stopped early keeps what it has)."""
@@ -114,9 +128,15 @@ def healthy_template(n_points: int = 100) -> np.ndarray:
     return np.column_stack([curves["hip"](phi), curves["knee"](phi)])
 
 
-def build_controller(kind: str, config: AssistConfig, *, reference: Any = None,
-                     constraints: ConstraintModel | None = None, cadence: float = 106.0,
-                     estimator: PhaseEstimator | None = None) -> Controller:
+def build_controller(
+    kind: str,
+    config: AssistConfig,
+    *,
+    reference: Any = None,
+    constraints: ConstraintModel | None = None,
+    cadence: float = 106.0,
+    estimator: PhaseEstimator | None = None,
+) -> Controller:
     """The controller of a scenario: ``nullspace`` (needs ``reference`` and ``constraints``), ``template``
     (impedance to the healthy template in time, at ``cadence``), ``path`` (Lokomat-style path control) or
     ``none`` (transparent). Phase from foot contact on the reference's phase boundaries unless
@@ -163,18 +183,33 @@ class ClosedLoop:
     nullspace controller; ``can_log``: a ``.asc``/``.blf`` path for every frame on the bus.
     """
 
-    def __init__(self, scenario: Scenario, *, reference: Any = None, controller: str | None = None,
-                 constraints: ConstraintModel | None = None, can_log: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        reference: Any = None,
+        controller: str | None = None,
+        constraints: ConstraintModel | None = None,
+        can_log: str | Path | None = None,
+    ) -> None:
         self.scenario = s = scenario
         self.kind = controller or s.controller
         gains = dict(s.gains)
         gains.setdefault("dt", s.physics_dt)
         self.config = AssistConfig.from_mapping(gains)
         pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
-        self.patient = PatientSim(s.subject, pathology, cadence=s.cadence_at(0.0), seed=s.seed,
-                                  physics_dt=s.physics_dt, strength=s.strength, policy=s.policy)
-        self.controller = build_controller(self.kind, self.config, reference=reference, constraints=constraints,
-                                           cadence=s.cadence_at(0.0))
+        self.patient = PatientSim(
+            s.subject,
+            pathology,
+            cadence=s.cadence_at(0.0),
+            seed=s.seed,
+            physics_dt=s.physics_dt,
+            strength=s.strength,
+            policy=s.policy,
+        )
+        self.controller = build_controller(
+            self.kind, self.config, reference=reference, constraints=constraints, cadence=s.cadence_at(0.0)
+        )
         bus_config = dict(s.bus)
         if bus_config.get("interface") in ("exoctrl-sim", "virtual"):
             bus_config.setdefault("preserve_timestamps", True)  # frames keep the simulated send time
@@ -244,8 +279,7 @@ class ClosedLoop:
                 self.host_rx.poll(t)
                 host.feedback(t, fb)
                 # a drive's watchdog tripped, and every joint's feedback is fresh again (four values: plain Python)
-                if (any(f & FAULT_WATCHDOG for f in fb.faults.tolist())
-                        and all(a <= timeout for a in fb.age.tolist())):
+                if any(f & FAULT_WATCHDOG for f in fb.faults.tolist()) and all(a <= timeout for a in fb.age.tolist()):
                     healthy += 1
                     if healthy >= recover_after:
                         host.clear_faults(t)
@@ -292,11 +326,19 @@ class ClosedLoop:
         wall = time.perf_counter() - wall0
         trace = tr.trimmed()
         result = RunResult(
-            scenario=s, controller=self.kind, trace=trace, controller_stats=controller.stats(),
-            host_status=host.status(), drive_status=drives.status(), bus_faults=dict(self.host_tx.counters),
-            watchdog=watchdog_report(trace, self.silences, self.watchdog_timeout, dt), wall_seconds=wall,
-            interrupted=interrupted, log_path=self.log.path if self.log else None,
-            watchdog_recoveries=recoveries)
+            scenario=s,
+            controller=self.kind,
+            trace=trace,
+            controller_stats=controller.stats(),
+            host_status=host.status(),
+            drive_status=drives.status(),
+            bus_faults=dict(self.host_tx.counters),
+            watchdog=watchdog_report(trace, self.silences, self.watchdog_timeout, dt),
+            wall_seconds=wall,
+            interrupted=interrupted,
+            log_path=self.log.path if self.log else None,
+            watchdog_recoveries=recoveries,
+        )
         self.close()
         return result
 
@@ -317,21 +359,39 @@ def watchdog_report(trace: Trace, silences: list[tuple[float, float]], timeout: 
             safe_at.append(float(trace.time[hit[0]]) if hit.size else math.nan)
         latest = max(safe_at)
         latency = latest - deadline if math.isfinite(latest) else math.nan
-        events.append({"start": start, "duration": duration, "deadline": deadline,
-                       "safe": bool(all(math.isfinite(x) for x in safe_at)),
-                       "latency_ms": latency * 1e3 if math.isfinite(latency) else None,
-                       "latency_ticks": round(latency / dt) if math.isfinite(latency) else None,
-                       "expected": duration > timeout})
+        events.append(
+            {
+                "start": start,
+                "duration": duration,
+                "deadline": deadline,
+                "safe": bool(all(math.isfinite(x) for x in safe_at)),
+                "latency_ms": latency * 1e3 if math.isfinite(latency) else None,
+                "latency_ticks": round(latency / dt) if math.isfinite(latency) else None,
+                "expected": duration > timeout,
+            }
+        )
     expected = [e for e in events if e["expected"]]
     latencies = [e["latency_ms"] for e in expected if e["latency_ms"] is not None]
-    return {"events": events, "silences": len(expected), "safe": sum(e["safe"] for e in expected),
-            "max_latency_ms": max(latencies) if latencies else None,
-            "timeout_ms": timeout * 1e3}
+    return {
+        "events": events,
+        "silences": len(expected),
+        "safe": sum(e["safe"] for e in expected),
+        "max_latency_ms": max(latencies) if latencies else None,
+        "timeout_ms": timeout * 1e3,
+    }
 
 
-def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method: str = "kinematic",
-                          subject: str = "S1", settle: float = 2.0, subsample: int = 10,
-                          random_state: int = 0, segment_length_error: float | None = None) -> PhaseConstraints | LegChainConstraints:
+def calibrate_constraints(
+    trace: Trace,
+    boundaries: tuple[float, ...],
+    *,
+    method: str = "kinematic",
+    subject: str = "S1",
+    settle: float = 2.0,
+    subsample: int = 10,
+    random_state: int = 0,
+    segment_length_error: float | None = None,
+) -> PhaseConstraints | LegChainConstraints:
     """The patient's constraint row a_k per leg and phase from an unassisted walk in the device, using only
     what the controller measured (joint angles, velocities, its own phase estimate).
 
@@ -353,17 +413,20 @@ def calibrate_constraints(trace: Trace, boundaries: tuple[float, ...], *, method
     if idx.size < 200:
         raise InputError(f"calibration walk too short: {idx.size} usable samples after {settle} s (need 200)")
     if method == "algorithm2":
-        return PhaseConstraints.from_calibration(trace.q[idx], trace.qd[idx], trace.phase_est[idx], boundaries,
-                                                 random_state=random_state)
+        return PhaseConstraints.from_calibration(
+            trace.q[idx], trace.qd[idx], trace.phase_est[idx], boundaries, random_state=random_state
+        )
     if method == "kinematic":
         from sim.anthropometry import DEFAULT_SEGMENT_ERROR, nominal_leg_chain
 
         error = DEFAULT_SEGMENT_ERROR if segment_length_error is None else segment_length_error
-        return LegChainConstraints.from_walk(nominal_leg_chain(subject, error), trace.q[idx],
-                                             trace.phase_est[idx], boundaries)
+        return LegChainConstraints.from_walk(
+            nominal_leg_chain(subject, error), trace.q[idx], trace.phase_est[idx], boundaries
+        )
     if method != "simulator-model":
         raise InputError(f"calibration method {method!r}: use 'kinematic', 'algorithm2' or 'simulator-model'")
     from sim.world import subject_dynamics
 
-    return PhaseConstraints.from_foot_jacobian(subject_dynamics(subject), trace.q[idx], trace.phase_est[idx],
-                                               boundaries)
+    return PhaseConstraints.from_foot_jacobian(
+        subject_dynamics(subject), trace.q[idx], trace.phase_est[idx], boundaries
+    )

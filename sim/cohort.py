@@ -38,8 +38,20 @@ from sim.metrics import heel_strikes
 from sim.pathology import parse_pathology
 from sim.patient import PatientSim, check_cadence
 
-COLUMNS = ("subject", "trial", "time", "hip_flexion", "knee_flexion", "event", "condition", "speed", "cadence",
-           "leg_length", "thigh_length", "shank_length")
+COLUMNS = (
+    "subject",
+    "trial",
+    "time",
+    "hip_flexion",
+    "knee_flexion",
+    "event",
+    "condition",
+    "speed",
+    "cadence",
+    "leg_length",
+    "thigh_length",
+    "shank_length",
+)
 PAPER_CADENCES = (93.0, 106.0, 119.0, 129.0, 140.0)
 CONDITIONS = ("normal", "abnormal")
 SAMPLE_RATE = 100.0  # Hz, like the paper's motion capture (120-200 Hz)
@@ -64,14 +76,26 @@ class TrialSpec:
 
 def trial_seed(seed: int, subject: str, cadence: float, condition: str, trial: int) -> int:
     """Seed of one trial, independent of the order trials run in."""
-    key = [int(seed), list(SUBJECTS).index(subject) if subject in SUBJECTS else sum(map(ord, subject)),
-           int(round(cadence * 10)), CONDITIONS.index(condition), int(trial)]
+    key = [
+        int(seed),
+        list(SUBJECTS).index(subject) if subject in SUBJECTS else sum(map(ord, subject)),
+        int(round(cadence * 10)),
+        CONDITIONS.index(condition),
+        int(trial),
+    ]
     return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
-def plan_cohort(subjects: Sequence[str], cadences: Sequence[float], trials: int, conditions: Sequence[str],
-                duration: float, seed: int, abnormal: str = "ankle-mass",
-                policy: str = "template") -> list[TrialSpec]:
+def plan_cohort(
+    subjects: Sequence[str],
+    cadences: Sequence[float],
+    trials: int,
+    conditions: Sequence[str],
+    duration: float,
+    seed: int,
+    abnormal: str = "ankle-mass",
+    policy: str = "template",
+) -> list[TrialSpec]:
     """Check every input (InputError naming it) and list the trials; nothing is simulated yet."""
     for s in subjects:
         get_subject(s)
@@ -90,8 +114,13 @@ def plan_cohort(subjects: Sequence[str], cadences: Sequence[float], trials: int,
 
     if policy not in POLICIES:
         raise InputError(f"policy {policy!r}: use one of {', '.join(POLICIES)}")
-    return [TrialSpec(s, float(c), cond, t, trial_seed(seed, s, c, cond, t), float(duration), abnormal, policy)
-            for s in subjects for c in cadences for cond in conditions for t in range(1, trials + 1)]
+    return [
+        TrialSpec(s, float(c), cond, t, trial_seed(seed, s, c, cond, t), float(duration), abnormal, policy)
+        for s in subjects
+        for c in cadences
+        for cond in conditions
+        for t in range(1, trials + 1)
+    ]
 
 
 def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
@@ -101,8 +130,22 @@ def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
     sim.run(WARMUP)
     every = max(1, int(round(1.0 / (SAMPLE_RATE * sim.dt))))
     n = int(round(spec.duration * SAMPLE_RATE))
-    rec = {k: [] for k in ("time", "phase", "phase_k", "A", "b", "u_intended", "q", "qd", "contact",
-                           "support_force", "penetration")}
+    rec = {
+        k: []
+        for k in (
+            "time",
+            "phase",
+            "phase_k",
+            "A",
+            "b",
+            "u_intended",
+            "q",
+            "qd",
+            "contact",
+            "support_force",
+            "penetration",
+        )
+    }
     contact_fine = []
     time_fine = []
     for i in range(n * every):
@@ -120,8 +163,13 @@ def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
     hs = np.unique(np.searchsorted(out["time"], tf[hs_fine] - 1e-9))
     out["hs_index"] = hs[hs < out["time"].size]
     out["phase_hs"] = phase_from_strikes(out["time"], out["hs_index"])
-    out.update(seed=np.int64(spec.seed), cadence=np.float64(spec.cadence), step_length=np.float64(sim.step_length),
-               belt_speed=np.float64(sim.belt_speed), pathology=np.str_(pathology or "none"))
+    out.update(
+        seed=np.int64(spec.seed),
+        cadence=np.float64(spec.cadence),
+        step_length=np.float64(sim.step_length),
+        belt_speed=np.float64(sim.belt_speed),
+        pathology=np.str_(pathology or "none"),
+    )
     return out
 
 
@@ -144,9 +192,22 @@ def trial_csv(spec: TrialSpec, data: dict[str, np.ndarray]) -> str:
     hip = np.rad2deg(data["q"][:, 0])
     knee = np.rad2deg(data["q"][:, 1])
     for i, t in enumerate(data["time"]):
-        writer.writerow([spec.subject, spec.trial, f"{t:.3f}", f"{hip[i]:.4f}", f"{knee[i]:.4f}", events[i],
-                         spec.condition, f"{float(data['belt_speed']):.4f}", f"{spec.cadence:g}",
-                         f"{subject.leg_length:.4f}", f"{subject.thigh_length:.4f}", f"{subject.shank_length:.4f}"])
+        writer.writerow(
+            [
+                spec.subject,
+                spec.trial,
+                f"{t:.3f}",
+                f"{hip[i]:.4f}",
+                f"{knee[i]:.4f}",
+                events[i],
+                spec.condition,
+                f"{float(data['belt_speed']):.4f}",
+                f"{spec.cadence:g}",
+                f"{subject.leg_length:.4f}",
+                f"{subject.thigh_length:.4f}",
+                f"{subject.shank_length:.4f}",
+            ]
+        )
     return buf.getvalue()
 
 
@@ -159,8 +220,13 @@ def write_trial(spec: TrialSpec, out_dir: str | Path) -> dict:
     atomic_write(csv_path, trial_csv(spec, data))
     with atomic_path(npz_path) as tmp:
         np.savez_compressed(tmp, **data)
-    return {"csv": str(csv_path), "ground_truth": str(npz_path), **asdict(spec),
-            "heel_strikes": int(data["hs_index"].size), "samples": int(data["time"].size)}
+    return {
+        "csv": str(csv_path),
+        "ground_truth": str(npz_path),
+        **asdict(spec),
+        "heel_strikes": int(data["hs_index"].size),
+        "samples": int(data["time"].size),
+    }
 
 
 def _write_star(args: tuple[TrialSpec, str]) -> dict:

@@ -45,8 +45,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from exoctrl.can.drive import (  # noqa: F401  (the drive protocol's names, re-exported)
-    DRIVE_COUNTERS, PARAM_CLEAR, PARAM_SAFE_DAMPING, PARAM_SAFE_MODE, PARAM_TORQUE_LAG, PARAM_TORQUE_LIMIT,
-    PARAM_WATCHDOG, DriveBank, DriveConfig, DriveProtocol)
+    DRIVE_COUNTERS,
+    PARAM_CLEAR,
+    PARAM_SAFE_DAMPING,
+    PARAM_SAFE_MODE,
+    PARAM_TORQUE_LAG,
+    PARAM_TORQUE_LIMIT,
+    PARAM_WATCHDOG,
+    DriveBank,
+    DriveConfig,
+    DriveProtocol,
+)
 
 
 class DriveNode(DriveProtocol):

@@ -47,8 +47,9 @@ def record_walk(subject: str, pathology: str | None, cadence: float, duration: f
         s = sim.step()
         time[i], q[i], contact[i], phase[i] = s.time, s.q, s.contact, s.phase
         pen[i], sat[i] = s.penetration, s.support_saturated
-    return Walk(subject, pathology or "none", cadence, time, q, contact, phase, pen, sat,
-                heel_strikes(time, contact[:, 0]))
+    return Walk(
+        subject, pathology or "none", cadence, time, q, contact, phase, pen, sat, heel_strikes(time, contact[:, 0])
+    )
 
 
 @dataclass(frozen=True)
@@ -87,18 +88,38 @@ def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
         curve = walk.mean_cycle(col) if walk.strikes.size >= 2 else np.full(51, np.nan)
         if norm is not None and np.isfinite(curve).all():
             rc = rom_check(curve, *norm[name])
-            fields.update({f"{name}_rom": rc.rom, f"{name}_min": rc.min, f"{name}_max": rc.max,
-                           f"{name}_in_band": rc.inside,
-                           f"{name}_lag_pct": 100.0 * best_lag(curve, norm[name][0])})
+            fields.update(
+                {
+                    f"{name}_rom": rc.rom,
+                    f"{name}_min": rc.min,
+                    f"{name}_max": rc.max,
+                    f"{name}_in_band": rc.inside,
+                    f"{name}_lag_pct": 100.0 * best_lag(curve, norm[name][0]),
+                }
+            )
         else:
-            fields.update({f"{name}_rom": float(np.ptp(curve)), f"{name}_min": float(np.min(curve)),
-                           f"{name}_max": float(np.max(curve)), f"{name}_in_band": False,
-                           f"{name}_lag_pct": float("nan")})
-    return WalkCheck(subject=walk.subject, pathology=walk.pathology, cadence=walk.cadence,
-                     duration=float(walk.time[-1] - walk.time[0]), strides=max(0, walk.strikes.size - 1),
-                     cadence_measured=measured, cadence_error_pct=100.0 * (measured - walk.cadence) / walk.cadence,
-                     max_penetration_mm=1e3 * float(walk.penetration.max()),
-                     support_saturated_fraction=float(walk.saturated.mean()), hs_phase_offset=offset, **fields)
+            fields.update(
+                {
+                    f"{name}_rom": float(np.ptp(curve)),
+                    f"{name}_min": float(np.min(curve)),
+                    f"{name}_max": float(np.max(curve)),
+                    f"{name}_in_band": False,
+                    f"{name}_lag_pct": float("nan"),
+                }
+            )
+    return WalkCheck(
+        subject=walk.subject,
+        pathology=walk.pathology,
+        cadence=walk.cadence,
+        duration=float(walk.time[-1] - walk.time[0]),
+        strides=max(0, walk.strikes.size - 1),
+        cadence_measured=measured,
+        cadence_error_pct=100.0 * (measured - walk.cadence) / walk.cadence,
+        max_penetration_mm=1e3 * float(walk.penetration.max()),
+        support_saturated_fraction=float(walk.saturated.mean()),
+        hs_phase_offset=offset,
+        **fields,
+    )
 
 
 def pathology_effect(normal: Walk, abnormal: Walk) -> dict:
@@ -107,8 +128,10 @@ def pathology_effect(normal: Walk, abnormal: Walk) -> dict:
     hn, ha = normal.mean_cycle(0), abnormal.mean_cycle(0)
     return {
         "pathology": abnormal.pathology,
-        "swing_knee_peak_normal": float(kn.max()), "swing_knee_peak_abnormal": float(ka.max()),
-        "swing_knee_peak_timing_normal_pct": float(2 * kn.argmax()), "swing_knee_peak_timing_abnormal_pct": float(2 * ka.argmax()),
+        "swing_knee_peak_normal": float(kn.max()),
+        "swing_knee_peak_abnormal": float(ka.max()),
+        "swing_knee_peak_timing_normal_pct": float(2 * kn.argmax()),
+        "swing_knee_peak_timing_abnormal_pct": float(2 * ka.argmax()),
         "knee_rms_change": float(np.sqrt(np.mean((ka - kn) ** 2))),
         "hip_rms_change": float(np.sqrt(np.mean((ha - hn) ** 2))),
         "hip_max_change": float(np.abs(ha - hn).max()),

@@ -53,16 +53,32 @@ def _source_digest() -> str:
 def healthy_scenario(scenario: Any) -> Any:
     """The healthy twin of a scenario (see the module docstring)."""
     duration = scenario.duration if scenario.schedule else HEALTHY_DURATION
-    return replace(scenario, pathology="none", severity=1.0, controller="none", gains={}, faults=(),
-                   duration=max(duration, SETTLE + 5.0), seed=HEALTHY_SEED)
+    return replace(
+        scenario,
+        pathology="none",
+        severity=1.0,
+        controller="none",
+        gains={},
+        faults=(),
+        duration=max(duration, SETTLE + 5.0),
+        seed=HEALTHY_SEED,
+    )
 
 
 def healthy_key(scenario: Any) -> str:
     h = healthy_scenario(scenario)
-    params = {"subject": h.subject, "strength": h.strength, "policy": h.policy, "cadence": h.cadence,
-              "schedule": list(h.schedule),
-              "duration": h.duration, "seed": h.seed, "physics_dt": h.physics_dt, "settle": SETTLE,
-              "source": _source_digest()}
+    params = {
+        "subject": h.subject,
+        "strength": h.strength,
+        "policy": h.policy,
+        "cadence": h.cadence,
+        "schedule": list(h.schedule),
+        "duration": h.duration,
+        "seed": h.seed,
+        "physics_dt": h.physics_dt,
+        "settle": SETTLE,
+        "source": _source_digest(),
+    }
     return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:24]
 
 
@@ -93,9 +109,18 @@ def healthy_mean_curves(scenario: Any, *, use_cache: bool = True) -> np.ndarray:
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, json.dumps({"mean": curves.tolist(), "subject": twin.subject,
-                                           "cadence": twin.cadence, "duration": twin.duration,
-                                           "seed": twin.seed}))
+            atomic_write(
+                path,
+                json.dumps(
+                    {
+                        "mean": curves.tolist(),
+                        "subject": twin.subject,
+                        "cadence": twin.cadence,
+                        "duration": twin.duration,
+                        "seed": twin.seed,
+                    }
+                ),
+            )
         except OSError:
             pass  # a read-only home: the in-memory cache still holds it
     return curves.copy()

@@ -35,7 +35,7 @@ def normalise_cycles(time: np.ndarray, signal: np.ndarray, strikes: np.ndarray, 
     cycles = []
     for a, b in zip(strikes[:-1], strikes[1:]):
         grid = np.linspace(time[a], time[b], points)
-        cycles.append(np.interp(grid, time[a:b + 1], signal[a:b + 1]))
+        cycles.append(np.interp(grid, time[a : b + 1], signal[a : b + 1]))
     return np.array(cycles).reshape(-1, points)
 
 
@@ -61,5 +61,12 @@ def rom_check(curve_deg: np.ndarray, mean_deg: np.ndarray, sd_deg: np.ndarray) -
     max_band = (float(lo.max()), float(hi.max()))
     cmin, cmax = float(np.min(curve_deg)), float(np.max(curve_deg))
     inside = min_band[0] <= cmin <= min_band[1] and max_band[0] <= cmax <= max_band[1]
-    return RomCheck(rom=cmax - cmin, min=cmin, max=cmax, min_band=min_band, max_band=max_band,
-                    normative_rom=float(mean_deg.max() - mean_deg.min()), inside=bool(inside))
+    return RomCheck(
+        rom=cmax - cmin,
+        min=cmin,
+        max=cmax,
+        min_band=min_band,
+        max_band=max_band,
+        normative_rom=float(mean_deg.max() - mean_deg.min()),
+        inside=bool(inside),
+    )

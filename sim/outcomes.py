@@ -53,7 +53,7 @@ def foot_events(trace: Trace, leg: int) -> dict[str, np.ndarray]:
         ends = np.minimum(ends, b)
         main = int(np.argmax(ends - starts))
         toe_offs.append(int(ends[main]))
-        touch.extend(int(st) for st in starts[main + 1:])
+        touch.extend(int(st) for st in starts[main + 1 :])
     return {"heel_strikes": hs, "toe_offs": np.array(toe_offs, dtype=int), "touchdowns": np.array(touch, dtype=int)}
 
 
@@ -67,8 +67,7 @@ def cycle_curve(trace: Trace, leg: int, start: int, end: int) -> np.ndarray:
 def leg_cycles(trace: Trace, leg: int, settle: float = 0.0) -> list[tuple[int, int, np.ndarray]]:
     """(start, end, curve (101, 2)) of each of a leg's complete cycles starting at or after ``settle`` s."""
     hs = foot_events(trace, leg)["heel_strikes"]
-    return [(int(a), int(b), cycle_curve(trace, leg, a, b)) for a, b in zip(hs[:-1], hs[1:])
-            if trace.time[a] >= settle]
+    return [(int(a), int(b), cycle_curve(trace, leg, a, b)) for a, b in zip(hs[:-1], hs[1:]) if trace.time[a] >= settle]
 
 
 def mean_curves(trace: Trace, settle: float = 0.0) -> np.ndarray:
@@ -120,9 +119,14 @@ def _saturation(torque: np.ndarray) -> float:
 def _left_leg_series(trace: Trace, boundaries: tuple[float, ...]):
     step = max(1, int(round(1.0 / (SAMPLE_RATE * (trace.time[1] - trace.time[0])))))
     hs = trace.time[heel_strikes(trace.time, trace.contact[:, 0])]
-    trial = GaitTrial("patient", "run", trace.time[::step],
-                      {"hip_l": trace.q[::step, 0], "knee_l": trace.q[::step, 1]},
-                      heel_strikes={"left": hs}, event_source="foot switch")
+    trial = GaitTrial(
+        "patient",
+        "run",
+        trace.time[::step],
+        {"hip_l": trace.q[::step, 0], "knee_l": trace.q[::step, 1]},
+        heel_strikes={"left": hs},
+        event_source="foot switch",
+    )
     prepared = prepare_trial(trial, PreprocessConfig(phase_boundaries=boundaries, sides=("left",)))
     return prepared.legs[0]
 
@@ -139,8 +143,7 @@ def left_leg_rows(constraints: Any) -> Any:
     return constraints if getattr(constraints, "chains", None) is not None else constraints.rows_[0]
 
 
-def stride_table(result: RunResult, reference: Any, rows: Any,
-                 own: np.ndarray | None = None) -> list[dict[str, Any]]:
+def stride_table(result: RunResult, reference: Any, rows: Any, own: np.ndarray | None = None) -> list[dict[str, Any]]:
     """One entry per complete left stride: start time (s), cadence (steps/min), step length (m, left heel
     strike; ``step_length_right`` at the right heel strike in the stride), hip and knee range of motion
     (deg), APD (Eq. 9 with the left leg's calibrated N_k: ``rows`` (K, 2) constant rows, or the controller's
@@ -185,28 +188,36 @@ def stride_table(result: RunResult, reference: Any, rows: Any,
         if r0 is not None and r0 + 1 < hs_r.size:
             curves = np.hstack([cycle_curve(trace, 0, start, end), cycle_curve(trace, 1, hs_r[r0], hs_r[r0 + 1])])
         to_l = ev[0]["toe_offs"][c + 1]
-        out.append({
-            "start": round(float(trace.time[start]), 4),
-            "cadence": 120.0 / duration,
-            "step_length": float(trace.foot_x[start, 0] - trace.foot_x[start, 1]),
-            "hip_rom": float(np.degrees(np.ptp(leg.x[m, 0]))),
-            "knee_rom": float(np.degrees(np.ptp(leg.x[m, 1]))),
-            "apd": float(sq[m].mean() / reference.variance),
-            "apd_per_phase": [float(sq[m & (leg.phase == k)].mean() / reference.variance)
-                              if np.any(m & (leg.phase == k)) else None for k in range(n_phases)],
-            "torque_rms": float(np.sqrt(np.mean(trace.torque[seg] ** 2))),
-            "torque_rms_by_joint": _torque_by_joint(trace.torque[seg]),
-            "torque_saturation": _saturation(trace.torque[seg]),
-            "assisted": bool(np.any(trace.delta_u[seg] != 0.0)),
-            "step_length_right": (float(trace.foot_x[hs_r[r0], 1] - trace.foot_x[hs_r[r0], 0])
-                                  if r0 is not None else None),
-            "swing_time_left": float(trace.time[end] - trace.time[to_l]),
-            "swing_time_right": (float(trace.time[hs_r[r0]] - trace.time[ev[1]["toe_offs"][r0]])
-                                 if r0 is not None else None),
-            "swing_touchdowns": int(np.sum((touch >= start) & (touch < end))),
-            "gps_own": gps(curves, own)[0] if curves is not None and own is not None else None,
-            "gps_normative": gps(curves, norm)[0] if curves is not None else None,
-        })
+        out.append(
+            {
+                "start": round(float(trace.time[start]), 4),
+                "cadence": 120.0 / duration,
+                "step_length": float(trace.foot_x[start, 0] - trace.foot_x[start, 1]),
+                "hip_rom": float(np.degrees(np.ptp(leg.x[m, 0]))),
+                "knee_rom": float(np.degrees(np.ptp(leg.x[m, 1]))),
+                "apd": float(sq[m].mean() / reference.variance),
+                "apd_per_phase": [
+                    float(sq[m & (leg.phase == k)].mean() / reference.variance)
+                    if np.any(m & (leg.phase == k))
+                    else None
+                    for k in range(n_phases)
+                ],
+                "torque_rms": float(np.sqrt(np.mean(trace.torque[seg] ** 2))),
+                "torque_rms_by_joint": _torque_by_joint(trace.torque[seg]),
+                "torque_saturation": _saturation(trace.torque[seg]),
+                "assisted": bool(np.any(trace.delta_u[seg] != 0.0)),
+                "step_length_right": (
+                    float(trace.foot_x[hs_r[r0], 1] - trace.foot_x[hs_r[r0], 0]) if r0 is not None else None
+                ),
+                "swing_time_left": float(trace.time[end] - trace.time[to_l]),
+                "swing_time_right": (
+                    float(trace.time[hs_r[r0]] - trace.time[ev[1]["toe_offs"][r0]]) if r0 is not None else None
+                ),
+                "swing_touchdowns": int(np.sum((touch >= start) & (touch < end))),
+                "gps_own": gps(curves, own)[0] if curves is not None and own is not None else None,
+                "gps_normative": gps(curves, norm)[0] if curves is not None else None,
+            }
+        )
     return out
 
 
@@ -227,13 +238,15 @@ def limit_hits(trace: Trace, damping: float, tol: float = 1e-9) -> dict[str, int
     return {
         "velocity": int(np.sum((trace.faults & FAULT_LIMIT_GUARD) != 0)),
         "torque": int(np.sum(np.any(torque, axis=1))),
-        "range": int(np.sum(np.any((trace.q < lim["position_min"] - tol) | (trace.q > lim["position_max"] + tol),
-                                   axis=1))),
+        "range": int(
+            np.sum(np.any((trace.q < lim["position_min"] - tol) | (trace.q > lim["position_max"] + tol), axis=1))
+        ),
     }
 
 
-def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float = 3.0,
-              own: np.ndarray | None = None) -> dict[str, Any]:
+def summarise(
+    result: RunResult, strides: list[dict[str, Any]], *, settle: float = 3.0, own: np.ndarray | None = None
+) -> dict[str, Any]:
     """Run summary over the strides that start after ``settle`` s: mean APD, cadence, step length, ranges;
     exo torque RMS and peak (N m), per joint, saturation; positive mechanical work of the exo (J); limit
     hits, QP failures, watchdog events, rejected frames, real-time factor; and the outcomes the controller
@@ -268,10 +281,14 @@ def summarise(result: RunResult, strides: list[dict[str, Any]], *, settle: float
         "limit_hits": sum(hits.values()),
         "limit_hits_by_kind": hits,
         "torque_demand_excess_max": float(max(0.0, np.max(np.abs(trace.torque_demand) - limit_arrays()["torque_max"])))
-        if trace.n else 0.0,
+        if trace.n
+        else 0.0,
         "qp_failures": int(result.controller_stats.get("qp_failures", 0)),
-        "controller_faults": {k: v for k, v in result.controller_stats.items()
-                              if k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")},
+        "controller_faults": {
+            k: v
+            for k, v in result.controller_stats.items()
+            if k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")
+        },
         "watchdog_events": int(watchdog_events),
         "watchdog_latency_ms": wd["max_latency_ms"],
         "watchdog_recoveries": result.watchdog_recoveries,
@@ -309,17 +326,21 @@ def gait_outcomes(trace: Trace, *, settle: float = 3.0, own: np.ndarray | None =
         swings.append(float(np.mean(sw)) if sw.size else math.nan)
     touch = sum(int(np.sum(t[e["touchdowns"]] >= settle)) for e in ev)
     return {
-        "gps_own": g_own[0], "gvs_own": g_own[1], "gps_normative": g_norm[0], "gvs_normative": g_norm[1],
+        "gps_own": g_own[0],
+        "gvs_own": g_own[1],
+        "gps_normative": g_norm[0],
+        "gvs_normative": g_norm[1],
         "swing_touchdowns": touch,
-        "step_length_left": steps[0], "step_length_right": steps[1],
+        "step_length_left": steps[0],
+        "step_length_right": steps[1],
         "step_length_symmetry": _symmetry(*steps),
-        "swing_time_left": swings[0], "swing_time_right": swings[1],
+        "swing_time_left": swings[0],
+        "swing_time_right": swings[1],
         "swing_time_symmetry": _symmetry(*swings),
     }
 
 
-RELATIVE_CHANGES = ("apd", "cadence", "step_length", "hip_rom", "knee_rom", "gps_own", "gps_normative",
-                    "torque_rms")
+RELATIVE_CHANGES = ("apd", "cadence", "step_length", "hip_rom", "knee_rom", "gps_own", "gps_normative", "torque_rms")
 ABSOLUTE_CHANGES = ("swing_touchdowns", "step_length_symmetry", "swing_time_symmetry", "torque_saturation")
 
 
@@ -336,6 +357,7 @@ def changes(assisted: dict[str, Any], unassisted: dict[str, Any]) -> dict[str, f
         a, b = assisted.get(key), unassisted.get(key)
         out[key] = float(a - b) if a is not None and b is not None else math.nan
     if "torque_rms_by_joint" in assisted and "torque_rms_by_joint" in unassisted:
-        out["torque_rms_by_joint"] = {j: assisted["torque_rms_by_joint"][j] - unassisted["torque_rms_by_joint"][j]
-                                      for j in JOINTS}
+        out["torque_rms_by_joint"] = {
+            j: assisted["torque_rms_by_joint"][j] - unassisted["torque_rms_by_joint"][j] for j in JOINTS
+        }
     return out

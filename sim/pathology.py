@@ -37,8 +37,11 @@ class Pathology:
     def __post_init__(self) -> None:
         if self.name not in PATHOLOGIES:
             raise InputError(f"unknown pathology {self.name!r}; known: none, {', '.join(PATHOLOGIES)}")
-        if not isinstance(self.severity, (int, float)) or not math.isfinite(self.severity) \
-                or not 0.0 <= self.severity <= 1.0:
+        if (
+            not isinstance(self.severity, (int, float))
+            or not math.isfinite(self.severity)
+            or not 0.0 <= self.severity <= 1.0
+        ):
             raise InputError(f"pathology {self.name!r}: severity must be in 0..1, got {self.severity!r}")
 
     def value(self, name: str) -> float:

@@ -82,8 +82,15 @@ LEG_COUPLING = 0.1  # limit cycle: anti-phase coupling of the legs' orbit phases
 SWING_DORSIFLEXION = math.radians(6.0)
 CONTACT_TOLERANCE = 1.0e-3  # m: a foot sphere this close to the belt counts as touching
 _TABLE_SIZE = 2000
-_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS", "mjWARN_BADCTRL", "mjWARN_CONTACTFULL",
-             "mjWARN_CNSTRFULL", "mjWARN_INERTIA")
+_WARNINGS = (
+    "mjWARN_BADQACC",
+    "mjWARN_BADQVEL",
+    "mjWARN_BADQPOS",
+    "mjWARN_BADCTRL",
+    "mjWARN_CONTACTFULL",
+    "mjWARN_CNSTRFULL",
+    "mjWARN_INERTIA",
+)
 
 
 def phase_index(phi: float) -> int:
@@ -92,8 +99,11 @@ def phase_index(phi: float) -> int:
 
 
 def check_cadence(cadence: float) -> float:
-    if not isinstance(cadence, (int, float)) or not math.isfinite(cadence) \
-            or not CADENCE_RANGE[0] <= cadence <= CADENCE_RANGE[1]:
+    if (
+        not isinstance(cadence, (int, float))
+        or not math.isfinite(cadence)
+        or not CADENCE_RANGE[0] <= cadence <= CADENCE_RANGE[1]
+    ):
         raise InputError(f"cadence {cadence!r} steps/min outside {CADENCE_RANGE[0]:g}-{CADENCE_RANGE[1]:g}")
     return float(cadence)
 
@@ -151,11 +161,21 @@ class PatientSim:
     clipped to the drive limits) and returns a ``PatientState``.
     """
 
-    def __init__(self, subject: Subject | str = "S1", pathology: Pathology | str | None = None,
-                 cadence: float = DEFAULT_CADENCE, seed: int = 0, physics_dt: float = 1e-3,
-                 control_dt: float = 5e-3, step_length: float | None = None, strength: float = 1.0,
-                 noise: float = 1.0, load_adaptation: float = LOAD_ADAPTATION,
-                 reference: dict[str, FourierCurve] | None = None, policy: str = "template"):
+    def __init__(
+        self,
+        subject: Subject | str = "S1",
+        pathology: Pathology | str | None = None,
+        cadence: float = DEFAULT_CADENCE,
+        seed: int = 0,
+        physics_dt: float = 1e-3,
+        control_dt: float = 5e-3,
+        step_length: float | None = None,
+        strength: float = 1.0,
+        noise: float = 1.0,
+        load_adaptation: float = LOAD_ADAPTATION,
+        reference: dict[str, FourierCurve] | None = None,
+        policy: str = "template",
+    ):
         import mujoco
 
         self._mj = mujoco
@@ -234,8 +254,9 @@ class PatientSim:
         self._kp = kp[mus_all].copy()
         self._exo_ctrl_max = m.actuator_ctrlrange[self._exo_act, 1].copy()
         self._bws_range = m.actuator_forcerange[self._bws_act].copy()
-        self._foot_geoms = np.array([mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n)
-                                     for n in ("heel_l", "toe_l", "heel_r", "toe_r")])
+        self._foot_geoms = np.array(
+            [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n) for n in ("heel_l", "toe_l", "heel_r", "toe_r")]
+        )
         self._body_foot = np.array([m.body(f"foot_{s}").id for s in "lr"])
         self._body_thigh = np.array([m.body(f"thigh_{s}").id for s in "lr"])
         self._warn_ids = [int(getattr(mj.mjtWarning, w)) for w in _WARNINGS]
@@ -263,8 +284,11 @@ class PatientSim:
             # columns: hip*, knee*, dhip*, dknee*, ankle*, dankle*, x_task, z_task, dx_task, dz_task,
             # ddhip*, ddknee*, ddankle* (derivatives per cycle fraction)
             dd = np.gradient(np.column_stack([dhip, dknee_s, dankle]), phi, axis=0)
-            tables.append(np.column_stack([hip, knee_s, dhip, dknee_s, ankle, dankle,
-                                           feet[:, 0], feet[:, 1], dfeet[:, 0], dfeet[:, 1], dd]))
+            tables.append(
+                np.column_stack(
+                    [hip, knee_s, dhip, dknee_s, ankle, dankle, feet[:, 0], feet[:, 1], dfeet[:, 0], dfeet[:, 1], dd]
+                )
+            )
         self._tables = tables
 
     # -- public API -----------------------------------------------------------------------------
@@ -409,7 +433,7 @@ class PatientSim:
         ks = []
         rows = []
         for leg in (0, 1):
-            x = self._plan[2 * leg:2 * leg + 2]
+            x = self._plan[2 * leg : 2 * leg + 2]
             if cycle:
                 # pi(x) = f (dx*/dphi + K~ (x* - x)) at the orbit point nearest x: an autonomous vector field
                 # of the leg state (tangent flow along the healthy orbit, attraction to it), scaled by the
@@ -429,7 +453,7 @@ class PatientSim:
                 gain = NULLSPACE_GAIN
             rows.append(row)
             u[4 + leg] = row[5] * f + NULLSPACE_GAIN * (row[4] - self._plan[4 + leg])
-            pi = row[2:4] * f + gain * (row[0:2] - x) + self._noise_state[2 * leg:2 * leg + 2]
+            pi = row[2:4] * f + gain * (row[0:2] - x) + self._noise_state[2 * leg : 2 * leg + 2]
             if k == 0:
                 a = jac[leg, 0]
                 bk = -self._belt_speed
@@ -437,14 +461,15 @@ class PatientSim:
                 a = jac[leg, 1]
                 bk = row[9] * f + TASK_GAIN * (row[7] - pos[leg, 1])
             else:
-                ramp = min(1.0, max(0.0, (phi - PHASE_BOUNDARIES[2]) / (1.0 - PHASE_BOUNDARIES[2]))) \
-                    if phi >= 0.5 else 1.0
+                ramp = (
+                    min(1.0, max(0.0, (phi - PHASE_BOUNDARIES[2]) / (1.0 - PHASE_BOUNDARIES[2]))) if phi >= 0.5 else 1.0
+                )
                 target = row[6] + self._placement_offset * ramp
                 dtarget = row[8] * f + self._placement_offset * f / (1.0 - PHASE_BOUNDARIES[2])
                 a = jac[leg, 0]
                 bk = dtarget + TASK_GAIN * (target - pos[leg, 0])
             a_pinv = a / (a @ a)
-            u[2 * leg:2 * leg + 2] = a_pinv * bk + pi - a_pinv * (a @ pi)
+            u[2 * leg : 2 * leg + 2] = a_pinv * bk + pi - a_pinv * (a @ pi)
             a_rows[leg] = a
             b[leg] = bk
             ks.append(k)
@@ -489,7 +514,8 @@ class PatientSim:
                 h = self._ctrl_every * self.dt
                 decay = math.exp(-h / MOTOR_NOISE_TAU)
                 self._noise_state = decay * self._noise_state + self.noise * MOTOR_NOISE * math.sqrt(
-                    1.0 - decay**2) * self._rng.standard_normal(4)
+                    1.0 - decay**2
+                ) * self._rng.standard_normal(4)
             belt = self._qpos[self._belt_q]
             if belt < -10.0:  # the box is uniform: shifting it back under the feet changes no contact
                 self._qpos[self._belt_q] = belt + 10.0
@@ -500,8 +526,9 @@ class PatientSim:
         curves' acceleration: u itself jumps at phase changes), folded into the servo set-point
         (offset tau / kp) so the muscle torque limits still bound the total."""
         fl, fr = freq[0] ** 2, freq[1] ** 2
-        acc = np.array([rows[0][10] * fl, rows[0][11] * fl, rows[1][10] * fr, rows[1][11] * fr, rows[0][12] * fl,
-                        rows[1][12] * fr])
+        acc = np.array(
+            [rows[0][10] * fl, rows[0][11] * fl, rows[1][10] * fr, rows[1][11] * fr, rows[0][12] * fl, rows[1][12] * fr]
+        )
         nq = self._internal.model.nq
         q, v, a = np.zeros(nq), np.zeros(nq), np.zeros(nq)
         idx = self._plan_to_model
@@ -532,15 +559,30 @@ class PatientSim:
         touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
         pelvis = qpos[self._pelvis_q]
         force = float(self._act_force[self._bws_act])
-        saturated = bool(force <= self._bws_range[0] + 1e-9 or force >= self._bws_range[1] - 1e-9
-                         or pelvis <= PELVIS_RANGE[0] + 1e-4 or pelvis >= PELVIS_RANGE[1] - 1e-4)
+        saturated = bool(
+            force <= self._bws_range[0] + 1e-9
+            or force >= self._bws_range[1] - 1e-9
+            or pelvis <= PELVIS_RANGE[0] + 1e-4
+            or pelvis >= PELVIS_RANGE[1] - 1e-4
+        )
         return PatientState(
-            time=float(self.data.time), q=qpos[self._qadr], qd=qvel[self._vadr], ankle=qpos[self._ankle_q],
+            time=float(self.data.time),
+            q=qpos[self._qadr],
+            qd=qvel[self._vadr],
+            ankle=qpos[self._ankle_q],
             contact=touching,
-            foot_pos=self._feet_actual(), phase=self._orb[0] if self.policy == "limit-cycle" else self._phi,
-            phase_k=self._k, A=self._A, b=self._b,
-            u_intended=self._u[:4], support_force=force, support_saturated=saturated,
-            belt_speed=self._belt_speed, cadence=self._cadence, penetration=float(max(0.0, -z.min())))
+            foot_pos=self._feet_actual(),
+            phase=self._orb[0] if self.policy == "limit-cycle" else self._phi,
+            phase_k=self._k,
+            A=self._A,
+            b=self._b,
+            u_intended=self._u[:4],
+            support_force=force,
+            support_saturated=saturated,
+            belt_speed=self._belt_speed,
+            cadence=self._cadence,
+            penetration=float(max(0.0, -z.min())),
+        )
 
     def _feet_actual(self) -> np.ndarray:
         """Actual ankle positions (x, z) relative to the hips, (2, 2), from the MuJoCo state."""

@@ -13,10 +13,11 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from importlib.resources import files
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
@@ -38,9 +39,15 @@ def load_reference(spec: str | Path) -> Any:
     return ReferencePolicy.load(DEFAULT_REFERENCE if str(spec) == "default" else spec)
 
 
-def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None = None,
-              calibration: str = "kinematic", progress: Progress | None = None,
-              own_reference: bool = True) -> dict[str, Any]:
+def run_rehab(
+    scenario: Scenario,
+    reference: Any,
+    *,
+    out_dir: str | Path | None = None,
+    calibration: str = "kinematic",
+    progress: Progress | None = None,
+    own_reference: bool = True,
+) -> dict[str, Any]:
     """Run the trial; write ``metrics.json``, ``can.asc`` and figures into ``out_dir`` when given.
 
     ``own_reference``: score ``gps_own`` against the subject's healthy unassisted walk at the same cadence
@@ -49,23 +56,29 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
     Returns ``{"summary", "unassisted", "changes", "strides", "strides_unassisted", "constraints",
     "outputs", "interrupted"}``; Ctrl-C during a walk keeps what ran and still writes it."""
     if scenario.duration < SETTLE + MIN_CALIBRATION:
-        raise InputError(f"duration: {scenario.duration:g} s is too short; each walk needs at least "
-                         f"{SETTLE + MIN_CALIBRATION:g} s ({SETTLE:g} s start-up + {MIN_CALIBRATION:g} s calibration)")
+        raise InputError(
+            f"duration: {scenario.duration:g} s is too short; each walk needs at least "
+            f"{SETTLE + MIN_CALIBRATION:g} s ({SETTLE:g} s start-up + {MIN_CALIBRATION:g} s calibration)"
+        )
     out = Path(out_dir) if out_dir is not None else None
     baseline_loop = ClosedLoop(replace(scenario, faults=()), reference=reference, controller="none")
     baseline = baseline_loop.run(on_tick=_reporter(progress, "unassisted"))
     try:
-        rows = calibrate_constraints(baseline.trace, tuple(reference.phase_boundaries), method=calibration,
-                                     subject=scenario.subject, settle=SETTLE,
-                                     segment_length_error=scenario.segment_length_error)
+        rows = calibrate_constraints(
+            baseline.trace,
+            tuple(reference.phase_boundaries),
+            method=calibration,
+            subject=scenario.subject,
+            settle=SETTLE,
+            segment_length_error=scenario.segment_length_error,
+        )
     except InputError:
         if not baseline.interrupted:
             raise
         rows = None  # stopped before the calibration walk was long enough: keep the trace, no APD
     runs: dict[str, RunResult] = {"unassisted": baseline}
     if scenario.controller != "none" and rows is not None:
-        loop = ClosedLoop(scenario, reference=reference, constraints=rows,
-                          can_log=out / "can.asc" if out else None)
+        loop = ClosedLoop(scenario, reference=reference, constraints=rows, can_log=out / "can.asc" if out else None)
         runs["assisted"] = loop.run(on_tick=_reporter(progress, scenario.controller))
     main = runs.get("assisted", baseline)
     own = None
@@ -77,8 +90,10 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
             own = healthy_mean_curves(scenario)
         except KeyboardInterrupt:
             stopped = True
-    strides = {name: stride_table(run, reference, left_leg_rows(rows), own) if rows is not None else []
-               for name, run in runs.items()}
+    strides = {
+        name: stride_table(run, reference, left_leg_rows(rows), own) if rows is not None else []
+        for name, run in runs.items()
+    }
     summaries = {name: summarise(run, strides[name], settle=SETTLE, own=own) for name, run in runs.items()}
     report: dict[str, Any] = {
         "summary": summaries["assisted" if "assisted" in runs else "unassisted"],
@@ -108,9 +123,17 @@ def run_rehab(scenario: Scenario, reference: Any, *, out_dir: str | Path | None 
 ADAPTIVE_PATHOLOGIES = ("stiff-knee", "weakness", "spasticity")
 
 
-def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_rate: float = 0.5,
-                 forgetting: float = 0.1, out_dir: str | Path | None = None, calibration: str = "kinematic",
-                 progress: Progress | None = None) -> dict[str, Any]:
+def run_sessions(
+    scenario: Scenario,
+    reference: Any,
+    sessions: int,
+    *,
+    learning_rate: float = 0.5,
+    forgetting: float = 0.1,
+    out_dir: str | Path | None = None,
+    calibration: str = "kinematic",
+    progress: Progress | None = None,
+) -> dict[str, Any]:
     """Rehab over ``sessions`` sessions with use-dependent recovery and forgetting.
 
     Patient-adaptation model (per session s, severity sev of a neural impairment): the assistance makes the
@@ -123,8 +146,9 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
     ``run_rehab`` (unassisted measurement walk, then assisted walk) with its own seed.
     """
     if scenario.pathology not in ADAPTIVE_PATHOLOGIES:
-        raise InputError(f"sessions: pathology {scenario.pathology!r} does not adapt; use one of "
-                         f"{', '.join(ADAPTIVE_PATHOLOGIES)}")
+        raise InputError(
+            f"sessions: pathology {scenario.pathology!r} does not adapt; use one of {', '.join(ADAPTIVE_PATHOLOGIES)}"
+        )
     if scenario.controller == "none":
         raise InputError("sessions: need an assisting controller (controller.kind is 'none')")
     if not (isinstance(sessions, int) and 1 <= sessions <= 50):
@@ -142,18 +166,32 @@ def run_sessions(scenario: Scenario, reference: Any, sessions: int, *, learning_
         g_un, g_a = un.get("gps_own"), a.get("gps_own")
         gain = max(0.0, (g_un - g_a) / g_un) if g_un and g_a is not None else 0.0
         apd_red = (un["apd"] - a["apd"]) / un["apd"] if un["apd"] > 0 else float("nan")
-        records.append({"session": k + 1, "severity": severity, "gps_own_unassisted": g_un, "gps_own_assisted": g_a,
-                        "gps_own_reduction": gain, "apd_unassisted": un["apd"], "apd_assisted": a["apd"],
-                        "apd_reduction": apd_red, "torque_rms": a["torque_rms"],
-                        "torque_rms_by_joint": a.get("torque_rms_by_joint"), "cadence": a["cadence"],
-                        "step_length": a["step_length"], "swing_touchdowns": a.get("swing_touchdowns"),
-                        "outputs": report["outputs"]})
+        records.append(
+            {
+                "session": k + 1,
+                "severity": severity,
+                "gps_own_unassisted": g_un,
+                "gps_own_assisted": g_a,
+                "gps_own_reduction": gain,
+                "apd_unassisted": un["apd"],
+                "apd_assisted": a["apd"],
+                "apd_reduction": apd_red,
+                "torque_rms": a["torque_rms"],
+                "torque_rms_by_joint": a.get("torque_rms_by_joint"),
+                "cadence": a["cadence"],
+                "step_length": a["step_length"],
+                "swing_touchdowns": a.get("swing_touchdowns"),
+                "outputs": report["outputs"],
+            }
+        )
         if report["interrupted"]:
             break
         severity = min(1.0, max(0.0, severity * (1.0 - learning_rate * gain) + forgetting * (severity0 - severity)))
-    result = {"sessions": records, "model": {"learning_rate": learning_rate, "forgetting": forgetting,
-                                             "initial_severity": severity0},
-              "interrupted": len(records) < sessions}
+    result = {
+        "sessions": records,
+        "model": {"learning_rate": learning_rate, "forgetting": forgetting, "initial_severity": severity0},
+        "interrupted": len(records) < sessions,
+    }
     if out_dir is not None:
         atomic_write(Path(out_dir) / "sessions.json", json.dumps(result, indent=2, default=json_default))
     return result

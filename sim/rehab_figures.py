@@ -39,8 +39,9 @@ def _cycles(run: RunResult, joint: int) -> np.ndarray:
     return np.degrees(normalise_cycles(tr.time, tr.q[:, joint], hs))
 
 
-def write_figures(runs: dict[str, RunResult], strides: dict[str, list[dict[str, Any]]], reference: Any,
-                  out_dir: Path) -> list[Path]:
+def write_figures(
+    runs: dict[str, RunResult], strides: dict[str, list[dict[str, Any]]], reference: Any, out_dir: Path
+) -> list[Path]:
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -69,8 +70,16 @@ def write_figures(runs: dict[str, RunResult], strides: dict[str, list[dict[str, 
         ax.plot(np.degrees(tr.q[:, 0]), np.degrees(tr.q[:, 1]), color=COLOURS[label], lw=0.5, alpha=0.6, label=label)
     path = healthy_template(24)
     field = reference.predict(path)
-    ax.quiver(np.degrees(path[:, 0]), np.degrees(path[:, 1]), field[:, 0], field[:, 1], color="#1f77b4",
-              angles="xy", width=0.004, label="pi_ref")
+    ax.quiver(
+        np.degrees(path[:, 0]),
+        np.degrees(path[:, 1]),
+        field[:, 0],
+        field[:, 1],
+        color="#1f77b4",
+        angles="xy",
+        width=0.004,
+        label="pi_ref",
+    )
     ax.set_xlabel("left hip (deg)")
     ax.set_ylabel("left knee (deg)")
     ax.legend(fontsize=7)
@@ -79,8 +88,14 @@ def write_figures(runs: dict[str, RunResult], strides: dict[str, list[dict[str, 
     # 3. APD per stride (Eq. 9 with the calibrated N_k), log scale
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for label, rows in strides.items():
-        ax.semilogy([r["start"] for r in rows], [max(r["apd"], 1e-6) for r in rows], "o-", ms=3,
-                    color=COLOURS[label], label=label)
+        ax.semilogy(
+            [r["start"] for r in rows],
+            [max(r["apd"], 1e-6) for r in rows],
+            "o-",
+            ms=3,
+            color=COLOURS[label],
+            label=label,
+        )
     ax.set_xlabel("stride start (s)")
     ax.set_ylabel("APD (Eq. 9)")
     ax.legend(fontsize=7)

@@ -20,9 +20,19 @@ class RenderUnavailable(ExoctrlError):
     """This machine cannot render offscreen (no usable GL backend)."""
 
 
-def render_walk(output: str | Path, subject: str = "S1", pathology: str | None = None, cadence: float = 106.0,
-                duration: float = 2.0, frames: int = 8, fps: float = 20.0, width: int = 320, height: int = 240,
-                settle: float = 2.0, seed: int = 0) -> Path:
+def render_walk(
+    output: str | Path,
+    subject: str = "S1",
+    pathology: str | None = None,
+    cadence: float = 106.0,
+    duration: float = 2.0,
+    frames: int = 8,
+    fps: float = 20.0,
+    width: int = 320,
+    height: int = 240,
+    settle: float = 2.0,
+    seed: int = 0,
+) -> Path:
     """Walk ``settle`` s, then render ``duration`` s: ``frames`` evenly spaced frames side by side (.png)
     or an animation at ``fps`` (.gif)."""
     output = Path(output)

@@ -57,10 +57,20 @@ class ReproduceConfig:
     processes: int = 2
 
 
-DEFAULT_CLOSED_LOOP = {"duration": 15.0, "seed": 0, "patient": {"subject": "S6", "pathology": "ankle-mass"},
-                       "treadmill": {"cadence": 106.0}}
-QUICK = ReproduceConfig(train=("S1", "S2", "S3"), heldout=("S6",), trials=1, duration=10.0, n_basis=20,
-                        closed_loop={**DEFAULT_CLOSED_LOOP, "duration": 8.0})
+DEFAULT_CLOSED_LOOP = {
+    "duration": 15.0,
+    "seed": 0,
+    "patient": {"subject": "S6", "pathology": "ankle-mass"},
+    "treadmill": {"cadence": 106.0},
+}
+QUICK = ReproduceConfig(
+    train=("S1", "S2", "S3"),
+    heldout=("S6",),
+    trials=1,
+    duration=10.0,
+    n_basis=20,
+    closed_loop={**DEFAULT_CLOSED_LOOP, "duration": 8.0},
+)
 
 
 def roc_auc(negatives: Sequence[float], positives: Sequence[float]) -> float:
@@ -73,8 +83,9 @@ def roc_auc(negatives: Sequence[float], positives: Sequence[float]) -> float:
     return float(((diff > 0).sum() + 0.5 * (diff == 0).sum()) / diff.size)
 
 
-def projected_apd(X: np.ndarray, U: np.ndarray, phase: np.ndarray, projections: Sequence[np.ndarray],
-                  reference: Any) -> float:
+def projected_apd(
+    X: np.ndarray, U: np.ndarray, phase: np.ndarray, projections: Sequence[np.ndarray], reference: Any
+) -> float:
     """Eq. 9 with given projections N_k and the observed actions: mean |N_k (u - pi_ref(x))|^2 / sigma^2."""
     N = np.asarray(projections, dtype=float)[phase]
     err = np.einsum("nij,nj->ni", N, U - reference.predict(X))
@@ -98,9 +109,15 @@ def group_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _row(result: Any) -> dict[str, Any]:
-    return {"subject": result.subject, "state": result.state, "apd": result.apd, **result.baselines,
-            "cadence": result.cadence, "n_samples": result.n_samples, "theta_deg": [
-                None if t is None else math.degrees(t) for t in result.theta]}
+    return {
+        "subject": result.subject,
+        "state": result.state,
+        "apd": result.apd,
+        **result.baselines,
+        "cadence": result.cadence,
+        "n_samples": result.n_samples,
+        "theta_deg": [None if t is None else math.degrees(t) for t in result.theta],
+    }
 
 
 def make_cohort(config: ReproduceConfig, out_dir: Path, quiet: bool) -> tuple[list[str], float, bool]:
@@ -108,8 +125,14 @@ def make_cohort(config: ReproduceConfig, out_dir: Path, quiet: bool) -> tuple[li
     seconds spent and whether it was reused."""
     from sim.cohort import plan_cohort, run_cohort
 
-    specs = plan_cohort([*config.train, *config.heldout], config.cadences, config.trials, ("normal", "abnormal"),
-                        config.duration, config.seed)
+    specs = plan_cohort(
+        [*config.train, *config.heldout],
+        config.cadences,
+        config.trials,
+        ("normal", "abnormal"),
+        config.duration,
+        config.seed,
+    )
     manifest = out_dir / "manifest.json"
     plan_text = json.dumps([asdict(s) for s in specs], sort_keys=True)
     csvs = [str(out_dir / f"{s.name}.csv") for s in specs]
@@ -121,8 +144,9 @@ def make_cohort(config: ReproduceConfig, out_dir: Path, quiet: bool) -> tuple[li
     return csvs, time.perf_counter() - t0, False
 
 
-def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = True,
-              log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def reproduce(
+    config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = True, log: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """Run the whole experiment; write figures, the reference, ``reproduce.json`` into ``out_dir``."""
     from exoctrl.gait import figures
     from exoctrl.gait.assessment import GroupResult, assess
@@ -146,15 +170,25 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
     arrays = build_arrays(loaded.prepared)
     info = arrays.trials
     in_sample = config.trials < 2
-    is_train = np.array([i["subject"] in config.train and i["condition"] == "normal"
-                         and (in_sample or str(i["trial"]) == "1") for i in info])
+    is_train = np.array(
+        [
+            i["subject"] in config.train and i["condition"] == "normal" and (in_sample or str(i["trial"]) == "1")
+            for i in info
+        ]
+    )
     is_test = np.array([in_sample or str(i["trial"]) != "1" for i in info])
     train = arrays.select(is_train[arrays.trial])
     with warnings.catch_warnings(record=True) as learn_warnings:
         warnings.simplefilter("always")
-        reference = learn_reference(train.X, train.U, train.named_groups, phase_boundaries=DEFAULT_PHASES,
-                                    n_basis=config.n_basis, random_state=config.seed,
-                                    metadata={"created_by": "exoctrl reproduce", "subjects": list(config.train)})
+        reference = learn_reference(
+            train.X,
+            train.U,
+            train.named_groups,
+            phase_boundaries=DEFAULT_PHASES,
+            n_basis=config.n_basis,
+            random_state=config.seed,
+            metadata={"created_by": "exoctrl reproduce", "subjects": list(config.train)},
+        )
     reference.metadata.update(calibrate_threshold(reference))
     reference_path = out / "reference.exo"
     reference.save(reference_path)
@@ -166,12 +200,20 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
     with warnings.catch_warnings(record=True) as assess_warnings:
         warnings.simplefilter("always")
         # the paper's Algorithm 2 (Step 1 + Eq. 8), verdict against the reference's APD threshold
-        results = assess(test, reference, group_by="condition", constraints="learned", n_basis=config.n_basis,
-                         random_state=config.seed)
+        results = assess(
+            test,
+            reference,
+            group_by="condition",
+            constraints="learned",
+            n_basis=config.n_basis,
+            random_state=config.seed,
+        )
     timing["assess"] = time.perf_counter() - t0
     rows = [_row(r) for r in results]
-    fig8 = {"train": group_summary([r for r in rows if r["subject"] in config.train]),
-            "heldout": group_summary([r for r in rows if r["subject"] in config.heldout])}
+    fig8 = {
+        "train": group_summary([r for r in rows if r["subject"] in config.train]),
+        "heldout": group_summary([r for r in rows if r["subject"] in config.heldout]),
+    }
     fig8["train"]["in_sample"] = in_sample
     outputs = {"reference": str(reference_path), "cohort": str(out / "cohort")}
     for name, subjects in (("train", config.train), ("heldout", config.heldout)):
@@ -195,23 +237,53 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
                 continue
             baselines = {k: float(m.difference(X[sel], U[sel])) for k, m in reference.baselines.items()}
             apd = projected_apd(X[sel], U[sel], phase[sel], res.details.projections, reference)
-            class_results.append(GroupResult(
-                subject=res.subject, condition=f"{res.state}/{name}", apd=apd, apd_per_phase=[], theta=[],
-                baselines=baselines, abnormal=None, n_samples=int(sel.sum()), cadence=float(np.mean(members)),
-                state=res.state))
+            class_results.append(
+                GroupResult(
+                    subject=res.subject,
+                    condition=f"{res.state}/{name}",
+                    apd=apd,
+                    apd_per_phase=[],
+                    theta=[],
+                    baselines=baselines,
+                    abnormal=None,
+                    n_samples=int(sel.sum()),
+                    cadence=float(np.mean(members)),
+                    state=res.state,
+                )
+            )
             fig9_rows.append({"subject": res.subject, "state": res.state, "class": name, "apd": apd, **baselines})
             with warnings.catch_warnings(record=True):
                 warnings.simplefilter("always")
-                alone = approximate_policy_difference(X[sel], U[sel], phase[sel], reference, return_details=True,
-                                                      n_basis=config.n_basis, random_state=config.seed)
-            per_class_alg2.append({"subject": res.subject, "state": res.state, "class": name,
-                                   "apd": float(alone.apd), "identifiable": alone.identifiable})
-        fig9_rows.append({"subject": res.subject, "state": res.state, "class": "all (pooled)",
-                          "apd": projected_apd(X, U, phase, res.details.projections, reference),
-                          "apd_algorithm2": res.apd})
+                alone = approximate_policy_difference(
+                    X[sel],
+                    U[sel],
+                    phase[sel],
+                    reference,
+                    return_details=True,
+                    n_basis=config.n_basis,
+                    random_state=config.seed,
+                )
+            per_class_alg2.append(
+                {
+                    "subject": res.subject,
+                    "state": res.state,
+                    "class": name,
+                    "apd": float(alone.apd),
+                    "identifiable": alone.identifiable,
+                }
+            )
+        fig9_rows.append(
+            {
+                "subject": res.subject,
+                "state": res.state,
+                "class": "all (pooled)",
+                "apd": projected_apd(X, U, phase, res.details.projections, reference),
+                "apd_algorithm2": res.apd,
+            }
+        )
     fig9: dict[str, Any] = {
         "method": "N_hat_k from Algorithm 2 on all cadences pooled per subject x condition; Eq. 9 per cadence "
-                  "class with those N_hat_k on the observed actions: mean |N_hat_k (u - pi_ref(x))|^2 / sigma^2",
+        "class with those N_hat_k on the observed actions: mean |N_hat_k (u - pi_ref(x))|^2 / sigma^2",
         "classes": {name: list(members) for name, members in CADENCE_CLASSES},
     }
     for name, _ in CADENCE_CLASSES:
@@ -225,19 +297,24 @@ def reproduce(config: ReproduceConfig, out_dir: str | Path, *, quiet: bool = Tru
     timing["fig9"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    closed_loop = closed_loop_table(config.closed_loop or DEFAULT_CLOSED_LOOP, reference_path, config.processes,
-                                    quiet)
+    closed_loop = closed_loop_table(config.closed_loop or DEFAULT_CLOSED_LOOP, reference_path, config.processes, quiet)
     timing["closed_loop"] = time.perf_counter() - t0
     say(f"closed loop: {len(closed_loop)} controllers in {timing['closed_loop']:.0f} s")
 
     report = {
-        "fig8": fig8, "fig9": fig9, "closed_loop": closed_loop, "groups": rows,
+        "fig8": fig8,
+        "fig9": fig9,
+        "closed_loop": closed_loop,
+        "groups": rows,
         "config": {**asdict(config), "closed_loop": config.closed_loop or DEFAULT_CLOSED_LOOP},
-        "reference": {"apd_threshold": reference.metadata["apd_threshold"],
-                      "training_apd": reference.metadata["training_apd"],
-                      "excluded": reference.training_summary.get("excluded")},
+        "reference": {
+            "apd_threshold": reference.metadata["apd_threshold"],
+            "training_apd": reference.metadata["training_apd"],
+            "excluded": reference.training_summary.get("excluded"),
+        },
         "warnings": sorted({" ".join(str(w.message).split()) for w in [*learn_warnings, *assess_warnings]}),
-        "timing_s": {k: round(v, 1) for k, v in timing.items()}, "outputs": outputs,
+        "timing_s": {k: round(v, 1) for k, v in timing.items()},
+        "outputs": outputs,
     }
     outputs["json"] = str(out / "reproduce.json")
     atomic_write(out / "reproduce.json", json.dumps(report, indent=2, default=json_default))
@@ -268,29 +345,46 @@ def closed_loop_table(base: dict[str, Any], reference_path: Path, processes: int
             records = list(progress(pool.imap(run_job, jobs), total=len(jobs), desc="closed loop", quiet=quiet))
     else:
         records = [run_job(j) for j in progress(jobs, total=len(jobs), desc="closed loop", quiet=quiet)]
-    return [{"controller": r["key"], "subject": r["subject"], "pathology": r["pathology"],
-             "gains": next(j.scenario["controller"] for j in jobs if j.key == r["key"]), **r["metrics"],
-             "apd_change": -r["metrics"]["apd_reduction"], "gps_own_change": -r["metrics"]["gps_own_reduction"],
-             "wall_seconds": r["wall_seconds"]} for r in records]
+    return [
+        {
+            "controller": r["key"],
+            "subject": r["subject"],
+            "pathology": r["pathology"],
+            "gains": next(j.scenario["controller"] for j in jobs if j.key == r["key"]),
+            **r["metrics"],
+            "apd_change": -r["metrics"]["apd_reduction"],
+            "gps_own_change": -r["metrics"]["gps_own_reduction"],
+            "wall_seconds": r["wall_seconds"],
+        }
+        for r in records
+    ]
 
 
 def format_report(report: dict[str, Any]) -> str:
     lines = []
-    for title, group in (("Fig. 8a training subjects", report["fig8"]["train"]),
-                         ("Fig. 8b held-out subjects", report["fig8"]["heldout"]),
-                         *((f"Fig. 9 held-out, {name}", report["fig9"][name]) for name, _ in CADENCE_CLASSES)):
+    for title, group in (
+        ("Fig. 8a training subjects", report["fig8"]["train"]),
+        ("Fig. 8b held-out subjects", report["fig8"]["heldout"]),
+        *((f"Fig. 9 held-out, {name}", report["fig9"][name]) for name, _ in CADENCE_CLASSES),
+    ):
         lines.append(_group_line(title, group))
     lines.append("")
-    lines.append(f"{'controller':<11} {'GPS un':>7} {'GPS':>7} {'GPS %':>7} {'TD un':>6} {'TD':>4} {'cad. %':>7} "
-                 f"{'step %':>7} {'APD %':>7} {'tau RMS':>8} {'tau pk':>7} {'sat %':>6} {'hits':>5} {'QPf':>4}")
+    lines.append(
+        f"{'controller':<11} {'GPS un':>7} {'GPS':>7} {'GPS %':>7} {'TD un':>6} {'TD':>4} {'cad. %':>7} "
+        f"{'step %':>7} {'APD %':>7} {'tau RMS':>8} {'tau pk':>7} {'sat %':>6} {'hits':>5} {'QPf':>4}"
+    )
     for r in report["closed_loop"]:
-        lines.append(f"{r['controller']:<11} {r['gps_own_unassisted']:>7.2f} {r['gps_own']:>7.2f} "
-                     f"{r['gps_own_change']:>+7.1f} {r['swing_touchdowns_unassisted']:>6} {r['swing_touchdowns']:>4} "
-                     f"{r['cadence_change']:>+7.2f} {r['step_length_change']:>+7.2f} {r['apd_change']:>+7.1f} "
-                     f"{r['torque_rms']:>8.2f} {r['torque_peak']:>7.1f} {100 * r['torque_saturation']:>6.2f} "
-                     f"{r['limit_hits']:>5} {r['qp_failures']:>4}")
-    lines.append("GPS = gps_own (deg, against the subject's healthy walk), TD = swing touch-downs, APD % = change of "
-                 "the nullspace error against the reference (what the nullspace controller minimises)")
+        lines.append(
+            f"{r['controller']:<11} {r['gps_own_unassisted']:>7.2f} {r['gps_own']:>7.2f} "
+            f"{r['gps_own_change']:>+7.1f} {r['swing_touchdowns_unassisted']:>6} {r['swing_touchdowns']:>4} "
+            f"{r['cadence_change']:>+7.2f} {r['step_length_change']:>+7.2f} {r['apd_change']:>+7.1f} "
+            f"{r['torque_rms']:>8.2f} {r['torque_peak']:>7.1f} {100 * r['torque_saturation']:>6.2f} "
+            f"{r['limit_hits']:>5} {r['qp_failures']:>4}"
+        )
+    lines.append(
+        "GPS = gps_own (deg, against the subject's healthy walk), TD = swing touch-downs, APD % = change of "
+        "the nullspace error against the reference (what the nullspace controller minimises)"
+    )
     lines.append("timing (s): " + ", ".join(f"{k} {v}" for k, v in report["timing_s"].items()))
     lines.extend(f"{k}: {v}" for k, v in sorted(report["outputs"].items()))
     return "\n".join(lines)

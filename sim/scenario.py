@@ -154,8 +154,18 @@ class Scenario:
         return cadence
 
 
-_TOP_KEYS = {"duration", "seed", "physics_dt", "faults", "patient", "treadmill", "controller",
-             "reference", "bus", "calibration"}
+_TOP_KEYS = {
+    "duration",
+    "seed",
+    "physics_dt",
+    "faults",
+    "patient",
+    "treadmill",
+    "controller",
+    "reference",
+    "bus",
+    "calibration",
+}
 _SECTION_KEYS = {
     "patient": {"subject", "pathology", "severity", "strength", "policy"},
     "treadmill": {"cadence", "schedule"},
@@ -185,8 +195,9 @@ class _Problems(list):
         return value
 
 
-def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
-                       subjects: tuple[str, ...] = (), pathologies: tuple[str, ...] = ()) -> Scenario:
+def scenario_from_dict(
+    data: dict[str, Any], *, source: str = "scenario", subjects: tuple[str, ...] = (), pathologies: tuple[str, ...] = ()
+) -> Scenario:
     """Validate a parsed scenario table. ``subjects`` / ``pathologies``: the names the simulation knows
     (empty: not checked here). All problems are reported in one InputError, each naming its key."""
     problems = _Problems()
@@ -227,8 +238,9 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
     if "subject" in patient:
         values["subject"] = problems.string("patient.subject", patient["subject"], subjects or None)
     if "pathology" in patient:
-        values["pathology"] = problems.string("patient.pathology", patient["pathology"],
-                                              ("none", *pathologies) if pathologies else None)
+        values["pathology"] = problems.string(
+            "patient.pathology", patient["pathology"], ("none", *pathologies) if pathologies else None
+        )
     if "severity" in patient:
         values["severity"] = problems.number("patient.severity", patient["severity"], 0.0, 1.0)
     if "strength" in patient:
@@ -276,8 +288,9 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "scenario",
 
     calibration = data.get("calibration", {}) if isinstance(data.get("calibration", {}), dict) else {}
     if "segment_length_error" in calibration:
-        values["segment_length_error"] = problems.number("calibration.segment_length_error",
-                                                         calibration["segment_length_error"], 0.0, 0.3)
+        values["segment_length_error"] = problems.number(
+            "calibration.segment_length_error", calibration["segment_length_error"], 0.0, 0.3
+        )
 
     if "bus" in data:
         bus = data["bus"]

@@ -76,8 +76,12 @@ def open_storage(url: str) -> RDBStorage:
     """
     try:
         with _quiet():
-            return RDBStorage(url, heartbeat_interval=HEARTBEAT, grace_period=GRACE,
-                              heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback())
+            return RDBStorage(
+                url,
+                heartbeat_interval=HEARTBEAT,
+                grace_period=GRACE,
+                heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(),
+            )
     except ImportError as exc:
         raise InputError(f"--storage {display_url(url)}: needs a database driver: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - SQLAlchemy's errors for a bad URL, path, host or login
@@ -96,8 +100,9 @@ def distributions(config: Any) -> dict[str, BaseDistribution]:
     out: dict[str, BaseDistribution] = {}
     for key, spec in table.items():
         if isinstance(spec, dict):
-            out[key] = FloatDistribution(float(spec["low"]), float(spec["high"]), log=spec.get("log", False),
-                                         step=spec.get("step"))
+            out[key] = FloatDistribution(
+                float(spec["low"]), float(spec["high"]), log=spec.get("log", False), step=spec.get("step")
+            )
         else:
             out[key] = CategoricalDistribution([_choice(v) for v in spec])
     return out
@@ -122,9 +127,12 @@ def params_of(config: Any, trial: FrozenTrial | optuna.Trial) -> dict[str, Any]:
 def set_constraints(trial: optuna.Trial, selection: dict[str, Any], max_interference: float) -> None:
     """The selection rule's admissibility as Optuna constraints (feasible when every value is <= 0; tpe
     steers by them). An unknown value (NaN) counts as infeasible."""
-    values = {"limit_hits": selection["limit_hits"], "qp_failures": selection["qp_failures"],
-              "touchdown_increase": selection["touchdown_increase"],
-              "interference": selection["interference"] - max_interference}
+    values = {
+        "limit_hits": selection["limit_hits"],
+        "qp_failures": selection["qp_failures"],
+        "touchdown_increase": selection["touchdown_increase"],
+        "interference": selection["interference"] - max_interference,
+    }
     for key, value in values.items():
         trial.set_constraint(key, value if math.isfinite(value) else math.inf)
 
@@ -167,13 +175,20 @@ def load_study(config: Any, storage: RDBStorage, reference_digest: str) -> tuple
 
     base = study_name(config, reference_digest)
     existing = set(optuna.get_all_study_names(storage))
-    directions = [optuna.study.StudyDirection.MAXIMIZE if o == "gps_own_reduction"
-                  else optuna.study.StudyDirection.MINIMIZE for o in config.objectives]
+    directions = [
+        optuna.study.StudyDirection.MAXIMIZE if o == "gps_own_reduction" else optuna.study.StudyDirection.MINIMIZE
+        for o in config.objectives
+    ]
     skipped = 0
     for version in range(10**6):
         name = base if version == 0 else f"{base}.{version}"
-        study = optuna.create_study(storage=storage, study_name=name, directions=directions, load_if_exists=True,
-                                    sampler=optuna.samplers.RandomSampler())
+        study = optuna.create_study(
+            storage=storage,
+            study_name=name,
+            directions=directions,
+            load_if_exists=True,
+            sampler=optuna.samplers.RandomSampler(),
+        )
         done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
         runs = {f"{t.number}/{i}": r for t in done for i, r in enumerate(t.user_attrs["runs"])}
         if name not in existing or not stale(runs):
@@ -195,8 +210,15 @@ def _finished(trial: FrozenTrial) -> bool:
     return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "error" in trial.user_attrs)
 
 
-def run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callable[[dict[str, Any]], list[Any]],
-              *, quiet: bool = True, on_trial: Callable[[int], None] | None = None) -> tuple[set[int], int]:
+def run_study(
+    study: optuna.Study,
+    config: Any,
+    backend: Any,
+    jobs_for: Callable[[dict[str, Any]], list[Any]],
+    *,
+    quiet: bool = True,
+    on_trial: Callable[[int], None] | None = None,
+) -> tuple[set[int], int]:
     """Ask, run and tell trials until ``config.budget()`` of them are finished (with any other driver of the
     same study).
 
@@ -226,8 +248,15 @@ def run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callable
         return _run_study(study, config, backend, jobs_for, quiet=quiet, on_trial=on_trial)
 
 
-def _run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callable[[dict[str, Any]], list[Any]],
-               *, quiet: bool, on_trial: Callable[[int], None] | None) -> tuple[set[int], int]:
+def _run_study(
+    study: optuna.Study,
+    config: Any,
+    backend: Any,
+    jobs_for: Callable[[dict[str, Any]], list[Any]],
+    *,
+    quiet: bool,
+    on_trial: Callable[[int], None] | None,
+) -> tuple[set[int], int]:
     from exoctrl.progress import progress_reporter
     from sim.tune import _cohort
 
@@ -261,8 +290,9 @@ def _run_study(study: optuna.Study, config: Any, backend: Any, jobs_for: Callabl
                 continue
             for trial, _ in trials.values():
                 storage.record_heartbeat(trial._trial_id)
-            done, _ = concurrent.futures.wait(inflight, timeout=HEARTBEAT,
-                                              return_when=concurrent.futures.FIRST_COMPLETED)
+            done, _ = concurrent.futures.wait(
+                inflight, timeout=HEARTBEAT, return_when=concurrent.futures.FIRST_COMPLETED
+            )
             for future in done:
                 trial, job = inflight.pop(future)
                 if trial.number not in trials:

@@ -97,20 +97,52 @@ from typing import Any
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_path, atomic_write
 
-_TOP = {"duration", "seed", "report_seeds", "calibration", "processes", "cohort", "controller", "grid",
-        "search", "space", "selection", "reference"}
-_SECTIONS = {"cohort": {"subjects", "pathologies", "cadence"}, "controller": {"kind", "fixed"},
-             "search": {"method", "trials", "seed", "objectives", "startup_trials"},
-             "selection": {"max_interference", "tie", "seeds"}, "reference": {"path"}}
+_TOP = {
+    "duration",
+    "seed",
+    "report_seeds",
+    "calibration",
+    "processes",
+    "cohort",
+    "controller",
+    "grid",
+    "search",
+    "space",
+    "selection",
+    "reference",
+}
+_SECTIONS = {
+    "cohort": {"subjects", "pathologies", "cadence"},
+    "controller": {"kind", "fixed"},
+    "search": {"method", "trials", "seed", "objectives", "startup_trials"},
+    "selection": {"max_interference", "tie", "seeds"},
+    "reference": {"path"},
+}
 METHODS = ("grid", "random", "tpe", "cmaes")
 # What a trial can be scored on (selection seeds), and which way is better. The first objective is always
 # the selection quantity, gps_own_reduction; the others make the search multi-objective.
 OBJECTIVES = {"gps_own_reduction": "maximize", "interference": "minimize", "torque_rms": "minimize"}
 # Per-run measures taken from run_rehab's report (deterministic for a seeded scenario and fixed code).
-_RUN_KEYS = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
-             "cadence_change", "step_length_change", "interference", "swing_touchdowns",
-             "swing_touchdowns_unassisted", "touchdown_increase", "torque_rms", "torque_peak",
-             "torque_saturation", "limit_hits", "qp_failures", "strides")
+_RUN_KEYS = (
+    "gps_own_unassisted",
+    "gps_own",
+    "gps_own_reduction",
+    "apd_unassisted",
+    "apd",
+    "apd_reduction",
+    "cadence_change",
+    "step_length_change",
+    "interference",
+    "swing_touchdowns",
+    "swing_touchdowns_unassisted",
+    "touchdown_increase",
+    "torque_rms",
+    "torque_peak",
+    "torque_saturation",
+    "limit_hits",
+    "qp_failures",
+    "strides",
+)
 
 
 @dataclass(frozen=True)
@@ -159,8 +191,9 @@ class TuneConfig:
             return self.selection_seeds if self.selection_seeds is not None else (self.seed,)
         return self.report_seeds if self.report_seeds is not None else (self.seeds("selection")[0] + 1,)
 
-    def scenario_dict(self, point: dict[str, Any], subject: str, pathology: str,
-                      seed: int | None = None) -> dict[str, Any]:
+    def scenario_dict(
+        self, point: dict[str, Any], subject: str, pathology: str, seed: int | None = None
+    ) -> dict[str, Any]:
         """The scenario table (``sim.scenario`` format) of one run (``seed``: default the selection seed)."""
         name, _, severity = pathology.partition(":")
         patient: dict[str, Any] = {"subject": subject, "pathology": name}
@@ -168,9 +201,14 @@ class TuneConfig:
             patient["severity"] = float(severity)
         gains = {k: _as_config_value(k, v) for k, v in {**self.fixed, **point}.items()}
         seed = self.seeds("selection")[0] if seed is None else seed
-        return {"duration": self.duration, "seed": seed, "patient": patient,
-                "treadmill": {"cadence": self.cadence}, "controller": {"kind": self.controller, **gains},
-                "reference": {"path": self.reference}}
+        return {
+            "duration": self.duration,
+            "seed": seed,
+            "patient": patient,
+            "treadmill": {"cadence": self.cadence},
+            "controller": {"kind": self.controller, **gains},
+            "reference": {"path": self.reference},
+        }
 
 
 def _assist_fields() -> dict[str, Any]:
@@ -248,8 +286,11 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
         values["seed"] = number("seed", data["seed"], 0, 2**32 - 1, integer=True)
 
     def seed_list(key: str, value: Any) -> tuple[int, ...] | None:
-        if not (isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool)
-                                                          and 0 <= v < 2**32 for v in value)):
+        if not (
+            isinstance(value, list)
+            and value
+            and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**32 for v in value)
+        ):
             problems.append(f"{key}: expected a non-empty list of integer seeds 0..2^32-1, got {value!r}")
             return None
         return tuple(value)
@@ -303,21 +344,21 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     if "trials" in search:
         values["trials"] = number("search.trials", search["trials"], 1, 100000, integer=True)
         if method == "grid":
-            problems.append("search.trials: method grid runs every [grid] point; set trials for random, tpe "
-                            "or cmaes")
+            problems.append("search.trials: method grid runs every [grid] point; set trials for random, tpe or cmaes")
     if "seed" in search:
         values["search_seed"] = number("search.seed", search["seed"], 0, 2**32 - 1, integer=True)
     if "startup_trials" in search:
-        values["startup_trials"] = number("search.startup_trials", search["startup_trials"], 1, 100000,
-                                          integer=True)
+        values["startup_trials"] = number("search.startup_trials", search["startup_trials"], 1, 100000, integer=True)
     if "objectives" in search:
         objectives = strings("search.objectives", search["objectives"])
         if objectives is not None:
             if unknown := [o for o in objectives if o not in OBJECTIVES]:
                 problems.append(f"search.objectives: unknown {', '.join(unknown)} (known: {', '.join(OBJECTIVES)})")
             elif objectives[0] != "gps_own_reduction" or len(set(objectives)) != len(objectives):
-                problems.append(f"search.objectives: {list(objectives)} must start with gps_own_reduction (the "
-                                "selection quantity) and name each objective once")
+                problems.append(
+                    f"search.objectives: {list(objectives)} must start with gps_own_reduction (the "
+                    "selection quantity) and name each objective once"
+                )
             elif method == "cmaes" and len(objectives) > 1:
                 problems.append("search.objectives: cmaes is single-objective; use tpe, random or grid")
             values["objectives"] = objectives
@@ -337,8 +378,10 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
                 problems.extend(_range_problems(key, options))
                 continue
             if not isinstance(options, list) or not options:
-                problems.append(f"{section}.{key}: expected a non-empty list of values"
-                                f"{' or a {low, high} range' if section == 'space' else ''}, got {options!r}")
+                problems.append(
+                    f"{section}.{key}: expected a non-empty list of values"
+                    f"{' or a {low, high} range' if section == 'space' else ''}, got {options!r}"
+                )
                 continue
             for i, value in enumerate(options):
                 if (why := _type_problem(key, value)) is not None:
@@ -354,8 +397,10 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     chosen = values.get("selection_seeds") or (values.get("seed") or 0,)
     held = values.get("report_seeds") or (chosen[0] + 1,)
     if set(chosen) & set(held):
-        problems.append(f"report_seeds: {sorted(set(chosen) & set(held))} also selection seeds; the reported "
-                        "runs must be held out from the selection")
+        problems.append(
+            f"report_seeds: {sorted(set(chosen) & set(held))} also selection seeds; the reported "
+            "runs must be held out from the selection"
+        )
     reference = tables["reference"]
     if "path" in reference:
         if not isinstance(reference["path"], str):
@@ -378,7 +423,7 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
 def _range_problems(key: str, spec: dict[str, Any]) -> list[str]:
     """What is wrong with one ``[space]`` range ``{low, high, log, step}`` (empty: nothing)."""
     name = f"space.{key}"
-    if (extra := set(spec) - {"low", "high", "log", "step"}):
+    if extra := set(spec) - {"low", "high", "log", "step"}:
         return [f"{name}.{sorted(extra)[0]}: unknown key (known: high, log, low, step)"]
     if _type_problem(key, 1.0) is not None:
         return [f"{name}: {key} is not a number; give a list of values"]
@@ -400,8 +445,9 @@ def _range_problems(key: str, spec: dict[str, Any]) -> list[str]:
 def _space_corners(space: dict[str, Any]) -> list[dict[str, Any]]:
     """One point per range end and listed value (the rest at their first value), to check every bound."""
     first = {k: v["low"] if isinstance(v, dict) else v[0] for k, v in space.items()}
-    ends = [(k, v) for k, spec in space.items()
-            for v in ((spec["low"], spec["high"]) if isinstance(spec, dict) else spec)]
+    ends = [
+        (k, v) for k, spec in space.items() for v in ((spec["low"], spec["high"]) if isinstance(spec, dict) else spec)
+    ]
     return [{**first, k: v} for k, v in ends]
 
 
@@ -428,8 +474,11 @@ def file_digest(path: str | Path) -> str:
 
 def run_key(scenario: dict[str, Any], calibration: str, reference_digest: str) -> str:
     """The identity of one run: what it depends on, canonically serialised and hashed."""
-    blob = json.dumps({"scenario": scenario, "calibration": calibration, "reference": reference_digest},
-                      sort_keys=True, separators=(",", ":"))
+    blob = json.dumps(
+        {"scenario": scenario, "calibration": calibration, "reference": reference_digest},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
@@ -464,10 +513,19 @@ def jobs_for(config: TuneConfig, point: dict[str, Any], digest: str) -> list[Job
         for role in ("selection", "report"):
             for seed in config.seeds(role):
                 scenario = config.scenario_dict(point, subject, pathology, seed)
-                scenario_from_dict(scenario, source=f"point {point}", subjects=tuple(SUBJECTS),
-                                   pathologies=PATHOLOGIES)
-                jobs.append(Job(run_key(scenario, config.calibration, digest), point, subject, pathology,
-                                scenario, config.calibration, seed, role))
+                scenario_from_dict(scenario, source=f"point {point}", subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
+                jobs.append(
+                    Job(
+                        run_key(scenario, config.calibration, digest),
+                        point,
+                        subject,
+                        pathology,
+                        scenario,
+                        config.calibration,
+                        seed,
+                        role,
+                    )
+                )
     return jobs
 
 
@@ -526,32 +584,60 @@ def run_job(job: Job) -> dict[str, Any]:
     start = time.perf_counter()
     report = run_rehab(scenario, _REFERENCES[scenario.reference], calibration=job.calibration)
     a, un = report["summary"], report["unassisted"]
-    ch = report["changes"] or {"apd": 0.0, "cadence": 0.0, "step_length": 0.0,  # controller none: no change
-                               "gps_own": 0.0}
+    ch = report["changes"] or {
+        "apd": 0.0,
+        "cadence": 0.0,
+        "step_length": 0.0,  # controller none: no change
+        "gps_own": 0.0,
+    }
     nan = float("nan")
     metrics = {
         "gps_own_unassisted": un["gps_own"] if un["gps_own"] is not None else nan,
-        "gps_own": a["gps_own"] if a["gps_own"] is not None else nan, "gps_own_reduction": -ch["gps_own"],
-        "swing_touchdowns": a["swing_touchdowns"], "swing_touchdowns_unassisted": un["swing_touchdowns"],
+        "gps_own": a["gps_own"] if a["gps_own"] is not None else nan,
+        "gps_own_reduction": -ch["gps_own"],
+        "swing_touchdowns": a["swing_touchdowns"],
+        "swing_touchdowns_unassisted": un["swing_touchdowns"],
         "touchdown_increase": a["swing_touchdowns"] - un["swing_touchdowns"],
-        "torque_saturation": a["torque_saturation"], "torque_rms_by_joint": a["torque_rms_by_joint"],
-        "apd_unassisted": un["apd"], "apd": a["apd"], "apd_reduction": -ch["apd"],
-        "cadence_change": ch["cadence"], "step_length_change": ch["step_length"],
+        "torque_saturation": a["torque_saturation"],
+        "torque_rms_by_joint": a["torque_rms_by_joint"],
+        "apd_unassisted": un["apd"],
+        "apd": a["apd"],
+        "apd_reduction": -ch["apd"],
+        "cadence_change": ch["cadence"],
+        "step_length_change": ch["step_length"],
         "interference": max(abs(ch["cadence"]), abs(ch["step_length"])),
-        "torque_rms": a["torque_rms"], "torque_peak": a["torque_peak"], "limit_hits": a["limit_hits"],
-        "qp_failures": a["qp_failures"], "strides": a["strides"],
+        "torque_rms": a["torque_rms"],
+        "torque_peak": a["torque_peak"],
+        "limit_hits": a["limit_hits"],
+        "qp_failures": a["qp_failures"],
+        "strides": a["strides"],
     }
     files = loaded_sources()
-    return {"key": job.key, "point": job.point, "subject": job.subject, "pathology": job.pathology,
-            "seed": job.seed, "role": job.role, "metrics": metrics,
-            "code": {"files": files, "digest": source_digest(files)},
-            "wall_seconds": round(time.perf_counter() - start, 3),
-            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    return {
+        "key": job.key,
+        "point": job.point,
+        "subject": job.subject,
+        "pathology": job.pathology,
+        "seed": job.seed,
+        "role": job.role,
+        "metrics": metrics,
+        "code": {"files": files, "digest": source_digest(files)},
+        "wall_seconds": round(time.perf_counter() - start, 3),
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
-def sweep(config: TuneConfig, out_dir: str | Path, *, backend: str = "local", workers: int | None = None,
-          address: str | None = None, storage: str | None = None, quiet: bool = True,
-          on_trial: Callable[[int], None] | None = None) -> dict[str, Any]:
+def sweep(
+    config: TuneConfig,
+    out_dir: str | Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    storage: str | None = None,
+    quiet: bool = True,
+    on_trial: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
     """Run (or resume) the study of ``config``, then score, plot and recommend.
 
     Parameters
@@ -593,29 +679,45 @@ def sweep(config: TuneConfig, out_dir: str | Path, *, backend: str = "local", wo
         out.mkdir(parents=True, exist_ok=True)
         study, stale_trials = st.load_study(config, st.open_storage(url), digest)
         t0 = time.perf_counter()
-        ran, reused = st.run_study(study, config, engine, lambda point: jobs_for(config, point, digest),
-                                   quiet=quiet, on_trial=on_trial)
+        ran, reused = st.run_study(
+            study, config, engine, lambda point: jobs_for(config, point, digest), quiet=quiet, on_trial=on_trial
+        )
     trials = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
     rows = score(config, trials)
     front = pareto(rows)
     chosen = select(rows, config.max_interference, config.tie)
-    outputs = {"table": str(write_table(rows, out / "tune.csv")),
-               "runs": str(write_runs([r for t in trials for r in t.user_attrs["runs"]], out / "runs.csv")),
-               "pareto_plot": str(pareto_plot(rows, front, chosen, out / "pareto.png"))}
+    outputs = {
+        "table": str(write_table(rows, out / "tune.csv")),
+        "runs": str(write_runs([r for t in trials for r in t.user_attrs["runs"]], out / "runs.csv")),
+        "pareto_plot": str(pareto_plot(rows, front, chosen, out / "pareto.png")),
+    }
     if (importance := st.importance_plot(study, out / "importance.png")) is not None:
         outputs["importance_plot"] = str(importance)
     if chosen is not None:
         outputs["recommended"] = str(write_recommended(config, rows[chosen]["params"], out / "recommended.toml"))
     for i, row in enumerate(rows):
         row["pareto"], row["reused"] = i in front, row["number"] not in ran
-    return {"backend": {"name": backend, "workers": engine.workers, "address": address},
-            "search": {"method": config.method, "trials": config.budget(), "seed": config.search_seed,
-                       "objectives": list(config.objectives), "space": config.space or config.grid},
-            "storage": st.display_url(url), "study": study.study_name, "trials": rows,
-            "best": None if chosen is None else rows[chosen], "pareto": front,
-            "trials_run": len(ran), "trials_reused": reused, "trials_stale": stale_trials,
-            "selection_rule": selection_rule(config), "outputs": outputs,
-            "seconds": round(time.perf_counter() - t0, 1)}
+    return {
+        "backend": {"name": backend, "workers": engine.workers, "address": address},
+        "search": {
+            "method": config.method,
+            "trials": config.budget(),
+            "seed": config.search_seed,
+            "objectives": list(config.objectives),
+            "space": config.space or config.grid,
+        },
+        "storage": st.display_url(url),
+        "study": study.study_name,
+        "trials": rows,
+        "best": None if chosen is None else rows[chosen],
+        "pareto": front,
+        "trials_run": len(ran),
+        "trials_reused": reused,
+        "trials_stale": stale_trials,
+        "selection_rule": selection_rule(config),
+        "outputs": outputs,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
 
 
 def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -653,9 +755,17 @@ def score(config: TuneConfig, trials: Sequence[Any]) -> list[dict[str, Any]]:
         runs = trial.user_attrs["runs"]
         sel = [r["metrics"] for r in runs if r["role"] == "selection"]
         held = [r["metrics"] for r in runs if r["role"] == "report"]
-        rows.append({"number": trial.number, "params": runs[0]["point"],
-                     "patient": [f"{s}/{p}" for s, p in config.patients()], "patients": len(config.patients()),
-                     **_cohort(held or sel), "held_out": bool(held), "selection": _cohort(sel)})
+        rows.append(
+            {
+                "number": trial.number,
+                "params": runs[0]["point"],
+                "patient": [f"{s}/{p}" for s, p in config.patients()],
+                "patients": len(config.patients()),
+                **_cohort(held or sel),
+                "held_out": bool(held),
+                "selection": _cohort(sel),
+            }
+        )
     if config.method == "grid":
         order = config.points()
         rows.sort(key=lambda r: order.index(r["params"]))
@@ -675,6 +785,7 @@ def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
     """Indices of the safe gain points (selection seeds: no limit hit, no QP failure, no extra touch-down)
     that no other safe point beats on all of (gps_own reduction up, interference down, torque RMS down)
     while being strictly better on one."""
+
     def vec(p: dict[str, Any]) -> tuple[float, float, float]:
         q = _sel(p)
         return (-q["gps_own_reduction"], q["interference"], q["torque_rms"])
@@ -683,8 +794,7 @@ def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
     front = []
     for i in safe:
         a = vec(points[i])
-        dominated = any(all(x <= y for x, y in zip(vec(points[j]), a)) and vec(points[j]) != a
-                        for j in safe if j != i)
+        dominated = any(all(x <= y for x, y in zip(vec(points[j]), a)) and vec(points[j]) != a for j in safe if j != i)
         if not dominated:
             front.append(i)
     return front
@@ -692,8 +802,11 @@ def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
 
 def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float) -> int | None:
     """The recommended point's index (rule in the module docstring), or None when none is admissible."""
-    ok = [i for i, p in enumerate(points) if _safe(p) and _sel(p)["interference"] <= max_interference
-          and math.isfinite(_sel(p)["gps_own_reduction"])]
+    ok = [
+        i
+        for i, p in enumerate(points)
+        if _safe(p) and _sel(p)["interference"] <= max_interference and math.isfinite(_sel(p)["gps_own_reduction"])
+    ]
     if not ok:
         return None
     best = max(_sel(points[i])["gps_own_reduction"] for i in ok)
@@ -702,10 +815,12 @@ def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float
 
 
 def selection_rule(config: TuneConfig) -> str:
-    return (f"on seeds {list(config.seeds('selection'))} (reported: held-out seeds {list(config.seeds('report'))}): "
-            f"no limit hit, no QP failure, no more swing touch-downs than unassisted, worst |cadence| and "
-            f"|step length| change <= {config.max_interference:g} %; then the largest mean gps_own reduction, "
-            f"ties within {config.tie:g} points to the lower torque RMS")
+    return (
+        f"on seeds {list(config.seeds('selection'))} (reported: held-out seeds {list(config.seeds('report'))}): "
+        f"no limit hit, no QP failure, no more swing touch-downs than unassisted, worst |cadence| and "
+        f"|step length| change <= {config.max_interference:g} %; then the largest mean gps_own reduction, "
+        f"ties within {config.tie:g} points to the lower torque RMS"
+    )
 
 
 def _value_label(value: Any) -> str:
@@ -716,9 +831,23 @@ def _point_label(point: dict[str, Any]) -> str:
     return " ".join(f"{k}={_value_label(v)}" for k, v in point.items())
 
 
-_TABLE = ("gps_own_unassisted", "gps_own", "gps_own_reduction", "apd_unassisted", "apd", "apd_reduction",
-          "cadence_change", "step_length_change", "interference", "touchdown_increase", "torque_rms", "torque_peak",
-          "torque_saturation", "limit_hits", "qp_failures")
+_TABLE = (
+    "gps_own_unassisted",
+    "gps_own",
+    "gps_own_reduction",
+    "apd_unassisted",
+    "apd",
+    "apd_reduction",
+    "cadence_change",
+    "step_length_change",
+    "interference",
+    "touchdown_increase",
+    "torque_rms",
+    "torque_peak",
+    "torque_saturation",
+    "limit_hits",
+    "qp_failures",
+)
 
 
 def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> Path:
@@ -731,19 +860,38 @@ def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]])
 
 def write_table(points: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(points[0]["params"]) if points else []
-    return _write_csv(path, ["trial", *keys, "patients", *_TABLE, *(f"selection_{c}" for c in _TABLE)],
-                      [[p["number"], *(json.dumps(p["params"][k]) for k in keys), p["patients"]]
-                       + [p[c] for c in _TABLE]
-                       + [p["selection"][c] for c in _TABLE] for p in points])
+    return _write_csv(
+        path,
+        ["trial", *keys, "patients", *_TABLE, *(f"selection_{c}" for c in _TABLE)],
+        [
+            [p["number"], *(json.dumps(p["params"][k]) for k in keys), p["patients"]]
+            + [p[c] for c in _TABLE]
+            + [p["selection"][c] for c in _TABLE]
+            for p in points
+        ],
+    )
 
 
 def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(records[0]["point"]) if records else []
-    return _write_csv(path, ["trial", "key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS,
-                             "wall_seconds"],
-                      [[r["trial"], r["key"], *(json.dumps(r["point"][k]) for k in keys), r["subject"], r["pathology"],
-                        r.get("seed"), r.get("role"), *(r["metrics"].get(c) for c in _RUN_KEYS), r["wall_seconds"]]
-                       for r in records])
+    return _write_csv(
+        path,
+        ["trial", "key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS, "wall_seconds"],
+        [
+            [
+                r["trial"],
+                r["key"],
+                *(json.dumps(r["point"][k]) for k in keys),
+                r["subject"],
+                r["pathology"],
+                r.get("seed"),
+                r.get("role"),
+                *(r["metrics"].get(c) for c in _RUN_KEYS),
+                r["wall_seconds"],
+            ]
+            for r in records
+        ],
+    )
 
 
 def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: int | None, path: Path) -> Path:
@@ -756,8 +904,10 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
-    for ax, key, label in ((axes[0], "interference", "worst |cadence| / |step length| change (%)"),
-                           (axes[1], "torque_rms", "exo torque RMS (N m)")):
+    for ax, key, label in (
+        (axes[0], "interference", "worst |cadence| / |step length| change (%)"),
+        (axes[1], "torque_rms", "exo torque RMS (N m)"),
+    ):
         for i, p in enumerate(points):
             unsafe = not _safe(p)
             p = {**_sel(p), "params": p["params"]}
@@ -766,14 +916,21 @@ def pareto_plot(points: Sequence[dict[str, Any]], front: Sequence[int], chosen: 
                 ax.plot(p[key], p["gps_own_reduction"], "o", ms=12, mfc="none", color="black")
             if i == chosen:
                 ax.plot(p[key], p["gps_own_reduction"], "*", ms=16, color="#e6b800")
-            ax.annotate(_point_label(p["params"]), (p[key], p["gps_own_reduction"]), fontsize=6,
-                        xytext=(3, 3), textcoords="offset points")
+            ax.annotate(
+                _point_label(p["params"]),
+                (p[key], p["gps_own_reduction"]),
+                fontsize=6,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("gps_own reduction (%), selection seeds")
-    fig.suptitle("gain sweep: o safe, x limit hit, QP failure or extra touch-down, ringed = Pareto (safe points), "
-                 "star = recommended",
-                 fontsize=9)
+    fig.suptitle(
+        "gain sweep: o safe, x limit hit, QP failure or extra touch-down, ringed = Pareto (safe points), "
+        "star = recommended",
+        fontsize=9,
+    )
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
@@ -810,36 +967,46 @@ def write_recommended(config: TuneConfig, point: dict[str, Any], path: Path) -> 
     """The recommended gain set as a scenario for ``exoctrl simulate --config`` (first cohort patient)."""
     subject, pathology = config.patients()[0]
     scenario = config.scenario_dict(point, subject, pathology)
-    comment = (f"Recommended by `exoctrl tune` over {len(config.patients())} patient(s): "
-               f"{', '.join(f'{s}/{p}' for s, p in config.patients())}.\n"
-               f"Rule: {selection_rule(config)}.")
+    comment = (
+        f"Recommended by `exoctrl tune` over {len(config.patients())} patient(s): "
+        f"{', '.join(f'{s}/{p}' for s, p in config.patients())}.\n"
+        f"Rule: {selection_rule(config)}."
+    )
     return atomic_write(path, scenario_toml(scenario, comment))
 
 
 def format_table(result: dict[str, Any]) -> str:
     points = result["trials"]
     keys = list(points[0]["params"]) if points else []
-    head = (f"{'trial':>5} {' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} "
-            f"{'GPS%':>7} {'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} "
-            f"{'sat%':>6} {'hits':>5} {'QPf':>4}")
+    head = (
+        f"{'trial':>5} {' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} "
+        f"{'GPS%':>7} {'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} "
+        f"{'sat%':>6} {'hits':>5} {'QPf':>4}"
+    )
     lines = [head, "-" * len(head)]
     for p in points:
         mark = (" *" if result["best"] is p else "") + (" P" if p["pareto"] else "")
         label = " ".join(f"{_value_label(p['params'][k]):>14}" for k in keys)
-        lines.append(f"{p['number']:>5} {label} {-p['selection']['gps_own_reduction']:>+8.1f} "
-                     f"{p['gps_own_unassisted']:>7.2f} "
-                     f"{p['gps_own']:>7.2f} {-p['gps_own_reduction']:>+7.1f} {-p['apd_reduction']:>+7.1f} "
-                     f"{p['cadence_change']:>+7.2f} {p['step_length_change']:>+7.2f} {p['touchdown_increase']:>+4.0f} "
-                     f"{p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} {100 * p['torque_saturation']:>6.2f} "
-                     f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}")
-    lines.append("columns: sel.GPS% = gps_own change on the selection seeds; the rest on the held-out seeds "
-                 "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation)")
+        lines.append(
+            f"{p['number']:>5} {label} {-p['selection']['gps_own_reduction']:>+8.1f} "
+            f"{p['gps_own_unassisted']:>7.2f} "
+            f"{p['gps_own']:>7.2f} {-p['gps_own_reduction']:>+7.1f} {-p['apd_reduction']:>+7.1f} "
+            f"{p['cadence_change']:>+7.2f} {p['step_length_change']:>+7.2f} {p['touchdown_increase']:>+4.0f} "
+            f"{p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} {100 * p['torque_saturation']:>6.2f} "
+            f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}"
+        )
+    lines.append(
+        "columns: sel.GPS% = gps_own change on the selection seeds; the rest on the held-out seeds "
+        "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation)"
+    )
     backend = result["backend"]
-    lines.append(f"{result['search']['method']} study {result['study']} in {result['storage']}: {len(points)} "
-                 f"trial(s), {result['trials_run']} run now on {backend['name']} ({backend['workers']} worker(s)) "
-                 f"in {result['seconds']} s, {result['trials_reused']} reused"
-                 + (f", {result['trials_stale']} made by older code not reused" if result["trials_stale"] else "")
-                 + "; P = Pareto, * = recommended")
+    lines.append(
+        f"{result['search']['method']} study {result['study']} in {result['storage']}: {len(points)} "
+        f"trial(s), {result['trials_run']} run now on {backend['name']} ({backend['workers']} worker(s)) "
+        f"in {result['seconds']} s, {result['trials_reused']} reused"
+        + (f", {result['trials_stale']} made by older code not reused" if result["trials_stale"] else "")
+        + "; P = Pareto, * = recommended"
+    )
     lines.append(f"rule: {result['selection_rule']}")
     if result["best"] is None:
         lines.append("no trial meets the rule: no recommended.toml written")

@@ -108,9 +108,18 @@ class RayBackend:
         except ImportError:
             raise InputError("--backend ray: Ray is not installed; pip install 'exoctrl[cluster]'") from None
         # the API server's cloud probe (see the module docstring) goes to a closed loopback proxy
-        no_probe = {"http_proxy": "http://127.0.0.1:9", "https_proxy": "http://127.0.0.1:9",
-                    "HTTP_PROXY": "http://127.0.0.1:9", "HTTPS_PROXY": "http://127.0.0.1:9",
-                    "no_proxy": "127.0.0.1,localhost", "NO_PROXY": "127.0.0.1,localhost"} if local else {}
+        no_probe = (
+            {
+                "http_proxy": "http://127.0.0.1:9",
+                "https_proxy": "http://127.0.0.1:9",
+                "HTTP_PROXY": "http://127.0.0.1:9",
+                "HTTPS_PROXY": "http://127.0.0.1:9",
+                "no_proxy": "127.0.0.1,localhost",
+                "NO_PROXY": "127.0.0.1,localhost",
+            }
+            if local
+            else {}
+        )
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if local:
             kwargs["_node_ip_address"] = "127.0.0.1"
@@ -121,13 +130,17 @@ class RayBackend:
                 else:
                     ray.init(address=address, **kwargs)
         except (ConnectionError, ValueError, RuntimeError) as exc:
-            raise InputError(f"--address {address or 'local'}: cannot start or join Ray: "
-                             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+            raise InputError(
+                f"--address {address or 'local'}: cannot start or join Ray: "
+                f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+            ) from None
         self._ray = ray
         if local and (nodes := {n["NodeManagerAddress"] for n in ray.nodes()}) != {"127.0.0.1"}:
             ray.shutdown()  # ray was imported before the variable above was set: refuse rather than leave lo
-            raise ExoctrlError(f"Ray put this machine's nodes on {sorted(nodes)}, not 127.0.0.1: start exoctrl "
-                               "with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 or before importing ray")
+            raise ExoctrlError(
+                f"Ray put this machine's nodes on {sorted(nodes)}, not 127.0.0.1: start exoctrl "
+                "with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 or before importing ray"
+            )
         self.workers = workers or int(ray.cluster_resources().get("CPU", 1))
         from sim.tune import run_job
 
@@ -168,8 +181,7 @@ def open_backend(name: str, workers: int | None, address: str | None = None) -> 
         raise InputError(f"--backend {name!r}: not one of {', '.join(BACKENDS)}")
     if address is not None and name != "ray":
         raise InputError(f"--address {address}: only with --backend ray")
-    backend: Backend = (LocalBackend(workers or os.cpu_count() or 1) if name == "local"
-                        else RayBackend(workers, address))
+    backend: Backend = LocalBackend(workers or os.cpu_count() or 1) if name == "local" else RayBackend(workers, address)
     try:
         yield backend
     finally:

@@ -130,8 +130,10 @@ def _f(x: float) -> str:
 def _el(parent: ET.Element, tag: str, **attrs: str | float | Sequence[float]) -> ET.Element:
     """Child ``tag`` of ``parent`` with ``attrs`` in the order given (``class_`` is MJCF's ``class``); numbers
     are written with 9 significant digits."""
-    text = {key.rstrip("_"): value if isinstance(value, str) else " ".join(map(_f, np.atleast_1d(value)))
-            for key, value in attrs.items()}
+    text = {
+        key.rstrip("_"): value if isinstance(value, str) else " ".join(map(_f, np.atleast_1d(value)))
+        for key, value in attrs.items()
+    }
     return ET.SubElement(parent, tag, text)
 
 
@@ -159,8 +161,16 @@ def _defaults(root: ET.Element, human: bool) -> None:
     _el(_el(top, "default", class_="skin"), "geom", type="capsule", rgba="0.85 0.7 0.6 1")
     _el(_el(top, "default", class_="exo_link"), "geom", type="box", rgba="0.2 0.3 0.8 1")
     if human:
-        _el(_el(top, "default", class_="contact"), "geom", type="sphere", size=FOOT_RADIUS, conaffinity=1,
-            friction=FRICTION, solref=SOLREF, rgba="0.3 0.3 0.3 1")
+        _el(
+            _el(top, "default", class_="contact"),
+            "geom",
+            type="sphere",
+            size=FOOT_RADIUS,
+            conaffinity=1,
+            friction=FRICTION,
+            solref=SOLREF,
+            rgba="0.3 0.3 0.3 1",
+        )
 
 
 def _segment(body: ET.Element, subject: Subject, name: str, side: str, human: bool) -> Segment:
@@ -175,26 +185,45 @@ def _segment(body: ET.Element, subject: Subject, name: str, side: str, human: bo
     _el(body, "geom", class_="skin", fromto=(0, 0, 0, 0, 0, -seg.length), size=radius * subject.height / 1.75)
     link = _el(body, "body", name=f"exo_{name}_{side}")
     _inertial(link, -exo_com * seg.length, exo_mass, exo_mass * seg.length**2 / 12, exo_y)
-    _el(link, "geom", class_="exo_link", pos=(0, exo_y, -box_centre * seg.length),
-        size=(0.015, 0.01, box_half * seg.length))
+    _el(
+        link,
+        "geom",
+        class_="exo_link",
+        pos=(0, exo_y, -box_centre * seg.length),
+        size=(0.015, 0.01, box_half * seg.length),
+    )
     return seg
 
 
 def _leg(pelvis: ET.Element, subject: Subject, pathology: Pathology | None, side: str, human: bool) -> None:
     hip, knee = DEFAULT_LIMITS[f"hip_{side}"], DEFAULT_LIMITS[f"knee_{side}"]
     half_tilt = PELVIC_TILT / 2
-    body = _el(pelvis, "body", name=f"thigh_{side}", pos=(0, SIDES[side] * subject.hip_width / 2, 0),
-               quat=(math.cos(half_tilt), 0, math.sin(half_tilt), 0))
+    body = _el(
+        pelvis,
+        "body",
+        name=f"thigh_{side}",
+        pos=(0, SIDES[side] * subject.hip_width / 2, 0),
+        quat=(math.cos(half_tilt), 0, math.sin(half_tilt), 0),
+    )
     _el(body, "joint", name=f"hip_{side}", class_="drive", range=(hip.position_min, hip.position_max))
     thigh = _segment(body, subject, "thigh", side, human)
     body = _el(body, "body", name=f"shank_{side}", pos=(0, 0, -thigh.length))
     knee_damping = 0.5 + (SPASTIC_DAMPING * severity_of(pathology, "spasticity") if side == "l" else 0.0)
-    _el(body, "joint", name=f"knee_{side}", class_="drive", axis="0 1 0", range=(knee.position_min, knee.position_max),
-        damping=knee_damping)
+    _el(
+        body,
+        "joint",
+        name=f"knee_{side}",
+        class_="drive",
+        axis="0 1 0",
+        range=(knee.position_min, knee.position_max),
+        damping=knee_damping,
+    )
     shank = _segment(body, subject, "shank", side, human)
     if side == "l" and human:
-        for name, mass, z in (("ankle", ANKLE_MASS * severity_of(pathology, "ankle-mass"), 0.95 * shank.length),
-                              ("shank", SHANK_MASS * severity_of(pathology, "shank-mass"), 0.5 * shank.length)):
+        for name, mass, z in (
+            ("ankle", ANKLE_MASS * severity_of(pathology, "ankle-mass"), 0.95 * shank.length),
+            ("shank", SHANK_MASS * severity_of(pathology, "shank-mass"), 0.5 * shank.length),
+        ):
             if mass > 0:
                 r = 0.05
                 load = _el(body, "body", name=f"load_{name}_l", pos=(0, 0, -z))
@@ -209,12 +238,23 @@ def _leg(pelvis: ET.Element, subject: Subject, pathology: Pathology | None, side
     toe_x = 0.55 * foot.length  # metatarsal heads (push-off contact), heel at -0.2 foot lengths
     sole_z = -subject.ankle_height + FOOT_RADIUS
     _el(body, "joint", name=f"ankle_{side}", class_="hinge", range=tuple(map(math.radians, HUMAN_RANGE_DEG["ankle"])))
-    _el(body, "inertial", pos=(heel_x + foot.com, 0, -0.5 * subject.ankle_height), mass=foot.mass,
-        diaginertia=(0.2 * foot.inertia, foot.inertia, foot.inertia))
+    _el(
+        body,
+        "inertial",
+        pos=(heel_x + foot.com, 0, -0.5 * subject.ankle_height),
+        mass=foot.mass,
+        diaginertia=(0.2 * foot.inertia, foot.inertia, foot.inertia),
+    )
     for name, x in (("heel", heel_x), ("toe", toe_x)):
         _el(body, "geom", name=f"{name}_{side}", class_="contact", pos=(x, 0, sole_z))
-    _el(body, "geom", type="capsule", fromto=(heel_x, 0, sole_z, toe_x, 0, sole_z), size=FOOT_RADIUS,
-        rgba="0.4 0.4 0.45 1")
+    _el(
+        body,
+        "geom",
+        type="capsule",
+        fromto=(heel_x, 0, sole_z, toe_x, 0, sole_z),
+        size=FOOT_RADIUS,
+        rgba="0.4 0.4 0.45 1",
+    )
 
 
 def home_qpos(subject: Subject | str, part: str = "body") -> np.ndarray:
@@ -240,21 +280,35 @@ def _robot(subject: Subject | str, pathology: Pathology | str | None, part: str)
     human = part == "body"
     label = f"{subject.name} {part}" + (f" {pathology.name}:{pathology.severity:g}" if pathology else "")
     root = ET.Element("mujoco", model=f"hipknee_exo {label}")
-    root.append(ET.Comment(
-        f"Generated by sim/world.py: subject {subject.name}, height {subject.height:.3f} m, "
-        f"mass {subject.mass:.1f} kg, thigh {subject.thigh_length:.3f} m, "
-        f"shank {subject.shank_length:.3f} m (Winter 2009)"))
+    root.append(
+        ET.Comment(
+            f"Generated by sim/world.py: subject {subject.name}, height {subject.height:.3f} m, "
+            f"mass {subject.mass:.1f} kg, thigh {subject.thigh_length:.3f} m, "
+            f"shank {subject.shank_length:.3f} m (Winter 2009)"
+        )
+    )
     _el(root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true")
     _defaults(root, human)
-    pelvis = _el(_el(root, "worldbody"), "body", name="pelvis", pos=(0, 0, nominal_pelvis_height(subject)),
-                 childclass="hipknee_exo")
+    pelvis = _el(
+        _el(root, "worldbody"),
+        "body",
+        name="pelvis",
+        pos=(0, 0, nominal_pelvis_height(subject)),
+        childclass="hipknee_exo",
+    )
     if human:
         _el(pelvis, "joint", name="pelvis_z", type="slide", axis="0 0 1", range=PELVIS_RANGE)
         _inertial(pelvis, 0.0, subject.trunk_mass, 0.05 * subject.trunk_mass)
     else:
         _no_mass(pelvis)
-    _el(pelvis, "geom", type="box", size=(0.09, subject.hip_width / 2 + 0.03, 0.08), pos="0 0 0.06",
-        rgba="0.6 0.6 0.7 1")
+    _el(
+        pelvis,
+        "geom",
+        type="box",
+        size=(0.09, subject.hip_width / 2 + 0.03, 0.08),
+        pos="0 0 0.06",
+        rgba="0.6 0.6 0.7 1",
+    )
     for side in SIDES:
         _leg(pelvis, subject, pathology, side, human)
     actuator = _el(root, "actuator")
@@ -265,8 +319,15 @@ def _robot(subject: Subject | str, pathology: Pathology | str | None, part: str)
         # muscles in the patient's plan order (JOINTS, then the ankles) so the simulation writes one slice
         for joint, side in [tuple(j.split("_")) for j in JOINTS] + [("ankle", "l"), ("ankle", "r")]:
             g = muscle_gains(subject, pathology, side, joint)
-            _el(actuator, "position", name=f"mus_{joint}_{side}", joint=f"{joint}_{side}", kp=g.kp, kv=g.kv,
-                forcerange=(-g.torque_max, g.torque_max))
+            _el(
+                actuator,
+                "position",
+                name=f"mus_{joint}_{side}",
+                joint=f"{joint}_{side}",
+                kp=g.kp,
+                kv=g.kv,
+                forcerange=(-g.torque_max, g.torque_max),
+            )
     _el(_el(root, "keyframe"), "key", name="home", qpos=home_qpos(subject, part))
     return root
 
@@ -280,22 +341,56 @@ def _scene(subject: Subject | str) -> ET.Element:
     _el(root, "option", timestep=0.001, integrator="implicitfast", gravity=(0, 0, -G), cone="elliptic")
     _el(_el(root, "visual"), "global", offwidth=640, offheight=480)
     asset = _el(root, "asset")
-    _el(asset, "texture", name="grid", type="2d", builtin="checker", rgb1="0.25 0.25 0.25", rgb2="0.35 0.35 0.35",
-        width=64, height=64)
+    _el(
+        asset,
+        "texture",
+        name="grid",
+        type="2d",
+        builtin="checker",
+        rgb1="0.25 0.25 0.25",
+        rgb2="0.35 0.35 0.35",
+        width=64,
+        height=64,
+    )
     _el(asset, "material", name="belt", texture="grid", texrepeat="100 2")
     world = _el(root, "worldbody")
     _el(world, "light", pos="0 -2 3", dir="0 0.6 -0.8", directional="true")
-    _el(world, "camera", name="side", pos=(0.1, -1.7, 0.55 * nominal_pelvis_height(subject)), xyaxes="1 0 0 0 0 1",
-        fovy=45)
+    _el(
+        world,
+        "camera",
+        name="side",
+        pos=(0.1, -1.7, 0.55 * nominal_pelvis_height(subject)),
+        xyaxes="1 0 0 0 0 1",
+        fovy=45,
+    )
     belt = _el(world, "body", name="belt", pos="0 0 -0.02")
     _el(belt, "joint", name="belt", type="slide", axis="1 0 0")
     _el(belt, "inertial", pos="0 0 0", mass=BELT_MASS, diaginertia="1e5 1e5 1e5")
-    _el(belt, "geom", name="belt", type="box", size=(BELT_HALF_LENGTH, 0.45, 0.02), material="belt", contype=1,
-        conaffinity=0, friction=FRICTION, solref=SOLREF)
+    _el(
+        belt,
+        "geom",
+        name="belt",
+        type="box",
+        size=(BELT_HALF_LENGTH, 0.45, 0.02),
+        material="belt",
+        contype=1,
+        conaffinity=0,
+        friction=FRICTION,
+        solref=SOLREF,
+    )
     actuator = _el(root, "actuator")
     _el(actuator, "velocity", name="belt", joint="belt", kv=BELT_SERVO)
-    _el(actuator, "general", name="bws", joint="pelvis_z", ctrlrange="0 1", gainprm=BWS_FRACTION * weight,
-        biastype="affine", biasprm=(0, -BWS_STIFFNESS, -BWS_DAMPING), forcerange=(0, BWS_MAX_FRACTION * weight))
+    _el(
+        actuator,
+        "general",
+        name="bws",
+        joint="pelvis_z",
+        ctrlrange="0 1",
+        gainprm=BWS_FRACTION * weight,
+        biastype="affine",
+        biasprm=(0, -BWS_STIFFNESS, -BWS_DAMPING),
+        forcerange=(0, BWS_MAX_FRACTION * weight),
+    )
     return root
 
 
@@ -317,7 +412,7 @@ def _lines(el: ET.Element, depth: int = 0) -> Iterator[str]:
     if el.tag is ET.Comment:
         yield f"{pad}<!-- {el.text} -->"
         return
-    head = pad + " ".join([f"<{el.tag}", *(f'{k}={quoteattr(v)}' for k, v in el.attrib.items())])
+    head = pad + " ".join([f"<{el.tag}", *(f"{k}={quoteattr(v)}" for k, v in el.attrib.items())])
     if len(el):
         yield head + ">"
         for child in el:
@@ -380,8 +475,9 @@ def load_scene(path: str | Path):
     joints = {model.joint(i).name for i in range(model.njnt)}
     missing = [j for j in JOINTS if j not in joints]
     if missing:
-        raise InputError(f"scene {path} has no hipknee_exo robot (no joints {', '.join(missing)}): "
-                         f"include {ROBOT_FILE}")
+        raise InputError(
+            f"scene {path} has no hipknee_exo robot (no joints {', '.join(missing)}): include {ROBOT_FILE}"
+        )
     return model
 
 
@@ -392,17 +488,40 @@ def write_examples(folder=None) -> list[str]:
     from sim.anthropometry import SUBJECTS
 
     folder = Path(folder) if folder else EXAMPLE_DIR
-    rows = ["subject,height_m,mass_kg,thigh_m,shank_m,foot_m,ankle_height_m,hip_width_m,"
-            "thigh_kg,shank_kg,foot_kg,trunk_kg,pelvis_height_m"]
+    rows = [
+        "subject,height_m,mass_kg,thigh_m,shank_m,foot_m,ankle_height_m,hip_width_m,"
+        "thigh_kg,shank_kg,foot_kg,trunk_kg,pelvis_height_m"
+    ]
     for s in SUBJECTS.values():
-        rows.append(",".join([s.name] + [f"{v:.4f}" for v in (
-            s.height, s.mass, s.thigh_length, s.shank_length, s.foot_length, s.ankle_height, s.hip_width,
-            s.segment("thigh").mass, s.segment("shank").mass, s.segment("foot").mass, s.trunk_mass,
-            nominal_pelvis_height(s))]))
+        rows.append(
+            ",".join(
+                [s.name]
+                + [
+                    f"{v:.4f}"
+                    for v in (
+                        s.height,
+                        s.mass,
+                        s.thigh_length,
+                        s.shank_length,
+                        s.foot_length,
+                        s.ankle_height,
+                        s.hip_width,
+                        s.segment("thigh").mass,
+                        s.segment("shank").mass,
+                        s.segment("foot").mass,
+                        s.trunk_mass,
+                        nominal_pelvis_height(s),
+                    )
+                ]
+            )
+        )
     written = []
-    for name, text in ((ROBOT_FILE, robot_xml("S1")), ("scene.xml", scene_xml("S1")),
-                       ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
-                       ("anthropometry.csv", "\n".join(rows) + "\n")):
+    for name, text in (
+        (ROBOT_FILE, robot_xml("S1")),
+        ("scene.xml", scene_xml("S1")),
+        ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
+        ("anthropometry.csv", "\n".join(rows) + "\n"),
+    ):
         written.append(str(atomic_write(folder / name, text)))
     return written
 

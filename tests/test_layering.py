@@ -10,6 +10,9 @@ IMPORT_SIM = re.compile(r"^\s*(from\s+sim(\.|\s)|import\s+sim(\.|\s|$))", re.MUL
 
 def test_no_sim_import_in_the_device_library():
     root = Path(exoctrl.__file__).parent
-    offenders = [str(p.relative_to(root)) for p in root.rglob("*.py")
-                 if p.relative_to(root).parts[0] not in ("commands", "bench") and IMPORT_SIM.search(p.read_text())]
+    offenders = [
+        str(p.relative_to(root))
+        for p in root.rglob("*.py")
+        if p.relative_to(root).parts[0] not in ("commands", "bench") and IMPORT_SIM.search(p.read_text())
+    ]
     assert offenders == []

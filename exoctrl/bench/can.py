@@ -56,8 +56,11 @@ def load_table(config: CanConfig | None = None) -> dict:
     per_joint = [Traffic("command", n, 8, DT), Traffic("feedback", n, 8, DT), hb]
     rate = float(config.bus.get("bitrate", 1e6))
     data_rate = float(config.bus.get("data_bitrate", rate))
-    per_leg = [Traffic("command", n // 2, 8, DT), Traffic("feedback", n // 2, 8, DT),
-               Traffic("heartbeat", n // 2 + 1, 2, config.heartbeat_period)]
+    per_leg = [
+        Traffic("command", n // 2, 8, DT),
+        Traffic("feedback", n // 2, 8, DT),
+        Traffic("heartbeat", n // 2 + 1, 2, config.heartbeat_period),
+    ]
     combined = [Traffic("command (all joints)", 1, 8 * n, DT), Traffic("feedback", n, 8, DT), hb]
     return {
         "classical_1M": bus_load(per_joint, 1e6),
@@ -74,8 +77,9 @@ def _pair(config):
     from exoctrl.can.transport import open_bus
 
     channel = f"exoctrl-bench-{next(_channels)}"
-    bus_cfg = {**config.bus, "channel": channel} if config.bus.get("interface") in ("exoctrl-sim", "virtual") \
-        else config.bus
+    bus_cfg = (
+        {**config.bus, "channel": channel} if config.bus.get("interface") in ("exoctrl-sim", "virtual") else config.bus
+    )
     cfg = CanConfig(**{**config.__dict__, "bus": bus_cfg})
     return cfg, open_bus(cfg.bus), open_bus(cfg.bus)
 
@@ -168,18 +172,33 @@ def measure_timing(n_ticks: int, config: CanConfig | None = None) -> dict:
             for k in range(n_ticks):
                 watch.start()
                 for j in range(4):
-                    tx.send(can.Message(arbitration_id=0x101 + j, data=bytes(8), is_extended_id=False, is_fd=True,
-                                        bitrate_switch=True, timestamp=k * DT), timeout=0)
+                    tx.send(
+                        can.Message(
+                            arbitration_id=0x101 + j,
+                            data=bytes(8),
+                            is_extended_id=False,
+                            is_fd=True,
+                            bitrate_switch=True,
+                            timestamp=k * DT,
+                        ),
+                        timeout=0,
+                    )
                 while rx.recv(timeout=0) is not None:
                     pass
                 watch.stop()
     finally:
         for bus in (host_bus, drive_bus, v_tx, v_rx):
             bus.shutdown()
-    return {"host_side_median_us": float(np.median(sides[:, 0]) * 1e6),
-            "drives_side_median_us": float(np.median(sides[:, 1]) * 1e6),
-            "command": cmd.stats(), "feedback": fb.stats(), "roundtrip": cmd.stats(fb), "bus_only": bare.stats(),
-            "virtual_bus_only": bare_virtual.stats(), "command_without_bus": codec.stats()}
+    return {
+        "host_side_median_us": float(np.median(sides[:, 0]) * 1e6),
+        "drives_side_median_us": float(np.median(sides[:, 1]) * 1e6),
+        "command": cmd.stats(),
+        "feedback": fb.stats(),
+        "roundtrip": cmd.stats(fb),
+        "bus_only": bare.stats(),
+        "virtual_bus_only": bare_virtual.stats(),
+        "command_without_bus": codec.stats(),
+    }
 
 
 class _ListBus:
@@ -192,8 +211,13 @@ class _ListBus:
         self.frames.append(msg)
 
 
-def watchdog_experiment(n_silences: int, seed: int = 0, config: CanConfig | None = None,
-                        drive: DriveConfig | None = None, log_path: str | os.PathLike[str] | None = None) -> dict:
+def watchdog_experiment(
+    n_silences: int,
+    seed: int = 0,
+    config: CanConfig | None = None,
+    drive: DriveConfig | None = None,
+    log_path: str | os.PathLike[str] | None = None,
+) -> dict:
     """Closed loop host -> bus -> drives with ``n_silences`` host silences (no command frames) at random
     times. Ground truth from the injector's windows: the last command delivered before a silence at tick
     k0 gives the timeout tick k0 + timeout/dt; latency = first tick all drives are safe minus that tick.
@@ -259,8 +283,8 @@ def watchdog_experiment(n_silences: int, seed: int = 0, config: CanConfig | None
         k0 = int(s) - 1  # last tick whose command was delivered (the window opens half a tick later)
         k_timeout = k0 + timeout_ticks
         k_end = int(s + n)  # first tick delivered again
-        expected[k_timeout:k_end + 1] = True
-        ks = k0 + 1 + int(np.argmax(safe[k0 + 1:]))
+        expected[k_timeout : k_end + 1] = True
+        ks = k0 + 1 + int(np.argmax(safe[k0 + 1 :]))
         if ks < k_timeout:
             premature += 1
         latencies.append(ks - k_timeout if safe[ks] else math.inf)
@@ -269,8 +293,9 @@ def watchdog_experiment(n_silences: int, seed: int = 0, config: CanConfig | None
         "silences_injected": int(n_silences),
         "silences_safe": int(np.sum((lat >= 0) & (lat <= 1))),
         "watchdog_latency_ticks": float(lat.max()) if n_silences else 0.0,
-        "latency_ticks_histogram": {str(int(v)) if math.isfinite(v) else "never": int(c)
-                                    for v, c in zip(*np.unique(lat, return_counts=True))},
+        "latency_ticks_histogram": {
+            str(int(v)) if math.isfinite(v) else "never": int(c) for v, c in zip(*np.unique(lat, return_counts=True))
+        },
         "premature_trips": premature,
         "safe_law_violations": int(np.sum(~law_ok)),
         "unexpected_safe_ticks": int(np.sum(safe & ~expected)),
@@ -284,7 +309,7 @@ def watchdog_experiment(n_silences: int, seed: int = 0, config: CanConfig | None
 def _silence_mask(starts: np.ndarray, lengths: np.ndarray, n_ticks: int) -> np.ndarray:
     mask = np.zeros(n_ticks, dtype=bool)
     for s, n in zip(starts, lengths):
-        mask[int(s):int(s + n)] = True
+        mask[int(s) : int(s + n)] = True
     return mask
 
 
@@ -371,14 +396,18 @@ def format_table(r: dict) -> str:
         f"  CAN FD 1/5 Mbit/s, same frames (design)  {100 * alt['fd_1M_5M']:6.1f} %",
         f"per tick on the {r['interface']} bus ({r['timing_ticks']} ticks; us, wall median / p99 | thread CPU median "
         "/ p99):",
-        *(f"  {label:<58} {r[key + '_median_us']:7.1f} / {r[key + '_p99_us']:7.1f} | "
-          f"{r[key + '_cpu_median_us']:6.1f} / {r[key + '_cpu_p99_us']:6.1f}"
-          for label, key in (("command path (host encode+send, drives receive+decode)", "command_path"),
-                             ("feedback path (drives encode+send, host receive+decode)", "feedback_path"),
-                             ("roundtrip (both)", "roundtrip"),
-                             (f"{r['interface']} bus alone, 4 frames send+recv", "bus_only"),
-                             ("python-can virtual bus alone, 4 frames send+recv", "virtual_bus_only"),
-                             ("command path without the bus (our code only)", "command_path_without_bus"))),
+        *(
+            f"  {label:<58} {r[key + '_median_us']:7.1f} / {r[key + '_p99_us']:7.1f} | "
+            f"{r[key + '_cpu_median_us']:6.1f} / {r[key + '_cpu_p99_us']:6.1f}"
+            for label, key in (
+                ("command path (host encode+send, drives receive+decode)", "command_path"),
+                ("feedback path (drives encode+send, host receive+decode)", "feedback_path"),
+                ("roundtrip (both)", "roundtrip"),
+                (f"{r['interface']} bus alone, 4 frames send+recv", "bus_only"),
+                ("python-can virtual bus alone, 4 frames send+recv", "virtual_bus_only"),
+                ("command path without the bus (our code only)", "command_path_without_bus"),
+            )
+        ),
         f"  the same roundtrip on python-can's virtual bus: {r['roundtrip_virtual_median_us']:.1f} / "
         f"{r['roundtrip_virtual_p99_us']:.1f}",
         f"  of the roundtrip (medians, wall, bus and codecs included): host side (JointBus) "

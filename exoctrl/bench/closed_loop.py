@@ -41,8 +41,12 @@ HELP = "Closed loop (patient + drives + CAN (exoctrl-sim) + controller) at 1 kHz
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="3 s walks instead of 10 s")
     parser.add_argument("--seconds", type=float, default=None, help="simulated seconds per timed run")
-    parser.add_argument("--repeats", type=int, default=None,
-                        help="timed runs per variant, interleaved, medians reported (default 3, --quick 1)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=None,
+        help="timed runs per variant, interleaved, medians reported (default 3, --quick 1)",
+    )
 
 
 def _timed(scenario, inline_log: bool = False, **kwargs) -> tuple[float, float, int, float]:
@@ -128,8 +132,13 @@ def _parts(scenario, **kwargs) -> tuple[dict, float, int]:
         for bus in buses:
             timer.wrap(bus, "send", "bus")
             timer.wrap(bus, "recv", "bus")
-        layouts = {id(x): x for x in (*loop.host.messages.layouts.values(),
-                                      *(lay for d in loop.drives.nodes for lay in d._ms.layouts.values()))}
+        layouts = {
+            id(x): x
+            for x in (
+                *loop.host.messages.layouts.values(),
+                *(lay for d in loop.drives.nodes for lay in d._ms.layouts.values()),
+            )
+        }
         for layout in layouts.values():
             timer.wrap(layout, "encode_seq", "codecs")
             timer.wrap(layout, "decode_seq", "codecs")
@@ -176,8 +185,13 @@ def run(args: argparse.Namespace) -> dict:
 
     seconds = args.seconds or (3.0 if args.quick else 10.0)
     reference = load_reference("default")
-    scenario = scenario_from_dict({"duration": 6.0, "patient": {"subject": "S6", "pathology": "ankle-mass"},
-                                   "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3}})
+    scenario = scenario_from_dict(
+        {
+            "duration": 6.0,
+            "patient": {"subject": "S6", "pathology": "ankle-mass"},
+            "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3},
+        }
+    )
     calibration = ClosedLoop(scenario, controller="none").run()
     rows = calibrate_constraints(calibration.trace, tuple(reference.phase_boundaries), subject="S6")
     timed = replace(scenario, duration=seconds)
@@ -188,8 +202,11 @@ def run(args: argparse.Namespace) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             runs["log"].append(_timed(timed, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc"))
         with tempfile.TemporaryDirectory() as tmp:  # the same on python-can's virtual bus, log written inline
-            runs["virtual"].append(_timed(on_virtual, inline_log=True, reference=reference, constraints=rows,
-                                          can_log=Path(tmp) / "can.asc"))
+            runs["virtual"].append(
+                _timed(
+                    on_virtual, inline_log=True, reference=reference, constraints=rows, can_log=Path(tmp) / "can.asc"
+                )
+            )
         runs["no_log"].append(_timed(timed, reference=reference, constraints=rows))
         runs["none"].append(_timed(timed, controller="none"))
     med = lambda xs: float(np.median(xs))  # noqa: E731
@@ -204,34 +221,49 @@ def run(args: argparse.Namespace) -> dict:
     tick_us = 1e6 * seconds / rt / ticks
     parts["timer_overhead"] = parts_tick - tick_us
     mj = _bare_mj_step_us()
-    return {"realtime_factor": rt, "realtime_factor_cpu": rt_cpu, "realtime_factor_no_log": rt_no_log,
-            "realtime_factor_transparent": rt_none, "tick_us": tick_us, "ticks": ticks,
-            "seconds": seconds, "target_realtime_factor": 5.0, "bus": scenario.bus.get("interface"),
-            "parts_us": parts, "parts_tick_us": parts_tick, "mj_step_us": mj, "tick_to_mj_step": tick_us / mj,
-            "repeats": repeats, "realtime_factor_runs": [r[0] for r in runs["log"]],
-            "realtime_factor_no_log_runs": [r[0] for r in runs["no_log"]],
-            "realtime_factor_transparent_runs": [r[0] for r in runs["none"]],
-            "log_writer_cpu_us_per_tick": writer_cpu_us, "realtime_factor_virtual_inline_log": rt_virtual,
-            "realtime_factor_virtual_inline_log_cpu": rt_virtual_cpu,
-            "realtime_factor_virtual_inline_log_runs": [r[0] for r in runs["virtual"]],
-            "speedup_vs_virtual_inline_log": rt / rt_virtual}
+    return {
+        "realtime_factor": rt,
+        "realtime_factor_cpu": rt_cpu,
+        "realtime_factor_no_log": rt_no_log,
+        "realtime_factor_transparent": rt_none,
+        "tick_us": tick_us,
+        "ticks": ticks,
+        "seconds": seconds,
+        "target_realtime_factor": 5.0,
+        "bus": scenario.bus.get("interface"),
+        "parts_us": parts,
+        "parts_tick_us": parts_tick,
+        "mj_step_us": mj,
+        "tick_to_mj_step": tick_us / mj,
+        "repeats": repeats,
+        "realtime_factor_runs": [r[0] for r in runs["log"]],
+        "realtime_factor_no_log_runs": [r[0] for r in runs["no_log"]],
+        "realtime_factor_transparent_runs": [r[0] for r in runs["none"]],
+        "log_writer_cpu_us_per_tick": writer_cpu_us,
+        "realtime_factor_virtual_inline_log": rt_virtual,
+        "realtime_factor_virtual_inline_log_cpu": rt_virtual_cpu,
+        "realtime_factor_virtual_inline_log_runs": [r[0] for r in runs["virtual"]],
+        "speedup_vs_virtual_inline_log": rt / rt_virtual,
+    }
 
 
 def format_table(r: dict) -> str:
-    return "\n".join([
-        f"closed loop at 1 kHz, {r['seconds']:g} s simulated per run ({r['ticks']} ticks), median of "
-        f"{r['repeats']} interleaved runs each",
-        f"  nullspace controller + CAN log : {r['realtime_factor']:6.2f}x real time "
-        f"({r['tick_us']:.0f} us/tick; CPU-time factor {r['realtime_factor_cpu']:.2f}x; log writer process "
-        f"{r['log_writer_cpu_us_per_tick']:.0f} us CPU/tick)",
-        f"  the same on virtual, log inline: {r['realtime_factor_virtual_inline_log']:6.2f}x (CPU-time factor "
-        f"{r['realtime_factor_virtual_inline_log_cpu']:.2f}x): exoctrl-sim + background log "
-        f"{r['speedup_vs_virtual_inline_log']:.2f}x faster",
-        f"  nullspace controller, no log   : {r['realtime_factor_no_log']:6.2f}x",
-        f"  transparent (controller none)  : {r['realtime_factor_transparent']:6.2f}x",
-        f"  target >= {r['target_realtime_factor']:g}x: {'met' if r['realtime_factor'] >= 5 else 'NOT met'}",
-        f"  bus interface: {r['bus']}",
-        f"per tick, us (exclusive; instrumented run {r['parts_tick_us']:.0f} us/tick):",
-        *(f"  {k:<15} {v:7.1f}" for k, v in sorted(r["parts_us"].items(), key=lambda kv: -kv[1])),
-        f"  bare mj_step of the same model: {r['mj_step_us']:.1f} us; tick / mj_step = {r['tick_to_mj_step']:.1f}",
-    ])
+    return "\n".join(
+        [
+            f"closed loop at 1 kHz, {r['seconds']:g} s simulated per run ({r['ticks']} ticks), median of "
+            f"{r['repeats']} interleaved runs each",
+            f"  nullspace controller + CAN log : {r['realtime_factor']:6.2f}x real time "
+            f"({r['tick_us']:.0f} us/tick; CPU-time factor {r['realtime_factor_cpu']:.2f}x; log writer process "
+            f"{r['log_writer_cpu_us_per_tick']:.0f} us CPU/tick)",
+            f"  the same on virtual, log inline: {r['realtime_factor_virtual_inline_log']:6.2f}x (CPU-time factor "
+            f"{r['realtime_factor_virtual_inline_log_cpu']:.2f}x): exoctrl-sim + background log "
+            f"{r['speedup_vs_virtual_inline_log']:.2f}x faster",
+            f"  nullspace controller, no log   : {r['realtime_factor_no_log']:6.2f}x",
+            f"  transparent (controller none)  : {r['realtime_factor_transparent']:6.2f}x",
+            f"  target >= {r['target_realtime_factor']:g}x: {'met' if r['realtime_factor'] >= 5 else 'NOT met'}",
+            f"  bus interface: {r['bus']}",
+            f"per tick, us (exclusive; instrumented run {r['parts_tick_us']:.0f} us/tick):",
+            *(f"  {k:<15} {v:7.1f}" for k, v in sorted(r["parts_us"].items(), key=lambda kv: -kv[1])),
+            f"  bare mj_step of the same model: {r['mj_step_us']:.1f} us; tick / mj_step = {r['tick_to_mj_step']:.1f}",
+        ]
+    )

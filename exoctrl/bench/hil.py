@@ -41,18 +41,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pair-seconds", type=float, help="length of the pair run (default 60, quick 15)")
     parser.add_argument("--tries", type=int, help="SIGKILL tries (default 20, quick 3)")
     parser.add_argument("--controller", default="nullspace", help="host controller (nullspace: 8 s calibration first)")
-    parser.add_argument("--transport", choices=("remote", "unix"), default="remote",
-                        help="python-can-remote's server on 127.0.0.1 (default) or exoctrl-unix (Unix sockets, "
-                             "no server)")
-    parser.add_argument("--backend", default="virtual",
-                        help="the remote server's python-can interface (virtual, exoctrl-sim)")
+    parser.add_argument(
+        "--transport",
+        choices=("remote", "unix"),
+        default="remote",
+        help="python-can-remote's server on 127.0.0.1 (default) or exoctrl-unix (Unix sockets, no server)",
+    )
+    parser.add_argument(
+        "--backend", default="virtual", help="the remote server's python-can interface (virtual, exoctrl-sim)"
+    )
     parser.add_argument("--spin", type=float, default=0.0, help="the host's busy-wait before each tick (s)")
-    parser.add_argument("--drive-priority", type=int, default=50,
-                        help="SCHED_FIFO priority of the patient process, which plays the drives' firmware "
-                             "(default 50; 0 = an ordinary process)")
-    parser.add_argument("--host-priority", type=int, default=40,
-                        help="SCHED_FIFO priority of exoctrl run, as on the device (default 40, below the drives; "
-                             "0 = an ordinary process, exoctrl run's own default)")
+    parser.add_argument(
+        "--drive-priority",
+        type=int,
+        default=50,
+        help="SCHED_FIFO priority of the patient process, which plays the drives' firmware "
+        "(default 50; 0 = an ordinary process)",
+    )
+    parser.add_argument(
+        "--host-priority",
+        type=int,
+        default=40,
+        help="SCHED_FIFO priority of exoctrl run, as on the device (default 40, below the drives; "
+        "0 = an ordinary process, exoctrl run's own default)",
+    )
     parser.add_argument("--skip", choices=("pair", "sigkill"), action="append", default=[], help="leave a part out")
 
 
@@ -70,10 +82,25 @@ def _last_json(text: str) -> dict:
     return json.loads(lines[-1])
 
 
-def _host_args(url: str, controller: str, duration: float | None, spin: float, workdir: str,
-               priority: int = 0) -> list[str]:
-    args = ["run", "--bus", url, "--patient", "S6", "--controller", controller, "--json", "--spin", str(spin),
-            "--save-calibration", os.path.join(workdir, "calibration.json"), "--realtime-priority", str(priority)]
+def _host_args(
+    url: str, controller: str, duration: float | None, spin: float, workdir: str, priority: int = 0
+) -> list[str]:
+    args = [
+        "run",
+        "--bus",
+        url,
+        "--patient",
+        "S6",
+        "--controller",
+        controller,
+        "--json",
+        "--spin",
+        str(spin),
+        "--save-calibration",
+        os.path.join(workdir, "calibration.json"),
+        "--realtime-priority",
+        str(priority),
+    ]
     if controller == "nullspace":
         args += ["--calibration", "8"]
     if duration is not None:
@@ -92,16 +119,36 @@ def _bus(procs, tmp: str, transport: str, backend: str) -> str:
     return f"remote:{remote_url(port)}"
 
 
-def pair(seconds: float, controller: str, backend: str, spin: float, transport: str = "remote",
-         priority: int = 0, host_priority: int = 0) -> dict:
+def pair(
+    seconds: float,
+    controller: str,
+    backend: str,
+    spin: float,
+    transport: str = "remote",
+    priority: int = 0,
+    host_priority: int = 0,
+) -> dict:
     from exoctrl.can.hil import Processes
 
     with tempfile.TemporaryDirectory(prefix="exoctrl-hil-") as tmp:
         procs = Processes(tmp)
         try:
             url = _bus(procs, tmp, transport, backend)
-            procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
-                                      str(seconds + 40), "--json", "--realtime-priority", str(priority)])
+            procs.exoctrl(
+                "patient",
+                [
+                    "patient",
+                    "--bus",
+                    url,
+                    "--patient",
+                    "S6",
+                    "--duration",
+                    str(seconds + 40),
+                    "--json",
+                    "--realtime-priority",
+                    str(priority),
+                ],
+            )
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
             load0 = _loadavg()
@@ -117,26 +164,42 @@ def pair(seconds: float, controller: str, backend: str, spin: float, transport: 
     drives = patient["drives"]
     received = sum(d["counters"]["frames_rx"] - d["counters"]["estops"] for d in drives.values())
     return {
-        "seconds": seconds, "controller": controller, "transport": transport,
-        "server_backend": backend if transport == "remote" else None, "spin_s": spin, "drive_priority": priority,
+        "seconds": seconds,
+        "controller": controller,
+        "transport": transport,
+        "server_backend": backend if transport == "remote" else None,
+        "spin_s": spin,
+        "drive_priority": priority,
         "host_priority": host_priority,
-        "ticks": host["ticks"], "overruns": host["overruns"],
+        "ticks": host["ticks"],
+        "overruns": host["overruns"],
         "overrun_pct": round(100.0 * host["overruns"] / max(1, host["ticks"]), 3),
         "skipped": host["skipped"],
-        "period_p50_ms": host["period_p50_ms"], "period_p99_ms": host["period_p99_ms"],
-        "period_max_ms": host["period_max_ms"], "tick_p50_ms": host["tick_p50_ms"], "tick_p99_ms": host["tick_p99_ms"],
-        "host_stopped_by": host["stopped_by"], "host_phase": host["phase"],
-        "host_watchdog_events": host["watchdog_events"], "host_faults": host["faults"],
-        "command_frames_sent": host["command_frames_sent"], "command_frames_received": received,
-        "commands_accepted": patient["commands_received"], "frames_rejected_at_drives": patient["frames_rejected"],
-        "patient_lag_p99_ms": patient["lag_p99_ms"], "patient_overruns": patient["overruns"],
-        "patient_ticks": patient["ticks"], "patient_watchdog_events": patient["watchdog_events"],
-        "loadavg_before": load0, "loadavg_after": load1,
+        "period_p50_ms": host["period_p50_ms"],
+        "period_p99_ms": host["period_p99_ms"],
+        "period_max_ms": host["period_max_ms"],
+        "tick_p50_ms": host["tick_p50_ms"],
+        "tick_p99_ms": host["tick_p99_ms"],
+        "host_stopped_by": host["stopped_by"],
+        "host_phase": host["phase"],
+        "host_watchdog_events": host["watchdog_events"],
+        "host_faults": host["faults"],
+        "command_frames_sent": host["command_frames_sent"],
+        "command_frames_received": received,
+        "commands_accepted": patient["commands_received"],
+        "frames_rejected_at_drives": patient["frames_rejected"],
+        "patient_lag_p99_ms": patient["lag_p99_ms"],
+        "patient_overruns": patient["overruns"],
+        "patient_ticks": patient["ticks"],
+        "patient_watchdog_events": patient["watchdog_events"],
+        "loadavg_before": load0,
+        "loadavg_after": load1,
     }
 
 
-def sigkill(tries: int, hold: float, backend: str, transport: str = "remote", priority: int = 0,
-            host_priority: int = 0) -> dict:
+def sigkill(
+    tries: int, hold: float, backend: str, transport: str = "remote", priority: int = 0, host_priority: int = 0
+) -> dict:
     from exoctrl.can.hil import Processes
 
     kills: list[float] = []
@@ -145,8 +208,21 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote", pr
         procs = Processes(tmp)
         try:
             url = _bus(procs, tmp, transport, backend)
-            procs.exoctrl("patient", ["patient", "--bus", url, "--patient", "S6", "--duration",
-                                      str(tries * 30 + 60), "--json", "--realtime-priority", str(priority)])
+            procs.exoctrl(
+                "patient",
+                [
+                    "patient",
+                    "--bus",
+                    url,
+                    "--patient",
+                    "S6",
+                    "--duration",
+                    str(tries * 30 + 60),
+                    "--json",
+                    "--realtime-priority",
+                    str(priority),
+                ],
+            )
             if not procs.wait_for("patient", "exoctrl patient: running", 120):
                 raise RuntimeError(procs.text("patient", "err")[-1500:])
             load0 = _loadavg()
@@ -181,18 +257,27 @@ def sigkill(tries: int, hold: float, backend: str, transport: str = "remote", pr
     # the latest drive of each try, with the patient's attribution (check lateness, run-queue wait)
     worst = [max(got.values(), key=lambda trip: trip["latency_ms"]) for got in per_try if got]
     return {
-        "tries": len(kills), "watchdog_events": patient["watchdog_events"], "latencies_ms": lat,
+        "tries": len(kills),
+        "watchdog_events": patient["watchdog_events"],
+        "latencies_ms": lat,
         "max_latency_ms": max(lat) if lat else None,
         "median_latency_ms": sorted(lat)[len(lat) // 2] if lat else None,
         "tries_all_drives_safe": sum(1 for got in per_try if len(got) == 4),
-        "tries_all_within_11ms": sum(1 for got in per_try if len(got) == 4
-                                     and max(trip["latency_ms"] for trip in got.values()) <= 11.0),
-        "worst_trip_per_try": [{k: trip.get(k) for k in ("latency_ms", "late_ms", "gap_ms", "gap_cpu_ms",
-                                                           "runqueue_ms")}
-                               for trip in worst],
-        "trips_while_running": len(trips) - len(used), "transport": transport, "host_failures": failures,
-        "patient_lag_p99_ms": patient["lag_p99_ms"], "loadavg_before": load0, "loadavg_after": load1,
-        "server_backend": backend, "drive_priority": priority, "host_priority": host_priority,
+        "tries_all_within_11ms": sum(
+            1 for got in per_try if len(got) == 4 and max(trip["latency_ms"] for trip in got.values()) <= 11.0
+        ),
+        "worst_trip_per_try": [
+            {k: trip.get(k) for k in ("latency_ms", "late_ms", "gap_ms", "gap_cpu_ms", "runqueue_ms")} for trip in worst
+        ],
+        "trips_while_running": len(trips) - len(used),
+        "transport": transport,
+        "host_failures": failures,
+        "patient_lag_p99_ms": patient["lag_p99_ms"],
+        "loadavg_before": load0,
+        "loadavg_after": load1,
+        "server_backend": backend,
+        "drive_priority": priority,
+        "host_priority": host_priority,
     }
 
 
@@ -202,8 +287,9 @@ def run(args: argparse.Namespace) -> dict:
     tries = args.tries or (3 if quick else 20)
     out: dict = {"quick": quick, "cpu_count": os.cpu_count()}
     if "pair" not in args.skip:
-        out["pair"] = pair(seconds, args.controller, args.backend, args.spin, args.transport, args.drive_priority,
-                           args.host_priority)
+        out["pair"] = pair(
+            seconds, args.controller, args.backend, args.spin, args.transport, args.drive_priority, args.host_priority
+        )
     if "sigkill" not in args.skip:
         out["sigkill"] = sigkill(tries, 0.5, args.backend, args.transport, args.drive_priority, args.host_priority)
     return out
@@ -213,19 +299,23 @@ def format_table(r: dict) -> str:
     lines = []
     p = r.get("pair")
     if p:
-        lines += [f"pair {p['seconds']:g} s ({p['controller']}, {p['transport']}, server {p['server_backend']}, load "
-                  f"{p['loadavg_before']} -> {p['loadavg_after']}):",
-                  f"  host loop period p50 {p['period_p50_ms']} ms, p99 {p['period_p99_ms']} ms, max "
-                  f"{p['period_max_ms']} ms; overruns {p['overruns']} of {p['ticks']} ({p['overrun_pct']} %), "
-                  f"{p['skipped']} periods skipped",
-                  f"  command frames sent {p['command_frames_sent']}, counted at the drives "
-                  f"{p['command_frames_received']} (accepted {p['commands_accepted']}); patient lag p99 "
-                  f"{p['patient_lag_p99_ms']} ms"]
+        lines += [
+            f"pair {p['seconds']:g} s ({p['controller']}, {p['transport']}, server {p['server_backend']}, load "
+            f"{p['loadavg_before']} -> {p['loadavg_after']}):",
+            f"  host loop period p50 {p['period_p50_ms']} ms, p99 {p['period_p99_ms']} ms, max "
+            f"{p['period_max_ms']} ms; overruns {p['overruns']} of {p['ticks']} ({p['overrun_pct']} %), "
+            f"{p['skipped']} periods skipped",
+            f"  command frames sent {p['command_frames_sent']}, counted at the drives "
+            f"{p['command_frames_received']} (accepted {p['commands_accepted']}); patient lag p99 "
+            f"{p['patient_lag_p99_ms']} ms",
+        ]
     s = r.get("sigkill")
     if s:
-        lines += [f"host SIGKILL x {s['tries']} (load {s['loadavg_before']} -> {s['loadavg_after']}): every drive safe "
-                  f"in {s['tries_all_drives_safe']} / {s['tries']}, all within 11 ms in {s['tries_all_within_11ms']}; "
-                  f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms; "
-                  f"{s['trips_while_running']} "
-                  f"trips while the host was running ({s['transport']})"]
+        lines += [
+            f"host SIGKILL x {s['tries']} (load {s['loadavg_before']} -> {s['loadavg_after']}): every drive safe "
+            f"in {s['tries_all_drives_safe']} / {s['tries']}, all within 11 ms in {s['tries_all_within_11ms']}; "
+            f"latency median {s['median_latency_ms']} ms, max {s['max_latency_ms']} ms; "
+            f"{s['trips_while_running']} "
+            f"trips while the host was running ({s['transport']})"
+        ]
     return "\n".join(lines)

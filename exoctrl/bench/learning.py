@@ -46,8 +46,14 @@ def _map(fn: Callable[[Any], Any], items: Iterable[Any], jobs: int) -> list[Any]
 
 def _stats(errors: list[float], seconds: list[float]) -> dict[str, float]:
     e = np.asarray(errors)
-    return {"median": float(np.median(e)), "p90": float(np.percentile(e, 90)), "max": float(e.max()),
-            "failure_rate": float(np.mean(e > FAIL)), "fit_seconds": float(np.median(seconds)), "n_seeds": len(e)}
+    return {
+        "median": float(np.median(e)),
+        "p90": float(np.percentile(e, 90)),
+        "max": float(e.max()),
+        "failure_rate": float(np.mean(e > FAIL)),
+        "fit_seconds": float(np.median(seconds)),
+        "n_seeds": len(e),
+    }
 
 
 def _step2_seed(seed: int) -> tuple[float, float, float]:
@@ -101,8 +107,13 @@ def _identifiability_case(job: tuple[float, float, int]) -> tuple[float, bool]:
 
 
 def _eq8(n_seeds: int) -> dict[str, float]:
-    from exoctrl.learning import (angle_difference, constraint_angle, estimate_projection, nullspace_projection,
-                                  unit_constraint)
+    from exoctrl.learning import (
+        angle_difference,
+        constraint_angle,
+        estimate_projection,
+        nullspace_projection,
+        unit_constraint,
+    )
 
     grid_err, exact_err, err4 = [], [], []
     for seed in range(SEED0, SEED0 + n_seeds):
@@ -114,9 +125,13 @@ def _eq8(n_seeds: int) -> dict[str, float]:
         A = rng.normal(size=(2, 4))
         N = nullspace_projection(A)
         err4.append(float(np.abs(estimate_projection(rng.normal(size=(300, 4)) @ N.T, p=2) - N).max()))
-    return {"grid_max_deg": float(max(grid_err)), "grid_median_deg": float(np.median(grid_err)),
-            "exact_max_deg": float(max(exact_err)), "exact_4d_max_abs_error": float(max(err4)),
-            "n_seeds": n_seeds}
+    return {
+        "grid_max_deg": float(max(grid_err)),
+        "grid_median_deg": float(np.median(grid_err)),
+        "exact_max_deg": float(max(exact_err)),
+        "exact_4d_max_abs_error": float(max(err4)),
+        "n_seeds": n_seeds,
+    }
 
 
 def _auc(normal: list[float], abnormal: list[float]) -> float:
@@ -140,8 +155,12 @@ def _walking_group(job: tuple[Any, str]) -> float:
 def _step1_walking(data: Any, jobs: int) -> dict[str, dict[str, float]]:
     """Step 1 per (subject, phase) of the Algorithm 1 cohort: ours vs the paper's start alone (direct
     regression, no restarts). In the cohort b has a non-zero mean, so Eq. 3 starts beside the answer."""
-    groups = [(data.X[m], data.U[m], data.u_ns[m], SEED0 + i) for i, m in enumerate(
-        (data.subjects == s) & (data.phases == k) for s in np.unique(data.subjects) for k in np.unique(data.phases))]
+    groups = [
+        (data.X[m], data.U[m], data.u_ns[m], SEED0 + i)
+        for i, m in enumerate(
+            (data.subjects == s) & (data.phases == k) for s in np.unique(data.subjects) for k in np.unique(data.phases)
+        )
+    ]
     out = {}
     for config in ("ours", "direct"):
         t = time.perf_counter()
@@ -168,11 +187,17 @@ def _alg1(quick: bool, jobs: int) -> tuple[dict[str, Any], Any, Any]:
     ref = learn_reference(data.X, data.U, data.groups, random_state=0, n_jobs=jobs)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     N = data.N[data.subjects, data.phases]
-    out = {"n_samples": int(len(data.X)), "n_groups": 21, "seconds": wall, "cpu_seconds": cpu, "n_jobs": jobs,
-           "pi_nupe": nupe(data.pi(data.X), ref.predict(data.X)),
-           "u_ns_nupe": nupe(data.u_ns, np.einsum("nij,nj->ni", N, ref.predict(data.X))),
-           "n_basis_chosen": sorted(g["n_basis"] for g in ref.training_summary["groups"]),
-           "unidentifiable_groups": sum(not g["identifiable"] for g in ref.training_summary["groups"])}
+    out = {
+        "n_samples": int(len(data.X)),
+        "n_groups": 21,
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "n_jobs": jobs,
+        "pi_nupe": nupe(data.pi(data.X), ref.predict(data.X)),
+        "u_ns_nupe": nupe(data.u_ns, np.einsum("nij,nj->ni", N, ref.predict(data.X))),
+        "n_basis_chosen": sorted(g["n_basis"] for g in ref.training_summary["groups"]),
+        "unidentifiable_groups": sum(not g["identifiable"] for g in ref.training_summary["groups"]),
+    }
     return out, ref, data
 
 
@@ -182,8 +207,7 @@ def _apd_subject(job: tuple[Any, float, float, int]) -> tuple[float, float, floa
     from exoctrl.learning import approximate_policy_difference, make_walking_phase_data
 
     ref, perturbation, speed, seed = job
-    d = make_walking_phase_data(n_subjects=1, n_cycles=10, abnormal=perturbation, speed_scale=speed,
-                                random_state=seed)
+    d = make_walking_phase_data(n_subjects=1, n_cycles=10, abnormal=perturbation, speed_scale=speed, random_state=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         apd = approximate_policy_difference(d.X, d.U, d.phases, ref)
@@ -198,12 +222,19 @@ def _apd(ref: Any, n_each: int, jobs: int, perturbations: tuple[float, ...]) -> 
         normal = _map(_apd_subject, [(ref, 0.0, speeds[i], SEED0 + 500 + i) for i in range(n_each)], jobs)
         for p in perturbations:
             abn = _map(_apd_subject, [(ref, p, speeds[n_each + i], SEED0 + 800 + i) for i in range(n_each)], jobs)
-            rows.append({"perturbation": p, "speed_varies": vary_speed, "n_normal": n_each, "n_abnormal": n_each,
-                         "apd_auc": _auc([r[0] for r in normal], [r[0] for r in abn]),
-                         "linear_auc": _auc([r[1] for r in normal], [r[1] for r in abn]),
-                         "rbf_auc": _auc([r[2] for r in normal], [r[2] for r in abn]),
-                         "apd_normal_median": float(np.median([r[0] for r in normal])),
-                         "apd_abnormal_median": float(np.median([r[0] for r in abn]))})
+            rows.append(
+                {
+                    "perturbation": p,
+                    "speed_varies": vary_speed,
+                    "n_normal": n_each,
+                    "n_abnormal": n_each,
+                    "apd_auc": _auc([r[0] for r in normal], [r[0] for r in abn]),
+                    "linear_auc": _auc([r[1] for r in normal], [r[1] for r in abn]),
+                    "rbf_auc": _auc([r[2] for r in normal], [r[2] for r in abn]),
+                    "apd_normal_median": float(np.median([r[0] for r in normal])),
+                    "apd_abnormal_median": float(np.median([r[0] for r in abn])),
+                }
+            )
     return rows
 
 
@@ -227,14 +258,22 @@ def _lm_against_scipy(seeds: Iterable[int]) -> dict[str, Any]:
         ours_s.append(time.perf_counter() - t)
         root = np.sqrt(ridge)
         t = time.perf_counter()
-        fit = least_squares(lambda w: np.concatenate([eq5_residuals(w, B, toy.U, eps).ravel(), root * w]), W0.ravel(),
-                            jac=lambda w: np.vstack([eq5_jacobian(w, B, toy.U, eps), root * np.eye(w.size)]),
-                            method="lm")
+        fit = least_squares(
+            lambda w: np.concatenate([eq5_residuals(w, B, toy.U, eps).ravel(), root * w]),
+            W0.ravel(),
+            jac=lambda w: np.vstack([eq5_jacobian(w, B, toy.U, eps), root * np.eye(w.size)]),
+            method="lm",
+        )
         scipy_s.append(time.perf_counter() - t)
         ratio.append(cost / (0.5 * float((eq5_residuals(fit.x, B, toy.U, eps) ** 2).sum())))
-    return {"ours_median_s": float(np.median(ours_s)), "scipy_lm_median_s": float(np.median(scipy_s)),
-            "speedup_median": float(np.median(np.array(scipy_s) / np.array(ours_s))),
-            "cost_ratio_median": float(np.median(ratio)), "cost_ratio_max": float(np.max(ratio)), "n": len(ratio)}
+    return {
+        "ours_median_s": float(np.median(ours_s)),
+        "scipy_lm_median_s": float(np.median(scipy_s)),
+        "speedup_median": float(np.median(np.array(scipy_s) / np.array(ours_s))),
+        "cost_ratio_median": float(np.median(ratio)),
+        "cost_ratio_max": float(np.max(ratio)),
+        "n": len(ratio),
+    }
 
 
 def _kmeans_seconds() -> dict[str, float]:
@@ -259,21 +298,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds = range(SEED0, SEED0 + n)
     t0 = time.perf_counter()
     s2 = _map(_step2_seed, seeds, jobs)
-    step2 = {"limit-cycle": {**_stats([r[0] for r in s2], [r[2] for r in s2]),
-                             "ncpe_median": float(np.median([r[1] for r in s2]))}}
+    step2 = {
+        "limit-cycle": {
+            **_stats([r[0] for r in s2], [r[2] for r in s2]),
+            "ncpe_median": float(np.median([r[1] for r in s2])),
+        }
+    }
     step1, step1_ccl = {}, {}
     for policy in ("linear", "limit-cycle", "point-attractor"):
         for config, target in (("ours", step1), ("ccl", step1_ccl)):
             res = _map(_step1_seed, [(policy, config, s) for s in seeds], jobs)
-            target[policy] = {**_stats([r[0] for r in res], [r[1] for r in res]),
-                              "flagged_unidentifiable": int(sum(not r[2] for r in res))}
-    cases = [(sp, no, SEED0 + i) for sp in (0.0, 0.05, 0.2, 1.0) for no in (0.005, 0.02, 0.05)
-             for i in range(2 if quick else 5)]
+            target[policy] = {
+                **_stats([r[0] for r in res], [r[1] for r in res]),
+                "flagged_unidentifiable": int(sum(not r[2] for r in res)),
+            }
+    cases = [
+        (sp, no, SEED0 + i)
+        for sp in (0.0, 0.05, 0.2, 1.0)
+        for no in (0.005, 0.02, 0.05)
+        for i in range(2 if quick else 5)
+    ]
     ident = _map(_identifiability_case, cases, jobs)
     confusion = {"bad_flagged": 0, "bad_missed": 0, "good_flagged": 0, "good_passed": 0}
     for err, ok in ident:
-        key = ("bad_" if err > FAIL else "good_") + ("missed" if (ok and err > FAIL) else
-                                                      "passed" if ok else "flagged")
+        key = ("bad_" if err > FAIL else "good_") + ("missed" if (ok and err > FAIL) else "passed" if ok else "flagged")
         confusion[key] += 1
     alg1, ref, cohort = _alg1(quick, jobs)
     walking = _step1_walking(cohort, jobs)
@@ -301,12 +349,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def format_table(result: dict[str, Any]) -> str:
-    lines = [f"exoctrl bench learning{' --quick' if result['quick'] else ''}  (errors: NUPE; failure: > {FAIL})",
-             "", f"{'toy set':<34}{'median':>10}{'p90':>10}{'max':>10}{'fail':>7}{'fit s':>8}"]
+    lines = [
+        f"exoctrl bench learning{' --quick' if result['quick'] else ''}  (errors: NUPE; failure: > {FAIL})",
+        "",
+        f"{'toy set':<34}{'median':>10}{'p90':>10}{'max':>10}{'fail':>7}{'fit s':>8}",
+    ]
 
     def row(name: str, s: dict[str, float]) -> str:
-        return (f"{name:<34}{s['median']:>10.2e}{s['p90']:>10.2e}{s['max']:>10.2e}{s['failure_rate']:>7.0%}"
-                f"{s['fit_seconds']:>8.2f}")
+        return (
+            f"{name:<34}{s['median']:>10.2e}{s['p90']:>10.2e}{s['max']:>10.2e}{s['failure_rate']:>7.0%}"
+            f"{s['fit_seconds']:>8.2f}"
+        )
 
     lines.append(row("Step 2 limit cycle, pi vs truth", result["step2"]["limit-cycle"]))
     for policy, s in result["step1"].items():
@@ -316,23 +369,32 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append(row("Step 1 walking groups, ours", result["step1_walking"]["ours"]))
     lines.append(row("Step 1 walking groups, Eq. 3 start", result["step1_walking"]["direct"]))
     e, a, i = result["eq8"], result["alg1"], result["identifiability"]
-    lines += ["", f"Eq. 8 angle error, noise-free: grid max {e['grid_max_deg']:.3f} deg, exact max "
-                  f"{e['exact_max_deg']:.1e} deg; 2-D constraint in 4-D: max |N_hat - N| "
-                  f"{e['exact_4d_max_abs_error']:.1e}",
-              f"Algorithm 1: {a['n_samples']} samples, {a['n_groups']} groups: {a['seconds']:.1f} s wall "
-              f"({a['cpu_seconds']:.1f} s CPU of this process, {a['n_jobs']} threads); pi NUPE {a['pi_nupe']:.1e}",
-              f"ReferencePolicy.predict_one: {result['predict_one_us']:.1f} us per call",
-              f"Identifiability flag on {i['n_cases']} Step-1 sets with little b variation: bad fits flagged "
-              f"{i['bad_flagged']}, missed {i['bad_missed']}; good fits flagged {i['good_flagged']}, passed "
-              f"{i['good_passed']}", "",
-              f"{'APD ROC AUC':<14}{'perturb':>8}{'speeds':>8}{'APD':>7}{'linear':>8}{'rbf':>7}"]
+    lines += [
+        "",
+        f"Eq. 8 angle error, noise-free: grid max {e['grid_max_deg']:.3f} deg, exact max "
+        f"{e['exact_max_deg']:.1e} deg; 2-D constraint in 4-D: max |N_hat - N| "
+        f"{e['exact_4d_max_abs_error']:.1e}",
+        f"Algorithm 1: {a['n_samples']} samples, {a['n_groups']} groups: {a['seconds']:.1f} s wall "
+        f"({a['cpu_seconds']:.1f} s CPU of this process, {a['n_jobs']} threads); pi NUPE {a['pi_nupe']:.1e}",
+        f"ReferencePolicy.predict_one: {result['predict_one_us']:.1f} us per call",
+        f"Identifiability flag on {i['n_cases']} Step-1 sets with little b variation: bad fits flagged "
+        f"{i['bad_flagged']}, missed {i['bad_missed']}; good fits flagged {i['good_flagged']}, passed "
+        f"{i['good_passed']}",
+        "",
+        f"{'APD ROC AUC':<14}{'perturb':>8}{'speeds':>8}{'APD':>7}{'linear':>8}{'rbf':>7}",
+    ]
     for r in result["apd"]:
-        lines.append(f"{'':<14}{r['perturbation']:>8.2f}{'vary' if r['speed_varies'] else 'same':>8}"
-                     f"{r['apd_auc']:>7.2f}{r['linear_auc']:>8.2f}{r['rbf_auc']:>7.2f}")
+        lines.append(
+            f"{'':<14}{r['perturbation']:>8.2f}{'vary' if r['speed_varies'] else 'same':>8}"
+            f"{r['apd_auc']:>7.2f}{r['linear_auc']:>8.2f}{r['rbf_auc']:>7.2f}"
+        )
     lm, km = result["lm_vs_scipy"], result["kmeans"]
-    lines += ["", f"Step 1 LM: ours {lm['ours_median_s'] * 1e3:.0f} ms, scipy least_squares(lm) "
-                  f"{lm['scipy_lm_median_s'] * 1e3:.0f} ms (median x{lm['speedup_median']:.1f}); cost ours / scipy "
-                  f"median {lm['cost_ratio_median']:.3f}, max {lm['cost_ratio_max']:.2f} ({lm['n']} toys)",
-              f"k-means (scipy kmeans2), {km['k']} centres on {km['n_points']} points: {km['median_s'] * 1e3:.0f} ms"]
+    lines += [
+        "",
+        f"Step 1 LM: ours {lm['ours_median_s'] * 1e3:.0f} ms, scipy least_squares(lm) "
+        f"{lm['scipy_lm_median_s'] * 1e3:.0f} ms (median x{lm['speedup_median']:.1f}); cost ours / scipy "
+        f"median {lm['cost_ratio_median']:.3f}, max {lm['cost_ratio_max']:.2f} ({lm['n']} toys)",
+        f"k-means (scipy kmeans2), {km['k']} centres on {km['n_points']} points: {km['median_s'] * 1e3:.0f} ms",
+    ]
     lines.append(f"\ntotal {result['total_seconds']:.0f} s")
     return "\n".join(lines)

@@ -18,7 +18,6 @@ Measures (never asserts):
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import subprocess
 import sys
@@ -33,8 +32,10 @@ HELP = "Real gait recordings: readers, C3D events, heel-strike detector error, A
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", help="folder of the public recordings (default: $EXOCTRL_SHARED_DATA or "
-                                       "../shared/data beside the repository)")
+    parser.add_argument(
+        "--data",
+        help="folder of the public recordings (default: $EXOCTRL_SHARED_DATA or ../shared/data beside the repository)",
+    )
     parser.add_argument("--quick", action="store_true", help="smaller timing set, fewer held-out analyses")
     parser.add_argument("--seed", type=int, default=0)
 
@@ -51,8 +52,13 @@ def _stats(values: np.ndarray) -> dict:
     if values.size == 0:
         return {"n": 0}
     a = np.abs(values)
-    return {"n": int(values.size), "median_abs_pct": float(np.median(a)), "p90_abs_pct": float(np.percentile(a, 90)),
-            "median_signed_pct": float(np.median(values)), "max_abs_pct": float(a.max())}
+    return {
+        "n": int(values.size),
+        "median_abs_pct": float(np.median(a)),
+        "p90_abs_pct": float(np.percentile(a, 90)),
+        "median_signed_pct": float(np.median(values)),
+        "max_abs_pct": float(a.max()),
+    }
 
 
 def inventory(root: Path, events: Path | None) -> tuple[list[dict], list]:
@@ -76,11 +82,18 @@ def inventory(root: Path, events: Path | None) -> tuple[list[dict], list]:
         if path.suffix.lower() != ".c3d":  # a C3D stands for its .mot, which is read on its own
             prepared.extend(preps)
         t0 = trials[0]
-        rows.append({"file": rel, "status": "read", "trials": len(trials),
-                     "cycles": int(sum(p.n_cycles for p in preps)),
-                     "legs": sorted({leg.side for p in preps for leg in p.legs}),
-                     "event_source": sorted({leg.event_source for p in preps for leg in p.legs}),
-                     "units": t0.units, "knee": t0.knee_convention})
+        rows.append(
+            {
+                "file": rel,
+                "status": "read",
+                "trials": len(trials),
+                "cycles": int(sum(p.n_cycles for p in preps)),
+                "legs": sorted({leg.side for p in preps for leg in p.legs}),
+                "event_source": sorted({leg.event_source for p in preps for leg in p.legs}),
+                "units": t0.units,
+                "knee": t0.knee_convention,
+            }
+        )
     return rows, prepared
 
 
@@ -128,9 +141,12 @@ def detector_check(prepared: list) -> dict:
                 found = detect_heel_strikes(t.time, x[:, 0], x[:, 1], stride_time=stride)
                 schreiber.append(heel_strike_errors(found, inside, stride=stride))
     cat = lambda parts: np.concatenate(parts) if parts else np.empty(0)  # noqa: E731
-    return {"nonan_held_out": _stats(cat(nonan)), "nonan_per_leg": per_subject,
-            "schreiber_calibration_set": _stats(cat(schreiber)),
-            "target_median_abs_pct": 2.0}
+    return {
+        "nonan_held_out": _stats(cat(nonan)),
+        "nonan_per_leg": per_subject,
+        "schreiber_calibration_set": _stats(cat(schreiber)),
+        "target_median_abs_pct": 2.0,
+    }
 
 
 # A Schreiber IK window gives ~15-30 samples per phase and leg-trial: too few for the held-out choice of the basis
@@ -153,22 +169,29 @@ def speed_check(prepared: list, seed: int, quick: bool) -> dict:
     train = [p for p in schreiber if p.trial.subject in train_s]
     test = [p for p in schreiber if p.trial.subject in test_s]
     others = [p for p in prepared if "schreiber" not in p.trial.source]
-    perturbed = [] if quick else [prepare_trial(with_pathology(p.trial, "stiff-knee"),
-                                                PreprocessConfig(partial_cycles=True))
-                                  for p in test]
-    runs = [_speed_once(train, test, others, perturbed, train_s, test_s, seed + i, quick and i > 0)
-            for i in range(1 if quick else SEEDS)]
+    perturbed = (
+        []
+        if quick
+        else [prepare_trial(with_pathology(p.trial, "stiff-knee"), PreprocessConfig(partial_cycles=True)) for p in test]
+    )
+    runs = [
+        _speed_once(train, test, others, perturbed, train_s, test_s, seed + i, quick and i > 0)
+        for i in range(1 if quick else SEEDS)
+    ]
     out = runs[0]
-    out["seeds"] = [{"seed": seed + i, "speed_summary": r["speed_summary"], "stiff_summary": r.get("stiff_summary")}
-                    for i, r in enumerate(runs)]
+    out["seeds"] = [
+        {"seed": seed + i, "speed_summary": r["speed_summary"], "stiff_summary": r.get("stiff_summary")}
+        for i, r in enumerate(runs)
+    ]
     return out
 
 
 SEEDS = 3
 
 
-def _speed_once(train: list, test: list, others: list, perturbed: list, train_s: list, test_s: list, seed: int,
-                skip_others: bool) -> dict:
+def _speed_once(
+    train: list, test: list, others: list, perturbed: list, train_s: list, test_s: list, seed: int, skip_others: bool
+) -> dict:
     from exoctrl.gait import build_arrays
     from exoctrl.gait.assessment import assess
     from exoctrl.gait.training import calibrate_threshold
@@ -176,8 +199,15 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
 
     arrays = build_arrays(train)
     start = time.perf_counter()
-    reference = learn_reference(arrays.X, arrays.U, arrays.named_groups, random_state=seed, n_basis=N_BASIS_WINDOWS,
-                                metadata={"source": "bench real-data"}, constraints="learned")
+    reference = learn_reference(
+        arrays.X,
+        arrays.U,
+        arrays.named_groups,
+        random_state=seed,
+        n_basis=N_BASIS_WINDOWS,
+        metadata={"source": "bench real-data"},
+        constraints="learned",
+    )
     learn_s = time.perf_counter() - start
     calib = calibrate_threshold(reference)
     threshold = calib["apd_threshold"]
@@ -186,10 +216,27 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
     def table(preps: list) -> list[dict]:
         if not preps:
             return []
-        res = assess(build_arrays(preps), reference, group_by="condition", constraints="learned",
-                     n_basis=N_BASIS_WINDOWS, random_state=seed, on_error=not_assessed.append)
-        return [{"subject": r.subject, "condition": r.condition, "apd": r.apd, "linear": r.baselines["linear"],
-                 "rbf": r.baselines["rbf"], "abnormal": r.abnormal, "n_samples": r.n_samples} for r in res]
+        res = assess(
+            build_arrays(preps),
+            reference,
+            group_by="condition",
+            constraints="learned",
+            n_basis=N_BASIS_WINDOWS,
+            random_state=seed,
+            on_error=not_assessed.append,
+        )
+        return [
+            {
+                "subject": r.subject,
+                "condition": r.condition,
+                "apd": r.apd,
+                "linear": r.baselines["linear"],
+                "rbf": r.baselines["rbf"],
+                "abnormal": r.abnormal,
+                "n_samples": r.n_samples,
+            }
+            for r in res
+        ]
 
     not_assessed: list[str] = []
 
@@ -203,31 +250,47 @@ def _speed_once(train: list, test: list, others: list, perturbed: list, train_s:
             if c4 and c5:
                 pairs.append((c4[0], c5[0]))
         ratio = np.array([b / a for a, b in pairs])
-        summary[method] = {"median_C4": float(np.median([a for a, _ in pairs])),
-                           "median_C5": float(np.median([b for _, b in pairs])),
-                           "median_ratio_C5_over_C4": float(np.median(ratio)),
-                           "subjects_C5_higher": int(np.sum(ratio > 1)), "subjects": len(pairs)}
-    out = {"n_basis": N_BASIS_WINDOWS, "train_subjects": train_s, "test_subjects": test_s,
-           "train_samples": arrays.n_samples,
-           "learn_seconds": round(learn_s, 2), "threshold": threshold,
-           "training_apd_median": float(np.median(list(calib["training_apd"].values()))),
-           "held_out": held, "speed_summary": summary,
-           "other_sources": [] if skip_others else table(others),
-           "not_assessed": not_assessed}
+        summary[method] = {
+            "median_C4": float(np.median([a for a, _ in pairs])),
+            "median_C5": float(np.median([b for _, b in pairs])),
+            "median_ratio_C5_over_C4": float(np.median(ratio)),
+            "subjects_C5_higher": int(np.sum(ratio > 1)),
+            "subjects": len(pairs),
+        }
+    out = {
+        "n_basis": N_BASIS_WINDOWS,
+        "train_subjects": train_s,
+        "test_subjects": test_s,
+        "train_samples": arrays.n_samples,
+        "learn_seconds": round(learn_s, 2),
+        "threshold": threshold,
+        "training_apd_median": float(np.median(list(calib["training_apd"].values()))),
+        "held_out": held,
+        "speed_summary": summary,
+        "other_sources": [] if skip_others else table(others),
+        "not_assessed": not_assessed,
+    }
     if perturbed:
         stiff = table(perturbed)
         out["stiff_knee"] = stiff
-        out["stiff_summary"] = {m: {"median_normal": float(np.median([r[m] for r in held])),
-                                    "median_stiff": float(np.median([r[m] for r in stiff])),
-                                    "flagged_normal": int(sum(r["abnormal"] for r in held)) if m == "apd" else None,
-                                    "flagged_stiff": int(sum(r["abnormal"] for r in stiff)) if m == "apd" else None,
-                                    "groups": len(held)}
-                                for m in ("apd", "linear", "rbf")}
+        out["stiff_summary"] = {
+            m: {
+                "median_normal": float(np.median([r[m] for r in held])),
+                "median_stiff": float(np.median([r[m] for r in stiff])),
+                "flagged_normal": int(sum(r["abnormal"] for r in held)) if m == "apd" else None,
+                "flagged_stiff": int(sum(r["abnormal"] for r in stiff)) if m == "apd" else None,
+                "groups": len(held),
+            }
+            for m in ("apd", "linear", "rbf")
+        }
     return out
 
 
-PAPER_VARIANTS = (("default", []), ("samples_per_cycle_25", ["--samples-per-cycle", "25"]),
-                  ("n_basis_16_samples_per_cycle_25", ["--n-basis", "16", "--samples-per-cycle", "25"]))
+PAPER_VARIANTS = (
+    ("default", []),
+    ("samples_per_cycle_25", ["--samples-per-cycle", "25"]),
+    ("n_basis_16_samples_per_cycle_25", ["--n-basis", "16", "--samples-per-cycle", "25"]),
+)
 
 
 def paper_scale(quick: bool, seed: int) -> dict:
@@ -238,25 +301,33 @@ def paper_scale(quick: bool, seed: int) -> dict:
 
     spec = SyntheticSpec(subjects=3, cadences=(93.0, 140.0), cycles=5, seed=seed) if quick else SyntheticSpec(seed=seed)
     exe = [sys.executable, "-m", "exoctrl.cli"]
-    out: dict = {"subjects": spec.subjects, "cadences": len(spec.cadences), "cycles": spec.cycles,
-                 "target_seconds": 15.0}
+    out: dict = {
+        "subjects": spec.subjects,
+        "cadences": len(spec.cadences),
+        "cycles": spec.cycles,
+        "target_seconds": 15.0,
+    }
     with tempfile.TemporaryDirectory() as tmp:
         csv_path, ref = Path(tmp) / "paper.csv", Path(tmp) / "paper.exo"
         out["rows"] = write_synthetic_csv(csv_path, spec)
         for variant, extra in PAPER_VARIANTS:
             timings = {}
-            for name, cmd in (("learn", [*exe, "learn", str(csv_path), "-o", str(ref), "--json", *extra]),
-                              ("assess", [*exe, "assess", str(csv_path), "--reference", str(ref), "--json", *extra])):
+            for name, cmd in (
+                ("learn", [*exe, "learn", str(csv_path), "-o", str(ref), "--json", *extra]),
+                ("assess", [*exe, "assess", str(csv_path), "--reference", str(ref), "--json", *extra]),
+            ):
                 start = time.perf_counter()
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 timings[name] = time.perf_counter() - start
                 if proc.returncode != 0:
                     timings["error"] = f"{name} exited {proc.returncode}: {proc.stderr.strip()[-300:]}"
                     break
-            out[variant] = {"learn_seconds": round(timings["learn"], 2),
-                            "assess_seconds": round(timings.get("assess", float("nan")), 2),
-                            "total_seconds": round(timings["learn"] + timings.get("assess", float("nan")), 2),
-                            **({"error": timings["error"]} if "error" in timings else {})}
+            out[variant] = {
+                "learn_seconds": round(timings["learn"], 2),
+                "assess_seconds": round(timings.get("assess", float("nan")), 2),
+                "total_seconds": round(timings["learn"] + timings.get("assess", float("nan")), 2),
+                **({"error": timings["error"]} if "error" in timings else {}),
+            }
     return out
 
 
@@ -277,11 +348,15 @@ def run(args: argparse.Namespace) -> dict:
         raise InputError(f"--data {root}: no such folder (set EXOCTRL_SHARED_DATA or pass --data)")
     events = root / "schreiber2019" / "events_from_c3d.csv"
     files, prepared = inventory(root, events if events.is_file() else None)
-    result = {"data": str(root), "files": files,
-              "files_read": sum(f["status"] == "read" for f in files),
-              "files_failed": sum(f["status"] == "failed" for f in files),
-              "c3d_events": c3d_check(root), "heel_strike_detector": detector_check(prepared),
-              "speed_check": _with_warnings(speed_check, prepared, args.seed, args.quick)}
+    result = {
+        "data": str(root),
+        "files": files,
+        "files_read": sum(f["status"] == "read" for f in files),
+        "files_failed": sum(f["status"] == "failed" for f in files),
+        "c3d_events": c3d_check(root),
+        "heel_strike_detector": detector_check(prepared),
+        "speed_check": _with_warnings(speed_check, prepared, args.seed, args.quick),
+    }
     timing = paper_scale(args.quick, args.seed)
     result["paper_scale"] = timing
     result["paper_scale_seconds"] = timing["default"]["total_seconds"]
@@ -296,40 +371,57 @@ def format_table(r: dict) -> str:
             lines.append(f"  FAILED {f['reason']}")
     c = r["c3d_events"]
     if c.get("n_files"):
-        lines.append(f"C3D events: {c['n_files']} files, {c['n_events']} events, max |diff| vs table "
-                     f"{c['max_abs_diff_s']:.2g} s")
+        lines.append(
+            f"C3D events: {c['n_files']} files, {c['n_events']} events, max |diff| vs table {c['max_abs_diff_s']:.2g} s"
+        )
     d = r["heel_strike_detector"]
     for key in ("nonan_held_out", "schreiber_calibration_set"):
         s = d[key]
         if s["n"]:
-            lines.append(f"HS detector {key}: n={s['n']} median |err| {s['median_abs_pct']:.2f}% "
-                         f"p90 {s['p90_abs_pct']:.2f}% median signed {s['median_signed_pct']:+.2f}% of stride")
+            lines.append(
+                f"HS detector {key}: n={s['n']} median |err| {s['median_abs_pct']:.2f}% "
+                f"p90 {s['p90_abs_pct']:.2f}% median signed {s['median_signed_pct']:+.2f}% of stride"
+            )
     sc = r["speed_check"]
     if "speed_summary" in sc:
-        lines.append(f"reference: {len(sc['train_subjects'])} Schreiber subjects, {sc['train_samples']} samples, "
-                     f"threshold {sc['threshold']:.3g}; held out {len(sc['test_subjects'])} subjects")
+        lines.append(
+            f"reference: {len(sc['train_subjects'])} Schreiber subjects, {sc['train_samples']} samples, "
+            f"threshold {sc['threshold']:.3g}; held out {len(sc['test_subjects'])} subjects"
+        )
         lines.append(f"  {'method':<8} {'median C4':>10} {'median C5':>10} {'C5/C4':>7} {'C5 higher':>10}")
         for m, s in sc["speed_summary"].items():
-            lines.append(f"  {m:<8} {s['median_C4']:>10.3g} {s['median_C5']:>10.3g} "
-                         f"{s['median_ratio_C5_over_C4']:>7.2f} {s['subjects_C5_higher']:>4}/{s['subjects']}")
+            lines.append(
+                f"  {m:<8} {s['median_C4']:>10.3g} {s['median_C5']:>10.3g} "
+                f"{s['median_ratio_C5_over_C4']:>7.2f} {s['subjects_C5_higher']:>4}/{s['subjects']}"
+            )
         for run in sc.get("seeds", []):
             ss, st = run["speed_summary"], run.get("stiff_summary")
-            extra = (f"; stiff/normal APD {st['apd']['median_stiff'] / st['apd']['median_normal']:.2f}, flagged "
-                     f"{st['apd']['flagged_normal']} -> {st['apd']['flagged_stiff']} of {st['apd']['groups']}"
-                     if st else "")
-            lines.append(f"  seed {run['seed']}: APD C5/C4 {ss['apd']['median_ratio_C5_over_C4']:.2f} "
-                         f"({ss['apd']['subjects_C5_higher']}/{ss['apd']['subjects']} higher), rbf "
-                         f"{ss['rbf']['median_ratio_C5_over_C4']:.2f}, linear "
-                         f"{ss['linear']['median_ratio_C5_over_C4']:.2f}{extra}")
+            extra = (
+                f"; stiff/normal APD {st['apd']['median_stiff'] / st['apd']['median_normal']:.2f}, flagged "
+                f"{st['apd']['flagged_normal']} -> {st['apd']['flagged_stiff']} of {st['apd']['groups']}"
+                if st
+                else ""
+            )
+            lines.append(
+                f"  seed {run['seed']}: APD C5/C4 {ss['apd']['median_ratio_C5_over_C4']:.2f} "
+                f"({ss['apd']['subjects_C5_higher']}/{ss['apd']['subjects']} higher), rbf "
+                f"{ss['rbf']['median_ratio_C5_over_C4']:.2f}, linear "
+                f"{ss['linear']['median_ratio_C5_over_C4']:.2f}{extra}"
+            )
         if "stiff_summary" in sc:
             lines.append("  stiff knee (x0.55) vs normal, held-out windows:")
             for m, s in sc["stiff_summary"].items():
-                extra = f" flagged {s['flagged_normal']}/{s['groups']} -> {s['flagged_stiff']}/{s['groups']}" \
-                    if m == "apd" else ""
+                extra = (
+                    f" flagged {s['flagged_normal']}/{s['groups']} -> {s['flagged_stiff']}/{s['groups']}"
+                    if m == "apd"
+                    else ""
+                )
                 lines.append(f"    {m:<8} {s['median_normal']:>10.3g} -> {s['median_stiff']:>10.3g}{extra}")
         for o in sc["other_sources"]:
-            lines.append(f"  other: {o['subject']:<18} {str(o['condition']):<8} APD {o['apd']:.3g} "
-                         f"linear {o['linear']:.3g} rbf {o['rbf']:.3g} {'ABNORMAL' if o['abnormal'] else 'normal'}")
+            lines.append(
+                f"  other: {o['subject']:<18} {str(o['condition']):<8} APD {o['apd']:.3g} "
+                f"linear {o['linear']:.3g} rbf {o['rbf']:.3g} {'ABNORMAL' if o['abnormal'] else 'normal'}"
+            )
         for message in sc["not_assessed"]:
             lines.append(f"  not assessed: {message}")
     elif "skipped" in sc:
@@ -337,7 +429,10 @@ def format_table(r: dict) -> str:
     p = r["paper_scale"]
     for variant, _ in PAPER_VARIANTS:
         v = p[variant]
-        lines.append(f"paper scale {variant} ({p['subjects']}x{p['cadences']}x{p['cycles']} cycles, {p['rows']} rows): "
-                     f"learn {v['learn_seconds']:.2f} s + assess {v['assess_seconds']:.2f} s = {v['total_seconds']:.2f} s"
-                     f" (target <= {p['target_seconds']:.0f} s; measured under load)" + (f" {v['error']}" if "error" in v else ""))
+        lines.append(
+            f"paper scale {variant} ({p['subjects']}x{p['cadences']}x{p['cycles']} cycles, {p['rows']} rows): "
+            f"learn {v['learn_seconds']:.2f} s + assess {v['assess_seconds']:.2f} s = {v['total_seconds']:.2f} s"
+            f" (target <= {p['target_seconds']:.0f} s; measured under load)"
+            + (f" {v['error']}" if "error" in v else "")
+        )
     return "\n".join(lines)

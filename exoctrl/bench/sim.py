@@ -1,11 +1,13 @@
 """``exoctrl bench sim``: speed of the patient simulation alone and its steady-walking checks.
 
 JSON keys: ``realtime_factor`` (median over runs of simulated / wall time, 1 kHz physics, one
-``PatientSim.step()`` per millisecond incl. building the state), ``realtime_factor_runs``, ``realtime_factor_cpu`` (the same over process CPU time),
+``PatientSim.step()`` per millisecond incl. building the state), ``realtime_factor_runs``, ``realtime_factor_cpu``
+(the same over process CPU time),
 ``walking`` (one object per subject x cadence: ``cadence_measured``, ``cadence_error_pct``,
 ``max_penetration_mm``, ``support_saturated_fraction``, ``hs_phase_offset``, hip/knee ``_rom``, ``_min``,
 ``_max``, ``_in_band``, ``_lag_pct`` (the shift that best aligns the mean curve with the normative mean, %
-of the cycle, positive: the simulation leads), ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``, ``knee_rms_change``,
+of the cycle, positive: the simulation leads), ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``,
+``knee_rms_change``,
 ``hip_rms_change``, ``hip_max_change``, ``cadence_normal/abnormal``), ``targets`` (pass/fail of the issue's
 targets as measured here), ``settings``.
 """
@@ -84,8 +86,9 @@ def run(args: argparse.Namespace) -> dict:
         "rom_in_band_at_comfortable_cadence": all(w["hip_in_band"] and w["knee_in_band"] for w in comfortable),
         "ankle_mass_cadence_kept_3pct": abs(effect["cadence_abnormal"] - effect["cadence_normal"])
         <= 0.03 * effect["cadence_normal"],
-        "curves_aligned_with_norms_2pct": all(abs(w["hip_lag_pct"]) <= 2.0 and abs(w["knee_lag_pct"]) <= 2.0
-                                              for w in walking),  # issue 11
+        "curves_aligned_with_norms_2pct": all(
+            abs(w["hip_lag_pct"]) <= 2.0 and abs(w["knee_lag_pct"]) <= 2.0 for w in walking
+        ),  # issue 11
     }
     return {
         "realtime_factor": statistics.median(rtf),
@@ -94,30 +97,45 @@ def run(args: argparse.Namespace) -> dict:
         "walking": walking,
         "ankle_mass": effect,
         "targets": targets,
-        "settings": {"physics_dt": 1e-3, "duration_s": duration, "subjects": subjects, "cadences": list(cadences),
-                     "comfortable_cadence": COMFORTABLE, "quick": quick,
-                     "note": "timings on a shared 2-core machine; other jobs may load it"},
+        "settings": {
+            "physics_dt": 1e-3,
+            "duration_s": duration,
+            "subjects": subjects,
+            "cadences": list(cadences),
+            "comfortable_cadence": COMFORTABLE,
+            "quick": quick,
+            "note": "timings on a shared 2-core machine; other jobs may load it",
+        },
     }
 
 
 def format_table(result: dict) -> str:
-    lines = [f"realtime factor (patient alone, 1 kHz): {result['realtime_factor']:.1f}x "
-             f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])}; "
-             f"over CPU time {result['realtime_factor_cpu']:.1f}x)", "",
-             "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"
-             "  lag% hip/knee"]
+    lines = [
+        f"realtime factor (patient alone, 1 kHz): {result['realtime_factor']:.1f}x "
+        f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])}; "
+        f"over CPU time {result['realtime_factor_cpu']:.1f}x)",
+        "",
+        "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"
+        "  lag% hip/knee",
+    ]
     for w in result["walking"]:
         lines.append(
             f"{w['subject']:>7} {w['cadence']:7.0f} {w['cadence_measured']:9.1f} {w['cadence_error_pct']:5.2f} "
             f"{w['max_penetration_mm']:7.2f} {100 * w['support_saturated_fraction']:5.1f}   "
             f"{w['hip_rom']:5.1f} [{w['hip_min']:5.1f}, {w['hip_max']:5.1f}] {'in ' if w['hip_in_band'] else 'OUT'}   "
-            f"{w['knee_rom']:5.1f} [{w['knee_min']:5.1f}, {w['knee_max']:5.1f}] {'in ' if w['knee_in_band'] else 'OUT'}  "
-            f"{w['hs_phase_offset']:+.3f}   {w['hip_lag_pct']:+.0f}/{w['knee_lag_pct']:+.0f}")
+            f"{w['knee_rom']:5.1f} [{w['knee_min']:5.1f}, {w['knee_max']:5.1f}] "
+            f"{'in ' if w['knee_in_band'] else 'OUT'}  "
+            f"{w['hs_phase_offset']:+.3f}   {w['hip_lag_pct']:+.0f}/{w['knee_lag_pct']:+.0f}"
+        )
     e = result["ankle_mass"]
-    lines += ["", f"ankle mass (S4, {COMFORTABLE:g}/min): swing knee peak {e['swing_knee_peak_normal']:.1f} -> "
-              f"{e['swing_knee_peak_abnormal']:.1f} deg (at {e['swing_knee_peak_timing_normal_pct']:.0f} -> "
-              f"{e['swing_knee_peak_timing_abnormal_pct']:.0f} %), knee RMS change {e['knee_rms_change']:.2f} deg, "
-              f"hip RMS change {e['hip_rms_change']:.2f} deg (max {e['hip_max_change']:.2f}), cadence "
-              f"{e['cadence_normal']:.1f} -> {e['cadence_abnormal']:.1f}", "",
-              "targets: " + ", ".join(f"{k}={'met' if v else 'NOT met'}" for k, v in result["targets"].items())]
+    lines += [
+        "",
+        f"ankle mass (S4, {COMFORTABLE:g}/min): swing knee peak {e['swing_knee_peak_normal']:.1f} -> "
+        f"{e['swing_knee_peak_abnormal']:.1f} deg (at {e['swing_knee_peak_timing_normal_pct']:.0f} -> "
+        f"{e['swing_knee_peak_timing_abnormal_pct']:.0f} %), knee RMS change {e['knee_rms_change']:.2f} deg, "
+        f"hip RMS change {e['hip_rms_change']:.2f} deg (max {e['hip_max_change']:.2f}), cadence "
+        f"{e['cadence_normal']:.1f} -> {e['cadence_abnormal']:.1f}",
+        "",
+        "targets: " + ", ".join(f"{k}={'met' if v else 'NOT met'}" for k, v in result["targets"].items()),
+    ]
     return "\n".join(lines)

@@ -42,8 +42,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="one subject, three cadences, 10 s trials")
     parser.add_argument("--reference", default="default", help="reference policy to compare with the patient's pi")
     parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument("--policy", default="template", choices=("template", "limit-cycle"),
-                        help="the simulated patients' healthy policy (sim.patient)")
+    parser.add_argument(
+        "--policy",
+        default="template",
+        choices=("template", "limit-cycle"),
+        help="the simulated patients' healthy policy (sim.patient)",
+    )
 
 
 def _trial(spec):
@@ -80,7 +84,8 @@ def pi_errors_visited(reference, trials: list[dict]) -> tuple[dict[str, float], 
         N = _nullspace(d["A"][:, 0])
         pr = reference.predict(x) * (f if _per_cycle(reference) else 1.0)
         ratio = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1) / np.maximum(
-            np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
+            np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9
+        )
         key = f"{float(d['cadence']):g}"
         total[key] = float(np.median(ratio))
         k = d["phase_k"][:, 0]
@@ -93,9 +98,9 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     pi the simulated patient's healthy policy on its own path (x = x*(phi): pi = f dx*/dphi). A reference
     learned on phase-normalised actions (rad per cycle) is scaled by the stride frequency f, as the
     controller scales it."""
-    from sim.world import subject_dynamics
     from exoctrl.control.constraints import FOOT_AXES
     from sim.reference import healthy_curves
+    from sim.world import subject_dynamics
 
     curves = healthy_curves()
     dyn = subject_dynamics("S1")
@@ -129,17 +134,23 @@ def calibration_errors(seconds: float) -> tuple[dict[str, list[float]], dict[str
 
     c = 106.0
     third = seconds / 3.0
-    scenario = scenario_from_dict({"duration": seconds, "controller": {"kind": "none"},
-                                   "patient": {"subject": "S1", "pathology": "ankle-mass"},
-                                   "treadmill": {"cadence": 0.85 * c, "schedule": [[third, c], [2 * third, 1.15 * c]]}})
+    scenario = scenario_from_dict(
+        {
+            "duration": seconds,
+            "controller": {"kind": "none"},
+            "patient": {"subject": "S1", "pathology": "ankle-mass"},
+            "treadmill": {"cadence": 0.85 * c, "schedule": [[third, c], [2 * third, 1.15 * c]]},
+        }
+    )
     tr = ClosedLoop(scenario).run().trace
     boundaries = (0.0, 0.5, 0.73)
 
     def errors_of(method: str, segment_length_error: float | None = None) -> list[float]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rows = calibrate_constraints(tr, boundaries, method=method, subject="S1",
-                                         segment_length_error=segment_length_error).rows_
+            rows = calibrate_constraints(
+                tr, boundaries, method=method, subject="S1", segment_length_error=segment_length_error
+            ).rows_
         errors = []
         for leg, shift in ((0, 0.0), (1, 0.5)):
             k = np.searchsorted(boundaries, (tr.phase_true + shift) % 1.0, side="right") - 1
@@ -186,44 +197,80 @@ def run(args: argparse.Namespace) -> dict:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     comp = NullspaceComponent(random_state=0).fit(x[m], actions[m])
-                nupe[name] = float(np.mean(np.sum((comp.predict(x[m]) - uns) ** 2, axis=1))
-                                   / np.mean(np.sum(uns**2, axis=1)))
+                nupe[name] = float(
+                    np.mean(np.sum((comp.predict(x[m]) - uns) ** 2, axis=1)) / np.mean(np.sum(uns**2, axis=1))
+                )
                 identifiable[name] = bool(comp.identifiable_)
-            rows.append({"subject": subject, "phase": phase, "n": int(m.sum()), "nupe": nupe["phase"],
-                         "nupe_velocity": nupe["velocity"], "identifiable": identifiable["phase"]})
+            rows.append(
+                {
+                    "subject": subject,
+                    "phase": phase,
+                    "n": int(m.sum()),
+                    "nupe": nupe["phase"],
+                    "nupe_velocity": nupe["velocity"],
+                    "identifiable": identifiable["phase"],
+                }
+            )
     reference = load_reference(args.reference)
     held_out = [dict(d, policy=args.policy) for s, d in trials if s == HELD_OUT]
     visited, visited_by_phase = pi_errors_visited(reference, held_out)
     calibration, sensitivity = calibration_errors(12.0 if args.quick else 24.0)
-    return {"calibration": calibration, "calibration_sensitivity": sensitivity,
-            "step1": rows, "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
-            "step1_velocity_median_nupe": float(np.median([r["nupe_velocity"] for r in rows])),
-            "reference": str(args.reference), "pi_error": visited, "pi_error_by_phase": visited_by_phase,
-            "pi_error_ideal_path": pi_errors(reference, cadences),
-            "settings": {"subjects": subjects, "cadences": list(cadences), "duration": duration, "seed": 1,
-                         "policy": args.policy}}
+    return {
+        "calibration": calibration,
+        "calibration_sensitivity": sensitivity,
+        "step1": rows,
+        "step1_median_nupe": float(np.median([r["nupe"] for r in rows])),
+        "step1_velocity_median_nupe": float(np.median([r["nupe_velocity"] for r in rows])),
+        "reference": str(args.reference),
+        "pi_error": visited,
+        "pi_error_by_phase": visited_by_phase,
+        "pi_error_ideal_path": pi_errors(reference, cadences),
+        "settings": {
+            "subjects": subjects,
+            "cadences": list(cadences),
+            "duration": duration,
+            "seed": 1,
+            "policy": args.policy,
+        },
+    }
 
 
 def format_table(r: dict) -> str:
-    lines = ["Step 1 (Eq. 5) on the simulated cohort vs the true N_k u (left leg, cadences pooled):",
-             "(NUPE on phase-normalised actions, as `exoctrl learn` uses them; velocity: fitted on u)",
-             f"{'subject':>8} {'phase':>5} {'samples':>8} {'NUPE':>8} {'velocity':>8} identifiable"]
+    lines = [
+        "Step 1 (Eq. 5) on the simulated cohort vs the true N_k u (left leg, cadences pooled):",
+        "(NUPE on phase-normalised actions, as `exoctrl learn` uses them; velocity: fitted on u)",
+        f"{'subject':>8} {'phase':>5} {'samples':>8} {'NUPE':>8} {'velocity':>8} identifiable",
+    ]
     for row in r["step1"]:
-        lines.append(f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} "
-                     f"{row['nupe_velocity']:>8.3f} {row['identifiable']}")
-    lines.append(f"median NUPE {r['step1_median_nupe']:.3f} on phase-normalised actions, "
-                 f"{r['step1_velocity_median_nupe']:.3f} on velocities (1.0 = no better than predicting zero)")
+        lines.append(
+            f"{row['subject']:>8} {row['phase']:>5} {row['n']:>8} {row['nupe']:>8.3f} "
+            f"{row['nupe_velocity']:>8.3f} {row['identifiable']}"
+        )
+    lines.append(
+        f"median NUPE {r['step1_median_nupe']:.3f} on phase-normalised actions, "
+        f"{r['step1_velocity_median_nupe']:.3f} on velocities (1.0 = no better than predicting zero)"
+    )
     for method, errors in r["calibration"].items():
-        lines.append(f"calibrated N_k ({method}) vs true A_k, angle error (deg), left then right legs: "
-                     + " ".join(f"{e:.1f}" for e in errors))
-    lines.append("nominal leg model (kinematic) vs segment-length error: "
-                 + ", ".join(f"{e}: max {v['max']:.1f} mean {v['mean']:.1f} deg"
-                             for e, v in r["calibration_sensitivity"].items()))
+        lines.append(
+            f"calibrated N_k ({method}) vs true A_k, angle error (deg), left then right legs: "
+            + " ".join(f"{e:.1f}" for e in errors)
+        )
+    lines.append(
+        "nominal leg model (kinematic) vs segment-length error: "
+        + ", ".join(
+            f"{e}: max {v['max']:.1f} mean {v['mean']:.1f} deg" for e, v in r["calibration_sensitivity"].items()
+        )
+    )
     by_phase = r["pi_error_by_phase"]
-    lines.append(f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| on the states {HELD_OUT} visits "
-                 "(phases 0/1/2): " + ", ".join(
-                     f"{c} steps/min {e:.2f} ({'/'.join(f'{v:.2f}' for v in by_phase[c])})"
-                     for c, e in r["pi_error"].items()))
-    lines.append("  along the ideal healthy path x*(phi): "
-                 + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error_ideal_path"].items()))
+    lines.append(
+        f"reference {r['reference']}: median |N (pi_ref - pi)| / |N pi| on the states {HELD_OUT} visits "
+        "(phases 0/1/2): "
+        + ", ".join(
+            f"{c} steps/min {e:.2f} ({'/'.join(f'{v:.2f}' for v in by_phase[c])})" for c, e in r["pi_error"].items()
+        )
+    )
+    lines.append(
+        "  along the ideal healthy path x*(phi): "
+        + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error_ideal_path"].items())
+    )
     return "\n".join(lines)

@@ -29,12 +29,20 @@ def _shared_data() -> Path:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="10k ticks and shorter phase runs")
     parser.add_argument("--ticks", type=int, default=None, help="number of ticks (default 100000, --quick 10000)")
-    parser.add_argument("--data", type=Path, default=None,
-                        help="shared gait data folder (default $EXOCTRL_SHARED_DATA or ../shared/data)")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="shared gait data folder (default $EXOCTRL_SHARED_DATA or ../shared/data)",
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--policy", choices=("rbf", "analytic"), default="rbf",
-                        help="pi_ref: an RBF NullspacePolicy with 100 basis functions (default) or the analytic "
-                             "limit cycle (~1 us), to separate the controller's own cost")
+    parser.add_argument(
+        "--policy",
+        choices=("rbf", "analytic"),
+        default="rbf",
+        help="pi_ref: an RBF NullspacePolicy with 100 basis functions (default) or the analytic "
+        "limit cycle (~1 us), to separate the controller's own cost",
+    )
 
 
 def _policy(seed: int, kind: str = "rbf"):
@@ -132,8 +140,14 @@ def _bare_osqp(instances: list, resetup: int) -> tuple[float, float]:
         # d_prev of an instance is not kept; the previous tick's solution stands in (same sparsity, similar q)
         q = -2.0 * (w * np.asarray(target) + cfg.mu * d)
         r = np.asarray(rows)
-        A = sp.csc_matrix((np.array([r[0], 1, r[1], 1, r[2], 1, r[3], 1.0]), np.array([0, 2, 0, 3, 1, 4, 1, 5]),
-                           np.array([0, 2, 4, 6, 8])), shape=(6, 4))
+        A = sp.csc_matrix(
+            (
+                np.array([r[0], 1, r[1], 1, r[2], 1, r[3], 1.0]),
+                np.array([0, 2, 0, 3, 1, 4, 1, 5]),
+                np.array([0, 2, 4, 6, 8]),
+            ),
+            shape=(6, 4),
+        )
         lo = np.concatenate([[0.0, 0.0], lb])
         hi = np.concatenate([[0.0, 0.0], ub])
         return q, A, lo, hi
@@ -184,9 +198,13 @@ def phase_figures(data: Path, quick: bool, seed: int) -> dict:
         a = evaluate_phase_estimator(make(), steady, warmup_strides=warm)
         b = evaluate_phase_estimator(make(), stepped, warmup_strides=warm, step_time=step, tolerance=tol)
         out[name] = {
-            "rms_pct": a["rms_pct"], "bias_pct": a["bias_pct"], "misclass": a["misclass"],
-            "step_rms_pct": b["rms_pct"], "recovery_strides": b["recovery_strides"],
-            "step_stride_rms_pct": b["stride_rms_pct"], "tolerance_pct": 100 * tol,
+            "rms_pct": a["rms_pct"],
+            "bias_pct": a["bias_pct"],
+            "misclass": a["misclass"],
+            "step_rms_pct": b["rms_pct"],
+            "recovery_strides": b["recovery_strides"],
+            "step_stride_rms_pct": b["stride_rms_pct"],
+            "tolerance_pct": 100 * tol,
         }
     base_period = normative_cycle(gcd)[2]  # stride period of the normative file (s)
     for factor in (0.8, 1.25):  # slower and faster cadence than the normative one
@@ -194,7 +212,10 @@ def phase_figures(data: Path, quick: bool, seed: int) -> dict:
         for name, (make, _) in estimators.items():
             warm = 6 if name == "oscillator" else 3
             r = evaluate_phase_estimator(make(), sig, warmup_strides=warm)
-            out[name].setdefault("by_cadence", {})[f"x{factor:g}"] = {"rms_pct": r["rms_pct"], "misclass": r["misclass"]}
+            out[name].setdefault("by_cadence", {})[f"x{factor:g}"] = {
+                "rms_pct": r["rms_pct"],
+                "misclass": r["misclass"],
+            }
     nonan = sorted((data / "nonan-gaitprint").glob("*.csv"))
     if nonan and not quick:
         from exoctrl.gait.readers import read_trials
@@ -205,7 +226,10 @@ def phase_figures(data: Path, quick: bool, seed: int) -> dict:
             for name, (make, _) in estimators.items():
                 r = evaluate_phase_estimator(make(), sig, warmup_strides=6 if name == "oscillator" else 3)
                 out[name].setdefault("nonan", {})[label] = {
-                    "rms_pct": r["rms_pct"], "bias_pct": r["bias_pct"], "misclass": r["misclass"]}
+                    "rms_pct": r["rms_pct"],
+                    "bias_pct": r["bias_pct"],
+                    "misclass": r["misclass"],
+                }
     return out
 
 
@@ -232,8 +256,18 @@ def run(args: argparse.Namespace) -> dict:
         result[f"{key}max_us"] = float(wall.max())
         result[f"{key}cpu_median_us"] = float(np.median(cpu))
         result[f"{key}cpu_p99_us"] = float(np.percentile(cpu, 99))
-        result[f"{key}qp"] = {k: stats[k] for k in ("ticks", "qp_solved", "qp_failures", "qp_repaired",
-                                                    "qp_fallback_exact", "qp_max_eq_residual", "phase_lost")}
+        result[f"{key}qp"] = {
+            k: stats[k]
+            for k in (
+                "ticks",
+                "qp_solved",
+                "qp_failures",
+                "qp_repaired",
+                "qp_fallback_exact",
+                "qp_max_eq_residual",
+                "phase_lost",
+            )
+        }
     result["pi_ref_us"] = _time_pi_ref(policy, signals, min(n, 20000))
     bare, resetup = _bare_osqp(instances, 300 if args.quick else 2000)
     result["osqp_bare_us"] = bare
@@ -260,16 +294,21 @@ def format_table(r: dict) -> str:
         "phase estimation (RMS error % of cycle; misclass = wrong phase k; recovery after a 20% cadence step)",
         f"  {'estimator':<18}{'RMS %':>8}{'bias %':>8}{'misclass':>10}{'step RMS %':>12}{'recovery':>10}",
     ]
+
     def num(v, width: int, digits: int) -> str:
         return f"{'-':>{width}}" if v is None else f"{v:>{width}.{digits}f}"
 
     for name in ("event", "portrait", "portrait_linear", "oscillator"):
         p = r["phase"][name]
         rec = "never" if p["recovery_strides"] is None else f"{p['recovery_strides']} str"
-        lines.append(f"  {name:<18}{num(p['rms_pct'], 8, 2)}{num(p['bias_pct'], 8, 2)}{num(p['misclass'], 10, 3)}"
-                     f"{num(p['step_rms_pct'], 12, 2)}{rec:>10}")
+        lines.append(
+            f"  {name:<18}{num(p['rms_pct'], 8, 2)}{num(p['bias_pct'], 8, 2)}{num(p['misclass'], 10, 3)}"
+            f"{num(p['step_rms_pct'], 12, 2)}{rec:>10}"
+        )
         for c, v in p.get("by_cadence", {}).items():
             lines.append(f"    cadence {c:<8}{num(v['rms_pct'], 8, 2)}{'':>8}{num(v['misclass'], 10, 3)}")
         for who, v in p.get("nonan", {}).items():
-            lines.append(f"    NONAN {who:<10}{num(v['rms_pct'], 8, 2)}{num(v['bias_pct'], 8, 2)}{num(v['misclass'], 10, 3)}")
+            lines.append(
+                f"    NONAN {who:<10}{num(v['rms_pct'], 8, 2)}{num(v['bias_pct'], 8, 2)}{num(v['misclass'], 10, 3)}"
+            )
     return "\n".join(lines)

@@ -18,6 +18,20 @@ from exoctrl.can.host import JointBus, JointFeedback, Mode, SentCommands
 from exoctrl.can.messages import FrameError, MessageSet, crc8_j1850, default_message_set, frame_checksum
 from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
 
-__all__ = ["BusLog", "CanConfig", "FrameError", "JointBus", "JointFeedback", "MessageSet", "Mode", "NodeConfig",
-           "SentCommands", "SyncDispatcher", "can_config", "crc8_j1850", "default_message_set", "frame_checksum",
-           "open_bus"]
+__all__ = [
+    "BusLog",
+    "CanConfig",
+    "FrameError",
+    "JointBus",
+    "JointFeedback",
+    "MessageSet",
+    "Mode",
+    "NodeConfig",
+    "SentCommands",
+    "SyncDispatcher",
+    "can_config",
+    "crc8_j1850",
+    "default_message_set",
+    "frame_checksum",
+    "open_bus",
+]

@@ -20,16 +20,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from exoctrl.errors import InputError
 from exoctrl.can.messages import FrameError
+from exoctrl.errors import InputError
 
 ENTER_MOTOR_MODE = bytes.fromhex("FFFFFFFFFFFFFFFC")
 EXIT_MOTOR_MODE = bytes.fromhex("FFFFFFFFFFFFFFFD")
 SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
 SPECIAL_FRAMES = {ENTER_MOTOR_MODE: "enter", EXIT_MOTOR_MODE: "exit", SET_ZERO: "zero"}
 
-ERROR_CODES = {0: "none", 1: "over-temperature", 2: "over-current", 3: "over-voltage", 4: "under-voltage",
-               5: "encoder", 6: "phase-current-unbalance"}
+ERROR_CODES = {
+    0: "none",
+    1: "over-temperature",
+    2: "over-current",
+    3: "over-voltage",
+    4: "under-voltage",
+    5: "encoder",
+    6: "phase-current-unbalance",
+}
 
 
 @dataclass(frozen=True)
@@ -100,8 +107,18 @@ def encode_command(model: AKModel, p: float, v: float, kp: float, kd: float, t: 
     kpi = float_to_uint(kp, 0.0, model.kp_max, 12)
     kdi = float_to_uint(kd, 0.0, model.kd_max, 12)
     ti = float_to_uint(t, -model.t_max, model.t_max, 12)
-    return bytes((pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (kpi >> 8), kpi & 0xFF,
-                  kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
+    return bytes(
+        (
+            pi >> 8,
+            pi & 0xFF,
+            vi >> 4,
+            ((vi & 0xF) << 4) | (kpi >> 8),
+            kpi & 0xFF,
+            kdi >> 4,
+            ((kdi & 0xF) << 4) | (ti >> 8),
+            ti & 0xFF,
+        )
+    )
 
 
 def decode_command(model: AKModel, data: bytes | bytearray) -> tuple[float, float, float, float, float]:
@@ -115,9 +132,13 @@ def decode_command(model: AKModel, data: bytes | bytearray) -> tuple[float, floa
     kpi = ((data[3] & 0xF) << 8) | data[4]
     kdi = (data[5] << 4) | (data[6] >> 4)
     ti = ((data[6] & 0xF) << 8) | data[7]
-    return (uint_to_float(pi, -model.p_max, model.p_max, 16), uint_to_float(vi, -model.v_max, model.v_max, 12),
-            uint_to_float(kpi, 0.0, model.kp_max, 12), uint_to_float(kdi, 0.0, model.kd_max, 12),
-            uint_to_float(ti, -model.t_max, model.t_max, 12))
+    return (
+        uint_to_float(pi, -model.p_max, model.p_max, 16),
+        uint_to_float(vi, -model.v_max, model.v_max, 12),
+        uint_to_float(kpi, 0.0, model.kp_max, 12),
+        uint_to_float(kdi, 0.0, model.kd_max, 12),
+        uint_to_float(ti, -model.t_max, model.t_max, 12),
+    )
 
 
 @dataclass(frozen=True)
@@ -130,8 +151,9 @@ class AKReply:
     error: int = 0
 
 
-def encode_reply(model: AKModel, motor_id: int, p: float, v: float, t: float, temperature: float | None = None,
-                 error: int = 0) -> bytes:
+def encode_reply(
+    model: AKModel, motor_id: int, p: float, v: float, t: float, temperature: float | None = None, error: int = 0
+) -> bytes:
     """The motor's reply: 6 bytes, or 8 with temperature and error code."""
     pi = float_to_uint(p, -model.p_max, model.p_max, 16)
     vi = float_to_uint(v, -model.v_max, model.v_max, 12)
@@ -154,6 +176,11 @@ def decode_reply(model: AKModel, data: bytes | bytearray) -> AKReply:
         error = data[7]
         if error not in ERROR_CODES:
             raise FrameError("invalid", f"AK error code {error}")
-    return AKReply(data[0], uint_to_float(pi, -model.p_max, model.p_max, 16),
-                   uint_to_float(vi, -model.v_max, model.v_max, 12), uint_to_float(ti, -model.t_max, model.t_max, 12),
-                   temperature, error)
+    return AKReply(
+        data[0],
+        uint_to_float(pi, -model.p_max, model.p_max, 16),
+        uint_to_float(vi, -model.v_max, model.v_max, 12),
+        uint_to_float(ti, -model.t_max, model.t_max, 12),
+        temperature,
+        error,
+    )

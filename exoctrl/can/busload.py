@@ -67,11 +67,21 @@ def bus_load(traffic: list[Traffic], bitrate: float = 1e6, fd: bool = False, dat
     """Fraction of bus time used (worst-case stuffing) and frames per second, per stream and in total."""
     rows, busy, fps = [], 0.0, 0.0
     for tr in traffic:
-        per_frame = fd_frame_time(tr.n_bytes, bitrate, data_bitrate or bitrate) if fd else \
-            classical_frame_bits(tr.n_bytes) / bitrate
+        per_frame = (
+            fd_frame_time(tr.n_bytes, bitrate, data_bitrate or bitrate)
+            if fd
+            else classical_frame_bits(tr.n_bytes) / bitrate
+        )
         rate = tr.count / tr.period
-        rows.append({"name": tr.name, "frames_per_s": rate, "bytes": tr.n_bytes, "frame_us": per_frame * 1e6,
-                     "load": rate * per_frame})
+        rows.append(
+            {
+                "name": tr.name,
+                "frames_per_s": rate,
+                "bytes": tr.n_bytes,
+                "frame_us": per_frame * 1e6,
+                "load": rate * per_frame,
+            }
+        )
         busy += rate * per_frame
         fps += rate
     return {"load": busy, "frames_per_s": fps, "streams": rows}

@@ -37,7 +37,11 @@ from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS, JointLimits
 
 DEFAULT_BUS: dict[str, Any] = {
-    "interface": "exoctrl-sim", "channel": "exoctrl", "bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000,
+    "interface": "exoctrl-sim",
+    "channel": "exoctrl",
+    "bitrate": 1_000_000,
+    "fd": True,
+    "data_bitrate": 5_000_000,
     "preserve_timestamps": True,  # exoctrl-sim / virtual: keep the simulated send time as the frame timestamp
 }
 
@@ -72,8 +76,9 @@ class CanConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"can.{key}: must be a positive number, got {value!r}")
         if not (isinstance(self.safe_damping, (int, float)) and 0 <= self.safe_damping <= self.damping_max):
-            raise InputError(f"can.safe_damping: must be within 0..damping_max ({self.damping_max}), "
-                             f"got {self.safe_damping!r}")
+            raise InputError(
+                f"can.safe_damping: must be within 0..damping_max ({self.damping_max}), got {self.safe_damping!r}"
+            )
         ids = [n.node_id for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise InputError(f"can.nodes: node ids must be distinct, got {ids}")
@@ -100,11 +105,13 @@ class CanConfig:
             used.setdefault(n.protocol, set()).update(ids | ({ms.frame_id("EStop")} if codec.estop_frame else set()))
         names = sorted(used)
         for a, name_a in enumerate(names):
-            for name_b in names[a + 1:]:
+            for name_b in names[a + 1 :]:
                 clash = used[name_a] & used[name_b]
                 if clash:
-                    raise InputError(f"can.nodes: ids {sorted(hex(c) for c in clash)} of {name_a} and {name_b} nodes "
-                                     "collide (the E-stop is 0x000): reconfigure can.ak_master_id or the node ids")
+                    raise InputError(
+                        f"can.nodes: ids {sorted(hex(c) for c in clash)} of {name_a} and {name_b} nodes "
+                        "collide (the E-stop is 0x000): reconfigure can.ak_master_id or the node ids"
+                    )
 
     @property
     def fd(self) -> bool:
@@ -114,8 +121,16 @@ class CanConfig:
         return next(n for n in self.nodes if n.joint == joint)
 
 
-_TOP_KEYS = {"bus", "nodes", "feedback_timeout", "safe_damping", "damping_max", "heartbeat_period", "ak_master_id",
-             "dbc"}
+_TOP_KEYS = {
+    "bus",
+    "nodes",
+    "feedback_timeout",
+    "safe_damping",
+    "damping_max",
+    "heartbeat_period",
+    "ak_master_id",
+    "dbc",
+}
 _NODE_KEYS = {"node_id", "protocol", "ak_model"}
 
 

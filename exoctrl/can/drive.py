@@ -33,9 +33,25 @@ _EPS = 1e-9  # float slack on the simulated clock (t = k dt)
 PARAM_SAFE_DAMPING, PARAM_WATCHDOG, PARAM_TORQUE_LAG = 1, 2, 3
 PARAM_TORQUE_LIMIT, PARAM_SAFE_MODE, PARAM_CLEAR = 4, 5, 6
 
-DRIVE_COUNTERS = ("frames_rx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync", "special",
-                  "clamped", "param_rejected", "foreign", "bus_errors", "estops", "watchdog_events",
-                  "sensor_faults", "frames_tx")
+DRIVE_COUNTERS = (
+    "frames_rx",
+    "accepted",
+    "rejected",
+    "corrupted",
+    "duplicated",
+    "late",
+    "lost",
+    "resync",
+    "special",
+    "clamped",
+    "param_rejected",
+    "foreign",
+    "bus_errors",
+    "estops",
+    "watchdog_events",
+    "sensor_faults",
+    "frames_tx",
+)
 
 
 @dataclass(frozen=True)
@@ -57,9 +73,14 @@ class DriveConfig:
             raise InputError(f"drive.safe_mode: 'damping' or 'zero', got {self.safe_mode!r}")
         if self.idle_mode not in ("safe", "zero"):
             raise InputError(f"drive.idle_mode: 'safe' or 'zero', got {self.idle_mode!r}")
-        checks = {"watchdog_timeout": self.watchdog_timeout > 0, "torque_lag": self.torque_lag >= 0,
-                  "damping_max": self.damping_max > 0, "safe_damping": 0 <= self.safe_damping <= self.damping_max,
-                  "kp_max": self.kp_max >= 0, "heartbeat_period": self.heartbeat_period > 0}
+        checks = {
+            "watchdog_timeout": self.watchdog_timeout > 0,
+            "torque_lag": self.torque_lag >= 0,
+            "damping_max": self.damping_max > 0,
+            "safe_damping": 0 <= self.safe_damping <= self.damping_max,
+            "kp_max": self.kp_max >= 0,
+            "heartbeat_period": self.heartbeat_period > 0,
+        }
         for key, ok in checks.items():
             if not (math.isfinite(getattr(self, key)) and ok):
                 raise InputError(f"drive.{key}: out of range: {getattr(self, key)!r}")
@@ -69,8 +90,16 @@ class DriveProtocol(ClockedListener):
     """One drive's protocol side (see the module docstring). The torque law is the subclass's
     (``sim.drives.DriveNode``); ``tau`` is the torque the feedback frames report."""
 
-    def __init__(self, bus: can.BusABC, node: NodeConfig, limits: JointLimits, config: DriveConfig | None = None,
-                 messages: MessageSet | None = None, fd: bool = False, ak_master_id: int = 0) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node: NodeConfig,
+        limits: JointLimits,
+        config: DriveConfig | None = None,
+        messages: MessageSet | None = None,
+        fd: bool = False,
+        ak_master_id: int = 0,
+    ) -> None:
         super().__init__()
         self.bus, self.node, self.limits = bus, node, limits
         self.config = config or DriveConfig()
@@ -148,9 +177,13 @@ class DriveProtocol(ClockedListener):
     def _accept(self, kp: float, p: float, kd: float, vdes: float, tff: float, clear: bool) -> None:
         """The drive-side range check of a decoded command: clamp to the joint's limits, flag, store."""
         lim = self.limits
-        c = (min(max(kp, 0.0), self.config.kp_max), min(max(p, lim.position_min), lim.position_max),
-             min(max(kd, 0.0), self.config.damping_max), min(max(vdes, -lim.velocity_max), lim.velocity_max),
-             min(max(tff, -self.torque_limit), self.torque_limit))
+        c = (
+            min(max(kp, 0.0), self.config.kp_max),
+            min(max(p, lim.position_min), lim.position_max),
+            min(max(kd, 0.0), self.config.damping_max),
+            min(max(vdes, -lim.velocity_max), lim.velocity_max),
+            min(max(tff, -self.torque_limit), self.torque_limit),
+        )
         self._clamped_flag = c != (kp, p, kd, vdes, tff)
         self.counters["clamped"] += self._clamped_flag
         self.command = c
@@ -165,12 +198,14 @@ class DriveProtocol(ClockedListener):
         if not self._sequence(self._par_seq, int(v["Counter"])):
             return
         index, value = int(v["Index"]), float(v["Value"])
-        ok = {PARAM_SAFE_DAMPING: 0.0 <= value <= self.config.damping_max,
-              PARAM_WATCHDOG: 0.001 <= value <= 0.1,
-              PARAM_TORQUE_LAG: 0.0 <= value <= 0.05,
-              PARAM_TORQUE_LIMIT: 0.0 < value <= self.limits.torque_max,
-              PARAM_SAFE_MODE: value in (0.0, 1.0),
-              PARAM_CLEAR: True}[index]
+        ok = {
+            PARAM_SAFE_DAMPING: 0.0 <= value <= self.config.damping_max,
+            PARAM_WATCHDOG: 0.001 <= value <= 0.1,
+            PARAM_TORQUE_LAG: 0.0 <= value <= 0.05,
+            PARAM_TORQUE_LIMIT: 0.0 < value <= self.limits.torque_max,
+            PARAM_SAFE_MODE: value in (0.0, 1.0),
+            PARAM_CLEAR: True,
+        }[index]
         if not ok:
             self.counters["param_rejected"] += 1
             self.counters["rejected"] += 1
@@ -199,8 +234,11 @@ class DriveProtocol(ClockedListener):
     def _check_watchdog(self, t: float) -> bool:
         """Latch FaultWatchdog when no valid command arrived for the timeout (call with the lock held);
         returns whether the drive is in its safe state."""
-        if (not self.faults & FAULT_WATCHDOG and self.last_valid is not None
-                and t - self.last_valid >= self._watchdog_timeout - _EPS):
+        if (
+            not self.faults & FAULT_WATCHDOG
+            and self.last_valid is not None
+            and t - self.last_valid >= self._watchdog_timeout - _EPS
+        ):
             self.faults |= FAULT_WATCHDOG
             self.counters["watchdog_events"] += 1
         return self.safe
@@ -243,14 +281,21 @@ class DriveBank(can.Listener):
 
     node_class: type = DriveProtocol
 
-    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, drive: DriveConfig | None = None,
-                 messages: MessageSet | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: CanConfig | None = None,
+        drive: DriveConfig | None = None,
+        messages: MessageSet | None = None,
+    ) -> None:
         config = config or CanConfig()
         drive = drive or DriveConfig(safe_damping=config.safe_damping, damping_max=config.damping_max)
         ms = messages or (MessageSet(config.dbc) if config.dbc else default_message_set())
         self.bus = bus
-        self.nodes = [self.node_class(bus, n, config.limits[n.joint], drive, ms, config.fd, config.ak_master_id)
-                      for n in config.nodes]
+        self.nodes = [
+            self.node_class(bus, n, config.limits[n.joint], drive, ms, config.fd, config.ak_master_id)
+            for n in config.nodes
+        ]
         self._route = {i: d for d in self.nodes for i in (d._cmd_id, d._par_id) if i is not None}
         self._broadcast = [d for d in self.nodes if d._estop_id is not None]
         self._estop_id = ms.frame_id("EStop") if self._broadcast else None
@@ -283,7 +328,6 @@ class DriveBank(can.Listener):
     @property
     def safe(self) -> np.ndarray:
         return np.array([d.safe for d in self.nodes])
-
 
     def status(self) -> dict:
         joints = {d.node.joint: {"safe": d.safe, "faults": d.faults, "counters": dict(d.counters)} for d in self.nodes}

@@ -13,15 +13,18 @@ import can
 import numpy as np
 
 
-def random_frames(rng: np.random.Generator, n: int, ids: Sequence[int] | None = None, t0: float = 0.0,
-                  dt: float = 0.0) -> list[can.Message]:
+def random_frames(
+    rng: np.random.Generator, n: int, ids: Sequence[int] | None = None, t0: float = 0.0, dt: float = 0.0
+) -> list[can.Message]:
     """``n`` random classical frames: ids uniform over 11 bits (or drawn from ``ids``), DLC 0..8, random
     bytes; timestamps ``t0 + i dt``. Vectorised draw, so 100k frames take well under a second."""
     arb = rng.choice(np.asarray(ids), n) if ids is not None else rng.integers(0, 0x800, n)
     dlc = rng.integers(0, 9, n)
     data = rng.integers(0, 256, (n, 8), dtype=np.uint8)
-    return [can.Message(arbitration_id=int(a), data=data[i, :k].tobytes(), is_extended_id=False,
-                        timestamp=t0 + i * dt) for i, (a, k) in enumerate(zip(arb, dlc))]
+    return [
+        can.Message(arbitration_id=int(a), data=data[i, :k].tobytes(), is_extended_id=False, timestamp=t0 + i * dt)
+        for i, (a, k) in enumerate(zip(arb, dlc))
+    ]
 
 
 class FaultyBus:
@@ -32,8 +35,16 @@ class FaultyBus:
     timestamp); ``silences``: ``(start, duration)`` windows in which nothing is sent.
     """
 
-    def __init__(self, bus: can.BusABC, *, seed: int = 0, drop: float = 0.0, duplicate: float = 0.0,
-                 delay: float = 0.0, silences: Sequence[tuple[float, float]] = ()) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        seed: int = 0,
+        drop: float = 0.0,
+        duplicate: float = 0.0,
+        delay: float = 0.0,
+        silences: Sequence[tuple[float, float]] = (),
+    ) -> None:
         self.bus = bus
         self.rng = np.random.default_rng(seed)
         self.drop, self.duplicate, self.delay = drop, duplicate, delay

@@ -43,16 +43,19 @@ class Processes:
         self._files += [out, err]
         full_env = dict(os.environ, **(env or {}))
         full_env.setdefault("PYTHONUNBUFFERED", "1")
-        proc = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True,
-                                env=full_env)
+        proc = subprocess.Popen(
+            argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True, env=full_env
+        )
         self.procs[name] = proc
         return proc
 
     def server(self, port: int, backend: str = "virtual", timeout: float = 15.0) -> subprocess.Popen:
         """python-can-remote's server bound to 127.0.0.1:``port``, CAN FD, on ``backend`` (channel "hil");
         returns once it accepts connections."""
-        proc = self.start("server", [sys.executable, "-m", "can_remote", "-i", backend, "-c", "hil", "-H", LOOPBACK,
-                                     "-p", str(port), "--fd"])
+        proc = self.start(
+            "server",
+            [sys.executable, "-m", "can_remote", "-i", backend, "-c", "hil", "-H", LOOPBACK, "-p", str(port), "--fd"],
+        )
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if proc.poll() is not None:

@@ -64,9 +64,25 @@ def _vector(x: ArrayLike, n: int) -> list[float]:
     return out
 
 
-COUNTERS = ("frames_rx", "frames_tx", "accepted", "rejected", "corrupted", "duplicated", "late", "lost", "resync",
-            "implausible", "unknown_id", "bus_errors", "send_errors", "estops_seen", "nonfinite_commands",
-            "clamped_commands", "host_safe_events")
+COUNTERS = (
+    "frames_rx",
+    "frames_tx",
+    "accepted",
+    "rejected",
+    "corrupted",
+    "duplicated",
+    "late",
+    "lost",
+    "resync",
+    "implausible",
+    "unknown_id",
+    "bus_errors",
+    "send_errors",
+    "estops_seen",
+    "nonfinite_commands",
+    "clamped_commands",
+    "host_safe_events",
+)
 
 
 @dataclass(slots=True)
@@ -110,8 +126,13 @@ class JointBus(ClockedListener):
     time (default ``time.time``).
     """
 
-    def __init__(self, bus: can.BusABC, config: CanConfig | None = None, clock: Callable[[], float] | None = None,
-                 messages: MessageSet | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: CanConfig | None = None,
+        clock: Callable[[], float] | None = None,
+        messages: MessageSet | None = None,
+    ) -> None:
         super().__init__(clock)
         self.bus = bus
         self.config = config = config or CanConfig()
@@ -134,15 +155,19 @@ class JointBus(ClockedListener):
         encoders = []
         for j, (node, codec) in enumerate(zip(config.nodes, self._codecs)):
             self.velocity_max[j], self.damping_max[j], self.torque_max[j] = codec.command_limits(
-                node, float(self.velocity_max[j]), float(self.damping_max[j]), float(self.torque_max[j]))
+                node, float(self.velocity_max[j]), float(self.damping_max[j]), float(self.torque_max[j])
+            )
             ids = codec.ids(ms, node, config.ak_master_id)
             self._cmd_ids.append(ids.command)
             self._routes[ids.feedback] = (codec.host_feedback, j)
             if ids.heartbeat is not None:
                 self._routes[ids.heartbeat] = (JointBus._heartbeat, j)
             encoders.append(codec.command_encoder(ms, node))
-        self._joint_tx = list(zip(encoders, self._cmd_ids, self.velocity_max.tolist(),
-                                  self.damping_max.tolist(), self.torque_max.tolist()))
+        self._joint_tx = list(
+            zip(
+                encoders, self._cmd_ids, self.velocity_max.tolist(), self.damping_max.tolist(), self.torque_max.tolist()
+            )
+        )
         self._fd = config.fd
         self._timeout = float(config.feedback_timeout)
         self._lock = threading.Lock()
@@ -200,8 +225,9 @@ class JointBus(ClockedListener):
     def _plausible(self, j: int, q: float, qd: float) -> bool:
         return self._q_lo[j] <= q <= self._q_hi[j] and abs(qd) <= self._qd_max[j]
 
-    def _store(self, j: int, msg: can.Message, q: float, qd: float, tau: float, temp: float, faults: int,
-               now: float) -> None:
+    def _store(
+        self, j: int, msg: can.Message, q: float, qd: float, tau: float, temp: float, faults: int, now: float
+    ) -> None:
         """Keep an accepted feedback frame's values (the codecs call it)."""
         self._pos[j], self._vel[j], self._tau[j], self._temp[j] = q, qd, tau, temp
         self._faults[j] = faults
@@ -218,9 +244,19 @@ class JointBus(ClockedListener):
             ages = [t - r for r in self._rx_time]
             status = tuple(self._status(j, a) for j, a in enumerate(ages))
             if out is None:
-                return JointFeedback(t, np.array(self._pos), np.array(self._vel), np.array(self._tau),
-                                     np.array(self._temp), np.array(ages), np.array(self._hw_ts),
-                                     np.array(self._faults, dtype=np.int64), status, self._safe, dict(self.counters))
+                return JointFeedback(
+                    t,
+                    np.array(self._pos),
+                    np.array(self._vel),
+                    np.array(self._tau),
+                    np.array(self._temp),
+                    np.array(ages),
+                    np.array(self._hw_ts),
+                    np.array(self._faults, dtype=np.int64),
+                    status,
+                    self._safe,
+                    dict(self.counters),
+                )
             out.t, out.status, out.safe, out.counters = t, status, self._safe, self.counters
             out.position[:], out.velocity[:], out.torque[:] = self._pos, self._vel, self._tau
             out.temperature[:], out.age[:], out.timestamp[:] = self._temp, ages, self._hw_ts
@@ -249,10 +285,15 @@ class JointBus(ClockedListener):
         except (NotImplementedError, AttributeError):
             state = "unknown"
         hb_age = {j: (fb.t - h if math.isfinite(h) else None) for j, h in zip(JOINTS, self._hb_time.tolist())}
-        return {"counters": fb.counters, "joints": dict(zip(JOINTS, fb.status)), "host_safe": fb.safe,
-                "heartbeat_age_s": hb_age,
-                "estopped": self._estopped, "bus_state": state,
-                "bus_off": state == "error" or self._consecutive_send_errors >= 10}
+        return {
+            "counters": fb.counters,
+            "joints": dict(zip(JOINTS, fb.status)),
+            "host_safe": fb.safe,
+            "heartbeat_age_s": hb_age,
+            "estopped": self._estopped,
+            "bus_state": state,
+            "bus_off": state == "error" or self._consecutive_send_errors >= 10,
+        }
 
     # ------------------------------------------------------------------ transmission
     def _send(self, arbitration_id: int, data: bytes, t: float) -> None:
@@ -266,8 +307,9 @@ class JointBus(ClockedListener):
         self._consecutive_send_errors = 0
         self.counters["frames_tx"] += 1
 
-    def send_commands(self, mode: ArrayLike, velocity: ArrayLike, damping: ArrayLike, torque_ff: ArrayLike,
-                      t: float) -> SentCommands:
+    def send_commands(
+        self, mode: ArrayLike, velocity: ArrayLike, damping: ArrayLike, torque_ff: ArrayLike, t: float
+    ) -> SentCommands:
         """Clamp and send one command per joint (arrays in ``JOINTS`` order; ``mode`` may be a scalar
         :class:`Mode`). Also sends the host heartbeat when due. Returns what was sent."""
         n = len(JOINTS)
@@ -312,8 +354,11 @@ class JointBus(ClockedListener):
             if t - self._last_hb_tx >= self.config.heartbeat_period:
                 self._last_hb_tx = t
                 self._hb_counter = (self._hb_counter + 1) % 256
-                self._send(self.messages.frame_id("Heartbeat", 0),
-                           self._hb_layout.encode_seq((2 if unsafe else 1, self._hb_counter), 0), t)
+                self._send(
+                    self.messages.frame_id("Heartbeat", 0),
+                    self._hb_layout.encode_seq((2 if unsafe else 1, self._hb_counter), 0),
+                    t,
+                )
         return SentCommands(tuple(m_), tuple(v_), tuple(d_), tuple(f_), unsafe)
 
     def _each_node(self, frame: str, t: float) -> None:
@@ -340,8 +385,11 @@ class JointBus(ClockedListener):
         with self._lock:
             self._estopped = True
             if any(codec.estop_frame for codec in self._codecs):
-                self._send(self.messages.frame_id("EStop"),
-                           self.messages.layouts["EStop"].encode({"Source": 0, "Reason": reason}, 0), t)
+                self._send(
+                    self.messages.frame_id("EStop"),
+                    self.messages.layouts["EStop"].encode({"Source": 0, "Reason": reason}, 0),
+                    t,
+                )
             self._each_node("stop_frame", t)
 
     def clear_faults(self, t: float) -> None:

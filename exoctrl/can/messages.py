@@ -138,8 +138,16 @@ def _bit_positions(start: int, length: int, byte_order: str) -> list[int]:
 #: CRC-8/SAE-J1850 two bytes at a time: _CRC8_2[(crc ^ b0) << 8 | b1] = table[table[crc ^ b0] ^ b1].
 _CRC8_2 = tuple(_CRC8[_CRC8[x] ^ y] for x in range(256) for y in range(256))
 _PIECES = {1: "B", 2: "H", 4: "I", 8: "Q"}
-_DIRECT = {(1, False): "B", (2, False): "H", (4, False): "I", (8, False): "Q", (1, True): "b", (2, True): "h",
-           (4, True): "i", (8, True): "q"}
+_DIRECT = {
+    (1, False): "B",
+    (2, False): "H",
+    (4, False): "I",
+    (8, False): "Q",
+    (1, True): "b",
+    (2, True): "h",
+    (4, True): "i",
+    (8, True): "q",
+}
 
 
 def _to_raw(v: str, f: _Field) -> str:
@@ -205,9 +213,22 @@ class FrameLayout:
                 lo += 1
             while hi in reserved:
                 hi -= 1
-            fields.append(_Field(sig.name, sig.start, sig.length, bool(sig.is_signed), bool(sig.is_float),
-                                 float(sig.scale), float(sig.offset), lo, hi, reserved, named or None,
-                                 str(sig.byte_order)))
+            fields.append(
+                _Field(
+                    sig.name,
+                    sig.start,
+                    sig.length,
+                    bool(sig.is_signed),
+                    bool(sig.is_float),
+                    float(sig.scale),
+                    float(sig.offset),
+                    lo,
+                    hi,
+                    reserved,
+                    named or None,
+                    str(sig.byte_order),
+                )
+            )
         self.fields: tuple[_Field, ...] = tuple(fields)
         self.signal_names = tuple(f.name for f in fields)
         self.counter_modulo = next((1 << f.length for f in fields if f.name == "Counter"), 0)
@@ -258,8 +279,13 @@ class FrameLayout:
                 p0 = pos[0]
                 shifts[i] = p0 - 8 * b0 if order == "little_endian" else (b1 - p0 // 8) * 8 + p0 % 8
             f = self.fields[members[0]]
-            if (len(members) == 1 and shifts[members[0]] == 0 and f.length == 8 * k and k in _PIECES
-                    and (order == "little_endian" or k == 1)):
+            if (
+                len(members) == 1
+                and shifts[members[0]] == 0
+                and f.length == 8 * k
+                and k in _PIECES
+                and (order == "little_endian" or k == 1)
+            ):
                 code = ("f" if k == 4 else "d") if f.is_float else _DIRECT[(k, f.signed)]
                 fmt.append(code)
                 items.append((g, "direct", k))
@@ -284,8 +310,11 @@ class FrameLayout:
     def _crc_lines(self, data: str, indent: str) -> list[str]:
         """Unrolled CRC over ``data[0 : length - 1]`` after the id bytes; leaves the CRC register in ``c``."""
         n = self.length - 1
-        lines = [f"{indent}c = _ID.get(arbitration_id)", f"{indent}if c is None:",
-                 f"{indent}    c = _id_state(arbitration_id)"]
+        lines = [
+            f"{indent}c = _ID.get(arbitration_id)",
+            f"{indent}if c is None:",
+            f"{indent}    c = _id_state(arbitration_id)",
+        ]
         i = 0
         while i + 1 < n:
             lines.append(f"{indent}c = _T2[(c ^ {data}[{i}]) << 8 | {data}[{i + 1}]]")
@@ -308,11 +337,15 @@ class FrameLayout:
                 ns[f"E{i}"] = ValueError(f"{self.name}.{f.name}: NaN and no Invalid pattern")
                 nan = f"raise E{i}"
             lo, hi = f.raw_min, f.raw_max
-            lines += [f"    if v{i} != v{i}:", f"        {nan}", "    else:",
-                      f"        r = {_to_raw(f'v{i}', f)}",
-                      # nearest, halves away from zero; saturate inside the reserved patterns
-                      f"        r{i} = {lo} if r <= {lo} else {hi} if r >= {hi} else "
-                      "int(r + 0.5) if r >= 0 else -int(0.5 - r)"]
+            lines += [
+                f"    if v{i} != v{i}:",
+                f"        {nan}",
+                "    else:",
+                f"        r = {_to_raw(f'v{i}', f)}",
+                # nearest, halves away from zero; saturate inside the reserved patterns
+                f"        r{i} = {lo} if r <= {lo} else {hi} if r >= {hi} else "
+                "int(r + 0.5) if r >= 0 else -int(0.5 - r)",
+            ]
         args = []
         for g, (b0, b1, members, shifts, kind) in enumerate(self._groups):
             if kind == "direct":
@@ -349,19 +382,29 @@ class FrameLayout:
         return ns["encode_seq"]
 
     def _compile_decoder(self):
-        ns = {"FrameError": FrameError, "_unpack": self._struct.unpack_from, "_u2f": _bits_float,
-              "_u2d": _bits_double, "isfinite": math.isfinite, "_T": _CRC8, "_T2": _CRC8_2, "_ID": _ID_STATE,
-              "_id_state": _id_state}
-        lines = ["def decode_seq(data, arbitration_id):",
-                 f"    if len(data) != {self.length}:",
-                 f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')"]
+        ns = {
+            "FrameError": FrameError,
+            "_unpack": self._struct.unpack_from,
+            "_u2f": _bits_float,
+            "_u2d": _bits_double,
+            "isfinite": math.isfinite,
+            "_T": _CRC8,
+            "_T2": _CRC8_2,
+            "_ID": _ID_STATE,
+            "_id_state": _id_state,
+        }
+        lines = [
+            "def decode_seq(data, arbitration_id):",
+            f"    if len(data) != {self.length}:",
+            f"        raise FrameError('dlc', f'{self.name} needs {self.length} bytes, got {{len(data)}}')",
+        ]
         if self.checksum_bits is not None:
             lines += self._crc_lines("data", "    ")
-            lines += [f"    if data[{self.length - 1}] != c ^ 255:",
-                      f"        raise FrameError('checksum', {self.name!r})"]
-        names = []
-        for g, size in ((g, size) for g, _, size in self._items):
-            names.append(f"p{len(names)}")
+            lines += [
+                f"    if data[{self.length - 1}] != c ^ 255:",
+                f"        raise FrameError('checksum', {self.name!r})",
+            ]
+        names = [f"p{i}" for i in range(len(self._items))]
         if names:
             lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = _unpack(data)")
         # the struct items back into per-group values
@@ -456,8 +499,9 @@ class MessageSet:
             base = msg.frame_id - node
             if kind in self.layouts:
                 if base != self.bases[kind] or _layout_key(layout) != _layout_key(self.layouts[kind]):
-                    raise InputError(f"{self.path}: message {msg.name}: id or layout differs from the other "
-                                     f"{kind} messages")
+                    raise InputError(
+                        f"{self.path}: message {msg.name}: id or layout differs from the other {kind} messages"
+                    )
             else:
                 self.layouts[kind], self.bases[kind] = layout, base
         missing = set(KINDS) - set(self.layouts) - OPTIONAL_KINDS
@@ -465,8 +509,10 @@ class MessageSet:
             raise InputError(f"{self.path}: missing message kinds {sorted(missing)}")
         for kind, order in SIGNAL_ORDER.items():
             if kind in self.layouts and self.layouts[kind].signal_names != order:
-                raise InputError(f"{self.path}: {kind} signals must be {order} (in this order), "
-                                 f"got {self.layouts[kind].signal_names}")
+                raise InputError(
+                    f"{self.path}: {kind} signals must be {order} (in this order), "
+                    f"got {self.layouts[kind].signal_names}"
+                )
 
     def has(self, kind: str) -> bool:
         """Whether the DBC defines message kind ``kind``."""
@@ -494,8 +540,17 @@ class MessageSet:
 #: Signal order the per-tick code relies on (``encode_seq`` / ``decode_seq``), checked when a DBC is loaded.
 SIGNAL_ORDER = {
     "Command": ("Mode", "ClearFault", "Counter", "Velocity", "Damping", "TorqueFF"),
-    "Feedback": ("Position", "Velocity", "Torque", "Temperature", "FaultWatchdog", "FaultEStop", "Rejected",
-                 "Clamped", "Counter"),
+    "Feedback": (
+        "Position",
+        "Velocity",
+        "Torque",
+        "Temperature",
+        "FaultWatchdog",
+        "FaultEStop",
+        "Rejected",
+        "Clamped",
+        "Counter",
+    ),
     "Parameter": ("Index", "Counter", "Value"),
     "Heartbeat": ("State", "Counter"),
     "EStop": ("Source", "Reason"),

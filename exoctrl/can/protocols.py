@@ -60,13 +60,19 @@ class ExoCodec:
 
     def ids(self, ms: MessageSet, node: Any, master_id: int) -> NodeIds:
         n = node.node_id
-        return NodeIds(ms.frame_id("Command", n), ms.frame_id("Feedback", n), ms.frame_id("Parameter", n),
-                       ms.frame_id("Heartbeat", n))
+        return NodeIds(
+            ms.frame_id("Command", n),
+            ms.frame_id("Feedback", n),
+            ms.frame_id("Parameter", n),
+            ms.frame_id("Heartbeat", n),
+        )
 
     def frame_names(self, ms: MessageSet, node: Any, master_id: int) -> dict[int, tuple[str, str | None]]:
         """Id -> (message name, joint) of the node's frames, for the log replay."""
-        return {ms.frame_id(kind, node.node_id): (kind, node.joint)
-                for kind in ("Command", "Feedback", "Parameter", "Heartbeat")}
+        return {
+            ms.frame_id(kind, node.node_id): (kind, node.joint)
+            for kind in ("Command", "Feedback", "Parameter", "Heartbeat")
+        }
 
     def command_limits(self, node: Any, velocity: float, damping: float, torque: float) -> tuple[float, float, float]:
         """The host's clamp ranges for the node: the device limits (the DBC ranges cover them)."""
@@ -97,8 +103,12 @@ class ExoCodec:
             counters["lost"] += lost
         # host._store inline (four frames a tick)
         host._pos[j], host._vel[j], host._tau[j], host._temp[j] = q, qd, tau, temp
-        host._faults[j] = (FAULT_WATCHDOG * int(f_wd) | FAULT_ESTOP * int(f_es) | FAULT_REJECTED * int(rejected)
-                           | FAULT_CLAMPED * int(clamped))
+        host._faults[j] = (
+            FAULT_WATCHDOG * int(f_wd)
+            | FAULT_ESTOP * int(f_es)
+            | FAULT_REJECTED * int(rejected)
+            | FAULT_CLAMPED * int(clamped)
+        )
         host._rx_time[j] = now
         host._hw_ts[j] = msg.timestamp
         counters["accepted"] += 1
@@ -120,9 +130,20 @@ class ExoCodec:
         """The drive's Feedback frame (advances its counter)."""
         layout = drive._ms.layouts["Feedback"]
         drive._tx_counter = (drive._tx_counter + 1) % layout.counter_modulo
-        return layout.encode_seq((drive.q, drive.qd, drive.tau, drive.config.temperature,
-                                  bool(drive.faults & FAULT_WATCHDOG), bool(drive.faults & FAULT_ESTOP),
-                                  drive._rejected_flag, drive._clamped_flag, drive._tx_counter), drive._fb_id)
+        return layout.encode_seq(
+            (
+                drive.q,
+                drive.qd,
+                drive.tau,
+                drive.config.temperature,
+                bool(drive.faults & FAULT_WATCHDOG),
+                bool(drive.faults & FAULT_ESTOP),
+                drive._rejected_flag,
+                drive._clamped_flag,
+                drive._tx_counter,
+            ),
+            drive._fb_id,
+        )
 
 
 class AKCodec:
@@ -172,8 +193,9 @@ class AKCodec:
             return host._reject("late")
         if not host._plausible(j, r.position, r.velocity):
             return host._reject("implausible")
-        host._store(j, msg, r.position, r.velocity, r.torque, r.temperature, FAULT_DRIVE_ERROR if r.error else 0,
-                    host.now())
+        host._store(
+            j, msg, r.position, r.velocity, r.torque, r.temperature, FAULT_DRIVE_ERROR if r.error else 0, host.now()
+        )
         return None
 
     # ------------------------------------------------------------------ drive side
@@ -199,8 +221,9 @@ class AKCodec:
         host sees the joint stale)."""
         if not (math.isfinite(drive.q) and math.isfinite(drive.qd)):
             return None
-        return ak.encode_reply(drive.node.ak, drive.node.node_id, drive.q, drive.qd, drive.tau,
-                               drive.config.temperature)
+        return ak.encode_reply(
+            drive.node.ak, drive.node.node_id, drive.q, drive.qd, drive.tau, drive.config.temperature
+        )
 
 
 #: Drive protocol name -> codec.

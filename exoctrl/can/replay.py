@@ -2,7 +2,8 @@
 
 Every frame goes through the same listener objects as online - a host :class:`JointBus` (feedback
 checks) and one drive per joint of ``exoctrl.can.drive`` (command / parameter / E-stop checks, the drives'
-own protocol code) - on the log's own timestamps, so the counts are those the live system would have made. ``replay_log`` takes a
+own protocol code) - on the log's own timestamps, so the counts are those the live system would have made.
+``replay_log`` takes a
 per-frame callback (``on_frame(frame, host)``) so a controller can be re-run on the recorded feedback.
 """
 
@@ -72,14 +73,20 @@ class WatchdogAudit:
 
     def summary(self) -> dict:
         hist = Counter(self.latencies)
-        return {"timeout_s": self.timeout, "silences": len(self.latencies) + len(self.missed),
-                "safe_within_1_tick": sum(1 for x in self.latencies if x <= 1),
-                "latency_ticks_histogram": {str(k): v for k, v in sorted(hist.items())}, "missed": self.missed}
+        return {
+            "timeout_s": self.timeout,
+            "silences": len(self.latencies) + len(self.missed),
+            "safe_within_1_tick": sum(1 for x in self.latencies if x <= 1),
+            "latency_ticks_histogram": {str(k): v for k, v in sorted(hist.items())},
+            "missed": self.missed,
+        }
 
 
 def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str | None]]:
-    names: dict[int, tuple[str, str | None]] = {ms.frame_id("EStop"): ("EStop", None),
-                                                ms.frame_id("Heartbeat", 0): ("Heartbeat", "host")}
+    names: dict[int, tuple[str, str | None]] = {
+        ms.frame_id("EStop"): ("EStop", None),
+        ms.frame_id("Heartbeat", 0): ("Heartbeat", "host"),
+    }
     if ms.has("FootSwitch"):
         names[ms.frame_id("FootSwitch")] = ("FootSwitch", None)
     for node in config.nodes:
@@ -87,9 +94,12 @@ def _frame_names(config: CanConfig, ms: MessageSet) -> dict[int, tuple[str, str 
     return names
 
 
-def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
-               on_frame: Callable[[ReplayFrame, JointBus], None] | None = None,
-               watchdog_timeout: float = 0.010) -> dict:
+def replay_log(
+    path: str | os.PathLike[str],
+    config: CanConfig | None = None,
+    on_frame: Callable[[ReplayFrame, JointBus], None] | None = None,
+    watchdog_timeout: float = 0.010,
+) -> dict:
     """Re-run decoding and safety checks over a log; returns the summary (see ``exoctrl replay``).
     ``watchdog_timeout``: the drives' timeout, for the offline watchdog audit (:class:`WatchdogAudit`)."""
     path = Path(path)
@@ -127,8 +137,11 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
             for lst in listeners:
                 lst.on_message_received(msg)
             if kind in ("Feedback", "AKReply") and host.counters["accepted"] > accepted_before:
-                j = JOINTS.index(joint) if joint else int(next(i for i, n in enumerate(config.nodes)
-                                                               if n.node_id == msg.data[0]))
+                j = (
+                    JOINTS.index(joint)
+                    if joint
+                    else int(next(i for i, n in enumerate(config.nodes) if n.node_id == msg.data[0]))
+                )
                 audit.feedback(j, t, drives.nodes[j].last_valid, int(host.faults[j]))
                 for j, f in enumerate(host.faults):
                     new = int(f) & ~last_faults[j] & (FAULT_WATCHDOG | FAULT_ESTOP)
@@ -153,11 +166,38 @@ def replay_log(path: str | os.PathLike[str], config: CanConfig | None = None,
         "frames_per_id": {f"0x{i:03X}": {"name": _label(names.get(i)), "count": c} for i, c in sorted(per_id.items())},
         "unknown_id_frames": sum(c for i, c in per_id.items() if i not in known),
         "error_frames": errors,
-        "host": {k: v for k, v in host.counters.items()
-                 if k in ("accepted", "rejected", "resync", "corrupted", "duplicated", "late", "lost", "implausible",
-                          "estops_seen")},
-        "drives": {k: drive_counts[k] for k in ("accepted", "rejected", "resync", "corrupted", "duplicated", "late",
-                                                  "lost", "clamped", "param_rejected", "estops", "special")},
+        "host": {
+            k: v
+            for k, v in host.counters.items()
+            if k
+            in (
+                "accepted",
+                "rejected",
+                "resync",
+                "corrupted",
+                "duplicated",
+                "late",
+                "lost",
+                "implausible",
+                "estops_seen",
+            )
+        },
+        "drives": {
+            k: drive_counts[k]
+            for k in (
+                "accepted",
+                "rejected",
+                "resync",
+                "corrupted",
+                "duplicated",
+                "late",
+                "lost",
+                "clamped",
+                "param_rejected",
+                "estops",
+                "special",
+            )
+        },
         "rejected": host.counters["rejected"] + drive_counts["rejected"],
         "faults": faults,
         "watchdog_audit": audit.summary(),
@@ -172,18 +212,22 @@ def _label(entry: tuple[str, str | None] | None) -> str:
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"{summary['log']}: {summary['frames']} frames over {summary['duration_s']:.3f} s, "
-             f"{summary['error_frames']} error frames, {summary['unknown_id_frames']} on unknown ids, "
-             f"{summary['rejected']} rejected"]
+    lines = [
+        f"{summary['log']}: {summary['frames']} frames over {summary['duration_s']:.3f} s, "
+        f"{summary['error_frames']} error frames, {summary['unknown_id_frames']} on unknown ids, "
+        f"{summary['rejected']} rejected"
+    ]
     lines.append(f"{'id':>6}  {'message':<22} {'frames':>9}")
     for fid, entry in summary["frames_per_id"].items():
         lines.append(f"{fid:>6}  {entry['name']:<22} {entry['count']:>9}")
     lines.append("host (feedback checks): " + ", ".join(f"{k} {v}" for k, v in summary["host"].items()))
     lines.append("drives (command checks): " + ", ".join(f"{k} {v}" for k, v in summary["drives"].items()))
     a = summary["watchdog_audit"]
-    lines.append(f"watchdog audit (timeout {1e3 * a['timeout_s']:.1f} ms): {a['silences']} silences, "
-                 f"{a['safe_within_1_tick']} safe within 1 tick, latency ticks {a['latency_ticks_histogram']}, "
-                 f"{len(a['missed'])} missed")
+    lines.append(
+        f"watchdog audit (timeout {1e3 * a['timeout_s']:.1f} ms): {a['silences']} silences, "
+        f"{a['safe_within_1_tick']} safe within 1 tick, latency ticks {a['latency_ticks_histogram']}, "
+        f"{len(a['missed'])} missed"
+    )
     if summary["faults"]:
         lines.append("faults reported by drives:")
         lines.extend(f"  t={f['t']:.4f} s {f['joint']}: {f['fault']}" for f in summary["faults"])

@@ -49,8 +49,15 @@ class SimBus(BusABC):
     ``fd=True`` without ``protocol`` reports ``CanProtocol.CAN_FD``. Other keywords (``bitrate``,
     ``data_bitrate``, ...) are accepted and ignored, like ``virtual`` does."""
 
-    def __init__(self, channel: Any = "channel-0", receive_own_messages: bool = False, rx_queue_size: int = 0,
-                 preserve_timestamps: bool = False, protocol: CanProtocol | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        channel: Any = "channel-0",
+        receive_own_messages: bool = False,
+        rx_queue_size: int = 0,
+        preserve_timestamps: bool = False,
+        protocol: CanProtocol | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
         if protocol is None:
             protocol = CanProtocol.CAN_FD if kwargs.get("fd") else CanProtocol.CAN_20

@@ -45,10 +45,17 @@ def open_bus(config: Mapping[str, Any]) -> can.BusABC:
         raise InputError("can.bus: 'interface' is required (python-can's term, e.g. 'virtual', 'socketcan')")
     try:
         return can.Bus(**config)
-    except (can.CanInterfaceNotImplementedError, can.CanInitializationError, ImportError, OSError, TypeError,
-            ValueError) as exc:
-        raise InputError(f"can.bus: cannot open interface {config.get('interface')!r} channel "
-                         f"{config.get('channel')!r}: {exc}") from exc
+    except (
+        can.CanInterfaceNotImplementedError,
+        can.CanInitializationError,
+        ImportError,
+        OSError,
+        TypeError,
+        ValueError,
+    ) as exc:
+        raise InputError(
+            f"can.bus: cannot open interface {config.get('interface')!r} channel {config.get('channel')!r}: {exc}"
+        ) from exc
 
 
 _new = object.__new__
@@ -132,13 +139,25 @@ def write_frames(writer: can.Listener, channel: Any, ts, ids, flags, dlcs, lens,
     """Feed recorded frames (the arrays of a :class:`BusLog` chunk) to a python-can writer, one
     :class:`can.Message` per frame with the recorded fields."""
     write = writer.on_message_received
-    for i, (t, aid, fl, dlc, k) in enumerate(zip(ts.tolist(), ids.tolist(), flags.tolist(), dlcs.tolist(),
-                                                lens.tolist())):
-        write(can.Message(timestamp=t, arbitration_id=aid, is_extended_id=bool(fl & _EXT),
-                          is_remote_frame=bool(fl & _RTR), is_error_frame=bool(fl & _ERR), channel=channel,
-                          dlc=dlc, data=data[i, :k].tobytes() if k else None, is_fd=bool(fl & _FD),
-                          is_rx=bool(fl & _RX), bitrate_switch=bool(fl & _BRS),
-                          error_state_indicator=bool(fl & _ESI)))
+    for i, (t, aid, fl, dlc, k) in enumerate(
+        zip(ts.tolist(), ids.tolist(), flags.tolist(), dlcs.tolist(), lens.tolist())
+    ):
+        write(
+            can.Message(
+                timestamp=t,
+                arbitration_id=aid,
+                is_extended_id=bool(fl & _EXT),
+                is_remote_frame=bool(fl & _RTR),
+                is_error_frame=bool(fl & _ERR),
+                channel=channel,
+                dlc=dlc,
+                data=data[i, :k].tobytes() if k else None,
+                is_fd=bool(fl & _FD),
+                is_rx=bool(fl & _RX),
+                bitrate_switch=bool(fl & _BRS),
+                error_state_indicator=bool(fl & _ESI),
+            )
+        )
 
 
 class _WriterProcess:
@@ -153,8 +172,9 @@ class _WriterProcess:
         import sys
         import threading
 
-        self.proc = subprocess.Popen([sys.executable, "-m", "exoctrl.can.logwriter", str(partial)],
-                                     stdin=subprocess.PIPE, start_new_session=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "exoctrl.can.logwriter", str(partial)], stdin=subprocess.PIPE, start_new_session=True
+        )
         self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._feed, name="exoctrl-can-log", daemon=True)
@@ -199,8 +219,13 @@ class BusLog:
     sees a half-written log; call ``close()`` in a ``finally`` to keep what an interrupted run logged.
     """
 
-    def __init__(self, bus_config: Mapping[str, Any], path: str | os.PathLike[str], chunk: int = LOG_CHUNK,
-                 background: bool = True) -> None:
+    def __init__(
+        self,
+        bus_config: Mapping[str, Any],
+        path: str | os.PathLike[str],
+        chunk: int = LOG_CHUNK,
+        background: bool = True,
+    ) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() not in (".asc", ".blf"):
             raise InputError(f"{self.path}: CAN log must end in .asc or .blf")
@@ -245,15 +270,22 @@ class BusLog:
             i = 0
         self._ts[i] = msg.timestamp
         self._id[i] = msg.arbitration_id
-        self._flags[i] = (msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2 | msg.is_fd << 3
-                          | msg.bitrate_switch << 4 | msg.error_state_indicator << 5 | msg.is_rx << 6)
+        self._flags[i] = (
+            msg.is_extended_id
+            | msg.is_remote_frame << 1
+            | msg.is_error_frame << 2
+            | msg.is_fd << 3
+            | msg.bitrate_switch << 4
+            | msg.error_state_indicator << 5
+            | msg.is_rx << 6
+        )
         self._dlc[i] = msg.dlc
         data = msg.data
         k = len(data)
         self._len[i] = k
         if k:
             o = i << 6
-            self._mv[o:o + k] = data
+            self._mv[o : o + k] = data
         if self._channel is None:
             self._channel = msg.channel
         self._n = i + 1
@@ -265,7 +297,7 @@ class BusLog:
         """Whether a frame on ``arbitration_id`` was recorded after the log's first ``frames`` frames (looked
         for in the chunk not yet handed to the writer: a just-sent frame's echo)."""
         start = max(0, self._n - (self.frames - frames))
-        return bool(np.any(self._id[start:self._n] == arbitration_id))
+        return bool(np.any(self._id[start : self._n] == arbitration_id))
 
     def _flush(self) -> None:
         """Hand the recorded chunk to the writer and start a new one."""
@@ -275,12 +307,29 @@ class BusLog:
             return
         if self._process is not None:
             # the arrays go to the feeding thread as they are; this side records into fresh ones
-            self._process.put((self._channel, self._ts[:n], self._id[:n], self._flags[:n], self._dlc[:n],
-                               self._len[:n], self._data[:n, :int(self._len[:n].max())]))
+            self._process.put(
+                (
+                    self._channel,
+                    self._ts[:n],
+                    self._id[:n],
+                    self._flags[:n],
+                    self._dlc[:n],
+                    self._len[:n],
+                    self._data[:n, : int(self._len[:n].max())],
+                )
+            )
             self._new_chunk()
         else:
-            write_frames(self.writer, self._channel, self._ts[:n], self._id[:n], self._flags[:n], self._dlc[:n],
-                         self._len[:n], self._data[:n])
+            write_frames(
+                self.writer,
+                self._channel,
+                self._ts[:n],
+                self._id[:n],
+                self._flags[:n],
+                self._dlc[:n],
+                self._len[:n],
+                self._data[:n],
+            )
 
     def start(self) -> None:
         self._notifier = can.Notifier(self.bus, [self])

@@ -50,8 +50,15 @@ def channel_dir(channel: Any) -> str:
 class UnixBus(can.BusABC):
     """See the module docstring."""
 
-    def __init__(self, channel: Any = "exoctrl", receive_own_messages: bool = False, preserve_timestamps: bool = False,
-                 fd: bool = False, rescan: float = 0.1, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        channel: Any = "exoctrl",
+        receive_own_messages: bool = False,
+        preserve_timestamps: bool = False,
+        fd: bool = False,
+        rescan: float = 0.1,
+        **kwargs: Any,
+    ) -> None:
         self._dir = channel_dir(channel)
         os.makedirs(self._dir, mode=0o700, exist_ok=True)
         name = f"{os.getpid()}-{next(_ids)}"
@@ -130,9 +137,14 @@ class UnixBus(can.BusABC):
         if changed or time.monotonic() - self._scanned > self._rescan:
             self._scan()
         ts = msg.timestamp if self.preserve_timestamps else time.time()
-        flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
-                 | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
-                 | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
+        flags = (
+            (_EXT if msg.is_extended_id else 0)
+            | (_RTR if msg.is_remote_frame else 0)
+            | (_ERR if msg.is_error_frame else 0)
+            | (_FD if msg.is_fd else 0)
+            | (_BRS if msg.bitrate_switch else 0)
+            | (_ESI if msg.error_state_indicator else 0)
+        )
         data = bytes(msg.data or b"")[:64]
         head = _HEADER.pack(ts, msg.arbitration_id, flags, msg.dlc, len(data)) + data
         record = head + _PAD[: RECORD - len(head)]
@@ -188,7 +200,7 @@ class UnixBus(can.BusABC):
             buf += chunk
             n = len(buf) // RECORD
             for k in range(n):
-                self._rx.append(_decode(bytes(buf[k * RECORD:(k + 1) * RECORD]), self.channel_id))
+                self._rx.append(_decode(bytes(buf[k * RECORD : (k + 1) * RECORD]), self.channel_id))
             del buf[: n * RECORD]
         return bool(self._rx)
 
@@ -228,7 +240,17 @@ class UnixBus(can.BusABC):
 def _decode(record: bytes, channel: Any) -> can.Message:
     ts, aid, flags, dlc, n = _HEADER.unpack_from(record)
     k = _HEADER.size
-    return can.Message(timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _EXT),
-                       is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR), channel=channel,
-                       dlc=dlc, data=record[k:k + n], is_fd=bool(flags & _FD), bitrate_switch=bool(flags & _BRS),
-                       error_state_indicator=bool(flags & _ESI), is_rx=True)
+    return can.Message(
+        timestamp=ts,
+        arbitration_id=aid,
+        is_extended_id=bool(flags & _EXT),
+        is_remote_frame=bool(flags & _RTR),
+        is_error_frame=bool(flags & _ERR),
+        channel=channel,
+        dlc=dlc,
+        data=record[k : k + n],
+        is_fd=bool(flags & _FD),
+        bitrate_switch=bool(flags & _BRS),
+        error_state_indicator=bool(flags & _ESI),
+        is_rx=True,
+    )

@@ -20,17 +20,23 @@ def add_reference_arguments(parser: argparse.ArgumentParser, group_default: str 
     from exoctrl.commands.learn import add_constraints_argument
 
     parser.add_argument("--reference", required=True, help="reference policy written by `exoctrl learn`")
-    parser.add_argument("--threshold", type=float,
-                        help="score above which a group is abnormal (default: the reference's calibrated 1)")
-    parser.add_argument("--normative", metavar="FILE",
-                        help="normative curves for GVS/GPS (.gcd or pyCGM2 .json; default: the reference's "
-                             "training subjects, speed-matched by cadence)")
+    parser.add_argument(
+        "--threshold", type=float, help="score above which a group is abnormal (default: the reference's calibrated 1)"
+    )
+    parser.add_argument(
+        "--normative",
+        metavar="FILE",
+        help="normative curves for GVS/GPS (.gcd or pyCGM2 .json; default: the reference's "
+        "training subjects, speed-matched by cadence)",
+    )
     add_constraints_argument(parser, None)
     parser.add_argument("--n-basis", default="auto", help="RBFs of the new subject's Step-1 models: auto or a number")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the Step-1 fits")
-    parser.add_argument("--group-by", default=group_default,
-                        help=f"condition (subject x condition label), trial (subject x trial) or subject; "
-                             f"default {group_default}")
+    parser.add_argument(
+        "--group-by",
+        default=group_default,
+        help=f"condition (subject x condition label), trial (subject x trial) or subject; default {group_default}",
+    )
 
 
 def evaluate(args: argparse.Namespace):
@@ -40,38 +46,51 @@ def evaluate(args: argparse.Namespace):
     from exoctrl.gait.assessment import assess
     from exoctrl.gait.cli_support import load_from_args, warnings_as_lines
     from exoctrl.gait.dataset import build_arrays
-    from exoctrl.learning import ReferencePolicy
-
     from exoctrl.gait.indices import read_normative
     from exoctrl.gait.training import ScoreRule
+    from exoctrl.learning import ReferencePolicy
 
     n_basis = parse_n_basis(args.n_basis)
     reference = ReferencePolicy.load(args.reference)
     if reference.missing:
-        print(f"exoctrl {args.command}: warning: {args.reference}: an older reference file without "
-              f"{', '.join(reference.missing)}; APD only (relearn with `exoctrl learn` for the rest)", file=sys.stderr)
+        print(
+            f"exoctrl {args.command}: warning: {args.reference}: an older reference file without "
+            f"{', '.join(reference.missing)}; APD only (relearn with `exoctrl learn` for the rest)",
+            file=sys.stderr,
+        )
     rule = ScoreRule.of(reference)
     threshold = args.threshold if args.threshold is not None else rule.threshold
     if threshold is None:
-        raise InputError(f"{args.reference}: no calibrated threshold in the reference (key 'score' / "
-                         f"'apd_threshold'); pass --threshold")
+        raise InputError(
+            f"{args.reference}: no calibrated threshold in the reference (key 'score' / "
+            f"'apd_threshold'); pass --threshold"
+        )
     if not threshold > 0:
         raise InputError(f"--threshold {threshold}: must be positive")
     normative = read_normative(args.normative) if args.normative else None
-    constraints = args.constraints or ("learned" if reference.constraints == "learned" else
-                                       reference.constraints)
+    constraints = args.constraints or ("learned" if reference.constraints == "learned" else reference.constraints)
     loaded = load_from_args(args, tuple(float(b) for b in reference.phase_boundaries))
     if not loaded.prepared:
         return reference, loaded, None, [], float(threshold)
     arrays = build_arrays(loaded.prepared)
+
     def report(message: str) -> None:
         loaded.failures.append(message)
         print(f"exoctrl {args.command}: error: {message}", file=sys.stderr)
 
     with warnings_as_lines(args.command):
-        results = assess(arrays, reference, threshold=float(threshold), group_by=args.group_by, n_basis=n_basis,
-                         random_state=args.seed, quiet=args.json, constraints=constraints, normative=normative,
-                         on_error=None if args.strict else report)
+        results = assess(
+            arrays,
+            reference,
+            threshold=float(threshold),
+            group_by=args.group_by,
+            n_basis=n_basis,
+            random_state=args.seed,
+            quiet=args.json,
+            constraints=constraints,
+            normative=normative,
+            on_error=None if args.strict else report,
+        )
     return reference, loaded, arrays, results, float(threshold)
 
 
@@ -91,17 +110,22 @@ def _num(value: float | None, spec: str) -> str:
 
 
 def format_table(results, threshold: float) -> str:
-    head = f"{'subject':<12} {'condition':<14} {'score':>7} {'APD':>9} {'GPS':>6} {'out':>5} {'per phase':<22} " \
-           f"{'theta (deg)':<14} {'linear':>8} {'rbf':>8}  verdict"
+    head = (
+        f"{'subject':<12} {'condition':<14} {'score':>7} {'APD':>9} {'GPS':>6} {'out':>5} {'per phase':<22} "
+        f"{'theta (deg)':<14} {'linear':>8} {'rbf':>8}  verdict"
+    )
     lines = [head, "-" * len(head)]
     for r in results:
         per = " ".join(_num(v, ".3g") for v in r.apd_per_phase)
         theta = " ".join(_num(None if v is None else v * 180 / 3.141592653589793, ".0f") for v in r.theta)
         out = _num(None if r.out_of_support is None else 100 * r.out_of_support, ".0f")
-        lines.append(f"{r.subject:<12} {str(r.condition or '-'):<14} {_num(r.score, '.3g'):>7} {r.apd:>9.4g} "
-                     f"{_num(r.gps, '.1f'):>6} {out:>4}% {per:<22} {theta:<14} "
-                     f"{r.baselines['linear']:>8.3g} {r.baselines['rbf']:>8.3g}  "
-                     f"{'ABNORMAL' if r.abnormal else 'normal'}")
-    lines.append(f"abnormal: score > {threshold:.4g}; GPS in deg; out = % of states outside the reference's "
-                 f"training support")
+        lines.append(
+            f"{r.subject:<12} {str(r.condition or '-'):<14} {_num(r.score, '.3g'):>7} {r.apd:>9.4g} "
+            f"{_num(r.gps, '.1f'):>6} {out:>4}% {per:<22} {theta:<14} "
+            f"{r.baselines['linear']:>8.3g} {r.baselines['rbf']:>8.3g}  "
+            f"{'ABNORMAL' if r.abnormal else 'normal'}"
+        )
+    lines.append(
+        f"abnormal: score > {threshold:.4g}; GPS in deg; out = % of states outside the reference's training support"
+    )
     return "\n".join(lines)

@@ -35,14 +35,25 @@ def run(args: argparse.Namespace) -> int:
         cadences = [float(c) for c in _list(args.cadences)]
     except ValueError:
         raise InputError(f"--cadences {args.cadences!r}: not a list of numbers") from None
-    specs = plan_cohort(_list(args.subjects), cadences, args.trials, _list(args.conditions), args.duration,
-                        args.seed, args.abnormal)
+    specs = plan_cohort(
+        _list(args.subjects), cadences, args.trials, _list(args.conditions), args.duration, args.seed, args.abnormal
+    )
     results = run_cohort(args.output, specs, processes=args.processes, quiet=args.json)
     summary = {
         "output": args.output,
-        "files": [{"csv": r["csv"], "ground_truth": r["ground_truth"], "subject": r["subject"],
-                   "condition": r["condition"], "cadence": r["cadence"], "trial": r["trial"], "seed": r["seed"],
-                   "heel_strikes": r["heel_strikes"]} for r in results],
+        "files": [
+            {
+                "csv": r["csv"],
+                "ground_truth": r["ground_truth"],
+                "subject": r["subject"],
+                "condition": r["condition"],
+                "cadence": r["cadence"],
+                "trial": r["trial"],
+                "seed": r["seed"],
+                "heel_strikes": r["heel_strikes"],
+            }
+            for r in results
+        ],
         "subjects": sorted({r["subject"] for r in results}),
         "cadences": sorted({r["cadence"] for r in results}),
         "conditions": sorted({r["condition"] for r in results}),

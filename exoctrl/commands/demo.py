@@ -39,14 +39,17 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = scenario_from_dict({**DEMO_SCENARIO, "duration": args.duration}, source="demo")
     start = time.perf_counter()
-    report = run_rehab(scenario, load_reference("default"), out_dir=args.output,
-                       progress=progress_reporter(quiet=args.json))
+    report = run_rehab(
+        scenario, load_reference("default"), out_dir=args.output, progress=progress_reporter(quiet=args.json)
+    )
     report["wall_seconds"] = time.perf_counter() - start
     if args.json:
         print(json.dumps(report, default=str))
     else:
-        print(f"exoctrl demo: {scenario.subject} with a 3.5 kg left ankle mass at {scenario.cadence:g} steps/min, "
-              f"{scenario.duration:g} s unassisted then {scenario.duration:g} s nullspace-assisted, virtual CAN bus")
+        print(
+            f"exoctrl demo: {scenario.subject} with a 3.5 kg left ankle mass at {scenario.cadence:g} steps/min, "
+            f"{scenario.duration:g} s unassisted then {scenario.duration:g} s nullspace-assisted, virtual CAN bus"
+        )
         print(format_report(report))
         print(f"done in {report['wall_seconds']:.0f} s")
     return 130 if report["interrupted"] else 0

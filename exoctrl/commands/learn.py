@@ -17,22 +17,34 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--phases", default="0,0.5,0.73", help="phase boundaries, fractions of the cycle")
     parser.add_argument("--n-basis", default="auto", help="RBFs per model: auto (held-out choice) or a number")
     parser.add_argument("--seed", type=int, default=0, help="random seed (k-means centres, restarts)")
-    parser.add_argument("--condition", metavar="LABEL",
-                        help="learn only from trials with this condition label (e.g. normal)")
+    parser.add_argument(
+        "--condition", metavar="LABEL", help="learn only from trials with this condition label (e.g. normal)"
+    )
     add_constraints_argument(parser, "kinematic")
-    parser.add_argument("--actions", default="phase", choices=("phase", "velocity"),
-                        help="learning actions: phase (default: dx/d(cycle) = velocity x stride time, so cadence "
-                             "does not scale them) or velocity (rad/s, the paper's; needed by the controller)")
-    parser.add_argument("--score-rule", default="combined",
-                        help="abnormality score (exoctrl.gait.training.RULES): combined (default), geometric, "
-                             "geometric-shape, max, apd, gps, gps-shape")
+    parser.add_argument(
+        "--actions",
+        default="phase",
+        choices=("phase", "velocity"),
+        help="learning actions: phase (default: dx/d(cycle) = velocity x stride time, so cadence "
+        "does not scale them) or velocity (rad/s, the paper's; needed by the controller)",
+    )
+    parser.add_argument(
+        "--score-rule",
+        default="combined",
+        help="abnormality score (exoctrl.gait.training.RULES): combined (default), geometric, "
+        "geometric-shape, max, apd, gps, gps-shape",
+    )
 
 
 def add_constraints_argument(parser: argparse.ArgumentParser, default: str | None) -> None:
-    parser.add_argument("--constraints", default=default, choices=("learned", "kinematic", "auto"),
-                        help="where each phase's constraint comes from: learned (the paper's Step 1 + Eq. 8), "
-                             "kinematic (the leg's ankle Jacobian) or auto (learned where identifiable); "
-                             + (f"default {default}" if default else "default: as the reference was learned"))
+    parser.add_argument(
+        "--constraints",
+        default=default,
+        choices=("learned", "kinematic", "auto"),
+        help="where each phase's constraint comes from: learned (the paper's Step 1 + Eq. 8), "
+        "kinematic (the leg's ankle Jacobian) or auto (learned where identifiable); "
+        + (f"default {default}" if default else "default: as the reference was learned"),
+    )
 
 
 def parse_n_basis(text: str) -> str | int:
@@ -71,10 +83,16 @@ def run(args: argparse.Namespace) -> int:
     metadata = training_metadata(args, loaded, arrays, phases)
     with warnings_as_lines(args.command) as warned:
         try:
-            reference = learn_from_arrays(arrays, constraints=args.constraints, rule=args.score_rule,
-                                          actions=args.actions,
-                                          phases=phases, n_basis=n_basis, random_state=args.seed,
-                                          metadata=metadata)
+            reference = learn_from_arrays(
+                arrays,
+                constraints=args.constraints,
+                rule=args.score_rule,
+                actions=args.actions,
+                phases=phases,
+                n_basis=n_basis,
+                random_state=args.seed,
+                metadata=metadata,
+            )
         except ValueError as exc:
             raise InputError(f"learning failed: {exc}") from None
     calibration = reference.metadata
@@ -106,29 +124,45 @@ def run(args: argparse.Namespace) -> int:
 
 def format_summary(s: dict) -> str:
     names = ", ".join(s["subjects"][:8]) + (", ..." if len(s["subjects"]) > 8 else "")
-    lines = [f"reference written to {s['output']}",
-             f"subjects {len(s['subjects'])} ({names}), trials {s['trials']}, cycles {s['cycles']}, "
-             f"samples {s['samples']}",
-             "samples per phase " + ", ".join(f"k={k}: {n}" for k, n in enumerate(s["samples_per_phase"]))]
+    lines = [
+        f"reference written to {s['output']}",
+        f"subjects {len(s['subjects'])} ({names}), trials {s['trials']}, cycles {s['cycles']}, samples {s['samples']}",
+        "samples per phase " + ", ".join(f"k={k}: {n}" for k, n in enumerate(s["samples_per_phase"])),
+    ]
     ts = s["training_summary"] or {}
     groups = ts.get("groups", [])
     if groups:
-        lines.append(f"  {'subject':<12} {'phase':>5} {'samples':>8} {'constraint':>10} {'n_basis':>8} "
-                     f"{'Eq.5 obj':>10} {'|u_ns - N pi_ref| rms':>22}  identifiable")
+        lines.append(
+            f"  {'subject':<12} {'phase':>5} {'samples':>8} {'constraint':>10} {'n_basis':>8} "
+            f"{'Eq.5 obj':>10} {'|u_ns - N pi_ref| rms':>22}  identifiable"
+        )
         for g in groups:
             learned = g["n_basis"] is not None
-            ident = "-" if g["identifiable"] is None else "yes" if g["identifiable"] else \
-                "NO (left out of Step 2)" if g["constraints"] == "learned" else "NO (kinematic used)"
-            lines.append(f"  {str(g['subject']):<12} {g['phase']:>5} {g['n_samples']:>8} {g['constraints']:>10} "
-                         f"{g['n_basis'] if learned else '-':>8} "
-                         f"{format(g['eq5_objective'], '.3g') if learned else '-':>10} "
-                         f"{g['nullspace_error_rms']:>22.3g}  {ident}")
+            ident = (
+                "-"
+                if g["identifiable"] is None
+                else "yes"
+                if g["identifiable"]
+                else "NO (left out of Step 2)"
+                if g["constraints"] == "learned"
+                else "NO (kinematic used)"
+            )
+            lines.append(
+                f"  {str(g['subject']):<12} {g['phase']:>5} {g['n_samples']:>8} {g['constraints']:>10} "
+                f"{g['n_basis'] if learned else '-':>8} "
+                f"{format(g['eq5_objective'], '.3g') if learned else '-':>10} "
+                f"{g['nullspace_error_rms']:>22.3g}  {ident}"
+            )
     if "step2" in ts:
-        lines.append(f"Step 2: {ts['step2'].get('n_basis')} RBFs, {ts['step2'].get('n_skipped')} samples with "
-                     f"|u_ns| ~ 0 skipped; Algorithm 1 {ts.get('seconds', float('nan')):.2f} s")
+        lines.append(
+            f"Step 2: {ts['step2'].get('n_basis')} RBFs, {ts['step2'].get('n_skipped')} samples with "
+            f"|u_ns| ~ 0 skipped; Algorithm 1 {ts.get('seconds', float('nan')):.2f} s"
+        )
     gps = "-" if s["gps_threshold"] is None else f"{s['gps_threshold']:.3g} deg"
-    lines.append(f"constraints {s['constraints']}; score {s['score_rule']}: APD threshold {s['apd_threshold']:.4g}, "
-                 f"GPS threshold {gps} (leave-one-subject-out training values, see README)")
+    lines.append(
+        f"constraints {s['constraints']}; score {s['score_rule']}: APD threshold {s['apd_threshold']:.4g}, "
+        f"GPS threshold {gps} (leave-one-subject-out training values, see README)"
+    )
     if s["files_failed"]:
         lines.append(f"{s['files_failed']} input(s) failed (listed above)")
     lines.append(f"time {s['seconds']:.2f} s")

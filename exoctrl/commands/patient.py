@@ -4,7 +4,8 @@ a python-can bus, in wall-clock time (the hardware-in-the-loop counterpart of ``
 Every 1 ms of wall clock: hand the frames waiting on the bus to the drives (decode, checks, counters,
 watchdog: ``exoctrl.can.drive`` with ``sim.drives``' torque law), take their torques, step MuJoCo by 1 ms,
 publish each drive's feedback (and its heartbeat every 100 ms) and the foot-switch frame; half-way between
-two steps the drives read the bus and run their watchdog again (a drive's loop is faster than the host's). MuJoCo runs far faster than real time, so the loop
+two steps the drives read the bus and run their watchdog again (a drive's loop is faster than the host's). MuJoCo
+runs far faster than real time, so the loop
 sleeps to the clock (``RealTimeLoop``); ``lag_p99_ms`` is how late the steps started. Until the first valid
 command the drives are transparent (zero torque); after it, a drive that gets no valid command for 10 ms
 latches its watchdog fault and applies its safe law (damping) until the host clears it.
@@ -30,33 +31,63 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--patient", help="subject S1..S7")
     parser.add_argument("--pathology", help="NAME[:SEVERITY], e.g. ankle-mass:0.5, or none")
     parser.add_argument("--cadence", type=float, help="steps/min")
-    parser.add_argument("--duration", type=float, help="seconds (default: until SIGINT / SIGTERM, at most 600 "
-                        "recorded for the outcomes)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        help="seconds (default: until SIGINT / SIGTERM, at most 600 recorded for the outcomes)",
+    )
     parser.add_argument("--seed", type=int)
-    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
-                        help="bus-silence@T[:DURATION] (no feedback), drop:PROB (feedback frames), "
-                             "garbage:FRAMES_PER_S (random frames on the bus); repeatable")
+    parser.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="FAULT",
+        help="bus-silence@T[:DURATION] (no feedback), drop:PROB (feedback frames), "
+        "garbage:FRAMES_PER_S (random frames on the bus); repeatable",
+    )
     parser.add_argument("--reference", help="reference policy for the outcomes' APD (default: the shipped one)")
     parser.add_argument("--dbc", help="CAN database (default: robots/hipknee_exo/exoctrl.dbc)")
     parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
-    parser.add_argument("--gps-own", action="store_true", help="also score gps_own (simulates the subject's "
-                        "healthy twin once, cached)")
-    parser.add_argument("--stop-on-estop", action="store_true", help="end the walk when an E-stop frame arrives "
-                        "(the host's clean stop), so the outcomes cover only the controlled walk")
-    parser.add_argument("--outcomes-last", type=float, metavar="S",
-                        help="summarise only the last S seconds of the walk (e.g. the assisted part)")
+    parser.add_argument(
+        "--gps-own", action="store_true", help="also score gps_own (simulates the subject's healthy twin once, cached)"
+    )
+    parser.add_argument(
+        "--stop-on-estop",
+        action="store_true",
+        help="end the walk when an E-stop frame arrives "
+        "(the host's clean stop), so the outcomes cover only the controlled walk",
+    )
+    parser.add_argument(
+        "--outcomes-last",
+        type=float,
+        metavar="S",
+        help="summarise only the last S seconds of the walk (e.g. the assisted part)",
+    )
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each step")
-    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
-                        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
 def _scenario(args: argparse.Namespace):
     from exoctrl.commands.simulate import scenario_from_args
 
-    ns = argparse.Namespace(config=args.config, patient=args.patient, pathology=args.pathology, controller="none",
-                            duration=args.duration, cadence=args.cadence, seed=args.seed, inject=args.inject,
-                            reference=args.reference)
+    ns = argparse.Namespace(
+        config=args.config,
+        patient=args.patient,
+        pathology=args.pathology,
+        controller="none",
+        duration=args.duration,
+        cadence=args.cadence,
+        seed=args.seed,
+        inject=args.inject,
+        reference=args.reference,
+    )
     return scenario_from_args(ns)
 
 
@@ -104,8 +135,15 @@ def run(args: argparse.Namespace) -> int:
     can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
     check_priority(args.realtime_priority, "--realtime-priority")
     pathology = None if scenario.pathology == "none" else f"{scenario.pathology}:{scenario.severity:g}"
-    patient = PatientSim(scenario.subject, pathology, cadence=scenario.cadence_at(0.0), seed=scenario.seed,
-                         physics_dt=0.001, strength=scenario.strength, policy=scenario.policy)
+    patient = PatientSim(
+        scenario.subject,
+        pathology,
+        cadence=scenario.cadence_at(0.0),
+        seed=scenario.seed,
+        physics_dt=0.001,
+        strength=scenario.strength,
+        policy=scenario.policy,
+    )
     bus = open_bus(cfg_bus)
     runqueue = _RunQueueClock()
     dt = 0.001
@@ -154,10 +192,17 @@ def run(args: argparse.Namespace) -> int:
                 wd = d.faults & FAULT_WATCHDOG
                 if wd and not last_faults[j] and d.last_valid is not None:
                     latencies.append(1e3 * (t - d.last_valid))
-                    trips.append({"joint": d.node.joint, "t": t0 + t, "latency_ms": round(latencies[-1], 3),
-                                  "late_ms": round(1e3 * late, 3), "gap_ms": round(1e3 * (t - prev_check[0]), 3),
-                                  "gap_cpu_ms": round(1e3 * (cpu - prev_check[1]), 3),
-                                  "runqueue_ms": round(1e3 * (rq - rq_at_valid[j]), 3)})
+                    trips.append(
+                        {
+                            "joint": d.node.joint,
+                            "t": t0 + t,
+                            "latency_ms": round(latencies[-1], 3),
+                            "late_ms": round(1e3 * late, 3),
+                            "gap_ms": round(1e3 * (t - prev_check[0]), 3),
+                            "gap_cpu_ms": round(1e3 * (cpu - prev_check[1]), 3),
+                            "runqueue_ms": round(1e3 * (rq - rq_at_valid[j]), 3),
+                        }
+                    )
                 last_faults[j] = wd
             prev_check[0], prev_check[1] = t, cpu
 
@@ -219,8 +264,12 @@ def run(args: argparse.Namespace) -> int:
             if args.stop_on_estop and any(d.faults & FAULT_ESTOP for d in nodes):
                 loop.stop("estop")
 
-        print(f"exoctrl patient: running {scenario.subject} at {cadence[0]:g} steps/min on {cfg_bus.get('interface')}"
-              f":{cfg_bus.get('channel', '')}", file=sys.stderr, flush=True)
+        print(
+            f"exoctrl patient: running {scenario.subject} at {cadence[0]:g} steps/min on {cfg_bus.get('interface')}"
+            f":{cfg_bus.get('channel', '')}",
+            file=sys.stderr,
+            flush=True,
+        )
         gc.collect()
         gc.freeze()  # the model, tables and trace are never scanned again: no long collector pauses
         wall0 = t0 = clock()
@@ -255,8 +304,9 @@ def run(args: argparse.Namespace) -> int:
         "period_p99_ms": round(loop_stats.period_p99_us / 1e3, 4),
         "stopped_by": loop_stats.stopped_by,
         "bus_error": bus_error[0] if bus_error else None,
-        "drives": {j: {"safe": status[j]["safe"], "faults": status[j]["faults"], "counters": counters[j]}
-                   for j in JOINTS},
+        "drives": {
+            j: {"safe": status[j]["safe"], "faults": status[j]["faults"], "counters": counters[j]} for j in JOINTS
+        },
         "footswitch_frames": feet.sent,
         "injected": stats,
         "summary": summary,
@@ -264,10 +314,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, default=lambda o: None if isinstance(o, float) and not math.isfinite(o) else str(o)))
     else:
-        print(f"exoctrl patient: {result['ticks']} ticks ({result['stopped_by']}), {result['commands_received']} "
-              f"commands accepted, {result['frames_rejected']} rejected, {result['watchdog_events']} watchdog events "
-              f"(max latency {result['watchdog_latency_ms']} ms), lag p99 {result['lag_p99_ms']} ms; gps_normative "
-              f"{summary.get('gps_normative')}, cadence {summary.get('cadence')}")
+        print(
+            f"exoctrl patient: {result['ticks']} ticks ({result['stopped_by']}), {result['commands_received']} "
+            f"commands accepted, {result['frames_rejected']} rejected, {result['watchdog_events']} watchdog events "
+            f"(max latency {result['watchdog_latency_ms']} ms), lag p99 {result['lag_p99_ms']} ms; gps_normative "
+            f"{summary.get('gps_normative')}, cadence {summary.get('cadence')}"
+        )
     sys.stdout.flush()
     return 0
 
@@ -280,10 +332,17 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
     from sim.outcomes import left_leg_rows, stride_table, summarise
     from sim.rehab import SETTLE
 
-    result = RunResult(scenario=scenario, controller="hil", trace=trace, controller_stats={},
-                       host_status={"counters": {"rejected": 0}}, drive_status=status, bus_faults={},
-                       watchdog={"max_latency_ms": max(latencies) if latencies else None, "silences": 0, "safe": 0},
-                       wall_seconds=wall)
+    result = RunResult(
+        scenario=scenario,
+        controller="hil",
+        trace=trace,
+        controller_stats={},
+        host_status={"counters": {"rejected": 0}},
+        drive_status=status,
+        bus_faults={},
+        watchdog={"max_latency_ms": max(latencies) if latencies else None, "silences": 0, "safe": 0},
+        wall_seconds=wall,
+    )
     own = None
     if args.gps_own:
         from sim.healthy import healthy_mean_curves
@@ -295,8 +354,13 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
 
         cal = dataclasses.replace(trace, n=max(0, trace.n - int(round(args.outcomes_last / 0.001)))).trimmed()
     try:
-        rows = calibrate_constraints(cal, tuple(reference.phase_boundaries), subject=scenario.subject,
-                                     settle=min(SETTLE, 1.0), segment_length_error=scenario.segment_length_error)
+        rows = calibrate_constraints(
+            cal,
+            tuple(reference.phase_boundaries),
+            subject=scenario.subject,
+            settle=min(SETTLE, 1.0),
+            segment_length_error=scenario.segment_length_error,
+        )
         strides = stride_table(result, reference, left_leg_rows(rows), own)
     except (InputError, ValueError, IndexError):
         strides = []

@@ -17,8 +17,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=1.2, help="seconds shown")
     parser.add_argument("--frames", type=int, default=8, help="frames of the PNG strip")
     parser.add_argument("--fps", type=float, default=20.0, help="frame rate of the GIF")
-    parser.add_argument("--normative-figure", default=None,
-                        help="also write hip/knee of this walk against the normative band to this PNG")
+    parser.add_argument(
+        "--normative-figure",
+        default=None,
+        help="also write hip/knee of this walk against the normative band to this PNG",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,8 +35,9 @@ def run(args: argparse.Namespace) -> int:
         walk = record_walk(args.subject, args.pathology, args.cadence, 20.0)
         print(plot_against_normative([walk], default_normative_path(), args.normative_figure))
     try:
-        path = render_walk(args.output, args.subject, args.pathology, args.cadence, args.duration, args.frames,
-                           args.fps)
+        path = render_walk(
+            args.output, args.subject, args.pathology, args.cadence, args.duration, args.frames, args.fps
+        )
     except RenderUnavailable as exc:
         print(f"exoctrl render: skipped: {exc}", file=sys.stderr)
         return 0

@@ -11,11 +11,19 @@ HELP = "Replay a CAN log (.asc/.blf): decode every frame, re-run the checks, pri
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", help="CAN log written by exoctrl (python-can .asc or .blf)")
     parser.add_argument("--config", help="TOML file with a [can] table (node ids, protocols); default: built-in")
-    parser.add_argument("--watchdog-timeout", type=float, default=0.010, metavar="S",
-                        help="the drives' watchdog timeout for the offline watchdog audit (default 0.010 s)")
-    parser.add_argument("--controller", choices=("none", "nullspace", "template", "path"),
-                        help="also re-run this controller on the logged feedback (phase from the hip phase "
-                             "portrait: the log has no foot switches)")
+    parser.add_argument(
+        "--watchdog-timeout",
+        type=float,
+        default=0.010,
+        metavar="S",
+        help="the drives' watchdog timeout for the offline watchdog audit (default 0.010 s)",
+    )
+    parser.add_argument(
+        "--controller",
+        choices=("none", "nullspace", "template", "path"),
+        help="also re-run this controller on the logged feedback (phase from the hip phase "
+        "portrait: the log has no foot switches)",
+    )
     parser.add_argument("--reference", default="default", help="reference policy for --controller nullspace")
     parser.add_argument("--metrics", help="metrics.json of the simulate run: the patient's constraints and gains")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -48,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(summary, indent=2, default=str) if args.json else format_summary(summary))
     if rerun is not None and not args.json:
         c = summary["controller"]
-        print(f"controller {args.controller} re-run on {c['ticks']} ticks: set-point RMS difference to the log "
-              f"{c['setpoint_rms_difference']:.4f} rad/s, correction RMS {c['correction_rms']:.4f} rad/s")
+        print(
+            f"controller {args.controller} re-run on {c['ticks']} ticks: set-point RMS difference to the log "
+            f"{c['setpoint_rms_difference']:.4f} rad/s, correction RMS {c['correction_rms']:.4f} rad/s"
+        )
     return 0
 
 
@@ -78,6 +88,11 @@ def _controller_replay(args: argparse.Namespace):
     elif args.controller == "nullspace":
         raise InputError("--controller nullspace needs --metrics (the patient's calibrated constraints)")
     estimator = PhasePortraitEstimator.from_template(healthy_template()[:, 0], boundaries=reference.phase_boundaries)
-    controller = build_controller(args.controller, AssistConfig.from_mapping(gains), reference=reference,
-                                  constraints=constraints, estimator=estimator)
+    controller = build_controller(
+        args.controller,
+        AssistConfig.from_mapping(gains),
+        reference=reference,
+        constraints=constraints,
+        estimator=estimator,
+    )
     return ControllerReplay(controller)

@@ -6,8 +6,10 @@ import argparse
 import json
 from pathlib import Path
 
-HELP = ("Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9), "
-        "Movement Analysis Profiles and curves on the normative band")
+HELP = (
+    "Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9), "
+    "Movement Analysis Profiles and curves on the normative band"
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

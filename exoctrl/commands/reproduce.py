@@ -11,13 +11,23 @@ HELP = "Reproduce the paper's experiment on the simulated cohort (Fig. 8, Fig. 9
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("-o", "--output", default="exoctrl-reproduce",
-                        help="folder for the cohort CSVs, reference.exo, figures and reproduce.json")
-    parser.add_argument("--quick", action="store_true",
-                        help="small version: S1-S3 train, S6 held out, 1 trial of 10 s per cadence, 8 s walks")
-    parser.add_argument("--closed-loop", metavar="SCENARIO",
-                        help="scenario TOML for the closed-loop table (patient, cadence, duration, nullspace "
-                             "gains; e.g. the recommended.toml of `exoctrl tune`); default S6 ankle mass, 15 s")
+    parser.add_argument(
+        "-o",
+        "--output",
+        default="exoctrl-reproduce",
+        help="folder for the cohort CSVs, reference.exo, figures and reproduce.json",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="small version: S1-S3 train, S6 held out, 1 trial of 10 s per cadence, 8 s walks",
+    )
+    parser.add_argument(
+        "--closed-loop",
+        metavar="SCENARIO",
+        help="scenario TOML for the closed-loop table (patient, cadence, duration, nullspace "
+        "gains; e.g. the recommended.toml of `exoctrl tune`); default S6 ankle mass, 15 s",
+    )
     parser.add_argument("--processes", type=int, default=2, help="worker processes (cohort, closed loop)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 

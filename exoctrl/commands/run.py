@@ -16,30 +16,46 @@ CLEAN_STOPS = ("duration", "SIGINT", "SIGTERM")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--bus", help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, "
-                        "pcan:PCAN_USBBUS1, "
-                        "remote:ws://127.0.0.1:54701/, ...; the channel is everything after the first colon), "
-                        "or a [bus] table in --config")
+    parser.add_argument(
+        "--bus",
+        help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, "
+        "pcan:PCAN_USBBUS1, "
+        "remote:ws://127.0.0.1:54701/, ...; the channel is everything after the first colon), "
+        "or a [bus] table in --config",
+    )
     parser.add_argument("--config", help="scenario TOML file: its [controller] section (kind and gains) and [bus]")
     parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
     parser.add_argument("--controller", help="nullspace, path, template or none")
     parser.add_argument("--patient", help="subject S1..S7: the nominal leg model for the calibration")
     parser.add_argument("--cadence", type=float, help="steps/min (the template controller's timing)")
     parser.add_argument("--duration", type=float, help="seconds (default: until SIGINT / SIGTERM)")
-    parser.add_argument("--calibration", type=float, metavar="S",
-                        help="seconds of unassisted walk first, to calibrate the patient's N_k (nullspace)")
+    parser.add_argument(
+        "--calibration",
+        type=float,
+        metavar="S",
+        help="seconds of unassisted walk first, to calibrate the patient's N_k (nullspace)",
+    )
     parser.add_argument("--calibration-file", help="load a saved calibration instead of walking for it")
-    parser.add_argument("--save-calibration", default="exoctrl-calibration.json",
-                        help="where a new calibration is saved (default: %(default)s)")
+    parser.add_argument(
+        "--save-calibration",
+        default="exoctrl-calibration.json",
+        help="where a new calibration is saved (default: %(default)s)",
+    )
     parser.add_argument("--log", help="CAN log of every frame (.asc or .blf)")
     parser.add_argument("--dbc", help="CAN database (default: robots/hipknee_exo/exoctrl.dbc)")
     parser.add_argument("--no-fd", action="store_true", help="classical CAN frames instead of CAN FD")
     parser.add_argument("--wait", type=float, default=10.0, help="seconds to wait for every drive's heartbeat")
-    parser.add_argument("--stale-stop", type=float, default=0.5,
-                        help="stop when any drive's feedback is older than this (s)")
+    parser.add_argument(
+        "--stale-stop", type=float, default=0.5, help="stop when any drive's feedback is older than this (s)"
+    )
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each tick")
-    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
-                        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no",
+    )
     parser.add_argument("--quiet", action="store_true", help="no status line")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object at exit")
 
@@ -47,8 +63,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _scenario(args: argparse.Namespace):
     from exoctrl.commands.simulate import scenario_from_args
 
-    ns = argparse.Namespace(config=args.config, patient=args.patient, pathology=None, controller=args.controller,
-                            duration=None, cadence=args.cadence, seed=None, inject=[], reference=args.reference)
+    ns = argparse.Namespace(
+        config=args.config,
+        patient=args.patient,
+        pathology=None,
+        controller=args.controller,
+        duration=None,
+        cadence=args.cadence,
+        seed=None,
+        inject=[],
+        reference=args.reference,
+    )
     return scenario_from_args(ns)
 
 
@@ -144,14 +169,31 @@ def run(args: argparse.Namespace) -> int:
         for key in ("time", "q", "qd", "phase_est", "phase_valid", "faults"):
             getattr(tr, key)[:] = rec[key]
         tr.n = n
-        rows = calibrate_constraints(tr, boundaries, subject=scenario.subject, settle=min(SETTLE, walk / 2),
-                                     segment_length_error=scenario.segment_length_error)
+        rows = calibrate_constraints(
+            tr,
+            boundaries,
+            subject=scenario.subject,
+            settle=min(SETTLE, walk / 2),
+            segment_length_error=scenario.segment_length_error,
+        )
         path = Path(args.save_calibration)
-        atomic_write(path, json.dumps({"format": CALIBRATION_FORMAT, "subject": scenario.subject,
-                                       "reference": str(scenario.reference), "reference_sha256": digest,
-                                       "boundaries": list(boundaries), "method": "kinematic", "walk_s": walk,
-                                       "rows": rows.rows_.tolist(),
-                                       "leg_chains": [c.as_dict() for c in rows.chains]}, indent=2))
+        atomic_write(
+            path,
+            json.dumps(
+                {
+                    "format": CALIBRATION_FORMAT,
+                    "subject": scenario.subject,
+                    "reference": str(scenario.reference),
+                    "reference_sha256": digest,
+                    "boundaries": list(boundaries),
+                    "method": "kinematic",
+                    "walk_s": walk,
+                    "rows": rows.rows_.tolist(),
+                    "leg_chains": [c.as_dict() for c in rows.chains],
+                },
+                indent=2,
+            ),
+        )
         saved["path"] = str(path)
         return make(kind, rows)
 
@@ -159,9 +201,16 @@ def run(args: argparse.Namespace) -> int:
     log = None
     try:
         log = BusLog(cfg_bus, args.log) if args.log else None
-        host = DeviceHost(bus, can_cfg, messages, spin=args.spin, priority=args.realtime_priority,
-                          stale_stop=args.stale_stop, log=log,
-                          status=None if args.quiet else sys.stderr)
+        host = DeviceHost(
+            bus,
+            can_cfg,
+            messages,
+            spin=args.spin,
+            priority=args.realtime_priority,
+            stale_stop=args.stale_stop,
+            log=log,
+            status=None if args.quiet else sys.stderr,
+        )
         waited = host.wait_for_drives(args.wait)
         summary = host.run(first, duration=args.duration, calibration=(walk, calibrate) if walk else None)
         summary["waited_for_drives_s"] = round(waited, 3)
@@ -174,14 +223,19 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, default=str))
     else:
-        print(f"exoctrl run: {summary['ticks']} ticks ({summary['stopped_by']}), {summary['overruns']} overruns, "
-              f"period p50 {summary['period_p50_ms']} ms p99 {summary['period_p99_ms']} ms max "
-              f"{summary['period_max_ms']} ms, watchdog events {summary['watchdog_events']}, "
-              f"faults {summary['faults']}")
+        print(
+            f"exoctrl run: {summary['ticks']} ticks ({summary['stopped_by']}), {summary['overruns']} overruns, "
+            f"period p50 {summary['period_p50_ms']} ms p99 {summary['period_p99_ms']} ms max "
+            f"{summary['period_max_ms']} ms, watchdog events {summary['watchdog_events']}, "
+            f"faults {summary['faults']}"
+        )
     sys.stdout.flush()
     if summary["stopped_by"] not in CLEAN_STOPS:
-        print(f"exoctrl run: stopped by {summary['stopped_by']}"
-              + (f": {summary['calibration_error']}" if summary.get("calibration_error") else "")
-              + (f": {summary['bus_error']}" if summary.get("bus_error") else ""), file=sys.stderr)
+        print(
+            f"exoctrl run: stopped by {summary['stopped_by']}"
+            + (f": {summary['calibration_error']}" if summary.get("calibration_error") else "")
+            + (f": {summary['bus_error']}" if summary.get("bus_error") else ""),
+            file=sys.stderr,
+        )
         return 1
     return 0

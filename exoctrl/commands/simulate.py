@@ -19,18 +19,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="seconds per walk")
     parser.add_argument("--cadence", type=float, help="steps/min")
     parser.add_argument("--seed", type=int)
-    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
-                        help="bus-silence@T[:DURATION], drop:PROB, late:MS, garbage:FRAMES_PER_S, sensor-nan@T, "
-                             "stuck-sensor@T (repeatable)")
+    parser.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="FAULT",
+        help="bus-silence@T[:DURATION], drop:PROB, late:MS, garbage:FRAMES_PER_S, sensor-nan@T, "
+        "stuck-sensor@T (repeatable)",
+    )
     parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
-    parser.add_argument("--sessions", type=int, help="rehab over N sessions with patient adaptation (neural "
-                        "impairments: stiff-knee, weakness, spasticity)")
+    parser.add_argument(
+        "--sessions",
+        type=int,
+        help="rehab over N sessions with patient adaptation (neural impairments: stiff-knee, weakness, spasticity)",
+    )
     parser.add_argument("--learning-rate", type=float, default=0.5, help="patient adaptation per session (0..1)")
     parser.add_argument("--forgetting", type=float, default=0.1, help="pull back to the initial impairment (0..1)")
-    parser.add_argument("--calibration", choices=("kinematic", "algorithm2", "simulator-model"), default="kinematic",
-                        help="how the patient's per-phase constraints are estimated from the unassisted walk "
-                             "(kinematic: the nominal leg model; simulator-model: the simulator's exact one, "
-                             "for comparison only)")
+    parser.add_argument(
+        "--calibration",
+        choices=("kinematic", "algorithm2", "simulator-model"),
+        default="kinematic",
+        help="how the patient's per-phase constraints are estimated from the unassisted walk "
+        "(kinematic: the nominal leg model; simulator-model: the simulator's exact one, "
+        "for comparison only)",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -75,13 +87,25 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     reference = load_reference(scenario.reference)
     if args.sessions is not None:
-        result = run_sessions(scenario, reference, args.sessions, learning_rate=args.learning_rate,
-                              forgetting=args.forgetting, out_dir=args.output, calibration=args.calibration,
-                              progress=progress_reporter(quiet=args.json))
+        result = run_sessions(
+            scenario,
+            reference,
+            args.sessions,
+            learning_rate=args.learning_rate,
+            forgetting=args.forgetting,
+            out_dir=args.output,
+            calibration=args.calibration,
+            progress=progress_reporter(quiet=args.json),
+        )
         print(json.dumps(result, default=str) if args.json else format_sessions(result))
         return 130 if result["interrupted"] else 0
-    report = run_rehab(scenario, reference, out_dir=args.output, calibration=args.calibration,
-                       progress=progress_reporter(quiet=args.json))
+    report = run_rehab(
+        scenario,
+        reference,
+        out_dir=args.output,
+        calibration=args.calibration,
+        progress=progress_reporter(quiet=args.json),
+    )
     if args.json:
         print(json.dumps(report, default=str))
     else:
@@ -95,12 +119,18 @@ def run(args: argparse.Namespace) -> int:
 def format_report(report: dict) -> str:
     """The comparison table: unassisted vs assisted, with changes."""
     un, a, ch = report["unassisted"], report["summary"], report["changes"]
-    rows = [("GPS own (deg)", "gps_own", "{:.2f}", "%"), ("GPS normative (deg)", "gps_normative", "{:.2f}", "%"),
-            ("APD vs reference", "apd", "{:.4f}", "%"), ("cadence (steps/min)", "cadence", "{:.1f}", "%"),
-            ("step length (m)", "step_length", "{:.3f}", "%"), ("hip ROM (deg)", "hip_rom", "{:.1f}", "%"),
-            ("knee ROM (deg)", "knee_rom", "{:.1f}", "%"), ("swing touch-downs", "swing_touchdowns", "{:d}", ""),
-            ("step length SI (%)", "step_length_symmetry", "{:+.1f}", " pt"),
-            ("swing time SI (%)", "swing_time_symmetry", "{:+.1f}", " pt")]
+    rows = [
+        ("GPS own (deg)", "gps_own", "{:.2f}", "%"),
+        ("GPS normative (deg)", "gps_normative", "{:.2f}", "%"),
+        ("APD vs reference", "apd", "{:.4f}", "%"),
+        ("cadence (steps/min)", "cadence", "{:.1f}", "%"),
+        ("step length (m)", "step_length", "{:.3f}", "%"),
+        ("hip ROM (deg)", "hip_rom", "{:.1f}", "%"),
+        ("knee ROM (deg)", "knee_rom", "{:.1f}", "%"),
+        ("swing touch-downs", "swing_touchdowns", "{:d}", ""),
+        ("step length SI (%)", "step_length_symmetry", "{:+.1f}", " pt"),
+        ("swing time SI (%)", "swing_time_symmetry", "{:+.1f}", " pt"),
+    ]
     lines = [f"{'':22} {'unassisted':>11} {a['controller']:>11} {'change':>8}"]
     show = lambda fmt, v: "-" if v is None else fmt.format(v)  # noqa: E731
     for label, key, fmt, unit in rows:
@@ -112,26 +142,33 @@ def format_report(report: dict) -> str:
     if by_joint:
         lines.append(f"{'  per joint (N m)':22} " + " ".join(f"{j} {v:.2f}" for j, v in by_joint.items()))
     lines.append(f"{'exo torque peak (N m)':22} {un['torque_peak']:>11.2f} {a['torque_peak']:>11.2f}")
-    lines.append(f"{'torque saturation':22} {un.get('torque_saturation', 0):>11.2%} "
-                 f"{a.get('torque_saturation', 0):>11.2%}")
-    lines.append(f"limit hits {a['limit_hits']} {a['limit_hits_by_kind']} (before clamping; worst drive torque demand "
-                 f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']}, "
-                 "watchdog events "
-                 f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
-                 f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "
-                 f"real-time factor {a['realtime_factor']:.1f}x")
+    lines.append(
+        f"{'torque saturation':22} {un.get('torque_saturation', 0):>11.2%} {a.get('torque_saturation', 0):>11.2%}"
+    )
+    lines.append(
+        f"limit hits {a['limit_hits']} {a['limit_hits_by_kind']} (before clamping; worst drive torque demand "
+        f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']}, "
+        "watchdog events "
+        f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
+        f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "
+        f"real-time factor {a['realtime_factor']:.1f}x"
+    )
     for name, path in sorted(report["outputs"].items()):
         lines.append(f"{name}: {path}")
     return "\n".join(lines)
 
 
 def format_sessions(result: dict) -> str:
-    lines = [f"{'session':>7} {'severity':>8} {'GPS own unassisted':>19} {'GPS own assisted':>17} "
-             f"{'APD unassisted':>15} {'APD assisted':>13} {'torque RMS':>11}"]
+    lines = [
+        f"{'session':>7} {'severity':>8} {'GPS own unassisted':>19} {'GPS own assisted':>17} "
+        f"{'APD unassisted':>15} {'APD assisted':>13} {'torque RMS':>11}"
+    ]
     f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
     for r in result["sessions"]:
-        lines.append(f"{r['session']:>7} {r['severity']:>8.3f} {f(r['gps_own_unassisted'], '{:.2f}'):>19} "
-                     f"{f(r['gps_own_assisted'], '{:.2f}'):>17} {r['apd_unassisted']:>15.4f} "
-                     f"{r['apd_assisted']:>13.4f} "
-                     f"{r['torque_rms']:>11.2f}")
+        lines.append(
+            f"{r['session']:>7} {r['severity']:>8.3f} {f(r['gps_own_unassisted'], '{:.2f}'):>19} "
+            f"{f(r['gps_own_assisted'], '{:.2f}'):>17} {r['apd_unassisted']:>15.4f} "
+            f"{r['apd_assisted']:>13.4f} "
+            f"{r['torque_rms']:>11.2f}"
+        )
     return "\n".join(lines)

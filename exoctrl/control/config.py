@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
 
 from exoctrl.errors import InputError
 
@@ -79,8 +80,10 @@ class AssistConfig:
                 raise bad(key, "must be a number >= 0")
         for key in ("weights", "gain", "deadband"):
             v = getattr(self, key)
-            if v is not None and not (isinstance(v, tuple) and all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            if v is not None and not (
+                isinstance(v, tuple)
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+            ):
                 raise bad(key, "must be a list of numbers")
         if not 0 <= self.boundary_fade < 0.5:
             raise bad("boundary_fade", "must be in [0, 0.5) (fraction of the cycle)")
@@ -98,15 +101,23 @@ class AssistConfig:
             raise bad("deadband", "needs values >= 0 (rad/s)")
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> "AssistConfig":
+    def from_mapping(cls, values: Mapping[str, Any]) -> AssistConfig:
         """From a mapping (e.g. a scenario file's table); unknown keys are an error naming the key."""
         known = {f.name for f in fields(cls)}
         for key in values:
             if key not in known:
                 raise InputError(f"assist config: unknown key {key!r} (known: {', '.join(sorted(known))})")
         per_phase = {"weights", "gain", "deadband"}  # a single number means the same for every phase / joint
-        kw = {k: (tuple(v) if isinstance(v, list) else (v,) if k in per_phase and isinstance(v, (int, float))
-                  and not isinstance(v, bool) else v) for k, v in values.items()}
+        kw = {
+            k: (
+                tuple(v)
+                if isinstance(v, list)
+                else (v,)
+                if k in per_phase and isinstance(v, (int, float)) and not isinstance(v, bool)
+                else v
+            )
+            for k, v in values.items()
+        }
         return cls(**kw)
 
     def per_phase(self, values: tuple[float, ...], n_phases: int, key: str) -> list[float]:

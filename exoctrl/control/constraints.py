@@ -1,7 +1,8 @@
 """The patient's task constraint per phase, as one row a (A_k in R^{1x2}) per leg, behind one interface.
 
 ``ConstraintModel.rows(k_left, k_right, q, out)`` fills ``out`` (4 floats: left a0, a1, right a0, a1) with
-the unit rows of the left and right leg for their current phases (a zero row: no constraint). N_k = I - a^T a is the phase's nullspace
+the unit rows of the left and right leg for their current phases (a zero row: no constraint). N_k = I - a^T a is
+the phase's nullspace
 projection (Eq. 2).
 
 - ``PhaseConstraints``: constant rows per (leg, phase). The DEFAULT in use: estimated from a short
@@ -16,14 +17,13 @@ projection (Eq. 2).
 from __future__ import annotations
 
 import math
-from typing import Callable, Protocol, Sequence
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import numpy as np
 
 from exoctrl.control.phase import DEFAULT_BOUNDARIES, phase_index
 from exoctrl.kinematics import FOOT_AXES  # per phase: 0 = ankle horizontal x, 1 = vertical z
-
-
 
 
 class ConstraintModel(Protocol):
@@ -63,21 +63,22 @@ class PhaseConstraints:
         self._flat = [[(float(r[0]), float(r[1])) for r in leg] for leg in self.rows_]
 
     @classmethod
-    def from_angles(cls, theta: Sequence[float] | np.ndarray) -> "PhaseConstraints":
+    def from_angles(cls, theta: Sequence[float] | np.ndarray) -> PhaseConstraints:
         """a_k = [cos theta_k, sin theta_k] (rad); theta (K,) for both legs or (2, K)."""
         th = np.asarray(theta, dtype=float)
         return cls(np.stack([np.cos(th), np.sin(th)], axis=-1))
 
     @classmethod
-    def from_projections(cls, N: np.ndarray) -> "PhaseConstraints":
+    def from_projections(cls, N: np.ndarray) -> PhaseConstraints:
         """From projection matrices N_k: (K, 2, 2) for both legs or (2, K, 2, 2)."""
         N = np.asarray(N, dtype=float)
         flat = N.reshape(-1, 2, 2)
         return cls(np.array([row_from_projection(n) for n in flat]).reshape(N.shape[:-1]))
 
     @staticmethod
-    def calibrate_leg(x: np.ndarray, u: np.ndarray, k: np.ndarray, n_phases: int, min_samples: int = 20,
-                      **component_kwargs) -> np.ndarray:
+    def calibrate_leg(
+        x: np.ndarray, u: np.ndarray, k: np.ndarray, n_phases: int, min_samples: int = 20, **component_kwargs
+    ) -> np.ndarray:
         """Rows (K, 2) of one leg from its calibration samples: states ``x`` (n, 2), actions ``u`` (n, 2),
         phase index ``k`` (n,). Per phase: u_ns by Eq. 5 (``exoctrl.learning.NullspaceComponent``), then
         N_hat by Eq. 8 (``exoctrl.learning.estimate_projection``, p = 1) and its constraint row."""
@@ -104,7 +105,7 @@ class PhaseConstraints:
         boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
         min_samples: int = 20,
         **component_kwargs,
-    ) -> "PhaseConstraints":
+    ) -> PhaseConstraints:
         """Algorithm 2 steps 3-4 on a calibration walk of the patient in the device, both legs (see
         ``calibrate_leg``). ``q``/``qd`` (n, 4) in JOINTS order, ``fraction`` (n,) the left leg's cycle
         fraction (e.g. from the event estimator); the right leg's phases are half a cycle later."""
@@ -127,7 +128,7 @@ class PhaseConstraints:
         boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
         axes: Sequence[int] = FOOT_AXES,
         min_samples: int = 20,
-    ) -> "PhaseConstraints":
+    ) -> PhaseConstraints:
         """Known tasks, constant rows: per leg and phase k the mean unit row d(ankle axes[k]) / d(hip, knee)
         of ``dynamics.feet(q)`` (an ``exoctrl.dynamics.Dynamics`` of the patient's legs) over the walk's
         samples in phase k; ``q`` (n, 4) JOINTS order, ``fraction`` (n,) the left leg's cycle fraction."""
@@ -150,7 +151,7 @@ class PhaseConstraints:
         boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
         axes: Sequence[int] = FOOT_AXES,
         min_samples: int = 20,
-    ) -> "PhaseConstraints":
+    ) -> PhaseConstraints:
         """Known tasks, constant rows, from the device's own planar model of the legs: per leg and phase k
         the normalised mean unit row d(ankle axes[k]) / d(hip, knee) of ``chain`` (an
         ``exoctrl.kinematics.LegChain``, e.g. from the subject's measured leg length and a table's segment
@@ -174,8 +175,9 @@ class PhaseConstraints:
         out[0], out[1], out[2], out[3] = a[0], a[1], b[0], b[1]
 
 
-def _walk_phases(q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float], min_samples: int
-                 ) -> tuple[np.ndarray, list[np.ndarray]]:
+def _walk_phases(
+    q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float], min_samples: int
+) -> tuple[np.ndarray, list[np.ndarray]]:
     """A calibration walk's joint angles (n, 4) and each leg's phase index per sample (the right leg half a
     cycle after the left), with at least ``min_samples`` samples in every (leg, phase)."""
     q, fraction = np.asarray(q, float), np.asarray(fraction, float)
@@ -214,8 +216,15 @@ class LegChainConstraints:
         self.rows_ = np.zeros((2, self.n_phases, 2))
 
     @classmethod
-    def from_walk(cls, chain, q: np.ndarray, fraction: np.ndarray, boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
-                  axes: Sequence[int] = FOOT_AXES, min_samples: int = 20) -> "LegChainConstraints":
+    def from_walk(
+        cls,
+        chain,
+        q: np.ndarray,
+        fraction: np.ndarray,
+        boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
+        axes: Sequence[int] = FOOT_AXES,
+        min_samples: int = 20,
+    ) -> LegChainConstraints:
         """The model with ``rows_`` set to the phase-mean rows over a walk (``PhaseConstraints.from_leg_chain``)."""
         model = cls(chain, axes)
         model.rows_ = PhaseConstraints.from_leg_chain(chain, q, fraction, boundaries, axes, min_samples).rows_
@@ -246,8 +255,6 @@ class CallableConstraints:
     def rows(self, k_left: int, k_right: int, q: np.ndarray, out: list[float]) -> None:
         r = _unit_rows(np.array([self.row_fn(0, k_left, q), self.row_fn(1, k_right, q)], dtype=float))
         out[:] = r.ravel().tolist()
-
-
 
 
 def foot_constraints(dynamics, axes: Sequence[int] = FOOT_AXES) -> CallableConstraints:

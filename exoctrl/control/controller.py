@@ -96,14 +96,17 @@ class Controller:
         self.q_min, self.q_max = lim["position_min"], lim["position_max"]
         self.v_max, self.tau_max = lim["velocity_max"], lim["torque_max"]
         if np.any(cfg.safe_damping * self.v_max > self.tau_max):
-            raise InputError(f"assist config: safe_damping = {cfg.safe_damping} N m s/rad times a joint's velocity_max "
-                             "exceeds its torque_max: the safe state could exceed the torque limit")
+            raise InputError(
+                f"assist config: safe_damping = {cfg.safe_damping} N m s/rad times a joint's velocity_max "
+                "exceeds its torque_max: the safe state could exceed the torque limit"
+            )
         self.qp = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver=cfg.solver)
         self.boundaries = tuple(estimator.boundaries)
         wanted = getattr(correction, "phase_boundaries", None)
         if wanted is not None and tuple(wanted) != self.boundaries:
-            raise InputError(f"phase estimator boundaries {self.boundaries} differ from the correction's "
-                             f"{tuple(wanted)}")
+            raise InputError(
+                f"phase estimator boundaries {self.boundaries} differ from the correction's {tuple(wanted)}"
+            )
         # the hot path works on Python floats: 4-element numpy operations cost more than they save
         inv_dt = 1.0 / cfg.dt
         self._inv_dt = inv_dt

@@ -3,7 +3,8 @@ baselines it is compared with in the closed loop.
 
 ``target(sensors, phase, k_left, k_right, out, rows, err) -> bool`` writes (into lists, for speed) the
 target correction t (rad/s, 4 joints) that the QP tracks, the constraint rows (4: left a0, a1, right a0, a1;
-zero rows = no equality) and a per-leg error norm (2; rad/s or rad) for diagnostics; False means no correction this tick (the QP is skipped, delta_u = 0).
+zero rows = no equality) and a per-leg error norm (2; rad/s or rad) for diagnostics; False means no correction this
+tick (the QP is skipped, delta_u = 0).
 ``needs_phase``: whether the controller must have a valid phase estimate.
 
 - ``NullspaceCorrection``: e = N_k (pi_ref(x) - u) per leg, soft deadband, gain K_k (optionally adapted,
@@ -33,8 +34,14 @@ class Correction(Protocol):
     needs_phase: bool
 
     def target(
-        self, sensors: Sensors, phase: PhaseEstimate, k_left: int, k_right: int, out: list[float],
-        rows: list[float], err: list[float],
+        self,
+        sensors: Sensors,
+        phase: PhaseEstimate,
+        k_left: int,
+        k_right: int,
+        out: list[float],
+        rows: list[float],
+        err: list[float],
     ) -> bool: ...
 
     def reset(self) -> None: ...
@@ -109,6 +116,7 @@ class NullspaceCorrection:
 
     def reset(self) -> None:
         self.alpha = [1.0, 1.0]
+
     def target(self, sensors, phase, k_left, k_right, out, rows, err) -> bool:
         q, qd = sensors.q, sensors.qd
         self.constraints.rows(k_left, k_right, q, rows)
@@ -131,7 +139,9 @@ class NullspaceCorrection:
             norm = math.sqrt(e0 * e0 + e1 * e1)
             err[leg] = norm
             band = self.band
-            db = (band[min(int(fraction * len(band)), len(band) - 1)] if band is not None else self.deadband[k]) * scale_db
+            db = (
+                band[min(int(fraction * len(band)), len(band) - 1)] if band is not None else self.deadband[k]
+            ) * scale_db
             scale = 0.0 if norm <= db else 1.0 - db / norm
             if cfg.forgetting:
                 drive = min(norm * scale / cfg.error_ref, 1.0)
@@ -170,7 +180,9 @@ def mean_cycle(values: np.ndarray, fraction: np.ndarray, n_points: int = 100) ->
     count = np.bincount(b, minlength=n_points)
     if np.any(count == 0):
         raise ValueError(f"mean_cycle: bin {int(np.argmin(count))} of {n_points} has no sample")
-    return np.stack([np.bincount(b, weights=values[:, j], minlength=n_points) / count for j in range(values.shape[1])], axis=1)
+    return np.stack(
+        [np.bincount(b, weights=values[:, j], minlength=n_points) / count for j in range(values.shape[1])], axis=1
+    )
 
 
 def _check_template(template: np.ndarray, name: str) -> np.ndarray:
@@ -244,7 +256,9 @@ class PathTracking:
 
     needs_phase = False
 
-    def __init__(self, path: np.ndarray, stiffness: float = 5.0, tunnel: float = float(np.deg2rad(2.0)), gain: float = 1.0) -> None:
+    def __init__(
+        self, path: np.ndarray, stiffness: float = 5.0, tunnel: float = float(np.deg2rad(2.0)), gain: float = 1.0
+    ) -> None:
         self.path = _check_template(path, "path")
         self._a = self.path
         self._seg = np.roll(self.path, -1, axis=0) - self.path

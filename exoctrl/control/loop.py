@@ -83,8 +83,15 @@ class RealTimeLoop:
     ordinary processes for a CPU; it sleeps between ticks, and the kernel's real-time throttling keeps 5 % of
     each CPU for everything else even if it did not."""
 
-    def __init__(self, period: float = 0.001, offline: bool = False, spin: float = 0.0, keep: int = 1_000_000,
-                 catch_up: bool = False, priority: int = 0) -> None:
+    def __init__(
+        self,
+        period: float = 0.001,
+        offline: bool = False,
+        spin: float = 0.0,
+        keep: int = 1_000_000,
+        catch_up: bool = False,
+        priority: int = 0,
+    ) -> None:
         if not period > 0:
             raise ValueError(f"period must be positive, got {period}")
         self.priority = _valid_priority(priority)
@@ -98,8 +105,9 @@ class RealTimeLoop:
         """Ask the loop to stop after the current tick (thread- and signal-safe)."""
         self._stop = reason
 
-    def run(self, tick: Callable[[float], bool | None], n_ticks: int | None = None,
-            duration: float | None = None) -> LoopStats:
+    def run(
+        self, tick: Callable[[float], bool | None], n_ticks: int | None = None, duration: float | None = None
+    ) -> LoopStats:
         self._stop = None
         limit = math.inf if n_ticks is None else int(n_ticks)
         if duration is not None:
@@ -170,11 +178,20 @@ class RealTimeLoop:
         if n:
             w, lt = work[:n] * 1e6, late[:n] * 1e6
             stats.tick_median_us, stats.tick_p99_us, stats.tick_max_us = (
-                float(np.median(w)), float(np.percentile(w, 99)), float(w.max()))
+                float(np.median(w)),
+                float(np.percentile(w, 99)),
+                float(w.max()),
+            )
             stats.late_median_us, stats.late_p99_us, stats.late_max_us = (
-                float(np.median(lt)), float(np.percentile(lt, 99)), float(lt.max()))
+                float(np.median(lt)),
+                float(np.percentile(lt, 99)),
+                float(lt.max()),
+            )
             if not self.offline and i > 1:
-                p = period[:min(i - 1, n_keep)] * 1e6
+                p = period[: min(i - 1, n_keep)] * 1e6
                 stats.period_median_us, stats.period_p99_us, stats.period_max_us = (
-                    float(np.median(p)), float(np.percentile(p, 99)), float(p.max()))
+                    float(np.median(p)),
+                    float(np.percentile(p, 99)),
+                    float(p.max()),
+                )
         return stats

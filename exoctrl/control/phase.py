@@ -441,6 +441,9 @@ class AdaptiveOscillatorEstimator:
         est.stride_frequency = max(0.0, self._omega / TWO_PI)
         amp = abs(a[0])
         est.confidence = min(1.0, amp / (2.0 * self.min_amplitude))
-        est.valid = (t - self._t0 >= self.lock_time and self.min_stride <= period <= self.max_stride
-                     and amp >= self.min_amplitude)
+        est.valid = (
+            t - self._t0 >= self.lock_time
+            and self.min_stride <= period <= self.max_stride
+            and amp >= self.min_amplitude
+        )
         return est

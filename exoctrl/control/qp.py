@@ -24,7 +24,7 @@ Three solvers of the same problem:
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -109,14 +109,25 @@ class CorrectionQP:
         A = sp.csc_matrix((np.ones(8), np.array([0, 2, 0, 3, 1, 4, 1, 5]), np.array([0, 2, 4, 6, 8])), shape=(6, 4))
         self._osqp = osqp.OSQP()
         self._osqp.setup(
-            P, self._q, A, np.full(6, -1.0), np.full(6, 1.0), verbose=False, polishing=polish, warm_starting=True,
-            eps_abs=eps, eps_rel=eps, max_iter=max_iter, polish_refine_iter=3,
+            P,
+            self._q,
+            A,
+            np.full(6, -1.0),
+            np.full(6, 1.0),
+            verbose=False,
+            polishing=polish,
+            warm_starting=True,
+            eps_abs=eps,
+            eps_rel=eps,
+            max_iter=max_iter,
+            polish_refine_iter=3,
         )
         from osqp import SolverStatus
 
         self._ok = {int(SolverStatus.OSQP_SOLVED), int(SolverStatus.OSQP_SOLVED_INACCURATE)}
         self._infeasible = {
-            int(SolverStatus.OSQP_PRIMAL_INFEASIBLE), int(SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+            int(SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+            int(SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE),
         }
         # The extension object's calls skip the wrapper's per-call bookkeeping (about half the time of a
         # solve for this tiny problem); the public API is the fallback should a future osqp rename them.
@@ -134,8 +145,13 @@ class CorrectionQP:
         self._osqp.update(Ax=ax)
 
     def solve(
-        self, target: Sequence[float], d_prev: Sequence[float], lb: Sequence[float], ub: Sequence[float],
-        rows: Sequence[float], out: list[float],
+        self,
+        target: Sequence[float],
+        d_prev: Sequence[float],
+        lb: Sequence[float],
+        ub: Sequence[float],
+        rows: Sequence[float],
+        out: list[float],
     ) -> int:
         """Solve one tick. Arguments are sequences of 4 floats (lists in the hot path; arrays work too);
         ``rows`` = (left a0, left a1, right a0, right a1). ``out`` (list of 4) receives d (zeros unless
@@ -241,7 +257,8 @@ def casadi_reference(
     weights: Sequence[float] = (1.0, 1.0, 1.0, 1.0), lam: float = 0.01, mu: float = 0.1, plugin: str = "qpoases"
 ) -> Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray | None]:
     """The same QP written in CasADi and solved with its ``plugin`` (qpOASES: an active-set solver, exact at
-    convergence). Returns ``solve(target, d_prev, lb, ub, rows) -> d`` (rows (2, 2) or flattened) (None when the solver reports no
+    convergence). Returns ``solve(target, d_prev, lb, ub, rows) -> d`` (rows (2, 2) or flattened) (None when the
+    solver reports no
     success, e.g. infeasible)."""
     import casadi as ca
 

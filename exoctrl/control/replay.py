@@ -49,5 +49,9 @@ class ControllerReplay:
 
     def summary(self) -> dict[str, Any]:
         n = max(self.n, 1)
-        return {"ticks": self.n, "setpoint_rms_difference": math.sqrt(self.diff_sq / (n * len(JOINTS))),
-                "correction_rms": math.sqrt(self.delta_sq / (n * len(JOINTS))), "stats": self.controller.stats()}
+        return {
+            "ticks": self.n,
+            "setpoint_rms_difference": math.sqrt(self.diff_sq / (n * len(JOINTS))),
+            "correction_rms": math.sqrt(self.delta_sq / (n * len(JOINTS))),
+            "stats": self.controller.stats(),
+        }

@@ -9,9 +9,9 @@ error (% of cycle), the phase-k misclassification rate and the recovery after th
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -171,8 +171,9 @@ def recorded_signals(trial) -> GaitSignals:
             off = offs[0] if offs.size else np.inf
             contact[(t >= on) & (t < off), leg] = 1.0
     periods = np.diff(hs)[stride]
-    return GaitSignals(t=t[keep], q=q_all[keep], qd=qd_all[keep], contact=contact[keep], phase=phase,
-                       strides=stride, period=periods)
+    return GaitSignals(
+        t=t[keep], q=q_all[keep], qd=qd_all[keep], contact=contact[keep], phase=phase, strides=stride, period=periods
+    )
 
 
 def wrapped_error(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -245,8 +246,12 @@ class LimitCyclePolicy:
     ``exoctrl.learning.ReferencePolicy``; ``nullspace_spread`` (rad/s per phase) is given, not learned."""
 
     def __init__(
-        self, center: Sequence[float] = (0.3, 0.6), rho: float = 0.4, omega: float = 2 * np.pi * 0.85,
-        gain: float = 2.0, nullspace_spread: Sequence[float] | None = None,
+        self,
+        center: Sequence[float] = (0.3, 0.6),
+        rho: float = 0.4,
+        omega: float = 2 * np.pi * 0.85,
+        gain: float = 2.0,
+        nullspace_spread: Sequence[float] | None = None,
         phase_boundaries: Sequence[float] = DEFAULT_BOUNDARIES,
     ) -> None:
         self.center = np.asarray(center, dtype=float)

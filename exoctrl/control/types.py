@@ -14,6 +14,7 @@ import numpy as np
 
 N_JOINTS = 4
 
+
 class Mode(IntEnum):
     """Drive mode per joint: the codes of the command frame's ``Mode`` signal (the CAN layer sends these).
 
@@ -104,6 +105,14 @@ class Commands:
 
     def copy(self) -> Commands:
         return Commands(
-            self.mode.copy(), self.velocity.copy(), self.damping.copy(), self.torque_ff.copy(), self.faults,
-            self.delta_u.copy(), self.phase, self.k.copy(), self.error_norm.copy(), self.qp_status,
+            self.mode.copy(),
+            self.velocity.copy(),
+            self.damping.copy(),
+            self.torque_ff.copy(),
+            self.faults,
+            self.delta_u.copy(),
+            self.phase,
+            self.k.copy(),
+            self.error_norm.copy(),
+            self.qp_status,
         )

@@ -10,15 +10,29 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "GaitArrays": "dataset", "build_arrays": "dataset",
-    "GaitTrial": "model", "leg_joints": "model",
-    "LoadResult": "pipeline", "expand_paths": "pipeline", "load_trials": "pipeline",
-    "DEFAULT_PHASES": "phases", "check_boundaries": "phases", "phase_index": "phases",
-    "PreparedTrial": "preprocess", "PreprocessConfig": "preprocess", "cycle_fraction": "preprocess",
-    "detect_heel_strikes": "preprocess", "differentiate": "preprocess", "heel_strike_errors": "preprocess",
-    "lowpass": "preprocess", "prepare_trial": "preprocess",
-    "READERS": "readers", "ReadOptions": "readers", "read_c3d_events": "readers",
-    "read_events_table": "readers", "read_trials": "readers",
+    "GaitArrays": "dataset",
+    "build_arrays": "dataset",
+    "GaitTrial": "model",
+    "leg_joints": "model",
+    "LoadResult": "pipeline",
+    "expand_paths": "pipeline",
+    "load_trials": "pipeline",
+    "DEFAULT_PHASES": "phases",
+    "check_boundaries": "phases",
+    "phase_index": "phases",
+    "PreparedTrial": "preprocess",
+    "PreprocessConfig": "preprocess",
+    "cycle_fraction": "preprocess",
+    "detect_heel_strikes": "preprocess",
+    "differentiate": "preprocess",
+    "heel_strike_errors": "preprocess",
+    "lowpass": "preprocess",
+    "prepare_trial": "preprocess",
+    "READERS": "readers",
+    "ReadOptions": "readers",
+    "read_c3d_events": "readers",
+    "read_events_table": "readers",
+    "read_trials": "readers",
 }
 __all__ = sorted(_EXPORTS)
 

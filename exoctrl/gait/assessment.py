@@ -15,8 +15,15 @@ import numpy as np
 
 from exoctrl.errors import InputError
 from exoctrl.gait.dataset import GaitArrays
-from exoctrl.gait.indices import (INDEX_JOINTS, NormativeCurves, NormativeSet, cycle_curves, gait_profile_score,
-                                  mean_curve, partial_gvs)
+from exoctrl.gait.indices import (
+    INDEX_JOINTS,
+    NormativeCurves,
+    NormativeSet,
+    cycle_curves,
+    gait_profile_score,
+    mean_curve,
+    partial_gvs,
+)
 from exoctrl.progress import progress
 
 GROUP_BY = ("condition", "trial", "subject")
@@ -69,6 +76,7 @@ class GroupResult:
     details : APDResult
         Algorithm 2's full result.
     """
+
     subject: str
     condition: str | None
     apd: float
@@ -103,14 +111,25 @@ class GroupResult:
         dict
             Exactly the keys of ``exoctrl assess --json`` (no curves, mask or details).
         """
-        return {"subject": self.subject, "condition": self.condition, "apd": self.apd,
-                "apd_per_phase": self.apd_per_phase, "theta": self.theta, "baselines": self.baselines,
-                "score": self.score, "threshold": self.threshold, "gps": self.gps, "gps_shape": self.gps_shape,
-                "gvs": self.gvs,
-                "out_of_support": self.out_of_support,
-                "apd_in_support": self.apd_in_support,
-                "apd_per_side": self.apd_per_side, "constraints": self.constraints,
-                "evidence": self.evidence, "abnormal": self.abnormal}
+        return {
+            "subject": self.subject,
+            "condition": self.condition,
+            "apd": self.apd,
+            "apd_per_phase": self.apd_per_phase,
+            "theta": self.theta,
+            "baselines": self.baselines,
+            "score": self.score,
+            "threshold": self.threshold,
+            "gps": self.gps,
+            "gps_shape": self.gps_shape,
+            "gvs": self.gvs,
+            "out_of_support": self.out_of_support,
+            "apd_in_support": self.apd_in_support,
+            "apd_per_side": self.apd_per_side,
+            "constraints": self.constraints,
+            "evidence": self.evidence,
+            "abnormal": self.abnormal,
+        }
 
 
 def _label(info: dict, group_by: str) -> str | None:
@@ -232,15 +251,27 @@ def clinical_indices(curves: dict[str, np.ndarray], normative: NormativeCurves) 
             if np.isfinite(w):
                 shape.append(float(w))
     present = [v for v in gvs.values() if v is not None]
-    return ClinicalIndices(gvs, gait_profile_score(present) if present else None,
-                           gait_profile_score(shape) if shape else None,
-                           float(np.mean(coverage)) if coverage else 0.0)
+    return ClinicalIndices(
+        gvs,
+        gait_profile_score(present) if present else None,
+        gait_profile_score(shape) if shape else None,
+        float(np.mean(coverage)) if coverage else 0.0,
+    )
 
 
-def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = None, group_by: str = "condition",
-           n_basis: int | str = "auto", random_state: int = 0, quiet: bool = True, constraints: str = "kinematic",
-           normative: NormativeSet | None = None, on_error: Callable[[str], None] | None = None
-           ) -> list[GroupResult]:
+def assess(
+    arrays: GaitArrays,
+    reference: object,
+    *,
+    threshold: float | None = None,
+    group_by: str = "condition",
+    n_basis: int | str = "auto",
+    random_state: int = 0,
+    quiet: bool = True,
+    constraints: str = "kinematic",
+    normative: NormativeSet | None = None,
+    on_error: Callable[[str], None] | None = None,
+) -> list[GroupResult]:
     """Algorithm 2 and the clinical indices for each group of ``arrays``.
 
     Parameters
@@ -298,10 +329,17 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                res = approximate_policy_difference(X, U, phase, reference, return_details=True,
-                                                    n_basis=n_basis, random_state=random_state,
-                                                    constraints=constraints,
-                                                    task_rows=None if rows is None else rows[mask])
+                res = approximate_policy_difference(
+                    X,
+                    U,
+                    phase,
+                    reference,
+                    return_details=True,
+                    n_basis=n_basis,
+                    random_state=random_state,
+                    constraints=constraints,
+                    task_rows=None if rows is None else rows[mask],
+                )
             for w in caught:  # the learning core names the phase; add the group
                 warnings.warn(f"{where}: {w.message}", w.category, stacklevel=2)
         except ValueError as exc:
@@ -310,11 +348,19 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
                 raise error from None
             on_error(str(error))
             continue
-        baselines = {name: float(model.difference(X, U))  # type: ignore[attr-defined]
-                     for name, model in reference.baselines.items()}  # type: ignore[attr-defined]
+        baselines = {
+            name: float(model.difference(X, U))  # type: ignore[attr-defined]
+            for name, model in reference.baselines.items()
+        }  # type: ignore[attr-defined]
         side = arrays.side[mask]
-        per_side = {name: (float(res.sample_errors[side == i].mean() / reference.variance)  # type: ignore
-                           if np.any(side == i) else None) for i, name in ((0, "l"), (1, "r"))}
+        per_side = {
+            name: (
+                float(res.sample_errors[side == i].mean() / reference.variance)  # type: ignore
+                if np.any(side == i)
+                else None
+            )
+            for i, name in ((0, "l"), (1, "r"))
+        }
         cadence = _mean_meta(arrays, mask, "cadence")
         curves = side_curves(arrays, mask)
         norm = None if normative is None else normative.matched(cadence)
@@ -322,21 +368,49 @@ def assess(arrays: GaitArrays, reference: object, *, threshold: float | None = N
         gvs, gps, coverage = ind.gvs, ind.gps, ind.coverage
         n_cycles = int(len(np.unique(arrays.cycle[mask])))
         missing = [k for k in range(n_phases) if res.n_samples[k] == 0]
-        evidence = {"samples": int(mask.sum()), "cycles": n_cycles, "cycle_coverage": round(coverage, 3),
-                    "phases_missing": missing}
+        evidence = {
+            "samples": int(mask.sum()),
+            "cycles": n_cycles,
+            "cycle_coverage": round(coverage, 3),
+            "phases_missing": missing,
+        }
         if n_cycles < 2 or coverage < 0.95 or missing:
-            warnings.warn(f"{where}: the result rests on little evidence: {int(mask.sum())} samples, {n_cycles} "
-                          f"(part-)cycle(s), {coverage:.0%} of the cycle covered"
-                          + (f", no samples in phase(s) {missing}" if missing else ""), UserWarning, stacklevel=2)
+            warnings.warn(
+                f"{where}: the result rests on little evidence: {int(mask.sum())} samples, {n_cycles} "
+                f"(part-)cycle(s), {coverage:.0%} of the cycle covered"
+                + (f", no samples in phase(s) {missing}" if missing else ""),
+                UserWarning,
+                stacklevel=2,
+            )
         score = rule.score(float(res.apd), gps, ind.gps_shape)
         limit = rule.threshold if threshold is None else float(threshold)
-        out.append(GroupResult(
-            subject=subject, condition=label, apd=float(res.apd), apd_per_phase=res.per_phase,
-            theta=res.theta, baselines=baselines,
-            abnormal=None if score is None or limit is None else bool(score > limit), n_samples=int(mask.sum()),
-            score=score, threshold=limit, gps=gps, gps_shape=ind.gps_shape, gvs=gvs,
-            out_of_support=res.out_of_support, apd_in_support=res.apd_in_support, apd_per_side=per_side,
-            constraints=res.constraints, evidence=evidence, curves=curves, normative=norm,
-            speed=_mean_meta(arrays, mask, "speed"), cadence=cadence,
-            state=_common_condition(arrays, mask), mask=mask, details=res))
+        out.append(
+            GroupResult(
+                subject=subject,
+                condition=label,
+                apd=float(res.apd),
+                apd_per_phase=res.per_phase,
+                theta=res.theta,
+                baselines=baselines,
+                abnormal=None if score is None or limit is None else bool(score > limit),
+                n_samples=int(mask.sum()),
+                score=score,
+                threshold=limit,
+                gps=gps,
+                gps_shape=ind.gps_shape,
+                gvs=gvs,
+                out_of_support=res.out_of_support,
+                apd_in_support=res.apd_in_support,
+                apd_per_side=per_side,
+                constraints=res.constraints,
+                evidence=evidence,
+                curves=curves,
+                normative=norm,
+                speed=_mean_meta(arrays, mask, "speed"),
+                cadence=cadence,
+                state=_common_condition(arrays, mask),
+                mask=mask,
+                details=res,
+            )
+        )
     return out

@@ -10,7 +10,6 @@ import contextlib
 import sys
 import warnings
 from collections.abc import Iterator
-
 from typing import TYPE_CHECKING
 
 from exoctrl.errors import InputError
@@ -29,22 +28,42 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     ----------
     parser : argparse.ArgumentParser
     """
-    parser.add_argument("data", nargs="+", metavar="DATA",
-                        help="gait files (.csv long format or NONAN, .mot/.sto, .c3d, .gcd, .json) or folders")
+    parser.add_argument(
+        "data",
+        nargs="+",
+        metavar="DATA",
+        help="gait files (.csv long format or NONAN, .mot/.sto, .c3d, .gcd, .json) or folders",
+    )
     parser.add_argument("--units", default="deg", help="angle units of long-format CSV files: deg (default) or rad")
-    parser.add_argument("--knee", default="auto",
-                        help="knee sign of OpenSim files: auto (median knee angle made positive; default), "
-                             "positive (Rajagopal) or negative (Gait23xx)")
-    parser.add_argument("--events", metavar="CSV", help="events table file,side,event,time_s for .mot files "
-                                                        "without a sibling .c3d")
-    parser.add_argument("--stride-time", type=float, metavar="S",
-                        help="stride time (s) for cycle-normalised curves without cadence, and to close the cycle "
-                             "of a leg with a single heel strike")
-    parser.add_argument("--cutoff", type=float, default=6.0, metavar="HZ",
-                        help="low-pass cut-off in Hz (zero-lag Butterworth; 0 = no filter; default 6)")
-    parser.add_argument("--partial-cycles", action="store_true",
-                        help="keep samples before the first / after the last heel strike, phase extrapolated by "
-                             "one stride (short IK windows)")
+    parser.add_argument(
+        "--knee",
+        default="auto",
+        help="knee sign of OpenSim files: auto (median knee angle made positive; default), "
+        "positive (Rajagopal) or negative (Gait23xx)",
+    )
+    parser.add_argument(
+        "--events", metavar="CSV", help="events table file,side,event,time_s for .mot files without a sibling .c3d"
+    )
+    parser.add_argument(
+        "--stride-time",
+        type=float,
+        metavar="S",
+        help="stride time (s) for cycle-normalised curves without cadence, and to close the cycle "
+        "of a leg with a single heel strike",
+    )
+    parser.add_argument(
+        "--cutoff",
+        type=float,
+        default=6.0,
+        metavar="HZ",
+        help="low-pass cut-off in Hz (zero-lag Butterworth; 0 = no filter; default 6)",
+    )
+    parser.add_argument(
+        "--partial-cycles",
+        action="store_true",
+        help="keep samples before the first / after the last heel strike, phase extrapolated by "
+        "one stride (short IK windows)",
+    )
     parser.add_argument("--samples-per-cycle", type=int, metavar="N", help="resample each cycle to N samples")
     parser.add_argument("--strict", action="store_true", help="stop at the first bad file")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -115,8 +134,13 @@ def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFA
         raise InputError(f"--samples-per-cycle {args.samples_per_cycle}: need at least 4")
     if args.cutoff < 0:
         raise InputError(f"--cutoff {args.cutoff}: must be >= 0")
-    return PreprocessConfig(cutoff_hz=args.cutoff, phase_boundaries=phases, partial_cycles=args.partial_cycles,
-                            samples_per_cycle=args.samples_per_cycle, stride_time=args.stride_time)
+    return PreprocessConfig(
+        cutoff_hz=args.cutoff,
+        phase_boundaries=phases,
+        partial_cycles=args.partial_cycles,
+        samples_per_cycle=args.samples_per_cycle,
+        stride_time=args.stride_time,
+    )
 
 
 def load_from_args(args: argparse.Namespace, phases: tuple[float, ...] = DEFAULT_PHASES) -> LoadResult:

@@ -93,8 +93,18 @@ class GaitArrays:
         GaitArrays
             Labels and tables (``subject_names``, ``trials``) kept as they are.
         """
-        return GaitArrays(self.X[mask], self.U[mask], self.subject[mask], self.phase[mask], self.cycle[mask],
-                          self.trial[mask], self.side[mask], self.fraction[mask], self.subject_names, self.trials)
+        return GaitArrays(
+            self.X[mask],
+            self.U[mask],
+            self.subject[mask],
+            self.phase[mask],
+            self.cycle[mask],
+            self.trial[mask],
+            self.side[mask],
+            self.fraction[mask],
+            self.subject_names,
+            self.trials,
+        )
 
     def samples_per_phase(self, n_phases: int) -> list[int]:
         """Number of samples in each phase.
@@ -135,8 +145,10 @@ class GaitArrays:
         stride = np.array([120.0 / t["cadence"] if t["cadence"] else np.nan for t in self.trials])
         if self.n_samples and np.any(np.isnan(stride[self.trial])):
             bad = next(t for t in self.trials if not t["cadence"])
-            raise InputError(f"{bad['source']}: subject {bad['subject']!r} trial {bad['trial']!r}: no cadence or "
-                             f"stride time for phase-normalised actions")
+            raise InputError(
+                f"{bad['source']}: subject {bad['subject']!r} trial {bad['trial']!r}: no cadence or "
+                f"stride time for phase-normalised actions"
+            )
         return self.U * stride[self.trial][:, None]
 
     def task_rows(self, axes: tuple[int, ...] = FOOT_AXES) -> np.ndarray:
@@ -215,12 +227,20 @@ def trial_info(prepared: PreparedTrial) -> dict:
     if cadence is None:  # from the stride times between heel strikes of the same leg
         strides = np.concatenate([np.diff(leg.heel_strikes) for leg in prepared.legs]) if prepared.legs else []
         cadence = float(120.0 / np.median(strides)) if len(strides) else None
-    return {"subject": t.subject, "trial": t.trial, "condition": t.condition, "speed": t.speed,
-            "cadence": cadence, "cadence_source": "data" if t.cadence is not None else "heel strikes",
-            "source": t.source, "legs": [leg.side for leg in prepared.legs],
-            "event_source": sorted({leg.event_source for leg in prepared.legs}), "notes": t.notes + prepared.notes,
-            "leg_chain": {"thigh": chain.thigh, "shank": chain.shank, "pelvic_tilt": chain.pelvic_tilt},
-            "leg_chain_source": chain_source}
+    return {
+        "subject": t.subject,
+        "trial": t.trial,
+        "condition": t.condition,
+        "speed": t.speed,
+        "cadence": cadence,
+        "cadence_source": "data" if t.cadence is not None else "heel strikes",
+        "source": t.source,
+        "legs": [leg.side for leg in prepared.legs],
+        "event_source": sorted({leg.event_source for leg in prepared.legs}),
+        "notes": t.notes + prepared.notes,
+        "leg_chain": {"thigh": chain.thigh, "shank": chain.shank, "pelvic_tilt": chain.pelvic_tilt},
+        "leg_chain_source": chain_source,
+    }
 
 
 def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str] | None = None) -> GaitArrays:
@@ -237,8 +257,9 @@ def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str]
     GaitArrays
     """
     names = list(subject_names) if subject_names is not None else []
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("X", "U", "subject", "phase", "cycle", "trial", "side",
-                                                           "fraction")}
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("X", "U", "subject", "phase", "cycle", "trial", "side", "fraction")
+    }
     trials = []
     next_cycle = 0
     for t_index, p in enumerate(prepared):
@@ -261,9 +282,19 @@ def build_arrays(prepared: Iterable[PreparedTrial], subject_names: Sequence[str]
             parts["fraction"].append(leg.fraction)
     if not parts["X"]:
         empty = np.empty(0, dtype=int)
-        return GaitArrays(np.empty((0, 2)), np.empty((0, 2)), empty, empty, empty, empty, empty, np.empty(0),
-                          names, trials)
+        return GaitArrays(
+            np.empty((0, 2)), np.empty((0, 2)), empty, empty, empty, empty, empty, np.empty(0), names, trials
+        )
     cat = {k: np.concatenate(v) for k, v in parts.items()}
-    return GaitArrays(cat["X"], cat["U"], cat["subject"].astype(int), cat["phase"].astype(int),
-                      cat["cycle"].astype(int), cat["trial"].astype(int), cat["side"].astype(int), cat["fraction"],
-                      names, trials)
+    return GaitArrays(
+        cat["X"],
+        cat["U"],
+        cat["subject"].astype(int),
+        cat["phase"].astype(int),
+        cat["cycle"].astype(int),
+        cat["trial"].astype(int),
+        cat["side"].astype(int),
+        cat["fraction"],
+        names,
+        trials,
+    )

@@ -83,8 +83,14 @@ def log_mean_std(values: Sequence[float]) -> tuple[float, float, float]:
     return 10**m, 10 ** (m - s), 10 ** (m + s)
 
 
-def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: object, out_dir: Path,
-               arrows_per_phase: int = 12, columns: int = 3) -> list[Path]:
+def cyclograms(
+    results: Sequence[GroupResult],
+    arrays: GaitArrays,
+    reference: object,
+    out_dir: Path,
+    arrows_per_phase: int = 12,
+    columns: int = 3,
+) -> list[Path]:
     """``cyclogram_<subject>.png`` per subject: each group's hip-knee cyclogram with N_k pi_ref(x) as arrows.
 
     Parameters
@@ -110,7 +116,7 @@ def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: ob
         rows = (len(mine) + columns - 1) // columns
         cols = min(columns, len(mine))
         plt, (fig, axes) = _figure(rows, cols, figsize=(4.2 * cols, 3.8 * rows), squeeze=False)
-        for ax in axes.flat[len(mine):]:
+        for ax in axes.flat[len(mine) :]:
             ax.set_visible(False)
         for ax, res in zip(axes.flat, mine, strict=False):
             X, phase, cycle = arrays.X[res.mask], arrays.phase[res.mask], arrays.cycle[res.mask]
@@ -126,15 +132,24 @@ def cyclograms(results: Sequence[GroupResult], arrays: GaitArrays, reference: ob
                     continue
                 pick = idx[np.linspace(0, len(idx) - 1, min(arrows_per_phase, len(idx))).astype(int)]
                 field = reference.predict(X[pick]) @ np.asarray(res.details.projections[k]).T  # type: ignore
-                ax.quiver(deg[pick, 0], deg[pick, 1], field[:, 0], field[:, 1], color=colour, angles="xy",
-                          width=0.005, zorder=3)
+                ax.quiver(
+                    deg[pick, 0],
+                    deg[pick, 1],
+                    field[:, 0],
+                    field[:, 1],
+                    color=colour,
+                    angles="xy",
+                    width=0.005,
+                    zorder=3,
+                )
             title = subject + (f" / {res.condition}" if res.condition else "")
             ax.set_title(f"{title}\nAPD {res.apd:.3g}", fontsize=9)
             ax.set_xlabel("hip flexion (deg)")
             ax.set_ylabel("knee flexion (deg)")
         axes[0][0].legend(fontsize=7, markerscale=5, loc="upper left")
-        fig.suptitle(f"{subject}: hip-knee cyclogram, arrows N_k pi_ref(x) (N_k estimated for this subject, Eq. 8)",
-                     fontsize=10)
+        fig.suptitle(
+            f"{subject}: hip-knee cyclogram, arrows N_k pi_ref(x) (N_k estimated for this subject, Eq. 8)", fontsize=10
+        )
         fig.tight_layout()
         written.append(_save(plt, fig, out_dir / f"cyclogram_{_safe(subject)}.png"))
     return written
@@ -186,15 +201,15 @@ def apd_speed(results: Sequence[GroupResult], out_dir: Path) -> Path | None:
             _bars(ax, chosen, f"{names[b]}: {key} {lo:.3g}-{hi:.3g}")
         else:
             ax.set_title(f"{names[b]}: no group", fontsize=9)
-    handles, labels = next((a.get_legend_handles_labels() for a in axes if a.get_legend_handles_labels()[0]),
-                           ([], []))
+    handles, labels = next((a.get_legend_handles_labels() for a in axes if a.get_legend_handles_labels()[0]), ([], []))
     axes[-1].legend(handles, labels, fontsize=8)
     fig.tight_layout()
     return _save(plt, fig, out_dir / "apd_speed.png")
 
 
-def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gps_threshold: float | None
-                               ) -> list[Path]:
+def movement_analysis_profiles(
+    results: Sequence[GroupResult], out_dir: Path, gps_threshold: float | None
+) -> list[Path]:
     """``map_<subject>.png`` per subject in ``out_dir``: GVS per joint and side and GPS as bars (see the module doc).
 
     ``gps_threshold`` (deg), the reference's healthy GPS threshold, is drawn as a line when given. Returns the
@@ -211,8 +226,15 @@ def movement_analysis_profiles(results: Sequence[GroupResult], out_dir: Path, gp
         for i, r in enumerate(mine):
             values = [r.gvs.get(n) or 0.0 for n in names] + [r.gps]
             x = np.arange(len(values)) + (i - (len(mine) - 1) / 2) * width
-            ax.bar(x, values, width, label=str(r.condition or subject),
-                   color=PHASE_COLOURS[i % len(PHASE_COLOURS)], edgecolor="black", lw=0.4)
+            ax.bar(
+                x,
+                values,
+                width,
+                label=str(r.condition or subject),
+                color=PHASE_COLOURS[i % len(PHASE_COLOURS)],
+                edgecolor="black",
+                lw=0.4,
+            )
         if gps_threshold is not None:
             ax.axhline(gps_threshold, color="0.3", ls="--", lw=1, label=f"healthy GPS limit {gps_threshold:.1f}")
         ax.set_xticks(range(len(names) + 1), [n.replace("_", " ") for n in names] + ["GPS"])
@@ -243,9 +265,14 @@ def normative_curves(results: Sequence[GroupResult], out_dir: Path) -> list[Path
                 ax.plot(pct, mean, color="0.5", lw=1)
                 for side, colour in (("l", "#c0392b"), ("r", "#1f77b4")):
                     if side in r.curves:
-                        ax.plot(pct, np.rad2deg(r.curves[side][:, j]), color=colour, lw=1.4,
-                                label=f"{'left' if side == 'l' else 'right'} (GVS "
-                                      f"{r.gvs.get(f'{joint}_{side}') or float('nan'):.1f})")
+                        ax.plot(
+                            pct,
+                            np.rad2deg(r.curves[side][:, j]),
+                            color=colour,
+                            lw=1.4,
+                            label=f"{'left' if side == 'l' else 'right'} (GVS "
+                            f"{r.gvs.get(f'{joint}_{side}') or float('nan'):.1f})",
+                        )
                 label = subject + (f" / {r.condition}" if r.condition else "")
                 ax.set_title(f"{label}: {joint} flexion", fontsize=9)
                 ax.set_xlabel("% of the gait cycle")

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exoctrl.joints import LEGS, JOINTS
+from exoctrl.joints import JOINTS, LEGS
 
 SIDES: tuple[str, ...] = ("left", "right")
 

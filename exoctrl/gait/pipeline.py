@@ -24,6 +24,7 @@ class LoadResult:
         One line each: file, row/column or trial, problem.
     files_read : list of str
     """
+
     prepared: list[PreparedTrial] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)  # one line each: file, row/column or trial, problem
     files_read: list[str] = field(default_factory=list)
@@ -49,9 +50,15 @@ def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
     return out
 
 
-def load_trials(paths: Iterable[str | os.PathLike[str]], options: ReadOptions = ReadOptions(),
-                config: PreprocessConfig = PreprocessConfig(), *, strict: bool = False, quiet: bool = True,
-                on_failure: Callable[[str], None] | None = None) -> LoadResult:
+def load_trials(
+    paths: Iterable[str | os.PathLike[str]],
+    options: ReadOptions = ReadOptions(),
+    config: PreprocessConfig = PreprocessConfig(),
+    *,
+    strict: bool = False,
+    quiet: bool = True,
+    on_failure: Callable[[str], None] | None = None,
+) -> LoadResult:
     """Read and prepare every trial of ``paths``.
 
     A bad file or trial adds one line to ``failures`` (and calls ``on_failure``) and the rest goes on. A

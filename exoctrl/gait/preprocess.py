@@ -63,12 +63,14 @@ def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 6.0, order: int = 2, pe
         return x.copy()
     nyquist = fs / 2.0
     if cutoff_hz >= nyquist:
-        raise InputError(f"low-pass cut-off {cutoff_hz:g} Hz is not below the Nyquist frequency {nyquist:g} Hz "
-                         f"of data sampled at {fs:g} Hz")
+        raise InputError(
+            f"low-pass cut-off {cutoff_hz:g} Hz is not below the Nyquist frequency {nyquist:g} Hz "
+            f"of data sampled at {fs:g} Hz"
+        )
     sos = butter(order, cutoff_hz / nyquist, output="sos")
     if periodic:
         n = len(x)
-        return sosfiltfilt(sos, np.concatenate([x, x, x]), axis=0)[n:2 * n]
+        return sosfiltfilt(sos, np.concatenate([x, x, x]), axis=0)[n : 2 * n]
     padlen = min(3 * (2 * len(sos) + 1), len(x) - 1)
     return sosfiltfilt(sos, x, axis=0, padlen=padlen)
 
@@ -100,8 +102,15 @@ def differentiate(x: np.ndarray, time: np.ndarray, periodic: bool = False, perio
     return np.gradient(x, time, axis=0, edge_order=2)
 
 
-def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, cutoff_hz: float = 6.0,
-                        stride_time: float | None = None, offset: float = HS_KNEE_OFFSET) -> np.ndarray:
+def detect_heel_strikes(
+    time: np.ndarray,
+    hip: np.ndarray,
+    knee: np.ndarray,
+    *,
+    cutoff_hz: float = 6.0,
+    stride_time: float | None = None,
+    offset: float = HS_KNEE_OFFSET,
+) -> np.ndarray:
     """Heel strikes of one leg from its knee angle alone.
 
     After each swing (a knee flexion peak in the top 40% of the trial's knee range, 5th-95th percentile), the
@@ -169,8 +178,9 @@ def detect_heel_strikes(time: np.ndarray, hip: np.ndarray, knee: np.ndarray, *, 
     return minima + offset * stride
 
 
-def cycle_fraction(time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: bool = False
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def cycle_fraction(
+    time: np.ndarray, heel_strikes: np.ndarray, partial_cycles: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Per sample: its cycle and its fraction of the cycle.
 
     Cycle ``i`` runs from ``heel_strikes[i]`` to ``heel_strikes[i+1]``.
@@ -292,6 +302,7 @@ class PreparedTrial:
     legs : list of LegSeries
     notes : list of str
     """
+
     trial: GaitTrial
     legs: list[LegSeries]
     notes: list[str] = field(default_factory=list)
@@ -342,8 +353,9 @@ def prepare_trial(trial: GaitTrial, config: PreprocessConfig = PreprocessConfig(
     return PreparedTrial(trial, legs, notes)
 
 
-def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[float, ...], period: float | None
-                  ) -> tuple[list[LegSeries], list[str], dict[str, int]]:
+def _prepare_legs(
+    trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[float, ...], period: float | None
+) -> tuple[list[LegSeries], list[str], dict[str, int]]:
     fs = trial.sample_rate
     legs, notes, counts = [], [], {}
     for side in trial.sides:
@@ -373,8 +385,9 @@ def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[
         time = trial.time[keep]
         x, u, cycle, fraction = x[keep], u[keep], cycle[keep], fraction[keep]
         if config.samples_per_cycle:
-            time, x, u, cycle, fraction = _resample(time, x, u, cycle, fraction, config.samples_per_cycle,
-                                                     n_complete=hs.size - 1)
+            time, x, u, cycle, fraction = _resample(
+                time, x, u, cycle, fraction, config.samples_per_cycle, n_complete=hs.size - 1
+            )
             if time.size == 0:
                 notes.append(f"{side} leg dropped: no complete cycle to resample")
                 continue
@@ -382,8 +395,9 @@ def _prepare_legs(trial: GaitTrial, config: PreprocessConfig, boundaries: tuple[
     return legs, notes, counts
 
 
-def _resample(time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray, fraction: np.ndarray, n: int,
-              n_complete: int) -> tuple[np.ndarray, ...]:
+def _resample(
+    time: np.ndarray, x: np.ndarray, u: np.ndarray, cycle: np.ndarray, fraction: np.ndarray, n: int, n_complete: int
+) -> tuple[np.ndarray, ...]:
     """``n`` samples per complete cycle (ids 0..n_complete-1) at fractions (j + 0.5)/n, interpolated linearly in
     the unwrapped phase ``cycle + fraction`` so that the grid's ends use the neighbouring cycle's samples.
     Extrapolated partial cycles are not resampled; a cycle whose grid is not covered by samples is skipped."""

@@ -34,8 +34,15 @@ def _bump(f: np.ndarray, centre: float, width: float) -> np.ndarray:
     return np.exp(-0.5 * (d / width) ** 2)
 
 
-def template(f: np.ndarray, *, hip_scale: float = 1.0, knee_scale: float = 1.0, hip_offset: float = 0.0,
-             knee_offset: float = 0.0, abnormal: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def template(
+    f: np.ndarray,
+    *,
+    hip_scale: float = 1.0,
+    knee_scale: float = 1.0,
+    hip_offset: float = 0.0,
+    knee_offset: float = 0.0,
+    abnormal: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Textbook-shaped hip and knee flexion over the cycle.
 
     Parameters
@@ -56,8 +63,11 @@ def template(f: np.ndarray, *, hip_scale: float = 1.0, knee_scale: float = 1.0, 
     """
     hip = hip_offset + 10.0 + hip_scale * (20.0 * np.cos(2 * np.pi * (f - 0.92)) + 3.0 * np.cos(4 * np.pi * (f - 0.1)))
     swing_peak = 57.0 * (1.0 - 0.35 * abnormal)
-    knee = (knee_offset + 3.0 + knee_scale * (13.0 * _bump(f, 0.15, 0.06) + swing_peak
-                                              * _bump(f, 0.72 + 0.04 * abnormal, 0.1)))
+    knee = (
+        knee_offset
+        + 3.0
+        + knee_scale * (13.0 * _bump(f, 0.15, 0.06) + swing_peak * _bump(f, 0.72 + 0.04 * abnormal, 0.1))
+    )
     hip = hip + 5.0 * abnormal * _bump(f, 0.8, 0.1)
     return hip, knee
 
@@ -84,6 +94,7 @@ class SyntheticSpec:
         Gaussian noise on every angle, deg.
     seed : int, default 0
     """
+
     subjects: int = 7
     cadences: tuple[float, ...] = PAPER_CADENCES
     cycles: int = 20
@@ -107,13 +118,18 @@ def synthetic_rows(spec: SyntheticSpec) -> list[str]:
         Header first; one trial per subject x condition x cadence, ``cycles`` strides each.
     """
     rng = np.random.default_rng(spec.seed)
-    lines = ["subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,"
-             "thigh_length,shank_length"]
+    lines = [
+        "subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,thigh_length,shank_length"
+    ]
     for s in range(spec.subjects):
         thigh_cm, shank_cm = PAPER_LEGS_CM[s % len(PAPER_LEGS_CM)]
         thigh, shank = thigh_cm / 100 * (1 + 0.02 * (s // len(PAPER_LEGS_CM))), shank_cm / 100
-        emb = dict(hip_scale=thigh / 0.43, knee_scale=shank / 0.42, hip_offset=rng.normal(0, 2.0),
-                   knee_offset=rng.normal(0, 1.5))
+        emb = dict(
+            hip_scale=thigh / 0.43,
+            knee_scale=shank / 0.42,
+            hip_offset=rng.normal(0, 2.0),
+            knee_offset=rng.normal(0, 1.5),
+        )
         for condition in spec.conditions:
             severity = spec.severity if condition != "normal" else 0.0
             for c_index, cadence in enumerate(spec.cadences):
@@ -125,9 +141,14 @@ def synthetic_rows(spec: SyntheticSpec) -> list[str]:
                 idx = np.clip(np.searchsorted(heel, time, side="right") - 1, 0, spec.cycles - 1)
                 f = np.clip((time - heel[idx]) / durations[idx], 0.0, 1.0)
                 amp = 1.0 + 0.03 * rng.standard_normal(spec.cycles)[idx]
-                hip, knee = template(f, hip_scale=emb["hip_scale"] * speed_gain * amp,
-                                     knee_scale=emb["knee_scale"] * (0.5 + 0.5 * speed_gain) * amp,
-                                     hip_offset=emb["hip_offset"], knee_offset=emb["knee_offset"], abnormal=severity)
+                hip, knee = template(
+                    f,
+                    hip_scale=emb["hip_scale"] * speed_gain * amp,
+                    knee_scale=emb["knee_scale"] * (0.5 + 0.5 * speed_gain) * amp,
+                    hip_offset=emb["hip_offset"],
+                    knee_offset=emb["knee_offset"],
+                    abnormal=severity,
+                )
                 hip += rng.normal(0, spec.noise_deg, len(time))
                 knee += rng.normal(0, spec.noise_deg, len(time))
                 events = np.full(len(time), "", dtype=object)
@@ -135,8 +156,10 @@ def synthetic_rows(spec: SyntheticSpec) -> list[str]:
                 speed = 1.26 * (thigh + shank) * cadence / 120.0  # stride length ~ 1.26 leg lengths
                 trial = f"{condition}_{c_index + 1}"
                 meta = f"{condition},{speed:.3f},{cadence:g},{thigh + shank:.3f},{thigh:.3f},{shank:.3f}"
-                lines.extend(f"S{s + 1},{trial},{t:.4f},{h:.3f},{k:.3f},{e},{meta}"
-                             for t, h, k, e in zip(time, hip, knee, events, strict=True))
+                lines.extend(
+                    f"S{s + 1},{trial},{t:.4f},{h:.3f},{k:.3f},{e},{meta}"
+                    for t, h, k, e in zip(time, hip, knee, events, strict=True)
+                )
     return lines
 
 
@@ -158,7 +181,6 @@ def write_synthetic_csv(path: str | os.PathLike[str], spec: SyntheticSpec = Synt
     return len(lines) - 1
 
 
-
 # -------------------------------------------------------------- known perturbations of real recordings
 def _stiff_knee(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return hip, knee.min() + 0.55 * (knee - knee.min())  # knee excursion above its minimum x 0.55
@@ -176,7 +198,7 @@ def _reduced_hip(hip: np.ndarray, knee: np.ndarray) -> tuple[np.ndarray, np.ndar
 PATHOLOGIES = {"stiff-knee": _stiff_knee, "crouch": _crouch, "reduced-hip": _reduced_hip}
 
 
-def with_pathology(trial: "GaitTrial", kind: str, sides: tuple[str, ...] = ("left", "right")) -> "GaitTrial":
+def with_pathology(trial: GaitTrial, kind: str, sides: tuple[str, ...] = ("left", "right")) -> GaitTrial:
     """A copy of a trial with a known perturbation of its angles.
 
     Parameters

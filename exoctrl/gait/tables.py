@@ -97,14 +97,17 @@ def check_time(path: str, time: np.ndarray, rows: Sequence[int], what: str = "",
     if back.size:
         i = back[0] + 1
         verb = "goes backwards" if dt[back[0]] < 0 else "repeats"
-        raise InputError(f"{path}: row {rows[i]}, column {column!r}: {what}time {verb} "
-                         f"({time[i]:g} after {time[i - 1]:g})")
+        raise InputError(
+            f"{path}: row {rows[i]}, column {column!r}: {what}time {verb} ({time[i]:g} after {time[i - 1]:g})"
+        )
     step = float(np.median(dt))
     uneven = np.flatnonzero(np.abs(dt - step) > 0.1 * step)
     if uneven.size:
         i = uneven[0] + 1
-        raise InputError(f"{path}: row {rows[i]}, column {column!r}: {what}uneven sampling (step {dt[i - 1]:g} s, "
-                         f"median {step:g} s); resample the trial to a constant rate first")
+        raise InputError(
+            f"{path}: row {rows[i]}, column {column!r}: {what}uneven sampling (step {dt[i - 1]:g} s, "
+            f"median {step:g} s); resample the trial to a constant rate first"
+        )
 
 
 def angle_scale(path: str, units: str) -> float:

@@ -49,8 +49,9 @@ DEFAULT_RULE = "combined"
 DEFAULT_ACTIONS = "phase"
 
 
-def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays,
-                      phases: tuple[float, ...]) -> dict:
+def training_metadata(
+    args: argparse.Namespace, loaded: LoadResult, arrays: GaitArrays, phases: tuple[float, ...]
+) -> dict:
     """What ``exoctrl learn`` stores about the training data in the reference's metadata.
 
     Parameters
@@ -74,11 +75,17 @@ def training_metadata(args: argparse.Namespace, loaded: LoadResult, arrays: Gait
         "subjects": arrays.subject_names,
         "n_cycles": arrays.n_cycles,
         "phase_boundaries": list(phases),
-        "preprocessing": {"cutoff_hz": args.cutoff, "partial_cycles": args.partial_cycles,
-                          "samples_per_cycle": args.samples_per_cycle, "velocity": "central differences",
-                          "knee": args.knee, "units_csv": args.units},
-        "leg_chains": {f"{t['subject']}/{t['trial']}": {**t["leg_chain"], "source": t["leg_chain_source"]}
-                       for t in arrays.trials},
+        "preprocessing": {
+            "cutoff_hz": args.cutoff,
+            "partial_cycles": args.partial_cycles,
+            "samples_per_cycle": args.samples_per_cycle,
+            "velocity": "central differences",
+            "knee": args.knee,
+            "units_csv": args.units,
+        },
+        "leg_chains": {
+            f"{t['subject']}/{t['trial']}": {**t["leg_chain"], "source": t["leg_chain_source"]} for t in arrays.trials
+        },
     }
 
 
@@ -134,12 +141,14 @@ def calibrate_threshold(reference: object) -> dict:
         ``apd_threshold``, ``training_apd``, ``threshold_rule``.
     """
     apds = training_apds(reference)
-    return {"apd_threshold": threshold_from(list(apds.values())), "training_apd": apds,
-            "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 in-sample APD of the training subjects"}
+    return {
+        "apd_threshold": threshold_from(list(apds.values())),
+        "training_apd": apds,
+        "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 in-sample APD of the training subjects",
+    }
 
 
-def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str = "training subjects"
-                   ) -> NormativeSet:
+def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str = "training subjects") -> NormativeSet:
     """Normative curves of the training subjects.
 
     Parameters
@@ -160,13 +169,15 @@ def normative_from(arrays: GaitArrays, group_by: str = "condition", source: str 
         curves = list(side_curves(arrays, mask).values())
         with np.errstate(invalid="ignore"):
             curve = np.nanmean(np.array(curves), axis=0) if len(curves) > 1 else curves[0]
-        entries.append(NormativeEntry(f"{subject}/{label}" if label else subject, curve,
-                                      _mean_meta(arrays, mask, "cadence")))
+        entries.append(
+            NormativeEntry(f"{subject}/{label}" if label else subject, curve, _mean_meta(arrays, mask, "cadence"))
+        )
     return NormativeSet(entries, source)
 
 
-def loo_gps(arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition"
-            ) -> tuple[dict[str, float], dict[str, float]]:
+def loo_gps(
+    arrays: GaitArrays, normative: NormativeSet, group_by: str = "condition"
+) -> tuple[dict[str, float], dict[str, float]]:
     """GPS and offset-free GPS of each training group against the other subjects' normative curves, speed-matched.
 
     Parameters
@@ -228,18 +239,35 @@ def calibrate(reference: object, arrays: GaitArrays, rule: str = DEFAULT_RULE) -
     shape_threshold = threshold_from(list(shape.values())) if len(shape) >= 2 else None
     if (gps_threshold is None or shape_threshold is None) and rule != "apd":
         rule = "apd"  # one subject: no leave-one-out GPS to calibrate against
-    return {"apd_threshold": apd_threshold,
-            "normative": normative.to_state(),
-            "score": {"rule": rule, "apd_threshold": apd_threshold, "gps_threshold": gps_threshold,
-                      "gps_shape_threshold": shape_threshold, "threshold": 1.0, "training_apd": apds,
-                      "training_gps": gps, "training_gps_shape": shape, "calibration": kind,
-                      "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 leave-one-subject-out values"}}
+    return {
+        "apd_threshold": apd_threshold,
+        "normative": normative.to_state(),
+        "score": {
+            "rule": rule,
+            "apd_threshold": apd_threshold,
+            "gps_threshold": gps_threshold,
+            "gps_shape_threshold": shape_threshold,
+            "threshold": 1.0,
+            "training_apd": apds,
+            "training_gps": gps,
+            "training_gps_shape": shape,
+            "calibration": kind,
+            "threshold_rule": "10**(mean + 2*max(std, 0.15)) of log10 leave-one-subject-out values",
+        },
+    }
 
 
-def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rule: str = DEFAULT_RULE,
-                      actions: str = DEFAULT_ACTIONS, phases: tuple[float, ...] | None = None,
-                      n_basis: int | str = "auto", random_state: int = 0, metadata: dict | None = None
-                      ) -> "ReferencePolicy":
+def learn_from_arrays(
+    arrays: GaitArrays,
+    *,
+    constraints: str = "kinematic",
+    rule: str = DEFAULT_RULE,
+    actions: str = DEFAULT_ACTIONS,
+    phases: tuple[float, ...] | None = None,
+    n_basis: int | str = "auto",
+    random_state: int = 0,
+    metadata: dict | None = None,
+) -> ReferencePolicy:
     """What ``exoctrl learn`` does after reading.
 
     Algorithm 1 with the chosen constraint source and leave-one-subject-out APDs on the chosen actions, then
@@ -277,11 +305,19 @@ def learn_from_arrays(arrays: GaitArrays, *, constraints: str = "kinematic", rul
     meta = {**(metadata or {}), "actions": actions}
     if actions == "phase":
         meta["units"] = {"x": "rad", "u": "rad per cycle (u x stride time)"}
-    reference = learn_reference(arrays.X, arrays.actions(actions), arrays.named_groups,
-                                phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES, n_basis=n_basis,
-                                random_state=random_state, metadata=meta, constraints=constraints,
-                                leave_one_out=True, fractions=arrays.fraction,
-                                task_rows=None if constraints == "learned" else arrays.task_rows())
+    reference = learn_reference(
+        arrays.X,
+        arrays.actions(actions),
+        arrays.named_groups,
+        phase_boundaries=phases or DEFAULT_PHASE_BOUNDARIES,
+        n_basis=n_basis,
+        random_state=random_state,
+        metadata=meta,
+        constraints=constraints,
+        leave_one_out=True,
+        fractions=arrays.fraction,
+        task_rows=None if constraints == "learned" else arrays.task_rows(),
+    )
     reference.metadata.update(calibrate(reference, arrays, rule))
     return reference
 
@@ -309,7 +345,7 @@ class ScoreRule:
     normative: NormativeSet | None
 
     @classmethod
-    def of(cls, reference: object) -> "ScoreRule":
+    def of(cls, reference: object) -> ScoreRule:
         """The score rule stored in a reference's metadata.
 
         Parameters
@@ -327,8 +363,14 @@ class ScoreRule:
         if score is None:  # an older reference: APD against its calibrated APD threshold only
             apd_thr = meta.get("apd_threshold")
             return cls("apd", apd_thr, None, None, None if apd_thr is None else 1.0, normative)
-        return cls(score["rule"], score["apd_threshold"], score.get("gps_threshold"),
-                   score.get("gps_shape_threshold"), score["threshold"], normative)
+        return cls(
+            score["rule"],
+            score["apd_threshold"],
+            score.get("gps_threshold"),
+            score.get("gps_shape_threshold"),
+            score["threshold"],
+            normative,
+        )
 
     def score(self, apd: float, gps: float | None, gps_shape: float | None = None) -> float | None:
         """The abnormality score of one group.

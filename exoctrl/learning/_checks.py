@@ -51,8 +51,15 @@ def as_matrix(a: object, name: str, *, where: str = "", cols: int | None = None,
     return arr
 
 
-def pair(X: object, U: object, *, where: str = "", min_rows: int = 2, names: tuple[str, str] = ("X", "U"),
-         u_cols: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def pair(
+    X: object,
+    U: object,
+    *,
+    where: str = "",
+    min_rows: int = 2,
+    names: tuple[str, str] = ("X", "U"),
+    u_cols: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Checked states and actions with the same number of rows."""
     X = as_matrix(X, names[0], where=where, min_rows=min_rows)
     U = as_matrix(U, names[1], where=where, min_rows=min_rows, cols=u_cols)

@@ -61,10 +61,19 @@ class APDResult:
     sample_errors: np.ndarray | None = field(default=None, repr=False)
 
 
-def approximate_policy_difference(X: object, U: object, phases: object, reference: ReferencePolicy, *,
-                                  return_details: bool = False, random_state: int = 0, n_basis: int | str = "auto",
-                                  component_options: dict | None = None, constraints: str = "learned",
-                                  task_rows: object = None) -> float | APDResult:
+def approximate_policy_difference(
+    X: object,
+    U: object,
+    phases: object,
+    reference: ReferencePolicy,
+    *,
+    return_details: bool = False,
+    random_state: int = 0,
+    n_basis: int | str = "auto",
+    component_options: dict | None = None,
+    constraints: str = "learned",
+    task_rows: object = None,
+) -> float | APDResult:
     """Algorithm 2: the approximate policy difference (APD, Eq. 9) of one subject's data to the reference.
 
     Per phase k: Step 1 (Eq. 5) on the subject's data, Eq. 8 (exact minimiser, with the reference's constraint
@@ -119,8 +128,10 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
     if ph.shape[0] != X.shape[0]:
         raise InputError(f"phases: {ph.shape[0]} values for {X.shape[0]} samples")
     if X.shape[1] != reference.state_dim or U.shape[1] != reference.action_dim:
-        raise InputError(f"X, U: {X.shape[1]}-D states and {U.shape[1]}-D actions, the reference has "
-                         f"{reference.state_dim} and {reference.action_dim}")
+        raise InputError(
+            f"X, U: {X.shape[1]}-D states and {U.shape[1]}-D actions, the reference has "
+            f"{reference.state_dim} and {reference.action_dim}"
+        )
     if np.any(ph != np.round(ph)) or np.any(ph < 0) or np.any(ph >= reference.n_phases):
         bad = ph[(ph != np.round(ph)) | (ph < 0) | (ph >= reference.n_phases)][0]
         raise InputError(f"phases: value {bad} is not an integer in 0..{reference.n_phases - 1}")
@@ -156,8 +167,9 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
                     if comp.identifiable_ or rows is None:
                         if not comp.identifiable_:
                             warnings.warn(comp.identifiability_message(where), IdentifiabilityWarning, stacklevel=2)
-                        N_hat, sq = projection_errors(comp.predict(X[idx]), pi_ref[idx], reference.constraint_dim,
-                                                      where)
+                        N_hat, sq = projection_errors(
+                            comp.predict(X[idx]), pi_ref[idx], reference.constraint_dim, where
+                        )
             if N_hat is None:  # the known constraint of each sample
                 sq = ((known_nullspace_component(U[idx] - pi_ref[idx], rows[idx])) ** 2).sum(axis=1)
                 N_hat = np.eye(U.shape[1]) - (rows[idx].T @ rows[idx]) / len(idx)
@@ -179,5 +191,4 @@ def approximate_policy_difference(X: object, U: object, phases: object, referenc
         outside = float(out_mask.mean())
         if not out_mask.all():
             apd_in = float(sample_errors[~out_mask].mean() / reference.variance)
-    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable, used, outside, apd_in,
-                     sample_errors)
+    return APDResult(apd, per_phase, theta, projections, n_samples, identifiable, used, outside, apd_in, sample_errors)

@@ -40,8 +40,14 @@ class DirectPolicy:
     others raise ``NotFittedError`` before ``fit``.
     """
 
-    def __init__(self, model: str = "linear", *, n_basis: int = 100, regularisation: float = 1e-6,
-                 random_state: int | np.random.Generator | None = 0) -> None:
+    def __init__(
+        self,
+        model: str = "linear",
+        *,
+        n_basis: int = 100,
+        regularisation: float = 1e-6,
+        random_state: int | np.random.Generator | None = 0,
+    ) -> None:
         self.model = model
         self.n_basis = n_basis
         self.regularisation = regularisation
@@ -111,8 +117,11 @@ class DirectPolicy:
         ``weights``, ``variance``, ``regularisation`` and, for ``rbf``, the basis (``RBFBasis.state``).
         """
         check_fitted(self, "weights_")
-        out = {"weights": self.weights_, "variance": np.array(self.variance_),
-               "regularisation": np.array(self.regularisation)}
+        out = {
+            "weights": self.weights_,
+            "variance": np.array(self.variance_),
+            "regularisation": np.array(self.regularisation),
+        }
         if self.model == "rbf":
             out.update(self.basis_.state())
         return out
@@ -133,8 +142,7 @@ class DirectPolicy:
         DirectPolicy
             Fitted, with the saved hyperparameters.
         """
-        policy = cls(model=model, regularisation=float(state["regularisation"]) if "regularisation" in state
-                     else 1e-6)
+        policy = cls(model=model, regularisation=float(state["regularisation"]) if "regularisation" in state else 1e-6)
         if model == "rbf":
             policy.basis_ = RBFBasis.from_state(state)
             policy.n_basis = policy.basis_.n_basis_

@@ -61,7 +61,7 @@ def ncpe(F: object, Fp: object, N: object) -> float:
     F, Fp = _pair(F, Fp, ("F", "Fp"))
     N = _per_sample_projections(N, *F.shape)
     diff = np.einsum("nij,nj->ni", N, F - Fp)
-    return float((diff ** 2).sum(axis=1).mean() / _total_variance(F, "F"))
+    return float((diff**2).sum(axis=1).mean() / _total_variance(F, "F"))
 
 
 def nppe(Uns: object, N_hat: object, F: object) -> float:
@@ -74,7 +74,7 @@ def nppe(Uns: object, N_hat: object, F: object) -> float:
     Uns, F = _pair(Uns, F, ("Uns", "F"))
     N = _per_sample_projections(N_hat, *F.shape)
     diff = Uns - np.einsum("nij,nj->ni", N, F)
-    return float((diff ** 2).sum(axis=1).mean() / _total_variance(F, "F"))
+    return float((diff**2).sum(axis=1).mean() / _total_variance(F, "F"))
 
 
 def npe(U: object, Uns_hat: object) -> float:
@@ -88,4 +88,4 @@ def npe(U: object, Uns_hat: object) -> float:
     sq = (Uh * Uh).sum(axis=1)
     alpha = np.divide((Uh * U).sum(axis=1), sq, out=np.zeros_like(sq), where=sq > 0)
     diff = alpha[:, None] * Uh - Uh
-    return float((diff ** 2).sum(axis=1).mean() / _total_variance(U, "U"))
+    return float((diff**2).sum(axis=1).mean() / _total_variance(U, "U"))

@@ -8,8 +8,9 @@ from exoctrl.errors import InputError
 from exoctrl.learning._checks import as_matrix
 
 
-def estimate_projection(Uns: object, p: int = 1, method: str = "exact", *, n_grid: int = 1801,
-                        where: str = "") -> np.ndarray:
+def estimate_projection(
+    Uns: object, p: int = 1, method: str = "exact", *, n_grid: int = 1801, where: str = ""
+) -> np.ndarray:
     """Eq. 8: the projection N_hat minimising ``E(N) = sum_i |N u_ns_i - u_ns_i|^2`` over rank-(m - p) projections.
 
     Parameters

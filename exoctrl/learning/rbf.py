@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import (as_matrix, check_fitted, check_param, is_int, is_number, not_constant,
-                                      seed_sequence)
+from exoctrl.learning._checks import (
+    as_matrix,
+    check_fitted,
+    check_param,
+    is_int,
+    is_number,
+    not_constant,
+    seed_sequence,
+)
 
 _KMEANS_MAX_POINTS = 5000  # k-means on a random subset: centres of 100 RBFs need no more
 # Kernels below exp(-30) ~ 1e-13 (relative to the nearest centre) are set to exactly 0: left alone they
@@ -71,8 +78,13 @@ def check_basis_params(estimator: object, owner: str) -> None:
     width, factor = estimator.width, estimator.width_factor  # type: ignore[attr-defined]
     check_param("n_basis", n_basis, is_int(n_basis, 1), "an integer >= 1", owner)
     check_param("centres", centres, centres in ("kmeans", "grid"), "'kmeans' or 'grid'", owner)
-    check_param("width", width, width in ("auto", "mean-distance") or is_number(width, 0, True),
-                "'auto', 'mean-distance' or a positive number", owner)
+    check_param(
+        "width",
+        width,
+        width in ("auto", "mean-distance") or is_number(width, 0, True),
+        "'auto', 'mean-distance' or a positive number",
+        owner,
+    )
     check_param("width_factor", factor, is_number(factor, 0, True), "a positive number", owner)
 
 
@@ -133,8 +145,15 @@ class RBFBasis:
     Hyperparameters are checked in ``fit``; ``transform`` and ``state`` raise ``NotFittedError`` before it.
     """
 
-    def __init__(self, n_basis: int = 25, *, centres: str = "kmeans", width: float | str = "auto",
-                 random_state: int | np.random.Generator | None = None, width_factor: float = 2.0) -> None:
+    def __init__(
+        self,
+        n_basis: int = 25,
+        *,
+        centres: str = "kmeans",
+        width: float | str = "auto",
+        random_state: int | np.random.Generator | None = None,
+        width_factor: float = 2.0,
+    ) -> None:
         self.n_basis = n_basis
         self.centres = centres
         self.width = width
@@ -190,8 +209,8 @@ class RBFBasis:
         return self.width_factor * float(dist.min(axis=1).mean())
 
     def _set_scratch(self) -> None:
-        self._scale = -0.5 / self.width_ ** 2
-        self._c2 = (self.centres_ ** 2).sum(axis=1)[None, :]
+        self._scale = -0.5 / self.width_**2
+        self._c2 = (self.centres_**2).sum(axis=1)[None, :]
         self._a = self._scale * self._c2[0]
         self._g = -2.0 * self._scale * self.centres_
 
@@ -204,14 +223,14 @@ class RBFBasis:
         X = as_matrix(X, "X", cols=self.centres_.shape[1])
         out = np.empty((X.shape[0], self.n_basis_))
         for start in range(0, X.shape[0], _CHUNK):  # chunks stay in cache: 3x faster on 150k x 100
-            self._transform_block(X[start:start + _CHUNK], out[start:start + _CHUNK])
+            self._transform_block(X[start : start + _CHUNK], out[start : start + _CHUNK])
         return out
 
     def _transform_block(self, X: np.ndarray, d2: np.ndarray) -> None:
         c = self.centres_
         np.matmul(X, c.T, out=d2)
         d2 *= -2.0
-        d2 += (X ** 2).sum(axis=1)[:, None]
+        d2 += (X**2).sum(axis=1)[:, None]
         d2 += self._c2
         d2 -= d2.min(axis=1, keepdims=True)
         np.maximum(d2, 0.0, out=d2)  # rounding of the expanded square
@@ -266,15 +285,20 @@ class RBFBasis:
         out -= out.max()
         np.exp(out, out=out)
         return float(out.sum())
+
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that define the fitted basis with its hyperparameters, for saving.
 
         ``centres``, ``width``, ``width_rule``, ``centre_rule``, ``width_factor``.
         """
         check_fitted(self, "centres_")
-        return {"centres": self.centres_, "width": np.array(self.width_),
-                "width_rule": np.array(str(self.width)), "centre_rule": np.array(self.centres),
-                "width_factor": np.array(self.width_factor)}
+        return {
+            "centres": self.centres_,
+            "width": np.array(self.width_),
+            "width_rule": np.array(str(self.width)),
+            "centre_rule": np.array(self.centres),
+            "width_factor": np.array(self.width_factor),
+        }
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> RBFBasis:
@@ -292,9 +316,12 @@ class RBFBasis:
         """
         centres = np.asarray(state["centres"], dtype=float)
         width = str(state["width_rule"]) if "width_rule" in state else float(state["width"])
-        basis = cls(n_basis=centres.shape[0], width=_number_or_rule(width),
-                    centres=str(state["centre_rule"]) if "centre_rule" in state else "kmeans",
-                    width_factor=float(state["width_factor"]) if "width_factor" in state else 2.0)
+        basis = cls(
+            n_basis=centres.shape[0],
+            width=_number_or_rule(width),
+            centres=str(state["centre_rule"]) if "centre_rule" in state else "kmeans",
+            width_factor=float(state["width_factor"]) if "width_factor" in state else 2.0,
+        )
         basis.centres_ = centres
         basis.n_basis_ = centres.shape[0]
         basis.width_ = float(state["width"])

@@ -52,8 +52,9 @@ def parse_groups(groups: object, n: int, n_phases: int) -> tuple[list[str], np.n
         except (TypeError, ValueError):
             raise InputError(f"groups: phase {k!r} of row {i} (subject {subjects[i]!r}) is not a number") from None
         if not kf.is_integer() or not 0 <= kf < n_phases:
-            raise InputError(f"groups: phase {k!r} of row {i} (subject {subjects[i]!r}) is not an integer "
-                             f"in 0..{n_phases - 1}")
+            raise InputError(
+                f"groups: phase {k!r} of row {i} (subject {subjects[i]!r}) is not an integer in 0..{n_phases - 1}"
+            )
         phases[i] = int(kf)
     return subjects, phases
 
@@ -86,10 +87,21 @@ class ReferencePolicy:
     missing : what an older file lacks (empty for a current one), e.g. ``["support", "constraints"]``.
     """
 
-    def __init__(self, policy: NullspacePolicy, *, variance: float, phase_boundaries: tuple[float, ...],
-                 nullspace_spread: np.ndarray, baselines: dict[str, DirectPolicy], metadata: dict[str, Any],
-                 training_summary: dict[str, Any], constraint_dim: int = 1, support: StateSupport | None = None,
-                 missing: list[str] | None = None, nullspace_band: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        policy: NullspacePolicy,
+        *,
+        variance: float,
+        phase_boundaries: tuple[float, ...],
+        nullspace_spread: np.ndarray,
+        baselines: dict[str, DirectPolicy],
+        metadata: dict[str, Any],
+        training_summary: dict[str, Any],
+        constraint_dim: int = 1,
+        support: StateSupport | None = None,
+        missing: list[str] | None = None,
+        nullspace_band: np.ndarray | None = None,
+    ) -> None:
         self.support = support
         self.nullspace_band = None if nullspace_band is None else np.asarray(nullspace_band, dtype=float)
         self.missing = list(missing or [])
@@ -153,8 +165,11 @@ class ReferencePolicy:
             "constraint_dim": self.constraint_dim,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
-            "basis": {"type": "normalised-gaussian-rbf", "n_basis": int(self.policy.basis_.n_basis_),
-                      "width": float(self.policy.basis_.width_)},
+            "basis": {
+                "type": "normalised-gaussian-rbf",
+                "n_basis": int(self.policy.basis_.n_basis_),
+                "width": float(self.policy.basis_.width_),
+            },
             "baselines": sorted(self.baselines),
             "units": self.metadata.get("units", {}),
             "metadata": self.metadata,
@@ -174,8 +189,9 @@ class ReferencePolicy:
             with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
         except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-            raise InputError(f"{path}: not a readable exoctrl reference file (truncated or not an npz "
-                             f"archive: {exc})") from None
+            raise InputError(
+                f"{path}: not a readable exoctrl reference file (truncated or not an npz archive: {exc})"
+            ) from None
         if "meta.json" not in arrays:
             raise InputError(f"{path}: not an exoctrl reference file (no meta.json inside)")
         try:
@@ -190,29 +206,42 @@ class ReferencePolicy:
             raise InputError(f"{path}: invalid format_version {version!r}")
         missing = [] if version >= 2 else ["support", "constraints", "normative curves", "score calibration"]
         if version > FORMAT_VERSION:
-            raise InputError(f"{path}: written by a newer exoctrl (format version {version}; this version reads "
-                             f"up to {FORMAT_VERSION})")
+            raise InputError(
+                f"{path}: written by a newer exoctrl (format version {version}; this version reads "
+                f"up to {FORMAT_VERSION})"
+            )
         try:
             policy = NullspacePolicy.from_state(_prefixed(arrays, "policy/"))
-            baselines = {name: DirectPolicy.from_state(name, _prefixed(arrays, f"baseline/{name}/"))
-                         for name in meta["baselines"]}
-            ref = cls(policy, variance=meta["variance"], phase_boundaries=check_phase_boundaries(
-                meta["phase_boundaries"]), nullspace_spread=arrays["nullspace_spread"], baselines=baselines,
-                metadata=meta["metadata"], training_summary=meta["training_summary"],
+            baselines = {
+                name: DirectPolicy.from_state(name, _prefixed(arrays, f"baseline/{name}/"))
+                for name in meta["baselines"]
+            }
+            ref = cls(
+                policy,
+                variance=meta["variance"],
+                phase_boundaries=check_phase_boundaries(meta["phase_boundaries"]),
+                nullspace_spread=arrays["nullspace_spread"],
+                baselines=baselines,
+                metadata=meta["metadata"],
+                training_summary=meta["training_summary"],
                 constraint_dim=meta["constraint_dim"],
                 support=StateSupport.from_state(_prefixed(arrays, "support/")) if version >= 2 else None,
-                missing=missing, nullspace_band=arrays.get("nullspace_band"))
+                missing=missing,
+                nullspace_band=arrays.get("nullspace_band"),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: damaged reference file (missing or bad entry {exc})") from None
-        if policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_) or \
-                ref.nullspace_spread.shape != (ref.n_phases,) or (
-                    ref.nullspace_band is not None and ref.nullspace_band.shape != (BAND_BINS,)):
+        if (
+            policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_)
+            or ref.nullspace_spread.shape != (ref.n_phases,)
+            or (ref.nullspace_band is not None and ref.nullspace_band.shape != (BAND_BINS,))
+        ):
             raise InputError(f"{path}: damaged reference file (array shapes do not match meta.json)")
         return ref
 
 
 def _prefixed(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
-    out = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    out = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
     if not out:
         raise KeyError(prefix.rstrip("/"))
     return out
@@ -224,21 +253,32 @@ def _basis_size(n_basis: int, X: np.ndarray) -> int:
     return max(1, min(n_basis, len(np.unique(X, axis=0)) // 2))
 
 
-def projection_errors(uns_hat: np.ndarray, pi_ref: np.ndarray, p: int, where: str
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def projection_errors(uns_hat: np.ndarray, pi_ref: np.ndarray, p: int, where: str) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 8 projection of one (subject, phase) and the squared nullspace errors |u_ns - N_hat pi_ref|^2."""
     N_hat = estimate_projection(uns_hat, p, where=where)
     return N_hat, ((uns_hat - pi_ref @ N_hat.T) ** 2).sum(axis=1)
 
 
-def learn_reference(X: object, U: object, groups: object, *,
-                    phase_boundaries: tuple[float, ...] = DEFAULT_PHASE_BOUNDARIES,
-                    n_basis: int | str = "auto", random_state: int = 0, metadata: dict[str, Any] | None = None,
-                    policy_n_basis: int = 100, policy_max_samples: int = 30000, constraint_dim: int = 1,
-                    n_jobs: int = 2, constraints: str = "learned", task_rows: object = None,
-                    leave_one_out: bool = False, fractions: object = None,
-                    drop_unidentifiable: bool = True, component_options: dict[str, Any] | None = None
-                    ) -> ReferencePolicy:
+def learn_reference(
+    X: object,
+    U: object,
+    groups: object,
+    *,
+    phase_boundaries: tuple[float, ...] = DEFAULT_PHASE_BOUNDARIES,
+    n_basis: int | str = "auto",
+    random_state: int = 0,
+    metadata: dict[str, Any] | None = None,
+    policy_n_basis: int = 100,
+    policy_max_samples: int = 30000,
+    constraint_dim: int = 1,
+    n_jobs: int = 2,
+    constraints: str = "learned",
+    task_rows: object = None,
+    leave_one_out: bool = False,
+    fractions: object = None,
+    drop_unidentifiable: bool = True,
+    component_options: dict[str, Any] | None = None,
+) -> ReferencePolicy:
     """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
 
     X (n, d) states, U (n, m) actions, ``groups`` (n, 2): per sample (subject id, phase index k); subject ids
@@ -249,7 +289,8 @@ def learn_reference(X: object, U: object, groups: object, *,
     Step 2's and the RBF baseline's (fewer where there are fewer than two distinct samples per RBF); both
     use a random subset (drawn from ``random_state``) of at most ``policy_max_samples`` samples. With
     ``learned``, groups whose component is not identifiable (see :class:`NullspaceComponent`) are left out
-    of Step 2 when ``drop_unidentifiable`` (listed in ``training_summary["excluded"]``). The direct-learning baselines (Eq. 3, linear and RBF) are fitted on
+    of Step 2 when ``drop_unidentifiable`` (listed in ``training_summary["excluded"]``). The direct-learning
+    baselines (Eq. 3, linear and RBF) are fitted on
     the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
     against a Step 2 refitted without them (what Algorithm 2 gives a new healthy person, up to Step 1's
     refit). ``fractions`` (n,) each sample's gait-cycle fraction adds the phase-resolved
@@ -266,8 +307,9 @@ def learn_reference(X: object, U: object, groups: object, *,
     if fractions is not None:
         frac = np.asarray(fractions, dtype=float)
         if frac.shape != (X.shape[0],) or not np.all((frac >= 0.0) & (frac < 1.0)):
-            raise InputError(f"fractions: need one gait-cycle fraction in [0, 1) per sample ({X.shape[0]}), "
-                             f"got shape {frac.shape}")
+            raise InputError(
+                f"fractions: need one gait-cycle fraction in [0, 1) per sample ({X.shape[0]}), got shape {frac.shape}"
+            )
     meta = {"units": {"x": "rad", "u": "rad/s"}, **(metadata or {})}
     try:
         json.dumps(meta, default=json_default)
@@ -299,24 +341,35 @@ def learn_reference(X: object, U: object, groups: object, *,
         else:
             with ThreadPoolExecutor(max_workers=max(1, n_jobs)) as pool:
                 components = list(pool.map(fit_group, range(len(keys))))
-        source = {key: ("learned" if isinstance(c, NullspaceComponent) and (c.identifiable_ or rows is None)
-                        else "kinematic") for key, c in zip(keys, components)}
+        source = {
+            key: ("learned" if isinstance(c, NullspaceComponent) and (c.identifiable_ or rows is None) else "kinematic")
+            for key, c in zip(keys, components)
+        }
         for (s, k), comp in zip(keys, components):  # warned here: warnings machinery is not thread-safe
             if isinstance(comp, NullspaceComponent) and not comp.identifiable_:
                 tail = "; its kinematic constraint is used instead" if rows is not None else ""
-                warnings.warn(comp.identifiability_message(f"subject {s!r}, phase {k}") + tail,
-                              IdentifiabilityWarning, stacklevel=2)
+                warnings.warn(
+                    comp.identifiability_message(f"subject {s!r}, phase {k}") + tail,
+                    IdentifiabilityWarning,
+                    stacklevel=2,
+                )
         uns_hat = np.empty_like(U)
         for key, comp in zip(keys, components):
             idx = index[key]
-            uns_hat[idx] = comp.predict(X[idx]) if source[key] == "learned" else \
-                known_nullspace_component(U[idx], rows[idx])
-        used = [key for key, comp in zip(keys, components)
-                if source[key] == "kinematic" or comp.identifiable_ or not drop_unidentifiable]
+            uns_hat[idx] = (
+                comp.predict(X[idx]) if source[key] == "learned" else known_nullspace_component(U[idx], rows[idx])
+            )
+        used = [
+            key
+            for key, comp in zip(keys, components)
+            if source[key] == "kinematic" or comp.identifiable_ or not drop_unidentifiable
+        ]
         if not used:
-            raise InputError("learn_reference: no group's nullspace component is identifiable (b barely varies "
-                             "at similar states in every (subject, phase)); use constraints='kinematic' or "
-                             "'auto', or see the IdentifiabilityWarnings")
+            raise InputError(
+                "learn_reference: no group's nullspace component is identifiable (b barely varies "
+                "at similar states in every (subject, phase)); use constraints='kinematic' or "
+                "'auto', or see the IdentifiabilityWarnings"
+            )
         mask = np.zeros(len(U), dtype=bool)
         for key in used:
             mask[index[key]] = True
@@ -324,19 +377,23 @@ def learn_reference(X: object, U: object, groups: object, *,
         def fit_policy(fit_mask: np.ndarray) -> NullspacePolicy:
             fit_rows = np.flatnonzero(fit_mask)
             if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
-                fit_rows = np.sort(np.random.default_rng(random_state).choice(fit_rows, policy_max_samples,
-                                                                              replace=False))
-            return NullspacePolicy(_basis_size(policy_n_basis, X[fit_rows]), random_state=random_state).fit(X[fit_rows], uns_hat[fit_rows])
+                fit_rows = np.sort(
+                    np.random.default_rng(random_state).choice(fit_rows, policy_max_samples, replace=False)
+                )
+            return NullspacePolicy(_basis_size(policy_n_basis, X[fit_rows]), random_state=random_state).fit(
+                X[fit_rows], uns_hat[fit_rows]
+            )
 
-        projections = {key: estimate_projection(uns_hat[index[key]], constraint_dim,
-                                                where=f"subject {key[0]!r}, phase {key[1]}")
-                       for key in keys if source[key] == "learned"}  # Eq. 8 from u_ns alone
+        projections = {
+            key: estimate_projection(uns_hat[index[key]], constraint_dim, where=f"subject {key[0]!r}, phase {key[1]}")
+            for key in keys
+            if source[key] == "learned"
+        }  # Eq. 8 from u_ns alone
 
         def project(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
             """N pi of a group: the known N(x) per sample, or the group's Eq. 8 estimate."""
             idx = index[key]
-            return known_nullspace_component(pi, rows[idx]) if source[key] == "kinematic" else \
-                pi @ projections[key].T
+            return known_nullspace_component(pi, rows[idx]) if source[key] == "kinematic" else pi @ projections[key].T
 
         def errors(pi: np.ndarray, key: tuple[str, int]) -> np.ndarray:
             return ((uns_hat[index[key]] - project(pi, key)) ** 2).sum(axis=1)
@@ -363,21 +420,35 @@ def learn_reference(X: object, U: object, groups: object, *,
             idx = index[key]
             sq_err[idx] = errors(pi_ref[idx], key)
             learned = isinstance(comp, NullspaceComponent)
-            group_rows.append({"subject": key[0], "phase": key[1], "n_samples": int(len(idx)),
-                               "constraints": source[key],
-                               "n_basis": int(comp.n_basis_) if learned else None,
-                               "eq5_objective": comp.objective_ if learned else None,
-                               "task_variation": comp.task_variation_ if learned else None,
-                               "task_fraction": comp.task_fraction_ if learned else None,
-                               "ambiguity": comp.ambiguity_ if learned else None,
-                               "identifiable": bool(comp.identifiable_) if learned else None,
-                               "kinematic_reason": None if source[key] == "learned" else (
-                                   "Step 1: not identifiable" if learned else comp),
-                               "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean()))})
-        spread = np.array([np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
-                           for k in range(len(bounds))])
-        subject_apd = {s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
-                       for s in sorted(set(subjects)) if np.any(mask & (subj_arr == s))}
+            group_rows.append(
+                {
+                    "subject": key[0],
+                    "phase": key[1],
+                    "n_samples": int(len(idx)),
+                    "constraints": source[key],
+                    "n_basis": int(comp.n_basis_) if learned else None,
+                    "eq5_objective": comp.objective_ if learned else None,
+                    "task_variation": comp.task_variation_ if learned else None,
+                    "task_fraction": comp.task_fraction_ if learned else None,
+                    "ambiguity": comp.ambiguity_ if learned else None,
+                    "identifiable": bool(comp.identifiable_) if learned else None,
+                    "kinematic_reason": None
+                    if source[key] == "learned"
+                    else ("Step 1: not identifiable" if learned else comp),
+                    "nullspace_error_rms": float(np.sqrt(sq_err[idx].mean())),
+                }
+            )
+        spread = np.array(
+            [
+                np.sqrt(sq_err[mask & (phases == k)].mean()) if np.any(mask & (phases == k)) else 0.0
+                for k in range(len(bounds))
+            ]
+        )
+        subject_apd = {
+            s: float(sq_err[mask & (subj_arr == s)].mean() / variance)
+            for s in sorted(set(subjects))
+            if np.any(mask & (subj_arr == s))
+        }
         loo_apd = {}
         band_sq_err = sq_err.copy()  # replaced by each subject's error against pi_ref without them
         if leave_one_out:
@@ -396,10 +467,12 @@ def learn_reference(X: object, U: object, groups: object, *,
         band = None if fractions is None else _band(np.sqrt(band_sq_err[mask]), frac[mask])
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
-        baselines = {"linear": DirectPolicy("linear").fit(X, U),
-                     "rbf": DirectPolicy("rbf", n_basis=_basis_size(policy_n_basis, X[base_rows]),
-                                         random_state=random_state).fit(
-                         X[base_rows], U[base_rows])}
+        baselines = {
+            "linear": DirectPolicy("linear").fit(X, U),
+            "rbf": DirectPolicy(
+                "rbf", n_basis=_basis_size(policy_n_basis, X[base_rows]), random_state=random_state
+            ).fit(X[base_rows], U[base_rows]),
+        }
     summary = {
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),
@@ -409,14 +482,26 @@ def learn_reference(X: object, U: object, groups: object, *,
         "excluded": [{"subject": s, "phase": k} for s, k in keys if (s, k) not in set(used)],
         "subject_apd": subject_apd,
         "loo_apd": loo_apd,
-        "step2": {"n_basis": int(policy.basis_.n_basis_), "n_skipped": int(policy.n_skipped_),
-                  "regularisation": policy.regularisation},
+        "step2": {
+            "n_basis": int(policy.basis_.n_basis_),
+            "n_skipped": int(policy.n_skipped_),
+            "regularisation": policy.regularisation,
+        },
         "seconds": time.perf_counter() - t0,
         "random_state": random_state,
     }
-    return ReferencePolicy(policy, variance=variance, phase_boundaries=bounds, nullspace_spread=spread,
-                           baselines=baselines, metadata=meta, training_summary=summary,
-                           constraint_dim=constraint_dim, support=support, nullspace_band=band)
+    return ReferencePolicy(
+        policy,
+        variance=variance,
+        phase_boundaries=bounds,
+        nullspace_spread=spread,
+        baselines=baselines,
+        metadata=meta,
+        training_summary=summary,
+        constraint_dim=constraint_dim,
+        support=support,
+        nullspace_band=band,
+    )
 
 
 def _band(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ class IdentifiabilityWarning(UserWarning):
 def _eps(U: np.ndarray) -> float:
     # keeps P = v v^T / |v|^2 defined at v = 0 exactly. It must stay far below any real |v|^2: inside
     # |v|^2 < eps the residual P u - v tends to 0 with v, a spurious zero-cost minimum that optimisers find.
-    return 1e-30 * max(float(np.mean(U ** 2)), np.finfo(float).tiny)
+    return 1e-30 * max(float(np.mean(U**2)), np.finfo(float).tiny)
 
 
 def eq5_residuals(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) -> np.ndarray:
@@ -77,8 +77,9 @@ def eq5_jacobian(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0) 
     return (D[:, :, :, None] * B[:, None, None, :]).reshape(n * m, m * J)
 
 
-def eq5_normal_equations(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0
-                         ) -> tuple[np.ndarray, np.ndarray, float]:
+def eq5_normal_equations(
+    W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, float]:
     """``(Jac^T Jac, Jac^T r, E1 / 2)`` of Eq. 5 without forming the Jacobian; arguments as :func:`eq5_residuals`.
 
     Block (a, b) of ``Jac^T Jac`` is ``B^T diag(G_ab) B`` with ``G_i = D_i^T D_i``, and ``Jac^T r`` is
@@ -93,13 +94,21 @@ def eq5_normal_equations(W: np.ndarray, B: np.ndarray, U: np.ndarray, eps: float
     for a in range(m):
         for b in range(a, m):
             block = B.T @ (G[:, a, b, None] * B)
-            H[a * J:(a + 1) * J, b * J:(b + 1) * J] = block
-            H[b * J:(b + 1) * J, a * J:(a + 1) * J] = block.T
+            H[a * J : (a + 1) * J, b * J : (b + 1) * J] = block
+            H[b * J : (b + 1) * J, a * J : (a + 1) * J] = block.T
     return H, (B.T @ q).T.ravel(), 0.5 * float((r * r).sum())
 
 
-def levenberg_marquardt(B: np.ndarray, U: np.ndarray, W0: np.ndarray, eps: float, *, ridge: float = 0.0,
-                        max_iter: int = 100, tol: float = 1e-6) -> tuple[np.ndarray, float, int]:
+def levenberg_marquardt(
+    B: np.ndarray,
+    U: np.ndarray,
+    W0: np.ndarray,
+    eps: float,
+    *,
+    ridge: float = 0.0,
+    max_iter: int = 100,
+    tol: float = 1e-6,
+) -> tuple[np.ndarray, float, int]:
     """Minimise ``E1 / 2 + ridge / 2 |W|^2`` (Eq. 5 plus a small Tikhonov term) from W0 by Levenberg-Marquardt.
 
     Marquardt's diagonal scaling, Nielsen's damping update, the exact Jacobian through
@@ -140,7 +149,7 @@ def levenberg_marquardt(B: np.ndarray, U: np.ndarray, W0: np.ndarray, eps: float
     H, g, cost = system(w)
     mu, nu = 1e-3, 2.0
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the iteration count is returned)
         try:
             step = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(H + mu * np.diag(np.diag(H))), g)
         except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
@@ -202,7 +211,7 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
         return 0.0, 0.0
     _, nbr = cKDTree(X).query(X, k=k)
     dx = X[nbr] - X[:, None, :]
-    scale = np.sqrt(np.mean(dx ** 2)) + np.finfo(float).tiny
+    scale = np.sqrt(np.mean(dx**2)) + np.finfo(float).tiny
     dx = dx / scale  # conditioning of the local design
     quad = (dx[..., :, None] * dx[..., None, :])[..., iu[0], iu[1]]
     Z = np.concatenate([np.ones((n, k, 1)), dx, quad], axis=2)  # (n, k, 1 + d + d(d+1)/2)
@@ -211,23 +220,30 @@ def task_variation(X: np.ndarray, U: np.ndarray, n_neighbours: int = 30) -> tupl
     coef = np.linalg.solve(ZtZ, np.einsum("nki,nka->nia", Z, Un))
     R = Un - np.einsum("nki,nia->nka", Z, coef)
     lam = np.linalg.eigvalsh(np.einsum("nka,nkb->nab", R, R))
-    tiny = 1e-24 * float(np.mean(U ** 2)) + np.finfo(float).tiny
-    rms = float(np.sqrt(np.mean((U ** 2).sum(axis=1)))) + np.finfo(float).tiny
-    return (float(np.median(np.sqrt(lam[:, -1] / (lam[:, 0] + tiny)))),
-            float(np.median(np.sqrt(lam[:, -1] / (k - n_coef)))) / rms)
+    tiny = 1e-24 * float(np.mean(U**2)) + np.finfo(float).tiny
+    rms = float(np.sqrt(np.mean((U**2).sum(axis=1)))) + np.finfo(float).tiny
+    return (
+        float(np.median(np.sqrt(lam[:, -1] / (lam[:, 0] + tiny)))),
+        float(np.median(np.sqrt(lam[:, -1] / (k - n_coef)))) / rms,
+    )
 
 
 def _same_minimum(B: np.ndarray, fits: list[tuple[np.ndarray, float]]) -> bool:
     """Whether another fit has the best fit's cost (within 0.1%) and predictions (RMS within 2%)."""
     best_w, best = min(fits, key=lambda wc: wc[1])
     V = B @ best_w.T
-    tol = 0.02 * float(np.sqrt(np.mean((V ** 2).sum(axis=1))))
-    return sum(c <= best * (1 + 1e-3) and float(np.sqrt(np.mean(((B @ w.T - V) ** 2).sum(axis=1)))) <= tol
-               for w, c in fits) >= 2
+    tol = 0.02 * float(np.sqrt(np.mean((V**2).sum(axis=1))))
+    return (
+        sum(
+            c <= best * (1 + 1e-3) and float(np.sqrt(np.mean(((B @ w.T - V) ** 2).sum(axis=1)))) <= tol for w, c in fits
+        )
+        >= 2
+    )
 
 
-def _contiguous_split(n: int, rng: np.random.Generator, n_blocks: int = 8, n_val: int = 2
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def _contiguous_split(
+    n: int, rng: np.random.Generator, n_blocks: int = 8, n_val: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """Hold out whole contiguous blocks: neighbouring samples of a trajectory are near copies of each other."""
     blocks = np.array_split(np.arange(n), n_blocks)
     val_ids = set(rng.choice(n_blocks, n_val, replace=False).tolist())
@@ -320,13 +336,27 @@ class NullspaceComponent:
     ``NotFittedError`` before it.
     """
 
-    def __init__(self, n_basis: int | str = "auto", *, n_restarts: int = 2,
-                 random_state: int | np.random.Generator | None = None,
-                 candidates: tuple[int, ...] = DEFAULT_CANDIDATES, max_samples: int = 1000,
-                 regularisation: float = 1e-4, min_task_variation: float = 3.0, min_task_fraction: float = 0.02,
-                 max_ambiguity: float = 0.25, ambiguity_cost_ratio: float = 1.5, centres: str = "kmeans",
-                 width: float | str = "auto", width_factor: float = 2.0, init: str = "all",
-                 max_iter: int = 100, tol: float = 1e-6, warn: bool = True) -> None:
+    def __init__(
+        self,
+        n_basis: int | str = "auto",
+        *,
+        n_restarts: int = 2,
+        random_state: int | np.random.Generator | None = None,
+        candidates: tuple[int, ...] = DEFAULT_CANDIDATES,
+        max_samples: int = 1000,
+        regularisation: float = 1e-4,
+        min_task_variation: float = 3.0,
+        min_task_fraction: float = 0.02,
+        max_ambiguity: float = 0.25,
+        ambiguity_cost_ratio: float = 1.5,
+        centres: str = "kmeans",
+        width: float | str = "auto",
+        width_factor: float = 2.0,
+        init: str = "all",
+        max_iter: int = 100,
+        tol: float = 1e-6,
+        warn: bool = True,
+    ) -> None:
         self.n_basis = n_basis
         self.n_restarts = n_restarts
         self.random_state = random_state
@@ -377,19 +407,28 @@ class NullspaceComponent:
 
     def _check_params(self) -> None:
         owner = "NullspaceComponent"
-        check_param("n_basis", self.n_basis, self.n_basis == "auto" or is_int(self.n_basis, 1),
-                    "'auto' or an integer >= 1", owner)
+        check_param(
+            "n_basis",
+            self.n_basis,
+            self.n_basis == "auto" or is_int(self.n_basis, 1),
+            "'auto' or an integer >= 1",
+            owner,
+        )
         check_param("n_restarts", self.n_restarts, is_int(self.n_restarts, 0), "an integer >= 0", owner)
         check_param("init", self.init, self.init in ("all", "direct"), "'all' or 'direct'", owner)
-        check_param("candidates", self.candidates, bool(self.candidates) and all(is_int(j, 1) for j in
-                    self.candidates), "a non-empty tuple of integers >= 1", owner)
+        check_param(
+            "candidates",
+            self.candidates,
+            bool(self.candidates) and all(is_int(j, 1) for j in self.candidates),
+            "a non-empty tuple of integers >= 1",
+            owner,
+        )
         for name in ("max_samples", "max_iter"):
             check_param(name, getattr(self, name), is_int(getattr(self, name), 1), "an integer >= 1", owner)
         for name in ("regularisation", "min_task_variation", "min_task_fraction"):
             check_param(name, getattr(self, name), is_number(getattr(self, name), 0), "a number >= 0", owner)
         for name in ("max_ambiguity", "ambiguity_cost_ratio", "tol", "width_factor"):
-            check_param(name, getattr(self, name), is_number(getattr(self, name), 0, True), "a positive number",
-                        owner)
+            check_param(name, getattr(self, name), is_number(getattr(self, name), 0, True), "a positive number", owner)
 
     def _fit(self, X: object, U: object, where: str) -> NullspaceComponent:
         self._check_params()
@@ -406,11 +445,14 @@ class NullspaceComponent:
             X, U = X[idx], U[idx]
         if self.n_basis == "auto":
             # short phases (a gait lab's one or two strides): smaller bases rather than a refusal
-            feasible = [J for J in self.candidates if 2 * J <= X.shape[0]] or \
-                [J for J in SMALL_CANDIDATES if 2 * J <= X.shape[0]]
+            feasible = [J for J in self.candidates if 2 * J <= X.shape[0]] or [
+                J for J in SMALL_CANDIDATES if 2 * J <= X.shape[0]
+            ]
             if not feasible:
-                raise InputError(f"X{ctx}: {X.shape[0]} samples, fewer than twice the smallest basis count "
-                                 f"{min(SMALL_CANDIDATES)} (needed for the held-out choice of n_basis)")
+                raise InputError(
+                    f"X{ctx}: {X.shape[0]} samples, fewer than twice the smallest basis count "
+                    f"{min(SMALL_CANDIDATES)} (needed for the held-out choice of n_basis)"
+                )
             self.basis_, warm = self._choose_basis(X, U, feasible, rng, where)
         else:
             J = int(self.n_basis)
@@ -423,15 +465,16 @@ class NullspaceComponent:
         fits = self._optimise(B, U, rng, self.n_restarts, warm)
         self.weights_, cost = min(fits, key=lambda wc: wc[1])
         self.n_starts_ = len(fits)
-        self.objective_ = 2.0 * cost / float((U ** 2).sum())
+        self.objective_ = 2.0 * cost / float((U**2).sum())
         self._identifiability(X, U, B, fits, where)
         return self
 
     def _basis(self, J: int, rng: np.random.Generator) -> RBFBasis:
         return RBFBasis(J, centres=self.centres, width=self.width, random_state=rng, width_factor=self.width_factor)
 
-    def _choose_basis(self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator,
-                      where: str) -> tuple[RBFBasis, list[np.ndarray]]:
+    def _choose_basis(
+        self, X: np.ndarray, U: np.ndarray, feasible: list[int], rng: np.random.Generator, where: str
+    ) -> tuple[RBFBasis, list[np.ndarray]]:
         """Held-out Eq. 5 objective for growing J; stops at the first J that does 1.5x worse than the best.
 
         Returns the winner's basis (centres from the training blocks) and its weights as a warm start."""
@@ -442,10 +485,11 @@ class NullspaceComponent:
             if J > len(train):
                 break
             basis = self._basis(J, rng).fit(X[train], where=where)
-            W = min(self._optimise(basis.transform(X[train]), U[train], rng, 0, first_only=True),
-                    key=lambda wc: wc[1])[0]
+            W = min(self._optimise(basis.transform(X[train]), U[train], rng, 0, first_only=True), key=lambda wc: wc[1])[
+                0
+            ]
             r = eq5_residuals(W, basis.transform(X[val]), U[val], _eps(U))
-            scores[J] = float((r ** 2).sum() / (U[val] ** 2).sum())
+            scores[J] = float((r**2).sum() / (U[val] ** 2).sum())
             fits[J] = (basis, W)
             if scores[J] > 1.5 * min(scores.values()):
                 break  # clearly overfitting: larger J will not do better
@@ -453,21 +497,29 @@ class NullspaceComponent:
         basis, W = fits[min(scores, key=scores.get)]
         return basis, [W]
 
-    def _optimise(self, B: np.ndarray, U: np.ndarray, rng: np.random.Generator, n_restarts: int,
-                  warm: list[np.ndarray] | None = None, first_only: bool = False) -> list[tuple[np.ndarray, float]]:
+    def _optimise(
+        self,
+        B: np.ndarray,
+        U: np.ndarray,
+        rng: np.random.Generator,
+        n_restarts: int,
+        warm: list[np.ndarray] | None = None,
+        first_only: bool = False,
+    ) -> list[tuple[np.ndarray, float]]:
         """(W, E1 / 2) from each starting point run (class docstring), ``warm`` ones first; ``first_only``: only
         the projected start (or the direct one with ``init="direct"``), for the quick n_basis comparison."""
         m = U.shape[1]
         W0 = ridge_regression(B, U, self.regularisation)
         resid = U - B @ W0.T
         _, vecs = np.linalg.eigh(resid.T @ resid)
-        projected = ([(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)]
-                     if self.init == "all" else [])
+        projected = (
+            [(np.eye(m) - vecs[:, -p:] @ vecs[:, -p:].T) @ W0 for p in range(1, m)] if self.init == "all" else []
+        )
         if first_only:
             starts = projected[:1] or [W0]
         else:
             starts = list(warm or []) + projected + [W0]
-        scale = float(np.sqrt(np.mean(U ** 2)))
+        scale = float(np.sqrt(np.mean(U**2)))
         starts += [W0 + rng.normal(scale=scale, size=W0.shape) for _ in range(0 if first_only else n_restarts)]
         eps = _eps(U)
         ridge = self.regularisation * float(np.mean(B * B)) * len(B)  # ~ regularisation x mean diag(Jac^T Jac)
@@ -478,21 +530,24 @@ class NullspaceComponent:
                 break  # two starts reach the same minimum: further restarts are unlikely to beat it
         return fits
 
-    def _identifiability(self, X: np.ndarray, U: np.ndarray, B: np.ndarray, fits: list[tuple[np.ndarray, float]],
-                         where: str) -> None:
+    def _identifiability(
+        self, X: np.ndarray, U: np.ndarray, B: np.ndarray, fits: list[tuple[np.ndarray, float]], where: str
+    ) -> None:
         """The three identifiability numbers (class docstring). Ambiguity: unidentifiable data make Eq. 5 flat
         along a family of solutions (every v with v.(u - v) = 0 when u does not vary), so different starts stop
         at different members with the same cost; identifiable data send them to one minimum."""
         costs = np.array([c for _, c in fits])
         best_w = fits[int(np.argmin(costs))][0]
         V = B @ best_w.T
-        scale = float(np.sqrt(np.mean((V ** 2).sum(axis=1)))) + np.finfo(float).tiny
+        scale = float(np.sqrt(np.mean((V**2).sum(axis=1)))) + np.finfo(float).tiny
         near = [w for w, c in fits if c <= costs.min() * self.ambiguity_cost_ratio + np.finfo(float).tiny]
-        self.ambiguity_ = max(float(np.sqrt(np.mean(((B @ (w - best_w).T) ** 2).sum(axis=1)))) / scale
-                              for w in near)
+        self.ambiguity_ = max(float(np.sqrt(np.mean(((B @ (w - best_w).T) ** 2).sum(axis=1)))) / scale for w in near)
         self.task_variation_, self.task_fraction_ = task_variation(X, U)
-        self.identifiable_ = (self.ambiguity_ < self.max_ambiguity and self.task_variation_ >= self.min_task_variation
-                              and self.task_fraction_ >= self.min_task_fraction)
+        self.identifiable_ = (
+            self.ambiguity_ < self.max_ambiguity
+            and self.task_variation_ >= self.min_task_variation
+            and self.task_fraction_ >= self.min_task_fraction
+        )
         if not self.identifiable_ and self.warn:
             warnings.warn(self.identifiability_message(where), IdentifiabilityWarning, stacklevel=4)
 
@@ -509,11 +564,13 @@ class NullspaceComponent:
         str
         """
         ctx = f" in {where}" if where else ""
-        return (f"nullspace component not identifiable{ctx}: task variation {self.task_variation_:.3g} x noise "
-                f"(need >= {self.min_task_variation}) and {self.task_fraction_:.3g} of |u| (need >= "
-                f"{self.min_task_fraction}), ambiguity {self.ambiguity_:.3g} (need < {self.max_ambiguity}); u varies "
-                f"too little at similar states (b barely changes), so Eq. 5 cannot tell the nullspace part of u "
-                f"from the task part A^+ b")
+        return (
+            f"nullspace component not identifiable{ctx}: task variation {self.task_variation_:.3g} x noise "
+            f"(need >= {self.min_task_variation}) and {self.task_fraction_:.3g} of |u| (need >= "
+            f"{self.min_task_fraction}), ambiguity {self.ambiguity_:.3g} (need < {self.max_ambiguity}); u varies "
+            f"too little at similar states (b barely changes), so Eq. 5 cannot tell the nullspace part of u "
+            f"from the task part A^+ b"
+        )
 
     def predict(self, X: object) -> np.ndarray:
         """The learnt nullspace component u_ns_hat(x), (n, m), at states ``X`` (n, d)."""

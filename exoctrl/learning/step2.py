@@ -48,9 +48,17 @@ class NullspacePolicy:
     raise ``NotFittedError`` before it.
     """
 
-    def __init__(self, n_basis: int = 100, *, regularisation: float = 1e-4,
-                 random_state: int | np.random.Generator | None = None, centres: str = "kmeans",
-                 width: float | str = "auto", width_factor: float = 3.0, min_norm: float = 1e-3) -> None:
+    def __init__(
+        self,
+        n_basis: int = 100,
+        *,
+        regularisation: float = 1e-4,
+        random_state: int | np.random.Generator | None = None,
+        centres: str = "kmeans",
+        width: float | str = "auto",
+        width_factor: float = 3.0,
+        min_norm: float = 1e-3,
+    ) -> None:
         self.n_basis = n_basis
         self.regularisation = regularisation
         self.centres = centres
@@ -91,15 +99,20 @@ class NullspacePolicy:
         check_param("min_norm", self.min_norm, is_number(self.min_norm, 0), "a number >= 0", owner)
         X, Uns = pair(X, Uns, where=where, names=("X", "Uns"))
         norms = np.linalg.norm(Uns, axis=1)
-        rms = float(np.sqrt(np.mean(norms ** 2)))
+        rms = float(np.sqrt(np.mean(norms**2)))
         keep = norms > self.min_norm * rms
         if not keep.any():
             ctx = f" in {where}" if where else ""
             raise InputError(f"Uns{ctx}: all {len(norms)} nullspace components are ~0; Eq. 7 has no data")
         Xk, Uk = X[keep], Uns[keep]
         not_constant(Xk, "X", where=where)
-        self.basis_ = RBFBasis(self.n_basis, centres=self.centres, width=self.width, random_state=self.random_state,
-                               width_factor=self.width_factor).fit(Xk, where=where)
+        self.basis_ = RBFBasis(
+            self.n_basis,
+            centres=self.centres,
+            width=self.width,
+            random_state=self.random_state,
+            width_factor=self.width_factor,
+        ).fit(Xk, where=where)
         B = self.basis_.transform(Xk)
         unit = Uk / norms[keep, None]
         m, J = Uk.shape[1], B.shape[1]
@@ -107,8 +120,8 @@ class NullspacePolicy:
         H = np.empty((m * J, m * J))
         for a in range(m):
             for b in range(a, m):
-                H[a * J:(a + 1) * J, b * J:(b + 1) * J] = scaled[a].T @ scaled[b]
-                H[b * J:(b + 1) * J, a * J:(a + 1) * J] = H[a * J:(a + 1) * J, b * J:(b + 1) * J].T
+                H[a * J : (a + 1) * J, b * J : (b + 1) * J] = scaled[a].T @ scaled[b]
+                H[b * J : (b + 1) * J, a * J : (a + 1) * J] = H[a * J : (a + 1) * J, b * J : (b + 1) * J].T
         g = (B.T @ Uk).T.ravel()
         self.weights_ = solve_ridge(H, g, self.regularisation).reshape(m, J)
         self.n_skipped_ = int((~keep).sum())
@@ -148,8 +161,12 @@ class NullspacePolicy:
         The basis (``RBFBasis.state``), ``weights``, ``regularisation`` and ``min_norm``.
         """
         check_fitted(self, "weights_")
-        return {**self.basis_.state(), "weights": self.weights_, "regularisation": np.array(self.regularisation),
-                "min_norm": np.array(self.min_norm)}
+        return {
+            **self.basis_.state(),
+            "weights": self.weights_,
+            "regularisation": np.array(self.regularisation),
+            "min_norm": np.array(self.min_norm),
+        }
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray]) -> NullspacePolicy:
@@ -166,10 +183,14 @@ class NullspacePolicy:
             Fitted, with the saved hyperparameters.
         """
         basis = RBFBasis.from_state(state)
-        policy = cls(n_basis=len(state["centres"]), centres=basis.centres, width=basis.width,
-                     width_factor=basis.width_factor,
-                     regularisation=float(state["regularisation"]) if "regularisation" in state else 1e-4,
-                     min_norm=float(state["min_norm"]) if "min_norm" in state else 1e-3)
+        policy = cls(
+            n_basis=len(state["centres"]),
+            centres=basis.centres,
+            width=basis.width,
+            width_factor=basis.width_factor,
+            regularisation=float(state["regularisation"]) if "regularisation" in state else 1e-4,
+            min_norm=float(state["min_norm"]) if "min_norm" in state else 1e-3,
+        )
         policy.basis_ = basis
         policy.weights_ = np.asarray(state["weights"], dtype=float)
         policy.n_skipped_ = 0

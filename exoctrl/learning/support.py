@@ -45,8 +45,9 @@ class StateSupport:
         self._trees = [cKDTree(p) if len(p) else None for p in self.points]
 
     @classmethod
-    def fit(cls, X: np.ndarray, phases: np.ndarray, subjects: np.ndarray, n_phases: int,
-            random_state: int = 0) -> "StateSupport":
+    def fit(
+        cls, X: np.ndarray, phases: np.ndarray, subjects: np.ndarray, n_phases: int, random_state: int = 0
+    ) -> StateSupport:
         """The support of training data, with leave-one-subject-out radii.
 
         Parameters
@@ -129,7 +130,7 @@ class StateSupport:
         return out
 
     @classmethod
-    def from_state(cls, state: dict[str, np.ndarray]) -> "StateSupport":
+    def from_state(cls, state: dict[str, np.ndarray]) -> StateSupport:
         """The support saved by :meth:`state`.
 
         Parameters

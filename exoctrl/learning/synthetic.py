@@ -50,7 +50,7 @@ def nullspace_projection(A: np.ndarray) -> np.ndarray:
 def limit_cycle_toy(x: np.ndarray) -> np.ndarray:
     """The CCL toy limit cycle ``pi(x) = -[(0.75 - |x|^2) x1 - x2, (0.75 - |x|^2) x2 + x1]``, (n, 2) -> (n, 2)."""
     x = np.atleast_2d(x)
-    r = 0.75 - (x ** 2).sum(axis=1)
+    r = 0.75 - (x**2).sum(axis=1)
     return -np.stack([r * x[:, 0] - x[:, 1], r * x[:, 1] + x[:, 0]], axis=1)
 
 
@@ -98,9 +98,16 @@ class ToySet:
     pi: Policy
 
 
-def make_toy_set(n: int = 500, *, policy: str | Policy = "limit-cycle", constraint: str = "fixed",
-                 b_range: float = 2.0, noise: float = 0.01,
-                 random_state: int | np.random.Generator | None = None, theta: float | None = None) -> ToySet:
+def make_toy_set(
+    n: int = 500,
+    *,
+    policy: str | Policy = "limit-cycle",
+    constraint: str = "fixed",
+    b_range: float = 2.0,
+    noise: float = 0.01,
+    random_state: int | np.random.Generator | None = None,
+    theta: float | None = None,
+) -> ToySet:
     """The issue's toy sets on ``x ~ U[-1, 1]^2``.
 
     Parameters
@@ -171,8 +178,14 @@ class WalkingPolicy:
     Calling the policy on states x (n, 2), rad, gives pi(x) (n, 2), rad/s.
     """
 
-    def __init__(self, centre: tuple[float, float] = (0.25, 0.55), scale: tuple[float, float] = (0.35, 0.5),
-                 omega: float = 2 * np.pi, gamma: float = 3.0, perturbation: float = 0.0) -> None:
+    def __init__(
+        self,
+        centre: tuple[float, float] = (0.25, 0.55),
+        scale: tuple[float, float] = (0.35, 0.5),
+        omega: float = 2 * np.pi,
+        gamma: float = 3.0,
+        perturbation: float = 0.0,
+    ) -> None:
         self.centre = np.asarray(centre, dtype=float)
         self.scale = np.asarray(scale, dtype=float)
         self.omega = omega
@@ -181,7 +194,7 @@ class WalkingPolicy:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         y = (np.atleast_2d(x) - self.centre) / self.scale
-        radial = self.gamma * (1.0 - (y ** 2).sum(axis=1))[:, None] * y
+        radial = self.gamma * (1.0 - (y**2).sum(axis=1))[:, None] * y
         rotation = self.omega * np.stack([y[:, 1], -y[:, 0]], axis=1)
         dy = radial + rotation
         if self.perturbation:
@@ -267,11 +280,21 @@ class WalkingPhaseData:
         return np.stack([self.subjects, self.phases], axis=1)
 
 
-def make_walking_phase_data(n_subjects: int = 7, n_phases: int = 3, n_cycles: int = 40, samples_per_cycle: int = 100,
-                            *, abnormal: bool | float | np.ndarray = False, speed_scale: float = 1.0,
-                            speed_spread: float = 0.3, target_spread: float = 0.15, embodiment_spread: float = 0.35,
-                            noise: float = 0.02, phase_boundaries: tuple[float, ...] | None = None,
-                            random_state: int | np.random.Generator | None = None) -> WalkingPhaseData:
+def make_walking_phase_data(
+    n_subjects: int = 7,
+    n_phases: int = 3,
+    n_cycles: int = 40,
+    samples_per_cycle: int = 100,
+    *,
+    abnormal: bool | float | np.ndarray = False,
+    speed_scale: float = 1.0,
+    speed_spread: float = 0.3,
+    target_spread: float = 0.15,
+    embodiment_spread: float = 0.35,
+    noise: float = 0.02,
+    phase_boundaries: tuple[float, ...] | None = None,
+    random_state: int | np.random.Generator | None = None,
+) -> WalkingPhaseData:
     """A cohort walking with one shared limit-cycle pi under per-(subject, phase) constraints (Eq. 1-2).
 
     Each cycle is sampled along the loop: ``samples_per_cycle`` cycle angles, at a radius that varies per cycle
@@ -316,8 +339,9 @@ def make_walking_phase_data(n_subjects: int = 7, n_phases: int = 3, n_cycles: in
     if len(phase_boundaries) != n_phases:
         raise InputError(f"make_walking_phase_data: {len(phase_boundaries)} phase boundaries for {n_phases} phases")
     bounds = np.append(np.asarray(phase_boundaries, dtype=float), 1.0)
-    sizes = np.broadcast_to(np.asarray(float(abnormal) if np.isscalar(abnormal) else abnormal, dtype=float),
-                            (n_subjects,)).copy()
+    sizes = np.broadcast_to(
+        np.asarray(float(abnormal) if np.isscalar(abnormal) else abnormal, dtype=float), (n_subjects,)
+    ).copy()
     healthy = WalkingPolicy()
     subject_pi = [WalkingPolicy(perturbation=float(sz)) for sz in sizes]
     base = (np.arange(n_phases) + 0.5) * np.pi / n_phases
@@ -351,5 +375,12 @@ def make_walking_phase_data(n_subjects: int = 7, n_phases: int = 3, n_cycles: in
     # sort by (subject, phase, cycle) so a group's samples are contiguous cycles, as a gait pipeline gives them
     order = np.lexsort((np.arange(len(cat["X"])), cat["cycles"], cat["phases"], cat["subjects"]))
     cat = {k: v[order] for k, v in cat.items()}
-    return WalkingPhaseData(**cat, A=A, N=N, pi=healthy, subject_pi=subject_pi, abnormal=sizes > 0,
-                            phase_boundaries=tuple(float(p) for p in phase_boundaries))
+    return WalkingPhaseData(
+        **cat,
+        A=A,
+        N=N,
+        pi=healthy,
+        subject_pi=subject_pi,
+        abnormal=sizes > 0,
+        phase_boundaries=tuple(float(p) for p in phase_boundaries),
+    )

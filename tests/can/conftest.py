@@ -21,7 +21,9 @@ def buses():
 
     def make(config: CanConfig | None = None, n: int = 2):
         config = config or CanConfig()
-        cfg = replace(config, bus={**config.bus, "interface": "exoctrl-sim", "channel": f"exoctrl-test-{next(_channel)}"})
+        cfg = replace(
+            config, bus={**config.bus, "interface": "exoctrl-sim", "channel": f"exoctrl-test-{next(_channel)}"}
+        )
         made = [open_bus(cfg.bus) for _ in range(n)]
         opened.extend(made)
         return cfg, made

@@ -32,7 +32,7 @@ def test_command_hand_bytes():
 def test_command_clamps_to_model_range_and_refuses_nan():
     # v = 999 clamps to +50: v_int = 4095 = 0xFFF; t = -999 clamps to -18: t_int = 0
     data = ak.encode_command(AK80_9, 0.0, 999.0, 0.0, 0.0, -999.0)
-    assert data == bytes.fromhex("7FFFFFF0000000" "00")
+    assert data == bytes.fromhex("7FFFFFF000000000")
     with pytest.raises(ValueError):
         ak.encode_command(AK80_9, float("nan"), 0.0, 0.0, 0.0, 0.0)
 

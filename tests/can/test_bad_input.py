@@ -85,7 +85,7 @@ def test_100k_random_frames_through_the_bus(buses):
     estops = 0
     for k in range(len(frames) // per_tick):
         t = k * DT
-        for i in order[k * per_tick:(k + 1) * per_tick]:
+        for i in order[k * per_tick : (k + 1) * per_tick]:
             m = frames[i]
             m.timestamp = t
             estops += m.arbitration_id == 0
@@ -108,18 +108,30 @@ def test_100k_random_frames_through_the_bus(buses):
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(OUR_IDS + [0x000, 0x555, 0x7FF]), st.binary(max_size=8),
-                          st.booleans()), min_size=1, max_size=40),
-       st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True))
+@given(
+    st.lists(
+        st.tuples(st.sampled_from(OUR_IDS + [0x000, 0x555, 0x7FF]), st.binary(max_size=8), st.booleans()),
+        min_size=1,
+        max_size=40,
+    ),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 def test_hypothesis_frames_never_exceed_limits(frames, q, qd):
     _fuzz(frames, q, qd)
 
 
 @pytest.mark.slow
 @settings(max_examples=20_000, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(OUR_IDS + [0x000, 0x555, 0x7FF]), st.binary(max_size=8),
-                          st.booleans()), min_size=1, max_size=40),
-       st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True))
+@given(
+    st.lists(
+        st.tuples(st.sampled_from(OUR_IDS + [0x000, 0x555, 0x7FF]), st.binary(max_size=8), st.booleans()),
+        min_size=1,
+        max_size=40,
+    ),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 def test_hypothesis_frames_never_exceed_limits_full(frames, q, qd):
     _fuzz(frames, q, qd)
 
@@ -144,8 +156,9 @@ def _fuzz(frames, q, qd):
 
 def _valid_command(node: int, counter: int, v: float, clear: bool = False) -> can.Message:
     fid = MS.frame_id("Command", node)
-    data = MS.layouts["Command"].encode({"Mode": 2, "ClearFault": clear, "Counter": counter % 16, "Velocity": v,
-                                         "Damping": 5.0}, fid)
+    data = MS.layouts["Command"].encode(
+        {"Mode": 2, "ClearFault": clear, "Counter": counter % 16, "Velocity": v, "Damping": 5.0}, fid
+    )
     return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
 

@@ -22,21 +22,48 @@ def _frames(rng: np.random.Generator, n: int) -> list[can.Message]:
         kind = rng.integers(0, 6)
         t = 0.001 * i + float(rng.uniform(0, 1e-3))
         if kind == 0:
-            out.append(can.Message(timestamp=t, arbitration_id=int(rng.integers(0, 0x800)), is_extended_id=False,
-                                   data=rng.integers(0, 256, rng.integers(0, 9)).astype(np.uint8).tobytes()))
+            out.append(
+                can.Message(
+                    timestamp=t,
+                    arbitration_id=int(rng.integers(0, 0x800)),
+                    is_extended_id=False,
+                    data=rng.integers(0, 256, rng.integers(0, 9)).astype(np.uint8).tobytes(),
+                )
+            )
         elif kind == 1:
-            out.append(can.Message(timestamp=t, arbitration_id=int(rng.integers(0, 1 << 29)), is_extended_id=True,
-                                   data=rng.integers(0, 256, 8).astype(np.uint8).tobytes()))
+            out.append(
+                can.Message(
+                    timestamp=t,
+                    arbitration_id=int(rng.integers(0, 1 << 29)),
+                    is_extended_id=True,
+                    data=rng.integers(0, 256, 8).astype(np.uint8).tobytes(),
+                )
+            )
         elif kind == 2:
-            out.append(can.Message(timestamp=t, arbitration_id=int(rng.integers(0, 0x800)), is_extended_id=False,
-                                   is_remote_frame=True, dlc=int(rng.integers(0, 9))))
+            out.append(
+                can.Message(
+                    timestamp=t,
+                    arbitration_id=int(rng.integers(0, 0x800)),
+                    is_extended_id=False,
+                    is_remote_frame=True,
+                    dlc=int(rng.integers(0, 9)),
+                )
+            )
         elif kind == 3:
             out.append(can.Message(timestamp=t, is_error_frame=True, arbitration_id=0, is_extended_id=False))
         else:
             size = int(rng.choice([0, 8, 12, 16, 20, 24, 32, 48, 64]))
-            out.append(can.Message(timestamp=t, arbitration_id=int(rng.integers(0, 0x800)), is_extended_id=False,
-                                   is_fd=True, bitrate_switch=bool(kind == 5),
-                                   error_state_indicator=bool(rng.integers(2)), data=rng.integers(0, 256, size).astype(np.uint8).tobytes()))
+            out.append(
+                can.Message(
+                    timestamp=t,
+                    arbitration_id=int(rng.integers(0, 0x800)),
+                    is_extended_id=False,
+                    is_fd=True,
+                    bitrate_switch=bool(kind == 5),
+                    error_state_indicator=bool(rng.integers(2)),
+                    data=rng.integers(0, 256, size).astype(np.uint8).tobytes(),
+                )
+            )
     return out
 
 
@@ -152,8 +179,12 @@ def test_terminal_ctrl_c_keeps_the_log(tmp_path):
     import time
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "exoctrl.cli", "simulate", "--duration", "20", "-o", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "exoctrl.cli", "simulate", "--duration", "20", "-o", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 120
         while not list(out.glob(".can.partial.asc")) and time.monotonic() < deadline and proc.poll() is None:

@@ -25,10 +25,13 @@ def pendulums_mjcf() -> str:
         f'<body name="{j}_link" pos="{0.5 * i} 0 1"><joint name="{j}" type="hinge" axis="0 1 0" '
         f'range="-1.5 2.5" limited="true" armature="0.01"/>'
         f'<geom type="capsule" fromto="0 0 0 0 0 -0.4" size="0.02" mass="{MASS}"/></body>'
-        for i, j in enumerate(JOINTS))
+        for i, j in enumerate(JOINTS)
+    )
     motors = "".join(f'<motor joint="{j}" gear="1" ctrllimited="true" ctrlrange="-40 40"/>' for j in JOINTS)
-    return (f'<mujoco><compiler angle="radian"/><option timestep="{DT}" gravity="0 0 -{G}" integrator="implicitfast"/>'
-            f"<worldbody>{bodies}</worldbody><actuator>{motors}</actuator></mujoco>")
+    return (
+        f'<mujoco><compiler angle="radian"/><option timestep="{DT}" gravity="0 0 -{G}" integrator="implicitfast"/>'
+        f"<worldbody>{bodies}</worldbody><actuator>{motors}</actuator></mujoco>"
+    )
 
 
 AMPLITUDE = np.array([0.6, 0.8, 1.0, 1.2])  # rad/s
@@ -38,8 +41,15 @@ FREQ = 0.5  # Hz
 def run(seed: int, seconds: float = 2.0, garbage_per_s: float = 100.0) -> dict:
     """The runner order documented in sim.drives; random garbage frames and the start pose from the seed."""
     rng = np.random.default_rng(seed)
-    cfg = can_config({"bus": {"interface": "virtual", "channel": f"exoctrl-mujoco-{seed}-{rng.integers(1 << 30)}",
-                              "preserve_timestamps": True}})
+    cfg = can_config(
+        {
+            "bus": {
+                "interface": "virtual",
+                "channel": f"exoctrl-mujoco-{seed}-{rng.integers(1 << 30)}",
+                "preserve_timestamps": True,
+            }
+        }
+    )
     host_bus, drive_bus, rogue = (open_bus(cfg.bus) for _ in range(3))
     try:
         model = mujoco.MjModel.from_xml_string(pendulums_mjcf())
@@ -87,7 +97,7 @@ def test_joints_track_the_commanded_velocity_through_the_bus(runs):
     tr = runs[0]
     settle = 200  # ticks
     err = tr["qd"][settle:] - tr["v_cmd"][settle:]
-    rms = np.sqrt(np.mean(err ** 2, axis=0))
+    rms = np.sqrt(np.mean(err**2, axis=0))
     # velocity loop D = 8 on I ~ 0.06 kg m^2: time constant ~ 8 ms, plus 1 ms torque lag and one tick on the bus
     assert np.all(rms < 0.03), rms  # measured 0.009..0.018 rad/s (error ~ amplitude x lag)
     assert np.all(np.abs(err).max(axis=0) < 0.05)

@@ -85,8 +85,11 @@ def _physical(f, rng: np.random.Generator) -> tuple[float, float]:
         return math.nan, min(f.reserved)
     if u < 0.15:  # out of range: saturates one step inside the reserved patterns
         side = rng.integers(2)
-        v = (f.raw_max + 1 + rng.random() * 1e4) * f.scale + f.offset if side else \
-            (f.raw_min - 1 - rng.random() * 1e4) * f.scale + f.offset
+        v = (
+            (f.raw_max + 1 + rng.random() * 1e4) * f.scale + f.offset
+            if side
+            else (f.raw_min - 1 - rng.random() * 1e4) * f.scale + f.offset
+        )
         return v, f.raw_max if side else f.raw_min
     raw = int(rng.integers(f.raw_min, f.raw_max + 1))
     noise = rng.uniform(-0.45, 0.45) if f.length > 1 else 0.0
@@ -127,7 +130,7 @@ def test_shipped_dbc_bit_exact_against_cantools():
     assert min(decoded.values()) > N_FRAMES // 20, decoded
 
 
-_MIXED_DBC = '''VERSION ""
+_MIXED_DBC = """VERSION ""
 BO_ 801 Mixed: 8 Node
  SG_ A : 7|12@0- (0.5,-3) [-1027|1020.5] "" Node
  SG_ B : 11|4@0+ (1,0) [0|15] "" Node
@@ -148,7 +151,7 @@ VAL_ 801 A -2048 "Invalid" ;
 VAL_ 801 B 0 "Zero" 1 "One" 2 "Two" ;
 SIG_VALTYPE_ 802 F : 1;
 SIG_VALTYPE_ 804 X : 2;
-'''
+"""
 
 
 def test_big_endian_mixed_and_float_layouts_against_cantools(tmp_path):

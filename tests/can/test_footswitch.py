@@ -72,7 +72,7 @@ def test_dbc_entry_and_a_dbc_without_it(tmp_path):
     text = default_dbc_path().read_text()
     start = text.index("BO_ 496 FootSwitch")
     old = tmp_path / "old.dbc"
-    old.write_text(text[:start] + text[text.index("BO_ 1537", start):])
+    old.write_text(text[:start] + text[text.index("BO_ 1537", start) :])
     older = MessageSet(old)  # still loads: the frame is optional in a DBC
     assert not older.has("FootSwitch")
     with pytest.raises(InputError, match="FootSwitch"):

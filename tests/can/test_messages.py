@@ -39,7 +39,8 @@ def test_command_frame_hand_bytes():
     fid = ms.frame_id("Command", 1)
     assert fid == 0x101
     data = ms.layouts["Command"].encode(
-        {"Mode": 2, "ClearFault": 0, "Counter": 5, "Velocity": 1.5, "Damping": 4.0, "TorqueFF": -2.5}, fid)
+        {"Mode": 2, "ClearFault": 0, "Counter": 5, "Velocity": 1.5, "Damping": 4.0, "TorqueFF": -2.5}, fid
+    )
     # byte0 = Mode 2 | ClearFault 0 << 3 | Counter 5 << 4 = 0x52
     # Velocity 1.5 rad/s / 0.001 = 1500 = 0x05DC -> DC 05 (little-endian)
     # Damping 4.0 / 0.001 = 4000 = 0x0FA0 -> A0 0F
@@ -54,8 +55,17 @@ def test_feedback_frame_hand_bytes():
     ms = default_message_set()
     fid = ms.frame_id("Feedback", 2)
     assert fid == 0x182
-    values = {"Position": 0.5, "Velocity": -1.0, "Torque": 10.0, "Temperature": 35.0, "FaultWatchdog": 1,
-              "FaultEStop": 0, "Rejected": 1, "Clamped": 0, "Counter": 9}
+    values = {
+        "Position": 0.5,
+        "Velocity": -1.0,
+        "Torque": 10.0,
+        "Temperature": 35.0,
+        "FaultWatchdog": 1,
+        "FaultEStop": 0,
+        "Rejected": 1,
+        "Clamped": 0,
+        "Counter": 9,
+    }
     data = ms.layouts["Feedback"].encode(values, fid)
     # Position 0.5 / 1e-4 = 5000 = 0x1388 -> 88 13
     # Velocity -1.0 / 0.01 = -100 -> 12 bits: 4096 - 100 = 3996 = 0xF9C (bits 16..27)
@@ -115,13 +125,16 @@ def test_encoder_saturates_inside_reserved_patterns_and_maps_nan():
     assert err.value.reason == "invalid"
 
 
-@pytest.mark.parametrize("raw_hex, reason", [
-    ("52DC05A00F1E", "dlc"),                   # 6 + checksum = 7 bytes
-    ("52DC05A00F1EFB00", "dlc"),               # 8 + checksum = 9 bytes
-    ("520080A00F1EFB", "invalid"),             # Velocity raw -32768 (Invalid)
-    ("52DC05FFFF1EFB", "invalid"),             # Damping raw 65535 (Invalid)
-    ("57DC05A00F1EFB", "invalid"),             # Mode 7: not in the value table
-])
+@pytest.mark.parametrize(
+    "raw_hex, reason",
+    [
+        ("52DC05A00F1E", "dlc"),  # 6 + checksum = 7 bytes
+        ("52DC05A00F1EFB00", "dlc"),  # 8 + checksum = 9 bytes
+        ("520080A00F1EFB", "invalid"),  # Velocity raw -32768 (Invalid)
+        ("52DC05FFFF1EFB", "invalid"),  # Damping raw 65535 (Invalid)
+        ("57DC05A00F1EFB", "invalid"),  # Mode 7: not in the value table
+    ],
+)
 def test_command_decoder_rejects(raw_hex, reason):
     ms = default_message_set()
     payload = bytes.fromhex(raw_hex)

@@ -87,8 +87,8 @@ def test_drive_torque_law_per_mode_by_hand(buses):
     loop.q[:] = 0.3
     loop.qd[:] = 0.2
     for mode, v, d, ff, expected in [
-        (Mode.VELOCITY, 1.0, 5.0, 0.5, 5.0 * (1.0 - 0.2) + 0.5),   # 4.5
-        (Mode.DAMPING, 1.0, 5.0, 0.5, -5.0 * 0.2),                 # -1.0
+        (Mode.VELOCITY, 1.0, 5.0, 0.5, 5.0 * (1.0 - 0.2) + 0.5),  # 4.5
+        (Mode.DAMPING, 1.0, 5.0, 0.5, -5.0 * 0.2),  # -1.0
         (Mode.TORQUE, 1.0, 5.0, 0.5, 0.5),
         (Mode.ZERO_TORQUE, 1.0, 5.0, 0.5, 0.0),
     ]:
@@ -126,8 +126,15 @@ def test_drive_rechecks_limits_after_decoding(buses):
     ms = default_message_set()
     msg = ms.cantools_message("Command", 2)
     for k in range(4):
-        values = {"Mode": 2, "ClearFault": 0, "Counter": k, "Velocity": 30.0, "Damping": 60.0, "TorqueFF": 60.0,
-                  "Checksum": 0}
+        values = {
+            "Mode": 2,
+            "ClearFault": 0,
+            "Counter": k,
+            "Velocity": 30.0,
+            "Damping": 60.0,
+            "TorqueFF": 60.0,
+            "Checksum": 0,
+        }
         data = bytearray(msg.encode(values))
         data[7] = ms.layouts["Command"].encode({k_: v for k_, v in values.items() if k_ != "Checksum"}, 0x102)[7]
         rogue.send(can.Message(arbitration_id=0x102, data=bytes(data), is_extended_id=False, timestamp=k * DT))
@@ -341,8 +348,10 @@ def test_velocity_set_point_out_of_the_range_of_motion_is_zeroed_at_the_limit(bu
     assert tau == pytest.approx([0.0, 0.0, -10.0, -10.0])
 
 
-@pytest.mark.skipif(not __import__("pathlib").Path("/sys/class/net/vcan0").exists(),
-                    reason="no vcan0 (ip link add dev vcan0 type vcan; ip link set vcan0 mtu 72 up)")
+@pytest.mark.skipif(
+    not __import__("pathlib").Path("/sys/class/net/vcan0").exists(),
+    reason="no vcan0 (ip link add dev vcan0 type vcan; ip link set vcan0 mtu 72 up)",
+)
 def test_the_same_loop_on_socketcan_vcan():
     from exoctrl.can import open_bus
 

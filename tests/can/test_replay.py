@@ -32,8 +32,11 @@ def record(buses, path, n_ticks=120):
             host.send_commands(Mode.VELOCITY, 0.5, 5.0, 0.0, t)
             if k == 30:  # a command with a broken checksum, and one with a wrong DLC
                 good = MS.layouts["Command"].encode({"Mode": 2, "Counter": 3, "Velocity": 1.0}, 0x101)
-                rogue.send(can.Message(arbitration_id=0x101, data=good[:7] + bytes((good[7] ^ 1,)),
-                                       is_extended_id=False, timestamp=t))
+                rogue.send(
+                    can.Message(
+                        arbitration_id=0x101, data=good[:7] + bytes((good[7] ^ 1,)), is_extended_id=False, timestamp=t
+                    )
+                )
                 rogue.send(can.Message(arbitration_id=0x102, data=good[:5], is_extended_id=False, timestamp=t))
             if k == 40:  # unknown id and an error frame
                 rogue.send(can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False, timestamp=t))

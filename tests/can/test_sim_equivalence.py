@@ -12,9 +12,16 @@ from sim.scenario import scenario_from_dict
 
 
 def _run(tmp_path, interface):
-    s = scenario_from_dict({"duration": 5.0, "seed": 4, "patient": {"subject": "S3", "pathology": "stiff-knee"},
-                            "controller": {"kind": "path"}, "faults": ["drop:0.02", "garbage:300", "late:2"],
-                            "bus": {"interface": interface, "channel": f"equivalence-{interface}", "fd": True}})
+    s = scenario_from_dict(
+        {
+            "duration": 5.0,
+            "seed": 4,
+            "patient": {"subject": "S3", "pathology": "stiff-knee"},
+            "controller": {"kind": "path"},
+            "faults": ["drop:0.02", "garbage:300", "late:2"],
+            "bus": {"interface": interface, "channel": f"equivalence-{interface}", "fd": True},
+        }
+    )
     path = tmp_path / f"{interface}.blf"
     return ClosedLoop(s, can_log=path).run(), path
 

@@ -37,8 +37,14 @@ class Back2Back(unittest.TestCase):
     FD = True
 
     def _open(self, **kwargs):
-        return can.Bus(channel=self.channel, interface=self.INTERFACE, bitrate=self.BITRATE, fd=self.FD,
-                       single_handle=True, **kwargs)
+        return can.Bus(
+            channel=self.channel,
+            interface=self.INTERFACE,
+            bitrate=self.BITRATE,
+            fd=self.FD,
+            single_handle=True,
+            **kwargs,
+        )
 
     def setUp(self):
         self.channel = f"b2b-{self.INTERFACE}-{next(_channels)}"
@@ -51,8 +57,15 @@ class Back2Back(unittest.TestCase):
 
     def _check_received_message(self, recv_msg, sent_msg):
         self.assertIsNotNone(recv_msg, f"no message received on {self.INTERFACE}")
-        for attr in ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "is_fd",
-                     "bitrate_switch", "dlc"):
+        for attr in (
+            "arbitration_id",
+            "is_extended_id",
+            "is_remote_frame",
+            "is_error_frame",
+            "is_fd",
+            "bitrate_switch",
+            "dlc",
+        ):
             self.assertEqual(getattr(recv_msg, attr), getattr(sent_msg, attr), attr)
         if not sent_msg.is_remote_frame:
             self.assertSequenceEqual(recv_msg.data, sent_msg.data)
@@ -84,8 +97,9 @@ class Back2Back(unittest.TestCase):
         self._send_and_receive(can.Message(is_extended_id=False, arbitration_id=0x100, data=[1, 2, 3, 4, 5, 6, 7, 8]))
 
     def test_extended_message(self):
-        self._send_and_receive(can.Message(is_extended_id=True, arbitration_id=0x123456,
-                                           data=[10, 11, 12, 13, 14, 15, 16, 17]))
+        self._send_and_receive(
+            can.Message(is_extended_id=True, arbitration_id=0x123456, data=[10, 11, 12, 13, 14, 15, 16, 17])
+        )
 
     def test_remote_message(self):
         self._send_and_receive(can.Message(is_extended_id=False, arbitration_id=0x200, is_remote_frame=True, dlc=4))
@@ -130,8 +144,9 @@ class Back2Back(unittest.TestCase):
         self._send_and_receive(can.Message(is_fd=True, is_extended_id=True, arbitration_id=0x56789, data=[0xFF] * 64))
 
     def test_fd_message_with_brs(self):
-        self._send_and_receive(can.Message(is_fd=True, bitrate_switch=True, is_extended_id=True,
-                                           arbitration_id=0x98765, data=[0xFF] * 48))
+        self._send_and_receive(
+            can.Message(is_fd=True, bitrate_switch=True, is_extended_id=True, arbitration_id=0x98765, data=[0xFF] * 48)
+        )
 
     def test_fileno(self):
         try:
@@ -162,8 +177,14 @@ class ThreadSafeBack2Back(Back2Back):
     __test__ = False
 
     def _open(self, **kwargs):
-        return can.ThreadSafeBus(channel=self.channel, interface=self.INTERFACE, bitrate=self.BITRATE, fd=self.FD,
-                                 single_handle=True, **kwargs)
+        return can.ThreadSafeBus(
+            channel=self.channel,
+            interface=self.INTERFACE,
+            bitrate=self.BITRATE,
+            fd=self.FD,
+            single_handle=True,
+            **kwargs,
+        )
 
     @pytest.mark.slow
     def test_timestamp(self):  # the 2 s sleep once per interface is enough in the default suite
@@ -171,8 +192,9 @@ class ThreadSafeBack2Back(Back2Back):
 
     def test_concurrent_writes(self):
         senders, receivers = ThreadPool(100), ThreadPool(100)
-        message = can.Message(arbitration_id=0x123, channel=self.channel, is_extended_id=True, timestamp=121334.365,
-                              data=[254, 255, 1, 2])
+        message = can.Message(
+            arbitration_id=0x123, channel=self.channel, is_extended_id=True, timestamp=121334.365, data=[254, 255, 1, 2]
+        )
         workload = 1000 * [message]
         senders.map_async(self.bus1.send, workload)
         got = receivers.map(lambda _: self.bus2.recv(timeout=5.0), workload)
@@ -186,10 +208,12 @@ class ThreadSafeBack2Back(Back2Back):
 
     def test_filtered_bus(self):
         senders, receivers = ThreadPool(100), ThreadPool(100)
-        included = can.Message(arbitration_id=0x123, channel=self.channel, is_extended_id=True, timestamp=121334.365,
-                               data=[254, 255, 1, 2])
-        excluded = can.Message(arbitration_id=0x02, channel=self.channel, is_extended_id=True, timestamp=121334.300,
-                               data=[1, 2, 3])
+        included = can.Message(
+            arbitration_id=0x123, channel=self.channel, is_extended_id=True, timestamp=121334.365, data=[254, 255, 1, 2]
+        )
+        excluded = can.Message(
+            arbitration_id=0x02, channel=self.channel, is_extended_id=True, timestamp=121334.300, data=[1, 2, 3]
+        )
         workload = 500 * [included] + 500 * [excluded]
         random.Random(0).shuffle(workload)
         self.bus2.set_filters([{"can_id": 0x123, "can_mask": 0xFF, "extended": True}])
@@ -277,8 +301,9 @@ def test_full_queue_raises_after_the_timeout_like_virtual(interface):
 
 @pytest.mark.parametrize("interface", ["exoctrl-sim", "virtual"])
 def test_filters_and_preserved_timestamps(interface):
-    a, b = _pair(interface, preserve_timestamps=True,
-                 can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}])
+    a, b = _pair(
+        interface, preserve_timestamps=True, can_filters=[{"can_id": 0x180, "can_mask": 0x7F0, "extended": False}]
+    )
     try:
         for aid, ext in ((0x181, False), (0x101, False), (0x181, True), (0x18F, False)):
             a.send(can.Message(arbitration_id=aid, is_extended_id=ext, data=b"\x01", timestamp=aid / 1000))
@@ -332,28 +357,35 @@ def test_no_deepcopy(monkeypatch):
 
     monkeypatch.setattr(copy, "deepcopy", forbidden)
     a, b = _pair("exoctrl-sim")
-    sent = can.Message(arbitration_id=0x101, data=bytes(range(8)), is_fd=True, bitrate_switch=True,
-                       is_extended_id=False)
+    sent = can.Message(
+        arbitration_id=0x101, data=bytes(range(8)), is_fd=True, bitrate_switch=True, is_extended_id=False
+    )
     a.send(sent)
     got = b.recv(0)
-    assert got is not sent and got.data is not sent.data and got.equals(sent, timestamp_delta=None,
-                                                                          check_channel=False)
+    assert got is not sent and got.data is not sent.data and got.equals(sent, timestamp_delta=None, check_channel=False)
     a.shutdown()
     b.shutdown()
 
 
-@pytest.mark.parametrize("bus, reason", [
-    ('interface = "nosuchbus"\nchannel = "x"', 'Unknown interface type "nosuchbus"'),
-    ('interface = "socketcan"\nchannel = "nosuchcan0"', "nosuchcan0"),
-])
+@pytest.mark.parametrize(
+    "bus, reason",
+    [
+        ('interface = "nosuchbus"\nchannel = "x"', 'Unknown interface type "nosuchbus"'),
+        ('interface = "socketcan"\nchannel = "nosuchcan0"', "nosuchcan0"),
+    ],
+)
 def test_scenario_bus_that_cannot_open_is_one_line_exit_2(tmp_path, bus, reason):
     import subprocess
     import sys
 
     cfg = tmp_path / "scenario.toml"
     cfg.write_text(f"duration = 5.0\n[bus]\n{bus}\n")
-    out = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(cfg), "-o",
-                          str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(cfg), "-o", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "can.bus" in lines[0] and reason in lines[0], out.stderr

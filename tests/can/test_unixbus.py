@@ -35,13 +35,15 @@ def test_frames_cross_processes_and_dead_sockets_are_removed(tmp_path):
     channel = str(tmp_path / "bus")
     rx = can.Bus(interface="exoctrl-unix", channel=channel, fd=True)
     try:
-        code = ("import can\n"
-                f"b = can.Bus(interface='exoctrl-unix', channel={channel!r}, fd=True)\n"
-                "for i in range(100):\n"
-                "    b.send(can.Message(arbitration_id=0x100 + i % 4, data=bytes([i] * 8), is_extended_id=False,"
-                " is_fd=True, bitrate_switch=True))\n"
-                "b.recv(0)\n"
-                "import os; os._exit(0)\n")  # no shutdown: the socket file stays behind, as after a SIGKILL
+        code = (
+            "import can\n"
+            f"b = can.Bus(interface='exoctrl-unix', channel={channel!r}, fd=True)\n"
+            "for i in range(100):\n"
+            "    b.send(can.Message(arbitration_id=0x100 + i % 4, data=bytes([i] * 8), is_extended_id=False,"
+            " is_fd=True, bitrate_switch=True))\n"
+            "b.recv(0)\n"
+            "import os; os._exit(0)\n"
+        )  # no shutdown: the socket file stays behind, as after a SIGKILL
         subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
         got = []
         while (m := rx.recv(0.5)) is not None:

@@ -8,11 +8,14 @@ from exoctrl.bench.can import watchdog_experiment
 from sim.drives import DriveConfig
 
 
-@pytest.mark.parametrize("seed, drive", [
-    (1, DriveConfig()),                                          # 10 ms, pure damping
-    (2, DriveConfig(safe_mode="zero", watchdog_timeout=0.005)),  # 5 ms, zero torque
-    (3, DriveConfig(watchdog_timeout=0.020, torque_lag=0.002)),
-])
+@pytest.mark.parametrize(
+    "seed, drive",
+    [
+        (1, DriveConfig()),  # 10 ms, pure damping
+        (2, DriveConfig(safe_mode="zero", watchdog_timeout=0.005)),  # 5 ms, zero torque
+        (3, DriveConfig(watchdog_timeout=0.020, torque_lag=0.002)),
+    ],
+)
 def test_every_silence_ends_in_the_safe_state_within_one_tick(seed, drive):
     r = watchdog_experiment(40, seed=seed, drive=drive)
     assert r["silences_injected"] == 40

@@ -6,8 +6,11 @@ import pytest
 
 
 def test_bench_sim_ground_truth_prints_its_keys():
-    proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "bench", "sim-ground-truth", "--quick", "--json"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", "bench", "sim-ground-truth", "--quick", "--json"],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     r = json.loads(proc.stdout)
     assert {"calibration", "step1", "step1_median_nupe", "pi_error", "reference", "settings"} <= set(r)
@@ -32,8 +35,13 @@ def test_pi_error_on_visited_states_is_zero_for_the_true_policy_and_scales_with_
     dxdphi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)])
     angle = np.where(phi < 0.5, 0.3, np.where(phi < 0.73, 1.2, 0.4))
     rows = np.column_stack([np.cos(angle), np.sin(angle)])
-    trial = {"cadence": 119.0, "phase": phi, "q": np.column_stack([x, x]), "A": np.stack([rows, rows], axis=1),
-             "phase_k": np.column_stack([np.searchsorted([0.0, 0.5, 0.73], phi, side="right") - 1] * 2)}
+    trial = {
+        "cadence": 119.0,
+        "phase": phi,
+        "q": np.column_stack([x, x]),
+        "A": np.stack([rows, rows], axis=1),
+        "phase_k": np.column_stack([np.searchsorted([0.0, 0.5, 0.73], phi, side="right") - 1] * 2),
+    }
 
     class Reference:
         def __init__(self, actions, values):
@@ -44,8 +52,12 @@ def test_pi_error_on_visited_states_is_zero_for_the_true_policy_and_scales_with_
             return self.values
 
     f = 119.0 / 120.0
-    for reference, expected in ((Reference("phase", dxdphi), 0.0), (Reference("phase", 1.1 * dxdphi), 0.1),
-                                (Reference("velocity", f * dxdphi), 0.0), (Reference("velocity", dxdphi), 1 / f - 1)):
+    for reference, expected in (
+        (Reference("phase", dxdphi), 0.0),
+        (Reference("phase", 1.1 * dxdphi), 0.1),
+        (Reference("velocity", f * dxdphi), 0.0),
+        (Reference("velocity", dxdphi), 1 / f - 1),
+    ):
         total, by_phase = pi_errors_visited(reference, [trial])
         assert total["119"] == pytest.approx(expected, abs=1e-9)
         assert by_phase["119"] == pytest.approx([expected] * 3, abs=1e-9)

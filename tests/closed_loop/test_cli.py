@@ -7,10 +7,26 @@ from pathlib import Path
 
 import pytest
 
-SUMMARY_KEYS = {"apd", "cadence", "step_length", "torque_rms", "torque_peak", "limit_hits", "qp_failures",
-                "watchdog_events", "watchdog_latency_ms", "frames_rejected", "realtime_factor", "gps_own",
-                "gps_normative", "swing_touchdowns", "step_length_symmetry", "swing_time_symmetry",
-                "torque_rms_by_joint", "torque_saturation"}
+SUMMARY_KEYS = {
+    "apd",
+    "cadence",
+    "step_length",
+    "torque_rms",
+    "torque_peak",
+    "limit_hits",
+    "qp_failures",
+    "watchdog_events",
+    "watchdog_latency_ms",
+    "frames_rejected",
+    "realtime_factor",
+    "gps_own",
+    "gps_normative",
+    "swing_touchdowns",
+    "step_length_symmetry",
+    "swing_time_symmetry",
+    "torque_rms_by_joint",
+    "torque_saturation",
+}
 
 
 def exoctrl(*args, cwd=None):
@@ -18,13 +34,32 @@ def exoctrl(*args, cwd=None):
 
 
 def test_simulate_json_has_the_documented_keys_and_writes_outputs(tmp_path):
-    proc = exoctrl("simulate", "--duration", "6", "--pathology", "ankle-mass", "--inject", "bus-silence@5:0.05",
-                   "--json", "-o", str(tmp_path / "run"))
+    proc = exoctrl(
+        "simulate",
+        "--duration",
+        "6",
+        "--pathology",
+        "ankle-mass",
+        "--inject",
+        "bus-silence@5:0.05",
+        "--json",
+        "-o",
+        str(tmp_path / "run"),
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert SUMMARY_KEYS <= set(report["summary"])
-    assert report["strides"] and {"apd", "cadence", "step_length", "hip_rom", "knee_rom", "gps_own", "gps_normative",
-                                  "swing_touchdowns", "torque_rms_by_joint"} <= set(report["strides"][0])
+    assert report["strides"] and {
+        "apd",
+        "cadence",
+        "step_length",
+        "hip_rom",
+        "knee_rom",
+        "gps_own",
+        "gps_normative",
+        "swing_touchdowns",
+        "torque_rms_by_joint",
+    } <= set(report["strides"][0])
     assert set(report["summary"]["torque_rms_by_joint"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
     assert report["summary"]["gps_own"] > 0 and "gps_own" in report["changes"]
     assert report["summary"]["silences_injected"] == 1 and report["summary"]["silences_safe"] == 1
@@ -34,12 +69,15 @@ def test_simulate_json_has_the_documented_keys_and_writes_outputs(tmp_path):
     assert "Rx" in log or "Tx" in log
 
 
-@pytest.mark.parametrize("content, words", [
-    ('[patient]\nsubject = "S9"\n', "patient.subject: unknown value 'S9'"),
-    ('duration = "long"\n', "duration: expected a number"),
-    ('[controller]\nkind = "nullspace"\ngain = "high"\n', "gain"),
-    ('color = 1\n', "color: unknown key"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        ('[patient]\nsubject = "S9"\n', "patient.subject: unknown value 'S9'"),
+        ('duration = "long"\n', "duration: expected a number"),
+        ('[controller]\nkind = "nullspace"\ngain = "high"\n', "gain"),
+        ("color = 1\n", "color: unknown key"),
+    ],
+)
 def test_bad_scenario_is_one_line_and_exit_2(tmp_path, content, words):
     path = tmp_path / "s.toml"
     path.write_text(content)

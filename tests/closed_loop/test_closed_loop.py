@@ -14,9 +14,15 @@ BOUNDARIES = (0.0, 0.5, 0.73)
 
 
 def walk(duration, controller="none", faults=(), seed=0, constraints=None, reference=None, **gains):
-    s = scenario_from_dict({"duration": duration, "seed": seed, "faults": list(faults),
-                            "patient": {"subject": "S2", "pathology": "ankle-mass"},
-                            "controller": {"kind": controller, **gains}})
+    s = scenario_from_dict(
+        {
+            "duration": duration,
+            "seed": seed,
+            "faults": list(faults),
+            "patient": {"subject": "S2", "pathology": "ankle-mass"},
+            "controller": {"kind": controller, **gains},
+        }
+    )
     return ClosedLoop(s, reference=reference, constraints=constraints).run()
 
 
@@ -117,8 +123,13 @@ def test_garbage_frames_are_rejected_and_counted():
 def test_sessions_follow_the_adaptation_model(reference):
     from sim.rehab import run_sessions
 
-    s = scenario_from_dict({"duration": 6.0, "patient": {"subject": "S2", "pathology": "stiff-knee"},
-                            "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3}})
+    s = scenario_from_dict(
+        {
+            "duration": 6.0,
+            "patient": {"subject": "S2", "pathology": "stiff-knee"},
+            "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3},
+        }
+    )
     result = run_sessions(s, reference, 2, learning_rate=0.5, forgetting=0.1)
     first, second = result["sessions"]
     assert first["gps_own_assisted"] < first["gps_own_unassisted"]
@@ -146,8 +157,9 @@ def test_ctrl_c_keeps_and_writes_what_ran(tmp_path, reference):
         if name == "nullspace" and done >= 2000:
             raise KeyboardInterrupt
 
-    s = scenario_from_dict({"duration": 6.0, "patient": {"subject": "S2", "pathology": "ankle-mass"},
-                            "controller": {"kind": "nullspace"}})
+    s = scenario_from_dict(
+        {"duration": 6.0, "patient": {"subject": "S2", "pathology": "ankle-mass"}, "controller": {"kind": "nullspace"}}
+    )
     report = run_rehab(s, reference, out_dir=tmp_path, progress=progress)
     assert report["interrupted"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())

@@ -15,8 +15,9 @@ STRIDE = 1.2  # s
 STANCE = 0.62  # fraction of the stride in contact
 
 
-def synthetic_walk(duration=12.0, knee_offset_deg=0.0, right_step=0.6, left_step=0.6, scuffs=(),
-                   right_swing=None, bounces=()):
+def synthetic_walk(
+    duration=12.0, knee_offset_deg=0.0, right_step=0.6, left_step=0.6, scuffs=(), right_swing=None, bounces=()
+):
     """Both legs walk the normative curves exactly (right half a cycle later); contact in the first
     ``STANCE`` of each leg's cycle; ankles placed so each step length is known."""
     n = int(round(duration / DT))
@@ -38,10 +39,10 @@ def synthetic_walk(duration=12.0, knee_offset_deg=0.0, right_step=0.6, left_step
     tr.foot_x[:, 1] = np.where(phi_l < 0.5, -0.5 * left_step, 0.5 * right_step)
     for t in scuffs:  # the left foot touches the belt for 10 ms in swing
         i = int(round(t / DT))
-        tr.contact[i:i + 10, 0] = True
+        tr.contact[i : i + 10, 0] = True
     for t in bounces:  # the left foot lifts off the belt for 18 ms in early stance
         i = int(round(t / DT))
-        tr.contact[i:i + 18, 0] = False
+        tr.contact[i : i + 18, 0] = False
     return tr
 
 
@@ -61,8 +62,9 @@ def test_touchdowns_step_length_and_swing_time_symmetry():
     # scuffs 0.1 s after toe-off (0.744 s into the 1.2 s stride): 3 after the settling time, 1 before the
     # first heel strike (outside any cycle: not counted)
     # and heel strikes that bounce (18 ms off the belt at 10 % of the stride): not touch-downs
-    tr = synthetic_walk(left_step=0.66, right_step=0.54, scuffs=[0.85, 3.25, 4.45, 8.05], right_swing=0.50,
-                        bounces=[1.32, 3.72, 6.12])
+    tr = synthetic_walk(
+        left_step=0.66, right_step=0.54, scuffs=[0.85, 3.25, 4.45, 8.05], right_swing=0.50, bounces=[1.32, 3.72, 6.12]
+    )
     out = gait_outcomes(tr, settle=3.0)
     assert out["swing_touchdowns"] == 3
     ev = foot_events(tr, 0)
@@ -101,6 +103,7 @@ def test_torque_by_joint_saturation_and_changes():
     rms = _torque_by_joint(tr.torque)
     assert rms["knee_l"] == pytest.approx(6.0 / math.sqrt(2), rel=1e-3) and rms["hip_l"] == 0.0
     assert _saturation(tr.torque) == pytest.approx(0.1)
-    ch = changes({"gps_own": 2.0, "swing_touchdowns": 5, "apd": 1.0},
-                 {"gps_own": 4.0, "swing_touchdowns": 3, "apd": 2.0})
+    ch = changes(
+        {"gps_own": 2.0, "swing_touchdowns": 5, "apd": 1.0}, {"gps_own": 4.0, "swing_touchdowns": 3, "apd": 2.0}
+    )
     assert ch["gps_own"] == pytest.approx(-50.0) and ch["swing_touchdowns"] == 2 and ch["apd"] == -50.0

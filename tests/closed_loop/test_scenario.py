@@ -14,14 +14,17 @@ def test_fault_grammar():
     assert parse_fault("stuck-sensor@5:1").duration == 1.0
 
 
-@pytest.mark.parametrize("text, words", [
-    ("teleport@3", "unknown kind 'teleport'"),
-    ("drop:1.5", "drop probability"),
-    ("drop@3", "takes a value"),
-    ("bus-silence:3", "takes a time"),
-    ("bus-silence@x", "not a number"),
-    ("bus-silence@-1", ">= 0"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("teleport@3", "unknown kind 'teleport'"),
+        ("drop:1.5", "drop probability"),
+        ("drop@3", "takes a value"),
+        ("bus-silence:3", "takes a time"),
+        ("bus-silence@x", "not a number"),
+        ("bus-silence@-1", ">= 0"),
+    ],
+)
 def test_bad_faults_are_named(text, words):
     with pytest.raises(InputError, match=words):
         parse_fault(text)
@@ -41,14 +44,22 @@ def test_defaults_and_schedule():
 
 def test_every_problem_is_reported_with_its_key(tmp_path):
     path = tmp_path / "bad.toml"
-    path.write_text('durration = 5\nseed = "x"\n[patient]\nsubject = "S9"\nsevere = 1\n'
-                    '[treadmill]\ncadence = 300\n[controller]\nkind = "magic"\n')
+    path.write_text(
+        'durration = 5\nseed = "x"\n[patient]\nsubject = "S9"\nsevere = 1\n'
+        '[treadmill]\ncadence = 300\n[controller]\nkind = "magic"\n'
+    )
     with pytest.raises(InputError) as info:
         load_scenario(path, subjects=("S1", "S2"), pathologies=("ankle-mass",))
     msg = str(info.value)
-    for words in ("durration: unknown key", "seed: expected an integer", "patient.subject: unknown value 'S9'",
-                  "patient.severe: unknown key", "treadmill.cadence: 300 is outside 40..160",
-                  "controller.kind: unknown value 'magic'", str(path)):
+    for words in (
+        "durration: unknown key",
+        "seed: expected an integer",
+        "patient.subject: unknown value 'S9'",
+        "patient.severe: unknown key",
+        "treadmill.cadence: 300 is outside 40..160",
+        "controller.kind: unknown value 'magic'",
+        str(path),
+    ):
         assert words in msg
 
 
@@ -76,8 +87,11 @@ def test_cli_bad_segment_length_error_is_one_line_exit_2(tmp_path):
 
     path = tmp_path / "s.toml"
     path.write_text("[calibration]\nsegment_length_error = 0.5\n")
-    proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(path), "-o",
-                           str(tmp_path / "out")], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", "simulate", "--config", str(path), "-o", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "calibration.segment_length_error" in lines[0], proc.stderr
@@ -88,16 +102,21 @@ def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_d
     import numpy as np
 
     from exoctrl.control.constraints import PhaseConstraints
-    from sim.world import subject_dynamics
     from exoctrl.kinematics import LegChain
     from sim.anthropometry import get_subject, nominal_leg_chain
-    from sim.world import PELVIC_TILT
+    from sim.world import PELVIC_TILT, subject_dynamics
 
     rng = np.random.default_rng(0)
     n = 600
     frac = np.arange(n) / n
-    q = np.column_stack([0.3 * np.sin(2 * np.pi * frac), 0.6 + 0.5 * np.sin(2 * np.pi * frac + 1),
-                         0.3 * np.sin(2 * np.pi * frac + np.pi), 0.6 + 0.5 * np.sin(2 * np.pi * frac + 1 + np.pi)])
+    q = np.column_stack(
+        [
+            0.3 * np.sin(2 * np.pi * frac),
+            0.6 + 0.5 * np.sin(2 * np.pi * frac + 1),
+            0.3 * np.sin(2 * np.pi * frac + np.pi),
+            0.6 + 0.5 * np.sin(2 * np.pi * frac + 1 + np.pi),
+        ]
+    )
     q += 0.01 * rng.standard_normal(q.shape)
     s = get_subject("S6")
     exact = PhaseConstraints.from_leg_chain(LegChain(s.thigh_length, s.shank_length, PELVIC_TILT), q, frac)
@@ -115,7 +134,10 @@ def test_a_cadence_the_patient_cannot_walk_is_refused_before_anything_runs(tmp_p
     import sys
 
     # S1 does not walk at 200 steps/min (no heel strike in 12 s); the scenario says so, naming the key
-    proc = subprocess.run([sys.executable, "-m", "exoctrl.cli", "simulate", "--cadence", "200", "-o",
-                           str(tmp_path / "out")], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", "simulate", "--cadence", "200", "-o", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and "treadmill.cadence" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()

@@ -10,7 +10,10 @@ import sys
 def test_bench_tick_json_keys(shared_data):
     out = subprocess.run(
         [sys.executable, "-m", "exoctrl.cli", "bench", "tick", "--quick", "--ticks", "2000", "--json"],
-        capture_output=True, text=True, check=True, env={"EXOCTRL_SHARED_DATA": str(shared_data), "PATH": ""},
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"EXOCTRL_SHARED_DATA": str(shared_data), "PATH": ""},
     )
     r = json.loads(out.stdout)
     for key in ("median_us", "p99_us", "osqp_bare_us", "osqp_resetup_us", "ticks", "exact_median_us", "phase"):
@@ -21,7 +24,10 @@ def test_bench_tick_json_keys(shared_data):
 
 
 def test_bench_tick_bad_data_folder(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "exoctrl.cli", "bench", "tick", "--quick", "--data", str(tmp_path)],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", "bench", "tick", "--quick", "--data", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 2
     assert "normative gait curves not found" in out.stderr and len(out.stderr.strip().splitlines()) == 1

@@ -37,8 +37,10 @@ from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS, JointLimits
 
 WIDE = {j: JointLimits(-3.0, 3.0, 100.0, 1e4) for j in JOINTS}
-CYCLE = np.stack([0.3 + 0.35 * np.cos(2 * np.pi * np.arange(100) / 100),
-                  0.6 + 0.45 * np.sin(2 * np.pi * np.arange(100) / 100)], axis=1)
+CYCLE = np.stack(
+    [0.3 + 0.35 * np.cos(2 * np.pi * np.arange(100) / 100), 0.6 + 0.45 * np.sin(2 * np.pi * np.arange(100) / 100)],
+    axis=1,
+)
 
 
 def sensors(t, q, qd, contact=(1.0, 0.0)):
@@ -55,10 +57,16 @@ def scenario(draw):
         limits[j] = JointLimits(lo, lo + f(0.3, 2.5), f(0.3, 12.0), f(2.0, 80.0))
     ratio = min(lim.torque_max / lim.velocity_max for lim in limits.values())
     cfg = AssistConfig(
-        dt=f(0.0005, 0.01), rate_limit=f(1.0, 3000.0), damping=f(0.2, 40.0),
-        safe_damping=f(0.05, 0.99) * ratio, lam=f(0.0, 1.0), mu=f(0.0, 1.0),
-        gain=(f(0.0, 5.0), f(0.0, 5.0), f(0.0, 5.0)), deadband=(f(0.0, 0.3),) * 3,
-        forgetting=draw(st.booleans()), solver=draw(st.sampled_from(["osqp", "exact"])),
+        dt=f(0.0005, 0.01),
+        rate_limit=f(1.0, 3000.0),
+        damping=f(0.2, 40.0),
+        safe_damping=f(0.05, 0.99) * ratio,
+        lam=f(0.0, 1.0),
+        mu=f(0.0, 1.0),
+        gain=(f(0.0, 5.0), f(0.0, 5.0), f(0.0, 5.0)),
+        deadband=(f(0.0, 0.3),) * 3,
+        forgetting=draw(st.booleans()),
+        solver=draw(st.sampled_from(["osqp", "exact"])),
         command_mode=draw(st.sampled_from(["velocity", "torque"])),
     )
     kind = draw(st.sampled_from(["nullspace", "template", "path", "transparent"]))
@@ -191,8 +199,9 @@ def test_boundary_fade_removes_infeasible_phase_switches(shared_data):
     failures = {}
     for fade in (0.0, 0.02):
         cfg = AssistConfig(solver="exact", gain=(1.0,), boundary_fade=fade)
-        ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg),
-                         EventPhaseEstimator(), cfg)
+        ctl = Controller(
+            NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg), EventPhaseEstimator(), cfg
+        )
         s = Sensors()
         for i in range(sig.t.size):
             ctl.step(sig.sensors(i, s))
@@ -244,7 +253,12 @@ def test_template_tracking_by_hand():
     np.testing.assert_allclose(ctl.step(sensors(0.0, q2, qd)).delta_u, [-0.5, 0.0, 0.0, 0.25], atol=1e-9)
     # the time clock aligns once to the first valid phase, then ignores the estimate: a patient walking
     # slower than the template's cadence is pulled towards the template's timing
-    ctl = Controller(TemplateTracking(CYCLE, period=1.0, stiffness=5.0, clock="time"), ClockPhaseEstimator(1.25, offset=0.3), cfg, WIDE)
+    ctl = Controller(
+        TemplateTracking(CYCLE, period=1.0, stiffness=5.0, clock="time"),
+        ClockPhaseEstimator(1.25, offset=0.3),
+        cfg,
+        WIDE,
+    )
     c = ctl.step(sensors(10.0, q, qd))
     assert np.abs(c.delta_u).max() > 0.1  # estimate 0.3, template at 0.3 too, but q sits at phase 0
     aligned = ctl.correction._t0
@@ -297,12 +311,25 @@ def test_transparent_follows_the_patient():
 
 
 def test_torque_mode_and_feedforward():
-    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, gain=(1.0,), deadband=(0.0,), command_mode="torque",
-                       damping=3.0, boundary_fade=0.0)
+    cfg = AssistConfig(
+        lam=0.0,
+        mu=0.0,
+        rate_limit=1e6,
+        gain=(1.0,),
+        deadband=(0.0,),
+        command_mode="torque",
+        damping=3.0,
+        boundary_fade=0.0,
+    )
     policy = LimitCyclePolicy()
     gravity = np.array([1.0, -2.0, 0.5, 0.0])
-    ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
-                     ClockPhaseEstimator(1.0), cfg, WIDE, lambda q, qd, out: out.__setitem__(slice(None), gravity))
+    ctl = Controller(
+        NullspaceCorrection(policy, PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+        ClockPhaseEstimator(1.0),
+        cfg,
+        WIDE,
+        lambda q, qd, out: out.__setitem__(slice(None), gravity),
+    )
     c = ctl.step(sensors(0.0, [0.5, 0.7, 0.1, 0.9], [0.3, -0.4, 1.0, 0.2]))
     assert np.abs(c.delta_u).max() > 0.01
     np.testing.assert_allclose(c.torque_ff, 3.0 * c.delta_u + gravity)
@@ -312,20 +339,26 @@ def test_torque_mode_and_feedforward():
 # ------------------------------------------------------------------------------------------------ faults
 def _walking_controller():
     cfg = AssistConfig()
-    return Controller(NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
-                      ClockPhaseEstimator(1.0), cfg)
+    return Controller(
+        NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+        ClockPhaseEstimator(1.0),
+        cfg,
+    )
 
 
 def _good(i):
     return sensors(i * 0.001, [0.2 + 1e-4 * i, 0.4, 0.1, 0.3], [0.5, -1.0, 0.3, 0.1])
 
 
-@pytest.mark.parametrize("bad,flag", [
-    (lambda s: s.q.__setitem__(1, np.nan), FAULT_NONFINITE),
-    (lambda s: s.qd.__setitem__(3, np.inf), FAULT_NONFINITE),
-    (lambda s: s.contact.__setitem__(0, np.nan), FAULT_NONFINITE),
-    (lambda s: s.q.__setitem__(0, np.deg2rad(130.0)), FAULT_RANGE),
-])
+@pytest.mark.parametrize(
+    "bad,flag",
+    [
+        (lambda s: s.q.__setitem__(1, np.nan), FAULT_NONFINITE),
+        (lambda s: s.qd.__setitem__(3, np.inf), FAULT_NONFINITE),
+        (lambda s: s.contact.__setitem__(0, np.nan), FAULT_NONFINITE),
+        (lambda s: s.q.__setitem__(0, np.deg2rad(130.0)), FAULT_RANGE),
+    ],
+)
 def test_bad_sensor_gives_safe_state_and_recovers(bad, flag):
     ctl = _walking_controller()
     for i in range(5):
@@ -368,8 +401,11 @@ def test_stale_sensors_detected_after_stale_time():
 
 def test_phase_lost_gives_zero_correction():
     cfg = AssistConfig()
-    ctl = Controller(NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
-                     EventPhaseEstimator(), cfg)
+    ctl = Controller(
+        NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0.4, 1.3, 2.2]), cfg),
+        EventPhaseEstimator(),
+        cfg,
+    )
     c = ctl.step(sensors(0.0, [0.2, 0.4, 0.1, 0.3], [0.5, -1.0, 0.3, 0.1], contact=(0, 0)))
     assert c.faults & FAULT_PHASE_LOST
     np.testing.assert_allclose(c.delta_u, 0.0)
@@ -446,8 +482,9 @@ def test_walking_run_keeps_every_limit(shared_data, solver):
     sig = normative_signals(shared_data / "normative" / "gaitutils_normal.gcd", duration=8.0, seed=3)
     cfg = AssistConfig(solver=solver, gain=(2.0,))
     policy = LimitCyclePolicy(center=(0.3, 0.6), rho=0.45, nullspace_spread=[0.05, 0.05, 0.05])
-    ctl = Controller(NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg),
-                     EventPhaseEstimator(), cfg)
+    ctl = Controller(
+        NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg), EventPhaseEstimator(), cfg
+    )
     s = Sensors()
     d_prev = np.zeros(4)
     solved = 0
@@ -480,8 +517,9 @@ def test_correction_leaves_the_task_velocity_alone():
     theta = 1.1
     a = np.array([np.cos(theta), np.sin(theta)])
     N = np.eye(2) - np.outer(a, a)
-    ctl = Controller(NullspaceCorrection(ref, PhaseConstraints.from_angles([theta] * 3), cfg),
-                     ClockPhaseEstimator(1.0), cfg, WIDE)
+    ctl = Controller(
+        NullspaceCorrection(ref, PhaseConstraints.from_angles([theta] * 3), cfg), ClockPhaseEstimator(1.0), cfg, WIDE
+    )
     x = np.array([0.5, 0.6, 0.2, 0.7])
     dt = cfg.dt
     for i in range(2000):
@@ -533,8 +571,15 @@ def test_nullspace_controller_with_a_learned_reference():
     from exoctrl.learning import learn_reference, make_walking_phase_data
 
     data = make_walking_phase_data(n_subjects=3, n_cycles=6, random_state=0)
-    ref = learn_reference(data.X, data.U, data.groups, phase_boundaries=data.phase_boundaries, n_basis=20,
-                          policy_n_basis=30, random_state=0)
+    ref = learn_reference(
+        data.X,
+        data.U,
+        data.groups,
+        phase_boundaries=data.phase_boundaries,
+        n_basis=20,
+        policy_n_basis=30,
+        random_state=0,
+    )
     cons = PhaseConstraints(data.A[0, :, 0])
     cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0, deadband_scale=1.0)
     ctl = nullspace_controller(ref, cons, cfg, estimator=ClockPhaseEstimator(1.0, ref.phase_boundaries), limits=WIDE)
@@ -547,4 +592,6 @@ def test_nullspace_controller_with_a_learned_reference():
         a = cons.rows_[leg, k]
         e = (np.eye(2) - np.outer(a, a)) @ (ref.predict(q[None, 2 * leg : 2 * leg + 2])[0] - qd[2 * leg : 2 * leg + 2])
         db = ref.nullspace_spread[k]
-        np.testing.assert_allclose(c.delta_u[2 * leg : 2 * leg + 2], e * max(0.0, 1 - db / np.linalg.norm(e)), atol=1e-8)
+        np.testing.assert_allclose(
+            c.delta_u[2 * leg : 2 * leg + 2], e * max(0.0, 1 - db / np.linalg.norm(e)), atol=1e-8
+        )

@@ -48,8 +48,11 @@ def test_gravity_feedforward_in_commands():
     from sim.world import subject_dynamics
 
     exo = subject_dynamics("S1", part="exo")
-    ctl = Controller(NullspaceCorrection(LimitCyclePolicy(), foot_constraints(exo), AssistConfig()),
-                     ClockPhaseEstimator(1.0), feedforward=gravity_feedforward(exo))
+    ctl = Controller(
+        NullspaceCorrection(LimitCyclePolicy(), foot_constraints(exo), AssistConfig()),
+        ClockPhaseEstimator(1.0),
+        feedforward=gravity_feedforward(exo),
+    )
     q = np.array([0.3, 0.5, -0.1, 0.2])
     c = ctl.step(Sensors(t=0.0, q=q, qd=np.zeros(4), contact=np.zeros(2)))
     np.testing.assert_allclose(c.torque_ff, exo.gravity(q))

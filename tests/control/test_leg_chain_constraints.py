@@ -20,8 +20,8 @@ def test_rows_are_the_leg_chains_task_rows_at_the_current_state(q, k_left, k_rig
     out = [0.0] * 4
     model.rows(k_left, k_right, np.array(q), out)
     for leg, chain, k in ((0, LEFT, k_left), (1, RIGHT, k_right)):
-        got = np.array(out[2 * leg:2 * leg + 2])
-        want = chain.task_rows(np.array(q[2 * leg:2 * leg + 2]), k, FOOT_AXES)
+        got = np.array(out[2 * leg : 2 * leg + 2])
+        want = chain.task_rows(np.array(q[2 * leg : 2 * leg + 2]), k, FOOT_AXES)
         assert np.linalg.norm(got) == pytest.approx(1.0, abs=1e-12)
         np.testing.assert_allclose(nullspace(got), nullspace(want), atol=1e-12)  # a and -a: one constraint
 

@@ -76,7 +76,8 @@ def test_priority_is_checked_and_the_policy_restored():
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
     seen = []
     RealTimeLoop(0.001, priority=10).run(
-        lambda t: seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)), n_ticks=3)
+        lambda t: seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)), n_ticks=3
+    )
     assert seen == [(os.SCHED_FIFO, 10)] * 3
     assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
     offline = []

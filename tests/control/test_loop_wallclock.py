@@ -18,6 +18,7 @@ def test_catch_up_runs_every_tick_after_a_stall_skip_mode_drops_them():
         def tick(t):
             if loop.stats.ticks == 0 and t < 0.002:
                 time.sleep(0.02)  # one tick 10 periods long
+
         return tick
 
     skip = RealTimeLoop(0.002)

@@ -64,8 +64,9 @@ def test_event_estimator_accuracy_and_cadence_step(stepped):
 
 
 def test_portrait_estimator_accuracy(stepped, template):
-    r = evaluate_phase_estimator(PhasePortraitEstimator.from_template(template), stepped, step_time=20.0,
-                                 tolerance=0.05)
+    r = evaluate_phase_estimator(
+        PhasePortraitEstimator.from_template(template), stepped, step_time=20.0, tolerance=0.05
+    )
     assert r["valid"] > 0.95
     assert r["rms_pct"] <= 5.0
     assert r["recovery_strides"] is not None and r["recovery_strides"] <= 2
@@ -131,8 +132,9 @@ def test_recorded_nonan_event_estimator(shared_data):
 
 
 def test_adaptive_oscillator_accuracy(stepped, template):
-    r = evaluate_phase_estimator(AdaptiveOscillatorEstimator.from_template(template), stepped, warmup_strides=6,
-                                 step_time=20.0, tolerance=0.05)
+    r = evaluate_phase_estimator(
+        AdaptiveOscillatorEstimator.from_template(template), stepped, warmup_strides=6, step_time=20.0, tolerance=0.05
+    )
     assert r["valid"] > 0.95
     assert r["rms_pct"] <= 5.0
     assert r["recovery_strides"] is not None and r["recovery_strides"] <= 2
@@ -150,8 +152,9 @@ def test_recorded_nonan_oscillator(shared_data, template):
     from exoctrl.gait.readers import read_trials
 
     path = shared_data / "nonan-gaitprint" / "gaitprint_old_200Hz_with_pelvis.csv"
-    r = evaluate_phase_estimator(AdaptiveOscillatorEstimator.from_template(template),
-                                 recorded_signals(read_trials(path)[0]), warmup_strides=6)
+    r = evaluate_phase_estimator(
+        AdaptiveOscillatorEstimator.from_template(template), recorded_signals(read_trials(path)[0]), warmup_strides=6
+    )
     assert r["rms_pct"] <= 5.0
 
 
@@ -190,9 +193,14 @@ def test_recorded_signals_phase_between_heel_strikes():
 
     t = np.arange(0, 5.0, 0.01)
     angles = {j: np.sin(2 * np.pi * t) for j in ("hip_l", "knee_l", "hip_r", "knee_r")}
-    trial = GaitTrial(subject="s", trial="1", time=t, angles=angles,
-                      heel_strikes={"left": np.array([0.5, 1.5, 2.7, 3.7]), "right": np.array([1.0, 2.1, 3.2])},
-                      foot_offs={"left": np.array([1.1, 2.2, 3.3]), "right": np.array([0.6, 1.7, 2.8])})
+    trial = GaitTrial(
+        subject="s",
+        trial="1",
+        time=t,
+        angles=angles,
+        heel_strikes={"left": np.array([0.5, 1.5, 2.7, 3.7]), "right": np.array([1.0, 2.1, 3.2])},
+        foot_offs={"left": np.array([1.1, 2.2, 3.3]), "right": np.array([0.6, 1.7, 2.8])},
+    )
     sig = recorded_signals(trial)
     assert sig.t[0] == pytest.approx(0.5) and sig.t[-1] < 3.7
     i = np.searchsorted(sig.t, 2.1)

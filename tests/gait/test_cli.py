@@ -18,12 +18,15 @@ FAST = ["--n-basis", "16", "--samples-per-cycle", "30"]  # keeps the default tes
 
 def good_rows(n: int = 300, subject: str = "S1") -> list[str]:
     import math
+
     rows = []
     for i in range(n):
         t = i / 100
         f = t % 1.0
-        rows.append(f"{subject},1,{t:.2f},{20 * math.cos(2 * math.pi * f):.3f},"
-                    f"{5 + 55 * math.sin(math.pi * f**2.11) ** 2:.3f},{'HS' if i % 100 == 0 else ''}")
+        rows.append(
+            f"{subject},1,{t:.2f},{20 * math.cos(2 * math.pi * f):.3f},"
+            f"{5 + 55 * math.sin(math.pi * f**2.11) ** 2:.3f},{'HS' if i % 100 == 0 else ''}"
+        )
     return rows
 
 
@@ -43,24 +46,41 @@ def one_error_line(capsys, text: str | None = None) -> str:
 def bad_cases(tmp_path: Path) -> dict[str, tuple[Path, list[str], str]]:
     rows = good_rows()
     cases = {
-        "missing column": (write(tmp_path, "a.csv", [r.rsplit(",", 2)[0] for r in rows],
-                                 "subject,trial,time,hip_flexion\n"), [], "missing column(s) 'knee_flexion'"),
+        "missing column": (
+            write(tmp_path, "a.csv", [r.rsplit(",", 2)[0] for r in rows], "subject,trial,time,hip_flexion\n"),
+            [],
+            "missing column(s) 'knee_flexion'",
+        ),
         "unknown units": (write(tmp_path, "b.csv", rows), ["--units", "grad"], "--units 'grad': unknown units"),
-        "non-numeric": (write(tmp_path, "c.csv", rows[:5] + ["S1,1,0.05,xx,3,"] + rows[6:]), [],
-                        "row 7, column 'hip_flexion': non-numeric value 'xx'"),
-        "NaN gap": (write(tmp_path, "d.csv", rows[:5] + ["S1,1,0.05,,3,", "S1,1,0.06,nan,3,"] + rows[7:]), [],
-                    "rows 7-8, column 'hip_flexion': NaN gap"),
-        "time backwards": (write(tmp_path, "e.csv", rows[:5] + ["S1,1,0.01,1,3,"] + rows[6:]), [],
-                           "row 7, column 'time': subject 'S1' trial '1': time goes backwards"),
-        "one heel strike": (write(tmp_path, "f.csv", [r.replace(",HS", ",") for r in rows[:150]]), [],
-                            "fewer than two heel strikes"),
+        "non-numeric": (
+            write(tmp_path, "c.csv", rows[:5] + ["S1,1,0.05,xx,3,"] + rows[6:]),
+            [],
+            "row 7, column 'hip_flexion': non-numeric value 'xx'",
+        ),
+        "NaN gap": (
+            write(tmp_path, "d.csv", rows[:5] + ["S1,1,0.05,,3,", "S1,1,0.06,nan,3,"] + rows[7:]),
+            [],
+            "rows 7-8, column 'hip_flexion': NaN gap",
+        ),
+        "time backwards": (
+            write(tmp_path, "e.csv", rows[:5] + ["S1,1,0.01,1,3,"] + rows[6:]),
+            [],
+            "row 7, column 'time': subject 'S1' trial '1': time goes backwards",
+        ),
+        "one heel strike": (
+            write(tmp_path, "f.csv", [r.replace(",HS", ",") for r in rows[:150]]),
+            [],
+            "fewer than two heel strikes",
+        ),
         "unknown type": (write(tmp_path, "g.trc", rows), [], "unknown file type '.trc'"),
     }
     return cases
 
 
-@pytest.mark.parametrize("case", ["missing column", "unknown units", "non-numeric", "NaN gap", "time backwards",
-                                  "one heel strike", "unknown type"])
+@pytest.mark.parametrize(
+    "case",
+    ["missing column", "unknown units", "non-numeric", "NaN gap", "time backwards", "one heel strike", "unknown type"],
+)
 def test_learn_bad_input_exit_2_one_line(tmp_path, capsys, case):
     path, extra, expected = bad_cases(tmp_path)[case]
     out = tmp_path / "ref.exo"
@@ -86,8 +106,10 @@ def cohort(tmp_path_factory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("cohort")
     train, test = folder / "train.csv", folder / "test.csv"
     write_synthetic_csv(train, SyntheticSpec(subjects=5, cadences=(93.0, 119.0, 140.0), cycles=6, seed=1))
-    write_synthetic_csv(test, SyntheticSpec(subjects=7, cadences=(93.0, 119.0, 140.0), cycles=6,
-                                            conditions=("normal", "abnormal"), seed=2))
+    write_synthetic_csv(
+        test,
+        SyntheticSpec(subjects=7, cadences=(93.0, 119.0, 140.0), cycles=6, conditions=("normal", "abnormal"), seed=2),
+    )
     lines = test.read_text().splitlines()
     two = folder / "two.csv"  # S6 and S7 only, for the figures
     two.write_text("\n".join([lines[0]] + [r for r in lines[1:] if r.startswith(("S6,", "S7,"))]) + "\n")
@@ -109,12 +131,29 @@ def test_learn_json_summary(cohort, capsys):
 def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
     assert main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--json", *FAST]) == 0
     rows = json.loads(capsys.readouterr().out)["subjects"]
-    assert {(r["subject"], r["condition"]) for r in rows} == {(f"S{i}", c) for i in range(1, 8)
-                                                              for c in ("normal", "abnormal")}
+    assert {(r["subject"], r["condition"]) for r in rows} == {
+        (f"S{i}", c) for i in range(1, 8) for c in ("normal", "abnormal")
+    }
     for r in rows:
-        assert set(r) == {"subject", "condition", "apd", "apd_per_phase", "theta", "baselines", "abnormal", "score",
-                          "threshold", "gps", "gps_shape", "gvs", "out_of_support", "apd_in_support", "apd_per_side", "constraints",
-                          "evidence"}
+        assert set(r) == {
+            "subject",
+            "condition",
+            "apd",
+            "apd_per_phase",
+            "theta",
+            "baselines",
+            "abnormal",
+            "score",
+            "threshold",
+            "gps",
+            "gps_shape",
+            "gvs",
+            "out_of_support",
+            "apd_in_support",
+            "apd_per_side",
+            "constraints",
+            "evidence",
+        }
         assert r["constraints"] == ["kinematic"] * 3 and set(r["gvs"]) == {"hip_l", "knee_l", "hip_r", "knee_r"}
         assert set(r["baselines"]) == {"linear", "rbf"} and len(r["apd_per_phase"]) == len(r["theta"]) == 3
     # New subjects (other embodiments and noise): every verdict right, every abnormal row above every normal one
@@ -149,8 +188,16 @@ def test_report_writes_pngs(cohort, tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["report", str(cohort["two"]), "--reference", str(cohort["ref"]), "-o", str(out), *FAST]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["apd_bars.png", "apd_speed.png", "curves_S6.png", "curves_S7.png", "cyclogram_S6.png",
-                     "cyclogram_S7.png", "map_S6.png", "map_S7.png"]
+    assert names == [
+        "apd_bars.png",
+        "apd_speed.png",
+        "curves_S6.png",
+        "curves_S7.png",
+        "cyclogram_S6.png",
+        "cyclogram_S7.png",
+        "map_S6.png",
+        "map_S7.png",
+    ]
     for p in out.iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -202,8 +249,10 @@ def test_every_schreiber_window_gets_a_row(shared_data, tmp_path, capsys):
     capsys.readouterr()
     folder = shared_data / "schreiber2019"
     files = sorted(str(p) for p in folder.glob("*_ik.mot"))
-    assert main(["assess", *files, "--events", str(folder / "events_from_c3d.csv"), "--reference", str(ref),
-                 "--json"]) == 0
+    assert (
+        main(["assess", *files, "--events", str(folder / "events_from_c3d.csv"), "--reference", str(ref), "--json"])
+        == 0
+    )
     rows = json.loads(capsys.readouterr().out)["subjects"]
     assert len(rows) == 36 and all(r["score"] is not None and r["gps"] is not None for r in rows)
     assert all(r["evidence"]["cycle_coverage"] < 0.95 for r in rows)  # the warning's case: partial windows

@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from exoctrl.errors import InputError
-from exoctrl.gait import (GaitTrial, PreprocessConfig, build_arrays, cycle_fraction, detect_heel_strikes,
-                          differentiate, lowpass, phase_index, prepare_trial)
+from exoctrl.gait import (
+    GaitTrial,
+    PreprocessConfig,
+    build_arrays,
+    cycle_fraction,
+    detect_heel_strikes,
+    differentiate,
+    lowpass,
+    phase_index,
+    prepare_trial,
+)
 from exoctrl.gait.preprocess import HS_KNEE_OFFSET
 
 
@@ -29,8 +38,12 @@ def test_lowpass_periodic_keeps_the_ends_and_rejects_cutoff_above_nyquist():
     x = np.cos(2 * np.pi * t) + 0.2 * np.cos(2 * np.pi * 15 * t)
     y = lowpass(x, n / period, 6.0, periodic=True)
     ratio = np.tan(np.pi * 15 / n) / np.tan(np.pi * 6 / n)
-    np.testing.assert_allclose(y, np.cos(2 * np.pi * t) / (1 + (np.tan(np.pi / n) / np.tan(np.pi * 6 / n)) ** 4)
-                               + 0.2 * np.cos(2 * np.pi * 15 * t) / (1 + ratio**4), atol=1e-6)
+    np.testing.assert_allclose(
+        y,
+        np.cos(2 * np.pi * t) / (1 + (np.tan(np.pi / n) / np.tan(np.pi * 6 / n)) ** 4)
+        + 0.2 * np.cos(2 * np.pi * 15 * t) / (1 + ratio**4),
+        atol=1e-6,
+    )
     with pytest.raises(InputError, match="Nyquist"):
         lowpass(x, 10.0, 6.0)
 
@@ -85,8 +98,9 @@ def make_trial(events: bool = True, cycles: int = 4, stride: float = 1.0) -> Gai
     strikes = stride * np.arange(cycles + 1)
     hip = np.deg2rad(10 + 20 * np.cos(2 * np.pi * t / stride))
     knee = knee_with_minimum_at(t, strikes, stride)
-    return GaitTrial("S1", "1", t, {"hip_l": hip, "knee_l": knee},
-                     heel_strikes={"left": strikes} if events else {}, source="mem")
+    return GaitTrial(
+        "S1", "1", t, {"hip_l": hip, "knee_l": knee}, heel_strikes={"left": strikes} if events else {}, source="mem"
+    )
 
 
 def test_prepare_trial_labels_phases_and_velocity():
@@ -94,8 +108,9 @@ def test_prepare_trial_labels_phases_and_velocity():
     leg = prepared.legs[0]
     assert leg.side == "left" and set(np.unique(leg.cycle)) == {0, 1, 2, 3}
     np.testing.assert_array_equal(leg.phase, phase_index(leg.fraction))
-    np.testing.assert_allclose(leg.u[5:-5, 0], -np.deg2rad(20) * 2 * np.pi * np.sin(2 * np.pi * leg.time[5:-5]),
-                               atol=0.01)
+    np.testing.assert_allclose(
+        leg.u[5:-5, 0], -np.deg2rad(20) * 2 * np.pi * np.sin(2 * np.pi * leg.time[5:-5]), atol=0.01
+    )
     arrays = build_arrays([prepared, prepare_trial(make_trial(), PreprocessConfig(cutoff_hz=0))])
     assert arrays.n_cycles == 8 and arrays.groups.shape == (arrays.n_samples, 2)
     assert arrays.samples_per_phase(3) == [2 * int(np.sum(leg.phase == k)) for k in range(3)]
@@ -121,6 +136,7 @@ def test_prepare_trial_without_events_uses_detector_and_fails_below_two_strikes(
 
 def test_heel_strike_errors_in_percent_of_the_local_stride():
     from exoctrl.gait.preprocess import heel_strike_errors
+
     reference = np.array([1.0, 2.0, 3.2])
     errors = heel_strike_errors(np.array([1.02, 1.95, 3.2 + 0.06, 9.0]), reference)
     np.testing.assert_allclose(errors, [2.0, -5.0 / 1.1, 5.0])  # strides 1.0, mean(1.0, 1.2), 1.2
@@ -131,13 +147,15 @@ def test_heel_strike_errors_in_percent_of_the_local_stride():
 def test_detector_error_on_nonan_contact_events(shared_data):
     """Held-out check of the detector (its 3% offset was calibrated on the Schreiber events, not on these)."""
     from exoctrl.gait import heel_strike_errors, read_trials
+
     errors = []
     for path in sorted((shared_data / "nonan-gaitprint").glob("*.csv")):
         trial = read_trials(path)[0]
         for side in trial.sides:
             x = trial.leg(side)
-            errors.append(heel_strike_errors(detect_heel_strikes(trial.time, x[:, 0], x[:, 1]),
-                                             trial.heel_strikes[side]))
+            errors.append(
+                heel_strike_errors(detect_heel_strikes(trial.time, x[:, 0], x[:, 1]), trial.heel_strikes[side])
+            )
     errors = np.concatenate(errors)
     assert errors.size > 250  # nearly every recorded strike has a detection within half a stride
     assert np.median(np.abs(errors)) <= 2.0

@@ -25,8 +25,9 @@ def long_csv(rows: list[str], header: str = HEADER) -> str:
 
 
 def test_long_csv_degrees_events_metadata(tmp_path):
-    rows = [f"S1,t1,{0.01 * i:.2f},{10 * i},{-5 + i},{'HS' if i in (1, 4) else ''},normal,1.2,110,0.85"
-            for i in range(6)]
+    rows = [
+        f"S1,t1,{0.01 * i:.2f},{10 * i},{-5 + i},{'HS' if i in (1, 4) else ''},normal,1.2,110,0.85" for i in range(6)
+    ]
     rows += [f"S2,t1,{0.01 * i:.2f},{90},{45},,abnormal,,," for i in range(3)]
     trials = read_trials(write(tmp_path, "a.csv", long_csv(rows)))
     assert [(t.subject, t.trial, t.condition) for t in trials] == [("S1", "t1", "normal"), ("S2", "t1", "abnormal")]
@@ -49,17 +50,31 @@ def test_long_csv_radians(tmp_path):
 GOOD = ["S1,1,0.00,1,2,,,,,", "S1,1,0.01,1,2,,,,,", "S1,1,0.02,1,2,,,,,"]
 
 
-@pytest.mark.parametrize("text, options, expected", [
-    ("subject,trial,time,hip_flexion\nS1,1,0,1\n", {}, "missing column(s) 'knee_flexion'"),
-    (long_csv(GOOD), {"units": "grad"}, "unknown units 'grad'"),
-    (long_csv(GOOD[:1] + ["S1,1,0.01,abc,2,,,,,"] + GOOD[2:]), {}, "row 3, column 'hip_flexion': non-numeric value 'abc'"),
-    (long_csv(GOOD[:1] + ["S1,1,0.01,,2,,,,,", "S1,1,0.02,nan,2,,,,,", "S1,1,0.03,1,2,,,,,"]), {},
-     "rows 3-4, column 'hip_flexion': NaN gap"),
-    (long_csv(GOOD[:2] + ["S1,1,0.005,1,2,,,,,"]), {}, "row 4, column 'time': subject 'S1' trial '1': time goes backwards"),
-    (long_csv(GOOD[:2] + ["S1,1,0.02,1,2,XX,,,,"]), {}, "row 4, column 'event': unknown event 'XX'"),
-    (long_csv(GOOD[:2] + ["S1,1,0.02,1"]), {}, "row 4: 4 fields, the header has 10"),
-    ("a,b\n1,2\n", {}, "unknown CSV layout"),
-])
+@pytest.mark.parametrize(
+    "text, options, expected",
+    [
+        ("subject,trial,time,hip_flexion\nS1,1,0,1\n", {}, "missing column(s) 'knee_flexion'"),
+        (long_csv(GOOD), {"units": "grad"}, "unknown units 'grad'"),
+        (
+            long_csv(GOOD[:1] + ["S1,1,0.01,abc,2,,,,,"] + GOOD[2:]),
+            {},
+            "row 3, column 'hip_flexion': non-numeric value 'abc'",
+        ),
+        (
+            long_csv(GOOD[:1] + ["S1,1,0.01,,2,,,,,", "S1,1,0.02,nan,2,,,,,", "S1,1,0.03,1,2,,,,,"]),
+            {},
+            "rows 3-4, column 'hip_flexion': NaN gap",
+        ),
+        (
+            long_csv(GOOD[:2] + ["S1,1,0.005,1,2,,,,,"]),
+            {},
+            "row 4, column 'time': subject 'S1' trial '1': time goes backwards",
+        ),
+        (long_csv(GOOD[:2] + ["S1,1,0.02,1,2,XX,,,,"]), {}, "row 4, column 'event': unknown event 'XX'"),
+        (long_csv(GOOD[:2] + ["S1,1,0.02,1"]), {}, "row 4: 4 fields, the header has 10"),
+        ("a,b\n1,2\n", {}, "unknown CSV layout"),
+    ],
+)
 def test_long_csv_bad_input_names_row_and_column(tmp_path, text, options, expected):
     path = write(tmp_path, "bad.csv", text)
     with pytest.raises(InputError) as err:
@@ -73,9 +88,18 @@ def test_unknown_file_type(tmp_path):
 
 
 def mot_text(knee: list[float], in_degrees: str = "yes", right: bool = True) -> str:
-    cols = ["time", "pelvis_tilt", "hip_flexion_l", "knee_angle_l"] + (["hip_flexion_r", "knee_angle_r"] if right else [])
-    lines = ["Coordinates", "version=1", f"nRows={len(knee)}", f"nColumns={len(cols)}", f"inDegrees={in_degrees}",
-             "endheader", "\t".join(cols)]
+    cols = ["time", "pelvis_tilt", "hip_flexion_l", "knee_angle_l"] + (
+        ["hip_flexion_r", "knee_angle_r"] if right else []
+    )
+    lines = [
+        "Coordinates",
+        "version=1",
+        f"nRows={len(knee)}",
+        f"nColumns={len(cols)}",
+        f"inDegrees={in_degrees}",
+        "endheader",
+        "\t".join(cols),
+    ]
     for i, k in enumerate(knee):
         vals = [0.01 * i, 3.0, 20.0, k] + ([-10.0, 2 * k] if right else [])
         lines.append("\t".join(f"{v:.6f}" for v in vals))
@@ -115,11 +139,15 @@ def test_mot_radians_and_bad_header(tmp_path):
 
 
 def test_nonan_contact_rising_edge_is_heel_strike(tmp_path):
-    header = ("t,Contact LT,Contact RT,Hip Flexion LT (deg),Knee Flexion LT (deg),Hip Flexion RT (deg),"
-              "Knee Flexion RT (deg)\n")
+    header = (
+        "t,Contact LT,Contact RT,Hip Flexion LT (deg),Knee Flexion LT (deg),Hip Flexion RT (deg),"
+        "Knee Flexion RT (deg)\n"
+    )
     contact_l = [0, 0, 1000, 1000, 0, 0, 1000, 1000]
     contact_r = [1000, 0, 0, 0, 1000, 1000, 0, 0]
-    rows = [f"{0.005 * i:.3f},{cl},{cr},{i},{2 * i},{-i},{30}\n" for i, (cl, cr) in enumerate(zip(contact_l, contact_r))]
+    rows = [
+        f"{0.005 * i:.3f},{cl},{cr},{i},{2 * i},{-i},{30}\n" for i, (cl, cr) in enumerate(zip(contact_l, contact_r))
+    ]
     trial = read_trials(write(tmp_path, "gaitprint_young_200Hz_with_pelvis.csv", header + "".join(rows)))[0]
     assert trial.subject == "young"
     np.testing.assert_allclose(trial.heel_strikes["left"], [0.010, 0.030])
@@ -144,6 +172,7 @@ def test_gcd_curve_is_periodic_trial_with_stride_from_cadence(tmp_path):
 def test_pycgm2_json_needs_stride_time(tmp_path):
     curve = lambda f: [[2 * i, f(i) - 1, f(i) + 1] for i in range(51)]  # noqa: E731 - [percent, mean-sd, mean+sd]
     import json
+
     data = {"Set": {"Free": {"HipAngles": {"X": curve(lambda i: 10.0)}, "KneeAngles": {"X": curve(lambda i: i)}}}}
     path = write(tmp_path, "n.json", json.dumps(data))
     with pytest.raises(InputError, match="no cadence or stride time"):
@@ -183,6 +212,7 @@ def test_gait2354_knee_is_detected_negative(shared_data):
 
 def test_every_shared_file_is_read_or_fails_with_a_reason(shared_data):
     from exoctrl.gait import READERS
+
     events = shared_data / "schreiber2019" / "events_from_c3d.csv"
     for path in sorted(p for p in shared_data.rglob("*") if p.suffix.lower() in READERS):
         try:
@@ -197,9 +227,13 @@ def test_every_shared_file_is_read_or_fails_with_a_reason(shared_data):
 
 def test_mot_takes_events_from_an_events_table(tmp_path):
     mot = write(tmp_path, "s7_C5_01_ik.mot", mot_text([10, 40, 60]))
-    table = write(tmp_path, "events.csv", "file,side,event,time_s\ns7_s7_C5_01.c3d,Left,Foot Strike1,0.5\n"
-                                          "s7_s7_C5_01.c3d,Left,Foot Strike2,1.5\ns7_s7_C5_01.c3d,Right,Foot Off,0.1\n"
-                                          "other.c3d,Left,Foot Strike1,9\n")
+    table = write(
+        tmp_path,
+        "events.csv",
+        "file,side,event,time_s\ns7_s7_C5_01.c3d,Left,Foot Strike1,0.5\n"
+        "s7_s7_C5_01.c3d,Left,Foot Strike2,1.5\ns7_s7_C5_01.c3d,Right,Foot Off,0.1\n"
+        "other.c3d,Left,Foot Strike1,9\n",
+    )
     trial = read_trials(mot, ReadOptions(events=table))[0]
     np.testing.assert_allclose(trial.heel_strikes["left"], [0.5, 1.5])
     np.testing.assert_allclose(trial.foot_offs["right"], [0.1])

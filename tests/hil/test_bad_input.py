@@ -20,8 +20,13 @@ COMMAND_IDS = {0x000, 0x101, 0x102, 0x103, 0x104}
 
 
 def _exoctrl(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "exoctrl.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _one_line(proc: subprocess.CompletedProcess, *needles: str) -> None:
@@ -39,10 +44,14 @@ def test_unknown_interface():
 
 def test_realtime_priority_out_of_range(tmp_path):
     bus = f"exoctrl-unix:{tmp_path / 'bus'}"
-    _one_line(_exoctrl("run", "--bus", bus, "--controller", "template", "--realtime-priority", "100"),
-              "--realtime-priority", "100")
-    _one_line(_exoctrl("patient", "--bus", bus, "--duration", "1", "--realtime-priority", "-1"),
-              "--realtime-priority", "-1")
+    _one_line(
+        _exoctrl("run", "--bus", bus, "--controller", "template", "--realtime-priority", "100"),
+        "--realtime-priority",
+        "100",
+    )
+    _one_line(
+        _exoctrl("patient", "--bus", bus, "--duration", "1", "--realtime-priority", "-1"), "--realtime-priority", "-1"
+    )
 
 
 def test_channel_that_cannot_be_opened():
@@ -56,15 +65,21 @@ def test_dbc_without_footswitch(tmp_path):
     end = text.index("BO_ 1537", start)
     dbc = tmp_path / "old.dbc"
     dbc.write_text(text[:start] + text[end:])
-    _one_line(_exoctrl("run", "--bus", "virtual:x", "--controller", "template", "--dbc", str(dbc)), "FootSwitch",
-              "old.dbc")
+    _one_line(
+        _exoctrl("run", "--bus", "virtual:x", "--controller", "template", "--dbc", str(dbc)), "FootSwitch", "old.dbc"
+    )
 
 
 def test_calibration_for_another_subject(tmp_path):
     cal = tmp_path / "cal.json"
     cal.write_text(json.dumps({"format": "exoctrl-calibration-1", "subject": "S3", "rows": [[[1, 0]] * 3] * 2}))
-    _one_line(_exoctrl("run", "--bus", "virtual:x", "--patient", "S6", "--controller", "nullspace",
-                       "--calibration-file", str(cal)), "cal.json", "S3")
+    _one_line(
+        _exoctrl(
+            "run", "--bus", "virtual:x", "--patient", "S6", "--controller", "nullspace", "--calibration-file", str(cal)
+        ),
+        "cal.json",
+        "S3",
+    )
 
 
 def test_missing_drives_and_wrong_node_id_send_no_command(tmp_path):

@@ -34,8 +34,9 @@ def pair(tmp_path):
     try:
         procs.server(port)
         url = remote_url(port)
-        procs.exoctrl("patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration", str(PATIENT_S),
-                                  "--json"])
+        procs.exoctrl(
+            "patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration", str(PATIENT_S), "--json"]
+        )
         assert procs.wait_for("patient", "exoctrl patient: running", 60), procs.text("patient", "err")
         yield procs, url
     finally:
@@ -43,8 +44,22 @@ def pair(tmp_path):
 
 
 def _start_host(procs, url, *extra):
-    procs.exoctrl("host", ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", "template",
-                           "--duration", "30", "--json", *extra])
+    procs.exoctrl(
+        "host",
+        [
+            "run",
+            "--bus",
+            f"remote:{url}",
+            "--patient",
+            "S6",
+            "--controller",
+            "template",
+            "--duration",
+            "30",
+            "--json",
+            *extra,
+        ],
+    )
     assert procs.wait_for("host", "exoctrl run: assisting", 60), procs.text("host", "err")
 
 
@@ -60,7 +75,8 @@ def _garbage(url: str, seconds: float) -> list[str]:
         "    for m in random_frames(rng, 5, ids=ids):\n"
         "        bus.send(m)\n"
         "    time.sleep(0.01)\n"
-        "bus.shutdown()\n")
+        "bus.shutdown()\n"
+    )
     return [sys.executable, "-c", code]
 
 
@@ -82,10 +98,19 @@ def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair, tmp
     frames = list(can.LogReader(str(log)))
     estop = [i for i, m in enumerate(frames) if m.arbitration_id == 0x000 and not m.is_error_frame]
     assert estop, "no E-stop frame in the log"
-    before = [m for m in frames[:estop[0]] if m.arbitration_id == 0x101][-5:]
+    before = [m for m in frames[: estop[0]] if m.arbitration_id == 0x101][-5:]
     assert before and all(m.data[0] & 0x7 == 1 for m in before)  # the safe command (Damping) came first
-    for key in ("ticks", "overruns", "period_p50_ms", "period_p99_ms", "period_max_ms", "faults", "watchdog_events",
-                "stopped_by", "log"):
+    for key in (
+        "ticks",
+        "overruns",
+        "period_p50_ms",
+        "period_p99_ms",
+        "period_max_ms",
+        "faults",
+        "watchdog_events",
+        "stopped_by",
+        "log",
+    ):
         assert key in host
     assert procs.wait("patient", 60) == 0, procs.text("patient", "err")[-2000:]
     patient = _last_json(procs.text("patient"))
@@ -95,8 +120,15 @@ def test_commands_flow_garbage_is_rejected_and_sigint_stops_with_estop(pair, tmp
         assert d["counters"]["estops"] >= 1, joint  # the E-stop frame reached every drive
         assert d["safe"], joint
     assert patient["frames_rejected"] > 0  # garbage on command ids: checksum / counter
-    for key in ("ticks", "commands_received", "frames_rejected", "watchdog_events", "watchdog_latency_ms",
-                "lag_p99_ms", "summary"):
+    for key in (
+        "ticks",
+        "commands_received",
+        "frames_rejected",
+        "watchdog_events",
+        "watchdog_latency_ms",
+        "lag_p99_ms",
+        "summary",
+    ):
         assert key in patient
     assert "gps_normative" in patient["summary"]
 

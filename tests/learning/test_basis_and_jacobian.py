@@ -14,7 +14,7 @@ def test_features_are_normalised_gaussians_by_hand():
     basis = RBFBasis(n_basis=2, width=0.5).fit(np.array([[0.0], [1.0], [0.5]]))
     basis.centres_ = np.array([[0.0], [1.0]])  # fix the centres to compute by hand
     basis._set_scratch()
-    k0, k1 = np.exp(-0.3 ** 2 / (2 * 0.25)), np.exp(-0.7 ** 2 / (2 * 0.25))
+    k0, k1 = np.exp(-(0.3**2) / (2 * 0.25)), np.exp(-(0.7**2) / (2 * 0.25))
     np.testing.assert_allclose(basis.transform([[0.3]]), [[k0 / (k0 + k1), k1 / (k0 + k1)]], rtol=1e-12)
 
 

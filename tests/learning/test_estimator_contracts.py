@@ -12,14 +12,17 @@ from exoctrl.learning import DirectPolicy, NullspaceComponent, NullspacePolicy, 
 TOY = make_toy_set(300, policy="limit-cycle", random_state=0)
 
 
-@pytest.mark.parametrize("make,call", [
-    (lambda: NullspaceComponent(), lambda e: e.predict(TOY.X)),
-    (lambda: NullspacePolicy(), lambda e: e.predict(TOY.X)),
-    (lambda: NullspacePolicy(), lambda e: e.state()),
-    (lambda: RBFBasis(), lambda e: e.transform(TOY.X)),
-    (lambda: DirectPolicy("rbf"), lambda e: e.predict(TOY.X)),
-    (lambda: DirectPolicy(), lambda e: e.difference(TOY.X, TOY.U)),
-])
+@pytest.mark.parametrize(
+    "make,call",
+    [
+        (lambda: NullspaceComponent(), lambda e: e.predict(TOY.X)),
+        (lambda: NullspacePolicy(), lambda e: e.predict(TOY.X)),
+        (lambda: NullspacePolicy(), lambda e: e.state()),
+        (lambda: RBFBasis(), lambda e: e.transform(TOY.X)),
+        (lambda: DirectPolicy("rbf"), lambda e: e.predict(TOY.X)),
+        (lambda: DirectPolicy(), lambda e: e.difference(TOY.X, TOY.U)),
+    ],
+)
 def test_use_before_fit_is_a_not_fitted_error(make, call):
     estimator = make()
     with pytest.raises(NotFittedError, match=f"{type(estimator).__name__} is not fitted yet"):
@@ -28,18 +31,21 @@ def test_use_before_fit_is_a_not_fitted_error(make, call):
         call(estimator)
 
 
-@pytest.mark.parametrize("make,name", [
-    (lambda: NullspaceComponent(init="al"), "init"),
-    (lambda: NullspaceComponent(n_restarts=-1), "n_restarts"),
-    (lambda: NullspaceComponent(n_basis=0), "n_basis"),
-    (lambda: NullspaceComponent(n_basis="many"), "n_basis"),
-    (lambda: NullspaceComponent(candidates=()), "candidates"),
-    (lambda: NullspaceComponent(tol=0.0), "tol"),
-    (lambda: NullspacePolicy(regularisation=-1.0), "regularisation"),
-    (lambda: NullspacePolicy(n_basis=2.5), "n_basis"),
-    (lambda: NullspacePolicy(width="wide"), "width"),
-    (lambda: DirectPolicy("rbf", n_basis=True), "n_basis"),
-])
+@pytest.mark.parametrize(
+    "make,name",
+    [
+        (lambda: NullspaceComponent(init="al"), "init"),
+        (lambda: NullspaceComponent(n_restarts=-1), "n_restarts"),
+        (lambda: NullspaceComponent(n_basis=0), "n_basis"),
+        (lambda: NullspaceComponent(n_basis="many"), "n_basis"),
+        (lambda: NullspaceComponent(candidates=()), "candidates"),
+        (lambda: NullspaceComponent(tol=0.0), "tol"),
+        (lambda: NullspacePolicy(regularisation=-1.0), "regularisation"),
+        (lambda: NullspacePolicy(n_basis=2.5), "n_basis"),
+        (lambda: NullspacePolicy(width="wide"), "width"),
+        (lambda: DirectPolicy("rbf", n_basis=True), "n_basis"),
+    ],
+)
 def test_bad_hyperparameters_name_themselves(make, name):
     estimator = make()
     with pytest.raises(InputError, match=f"{type(estimator).__name__}: {name}="):
@@ -47,8 +53,9 @@ def test_bad_hyperparameters_name_themselves(make, name):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.one_of(st.integers(-5, 0), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3),
-                 st.booleans()))
+@given(
+    st.one_of(st.integers(-5, 0), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3), st.booleans())
+)
 def test_n_restarts_out_of_range_is_refused(value):
     if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
         return  # 0 restarts is valid

@@ -49,8 +49,13 @@ def test_apd_separates_held_out_cohort():
     for label, perturbation in (("normal", 0.0), ("abnormal", 0.2)):
         scores[label] = []
         for i in range(10):
-            d = make_walking_phase_data(n_subjects=1, n_cycles=10, abnormal=perturbation,
-                                        speed_scale=rng.uniform(0.6, 1.6), random_state=2200 + 20 * i + len(scores))
+            d = make_walking_phase_data(
+                n_subjects=1,
+                n_cycles=10,
+                abnormal=perturbation,
+                speed_scale=rng.uniform(0.6, 1.6),
+                random_state=2200 + 20 * i + len(scores),
+            )
             scores[label].append(approximate_policy_difference(d.X, d.U, d.phases, ref))
     a, n = np.array(scores["abnormal"])[:, None], np.array(scores["normal"])[None, :]
     assert np.mean((a > n) + 0.5 * (a == n)) >= 0.95

@@ -39,8 +39,7 @@ def test_task_rows_are_the_finite_difference_jacobian_row(hip, knee, phase):
     x = np.array([hip, knee])
     axis = (0, 1, 0)[phase]
     eps = 1e-6
-    fd = np.array([(chain.ankle(x + eps * e)[axis] - chain.ankle(x - eps * e)[axis]) / (2 * eps)
-                   for e in np.eye(2)])
+    fd = np.array([(chain.ankle(x + eps * e)[axis] - chain.ankle(x - eps * e)[axis]) / (2 * eps) for e in np.eye(2)])
     row = chain.task_rows(x, phase)
     if np.linalg.norm(fd) > 1e-3:
         assert abs(abs(row @ fd) - np.linalg.norm(fd)) < 1e-5  # same direction up to sign
@@ -73,8 +72,16 @@ def test_kinematic_reference_recovers_the_true_nullspace_policy_and_apd_ranks():
     U = np.vstack([p[1] for p in parts])
     rows = np.vstack([p[2] for p in parts])
     groups = np.column_stack([np.repeat(np.arange(4), 800), phase_of(X)])
-    ref = learn_reference(X, U, groups, constraints="kinematic", task_rows=rows, phase_boundaries=(0.0, 0.5),
-                          leave_one_out=True, policy_n_basis=36)
+    ref = learn_reference(
+        X,
+        U,
+        groups,
+        constraints="kinematic",
+        task_rows=rows,
+        phase_boundaries=(0.0, 0.5),
+        leave_one_out=True,
+        policy_n_basis=36,
+    )
     Xt = rng.uniform([-0.3, 0.0], [0.5, 1.1], (500, 2))
     Nt = nullspace(rows_fn(Xt))
     err = np.einsum("nij,nj->ni", Nt, ref.predict(Xt) - true_pi(Xt))
@@ -89,20 +96,24 @@ def test_kinematic_reference_recovers_the_true_nullspace_policy_and_apd_ranks():
     apd_a = approximate_policy_difference(Xa, Ua, phase_of(Xa), ref, constraints="kinematic", task_rows=Ra)
     assert apd_h < 0.01 < 0.1 < apd_a
     # one phase only: no refusal, the other phase is reported as absent
-    res = approximate_policy_difference(Xh[phase_of(Xh) == 0], Uh[phase_of(Xh) == 0], np.zeros((phase_of(Xh) == 0)
-                                        .sum(), int), ref, constraints="kinematic", task_rows=Rh[phase_of(Xh) == 0],
-                                        return_details=True)
+    res = approximate_policy_difference(
+        Xh[phase_of(Xh) == 0],
+        Uh[phase_of(Xh) == 0],
+        np.zeros((phase_of(Xh) == 0).sum(), int),
+        ref,
+        constraints="kinematic",
+        task_rows=Rh[phase_of(Xh) == 0],
+        return_details=True,
+    )
     assert res.n_samples[1] == 0 and res.per_phase[1] is None and res.constraints == ["kinematic", None]
 
 
 def test_auto_falls_back_to_kinematic_where_step1_cannot_run():
     rng = np.random.default_rng(1)
     chain = LegChain(0.42, 0.41)
-    X, U, rows = _walk(rng, 14, lambda X: np.column_stack([X[:, 1], -X[:, 0]]), lambda X: chain.task_rows(X, 0),
-                       1.0)
+    X, U, rows = _walk(rng, 14, lambda X: np.column_stack([X[:, 1], -X[:, 0]]), lambda X: chain.task_rows(X, 0), 1.0)
     groups = np.column_stack([np.repeat([0, 1], 7), np.zeros(14, int)])  # 7 samples: too few for Step 1
-    ref = learn_reference(X, U, groups, constraints="auto", task_rows=rows, phase_boundaries=(0.0,),
-                          policy_n_basis=9)
+    ref = learn_reference(X, U, groups, constraints="auto", task_rows=rows, phase_boundaries=(0.0,), policy_n_basis=9)
     assert {g["constraints"] for g in ref.training_summary["groups"]} == {"kinematic"}
     assert all(g["kinematic_reason"] for g in ref.training_summary["groups"])
     with pytest.raises(InputError, match="task_rows"):
@@ -120,8 +131,9 @@ def test_support_flags_states_far_from_training_data():
     assert support.outside(inside, np.zeros(1000, int)).mean() < 0.05
     assert support.outside(inside + 1.0, np.zeros(1000, int)).mean() == 1.0
     again = StateSupport.from_state(support.state())
-    np.testing.assert_array_equal(again.outside(inside, np.zeros(1000, int)),
-                                  support.outside(inside, np.zeros(1000, int)))
+    np.testing.assert_array_equal(
+        again.outside(inside, np.zeros(1000, int)), support.outside(inside, np.zeros(1000, int))
+    )
 
 
 def test_gvs_and_gps_against_hand_computed_values():
@@ -149,9 +161,16 @@ def test_phase_normalised_actions_take_the_cadence_out():
         stride = 120.0 / cadence
         t = np.arange(0, 6 * stride, 0.005)
         hip, knee = template((t / stride) % 1.0)
-        trials.append(GaitTrial(subject="A", trial=f"c{cadence:.0f}", time=t,
-                                angles={"hip_l": np.radians(hip), "knee_l": np.radians(knee)},
-                                heel_strikes={"left": np.arange(0, 6) * stride}, cadence=cadence))
+        trials.append(
+            GaitTrial(
+                subject="A",
+                trial=f"c{cadence:.0f}",
+                time=t,
+                angles={"hip_l": np.radians(hip), "knee_l": np.radians(knee)},
+                heel_strikes={"left": np.arange(0, 6) * stride},
+                cadence=cadence,
+            )
+        )
     arrays = build_arrays([prepare_trial(t, PreprocessConfig(cutoff_hz=0, samples_per_cycle=50)) for t in trials])
     slow, fast = arrays.trial == 0, arrays.trial == 1
     speed = np.abs(arrays.U[fast]).mean() / np.abs(arrays.U[slow]).mean()
@@ -186,8 +205,9 @@ def test_the_controller_scales_a_phase_normalised_reference_by_the_stride_freque
     constraints = PhaseConstraints.from_angles([0.3, 1.0, 0.2])
     config = AssistConfig(gain=(2.0,), deadband_scale=1.0)
     f = 1.4  # strides per second
-    sensors = Sensors(q=np.array([0.2, 0.4, -0.1, 0.3]), qd=np.array([0.5, -1.0, 2.0, 0.1]),
-                      contact=np.array([1.0, 0.0]))
+    sensors = Sensors(
+        q=np.array([0.2, 0.4, -0.1, 0.3]), qd=np.array([0.5, -1.0, 2.0, 0.1]), contact=np.array([1.0, 0.0])
+    )
     phase = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=f)
 
     def target(reference, sensors, phase):
@@ -242,17 +262,32 @@ def test_the_nullspace_band_follows_the_healthy_error_along_the_cycle(tmp_path):
     sd = np.where(frac < 0.1, 0.5, 0.05)
     U = np.column_stack([rng.normal(0.0, 1.0, len(frac)), -0.8 * X[:, 0] + sd * rng.normal(size=len(frac))])
     groups = np.column_stack([np.repeat(np.arange(subjects), n_per), (frac >= 0.5).astype(int)])
-    ref = learn_reference(X, U, groups, phase_boundaries=(0.0, 0.5), constraints="kinematic",
-                          task_rows=np.tile([1.0, 0.0], (len(frac), 1)), leave_one_out=True, fractions=frac,
-                          policy_n_basis=30)
+    ref = learn_reference(
+        X,
+        U,
+        groups,
+        phase_boundaries=(0.0, 0.5),
+        constraints="kinematic",
+        task_rows=np.tile([1.0, 0.0], (len(frac), 1)),
+        leave_one_out=True,
+        fractions=frac,
+        policy_n_basis=30,
+    )
     assert ref.nullspace_band.shape == (BAND_BINS,)
     expected = 1.96 * np.where(np.arange(BAND_BINS) < 2, 0.5, 0.05)  # |N(0,sd)|: 95th pct = 1.96 sd
     np.testing.assert_allclose(ref.nullspace_band, expected, rtol=0.25)
     ref.save(tmp_path / "band.exo")
     np.testing.assert_array_equal(ReferencePolicy.load(tmp_path / "band.exo").nullspace_band, ref.nullspace_band)
     with pytest.raises(InputError, match="fractions"):
-        learn_reference(X, U, groups, phase_boundaries=(0.0, 0.5), constraints="kinematic",
-                        task_rows=np.tile([1.0, 0.0], (len(frac), 1)), fractions=frac[:10])
+        learn_reference(
+            X,
+            U,
+            groups,
+            phase_boundaries=(0.0, 0.5),
+            constraints="kinematic",
+            task_rows=np.tile([1.0, 0.0], (len(frac), 1)),
+            fractions=frac[:10],
+        )
 
 
 def test_the_controller_deadband_is_the_band_at_the_legs_own_cycle_fraction():
@@ -278,7 +313,8 @@ def test_the_controller_deadband_is_the_band_at_the_legs_own_cycle_fraction():
     phase = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=1.0)
     out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
     NullspaceCorrection(Reference(), constraints, AssistConfig(deadband_scale=2.0)).target(
-        sensors, phase, 0, 1, out, rows, err)
+        sensors, phase, 0, 1, out, rows, err
+    )
     assert out[0] == out[1] == 0.0 and err[0] > 1.0
     # the right leg is at 80 % (band 0.1, scaled 2x): soft threshold of its own error, by hand
     a = np.array([np.cos(1.0), np.sin(1.0)])  # the right leg is in phase 1: angle 1.0 rad

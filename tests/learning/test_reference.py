@@ -9,10 +9,10 @@ import pytest
 
 from exoctrl.errors import InputError
 from exoctrl.learning import (
-    IdentifiabilityWarning,
     FORMAT_VERSION,
     APDResult,
     DirectPolicy,
+    IdentifiabilityWarning,
     ReferencePolicy,
     angle_difference,
     approximate_policy_difference,
@@ -45,8 +45,9 @@ def test_generator_obeys_eq1_and_eq2(cohort):
     np.testing.assert_allclose((a * cohort.u_ts).sum(axis=1), cohort.b, atol=1e-12)  # A A^+ b = b
     noise = cohort.U - cohort.u_ts - cohort.u_ns
     assert 0.015 < noise.std() < 0.025  # the default noise 0.02 rad/s
-    np.testing.assert_allclose(cohort.u_ns, np.einsum("nij,nj->ni", cohort.N[cohort.subjects, cohort.phases],
-                                                      cohort.pi(cohort.X)), atol=1e-12)
+    np.testing.assert_allclose(
+        cohort.u_ns, np.einsum("nij,nj->ni", cohort.N[cohort.subjects, cohort.phases], cohort.pi(cohort.X)), atol=1e-12
+    )
 
 
 def test_alg1_recovers_the_shared_policy(cohort, reference):
@@ -77,7 +78,7 @@ def test_predict_one_matches_predict(cohort, reference):
     out = np.empty(2)
     for i in (0, 100, 2000):
         assert reference.predict_one(cohort.X[i], out) is out
-        np.testing.assert_allclose(out, reference.predict(cohort.X[i:i + 1])[0], atol=1e-12)
+        np.testing.assert_allclose(out, reference.predict(cohort.X[i : i + 1])[0], atol=1e-12)
 
 
 def test_apd_separates_abnormal_and_ignores_walking_speed(reference):
@@ -85,14 +86,17 @@ def test_apd_separates_abnormal_and_ignores_walking_speed(reference):
     abnormal = make_walking_phase_data(n_subjects=2, n_cycles=10, abnormal=0.3, random_state=102)
     fast = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=1.6, random_state=103)
     slow = make_walking_phase_data(n_subjects=2, n_cycles=10, speed_scale=0.6, random_state=104)
-    apd = {name: [approximate_policy_difference(*_subject(d, s), reference) for s in range(2)]
-           for name, d in [("normal", normal), ("abnormal", abnormal), ("fast", fast), ("slow", slow)]}
+    apd = {
+        name: [approximate_policy_difference(*_subject(d, s), reference) for s in range(2)]
+        for name, d in [("normal", normal), ("abnormal", abnormal), ("fast", fast), ("slow", slow)]
+    }
     assert max(apd["normal"]) < min(apd["abnormal"]) / 10
     assert max(apd["fast"] + apd["slow"]) < min(apd["abnormal"]) / 10
     # a faster walk is a large change in joint space: the direct-learning baseline sees it, APD does not
     base = reference.baselines["rbf"]
-    assert np.mean([base.difference(*_subject(fast, s)[:2]) for s in range(2)]) > \
-        2 * np.mean([base.difference(*_subject(normal, s)[:2]) for s in range(2)])
+    assert np.mean([base.difference(*_subject(fast, s)[:2]) for s in range(2)]) > 2 * np.mean(
+        [base.difference(*_subject(normal, s)[:2]) for s in range(2)]
+    )
 
 
 def test_apd_details_match_the_total_and_the_true_constraints(reference):
@@ -126,8 +130,9 @@ def test_save_load_round_trip(tmp_path, cohort, reference):
     assert loaded.metadata == reference.metadata
     assert loaded.training_summary == json.loads(json.dumps(reference.training_summary))
     for name in ("linear", "rbf"):
-        np.testing.assert_array_equal(loaded.baselines[name].predict(cohort.X[:50]),
-                                      reference.baselines[name].predict(cohort.X[:50]))
+        np.testing.assert_array_equal(
+            loaded.baselines[name].predict(cohort.X[:50]), reference.baselines[name].predict(cohort.X[:50])
+        )
         assert loaded.baselines[name].variance_ == reference.baselines[name].variance_
     x = cohort.X[3]
     np.testing.assert_array_equal(loaded.predict_one(x), reference.predict_one(x))

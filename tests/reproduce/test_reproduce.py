@@ -50,10 +50,12 @@ def test_projected_apd_known_answer():
 
 
 def test_group_summary_geometric_means_and_aucs():
-    rows = [{"subject": "S1", "state": "normal", "apd": 0.01, "linear": 1.0, "rbf": 2.0},
-            {"subject": "S2", "state": "normal", "apd": 0.04, "linear": 3.0, "rbf": 1.0},
-            {"subject": "S1", "state": "abnormal", "apd": 0.2, "linear": 2.0, "rbf": 1.5},
-            {"subject": "S2", "state": "abnormal", "apd": 0.05, "linear": 2.0, "rbf": 0.5}]
+    rows = [
+        {"subject": "S1", "state": "normal", "apd": 0.01, "linear": 1.0, "rbf": 2.0},
+        {"subject": "S2", "state": "normal", "apd": 0.04, "linear": 3.0, "rbf": 1.0},
+        {"subject": "S1", "state": "abnormal", "apd": 0.2, "linear": 2.0, "rbf": 1.5},
+        {"subject": "S2", "state": "abnormal", "apd": 0.05, "linear": 2.0, "rbf": 0.5},
+    ]
     g = group_summary(rows)
     assert g["subjects"] == ["S1", "S2"]
     assert g["normal"]["apd"] == pytest.approx(0.02) and g["abnormal"]["apd"] == pytest.approx(0.1)

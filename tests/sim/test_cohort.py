@@ -12,7 +12,9 @@ from exoctrl.cli import main
 from exoctrl.errors import InputError
 from sim.cohort import COLUMNS, plan_cohort, run_cohort
 
-EXPECTED_HEADER = "subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,thigh_length,shank_length"
+EXPECTED_HEADER = (
+    "subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,thigh_length,shank_length"
+)
 
 
 def test_columns_are_the_gait_data_format():
@@ -64,14 +66,17 @@ def test_reproducible_whatever_the_worker(cohort, tmp_path):
     assert open(again[0]["csv"]).read() == open(results[1]["csv"]).read()
 
 
-@pytest.mark.parametrize("args, word", [
-    (["--subjects", "S1,S9"], "S9"),
-    (["--cadences", "93,250"], "cadence"),
-    (["--cadences", "fast"], "cadences"),
-    (["--conditions", "sick"], "sick"),
-    (["--trials", "0"], "trials"),
-    (["--abnormal", "limp"], "limp"),
-])
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--subjects", "S1,S9"], "S9"),
+        (["--cadences", "93,250"], "cadence"),
+        (["--cadences", "fast"], "cadences"),
+        (["--conditions", "sick"], "sick"),
+        (["--trials", "0"], "trials"),
+        (["--abnormal", "limp"], "limp"),
+    ],
+)
 def test_cli_bad_input_exit_2(tmp_path, capsys, args, word):
     assert main(["cohort", "-o", str(tmp_path), *args]) == 2
     err = capsys.readouterr().err
@@ -80,8 +85,27 @@ def test_cli_bad_input_exit_2(tmp_path, capsys, args, word):
 
 
 def test_cli_json(tmp_path, capsys):
-    assert main(["cohort", "-o", str(tmp_path), "--subjects", "S2", "--cadences", "106", "--trials", "1",
-                 "--conditions", "normal", "--duration", "2", "--json"]) == 0
+    assert (
+        main(
+            [
+                "cohort",
+                "-o",
+                str(tmp_path),
+                "--subjects",
+                "S2",
+                "--cadences",
+                "106",
+                "--trials",
+                "1",
+                "--conditions",
+                "normal",
+                "--duration",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["trials"] == 1 and summary["subjects"] == ["S2"] and summary["duration"] == 2.0
     assert (tmp_path / "S2_normal_106_01.csv").is_file() and (tmp_path / "S2_normal_106_01.npz").is_file()

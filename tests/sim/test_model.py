@@ -74,15 +74,18 @@ def test_exo_model_gravity_matches_hand_computation():
         thigh = hip - PELVIC_TILT
         shank = thigh - knee
         shank_x = 0.35 * s.shank_length * math.sin(shank)  # exo shank COM ahead of the knee
-        expected += [EXO_THIGH_MASS * g * 0.6 * s.thigh_length * math.sin(thigh)
-                     + EXO_SHANK_MASS * g * (s.thigh_length * math.sin(thigh) + shank_x),
-                     -EXO_SHANK_MASS * g * shank_x]
+        expected += [
+            EXO_THIGH_MASS * g * 0.6 * s.thigh_length * math.sin(thigh)
+            + EXO_SHANK_MASS * g * (s.thigh_length * math.sin(thigh) + shank_x),
+            -EXO_SHANK_MASS * g * shank_x,
+        ]
     np.testing.assert_allclose(dyn.gravity(q), expected, atol=1e-10)
     # inertia includes the drives' reflected rotor inertia on the diagonal
     m_q = dyn.mass_matrix(q)
     np.testing.assert_allclose(m_q, m_q.T)
-    assert m_q[1, 1] == pytest.approx(EXO_SHANK_MASS * (s.shank_length**2 / 12 + (0.35 * s.shank_length) ** 2)
-                                      + 1e-4 * EXO_GEAR**2, rel=1e-9)
+    assert m_q[1, 1] == pytest.approx(
+        EXO_SHANK_MASS * (s.shank_length**2 / 12 + (0.35 * s.shank_length) ** 2) + 1e-4 * EXO_GEAR**2, rel=1e-9
+    )
 
 
 def test_actuators_follow_joint_order_and_limits():
@@ -114,12 +117,15 @@ def test_ankle_mass_adds_3_5_kg_on_left_shank():
     assert heavy.body("load_ankle_l").parentid == heavy.body("shank_l").id
 
 
-@pytest.mark.parametrize("kwargs, word", [
-    (dict(thigh_length=0.0, shank_length=0.4), "thigh_length"),
-    (dict(thigh_length=0.45, shank_length=-0.4), "shank_length"),
-    (dict(thigh_length=0.8, shank_length=0.4), "thigh_length"),
-    (dict(thigh_length=0.4, shank_length=0.15), "shank_length"),
-])
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        (dict(thigh_length=0.0, shank_length=0.4), "thigh_length"),
+        (dict(thigh_length=0.45, shank_length=-0.4), "shank_length"),
+        (dict(thigh_length=0.8, shank_length=0.4), "thigh_length"),
+        (dict(thigh_length=0.4, shank_length=0.15), "shank_length"),
+    ],
+)
 def test_impossible_anthropometry(kwargs, word):
     with pytest.raises(InputError, match=word):
         make_subject("bad", **kwargs)
@@ -136,8 +142,11 @@ def test_unknown_names():
 
 def test_static_example_is_current():
     """robots/hipknee_exo/*.xml are what the builder makes (regenerate: python -m sim.world)."""
-    for name, text in ((ROBOT_FILE, robot_xml("S1")), ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
-                       ("scene.xml", scene_xml("S1"))):
+    for name, text in (
+        (ROBOT_FILE, robot_xml("S1")),
+        ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),
+        ("scene.xml", scene_xml("S1")),
+    ):
         assert (EXAMPLE_DIR / name).read_text() == text, name
 
 

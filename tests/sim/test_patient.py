@@ -14,8 +14,23 @@ from sim.reference import normative_curves
 
 def _walk(sim: PatientSim, seconds: float, exo=None):
     n = int(round(seconds / sim.dt))
-    rec = {k: [] for k in ("time", "q", "contact", "phase", "penetration", "support_saturated", "A", "b",
-                           "u_intended", "phase_k", "foot_pos", "belt_speed")}
+    rec = {
+        k: []
+        for k in (
+            "time",
+            "q",
+            "contact",
+            "phase",
+            "penetration",
+            "support_saturated",
+            "A",
+            "b",
+            "u_intended",
+            "phase_k",
+            "foot_pos",
+            "belt_speed",
+        )
+    }
     for _ in range(n):
         s = sim.step(exo)
         for k in rec:
@@ -40,7 +55,7 @@ def test_intention_satisfies_task_constraint(healthy_walk):
     """Eq. 1: A_k u = b_k for each leg at every sample (u is built as A^+ b + N pi)."""
     _, w = healthy_walk
     for leg in (0, 1):
-        lhs = np.einsum("ni,ni->n", w["A"][:, leg], w["u_intended"][:, 2 * leg:2 * leg + 2])
+        lhs = np.einsum("ni,ni->n", w["A"][:, leg], w["u_intended"][:, 2 * leg : 2 * leg + 2])
         np.testing.assert_allclose(lhs, w["b"][:, leg], atol=1e-9)
 
 
@@ -133,15 +148,18 @@ def test_unstable_simulation_raises_fault_naming_time(bad):
         sim.run(0.05)
 
 
-@pytest.mark.parametrize("kwargs, word", [
-    (dict(cadence=39.0), "cadence"),
-    (dict(cadence=201.0), "cadence"),
-    (dict(cadence=float("nan")), "cadence"),
-    (dict(pathology="limp"), "limp"),
-    (dict(pathology="ankle-mass:2"), "severity"),
-    (dict(subject="S0"), "S0"),
-    (dict(physics_dt=0.5), "physics_dt"),
-])
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        (dict(cadence=39.0), "cadence"),
+        (dict(cadence=201.0), "cadence"),
+        (dict(cadence=float("nan")), "cadence"),
+        (dict(pathology="limp"), "limp"),
+        (dict(pathology="ankle-mass:2"), "severity"),
+        (dict(subject="S0"), "S0"),
+        (dict(physics_dt=0.5), "physics_dt"),
+    ],
+)
 def test_bad_input_before_simulation(kwargs, word):
     with pytest.raises(InputError, match=word):
         PatientSim(**kwargs)

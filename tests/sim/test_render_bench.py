@@ -17,8 +17,9 @@ from sim.world import build_xml
 
 def _cli(*args: str, env_gl: str = "egl") -> subprocess.CompletedProcess:
     env = dict(os.environ, MUJOCO_GL=env_gl)
-    return subprocess.run([sys.executable, "-m", "exoctrl.cli", *args], capture_output=True, text=True, env=env,
-                          timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "exoctrl.cli", *args], capture_output=True, text=True, env=env, timeout=300
+    )
 
 
 def test_render_png_strip(tmp_path):

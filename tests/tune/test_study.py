@@ -25,8 +25,10 @@ from sim import study as st
 from sim.tune import jobs_for, load_tune_config, reference_digest, sweep, tune_config_from_dict
 
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-NO_RAY = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                            reason="ray not installed: the Ray backend needs pip install 'exoctrl[cluster]'")
+NO_RAY = pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None,
+    reason="ray not installed: the Ray backend needs pip install 'exoctrl[cluster]'",
+)
 TPE_TOML = """duration = 6.0
 [search]
 method = "tpe"
@@ -47,22 +49,36 @@ def _study(out: Path) -> optuna.Study:
     return optuna.load_study(study_name=name, storage=storage)
 
 
-@pytest.mark.parametrize("table, part", [
-    ({"search": {"method": "bayes"}, "space": {"gain": [1.0]}}, "search.method: 'bayes'"),
-    ({"search": {"method": "tpe"}, "space": {"gain": {"low": 2.0, "high": 1.0}}}, "space.gain: low 2.0 >= high"),
-    ({"search": {"method": "tpe"}, "space": {"gain": {"low": 0.0, "high": 1.0, "log": True}}},
-     "space.gain: a log range must be > 0"),
-    ({"search": {"method": "tpe"}, "space": {"forgetting": {"low": 0, "high": 1}}}, "space.forgetting: forgetting"),
-    ({"search": {"method": "tpe"}, "space": {"gain": {"low": 0.5, "high": 2.0, "spread": 1}}},
-     "space.gain.spread: unknown"),
-    ({"search": {"method": "tpe"}, "space": {"gain": {"low": -1.0, "high": 2.0}}}, "tpe point {'gain': -1.0}"),
-    ({"search": {"method": "tpe"}, "grid": {"gain": [1.0]}}, "space: method tpe needs"),
-    ({"search": {"method": "cmaes", "objectives": ["gps_own_reduction", "torque_rms"]}, "space": {"gain": [1.0]}},
-     "cmaes is single-objective"),
-    ({"search": {"method": "tpe", "objectives": ["torque_rms"]}, "space": {"gain": [1.0]}},
-     "must start with gps_own_reduction"),
-    ({"search": {"trials": 4}, "grid": {"gain": [1.0]}}, "search.trials: method grid runs every"),
-])
+@pytest.mark.parametrize(
+    "table, part",
+    [
+        ({"search": {"method": "bayes"}, "space": {"gain": [1.0]}}, "search.method: 'bayes'"),
+        ({"search": {"method": "tpe"}, "space": {"gain": {"low": 2.0, "high": 1.0}}}, "space.gain: low 2.0 >= high"),
+        (
+            {"search": {"method": "tpe"}, "space": {"gain": {"low": 0.0, "high": 1.0, "log": True}}},
+            "space.gain: a log range must be > 0",
+        ),
+        ({"search": {"method": "tpe"}, "space": {"forgetting": {"low": 0, "high": 1}}}, "space.forgetting: forgetting"),
+        (
+            {"search": {"method": "tpe"}, "space": {"gain": {"low": 0.5, "high": 2.0, "spread": 1}}},
+            "space.gain.spread: unknown",
+        ),
+        ({"search": {"method": "tpe"}, "space": {"gain": {"low": -1.0, "high": 2.0}}}, "tpe point {'gain': -1.0}"),
+        ({"search": {"method": "tpe"}, "grid": {"gain": [1.0]}}, "space: method tpe needs"),
+        (
+            {
+                "search": {"method": "cmaes", "objectives": ["gps_own_reduction", "torque_rms"]},
+                "space": {"gain": [1.0]},
+            },
+            "cmaes is single-objective",
+        ),
+        (
+            {"search": {"method": "tpe", "objectives": ["torque_rms"]}, "space": {"gain": [1.0]}},
+            "must start with gps_own_reduction",
+        ),
+        ({"search": {"trials": 4}, "grid": {"gain": [1.0]}}, "search.trials: method grid runs every"),
+    ],
+)
 def test_search_and_space_problems_are_named(table, part):
     with pytest.raises(InputError) as err:
         tune_config_from_dict(table, source="t.toml")
@@ -70,10 +86,16 @@ def test_search_and_space_problems_are_named(table, part):
 
 
 def test_space_becomes_optuna_distributions_and_list_values_round_trip():
-    config = tune_config_from_dict({"search": {"method": "random", "trials": 2},
-                                    "space": {"gain": [[1.0, 2.0, 1.0, 1.0], 3.0],
-                                              "deadband_scale": {"low": 0.1, "high": 2.0, "log": True},
-                                              "damping": {"low": 5.0, "high": 15.0, "step": 5.0}}})
+    config = tune_config_from_dict(
+        {
+            "search": {"method": "random", "trials": 2},
+            "space": {
+                "gain": [[1.0, 2.0, 1.0, 1.0], 3.0],
+                "deadband_scale": {"low": 0.1, "high": 2.0, "log": True},
+                "damping": {"low": 5.0, "high": 15.0, "step": 5.0},
+            },
+        }
+    )
     dists = st.distributions(config)
     assert dists["gain"].choices == ("[1.0, 2.0, 1.0, 1.0]", 3.0)
     assert dists["deadband_scale"].log and dists["damping"].step == 5.0
@@ -89,10 +111,12 @@ def test_space_becomes_optuna_distributions_and_list_values_round_trip():
 def test_cli_bad_input_one_line_exit_2_before_any_trial(tmp_path, capsys):
     cfg = tmp_path / "tune.toml"
     cfg.write_text('duration = 6.0\n[search]\nmethod = "tpe"\ntrials = 2\n[space]\ngain = {low = 0.5, high = 2.0}\n')
-    cases = [(["--backend", "slurm"], "--backend 'slurm'"),
-             (["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: only with --backend ray"),
-             (["--storage", f"sqlite:///{tmp_path}/no/such/dir/x.db"], "--storage sqlite:///"),
-             (["--storage", "postgresql://me:secret@127.0.0.1:1/exo"], "--storage postgresql://me:***@127.0.0.1:1/exo")]
+    cases = [
+        (["--backend", "slurm"], "--backend 'slurm'"),
+        (["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: only with --backend ray"),
+        (["--storage", f"sqlite:///{tmp_path}/no/such/dir/x.db"], "--storage sqlite:///"),
+        (["--storage", "postgresql://me:secret@127.0.0.1:1/exo"], "--storage postgresql://me:***@127.0.0.1:1/exo"),
+    ]
     for extra, part in cases:
         out = tmp_path / "out"
         assert main(["tune", "--config", str(cfg), "-o", str(out), *extra]) == 2, extra
@@ -111,9 +135,14 @@ def test_study_of_older_code_is_not_reused(tmp_path):
     storage = st.open_storage(f"sqlite:///{tmp_path / 'study.db'}")
     digest = reference_digest(config)
     old = optuna.create_study(storage=storage, study_name=st.study_name(config, digest), direction="maximize")
-    old.add_trial(optuna.create_trial(  # a trial whose runs were computed by other simulation code
-        value=10.0, params={"gain": 1.0, "deadband_scale": 1.0}, distributions=st.distributions(config),
-        user_attrs={"runs": [{"code": {"files": ["sim/patient.py"], "digest": "0" * 64}}]}))
+    old.add_trial(
+        optuna.create_trial(  # a trial whose runs were computed by other simulation code
+            value=10.0,
+            params={"gain": 1.0, "deadband_scale": 1.0},
+            distributions=st.distributions(config),
+            user_attrs={"runs": [{"code": {"files": ["sim/patient.py"], "digest": "0" * 64}}]},
+        )
+    )
     study, skipped = st.load_study(config, storage, digest)
     assert skipped == 1 and study.study_name == f"{old.study_name}.1" and not study.trials
     again, skipped = st.load_study(config, storage, digest)
@@ -153,8 +182,16 @@ def test_rerunning_a_finished_study_runs_nothing_and_prints_the_json_keys(tpe_st
     assert result["trials_run"] == 0 and result["trials_reused"] == 3
     assert result["storage"].endswith("study.db") and result["search"]["method"] == "tpe"
     row = result["trials"][0]
-    assert {"params", "patient", "apd_reduction", "gps_own_reduction", "interference", "torque_rms", "limit_hits",
-            "qp_failures"} <= set(row)
+    assert {
+        "params",
+        "patient",
+        "apd_reduction",
+        "gps_own_reduction",
+        "interference",
+        "torque_rms",
+        "limit_hits",
+        "qp_failures",
+    } <= set(row)
     assert [t["gps_own_reduction"] for t in result["trials"]] == [t["gps_own_reduction"] for t in first["trials"]]
     assert len(_study(out).get_trials()) == 3
 
@@ -183,8 +220,9 @@ def _counts(out: Path) -> tuple[int, int]:
 
 def test_kill_9_loses_only_the_trials_in_flight_and_duplicates_none(tmp_path):
     cfg = tmp_path / "random.toml"
-    cfg.write_text('duration = 6.0\n[search]\nmethod = "random"\ntrials = 3\nseed = 3\n'
-                   '[space]\ngain = {low = 0.5, high = 3.0}\n')
+    cfg.write_text(
+        'duration = 6.0\n[search]\nmethod = "random"\ntrials = 3\nseed = 3\n[space]\ngain = {low = 0.5, high = 3.0}\n'
+    )
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "exoctrl.cli", "tune", "--config", str(cfg), "-o", str(out), "--workers", "2"]
     log = open(tmp_path / "killed.log", "wb")

@@ -13,15 +13,30 @@ from sim.tune import load_tune_config, pareto, select, sweep, tune_config_from_d
 
 
 def test_every_problem_named_in_one_error():
-    bad = {"foo": 1, "duration": "long", "grid": {"gain": [1.0, "high"], "gian": [1.0], "forgetting": [1]},
-           "cohort": {"subjects": ["S9"], "pathologies": ["ankle-mass", "limp"]},
-           "controller": {"kind": "pid", "fixed": {"damping": "x"}}, "selection": {"tie": -1}}
+    bad = {
+        "foo": 1,
+        "duration": "long",
+        "grid": {"gain": [1.0, "high"], "gian": [1.0], "forgetting": [1]},
+        "cohort": {"subjects": ["S9"], "pathologies": ["ankle-mass", "limp"]},
+        "controller": {"kind": "pid", "fixed": {"damping": "x"}},
+        "selection": {"tie": -1},
+    }
     with pytest.raises(InputError) as err:
         tune_config_from_dict(bad, source="t.toml")
     msg = str(err.value)
-    for part in ("t.toml", "foo: unknown key", "duration: expected a number", "grid.gain[1]", "grid.gian: unknown",
-                 "grid.forgetting[0]: expected true or false", "S9", "limp", "controller.kind", "fixed.damping",
-                 "selection.tie"):
+    for part in (
+        "t.toml",
+        "foo: unknown key",
+        "duration: expected a number",
+        "grid.gain[1]",
+        "grid.gian: unknown",
+        "grid.forgetting[0]: expected true or false",
+        "S9",
+        "limp",
+        "controller.kind",
+        "fixed.damping",
+        "selection.tie",
+    ):
         assert part in msg, part
 
 
@@ -59,21 +74,37 @@ def test_example_file_is_valid():
 
 
 def _point(red, interf, tau, hits=0, qpf=0, touch=0):
-    sel = {"gps_own_reduction": red, "interference": interf, "torque_rms": tau, "limit_hits": hits,
-           "qp_failures": qpf, "touchdown_increase": touch}
+    sel = {
+        "gps_own_reduction": red,
+        "interference": interf,
+        "torque_rms": tau,
+        "limit_hits": hits,
+        "qp_failures": qpf,
+        "touchdown_increase": touch,
+    }
     # the held-out figures are what the table reports; they must not steer the selection
-    return {"point": {}, "gps_own_reduction": -red, "interference": 0.0, "torque_rms": 0.0, "limit_hits": 0,
-            "qp_failures": 0, "touchdown_increase": 0, "selection": sel}
+    return {
+        "point": {},
+        "gps_own_reduction": -red,
+        "interference": 0.0,
+        "torque_rms": 0.0,
+        "limit_hits": 0,
+        "qp_failures": 0,
+        "touchdown_increase": 0,
+        "selection": sel,
+    }
 
 
 def test_pareto_and_selection_rule():
-    points = [_point(30, 1.0, 5.0),   # 0: front
-              _point(20, 1.0, 6.0),   # 1: dominated by 0
-              _point(40, 3.0, 9.0),   # 2: front (most reduction), too much interference
-              _point(29.8, 0.5, 4.0),  # 3: front, within the 0.5 tie of 0 and cheaper
-              _point(50, 0.1, 1.0, hits=2),  # 4: would dominate all, but unsafe
-              _point(30, 1.0, 5.0),   # 5: equal to 0: neither dominates the other
-              _point(60, 0.1, 1.0, touch=1)]  # 6: more swing touch-downs than unassisted: unsafe
+    points = [
+        _point(30, 1.0, 5.0),  # 0: front
+        _point(20, 1.0, 6.0),  # 1: dominated by 0
+        _point(40, 3.0, 9.0),  # 2: front (most reduction), too much interference
+        _point(29.8, 0.5, 4.0),  # 3: front, within the 0.5 tie of 0 and cheaper
+        _point(50, 0.1, 1.0, hits=2),  # 4: would dominate all, but unsafe
+        _point(30, 1.0, 5.0),  # 5: equal to 0: neither dominates the other
+        _point(60, 0.1, 1.0, touch=1),
+    ]  # 6: more swing touch-downs than unassisted: unsafe
     assert pareto(points) == [0, 2, 3, 5]
     assert select(points, max_interference=2.0, tie=0.5) == 3
     assert select(points, max_interference=2.0, tie=0.0) == 0
@@ -82,10 +113,14 @@ def test_pareto_and_selection_rule():
 
 
 def test_recommended_toml_is_a_scenario(tmp_path):
-    config = tune_config_from_dict({"grid": {"gain": [2.0], "deadband_scale": [0.3], "forgetting": [True]},
-                                    "cohort": {"subjects": ["S7"], "pathologies": ["ankle-mass:0.5"],
-                                               "cadence": 119.0},
-                                    "controller": {"fixed": {"damping": 12.0}}, "duration": 9.0})
+    config = tune_config_from_dict(
+        {
+            "grid": {"gain": [2.0], "deadband_scale": [0.3], "forgetting": [True]},
+            "cohort": {"subjects": ["S7"], "pathologies": ["ankle-mass:0.5"], "cadence": 119.0},
+            "controller": {"fixed": {"damping": 12.0}},
+            "duration": 9.0,
+        }
+    )
     path = write_recommended(config, config.points()[0], tmp_path / "rec.toml")
     s = scenario_from_dict(read_scenario_file(path))
     assert (s.subject, s.pathology, s.severity, s.cadence, s.duration) == ("S7", "ankle-mass", 0.5, 119.0, 9.0)
@@ -102,8 +137,13 @@ def _complete(out):
 
 
 def test_interrupted_grid_resumes_without_recomputing(tmp_path):
-    config = tune_config_from_dict({"grid": {"gain": [0.5, 2.0], "deadband_scale": [0.3]}, "duration": 6.0,
-                                    "cohort": {"subjects": ["S6"], "pathologies": ["ankle-mass"]}})
+    config = tune_config_from_dict(
+        {
+            "grid": {"gain": [0.5, 2.0], "deadband_scale": [0.3]},
+            "duration": 6.0,
+            "cohort": {"subjects": ["S6"], "pathologies": ["ankle-mass"]},
+        }
+    )
     out = tmp_path / "sweep"
 
     def stop(_number):
@@ -149,8 +189,10 @@ def test_runs_made_by_other_code_are_stale(tmp_path):
     model = tmp_path / "sim" / "patient.py"
     model.write_text("MASS = 3.5\n")
     files = ["sim/patient.py"]
-    records = {"a": {"code": {"files": files, "digest": source_digest(files, tmp_path)}},
-               "old": {"metrics": {}}}  # written before digests existed
+    records = {
+        "a": {"code": {"files": files, "digest": source_digest(files, tmp_path)}},
+        "old": {"metrics": {}},
+    }  # written before digests existed
     assert stale(records, tmp_path) == {"old"}
     model.write_text("MASS = 1.0\n")
     assert stale(records, tmp_path) == {"a", "old"}
