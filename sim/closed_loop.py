@@ -25,6 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from exoctrl.sim.drives import DriveArray, DriveConfig
+from exoctrl.sim.patient import PatientSim
+from exoctrl.sim.reference import healthy_curves
+from exoctrl.sim.scenario import Scenario
 
 from exoctrl.can.config import can_config
 from exoctrl.can.faults import FaultyBus, random_frames
@@ -38,10 +42,6 @@ from exoctrl.control.corrections import PathTracking, TemplateTracking, Transpar
 from exoctrl.control.phase import EventPhaseEstimator, PhaseEstimator
 from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS
-from sim.drives import DriveArray, DriveConfig
-from sim.patient import PatientSim
-from sim.reference import healthy_curves
-from sim.scenario import Scenario
 
 # After a watchdog trip the drives stay in their safe state until the host clears the latched fault. The
 # supervisor here does that once feedback from every drive has been fresh for this long again; an E-stop is
@@ -417,7 +417,7 @@ def calibrate_constraints(
             trace.q[idx], trace.qd[idx], trace.phase_est[idx], boundaries, random_state=random_state
         )
     if method == "kinematic":
-        from sim.anthropometry import DEFAULT_SEGMENT_ERROR, nominal_leg_chain
+        from exoctrl.sim.anthropometry import DEFAULT_SEGMENT_ERROR, nominal_leg_chain
 
         error = DEFAULT_SEGMENT_ERROR if segment_length_error is None else segment_length_error
         return LegChainConstraints.from_walk(
@@ -425,7 +425,7 @@ def calibrate_constraints(
         )
     if method != "simulator-model":
         raise InputError(f"calibration method {method!r}: use 'kinematic', 'algorithm2' or 'simulator-model'")
-    from sim.world import subject_dynamics
+    from exoctrl.sim.world import subject_dynamics
 
     return PhaseConstraints.from_foot_jacobian(
         subject_dynamics(subject), trace.q[idx], trace.phase_est[idx], boundaries

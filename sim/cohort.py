@@ -29,14 +29,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from exoctrl.sim.anthropometry import SUBJECTS, get_subject
+from exoctrl.sim.metrics import heel_strikes
+from exoctrl.sim.pathology import parse_pathology
+from exoctrl.sim.patient import PatientSim, check_cadence
 
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_path, atomic_write
 from exoctrl.progress import progress
-from sim.anthropometry import SUBJECTS, get_subject
-from sim.metrics import heel_strikes
-from sim.pathology import parse_pathology
-from sim.patient import PatientSim, check_cadence
 
 COLUMNS = (
     "subject",
@@ -110,7 +110,7 @@ def plan_cohort(
         raise InputError(f"duration {duration!r} s outside 1-3600 s")
     if parse_pathology(abnormal) is None:
         raise InputError("abnormal pathology must not be 'none'")
-    from sim.patient import POLICIES
+    from exoctrl.sim.patient import POLICIES
 
     if policy not in POLICIES:
         raise InputError(f"policy {policy!r}: use one of {', '.join(POLICIES)}")

@@ -8,11 +8,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
+from exoctrl.sim.patient import PatientSim
+from exoctrl.sim.reference import normative_curves
 
 from exoctrl.gait.indices import best_lag
-from sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
-from sim.patient import PatientSim
-from sim.reference import normative_curves
 
 SETTLE = 3.0  # s of walking ignored before measuring
 

@@ -84,9 +84,10 @@ def healthy_key(scenario: Any) -> str:
 
 def healthy_mean_curves(scenario: Any, *, use_cache: bool = True) -> np.ndarray:
     """Mean (101, 4) curves (rad; hip_l, knee_l, hip_r, knee_r) of the scenario's healthy twin."""
+    from exoctrl.sim.closed_loop import ClosedLoop
+    from exoctrl.sim.outcomes import mean_curves
+
     from exoctrl.fileio import atomic_write
-    from sim.closed_loop import ClosedLoop
-    from sim.outcomes import mean_curves
 
     key = healthy_key(scenario)
     if use_cache and key in _MEMORY:

@@ -18,14 +18,14 @@ import math
 from typing import Any
 
 import numpy as np
+from exoctrl.sim.closed_loop import RunResult, Trace
+from exoctrl.sim.metrics import heel_strikes
 
 from exoctrl.control.types import FAULT_LIMIT_GUARD
 from exoctrl.gait import GaitTrial, PreprocessConfig, prepare_trial
 from exoctrl.gait.indices import CYCLE_POINTS, cycle_grid, gait_profile_score, gait_variable_scores, resample_cycle
 from exoctrl.joints import JOINTS, limit_arrays
 from exoctrl.kinematics import nullspace
-from sim.closed_loop import RunResult, Trace
-from sim.metrics import heel_strikes
 
 SAMPLE_RATE = 100.0  # Hz, like the cohort CSVs the reference was learned from
 SATURATION = 0.99  # a drive within 1 % of its torque limit is saturated
@@ -83,7 +83,7 @@ def mean_curves(trace: Trace, settle: float = 0.0) -> np.ndarray:
 def normative_mean() -> np.ndarray:
     """The normative mean (101, 4) rad for both sides: the Fourier fit (``sim.reference``, shipped as
     coefficients) of gaitutils' normal.gcd hip and knee curves."""
-    from sim.reference import healthy_curves
+    from exoctrl.sim.reference import healthy_curves
 
     curves = healthy_curves()
     grid = cycle_grid()

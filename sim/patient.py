@@ -44,14 +44,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from exoctrl.sim.anthropometry import Subject, get_subject
+from exoctrl.sim.pathology import STIFF_KNEE_DROP, Pathology, parse_pathology, severity_of
+from exoctrl.sim.reference import NORMATIVE_CADENCE, FourierCurve, healthy_curves
+from exoctrl.sim.world import EXO_GEAR, FOOT_RADIUS, PELVIS_RANGE, build_xml
 
 from exoctrl.dynamics import Dynamics
 from exoctrl.errors import FaultError, InputError
 from exoctrl.joints import JOINTS
-from sim.anthropometry import Subject, get_subject
-from sim.pathology import STIFF_KNEE_DROP, Pathology, parse_pathology, severity_of
-from sim.reference import NORMATIVE_CADENCE, FourierCurve, healthy_curves
-from sim.world import EXO_GEAR, FOOT_RADIUS, PELVIS_RANGE, build_xml
 
 PHASE_BOUNDARIES = (0.0, 0.50, 0.73)
 # Cadences the simulated patients walk (measured, S1-S7 healthy, 12 s: one heel strike per stride and leg,

@@ -19,11 +19,12 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
+from exoctrl.sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
+from exoctrl.sim.outcomes import changes, left_leg_rows, stride_table, summarise
+from exoctrl.sim.scenario import Scenario
+
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
-from sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
-from sim.outcomes import changes, left_leg_rows, stride_table, summarise
-from sim.scenario import Scenario
 
 DEFAULT_REFERENCE = Path(str(files("exoctrl") / "data" / "reference.exo"))
 SETTLE = 3.0  # s at the start of each walk left out of the summaries (start-up transient)
@@ -84,7 +85,7 @@ def run_rehab(
     own = None
     stopped = any(r.interrupted for r in runs.values())
     if own_reference and not stopped:  # after Ctrl-C no new walk starts: gps_own stays None
-        from sim.healthy import healthy_mean_curves
+        from exoctrl.sim.healthy import healthy_mean_curves
 
         try:
             own = healthy_mean_curves(scenario)
@@ -109,7 +110,7 @@ def run_rehab(
         "outputs": {},
     }
     if out is not None:
-        from sim.rehab_figures import write_figures
+        from exoctrl.sim.rehab_figures import write_figures
 
         report["outputs"] = {"figures": [str(p) for p in write_figures(runs, strides, reference, out)]}
         if main.log_path is not None:

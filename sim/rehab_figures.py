@@ -7,12 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from exoctrl.sim.closed_loop import RunResult, healthy_template
+from exoctrl.sim.metrics import heel_strikes, normalise_cycles
+from exoctrl.sim.reference import default_normative_path, normative_curves
 
 from exoctrl.fileio import atomic_path
 from exoctrl.joints import JOINTS
-from sim.closed_loop import RunResult, healthy_template
-from sim.metrics import heel_strikes, normalise_cycles
-from sim.reference import default_normative_path, normative_curves
 
 COLOURS = {"unassisted": "#7f7f7f", "assisted": "#c0392b"}
 

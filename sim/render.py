@@ -46,7 +46,7 @@ def render_walk(
         import mujoco  # reads MUJOCO_GL; an unknown value raises here
     except (RuntimeError, ImportError) as exc:
         raise RenderUnavailable(f"offscreen rendering unavailable: {exc}") from exc
-    from sim.patient import PatientSim
+    from exoctrl.sim.patient import PatientSim
 
     sim = PatientSim(subject, pathology, cadence=cadence, seed=seed)  # input checked before any GL work
     try:

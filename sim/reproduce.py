@@ -123,7 +123,7 @@ def _row(result: Any) -> dict[str, Any]:
 def make_cohort(config: ReproduceConfig, out_dir: Path, quiet: bool) -> tuple[list[str], float, bool]:
     """Write the cohort CSVs (reusing a folder written with the same plan); returns the CSV paths, the
     seconds spent and whether it was reused."""
-    from sim.cohort import plan_cohort, run_cohort
+    from exoctrl.sim.cohort import plan_cohort, run_cohort
 
     specs = plan_cohort(
         [*config.train, *config.heldout],
@@ -328,8 +328,9 @@ def _mkdir(path: Path) -> Path:
 
 def closed_loop_table(base: dict[str, Any], reference_path: Path, processes: int, quiet: bool) -> list[dict]:
     """One rehab trial per controller on the base scenario's patient (in parallel); a row per controller."""
+    from exoctrl.sim.tune import Job, run_job
+
     from exoctrl.progress import progress
-    from sim.tune import Job, run_job
 
     jobs = []
     for kind in CONTROLLERS:

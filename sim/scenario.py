@@ -49,10 +49,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from exoctrl.sim.patient import CADENCE_RANGE, POLICIES
+
 from exoctrl.can.config import DEFAULT_BUS
 from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
-from sim.patient import CADENCE_RANGE, POLICIES
 
 CONTROLLER_KINDS = ("nullspace", "path", "template", "none")
 

@@ -171,7 +171,7 @@ def load_study(config: Any, storage: RDBStorage, reference_digest: str) -> tuple
     skipped : int
         Finished trials of older simulation code, in studies of the same name not reused.
     """
-    from sim.tune import stale
+    from exoctrl.sim.tune import stale
 
     base = study_name(config, reference_digest)
     existing = set(optuna.get_all_study_names(storage))
@@ -257,8 +257,9 @@ def _run_study(
     quiet: bool,
     on_trial: Callable[[int], None] | None,
 ) -> tuple[set[int], int]:
+    from exoctrl.sim.tune import _cohort
+
     from exoctrl.progress import progress_reporter
-    from sim.tune import _cohort
 
     storage = study._storage
     space = distributions(config)

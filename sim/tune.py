@@ -243,10 +243,11 @@ def _type_problem(key: str, value: Any) -> str | None:
 
 def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") -> TuneConfig:
     """Validate a parsed tune table; every problem, each naming its key, in ONE InputError."""
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import parse_pathology
+    from exoctrl.sim.scenario import CADENCE_RANGE, CONTROLLER_KINDS
+
     from exoctrl.control.config import AssistConfig
-    from sim.anthropometry import SUBJECTS
-    from sim.pathology import parse_pathology
-    from sim.scenario import CADENCE_RANGE, CONTROLLER_KINDS
 
     problems: list[str] = []
     values: dict[str, Any] = {}
@@ -496,7 +497,7 @@ class Job:
 
 def reference_digest(config: TuneConfig) -> str:
     """SHA-256 of the reference file the runs load (part of every run's identity)."""
-    from sim.rehab import DEFAULT_REFERENCE
+    from exoctrl.sim.rehab import DEFAULT_REFERENCE
 
     return file_digest(DEFAULT_REFERENCE if config.reference == "default" else Path(config.reference))
 
@@ -504,9 +505,9 @@ def reference_digest(config: TuneConfig) -> str:
 def jobs_for(config: TuneConfig, point: dict[str, Any], digest: str) -> list[Job]:
     """One gain point's runs (every patient on the selection and the held-out seeds), each validated as a
     scenario."""
-    from sim.anthropometry import SUBJECTS
-    from sim.pathology import PATHOLOGIES
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import PATHOLOGIES
+    from exoctrl.sim.scenario import scenario_from_dict
 
     jobs = []
     for subject, pathology in config.patients():
@@ -530,7 +531,12 @@ def jobs_for(config: TuneConfig, point: dict[str, Any], digest: str) -> list[Job
 
 
 ROOT = Path(__file__).resolve().parents[1]
-_DRIVERS = ("sim.tune", "sim.study", "sim.tune_backends", "sim.reproduce")  # the search, not what a run computes
+_DRIVERS = (
+    "exoctrl.sim.tune",
+    "exoctrl.sim.study",
+    "exoctrl.sim.tune_backends",
+    "exoctrl.sim.reproduce",
+)  # the search, not what a run computes
 
 
 def loaded_sources() -> list[str]:
@@ -540,7 +546,7 @@ def loaded_sources() -> list[str]:
     out = set()
     for name, module in list(sys.modules.items()):
         path = getattr(module, "__file__", None)
-        if path and name.split(".")[0] in ("sim", "exoctrl") and name not in _DRIVERS:
+        if path and name.split(".")[0] == "exoctrl" and name not in _DRIVERS:
             out.add(Path(path).resolve().relative_to(ROOT).as_posix())
     return sorted(out)
 
@@ -573,10 +579,10 @@ _REFERENCES: dict[str, Any] = {}  # per worker process: each reference file is l
 
 def run_job(job: Job) -> dict[str, Any]:
     """One rehab trial -> the run's record (one line of ``results.jsonl``)."""
-    from sim.anthropometry import SUBJECTS
-    from sim.pathology import PATHOLOGIES
-    from sim.rehab import load_reference, run_rehab
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import PATHOLOGIES
+    from exoctrl.sim.rehab import load_reference, run_rehab
+    from exoctrl.sim.scenario import scenario_from_dict
 
     scenario = scenario_from_dict(job.scenario, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
     if scenario.reference not in _REFERENCES:
@@ -667,8 +673,8 @@ def sweep(
     InputError
         Bad scenario, storage or backend input, before any trial runs.
     """
-    from sim import study as st
-    from sim.tune_backends import open_backend
+    from exoctrl.sim import study as st
+    from exoctrl.sim.tune_backends import open_backend
 
     out = Path(out_dir)
     digest = reference_digest(config)

@@ -48,7 +48,7 @@ class LocalBackend:
         self._pool = multiprocessing.get_context("spawn").Pool(workers)
 
     def submit(self, job: Any) -> Future:
-        from sim.tune import run_job
+        from exoctrl.sim.tune import run_job
 
         future: Future = Future()
         self._pool.apply_async(run_job, (job,), callback=future.set_result, error_callback=future.set_exception)
@@ -142,7 +142,7 @@ class RayBackend:
                 "with RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 or before importing ray"
             )
         self.workers = workers or int(ray.cluster_resources().get("CPU", 1))
-        from sim.tune import run_job
+        from exoctrl.sim.tune import run_job
 
         self._task = ray.remote(num_cpus=1)(run_job)
         self._refs: list[Any] = []

@@ -1,8 +1,8 @@
 """MJCF builder: a subject's lower body in the hip-knee exoskeleton on a moving treadmill belt.
 
 The robot MJCF (``robot_xml``) and a scene that includes it (``scene_xml``: the treadmill rig, options, light,
-camera) are MuJoCo Menagerie's layout (``robots/hipknee_exo``, ``python -m sim.world``); ``build_xml`` is the two
-as one text, which the simulator compiles (``build_model``) and ``exoctrl.dynamics`` loads in Pinocchio for its
+camera) are MuJoCo Menagerie's layout (``robots/hipknee_exo``, ``python -m exoctrl.sim.world``); ``build_xml`` is
+the two as one text, which the simulator compiles (``build_model``) and ``exoctrl.dynamics`` loads in Pinocchio for its
 twin (``pin.buildModelFromMJCF`` follows no include); every body has an explicit ``<inertial>`` so both engines
 read identical inertias.
 
@@ -35,12 +35,9 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-
-from exoctrl.errors import InputError
-from exoctrl.joints import DEFAULT_LIMITS, JOINTS
-from robots import ROOT as ROBOTS_ROOT
-from sim.anthropometry import G, Segment, Subject, get_subject
-from sim.pathology import (
+from exoctrl.robots import ROOT as ROBOTS_ROOT
+from exoctrl.sim.anthropometry import G, Segment, Subject, get_subject
+from exoctrl.sim.pathology import (
     ANKLE_MASS,
     SHANK_MASS,
     SPASTIC_DAMPING,
@@ -49,7 +46,10 @@ from sim.pathology import (
     parse_pathology,
     severity_of,
 )
-from sim.reference import healthy_curves
+from exoctrl.sim.reference import healthy_curves
+
+from exoctrl.errors import InputError
+from exoctrl.joints import DEFAULT_LIMITS, JOINTS
 
 PELVIC_TILT = math.radians(10.0)
 EXO_GEAR = 9.0  # AK80-9 class drive
@@ -483,9 +483,10 @@ def load_scene(path: str | Path):
 
 def write_examples(folder=None) -> list[str]:
     """Write the static examples in ``robots/hipknee_exo``: S1's robot, scene and exo-only model and the subject
-    table (``python -m sim.world``)."""
+    table (``python -m exoctrl.sim.world``)."""
+    from exoctrl.sim.anthropometry import SUBJECTS
+
     from exoctrl.fileio import atomic_write
-    from sim.anthropometry import SUBJECTS
 
     folder = Path(folder) if folder else EXAMPLE_DIR
     rows = [

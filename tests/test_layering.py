@@ -1,11 +1,12 @@
-"""The device library never needs the simulator: only exoctrl/commands and exoctrl/bench may import sim."""
+"""The device library never needs the simulator: only exoctrl/commands and exoctrl/bench may import
+exoctrl.sim (the sim/ folder, installed as exoctrl.sim)."""
 
 import re
 from pathlib import Path
 
 import exoctrl
 
-IMPORT_SIM = re.compile(r"^\s*(from\s+sim(\.|\s)|import\s+sim(\.|\s|$))", re.MULTILINE)
+IMPORT_SIM = re.compile(r"^\s*(from\s+(exoctrl\.)?sim(\.|\s)|import\s+(exoctrl\.)?sim(\.|\s|$))", re.MULTILINE)
 
 
 def test_no_sim_import_in_the_device_library():

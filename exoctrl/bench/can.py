@@ -32,7 +32,7 @@ import numpy as np
 
 if TYPE_CHECKING:  # heavy imports stay inside the functions
     from exoctrl.can.config import CanConfig
-    from sim.drives import DriveConfig
+    from exoctrl.sim.drives import DriveConfig
 
 HELP = "CAN: bus load at 1 kHz (classical vs CAN FD), encode+send+receive+decode time, watchdog latency"
 
@@ -118,7 +118,7 @@ def measure_timing(n_ticks: int, config: CanConfig | None = None) -> dict:
     from exoctrl.can.config import CanConfig
     from exoctrl.can.host import JointBus, Mode
     from exoctrl.can.transport import SyncDispatcher
-    from sim.drives import DriveArray
+    from exoctrl.sim.drives import DriveArray
 
     cfg, host_bus, drive_bus = _pair(config or CanConfig())
     _, v_tx, v_rx = _pair(CanConfig(bus={**(config or CanConfig()).bus, "interface": "virtual"}))
@@ -228,7 +228,7 @@ def watchdog_experiment(
     from exoctrl.can.faults import FaultyBus
     from exoctrl.can.host import FAULT_WATCHDOG, JointBus, Mode
     from exoctrl.can.transport import BusLog, SyncDispatcher
-    from sim.drives import DriveArray, DriveConfig
+    from exoctrl.sim.drives import DriveArray, DriveConfig
 
     cfg, host_bus, drive_bus = _pair(config or CanConfig())
     log = BusLog(cfg.bus, log_path) if log_path else None

@@ -56,7 +56,7 @@ def _timed(scenario, inline_log: bool = False, **kwargs) -> tuple[float, float, 
     import resource
 
     from exoctrl.can.transport import BusLog
-    from sim.closed_loop import ClosedLoop
+    from exoctrl.sim.closed_loop import ClosedLoop
 
     loop = ClosedLoop(scenario, **kwargs)
     if inline_log and loop.log is not None:
@@ -113,7 +113,7 @@ class _PartTimer:
 
 def _parts(scenario, **kwargs) -> tuple[dict, float, int]:
     """Mean exclusive wall us per tick of each part over one instrumented run (see the module docstring)."""
-    from sim.closed_loop import ClosedLoop
+    from exoctrl.sim.closed_loop import ClosedLoop
 
     loop = ClosedLoop(scenario, **kwargs)
     timer = _PartTimer()
@@ -162,7 +162,7 @@ def _bare_mj_step_us(n: int = 5000) -> float:
     import mujoco
     import numpy as np
 
-    from sim.patient import PatientSim
+    from exoctrl.sim.patient import PatientSim
 
     patient = PatientSim("S6", "ankle-mass:1", cadence=106.0, seed=0)
     patient.reset()
@@ -179,9 +179,9 @@ def _bare_mj_step_us(n: int = 5000) -> float:
 def run(args: argparse.Namespace) -> dict:
     from dataclasses import replace
 
-    from sim.closed_loop import ClosedLoop, calibrate_constraints
-    from sim.rehab import load_reference
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.closed_loop import ClosedLoop, calibrate_constraints
+    from exoctrl.sim.rehab import load_reference
+    from exoctrl.sim.scenario import scenario_from_dict
 
     seconds = args.seconds or (3.0 if args.quick else 10.0)
     reference = load_reference("default")

@@ -34,7 +34,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _speed(seconds: float, repeats: int) -> tuple[list[float], list[float]]:
     """Simulated / elapsed seconds per run: wall clock, and this process's CPU time (less sensitive to
     other jobs on a shared machine)."""
-    from sim.patient import PatientSim
+    from exoctrl.sim.patient import PatientSim
 
     wall, cpu = [], []
     for r in range(repeats):
@@ -49,8 +49,8 @@ def _speed(seconds: float, repeats: int) -> tuple[list[float], list[float]]:
 
 
 def _walk_job(job):
-    from sim.evaluate import as_dict, check_walk, record_walk
-    from sim.reference import default_normative_path
+    from exoctrl.sim.evaluate import as_dict, check_walk, record_walk
+    from exoctrl.sim.reference import default_normative_path
 
     subject, pathology, cadence, duration = job
     walk = record_walk(subject, pathology, cadence, duration)
@@ -60,7 +60,7 @@ def _walk_job(job):
 def run(args: argparse.Namespace) -> dict:
     import multiprocessing
 
-    from sim.evaluate import pathology_effect
+    from exoctrl.sim.evaluate import pathology_effect
 
     quick = args.quick
     duration = args.duration or (10.0 if quick else 60.0)

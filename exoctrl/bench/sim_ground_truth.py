@@ -51,7 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _trial(spec):
-    from sim.cohort import simulate_trial
+    from exoctrl.sim.cohort import simulate_trial
 
     return spec.subject, simulate_trial(spec)
 
@@ -70,8 +70,8 @@ def pi_errors_visited(reference, trials: list[dict]) -> tuple[dict[str, float], 
     |N (pi_ref(x) - pi(x))| / |N pi(x)|, N from the true A_k, pi the patient's nullspace policy at the state
     it visits (``sim.patient``: f dx*/dphi + K (x* - x) at the recorded phase; the limit-cycle patient's K
     scales with f)."""
-    from sim.patient import NULLSPACE_GAIN
-    from sim.reference import NORMATIVE_CADENCE, healthy_curves
+    from exoctrl.sim.patient import NULLSPACE_GAIN
+    from exoctrl.sim.reference import NORMATIVE_CADENCE, healthy_curves
 
     curves = healthy_curves()
     total, by_phase = {}, {}
@@ -99,8 +99,8 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     learned on phase-normalised actions (rad per cycle) is scaled by the stride frequency f, as the
     controller scales it."""
     from exoctrl.control.constraints import FOOT_AXES
-    from sim.reference import healthy_curves
-    from sim.world import subject_dynamics
+    from exoctrl.sim.reference import healthy_curves
+    from exoctrl.sim.world import subject_dynamics
 
     curves = healthy_curves()
     dyn = subject_dynamics("S1")
@@ -129,8 +129,8 @@ def calibration_errors(seconds: float) -> tuple[dict[str, list[float]], dict[str
     kinematic method's max / mean error per segment-length error of the nominal leg model."""
     import warnings
 
-    from sim.closed_loop import ClosedLoop, calibrate_constraints
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.closed_loop import ClosedLoop, calibrate_constraints
+    from exoctrl.sim.scenario import scenario_from_dict
 
     c = 106.0
     third = seconds / 3.0
@@ -172,8 +172,8 @@ def calibration_errors(seconds: float) -> tuple[dict[str, list[float]], dict[str
 
 def run(args: argparse.Namespace) -> dict:
     from exoctrl.learning import NullspaceComponent
-    from sim.cohort import PAPER_CADENCES, plan_cohort
-    from sim.rehab import load_reference
+    from exoctrl.sim.cohort import PAPER_CADENCES, plan_cohort
+    from exoctrl.sim.rehab import load_reference
 
     subjects = ["S1"] if args.quick else ["S1", "S3"]
     cadences = (93.0, 119.0, 140.0) if args.quick else PAPER_CADENCES

@@ -466,8 +466,9 @@ class FrameLayout:
 
 
 def default_dbc_path() -> Path:
-    # robots/ is installed beside exoctrl/ (a top-level package of this distribution)
-    return Path(__file__).resolve().parents[2] / "robots" / "hipknee_exo" / "exoctrl.dbc"
+    from exoctrl.robots import ROOT  # the robot assets (robots/ in a checkout, exoctrl/robots/ when installed)
+
+    return ROOT / "hipknee_exo" / "exoctrl.dbc"
 
 
 class MessageSet:

@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
-    from sim.cohort import plan_cohort, run_cohort
+    from exoctrl.sim.cohort import plan_cohort, run_cohort
 
     try:
         cadences = [float(c) for c in _list(args.cadences)]

@@ -34,8 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from exoctrl.commands.simulate import format_report
     from exoctrl.progress import progress_reporter
-    from sim.rehab import load_reference, run_rehab
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.rehab import load_reference, run_rehab
+    from exoctrl.sim.scenario import scenario_from_dict
 
     scenario = scenario_from_dict({**DEMO_SCENARIO, "duration": args.duration}, source="demo")
     start = time.perf_counter()

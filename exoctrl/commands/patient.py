@@ -118,10 +118,10 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.control.phase import EventPhaseEstimator
     from exoctrl.control.types import Sensors
     from exoctrl.errors import InputError
-    from sim.closed_loop import GARBAGE_IDS, RunResult, Trace
-    from sim.drives import DriveArray, DriveConfig
-    from sim.patient import PatientSim
-    from sim.rehab import load_reference
+    from exoctrl.sim.closed_loop import GARBAGE_IDS, RunResult, Trace
+    from exoctrl.sim.drives import DriveArray, DriveConfig
+    from exoctrl.sim.patient import PatientSim
+    from exoctrl.sim.rehab import load_reference
 
     scenario = _scenario(args)
     bad = [f.kind for f in scenario.faults if f.kind not in SUPPORTED_FAULTS]
@@ -328,9 +328,9 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
     """The outcome keys of ``exoctrl simulate`` (``sim.outcomes.summarise``) on the recorded walk; APD with
     the patient's N_k calibrated from the walk itself (the host's calibration is not known here)."""
     from exoctrl.errors import InputError
-    from sim.closed_loop import calibrate_constraints
-    from sim.outcomes import left_leg_rows, stride_table, summarise
-    from sim.rehab import SETTLE
+    from exoctrl.sim.closed_loop import calibrate_constraints
+    from exoctrl.sim.outcomes import left_leg_rows, stride_table, summarise
+    from exoctrl.sim.rehab import SETTLE
 
     result = RunResult(
         scenario=scenario,
@@ -345,7 +345,7 @@ def _outcomes(scenario, reference, trace, RunResult, status, wall, latencies, ar
     )
     own = None
     if args.gps_own:
-        from sim.healthy import healthy_mean_curves
+        from exoctrl.sim.healthy import healthy_mean_curves
 
         own = healthy_mean_curves(scenario)
     cal = trace

@@ -26,11 +26,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when MuJoCo is first imported
-    from sim.render import RenderUnavailable, render_walk
+    from exoctrl.sim.render import RenderUnavailable, render_walk
 
     if args.normative_figure:
-        from sim.evaluate import plot_against_normative, record_walk
-        from sim.reference import default_normative_path
+        from exoctrl.sim.evaluate import plot_against_normative, record_walk
+        from exoctrl.sim.reference import default_normative_path
 
         walk = record_walk(args.subject, args.pathology, args.cadence, 20.0)
         print(plot_against_normative([walk], default_normative_path(), args.normative_figure))

@@ -73,8 +73,8 @@ def _controller_replay(args: argparse.Namespace):
     from exoctrl.control.phase import PhasePortraitEstimator
     from exoctrl.control.replay import ControllerReplay
     from exoctrl.errors import InputError
-    from sim.closed_loop import build_controller, healthy_template
-    from sim.rehab import load_reference
+    from exoctrl.sim.closed_loop import build_controller, healthy_template
+    from exoctrl.sim.rehab import load_reference
 
     reference = load_reference(args.reference)
     gains, constraints = {}, None

@@ -36,10 +36,10 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from exoctrl.errors import InputError
-    from sim.anthropometry import SUBJECTS
-    from sim.pathology import PATHOLOGIES
-    from sim.reproduce import QUICK, ReproduceConfig, format_report, reproduce
-    from sim.scenario import read_scenario_file, scenario_from_dict
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import PATHOLOGIES
+    from exoctrl.sim.reproduce import QUICK, ReproduceConfig, format_report, reproduce
+    from exoctrl.sim.scenario import read_scenario_file, scenario_from_dict
 
     if args.processes < 1:
         raise InputError(f"--processes {args.processes}: must be >= 1")

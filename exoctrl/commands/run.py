@@ -78,7 +78,7 @@ def _scenario(args: argparse.Namespace):
 
 
 def reference_digest(scenario) -> str:
-    from sim.rehab import DEFAULT_REFERENCE
+    from exoctrl.sim.rehab import DEFAULT_REFERENCE
 
     path = Path(DEFAULT_REFERENCE if str(scenario.reference) == "default" else scenario.reference)
     h = hashlib.sha256()
@@ -129,8 +129,8 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
     from exoctrl.fileio import atomic_write
     from exoctrl.host import DeviceHost
-    from sim.closed_loop import Trace, build_controller, calibrate_constraints
-    from sim.rehab import SETTLE, load_reference
+    from exoctrl.sim.closed_loop import Trace, build_controller, calibrate_constraints
+    from exoctrl.sim.rehab import SETTLE, load_reference
 
     scenario = _scenario(args)
     kind = scenario.controller

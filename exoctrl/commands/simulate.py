@@ -48,9 +48,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def scenario_from_args(args: argparse.Namespace):
     """The scenario of a command line: the file, then the flags, validated together."""
     from exoctrl.errors import InputError
-    from sim.anthropometry import SUBJECTS
-    from sim.pathology import PATHOLOGIES
-    from sim.scenario import read_scenario_file, scenario_from_dict
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import PATHOLOGIES
+    from exoctrl.sim.scenario import read_scenario_file, scenario_from_dict
 
     data: dict = read_scenario_file(args.config) if args.config else {}
     source = args.config or "command line"
@@ -82,7 +82,7 @@ def scenario_from_args(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.progress import progress_reporter
-    from sim.rehab import load_reference, run_rehab, run_sessions
+    from exoctrl.sim.rehab import load_reference, run_rehab, run_sessions
 
     scenario = scenario_from_args(args)
     reference = load_reference(scenario.reference)

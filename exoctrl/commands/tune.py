@@ -44,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from exoctrl.errors import InputError
-    from sim.tune import format_table, load_tune_config, sweep
+    from exoctrl.sim.tune import format_table, load_tune_config, sweep
 
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: must be >= 1")

@@ -11,6 +11,7 @@ import struct
 import can
 import numpy as np
 import pytest
+from exoctrl.sim.drives import DriveArray, DriveConfig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -18,7 +19,6 @@ from exoctrl.can import JointBus, Mode, SyncDispatcher
 from exoctrl.can.faults import random_frames
 from exoctrl.can.messages import default_message_set, frame_checksum
 from exoctrl.joints import DEFAULT_LIMITS
-from sim.drives import DriveArray, DriveConfig
 
 DT = 0.001
 MS = default_message_set()

@@ -147,8 +147,8 @@ def test_recorded_since_finds_a_frame_only_after_the_mark(tmp_path):
 
 def test_ctrl_c_keeps_the_log(tmp_path):
     """An interrupted closed-loop run keeps every frame up to the interruption in the log."""
-    from sim.closed_loop import ClosedLoop
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.closed_loop import ClosedLoop
+    from exoctrl.sim.scenario import scenario_from_dict
 
     s = scenario_from_dict({"duration": 5.0, "controller": {"kind": "none"}})
     loop = ClosedLoop(s, can_log=tmp_path / "can.asc")

@@ -10,10 +10,11 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
+from exoctrl.sim.drives import DriveArray  # noqa: E402
+
 from exoctrl.can import JointBus, Mode, SyncDispatcher, can_config, open_bus  # noqa: E402
 from exoctrl.can.faults import random_frames  # noqa: E402
 from exoctrl.joints import JOINTS  # noqa: E402
-from sim.drives import DriveArray  # noqa: E402
 
 DT = 0.001
 MASS, LC, G = 1.0, 0.2, 9.81  # link mass, hinge-to-centre-of-mass distance, gravity

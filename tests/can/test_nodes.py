@@ -8,6 +8,7 @@ import time
 import can
 import numpy as np
 import pytest
+from exoctrl.sim.drives import PARAM_TORQUE_LIMIT, DriveArray, DriveConfig
 
 from exoctrl.can import JointBus, Mode, SyncDispatcher, can_config
 from exoctrl.can.config import CanConfig
@@ -15,7 +16,6 @@ from exoctrl.can.host import FAULT_ESTOP, FAULT_WATCHDOG
 from exoctrl.can.messages import default_message_set
 from exoctrl.errors import InputError
 from exoctrl.joints import DEFAULT_LIMITS, JOINTS, limit_arrays
-from sim.drives import PARAM_TORQUE_LIMIT, DriveArray, DriveConfig
 
 DT = 0.001
 LIM = limit_arrays()

@@ -7,12 +7,12 @@ import json
 import can
 import numpy as np
 import pytest
+from exoctrl.sim.drives import DriveArray
 
 from exoctrl.can import BusLog, JointBus, Mode, SyncDispatcher
 from exoctrl.can.messages import default_message_set
 from exoctrl.can.replay import replay_log
 from exoctrl.cli import main
-from sim.drives import DriveArray
 
 DT = 0.001
 MS = default_message_set()
@@ -104,7 +104,7 @@ def test_replay_reports_watchdog_faults_and_callback(buses, tmp_path):
 
 def test_watchdog_audit_catches_a_drive_that_does_not_trip(buses, tmp_path):
     """The log of drives configured with a 50 ms watchdog, audited against the required 10 ms."""
-    from sim.drives import DriveConfig
+    from exoctrl.sim.drives import DriveConfig
 
     path = tmp_path / "lazy.asc"
     record_with_silence(buses, path, DriveConfig(watchdog_timeout=0.05))

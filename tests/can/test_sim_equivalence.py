@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import can
 import numpy as np
-
-from sim.closed_loop import ClosedLoop
-from sim.scenario import scenario_from_dict
+from exoctrl.sim.closed_loop import ClosedLoop
+from exoctrl.sim.scenario import scenario_from_dict
 
 
 def _run(tmp_path, interface):

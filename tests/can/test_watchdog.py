@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from exoctrl.sim.drives import DriveConfig
 
 from exoctrl.bench.can import watchdog_experiment
-from sim.drives import DriveConfig
 
 
 @pytest.mark.parametrize(
@@ -28,11 +28,12 @@ def test_every_silence_ends_in_the_safe_state_within_one_tick(seed, drive):
 
 
 def test_a_silence_shorter_than_the_timeout_does_not_trip():
+    from exoctrl.sim.drives import DriveArray
+
     from exoctrl.can.config import CanConfig
     from exoctrl.can.faults import FaultyBus
     from exoctrl.can.host import JointBus, Mode
     from exoctrl.can.transport import SyncDispatcher, open_bus
-    from sim.drives import DriveArray
 
     cfg = CanConfig(bus={"interface": "virtual", "channel": "exoctrl-test-short-silence"})
     hb, db = open_bus(cfg.bus), open_bus(cfg.bus)

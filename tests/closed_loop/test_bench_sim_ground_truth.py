@@ -25,9 +25,9 @@ def test_pi_error_on_visited_states_is_zero_for_the_true_policy_and_scales_with_
     """A walk exactly on x*(phi) at 119 steps/min: a per-cycle reference returning dx*/dphi has error 0, one
     returning 1.1 dx*/dphi has 0.1 in every phase; a velocity reference must carry the stride frequency."""
     import numpy as np
+    from exoctrl.sim.reference import healthy_curves
 
     from exoctrl.bench.sim_ground_truth import pi_errors_visited
-    from sim.reference import healthy_curves
 
     curves = healthy_curves()
     phi = np.linspace(0.0, 1.0, 400, endpoint=False)

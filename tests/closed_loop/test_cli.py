@@ -95,8 +95,8 @@ def test_bad_flags_are_one_line_and_exit_2(tmp_path):
 
 
 def test_replay_reruns_the_controller_on_the_logged_feedback(tmp_path):
-    from sim.closed_loop import ClosedLoop
-    from sim.scenario import scenario_from_dict
+    from exoctrl.sim.closed_loop import ClosedLoop
+    from exoctrl.sim.scenario import scenario_from_dict
 
     log = tmp_path / "none.asc"
     ClosedLoop(scenario_from_dict({"duration": 2.0, "controller": {"kind": "none"}}), can_log=log).run()

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from exoctrl.sim.closed_loop import ClosedLoop, calibrate_constraints
+from exoctrl.sim.outcomes import left_leg_rows, limit_hits, stride_table, summarise
+from exoctrl.sim.rehab import load_reference
+from exoctrl.sim.scenario import scenario_from_dict
 
 from exoctrl.control.types import FAULT_NONFINITE
 from exoctrl.joints import limit_arrays
-from sim.closed_loop import ClosedLoop, calibrate_constraints
-from sim.outcomes import left_leg_rows, limit_hits, stride_table, summarise
-from sim.rehab import load_reference
-from sim.scenario import scenario_from_dict
 
 BOUNDARIES = (0.0, 0.5, 0.73)
 
@@ -121,7 +121,7 @@ def test_garbage_frames_are_rejected_and_counted():
 
 
 def test_sessions_follow_the_adaptation_model(reference):
-    from sim.rehab import run_sessions
+    from exoctrl.sim.rehab import run_sessions
 
     s = scenario_from_dict(
         {
@@ -140,8 +140,9 @@ def test_sessions_follow_the_adaptation_model(reference):
 
 
 def test_sessions_refuse_a_strapped_mass(reference):
+    from exoctrl.sim.rehab import run_sessions
+
     from exoctrl.errors import InputError
-    from sim.rehab import run_sessions
 
     s = scenario_from_dict({"patient": {"pathology": "ankle-mass"}})
     with pytest.raises(InputError, match="does not adapt"):
@@ -151,7 +152,7 @@ def test_sessions_refuse_a_strapped_mass(reference):
 def test_ctrl_c_keeps_and_writes_what_ran(tmp_path, reference):
     import json
 
-    from sim.rehab import run_rehab
+    from exoctrl.sim.rehab import run_rehab
 
     def progress(name, done, total):
         if name == "nullspace" and done >= 2000:

@@ -4,11 +4,11 @@ import math
 
 import numpy as np
 import pytest
+from exoctrl.sim.closed_loop import Trace
+from exoctrl.sim.outcomes import changes, foot_events, gait_outcomes, limit_hits, mean_curves, normative_mean
 
 from exoctrl.control.types import FAULT_LIMIT_GUARD
 from exoctrl.joints import limit_arrays
-from sim.closed_loop import Trace
-from sim.outcomes import changes, foot_events, gait_outcomes, limit_hits, mean_curves, normative_mean
 
 DT = 0.001
 STRIDE = 1.2  # s
@@ -94,7 +94,7 @@ def test_limit_hits_count_what_was_asked_for_before_any_clamp():
 
 
 def test_torque_by_joint_saturation_and_changes():
-    from sim.outcomes import _saturation, _torque_by_joint
+    from exoctrl.sim.outcomes import _saturation, _torque_by_joint
 
     tr = synthetic_walk(duration=3.6)  # three whole strides
     tmax = limit_arrays()["torque_max"]

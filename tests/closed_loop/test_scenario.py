@@ -1,7 +1,7 @@
 import pytest
+from exoctrl.sim.scenario import Fault, load_scenario, parse_fault, scenario_from_dict
 
 from exoctrl.errors import InputError
-from sim.scenario import Fault, load_scenario, parse_fault, scenario_from_dict
 
 
 def test_fault_grammar():
@@ -71,8 +71,9 @@ def test_not_toml(tmp_path):
 
 
 def test_segment_length_error_key():
+    from exoctrl.sim.scenario import scenario_from_dict
+
     from exoctrl.errors import InputError
-    from sim.scenario import scenario_from_dict
 
     assert scenario_from_dict({}).segment_length_error == 0.05
     assert scenario_from_dict({"calibration": {"segment_length_error": 0.2}}).segment_length_error == 0.2
@@ -100,11 +101,11 @@ def test_cli_bad_segment_length_error_is_one_line_exit_2(tmp_path):
 
 def test_leg_chain_calibration_is_the_pinocchio_one_with_the_true_segments_and_differs_with_the_nominal():
     import numpy as np
+    from exoctrl.sim.anthropometry import get_subject, nominal_leg_chain
+    from exoctrl.sim.world import PELVIC_TILT, subject_dynamics
 
     from exoctrl.control.constraints import PhaseConstraints
     from exoctrl.kinematics import LegChain
-    from sim.anthropometry import get_subject, nominal_leg_chain
-    from sim.world import PELVIC_TILT, subject_dynamics
 
     rng = np.random.default_rng(0)
     n = 600

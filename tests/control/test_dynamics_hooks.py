@@ -18,7 +18,7 @@ pytest.importorskip("pinocchio")
 
 @pytest.fixture(scope="module")
 def body():
-    from sim.world import subject_dynamics
+    from exoctrl.sim.world import subject_dynamics
 
     return subject_dynamics("S1")
 
@@ -45,7 +45,7 @@ def test_foot_rows_keep_the_task_coordinate_still(body):
 
 
 def test_gravity_feedforward_in_commands():
-    from sim.world import subject_dynamics
+    from exoctrl.sim.world import subject_dynamics
 
     exo = subject_dynamics("S1", part="exo")
     ctl = Controller(

@@ -19,8 +19,8 @@ def test_leg_chain_matches_hand_computed_ankle_and_pinocchio():
     # hip 90 deg flexion, knee 90 deg: thigh forward, shank straight down from the knee
     np.testing.assert_allclose(chain.ankle(np.array([np.pi / 2, np.pi / 2])), [0.4, -0.4], atol=1e-12)
     pytest.importorskip("pinocchio")
-    from sim.anthropometry import get_subject
-    from sim.world import PELVIC_TILT, subject_dynamics
+    from exoctrl.sim.anthropometry import get_subject
+    from exoctrl.sim.world import PELVIC_TILT, subject_dynamics
 
     subject = get_subject("S3")
     dyn = subject_dynamics(subject)

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from exoctrl.sim.reproduce import group_summary, projected_apd, roc_auc
 
 from exoctrl.cli import main
-from sim.reproduce import group_summary, projected_apd, roc_auc
 
 
 def test_auc_hand_computed():

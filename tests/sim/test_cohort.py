@@ -7,10 +7,10 @@ import json
 
 import numpy as np
 import pytest
+from exoctrl.sim.cohort import COLUMNS, plan_cohort, run_cohort
 
 from exoctrl.cli import main
 from exoctrl.errors import InputError
-from sim.cohort import COLUMNS, plan_cohort, run_cohort
 
 EXPECTED_HEADER = (
     "subject,trial,time,hip_flexion,knee_flexion,event,condition,speed,cadence,leg_length,thigh_length,shank_length"

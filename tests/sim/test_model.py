@@ -8,12 +8,8 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 import pytest
-
-from exoctrl.dynamics import Dynamics
-from exoctrl.errors import InputError
-from exoctrl.joints import DEFAULT_LIMITS, JOINTS
-from sim.anthropometry import SUBJECTS, WINTER, get_subject, make_subject
-from sim.world import (
+from exoctrl.sim.anthropometry import SUBJECTS, WINTER, get_subject, make_subject
+from exoctrl.sim.world import (
     EXAMPLE_DIR,
     EXO_GEAR,
     EXO_SHANK_MASS,
@@ -29,6 +25,10 @@ from sim.world import (
     robot_xml,
     scene_xml,
 )
+
+from exoctrl.dynamics import Dynamics
+from exoctrl.errors import InputError
+from exoctrl.joints import DEFAULT_LIMITS, JOINTS
 
 
 @pytest.fixture(scope="module", params=[("S1", None), ("S7", "ankle-mass")])
@@ -141,7 +141,7 @@ def test_unknown_names():
 
 
 def test_static_example_is_current():
-    """robots/hipknee_exo/*.xml are what the builder makes (regenerate: python -m sim.world)."""
+    """robots/hipknee_exo/*.xml are what the builder makes (regenerate: python -m exoctrl.sim.world)."""
     for name, text in (
         (ROBOT_FILE, robot_xml("S1")),
         ("hipknee_exo_only.xml", robot_xml("S1", part="exo")),

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
+from exoctrl.sim.patient import PatientSim, phase_index
+from exoctrl.sim.reference import normative_curves
 
 from exoctrl.errors import FaultError, InputError
 from exoctrl.joints import JOINTS, limit_arrays
-from sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
-from sim.patient import PatientSim, phase_index
-from sim.reference import normative_curves
 
 
 def _walk(sim: PatientSim, seconds: float, exo=None):

@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 import pytest
+from exoctrl.sim.world import build_xml
 
 from exoctrl.dynamics import Dynamics
 from exoctrl.errors import InputError
-from sim.world import build_xml
 
 
 def _cli(*args: str, env_gl: str = "egl") -> subprocess.CompletedProcess:

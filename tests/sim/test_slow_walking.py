@@ -4,8 +4,7 @@ subject, ROM in the normative band at the comfortable cadence, the ankle mass's 
 from __future__ import annotations
 
 import pytest
-
-from sim.evaluate import check_walk, pathology_effect, record_walk
+from exoctrl.sim.evaluate import check_walk, pathology_effect, record_walk
 
 CADENCES = (93.0, 106.0, 119.0, 129.0, 140.0)
 SUBJECTS = tuple(f"S{i}" for i in range(1, 8))

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import optuna
 import pytest
+from exoctrl.sim import study as st
+from exoctrl.sim.tune import jobs_for, load_tune_config, reference_digest, sweep, tune_config_from_dict
 
 from exoctrl.cli import main
 from exoctrl.errors import InputError
-from sim import study as st
-from sim.tune import jobs_for, load_tune_config, reference_digest, sweep, tune_config_from_dict
 
 os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
 NO_RAY = pytest.mark.skipif(
@@ -257,7 +257,7 @@ def test_kill_9_loses_only_the_trials_in_flight_and_duplicates_none(tmp_path):
 
 @NO_RAY
 def test_same_trial_same_seed_same_scores_on_local_and_ray(tpe_study):
-    from sim.tune_backends import open_backend
+    from exoctrl.sim.tune_backends import open_backend
 
     out, _ = tpe_study
     config = tune_config_from_dict(TPE)

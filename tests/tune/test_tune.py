@@ -5,11 +5,11 @@ database and the backends are in test_study.py."""
 from __future__ import annotations
 
 import pytest
+from exoctrl.sim.scenario import read_scenario_file, scenario_from_dict
+from exoctrl.sim.tune import load_tune_config, pareto, select, sweep, tune_config_from_dict, write_recommended
 
 from exoctrl.cli import main
 from exoctrl.errors import InputError
-from sim.scenario import read_scenario_file, scenario_from_dict
-from sim.tune import load_tune_config, pareto, select, sweep, tune_config_from_dict, write_recommended
 
 
 def test_every_problem_named_in_one_error():
@@ -183,7 +183,7 @@ def test_interrupted_grid_resumes_without_recomputing(tmp_path):
 
 
 def test_runs_made_by_other_code_are_stale(tmp_path):
-    from sim.tune import source_digest, stale
+    from exoctrl.sim.tune import source_digest, stale
 
     (tmp_path / "sim").mkdir()
     model = tmp_path / "sim" / "patient.py"
@@ -199,8 +199,8 @@ def test_runs_made_by_other_code_are_stale(tmp_path):
 
 
 def test_loaded_sources_cover_the_simulation_not_the_driver():
-    import sim.rehab  # noqa: F401
-    from sim.tune import loaded_sources
+    import exoctrl.sim.rehab  # noqa: F401
+    from exoctrl.sim.tune import loaded_sources
 
     files = loaded_sources()
     assert "sim/rehab.py" in files and "sim/closed_loop.py" in files and "exoctrl/control/config.py" in files
