@@ -184,6 +184,9 @@ def test_terminal_ctrl_c_keeps_the_log(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
+        # as from a terminal: SIGINT at its default (a job started with & by a non-interactive shell, as CI may
+        # be, inherits it ignored, and Python then installs no KeyboardInterrupt handler)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 120
