@@ -13,6 +13,7 @@ from exoctrl.control.config import AssistConfig
 from exoctrl.control.constraints import (
     CallableConstraints,
     ConstraintModel,
+    LegChainConstraints,
     PhaseConstraints,
     foot_constraints,
     row_from_projection,
@@ -88,6 +89,7 @@ __all__ = [
     "Mode",
     "NullspaceCorrection",
     "PathTracking",
+    "LegChainConstraints",
     "PhaseConstraints",
     "PhaseEstimate",
     "PhaseEstimator",

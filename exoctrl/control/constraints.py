@@ -1,15 +1,17 @@
 """The patient's task constraint per phase, as one row a (A_k in R^{1x2}) per leg, behind one interface.
 
 ``ConstraintModel.rows(k_left, k_right, q, out)`` fills ``out`` (4 floats: left a0, a1, right a0, a1) with
-the unit rows of the left and right leg for their current phases (a zero row: no constraint). N_k = I - a^T a is
-the phase's nullspace
-projection (Eq. 2).
+the unit rows of the left and right leg for their current phases (a zero row: no constraint). N_k = I - a^T a
+is the phase's nullspace projection (Eq. 2).
 
-- ``PhaseConstraints``: constant rows per (leg, phase). The DEFAULT in use: estimated from a short
-  calibration walk of the patient in the device (``from_calibration``: Algorithm 2 steps 3-4, Eq. 5 per
-  phase by ``exoctrl.learning.NullspaceComponent``, then Eq. 8 by ``exoctrl.learning.estimate_projection``),
-  or given as angles (``from_angles``: a = [cos theta, sin theta], the paper's parametrisation) or as
-  projection matrices (``from_projections``).
+- ``LegChainConstraints``: the known task of each phase through the device's planar leg model, the row at the
+  current joint angles every tick. The default of the closed loop and ``exoctrl run`` (the kinematic
+  calibration: the subject's nominal leg chain).
+- ``PhaseConstraints``: constant rows per (leg, phase): estimated from a short calibration walk
+  (``from_calibration``: Algorithm 2 steps 3-4, Eq. 5 per phase by ``exoctrl.learning.NullspaceComponent``,
+  then Eq. 8 by ``exoctrl.learning.estimate_projection``), the phase means of a leg chain or of the foot
+  Jacobian over a walk (``from_leg_chain``, ``from_foot_jacobian``), or given as angles (``from_angles``:
+  a = [cos theta, sin theta], the paper's parametrisation) or as projection matrices (``from_projections``).
 - ``CallableConstraints``: rows from a function of the leg, phase and joint angles, e.g. the row of the foot
   Jacobian (exoctrl.dynamics) when the task constraint is known; it allocates per tick.
 """
