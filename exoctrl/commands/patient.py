@@ -64,6 +64,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="summarise only the last S seconds of the walk (e.g. the assisted part)",
     )
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each step")
+    add_realtime_priority(parser)
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def add_realtime_priority(parser: argparse.ArgumentParser) -> None:
+    """``--realtime-priority N``, the same for ``exoctrl patient`` and ``exoctrl run`` (checked by
+    ``exoctrl.control.loop.check_priority`` before anything runs)."""
     parser.add_argument(
         "--realtime-priority",
         type=int,
@@ -71,7 +78,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no",
     )
-    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
 def _scenario(args: argparse.Namespace):

@@ -16,6 +16,8 @@ CLEAN_STOPS = ("duration", "SIGINT", "SIGTERM")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    from exoctrl.commands.patient import add_realtime_priority
+
     parser.add_argument(
         "--bus",
         help="INTERFACE[:CHANNEL] (any python-can interface: socketcan:can0, "
@@ -49,13 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--stale-stop", type=float, default=0.5, help="stop when any drive's feedback is older than this (s)"
     )
     parser.add_argument("--spin", type=float, default=0.0, help="busy-wait the last SPIN s before each tick")
-    parser.add_argument(
-        "--realtime-priority",
-        type=int,
-        default=0,
-        metavar="N",
-        help="run the loop under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE); 0 = no",
-    )
+    add_realtime_priority(parser)
     parser.add_argument("--quiet", action="store_true", help="no status line")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object at exit")
 
