@@ -31,21 +31,37 @@ def atomic_path(path: str | os.PathLike[str], suffix: str | None = None) -> Iter
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=suffix if suffix is not None else target.suffix, dir=target.parent
-    )
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = sibling_file(target, suffix if suffix is not None else target.suffix)
     try:
         yield tmp_path
-        # mkstemp makes the file private (0600); give it the mode a plain open() would have
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp_path, 0o666 & ~umask)
         os.replace(tmp_path, target)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def sibling_file(target: Path, suffix: str) -> Path:
+    """A new, empty, uniquely named hidden file beside ``target`` (``.NAME.XXXX<suffix>``), with the mode a plain
+    ``open()`` would give (``mkstemp`` makes it private, 0600): where a file is written before it replaces
+    ``target``.
+
+    Parameters
+    ----------
+    target : pathlib.Path
+        The file it will replace; its folder must exist.
+    suffix : str
+        End of the new file's name (some writers look at it).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return Path(tmp)
 
 
 def atomic_write(path: str | os.PathLike[str], data: bytes | str, encoding: str = "utf-8") -> Path:

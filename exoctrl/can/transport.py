@@ -21,6 +21,7 @@ import can
 import numpy as np
 
 from exoctrl.errors import InputError
+from exoctrl.fileio import sibling_file
 
 
 def _bus_errors() -> tuple[type[BaseException], ...]:
@@ -230,7 +231,8 @@ class BusLog:
         if self.path.suffix.lower() not in (".asc", ".blf"):
             raise InputError(f"{self.path}: CAN log must end in .asc or .blf")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        # a partial file of its own: two runs logging to the same path do not share one (the last to close wins)
+        self._partial = sibling_file(self.path, f".partial{self.path.suffix}")
         self.bus = open_bus(bus_config)
         self.background = bool(background)
         self._process = _WriterProcess(self._partial) if self.background else None

@@ -4,6 +4,7 @@ log written frame by frame by python-can's own ``can.Logger`` listening on the s
 from __future__ import annotations
 
 import itertools
+import os
 
 import can
 import numpy as np
@@ -118,11 +119,28 @@ def test_log_equals_frame_by_frame_log(tmp_path, interface, background, suffix):
 def test_close_is_idempotent_and_atomic(tmp_path):
     cfg = {"interface": "exoctrl-sim", "channel": f"log-{next(_channels)}"}
     log = BusLog(cfg, tmp_path / "run.blf", background=False)
-    assert not (tmp_path / "run.blf").exists() and list(tmp_path.glob(".run.partial.blf"))
+    assert not (tmp_path / "run.blf").exists() and list(tmp_path.glob(".run.*.partial.blf"))
     log.close()
     log.close()
     assert (tmp_path / "run.blf").exists() and not list(tmp_path.glob(".*partial*"))
     assert list(can.LogReader(str(tmp_path / "run.blf"))) == []
+
+
+def test_two_logs_to_one_path_do_not_share_a_partial_file(tmp_path):
+    """Two runs started in the same output folder: each writes its own partial file, both close cleanly and
+    the path holds one complete, readable log (the one closed last)."""
+    logs = [
+        BusLog({"interface": "exoctrl-sim", "channel": f"log-{next(_channels)}"}, tmp_path / "can.asc")
+        for _ in range(2)
+    ]
+    assert len(set(tmp_path.glob(".can.*.partial.asc"))) == 2
+    for log in logs:
+        log.close()
+    assert (tmp_path / "can.asc").exists() and not list(tmp_path.glob(".*partial*"))
+    assert list(can.LogReader(str(tmp_path / "can.asc"))) == []
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "can.asc").stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's private 0600
 
 
 def test_recorded_since_finds_a_frame_only_after_the_mark(tmp_path):
@@ -190,9 +208,9 @@ def test_terminal_ctrl_c_keeps_the_log(tmp_path):
     )
     try:
         deadline = time.monotonic() + 120
-        while not list(out.glob(".can.partial.asc")) and time.monotonic() < deadline and proc.poll() is None:
+        while not list(out.glob(".can.*.partial.asc")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        assert list(out.glob(".can.partial.asc")), "the logged walk did not start"
+        assert list(out.glob(".can.*.partial.asc")), "the logged walk did not start"
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
         code = proc.wait(timeout=120)
