@@ -119,6 +119,27 @@ def _bus(procs, tmp: str, transport: str, backend: str) -> str:
     return f"remote:{remote_url(port)}"
 
 
+def _start_patient(procs, url: str, duration: float, priority: int) -> None:
+    """``exoctrl patient`` (S6) on the bus at ``url``, waited for until it runs."""
+    procs.exoctrl(
+        "patient",
+        [
+            "patient",
+            "--bus",
+            url,
+            "--patient",
+            "S6",
+            "--duration",
+            str(duration),
+            "--json",
+            "--realtime-priority",
+            str(priority),
+        ],
+    )
+    if not procs.wait_for("patient", "exoctrl patient: running", 120):
+        raise RuntimeError(procs.text("patient", "err")[-1500:])
+
+
 def pair(
     seconds: float,
     controller: str,
@@ -134,23 +155,7 @@ def pair(
         procs = Processes(tmp)
         try:
             url = _bus(procs, tmp, transport, backend)
-            procs.exoctrl(
-                "patient",
-                [
-                    "patient",
-                    "--bus",
-                    url,
-                    "--patient",
-                    "S6",
-                    "--duration",
-                    str(seconds + 40),
-                    "--json",
-                    "--realtime-priority",
-                    str(priority),
-                ],
-            )
-            if not procs.wait_for("patient", "exoctrl patient: running", 120):
-                raise RuntimeError(procs.text("patient", "err")[-1500:])
+            _start_patient(procs, url, seconds + 40, priority)
             load0 = _loadavg()
             procs.exoctrl("host", _host_args(url, controller, seconds, spin, tmp, host_priority))
             procs.wait("host", seconds + 60)
@@ -208,23 +213,7 @@ def sigkill(
         procs = Processes(tmp)
         try:
             url = _bus(procs, tmp, transport, backend)
-            procs.exoctrl(
-                "patient",
-                [
-                    "patient",
-                    "--bus",
-                    url,
-                    "--patient",
-                    "S6",
-                    "--duration",
-                    str(tries * 30 + 60),
-                    "--json",
-                    "--realtime-priority",
-                    str(priority),
-                ],
-            )
-            if not procs.wait_for("patient", "exoctrl patient: running", 120):
-                raise RuntimeError(procs.text("patient", "err")[-1500:])
+            _start_patient(procs, url, tries * 30 + 60, priority)
             load0 = _loadavg()
             for k in range(tries):
                 name = f"host{k}"
