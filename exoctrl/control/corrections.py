@@ -87,7 +87,7 @@ class NullspaceCorrection:
         self.config = config = AssistConfig() if config is None else config
         K = constraints.n_phases
         self.gain = config.per_phase(config.gain, K, "gain")
-        self._spread_deadband = config.deadband is None
+        self._deadband_from_reference = config.deadband is None
         band = getattr(policy, "nullspace_band", None) if config.deadband is None else None
         # the phase-resolved healthy band (per 5 % of the cycle) replaces the per-phase deadband when known
         self.band = None if band is None else [config.deadband_scale * float(v) for v in band]
@@ -122,7 +122,7 @@ class NullspaceCorrection:
         self.constraints.rows(k_left, k_right, q, rows)
         cfg = self.config
         scale_ref = phase.stride_frequency if self.per_cycle else 1.0
-        scale_db = scale_ref if self._spread_deadband else 1.0  # a deadband given in rad/s stays as given
+        scale_db = scale_ref if self._deadband_from_reference else 1.0  # a deadband given in rad/s stays as given
         if not scale_ref > 0.0:  # no stride frequency yet: a per-cycle reference has no velocity
             err[0] = err[1] = 0.0
             return False
