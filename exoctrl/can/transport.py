@@ -14,6 +14,7 @@ Two ways to run the same listener objects (:class:`~exoctrl.can.host.JointBus`, 
 from __future__ import annotations
 
 import os
+import struct
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -148,6 +149,15 @@ LOG_CHUNK = 1 << 11
 # flag bits of a recorded frame
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI, _RX = 1, 2, 4, 8, 16, 32, 64
 
+# a recorded frame: timestamp, id, flags, DLC, data length, a pad byte, then 64 data bytes (CAN FD's maximum)
+_HEADER = struct.Struct("<dIBBBx")
+_HEADER_SIZE = _HEADER.size
+_pack_header = _HEADER.pack_into
+_RECORD = np.dtype(
+    [("ts", "<f8"), ("id", "<u4"), ("flags", "u1"), ("dlc", "u1"), ("len", "u1"), ("pad", "u1"), ("data", "u1", (64,))]
+)
+_RECORD_SIZE = _RECORD.itemsize
+
 
 def write_frames(writer: can.Listener, channel: Any, ts, ids, flags, dlcs, lens, data) -> None:
     """Feed recorded frames (the arrays of a :class:`BusLog` chunk) to a python-can writer.
@@ -262,14 +272,11 @@ class BusLog:
         self._closed = False
 
     def _new_chunk(self) -> None:
-        c = self.chunk
-        self._ts = np.empty(c)
-        self._id = np.empty(c, dtype=np.uint32)
-        self._flags = np.empty(c, dtype=np.uint8)
-        self._dlc = np.empty(c, dtype=np.uint8)
-        self._len = np.empty(c, dtype=np.uint8)  # bytes of data (a remote frame has a DLC, no data)
-        self._data = np.zeros((c, 64), dtype=np.uint8)
-        self._mv = memoryview(self._data).cast("B")
+        # one bytearray of fixed-size records (_RECORD), written by one struct call per frame: a numpy element
+        # store per field cost more than the rest of the frame's way through the log
+        self._buf = bytearray(self.chunk * _RECORD_SIZE)
+        self._mv = memoryview(self._buf)
+        self._records = np.frombuffer(self._buf, dtype=_RECORD)
 
     def poll(self, t: float) -> int:
         """Record every frame waiting on the log's bus (``t`` is not used: frames keep their timestamps)."""
@@ -286,23 +293,26 @@ class BusLog:
         if i == self.chunk:
             self._flush()
             i = 0
-        self._ts[i] = msg.timestamp
-        self._id[i] = msg.arbitration_id
-        self._flags[i] = (
+        data = msg.data
+        k = len(data)
+        o = i * _RECORD_SIZE
+        _pack_header(
+            self._buf,
+            o,
+            msg.timestamp,
+            msg.arbitration_id,
             msg.is_extended_id
             | msg.is_remote_frame << 1
             | msg.is_error_frame << 2
             | msg.is_fd << 3
             | msg.bitrate_switch << 4
             | msg.error_state_indicator << 5
-            | msg.is_rx << 6
+            | msg.is_rx << 6,
+            msg.dlc,
+            k,
         )
-        self._dlc[i] = msg.dlc
-        data = msg.data
-        k = len(data)
-        self._len[i] = k
         if k:
-            o = i << 6
+            o += _HEADER_SIZE
             self._mv[o : o + k] = data
         if self._channel is None:
             self._channel = msg.channel
@@ -317,7 +327,7 @@ class BusLog:
         It is looked for in the chunk not yet handed to the writer: a just-sent frame's echo.
         """
         start = max(0, self._n - (self.frames - frames))
-        return bool(np.any(self._id[start : self._n] == arbitration_id))
+        return bool(np.any(self._records["id"][start : self._n] == arbitration_id))
 
     def _flush(self) -> None:
         """Hand the recorded chunk to the writer and start a new one."""
@@ -325,31 +335,22 @@ class BusLog:
         self._n = 0
         if n == 0:
             return
+        r = self._records[:n]
+        lens = r["len"]
+        # contiguous copies of the fields: the buffer is recorded into again right away
+        columns = (
+            self._channel,
+            r["ts"].copy(),
+            r["id"].copy(),
+            r["flags"].copy(),
+            r["dlc"].copy(),
+            lens.copy(),
+            r["data"][:, : int(lens.max())].copy(),
+        )
         if self._process is not None:
-            # the arrays go to the feeding thread as they are; this side records into fresh ones
-            self._process.put(
-                (
-                    self._channel,
-                    self._ts[:n],
-                    self._id[:n],
-                    self._flags[:n],
-                    self._dlc[:n],
-                    self._len[:n],
-                    self._data[:n, : int(self._len[:n].max())],
-                )
-            )
-            self._new_chunk()
+            self._process.put(columns)
         else:
-            write_frames(
-                self.writer,
-                self._channel,
-                self._ts[:n],
-                self._id[:n],
-                self._flags[:n],
-                self._dlc[:n],
-                self._len[:n],
-                self._data[:n],
-            )
+            write_frames(self.writer, *columns)
 
     def start(self) -> None:
         """Record in real time, from a ``can.Notifier`` thread (instead of ``poll``)."""
