@@ -341,6 +341,23 @@ class PatientSim:
         self._cadence = check_cadence(cadence)
         self._update_behaviour()
 
+    def heel_strike_gap(self, phase: float = 0.0) -> float:
+        """Height (m) of the left heel above the belt with both legs posed at the plan of left phase ``phase``.
+
+        Kinematics only (a fresh ``MjData``; the walk is not touched): hips, knees and ankles at the healthy
+        plan (left at ``phase``, right half a cycle on) and the trailing (right) foot's lowest point on the
+        belt. Positive: the sagittal body cannot touch down in that posture, so its heel strike comes later in
+        the cycle than the normative curves' 0 % (README "Findings": the curves' lead).
+        """
+        mj, m = self._mj, self.model
+        d = mj.MjData(m)
+        left, right = self._row(phase % 1.0, 0), self._row((phase + 0.5) % 1.0, 1)
+        d.qpos[self._qadr] = (left[0], left[1], right[0], right[1])
+        d.qpos[self._ankle_q] = (left[4], right[4])
+        mj.mj_kinematics(m, d)
+        heel_l, _toe_l, heel_r, toe_r = d.geom_xpos[self._foot_geoms, 2].tolist()
+        return heel_l - min(heel_r, toe_r)
+
     def reset(self) -> PatientState:
         """Back to left heel strike at t = 0 with the same seed."""
         mj, m, d = self._mj, self.model, self.data

@@ -8,7 +8,10 @@ JSON keys: ``realtime_factor`` (median over runs of simulated / wall time, 1 kHz
 ``_max``, ``_in_band``, ``_lag_pct`` (the shift that best aligns the mean curve with the normative mean, %
 of the cycle, positive: the simulation leads), ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``,
 ``knee_rms_change``,
-``hip_rms_change``, ``hip_max_change``, ``cadence_normal/abnormal``), ``targets`` (pass/fail of the issue's
+``hip_rms_change``, ``hip_max_change``, ``cadence_normal/abnormal``), ``heel_strike_geometry`` (per subject,
+kinematics only: ``gap_mm_at_0``, the left heel's height above the belt with both legs posed at the healthy
+plan of left heel strike and the trailing foot on the belt, and ``static_touchdown_phase``, the first phase
+of the plan where that gap closes: what the curves' lead comes from), ``targets`` (pass/fail of the issue's
 targets as measured here), ``settings``.
 """
 
@@ -62,6 +65,16 @@ def _walk_job(job):
     return as_dict(check_walk(walk, default_normative_path())), walk
 
 
+def heel_strike_geometry(subject: str) -> dict:
+    """Return the healthy plan's heel clearance at left heel strike and the phase where it closes (module docstring)."""
+    from exoctrl.sim.patient import PatientSim
+
+    patient = PatientSim(subject, noise=0.0)
+    phases = [i / 1000 for i in range(201)]
+    touchdown = next((p for p in phases if patient.heel_strike_gap(p) <= 0.0), None)
+    return {"gap_mm_at_0": 1000.0 * patient.heel_strike_gap(0.0), "static_touchdown_phase": touchdown}
+
+
 def run(args: argparse.Namespace) -> dict:
     """Run the real-time factor, the steady-walking checks per subject and cadence, and the ankle-mass effect."""
     import multiprocessing
@@ -102,6 +115,7 @@ def run(args: argparse.Namespace) -> dict:
         "realtime_factor_cpu": statistics.median(rtf_cpu),
         "walking": walking,
         "ankle_mass": effect,
+        "heel_strike_geometry": {s: heel_strike_geometry(s) for s in subjects},
         "targets": targets,
         "settings": {
             "physics_dt": 1e-3,
@@ -142,6 +156,11 @@ def format_table(result: dict) -> str:
         f"{e['swing_knee_peak_timing_abnormal_pct']:.0f} %), knee RMS change {e['knee_rms_change']:.2f} deg, "
         f"hip RMS change {e['hip_rms_change']:.2f} deg (max {e['hip_max_change']:.2f}), cadence "
         f"{e['cadence_normal']:.1f} -> {e['cadence_abnormal']:.1f}",
+        "heel strike posture (healthy plan, kinematics only): left heel above the belt by "
+        + ", ".join(
+            f"{s} {g['gap_mm_at_0']:.1f} mm (touches at phase {g['static_touchdown_phase']})"
+            for s, g in result["heel_strike_geometry"].items()
+        ),
         "",
         "targets: " + ", ".join(f"{k}={'met' if v else 'NOT met'}" for k, v in result["targets"].items()),
     ]

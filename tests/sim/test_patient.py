@@ -210,3 +210,30 @@ def test_limit_cycle_policy_has_no_clock_and_walks_at_the_cue():
 def test_limit_cycle_policy_bad_name():
     with pytest.raises(InputError, match="policy"):
         PatientSim("S6", policy="metronome")
+
+
+def test_heel_strike_gap_explains_the_late_touchdown(healthy_walk):
+    """The healthy plan's posture at 0 % holds the leading heel above the belt (kinematics, a hand check of the
+    geometry below); the walk's heel strikes come in the phase window where that gap closes, not at 0 %."""
+    sim, w = healthy_walk
+    before = sim.data.qpos.copy()
+    gap0 = sim.heel_strike_gap(0.0)
+    assert np.array_equal(sim.data.qpos, before)  # kinematics on its own MjData: the walk is untouched
+    # the same posture by hand: both feet's geoms at the plan, heel vs the trailing foot's lowest sphere
+    import mujoco
+
+    d = mujoco.MjData(sim.model)
+    left, right = sim._row(0.0, 0), sim._row(0.5, 1)
+    d.qpos[sim._qadr] = (left[0], left[1], right[0], right[1])
+    d.qpos[sim._ankle_q] = (left[4], right[4])
+    mujoco.mj_kinematics(sim.model, d)
+    z = {n: d.geom(n).xpos[2] for n in ("heel_l", "heel_r", "toe_r")}
+    assert gap0 == pytest.approx(z["heel_l"] - min(z["heel_r"], z["toe_r"]), abs=1e-12)
+    assert 0.005 < gap0 < 0.03  # 5-30 mm: the sagittal body with the normative angles cannot touch at 0 %
+    closes = next(p / 1000 for p in range(300) if sim.heel_strike_gap(p / 1000) <= 0.0)
+    t = w["time"]
+    hs = heel_strikes(t, w["contact"][:, 0])
+    hs = hs[t[hs] > 2.0]
+    offsets = w["phase"][hs]
+    # the dynamic touchdown is late by about as much (the pelvis also drops under gravity: a bit earlier)
+    assert np.all(offsets > 0.02) and np.all(offsets <= closes + 0.01)
