@@ -142,7 +142,7 @@ class SyncDispatcher:
         return n
 
 
-#: Frames per chunk of a :class:`BusLog` (about 0.23 s of the 1 kHz traffic, 160 kB of arrays: a small tail
+#: Frames per chunk of a :class:`BusLog` (about 0.23 s of the 1 kHz traffic, 164 kB of records: a small tail
 #: for the writer to finish at ``close()``).
 LOG_CHUNK = 1 << 11
 
@@ -236,7 +236,7 @@ class BusLog:
     It opens its own bus instance with the same configuration, which on ``exoctrl-sim``, ``virtual`` and
     ``socketcan`` receives every frame sent by the other instances on the channel (host and drives alike).
     ``poll(t)`` (each tick, synchronous mode) or a notifier thread (``start()``) only appends each frame's
-    fields to preallocated arrays (``chunk`` frames). A full chunk, and the last one at ``close()``, goes to
+    fields to a preallocated record buffer (``chunk`` frames). A full chunk, and the last one at ``close()``, goes to
     python-can's own writer (``can.Logger``: ``ASCWriter`` / ``BLFWriter``), one :class:`can.Message` per
     frame rebuilt from the arrays (:func:`write_frames`), so the file holds exactly what writing frame by
     frame would have written. With ``background=True`` (default) the writer runs in a separate process fed
