@@ -9,8 +9,8 @@ cycle grid of ``exoctrl.gait.indices``, are the reference.
 
 Cache: in memory per process, and on disk as JSON under ``$EXOCTRL_CACHE`` (default
 ``~/.cache/exoctrl``) ``/healthy/<key>.json``. The key is the SHA-256 of the walk's parameters and of the
-simulator's source files (``sim/*.py``) and the MuJoCo version, so a change of the patient model makes a new
-walk. Files are written atomically; an unreadable cache file is recomputed.
+simulator's code (``sim/*.py``, docstrings and comments left out: ``sim.provenance``) and the MuJoCo version,
+so a change of the patient model makes a new walk. Files are written atomically; an unreadable cache file is recomputed.
 """
 
 from __future__ import annotations
@@ -38,17 +38,10 @@ def cache_dir() -> Path:
 
 
 def _source_digest() -> str:
-    h = hashlib.sha256()
-    for path in sorted(_SIM_DIR.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    try:
-        import mujoco
+    import mujoco
+    from exoctrl.sim.provenance import code_digest
 
-        h.update(mujoco.__version__.encode())
-    except ImportError:  # pragma: no cover
-        pass
-    return h.hexdigest()
+    return code_digest((p.name for p in _SIM_DIR.glob("*.py")), _SIM_DIR) + mujoco.__version__
 
 
 def healthy_scenario(scenario: Any) -> Any:

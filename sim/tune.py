@@ -558,12 +558,10 @@ def loaded_sources() -> list[str]:
 
 
 def source_digest(files: Sequence[str], root: Path = ROOT) -> str:
-    """SHA-256 of the named files' paths and contents (a missing file counts as empty)."""
-    h = hashlib.sha256()
-    for rel in sorted(files):
-        path = root / rel
-        h.update(rel.encode() + b"\0" + (path.read_bytes() if path.exists() else b"") + b"\0")
-    return h.hexdigest()
+    """Digest of the named files' code, docstrings and comments left out (:func:`sim.provenance.code_digest`)."""
+    from exoctrl.sim.provenance import code_digest
+
+    return code_digest(files, root)
 
 
 def stale(records: dict[str, dict[str, Any]], root: Path = ROOT) -> set[str]:

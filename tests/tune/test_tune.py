@@ -198,6 +198,28 @@ def test_runs_made_by_other_code_are_stale(tmp_path):
     assert stale(records, tmp_path) == {"a", "old"}
 
 
+def test_docstrings_comments_and_layout_do_not_make_runs_stale(tmp_path):
+    from exoctrl.sim.tune import source_digest, stale
+
+    (tmp_path / "sim").mkdir()
+    model = tmp_path / "sim" / "patient.py"
+    model.write_text('"""Model."""\n\n\ndef mass():\n    """kg."""\n    return 3.5\n')
+    files = ["sim/patient.py", "sim/notes.txt"]
+    records = {"a": {"code": {"files": files, "digest": source_digest(files, tmp_path)}}}
+    model.write_text('"""The model, documented anew."""\n\n\ndef mass():  # the ankle mass\n    return (3.5)\n')
+    assert stale(records, tmp_path) == set()
+    model.write_text('"""Model."""\n\n\ndef mass():\n    """kg."""\n    return 1.0\n')
+    assert stale(records, tmp_path) == {"a"}
+    model.write_text('"""Model."""\n\n\ndef mass():\n    """kg."""\n    "kg."\n    return 3.5\n')
+    assert stale(records, tmp_path) == {"a"}  # only the first string of a body is its docstring
+    model.write_text("def mass(:\n")  # not Python: by its bytes, so any edit counts
+    records = {"a": {"code": {"files": files, "digest": source_digest(files, tmp_path)}}}
+    model.write_text("def mass( :\n")
+    assert stale(records, tmp_path) == {"a"}
+    (tmp_path / "sim" / "notes.txt").write_text("new")  # a file that is not Python counts by its bytes too
+    assert stale(records, tmp_path) == {"a"}
+
+
 def test_loaded_sources_cover_the_simulation_not_the_driver():
     import exoctrl.sim.rehab  # noqa: F401
     from exoctrl.sim.tune import loaded_sources
