@@ -162,28 +162,31 @@ _RECORD_SIZE = _RECORD.itemsize
 def write_frames(writer: can.Listener, channel: Any, ts, ids, flags, dlcs, lens, data) -> None:
     """Feed recorded frames (the arrays of a :class:`BusLog` chunk) to a python-can writer.
 
-    One :class:`can.Message` per frame with the recorded fields.
+    One new :class:`can.Message` per frame with the recorded fields: the attributes ``can.Message(...)`` would
+    set, without its keyword handling (a third of the writer process's time per frame went there).
     """
     write = writer.on_message_received
+    width = data.shape[1] if data.ndim == 2 else 0
+    raw = np.ascontiguousarray(data, dtype=np.uint8).tobytes()
+    new, message = object.__new__, can.Message
     for i, (t, aid, fl, dlc, k) in enumerate(
         zip(ts.tolist(), ids.tolist(), flags.tolist(), dlcs.tolist(), lens.tolist())
     ):
-        write(
-            can.Message(
-                timestamp=t,
-                arbitration_id=aid,
-                is_extended_id=bool(fl & _EXT),
-                is_remote_frame=bool(fl & _RTR),
-                is_error_frame=bool(fl & _ERR),
-                channel=channel,
-                dlc=dlc,
-                data=data[i, :k].tobytes() if k else None,
-                is_fd=bool(fl & _FD),
-                is_rx=bool(fl & _RX),
-                bitrate_switch=bool(fl & _BRS),
-                error_state_indicator=bool(fl & _ESI),
-            )
-        )
+        m = new(message)
+        m.timestamp = t
+        m.arbitration_id = aid
+        m.is_extended_id = bool(fl & _EXT)
+        m.is_remote_frame = remote = bool(fl & _RTR)
+        m.is_error_frame = bool(fl & _ERR)
+        m.channel = channel
+        m.is_fd = bool(fl & _FD)
+        m.is_rx = bool(fl & _RX)
+        m.bitrate_switch = bool(fl & _BRS)
+        m.error_state_indicator = bool(fl & _ESI)
+        o = i * width
+        m.data = bytearray() if remote or not k else bytearray(raw[o : o + k])
+        m.dlc = dlc
+        write(m)
 
 
 class _WriterProcess:
