@@ -127,16 +127,21 @@ def params_of(config: Any, trial: FrozenTrial | optuna.Trial) -> dict[str, Any]:
     return point
 
 
-def set_constraints(trial: optuna.Trial, selection: dict[str, Any], max_interference: float) -> None:
+def set_constraints(
+    trial: optuna.Trial, selection: dict[str, Any], max_interference: float, max_healthy_torque: float = math.inf
+) -> None:
     """Express the selection rule's admissibility as Optuna constraints.
 
-    Feasible when every value is <= 0 (tpe steers by them). An unknown value (NaN) counts as infeasible.
+    Feasible when every value is <= 0 (tpe steers by them). An unknown value (NaN) counts as infeasible, except
+    the healthy walkers' torque of a cohort without one.
     """
+    healthy = selection.get("healthy_torque_rms", math.nan)
     values = {
         "limit_hits": selection["limit_hits"],
         "qp_failures": selection["qp_failures"],
         "touchdown_increase": selection["touchdown_increase"],
         "interference": selection["interference"] - max_interference,
+        "healthy_torque": healthy - max_healthy_torque if healthy == healthy else 0.0,
     }
     for key, value in values.items():
         trial.set_constraint(key, value if math.isfinite(value) else math.inf)
@@ -263,7 +268,7 @@ def _run_study(
     quiet: bool,
     on_trial: Callable[[int], None] | None,
 ) -> tuple[set[int], int]:
-    from exoctrl.sim.tune import _cohort
+    from exoctrl.sim.tune import _cohort, role_metrics
 
     from exoctrl.progress import progress_reporter
 
@@ -316,11 +321,11 @@ def _run_study(
                 if len(records[trial.number]) == trials[trial.number][1]:
                     runs = records.pop(trial.number)
                     del trials[trial.number]
-                    selection = _cohort([r["metrics"] for r in runs if r["role"] == "selection"])
+                    selection = _cohort(role_metrics(runs, "selection"))
                     values = [selection[o] for o in config.objectives]
                     trial.set_user_attr("runs", runs)
                     trial.set_user_attr("selection", selection)
-                    set_constraints(trial, selection, config.max_interference)
+                    set_constraints(trial, selection, config.max_interference, config.max_healthy_torque)
                     if all(math.isfinite(v) for v in values):
                         study.tell(trial, values)
                     else:  # e.g. no stride found: Optuna takes no NaN, and this point is no candidate

@@ -20,17 +20,22 @@ Held-out seeds: every (gain point, patient) runs on the ``selection`` seeds (``s
 uses only the selection seeds; the table reports the held-out ones, so the reported figures are not the
 ones the gains were picked on.
 
-Per gain point and seed set the cohort is summarised by the mean gps_own and APD reductions, the worst
-(max) interference, the worst touch-down increase, the mean torque RMS, the max torque peak and the
-summed limit hits / QP failures. The Pareto set is taken over the safe points on the selection seeds (no
-limit hit, no QP failure, no extra touch-down) on (gps_own reduction up, interference down, torque RMS
-down).
+Per gain point and seed set the cohort is summarised by the mean gps_own and APD reductions and the mean
+torque RMS of the impaired patients (every patient when the cohort has none), the worst (max) interference,
+the worst touch-down increase, the max torque peak and the summed limit hits / QP failures of all, and the
+healthy walkers' largest joint torque RMS (``healthy_torque_rms``, NaN without one) and mean gps_own change.
+The Pareto set is taken over the safe points on the selection seeds (no limit hit, no QP failure, no extra
+touch-down) on (gps_own reduction up, interference down, torque RMS down).
 
 Selection rule of the recommended gain set (``select``), on the selection seeds: among gain points with no
-limit hit, no QP failure, no more swing touch-downs than unassisted for any patient and worst interference
-<= ``selection.max_interference`` (default 2 %, the issue's target), the one with the largest mean
-gps_own reduction; ties within ``selection.tie`` percentage points go to the lower torque RMS. No
-admissible point: no recommendation (said so, nothing written).
+limit hit, no QP failure, no more swing touch-downs than unassisted for any patient, worst interference
+<= ``selection.max_interference`` (default 2 %, the issue's target) and, when the cohort has healthy walkers
+(pathology ``none``), assistance as needed: no joint's torque RMS on a healthy walker above
+``selection.max_healthy_torque`` (default 1 N m, the issue's target), the one with the largest mean
+gps_own reduction of the impaired patients; ties within ``selection.tie`` percentage points go to the lower
+torque RMS. No admissible point: no recommendation (said so, nothing written). Without the healthy walker a
+deadband of 0 wins (held-out S5 / S7: -9.9 % against -5.2 % at the shipped deadband) while it gives a healthy
+S6 2.8 / 5.7 N m at the hips / knees and worsens its gait by 7 %: the rule exists for that.
 
 The Optuna objective is the selection quantity on the selection seeds (the cohort's mean gps_own
 reduction; with ``search.objectives`` also its worst interference and mean torque RMS), and the safety and
@@ -72,6 +77,7 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]`` (method
 
     [selection]
     max_interference = 2.0         # %
+    max_healthy_torque = 1.0       # N m: largest joint torque RMS on a healthy walker ("none" in the cohort)
     tie = 0.5                      # percentage points of gps_own reduction
     seeds = [0]                    # optional: several selection seeds (overrides seed)
 
@@ -115,7 +121,7 @@ _SECTIONS = {
     "cohort": {"subjects", "pathologies", "cadence"},
     "controller": {"kind", "fixed"},
     "search": {"method", "trials", "seed", "objectives", "startup_trials"},
-    "selection": {"max_interference", "tie", "seeds"},
+    "selection": {"max_interference", "max_healthy_torque", "tie", "seeds"},
     "reference": {"path"},
 }
 METHODS = ("grid", "random", "tpe", "cmaes")
@@ -162,6 +168,7 @@ class TuneConfig:
     calibration: str = "kinematic"
     processes: int | None = None
     max_interference: float = 2.0
+    max_healthy_torque: float = 1.0
     tie: float = 0.5
     reference: str = "default"
     method: str = "grid"
@@ -392,6 +399,8 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     selection = tables["selection"]
     if "max_interference" in selection:
         values["max_interference"] = number("selection.max_interference", selection["max_interference"], 0, 100)
+    if "max_healthy_torque" in selection:
+        values["max_healthy_torque"] = number("selection.max_healthy_torque", selection["max_healthy_torque"], 0, 100)
     if "tie" in selection:
         values["tie"] = number("selection.tie", selection["tie"], 0, 100)
     if "seeds" in selection:
@@ -454,9 +463,11 @@ def _space_corners(space: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def load_tune_config(path: str | Path | None) -> TuneConfig:
-    """Read and validate a tune TOML file; None: the built-in sweep ``DEFAULT_GRID`` (S6, ankle mass)."""
+    """Read and validate a tune TOML file; None: the built-in sweep ``DEFAULT_GRID`` (S6, ankle mass, healthy)."""
     if path is None:
-        return tune_config_from_dict({"grid": dict(DEFAULT_GRID)}, source="default sweep")
+        return tune_config_from_dict(
+            {"grid": dict(DEFAULT_GRID), "cohort": {"pathologies": ["ankle-mass", "none"]}}, source="default sweep"
+        )
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -695,7 +706,7 @@ def sweep(
     trials = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
     rows = score(config, trials)
     front = pareto(rows)
-    chosen = select(rows, config.max_interference, config.tie)
+    chosen = select(rows, config.max_interference, config.tie, config.max_healthy_torque)
     outputs = {
         "table": str(write_table(rows, out / "tune.csv")),
         "runs": str(write_runs([r for t in trials for r in t.user_attrs["runs"]], out / "runs.csv")),
@@ -730,26 +741,38 @@ def sweep(
     }
 
 
+def role_metrics(runs: Sequence[dict[str, Any]], role: str) -> list[dict[str, Any]]:
+    """Return the metrics of a trial's runs in ``role`` ("selection" / "report"), each marked ``healthy`` or not."""
+    from exoctrl.sim.pathology import parse_pathology
+
+    return [{**r["metrics"], "healthy": parse_pathology(r["pathology"]) is None} for r in runs if r["role"] == role]
+
+
 def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Summarise one gain point's runs (see the module docstring)."""
     import numpy as np
 
-    get = lambda key: np.array([m.get(key, math.nan) for m in mine], dtype=float)  # noqa: E731
+    healthy = [m for m in mine if m.get("healthy")]
+    impaired = [m for m in mine if not m.get("healthy")] or list(mine)
+    get = lambda key, runs=mine: np.array([m.get(key, math.nan) for m in runs], dtype=float)  # noqa: E731
+    treated = lambda key: get(key, impaired)  # noqa: E731
     return {
         "runs": len(mine),
-        "gps_own_unassisted": float(get("gps_own_unassisted").mean()),
-        "gps_own": float(get("gps_own").mean()),
-        "gps_own_reduction": float(get("gps_own_reduction").mean()),
+        "gps_own_unassisted": float(treated("gps_own_unassisted").mean()),
+        "gps_own": float(treated("gps_own").mean()),
+        "gps_own_reduction": float(treated("gps_own_reduction").mean()),
+        "healthy_torque_rms": max((max(m["torque_rms_by_joint"].values()) for m in healthy), default=math.nan),
+        "healthy_gps_own_change": float(-get("gps_own_reduction", healthy).mean()) if healthy else math.nan,
         "touchdown_increase": float(get("touchdown_increase").max()),
         "swing_touchdowns": float(get("swing_touchdowns").sum()),
         "torque_saturation": float(get("torque_saturation").max()),
-        "apd_unassisted": float(get("apd_unassisted").mean()),
-        "apd": float(get("apd").mean()),
-        "apd_reduction": float(get("apd_reduction").mean()),
+        "apd_unassisted": float(treated("apd_unassisted").mean()),
+        "apd": float(treated("apd").mean()),
+        "apd_reduction": float(treated("apd_reduction").mean()),
         "cadence_change": float(get("cadence_change")[np.argmax(np.abs(get("cadence_change")))]),
         "step_length_change": float(get("step_length_change")[np.argmax(np.abs(get("step_length_change")))]),
         "interference": float(get("interference").max()),
-        "torque_rms": float(get("torque_rms").mean()),
+        "torque_rms": float(treated("torque_rms").mean()),
         "torque_peak": float(get("torque_peak").max()),
         "limit_hits": int(get("limit_hits").sum()),
         "qp_failures": int(get("qp_failures").sum()),
@@ -766,8 +789,7 @@ def score(config: TuneConfig, trials: Sequence[Any]) -> list[dict[str, Any]]:
     rows = []
     for trial in trials:
         runs = trial.user_attrs["runs"]
-        sel = [r["metrics"] for r in runs if r["role"] == "selection"]
-        held = [r["metrics"] for r in runs if r["role"] == "report"]
+        sel, held = role_metrics(runs, "selection"), role_metrics(runs, "report")
         rows.append(
             {
                 "number": trial.number,
@@ -816,12 +838,17 @@ def pareto(points: Sequence[dict[str, Any]]) -> list[int]:
     return front
 
 
-def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float) -> int | None:
+def select(
+    points: Sequence[dict[str, Any]], max_interference: float, tie: float, max_healthy_torque: float = math.inf
+) -> int | None:
     """Pick the recommended point's index (rule in the module docstring), or None when none is admissible."""
     ok = [
         i
         for i, p in enumerate(points)
-        if _safe(p) and _sel(p)["interference"] <= max_interference and math.isfinite(_sel(p)["gps_own_reduction"])
+        if _safe(p)
+        and _sel(p)["interference"] <= max_interference
+        and not _sel(p).get("healthy_torque_rms", math.nan) > max_healthy_torque  # NaN: no healthy walker
+        and math.isfinite(_sel(p)["gps_own_reduction"])
     ]
     if not ok:
         return None
@@ -832,11 +859,18 @@ def select(points: Sequence[dict[str, Any]], max_interference: float, tie: float
 
 def selection_rule(config: TuneConfig) -> str:
     """Describe the selection rule in words, with the config's seeds and thresholds."""
+    from exoctrl.sim.pathology import parse_pathology
+
     return (
         f"on seeds {list(config.seeds('selection'))} (reported: held-out seeds {list(config.seeds('report'))}): "
         f"no limit hit, no QP failure, no more swing touch-downs than unassisted, worst |cadence| and "
-        f"|step length| change <= {config.max_interference:g} %; then the largest mean gps_own reduction, "
-        f"ties within {config.tie:g} points to the lower torque RMS"
+        f"|step length| change <= {config.max_interference:g} %"
+        + (
+            f", no healthy walker's joint torque RMS above {config.max_healthy_torque:g} N m"
+            if any(parse_pathology(p) is None for p in config.pathologies)
+            else ""
+        )
+        + f"; then the largest mean gps_own reduction, ties within {config.tie:g} points to the lower torque RMS"
     )
 
 
@@ -1002,7 +1036,7 @@ def format_table(result: dict[str, Any]) -> str:
     head = (
         f"{'trial':>5} {' '.join(f'{k:>14}' for k in keys)} {'sel.GPS%':>8} {'GPS un':>7} {'GPS':>7} "
         f"{'GPS%':>7} {'APD%':>7} {'cad.%':>7} {'step%':>7} {'TD+':>4} {'tau RMS':>8} {'tau pk':>7} "
-        f"{'sat%':>6} {'hits':>5} {'QPf':>4}"
+        f"{'sat%':>6} {'hits':>5} {'QPf':>4} {'hlt tau':>7}"
     )
     lines = [head, "-" * len(head)]
     for p in points:
@@ -1014,11 +1048,12 @@ def format_table(result: dict[str, Any]) -> str:
             f"{p['gps_own']:>7.2f} {-p['gps_own_reduction']:>+7.1f} {-p['apd_reduction']:>+7.1f} "
             f"{p['cadence_change']:>+7.2f} {p['step_length_change']:>+7.2f} {p['touchdown_increase']:>+4.0f} "
             f"{p['torque_rms']:>8.2f} {p['torque_peak']:>7.1f} {100 * p['torque_saturation']:>6.2f} "
-            f"{p['limit_hits']:>5} {p['qp_failures']:>4}{mark}"
+            f"{p['limit_hits']:>5} {p['qp_failures']:>4} {p.get('healthy_torque_rms', math.nan):>7.2f}{mark}"
         )
     lines.append(
         "columns: sel.GPS% = gps_own change on the selection seeds; the rest on the held-out seeds "
-        "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation)"
+        "(GPS = gps_own deg, TD+ = worst extra swing touch-downs, sat% = worst torque saturation, hlt tau = "
+        "a healthy walker's largest joint torque RMS, N m)"
     )
     backend = result["backend"]
     lines.append(

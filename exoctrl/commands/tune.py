@@ -17,7 +17,10 @@ HELP = (
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``exoctrl tune``: tune file, output folder, backend, workers, storage."""
-    parser.add_argument("--config", help="tune TOML file (see examples/tune.toml); default: a 6-point grid on S6")
+    parser.add_argument(
+        "--config",
+        help="tune TOML file (see examples/tune.toml); default: a 6-point grid on S6, ankle mass and healthy",
+    )
     parser.add_argument(
         "-o",
         "--output",

@@ -32,10 +32,11 @@ class AssistConfig:
     Assist-as-needed
       gain [-] = (1.0,): K per phase k (one value: all phases); target correction = K_k e (rad/s per rad/s).
       deadband [rad/s] = None: per-phase deadband on |e| per leg; None: deadband_scale * the reference's
-        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 1: chosen on held-out
-        runs (S7, seed 3, 20 s; README "Closed-loop results"): of scales 1 and 2 and gains 1 and 3, scale 1
-        with gain 1 reduced gps_own most (-5 % ankle mass, -5 % stiff knee) with no limit hit, no QP failure
-        and 0.5-0.7 N m torque RMS on the healthy walker; gain 3 hit the torque limit and failed QPs.
+        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 1: with gain 1, what
+        ``exoctrl tune --config examples/tune-defaults.toml`` recommends on held-out subjects (S5, S7; README
+        "Closed-loop results"): the largest gps_own reduction (-5.2 %) that keeps every joint of the healthy
+        walker under 1 N m RMS with no limit hit or QP failure; smaller deadbands reduce gps_own more (-9.9 %
+        at 0) but give the healthy walker 2.6-6.3 N m.
       forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
         - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
       forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.

@@ -69,8 +69,15 @@ def test_cli_bad_file_one_line_exit_2_nothing_written(tmp_path, capsys):
 def test_example_file_is_valid():
     from pathlib import Path
 
-    config = load_tune_config(Path(__file__).resolve().parents[2] / "examples" / "tune.toml")
-    assert len(config.points()) == 9 and config.patients() == [("S6", "ankle-mass")]
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    config = load_tune_config(examples / "tune.toml")
+    assert len(config.points()) == 9 and config.patients() == [("S6", "ankle-mass"), ("S6", "none")]
+    defaults = load_tune_config(examples / "tune-defaults.toml")  # the run that chose the scenario defaults
+    assert "S6" not in defaults.subjects and "none" in defaults.pathologies
+    from exoctrl.control.config import AssistConfig
+
+    assert AssistConfig().gain[0] in defaults.grid["gain"]  # the defaults are a point of its grid
+    assert AssistConfig().deadband_scale in defaults.grid["deadband_scale"]
 
 
 def _point(red, interf, tau, hits=0, qpf=0, touch=0):
@@ -110,6 +117,64 @@ def test_pareto_and_selection_rule():
     assert select(points, max_interference=2.0, tie=0.0) == 0
     assert select(points, max_interference=5.0, tie=0.5) == 2
     assert select(points, max_interference=0.01, tie=0.5) is None
+
+
+def test_assist_as_needed_rule_and_cohort_split():
+    import math
+
+    from exoctrl.sim.tune import _cohort, role_metrics
+
+    def run(pathology, reduction, tau, role="selection", hits=0):
+        metrics = {
+            "gps_own_unassisted": 3.0,
+            "gps_own": 3.0 * (1 - reduction / 100),
+            "gps_own_reduction": reduction,
+            "touchdown_increase": 0,
+            "swing_touchdowns": 0,
+            "torque_saturation": 0.0,
+            "torque_rms_by_joint": {"hip_l": tau, "knee_l": 2 * tau, "hip_r": tau, "knee_r": tau},
+            "apd_unassisted": 1.0,
+            "apd": 0.5,
+            "apd_reduction": 50.0,
+            "cadence_change": 0.1,
+            "step_length_change": -0.2,
+            "interference": 0.2,
+            "torque_rms": 1.25 * tau,
+            "torque_peak": 10.0,
+            "limit_hits": hits,
+            "qp_failures": 0,
+        }
+        return {"pathology": pathology, "role": role, "metrics": metrics}
+
+    runs = [run("ankle-mass", 12.0, 2.0), run("stiff-knee:0.5", 8.0, 3.0), run("none", -7.0, 0.6, hits=1)]
+    runs.append(run("none", 50.0, 9.0, role="report"))  # another role: not in the selection's summary
+    c = _cohort(role_metrics(runs, "selection"))
+    assert c["gps_own_reduction"] == pytest.approx(10.0)  # the impaired patients' mean, not the healthy walker's
+    assert c["healthy_torque_rms"] == pytest.approx(1.2)  # its largest joint (knee_l = 2 x 0.6)
+    assert c["healthy_gps_own_change"] == pytest.approx(7.0)
+    assert c["torque_rms"] == pytest.approx(1.25 * 2.5) and c["limit_hits"] == 1  # safety counts every walker
+    assert math.isnan(_cohort(role_metrics(runs[:2], "selection"))["healthy_torque_rms"])  # no healthy walker
+
+    def point(red, healthy_tau):
+        return {"selection": {**_point(red, 1.0, 1.0)["selection"], "healthy_torque_rms": healthy_tau}}
+
+    points = [point(20.0, 2.8), point(10.0, 0.7), point(30.0, math.nan)]
+    assert select(points[:2], 2.0, 0.5, max_healthy_torque=1.0) == 1  # the stronger point overdrives the healthy
+    assert select(points[:2], 2.0, 0.5) == 0  # no bound given: as before
+    assert select(points, 2.0, 0.5, max_healthy_torque=1.0) == 2  # NaN: a cohort without one is not held back
+
+
+def test_healthy_torque_bound_is_checked():
+    with pytest.raises(InputError, match="selection.max_healthy_torque"):
+        tune_config_from_dict({"grid": {"gain": [1.0]}, "selection": {"max_healthy_torque": -1.0}})
+    config = tune_config_from_dict(
+        {"grid": {"gain": [1.0]}, "cohort": {"pathologies": ["ankle-mass", "none"]}, "selection": {}}
+    )
+    assert config.max_healthy_torque == 1.0
+    from exoctrl.sim.tune import selection_rule
+
+    assert "healthy walker" in selection_rule(config)
+    assert "healthy walker" not in selection_rule(tune_config_from_dict({"grid": {"gain": [1.0]}}))
 
 
 def test_recommended_toml_is_a_scenario(tmp_path):
