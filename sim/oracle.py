@@ -83,7 +83,7 @@ class HealthyPolicyOracle:
         if self.patient is None:
             raise InputError("oracle reference: attach a patient first")
         patient = self.patient
-        phi = (patient._phi + 0.5 * leg) % 1.0
+        phi = (patient.metronome_phase + 0.5 * leg) % 1.0
         f = patient.cadence / 120.0
         curves = patient.reference
         at = np.array([phi])

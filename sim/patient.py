@@ -327,6 +327,11 @@ class PatientSim:
         return float(self.data.time)
 
     @property
+    def metronome_phase(self) -> float:
+        """The metronome's phase of the left leg, 0..1 from its beat (the right leg's is half a cycle on)."""
+        return self._phi
+
+    @property
     def belt_speed(self) -> float:
         """Treadmill belt speed, m/s."""
         return self._belt_speed
