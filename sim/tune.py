@@ -592,27 +592,14 @@ def stale(records: dict[str, dict[str, Any]], root: Path = ROOT) -> set[str]:
 _REFERENCES: dict[str, Any] = {}  # per worker process: each reference file is loaded once
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    """One rehab trial -> the run's record (one line of ``results.jsonl``)."""
-    from exoctrl.sim.anthropometry import SUBJECTS
-    from exoctrl.sim.pathology import PATHOLOGIES
-    from exoctrl.sim.rehab import load_reference, run_rehab
-    from exoctrl.sim.scenario import scenario_from_dict
+def run_metrics(assisted: dict[str, Any], unassisted: dict[str, Any], changes: dict[str, float]) -> dict[str, Any]:
+    """One assisted run's scores (module docstring) from its summary, the unassisted walk's and their changes.
 
-    scenario = scenario_from_dict(job.scenario, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
-    if scenario.reference not in _REFERENCES:
-        _REFERENCES[scenario.reference] = load_reference(scenario.reference)
-    start = time.perf_counter()
-    report = run_rehab(scenario, _REFERENCES[scenario.reference], calibration=job.calibration)
-    a, un = report["summary"], report["unassisted"]
-    ch = report["changes"] or {
-        "apd": 0.0,
-        "cadence": 0.0,
-        "step_length": 0.0,  # controller none: no change
-        "gps_own": 0.0,
-    }
+    The summaries are ``sim.outcomes.summarise``'s, ``changes`` is ``sim.outcomes.changes``' (percent).
+    """
+    a, un, ch = assisted, unassisted, changes
     nan = float("nan")
-    metrics = {
+    return {
         "gps_own_unassisted": un["gps_own"] if un["gps_own"] is not None else nan,
         "gps_own": a["gps_own"] if a["gps_own"] is not None else nan,
         "gps_own_reduction": -ch["gps_own"],
@@ -633,6 +620,28 @@ def run_job(job: Job) -> dict[str, Any]:
         "qp_failures": a["qp_failures"],
         "strides": a["strides"],
     }
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """One rehab trial -> the run's record (one line of ``results.jsonl``)."""
+    from exoctrl.sim.anthropometry import SUBJECTS
+    from exoctrl.sim.pathology import PATHOLOGIES
+    from exoctrl.sim.rehab import load_reference, run_rehab
+    from exoctrl.sim.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(job.scenario, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
+    if scenario.reference not in _REFERENCES:
+        _REFERENCES[scenario.reference] = load_reference(scenario.reference)
+    start = time.perf_counter()
+    report = run_rehab(scenario, _REFERENCES[scenario.reference], calibration=job.calibration)
+    a, un = report["summary"], report["unassisted"]
+    ch = report["changes"] or {
+        "apd": 0.0,
+        "cadence": 0.0,
+        "step_length": 0.0,  # controller none: no change
+        "gps_own": 0.0,
+    }
+    metrics = run_metrics(a, un, ch)
     files = loaded_sources()
     return {
         "key": job.key,

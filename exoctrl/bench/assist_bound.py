@@ -168,30 +168,11 @@ def nullspace_shares(
 
 
 def _run_metrics(assisted: dict[str, Any], unassisted: dict[str, Any]) -> dict[str, Any]:
-    """One assisted run's measures against its unassisted walk (the keys of ``sim.tune.run_job``'s metrics)."""
+    """One assisted run's measures against its unassisted walk (``sim.tune.run_metrics``, as a tune run's)."""
     from exoctrl.sim.outcomes import changes
+    from exoctrl.sim.tune import run_metrics
 
-    ch = changes(assisted, unassisted)
-    return {
-        "gps_own_unassisted": unassisted["gps_own"],
-        "gps_own": assisted["gps_own"],
-        "gps_own_reduction": -ch["gps_own"],
-        "swing_touchdowns": assisted["swing_touchdowns"],
-        "swing_touchdowns_unassisted": unassisted["swing_touchdowns"],
-        "touchdown_increase": assisted["swing_touchdowns"] - unassisted["swing_touchdowns"],
-        "torque_saturation": assisted["torque_saturation"],
-        "apd_unassisted": unassisted["apd"],
-        "apd": assisted["apd"],
-        "apd_reduction": -ch["apd"],
-        "cadence_change": ch["cadence"],
-        "step_length_change": ch["step_length"],
-        "interference": max(abs(ch["cadence"]), abs(ch["step_length"])),
-        "torque_rms": assisted["torque_rms"],
-        "torque_peak": assisted["torque_peak"],
-        "limit_hits": assisted["limit_hits"],
-        "qp_failures": assisted["qp_failures"],
-        "strides": assisted["strides"],
-    }
+    return run_metrics(assisted, unassisted, changes(assisted, unassisted))
 
 
 def _patient_walks(job: dict[str, Any]) -> dict[str, Any]:
