@@ -2,7 +2,7 @@
 
 Issue 11's target is gps_own down >= 50 % for S6 with the ankle mass and with the stiff knee (30 s,
 default severity, seed 9, nullspace controller against none). This measures what the nullspace controller
-can reach at all, three ways:
+can reach at all, four ways:
 
 1. **Gain grid with the shipped reference.** Every point of ``gain`` x ``deadband_scale`` (plus a few
    ``EXTRA_POINTS`` on other ``AssistConfig`` fields: larger gain, rate limit, boundary fade) runs each
@@ -28,6 +28,9 @@ can reach at all, three ways:
    part to the patient by design. Since gps_own^2 is the mean of dx^2 over the cycle points and the four
    joints, ``gps_own_task_part`` (the gps_own of the task part alone) is what would remain if the whole
    nullspace part of the angle deviation were removed.
+4. **Stronger drives.** The shipped reference at ``UNLIMITED_POINTS`` with every joint's torque limit
+   ``TORQUE_SCALE`` times the real one (``torque_limits_scaled``, a counterfactual device), seed 9 only: if
+   gps_own still stops short when no tick saturates, the torque limit is not what stops it.
 
 JSON keys: ``settings`` (patients, duration, seeds, grids, rules), ``unassisted`` (pathology -> seed ->
 gps_own, swing_touchdowns, cadence, step_length), ``grid`` and ``oracle`` (lists, one row per point:
@@ -40,12 +43,14 @@ gps_own, swing_touchdowns, cadence, step_length), ``grid`` and ``oracle`` (lists
 -> pathology -> {point, gps_own_reduction, ...the seed-9 run}), ``nullspace_share`` (pathology -> {velocity,
 angle} -> {left, right, both, by_phase_left: per phase k {fraction, nullspace}} nullspace shares of the
 squared deviation, ``gps_own_unassisted``, ``gps_own_task_part``, ``max_reduction_nullspace_only`` %),
-``seconds``.
+``torque_unlimited`` (``torque_scale``, and pathology -> one seed-9 run per point: ``point`` and the run's
+keys as in ``report``), ``seconds``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import math
 import time
@@ -69,11 +74,16 @@ EXTRA_POINTS = (
 )
 ORACLE_GRID = {"gain": (0.5, 1.0, 2.0, 3.0, 5.0), "deadband_scale": (0.0, 1.0)}
 ORACLE_EXTRA_POINTS = ({"gain": 8.0, "deadband_scale": 0.0},)
+TORQUE_SCALE = 4.0  # the counterfactual device: every joint's torque limit this many times the real one
+UNLIMITED_POINTS = tuple(
+    {"gain": g, "deadband_scale": d} for g, d in ((1.0, 1.0), (3.0, 0.0), (5.0, 0.0), (10.0, 0.0), (20.0, 0.0))
+)
 QUICK = {
     "duration": 8.0,
     "selection_seeds": (1,),
     "grid": {"gain": (1.0, 3.0), "deadband_scale": (0.0, 1.0)},
     "oracle_grid": {"gain": (1.0, 3.0), "deadband_scale": (0.0,)},
+    "unlimited": ({"gain": 3.0, "deadband_scale": 0.0},),
 }
 MAX_SATURATION = 0.01  # fraction of ticks at the torque limit
 MAX_INTERFERENCE = 2.0  # %, worst |cadence| or |step length| change
@@ -175,6 +185,27 @@ def _run_metrics(assisted: dict[str, Any], unassisted: dict[str, Any]) -> dict[s
     return run_metrics(assisted, unassisted, changes(assisted, unassisted))
 
 
+@contextlib.contextmanager
+def torque_limits_scaled(factor: float):
+    """Scale every joint's torque limit in ``exoctrl.joints.DEFAULT_LIMITS`` by ``factor`` inside the block.
+
+    A counterfactual device for this measurement only: the MJCF drives, the CAN configuration, the controller
+    and the outcomes all read the limits when they are built, so a closed loop built and summarised inside
+    the block has the stronger drives. The limits are restored on exit, whatever happens.
+    """
+    from dataclasses import replace
+
+    from exoctrl.joints import DEFAULT_LIMITS
+
+    saved = dict(DEFAULT_LIMITS)
+    try:
+        for joint, lim in saved.items():
+            DEFAULT_LIMITS[joint] = replace(lim, torque_max=lim.torque_max * factor)
+        yield
+    finally:
+        DEFAULT_LIMITS.update(saved)
+
+
 def _patient_walks(job: dict[str, Any]) -> dict[str, Any]:
     """Run one patient and seed: the unassisted walk, its calibration, then every point of both references.
 
@@ -228,6 +259,14 @@ def _patient_walks(job: dict[str, Any]) -> dict[str, Any]:
                 runs[kind].append(_run_metrics(summary(loop.run()), unassisted))
             except FaultError as exc:
                 runs[kind].append({"error": str(exc)[:200]})
+    runs["unlimited"] = []  # the report seed only: a bound, not a selection
+    for point in job["unlimited"] if job["seed"] == REPORT_SEED else ():
+        with torque_limits_scaled(TORQUE_SCALE):
+            try:
+                loop = ClosedLoop(replace(scenario, gains=dict(point)), reference=reference, constraints=rows)
+                runs["unlimited"].append({"point": point, **_run_metrics(summary(loop.run()), unassisted)})
+            except FaultError as exc:
+                runs["unlimited"].append({"point": point, "error": str(exc)[:200]})
     shares = nullspace_shares(mean_curves(baseline.trace, SETTLE), own, rows, scenario.cadence, boundaries)
     return {
         "pathology": job["pathology"],
@@ -289,6 +328,7 @@ def run(args: argparse.Namespace) -> dict:
             "reference": args.reference,
             "grid": grid,
             "oracle": oracle,
+            "unlimited": list(quick.get("unlimited", UNLIMITED_POINTS)),
         }
         for seed in (*selection_seeds, REPORT_SEED)
         for pathology in PATHOLOGIES
@@ -315,6 +355,10 @@ def run(args: argparse.Namespace) -> dict:
         "selected": {kind: _select(r) for kind, r in rows.items()},
         "bound": {kind: _bound(r) for kind, r in rows.items()},
         "nullspace_share": {w["pathology"]: w["nullspace_share"] for w in walks if w["seed"] == REPORT_SEED},
+        "torque_unlimited": {
+            "torque_scale": TORQUE_SCALE,
+            **{w["pathology"]: w["runs"]["unlimited"] for w in walks if w["seed"] == REPORT_SEED},
+        },
         "seconds": round(time.perf_counter() - t0, 1),
     }
 
@@ -385,6 +429,26 @@ def format_table(r: dict) -> str:
             + ", ".join(f"{q['fraction']:.2f}/{q['nullspace']:.2f}" for q in s["velocity"]["by_phase_left"])
             + "; angle: "
             + ", ".join(f"{q['fraction']:.2f}/{q['nullspace']:.2f}" for q in s["angle"]["by_phase_left"])
+        )
+    unlimited = r["torque_unlimited"]
+    lines += [
+        "",
+        f"torque limits x {unlimited['torque_scale']:g} (a counterfactual device), shipped reference, seed {seed}: "
+        "gps_own -% / APD -% / sat% / hits / QP failures",
+    ]
+    for p in PATHOLOGIES:
+        lines.append(
+            f"  {p}: "
+            + "; ".join(
+                f"{_point_label(m['point'])}: "
+                + (
+                    "broke down"
+                    if "error" in m
+                    else f"{m['gps_own_reduction']:.1f} / {m['apd_reduction']:.1f} / "
+                    f"{100 * m['torque_saturation']:.1f} / {m['limit_hits']} / {m['qp_failures']}"
+                )
+                for m in unlimited.get(p, [])
+            )
         )
     lines.append(f"({r['seconds']:.0f} s)")
     return "\n".join(lines)

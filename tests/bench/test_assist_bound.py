@@ -150,3 +150,30 @@ def test_bench_assist_bound_quick_prints_its_keys(tmp_path):
         assert 0.0 <= share["velocity"]["both"] <= 1.0 and 0.0 <= share["angle"]["both"] <= 1.0
         # the decomposition is of the very curves gps_own compares
         assert share["gps_own_unassisted"] == pytest.approx(by_seed["9"]["gps_own"])
+
+
+def test_torque_limits_scaled_reach_the_drives_and_are_restored():
+    """The counterfactual device: the MuJoCo drives' control range (motor torque = limit / gear), a new CAN
+    configuration and the outcomes' saturation limit all see the scaled limit inside the block, the real
+    one after it, also when the block raises."""
+    import mujoco
+    from exoctrl.sim.outcomes import limit_arrays as outcome_limits
+    from exoctrl.sim.world import EXO_GEAR, build_xml
+
+    from exoctrl.bench.assist_bound import torque_limits_scaled
+    from exoctrl.can.config import CanConfig
+    from exoctrl.joints import DEFAULT_LIMITS
+
+    real = {j: lim.torque_max for j, lim in DEFAULT_LIMITS.items()}
+
+    def exo_ctrl_max():
+        model = mujoco.MjModel.from_xml_string(build_xml("S6"))
+        return model.actuator(f"exo_{next(iter(real))}").ctrlrange[1] * EXO_GEAR
+
+    with pytest.raises(RuntimeError), torque_limits_scaled(4.0):
+        assert exo_ctrl_max() == pytest.approx(4.0 * real["hip_l"])
+        assert CanConfig().limits["knee_r"].torque_max == pytest.approx(4.0 * real["knee_r"])
+        assert outcome_limits()["torque_max"] == pytest.approx(4.0 * np.array(list(real.values())))
+        raise RuntimeError("the block fails")
+    assert {j: lim.torque_max for j, lim in DEFAULT_LIMITS.items()} == real
+    assert exo_ctrl_max() == pytest.approx(real["hip_l"])
