@@ -163,7 +163,7 @@ def write_frames(writer: can.Listener, channel: Any, ts, ids, flags, dlcs, lens,
     """Feed recorded frames (the arrays of a :class:`BusLog` chunk) to a python-can writer.
 
     One new :class:`can.Message` per frame with the recorded fields: the attributes ``can.Message(...)`` would
-    set, without its keyword handling (a third of the writer process's time per frame went there).
+    set, without its keyword handling (writer process per frame: ASC 12.7 -> 11.6 us, BLF 6.3 -> 3.6 us).
     """
     write = writer.on_message_received
     width = data.shape[1] if data.ndim == 2 else 0
