@@ -49,7 +49,7 @@ from exoctrl.control.loop import RealTimeLoop
 from exoctrl.errors import InputError
 from exoctrl.joints import JOINTS
 
-#: Samples a calibration walk records per tick: time, q, qd, the phase estimate and the controller faults.
+#: Samples a calibration walk records per tick: time, q, qd, foot contact, the phase estimate and the controller faults.
 CalibrationData = dict[str, np.ndarray]
 MakeController = Callable[[CalibrationData], Any]
 
@@ -168,8 +168,8 @@ class DeviceHost:
             Seconds to run; until a signal or a stop when None.
         calibration : (float, callable), optional
             ``(seconds, make)``: ``controller`` runs the first ``seconds`` (an unassisted walk: pass a
-            transparent controller), recording time, q (rad), qd (rad/s), the phase estimate, its validity
-            and the faults; then ``make(data)`` builds the assisting controller in a thread while the walk
+            transparent controller), recording time, q (rad), qd (rad/s), foot contact, the phase estimate, its
+            validity and the faults; then ``make(data)`` builds the assisting controller in a thread while the walk
             goes on unassisted, and the loop switches to it when it is ready. ``make`` raising stops the run
             (``stopped_by`` "calibration-failed", ``calibration_error``).
 
@@ -190,6 +190,7 @@ class DeviceHost:
                 "time": np.zeros(n_cal),
                 "q": np.zeros((n_cal, n_joints)),
                 "qd": np.zeros((n_cal, n_joints)),
+                "contact": np.zeros((n_cal, 2), bool),
                 "phase_est": np.zeros(n_cal),
                 "phase_valid": np.zeros(n_cal, bool),
                 "faults": np.zeros(n_cal, np.int64),
@@ -275,7 +276,7 @@ class DeviceHost:
                 i = state["i_cal"]
                 if i < n_cal:
                     rec["time"][i] = sensors.t
-                    rec["q"][i], rec["qd"][i] = sensors.q, sensors.qd
+                    rec["q"][i], rec["qd"][i], rec["contact"][i] = sensors.q, sensors.qd, sensors.contact
                     rec["phase_est"][i] = cmd.phase
                     rec["phase_valid"][i] = ctrl.estimator.estimate.valid
                     rec["faults"][i] = cmd.faults

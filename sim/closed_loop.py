@@ -34,6 +34,7 @@ from exoctrl.sim.scenario import Scenario
 from exoctrl.can.config import can_config
 from exoctrl.can.faults import FaultyBus, random_frames
 from exoctrl.can.host import FAULT_WATCHDOG, JointBus
+from exoctrl.can.messages import velocity_tolerance
 from exoctrl.can.transport import BusLog, SyncDispatcher, open_bus
 from exoctrl.control import types as ctl
 from exoctrl.control.config import AssistConfig
@@ -206,9 +207,6 @@ class ClosedLoop:
     ) -> None:
         self.scenario = s = scenario
         self.kind = controller or s.controller
-        gains = dict(s.gains)
-        gains.setdefault("dt", s.physics_dt)
-        self.config = AssistConfig.from_mapping(gains)
         pathology = None if s.pathology == "none" else f"{s.pathology}:{s.severity:g}"
         self.patient = PatientSim(
             s.subject,
@@ -219,9 +217,6 @@ class ClosedLoop:
             strength=s.strength,
             policy=s.policy,
             style=s.style,
-        )
-        self.controller = build_controller(
-            self.kind, self.config, reference=reference, constraints=constraints, cadence=s.cadence_at(0.0)
         )
         bus_config = dict(s.bus)
         if bus_config.get("interface") in ("exoctrl-sim", "virtual"):
@@ -248,8 +243,17 @@ class ClosedLoop:
             # the rogue node reads nothing, but its receive queue must not grow with every frame of the run
             self._garbage_rx = SyncDispatcher(self._garbage_bus, []) if self._garbage_bus is not None else None
             self._rng = np.random.default_rng(s.seed + 2)
+            gains = dict(s.gains)
+            gains.setdefault("dt", s.physics_dt)
+            # the drives apply the command against their own velocity, the controller's is the CAN feedback's: the
+            # torque bound leaves room for the two steps' rounding (AssistConfig.velocity_tolerance)
+            gains.setdefault("velocity_tolerance", velocity_tolerance(self.host.messages))
+            self.config = AssistConfig.from_mapping(gains)
+            self.controller = build_controller(
+                self.kind, self.config, reference=reference, constraints=constraints, cadence=s.cadence_at(0.0)
+            )
             self.log = BusLog(bus_config, can_log) if can_log else None
-        except BaseException:  # a bus or the log that fails to open: close what did
+        except BaseException:  # a bus, the controller or the log that fails to open: close what did
             self.close()
             raise
         self.sensor_faults = _SensorFaults(s)

@@ -24,6 +24,7 @@ from exoctrl.sim.closed_loop import ClosedLoop, RunResult, calibrate_constraints
 from exoctrl.sim.outcomes import changes, left_leg_rows, stride_table, summarise
 from exoctrl.sim.scenario import Scenario
 
+from exoctrl.control.constraints import ConstraintModel
 from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
 
@@ -41,7 +42,9 @@ def reference_digest(spec: str | Path) -> str:
     another reference.
     """
     if str(spec) == SOUND_SIDE:  # learnt per run from its own walk: the method, not a file, names it
-        return hashlib.sha256(b"sound-side\0" + DEFAULT_REFERENCE.read_bytes()).hexdigest()
+        return hashlib.sha256(
+            b"sound-side, band from the calibration walk\0" + DEFAULT_REFERENCE.read_bytes()
+        ).hexdigest()
     return hashlib.sha256(Path(DEFAULT_REFERENCE if str(spec) == "default" else spec).read_bytes()).hexdigest()
 
 
@@ -58,24 +61,30 @@ def load_reference(spec: str | Path) -> Any:
 
 
 def refuse_sound_side(scenario: Scenario, command: str) -> None:
-    """Raise ``InputError`` for a scenario whose reference is ``"sound-side"``, which only :func:`run_rehab` learns."""
+    """Raise ``InputError`` for a scenario whose reference is ``"sound-side"`` in a command that learns no reference."""
     if scenario.reference == SOUND_SIDE:
         raise InputError(
             f"reference.path {SOUND_SIDE!r}: {command} needs a reference file; the sound-side reference is learnt "
-            "from the unassisted walk of `exoctrl simulate` / `tune`"
+            "from an unassisted walk by `exoctrl run --calibration S`, `simulate` and `tune`"
         )
 
 
-def sound_side_reference(trace: Any, scenario: Scenario, phases: tuple[float, ...]) -> Any:
+def sound_side_reference(
+    trace: Any, scenario: Scenario, phases: tuple[float, ...], constraints: ConstraintModel
+) -> Any:
     """Learn the patient's own reference from the right (sound) leg of an unassisted walk (``learn_sound_side``).
 
     The pathologies (``sim.pathology``) are on the left leg. What the device has: the right hip and knee angles
     after ``SETTLE`` at 100 Hz (a motion-capture rate), the right heel strikes from the foot contact, the cadence
-    they give, and the nominal leg model of the calibration (``segment_length_error``).
+    they give, and the nominal leg model of the calibration (``segment_length_error``). The deadband is then the
+    right leg's own error in the same walk at every controller tick (``exoctrl.control.band``), with the patient's
+    calibrated ``constraints``: the band learnt from the smoothed 100 Hz samples is narrower than the error the tick
+    measures on a healthy leg.
     """
     from exoctrl.sim.anthropometry import nominal_leg_chain
     from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes
 
+    from exoctrl.control.band import calibrated_band
     from exoctrl.gait.training import learn_sound_side
 
     keep = trace.time >= SETTLE
@@ -83,7 +92,7 @@ def sound_side_reference(trace: Any, scenario: Scenario, phases: tuple[float, ..
     strikes = heel_strikes(time, trace.contact[keep, 1])
     every = max(1, int(round(0.01 / scenario.physics_dt)))
     chain = nominal_leg_chain(scenario.subject, scenario.segment_length_error)
-    return learn_sound_side(
+    reference = learn_sound_side(
         time[::every],
         q[::every, 2],
         q[::every, 3],
@@ -95,6 +104,9 @@ def sound_side_reference(trace: Any, scenario: Scenario, phases: tuple[float, ..
         phases=phases,
         random_state=scenario.seed,
         subject=scenario.subject,
+    )
+    return calibrated_band(
+        reference, constraints, trace.time, trace.q, trace.qd, trace.contact, leg="right", after=SETTLE
     )
 
 
@@ -137,7 +149,7 @@ def run_rehab(
             raise
         rows = None  # stopped before the calibration walk was long enough: keep the trace, no APD
     if scenario.reference == SOUND_SIDE and rows is not None:
-        reference = sound_side_reference(baseline.trace, scenario, tuple(reference.phase_boundaries))
+        reference = sound_side_reference(baseline.trace, scenario, tuple(reference.phase_boundaries), rows)
     runs: dict[str, RunResult] = {"unassisted": baseline}
     if scenario.controller != "none" and rows is not None:
         loop = ClosedLoop(scenario, reference=reference, constraints=rows, can_log=out / "can.asc" if out else None)

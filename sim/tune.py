@@ -29,7 +29,9 @@ touch-down) on (gps_own reduction up, interference down, torque RMS down).
 
 Selection rule of the recommended gain set (``select``), on the selection seeds: among gain points with no
 limit hit, no QP failure, no more swing touch-downs than unassisted for any patient, worst interference
-<= ``selection.max_interference`` (default 2 %, the issue's target) and, when the cohort has healthy walkers
+<= ``selection.max_interference`` (default 2 %, the issue's target), every patient's torque saturation (ticks with a
+drive within 1 % of its limit) <= ``selection.max_saturation`` (default 1 %, the issue's target) and, when the
+cohort has healthy walkers
 (pathology ``none``), assistance as needed: no joint's torque RMS on a healthy walker above
 ``selection.max_healthy_torque`` (default 1 N m, the issue's target), the one with the largest mean
 gps_own reduction of the impaired patients; ties within ``selection.tie`` percentage points go to the lower
@@ -79,6 +81,7 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]`` (method
     [selection]
     max_interference = 2.0         # %
     max_healthy_torque = 1.0       # N m: largest joint torque RMS on a healthy walker ("none" in the cohort)
+    max_saturation = 1.0           # %: largest share of ticks with a drive at its torque limit
     tie = 0.5                      # percentage points of gps_own reduction
     seeds = [0]                    # optional: several selection seeds (overrides seed)
 
@@ -122,7 +125,7 @@ _SECTIONS = {
     "cohort": {"subjects", "pathologies", "cadence", "style"},
     "controller": {"kind", "fixed"},
     "search": {"method", "trials", "seed", "objectives", "startup_trials"},
-    "selection": {"max_interference", "max_healthy_torque", "tie", "seeds"},
+    "selection": {"max_interference", "max_healthy_torque", "max_saturation", "tie", "seeds"},
     "reference": {"path"},
 }
 METHODS = ("grid", "random", "tpe", "cmaes")
@@ -171,6 +174,7 @@ class TuneConfig:
     processes: int | None = None
     max_interference: float = 2.0
     max_healthy_torque: float = 1.0
+    max_saturation: float = 1.0
     tie: float = 0.5
     reference: str = "default"
     method: str = "grid"
@@ -408,6 +412,8 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
         values["max_interference"] = number("selection.max_interference", selection["max_interference"], 0, 100)
     if "max_healthy_torque" in selection:
         values["max_healthy_torque"] = number("selection.max_healthy_torque", selection["max_healthy_torque"], 0, 100)
+    if "max_saturation" in selection:
+        values["max_saturation"] = number("selection.max_saturation", selection["max_saturation"], 0, 100)
     if "tie" in selection:
         values["tie"] = number("selection.tie", selection["tie"], 0, 100)
     if "seeds" in selection:
@@ -717,7 +723,7 @@ def sweep(
     trials = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
     rows = score(config, trials)
     front = pareto(rows, config.max_healthy_torque)
-    chosen = select(rows, config.max_interference, config.tie, config.max_healthy_torque)
+    chosen = select(rows, config.max_interference, config.tie, config.max_healthy_torque, config.max_saturation)
     outputs = {
         "table": str(write_table(rows, out / "tune.csv")),
         "runs": str(write_runs([r for t in trials for r in t.user_attrs["runs"]], out / "runs.csv")),
@@ -859,14 +865,22 @@ def pareto(points: Sequence[dict[str, Any]], max_healthy_torque: float = math.in
 
 
 def select(
-    points: Sequence[dict[str, Any]], max_interference: float, tie: float, max_healthy_torque: float = math.inf
+    points: Sequence[dict[str, Any]],
+    max_interference: float,
+    tie: float,
+    max_healthy_torque: float = math.inf,
+    max_saturation: float = math.inf,
 ) -> int | None:
-    """Pick the recommended point's index (rule in the module docstring), or None when none is admissible."""
+    """Pick the recommended point's index (rule in the module docstring), or None when none is admissible.
+
+    ``max_saturation`` in % (the points carry ``torque_saturation`` as a fraction).
+    """
     ok = [
         i
         for i, p in enumerate(points)
         if _safe(p, max_healthy_torque)
         and _sel(p)["interference"] <= max_interference
+        and not 100.0 * _sel(p)["torque_saturation"] > max_saturation
         and math.isfinite(_sel(p)["gps_own_reduction"])
     ]
     if not ok:
@@ -883,7 +897,7 @@ def selection_rule(config: TuneConfig) -> str:
     return (
         f"on seeds {list(config.seeds('selection'))} (reported: held-out seeds {list(config.seeds('report'))}): "
         f"no limit hit, no QP failure, no more swing touch-downs than unassisted, worst |cadence| and "
-        f"|step length| change <= {config.max_interference:g} %"
+        f"|step length| change <= {config.max_interference:g} %, torque saturation <= {config.max_saturation:g} %"
         + (
             f", no healthy walker's joint torque RMS above {config.max_healthy_torque:g} N m"
             if any(parse_pathology(p) is None for p in config.pathologies)

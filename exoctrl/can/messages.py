@@ -626,6 +626,10 @@ class FrameLayout:
         """Position of signal ``name`` in ``signal_names`` (for ``encode_seq`` / ``decode_seq``)."""
         return self.signal_names.index(name)
 
+    def resolution(self, name: str) -> float:
+        """Physical value of one raw step of signal ``name`` (its DBC scale), in the signal's unit."""
+        return abs(next(f for f in self.fields if f.name == name).scale)
+
     def physical_range(self, name: str) -> tuple[float, float]:
         """Smallest and largest physical value the encoder can produce for signal ``name``."""
         f = next(f for f in self.fields if f.name == name)
@@ -736,6 +740,17 @@ def _layout_key(layout: FrameLayout) -> tuple:
 def default_message_set() -> MessageSet:
     """Return the message set of the shipped DBC (loaded once)."""
     return MessageSet()
+
+
+def velocity_tolerance(messages: MessageSet) -> float:
+    """Half the Velocity steps of the Command and the Feedback frames, rad/s (``AssistConfig.velocity_tolerance``).
+
+    The host computes a velocity error from the fed-back velocity, rounded to the Feedback step; the drive applies
+    its command, rounded to the Command step, against the velocity it measures: by quantisation alone the two
+    errors differ by up to half of each step.
+    """
+    command, feedback = messages.layouts["Command"], messages.layouts["Feedback"]
+    return 0.5 * (command.resolution("Velocity") + feedback.resolution("Velocity"))
 
 
 class Sequence:

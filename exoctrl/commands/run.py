@@ -76,18 +76,27 @@ def _scenario(args: argparse.Namespace):
 
 
 def load_calibration(path: str, scenario, reference, digest: str):
-    """Load the constraint rows N_k of a calibration saved by ``exoctrl run --calibration``.
+    """Load a calibration saved by ``exoctrl run --calibration``: N_k, and the sound-side reference learnt in it.
+
+    Returns
+    -------
+    (constraints, reference or None)
 
     Raises
     ------
     InputError
-        For another format, subject, reference (by ``digest``) or phase boundaries, or malformed rows.
+        For another format, subject, reference (by ``digest``) or phase boundaries, malformed rows, or a sound-side
+        reference file that is missing or not the one the calibration saved (by its SHA-256).
     """
+    import hashlib
+
     import numpy as np
 
     from exoctrl.control.constraints import LegChainConstraints, PhaseConstraints
     from exoctrl.errors import InputError
     from exoctrl.kinematics import LegChain
+    from exoctrl.learning import ReferencePolicy
+    from exoctrl.sim.rehab import SOUND_SIDE
 
     try:
         data = json.loads(Path(path).read_text())
@@ -101,15 +110,39 @@ def load_calibration(path: str, scenario, reference, digest: str):
         raise InputError(f"{path}: calibration was made with another reference policy ({data.get('reference')!r})")
     if tuple(data.get("boundaries", ())) != tuple(reference.phase_boundaries):
         raise InputError(f"{path}: phase boundaries {data.get('boundaries')} differ from the reference's")
+    learnt = None
+    if scenario.reference == SOUND_SIDE:
+        saved = data.get("sound_side_reference") or {}
+        ref_path = Path(path).parent / str(saved.get("file", ""))
+        if not saved.get("file") or not ref_path.is_file():
+            raise InputError(f"{path}: sound_side_reference: the reference learnt in the walk is missing ({ref_path})")
+        if hashlib.sha256(ref_path.read_bytes()).hexdigest() != saved.get("sha256"):
+            raise InputError(f"{path}: sound_side_reference: {ref_path} is not the file this calibration saved")
+        learnt = ReferencePolicy.load(ref_path)
     try:
         if "leg_chains" in data:  # the kinematic calibration: rows of the current state, from these chains
             chains = [LegChain(c["thigh_length"], c["shank_length"], c["pelvic_tilt"]) for c in data["leg_chains"]]
             model = LegChainConstraints(chains)
             model.rows_ = np.asarray(data["rows"], dtype=float)
-            return model
-        return PhaseConstraints(data["rows"])
+            return model, learnt
+        return PhaseConstraints(data["rows"]), learnt
     except (KeyError, ValueError, TypeError) as exc:
         raise InputError(f"{path}: rows or leg_chains: {exc}") from None
+
+
+def learn_sound_side_apart(trace, scenario, boundaries: tuple[float, ...], constraints):
+    """Learn the sound-side reference of a calibration walk in a separate process and return it.
+
+    Algorithm 1 and the band's replay of the walk take seconds of Python: in the host's thread they would hold the
+    interpreter lock against the 1 kHz loop, which keeps the walk going unassisted meanwhile.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from exoctrl.sim.rehab import sound_side_reference
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(sound_side_reference, trace, scenario, boundaries, constraints).result()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -126,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         feedback, failed calibration), which is reported on stderr.
     """
     from exoctrl.can.config import can_config
-    from exoctrl.can.messages import MessageSet, default_message_set
+    from exoctrl.can.messages import MessageSet, default_message_set, velocity_tolerance
     from exoctrl.can.transport import BusLog, open_bus
     from exoctrl.commands.patient import _shutdown, bus_config
     from exoctrl.control.config import AssistConfig
@@ -135,11 +168,11 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.fileio import atomic_write
     from exoctrl.host import DeviceHost
     from exoctrl.sim.closed_loop import Trace, build_controller, calibrate_constraints
-    from exoctrl.sim.rehab import SETTLE, load_reference, reference_digest, refuse_sound_side
+    from exoctrl.sim.rehab import SETTLE, SOUND_SIDE, load_reference, reference_digest
 
     scenario = _scenario(args)
-    refuse_sound_side(scenario, "exoctrl run")
     kind = scenario.controller
+    sound_side = scenario.reference == SOUND_SIDE and kind == "nullspace"  # learnt in the calibration walk
     reference = load_reference(scenario.reference)
     boundaries = tuple(reference.phase_boundaries)
     digest = reference_digest(scenario.reference)  # a saved calibration records it: not used with another reference
@@ -148,10 +181,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{messages.path}: DBC has no FootSwitch message (foot contact comes from the bus)")
     gains = dict(scenario.gains)
     gains.setdefault("dt", 0.001)
+    # at least the rounding of the DBC's velocity steps; latency and the drives' own sensing come on top, from
+    # [controller] velocity_tolerance
+    gains.setdefault("velocity_tolerance", velocity_tolerance(messages))
     assist = AssistConfig.from_mapping(gains)
     constraints = None
     if args.calibration_file:
-        constraints = load_calibration(args.calibration_file, scenario, reference, digest)
+        constraints, learnt = load_calibration(args.calibration_file, scenario, reference, digest)
+        reference = learnt or reference
     elif kind == "nullspace" and not args.calibration:
         raise InputError("--calibration S or --calibration-file: the nullspace controller needs the patient's N_k")
     if args.calibration is not None and not 2.0 <= args.calibration <= 600.0:
@@ -162,8 +199,10 @@ def run(args: argparse.Namespace) -> int:
     can_cfg = can_config({"bus": cfg_bus, **({"dbc": args.dbc} if args.dbc else {})})
     check_priority(args.realtime_priority, "--realtime-priority")
 
-    def make(kind_: str, rows=None):
-        return build_controller(kind_, assist, reference=reference, constraints=rows, cadence=scenario.cadence_at(0.0))
+    def make(kind_: str, rows=None, learnt=None):
+        return build_controller(
+            kind_, assist, reference=learnt or reference, constraints=rows, cadence=scenario.cadence_at(0.0)
+        )
 
     walk = args.calibration if (args.calibration and constraints is None) else None
     first = make("none") if walk else make(kind, constraints)
@@ -172,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
     def calibrate(rec: dict):
         n = len(rec["time"])
         tr = Trace.empty(n)
-        for key in ("time", "q", "qd", "phase_est", "phase_valid", "faults"):
+        for key in ("time", "q", "qd", "contact", "phase_est", "phase_valid", "faults"):
             getattr(tr, key)[:] = rec[key]
         tr.n = n
         rows = calibrate_constraints(
@@ -183,6 +222,17 @@ def run(args: argparse.Namespace) -> int:
             segment_length_error=scenario.segment_length_error,
         )
         path = Path(args.save_calibration)
+        learnt, extra = None, {}
+        if sound_side:
+            import hashlib
+
+            learnt = learn_sound_side_apart(tr, scenario, boundaries, rows)
+            # the reference file beside the calibration (written first: the calibration names it by its digest)
+            ref_path = learnt.save(path.with_name(f"{path.stem}.reference.exo"))
+            extra["sound_side_reference"] = {
+                "file": ref_path.name,
+                "sha256": hashlib.sha256(ref_path.read_bytes()).hexdigest(),
+            }
         atomic_write(
             path,
             json.dumps(
@@ -196,12 +246,13 @@ def run(args: argparse.Namespace) -> int:
                     "walk_s": walk,
                     "rows": rows.rows_.tolist(),
                     "leg_chains": [c.as_dict() for c in rows.chains],
+                    **extra,
                 },
                 indent=2,
             ),
         )
         saved["path"] = str(path)
-        return make(kind, rows)
+        return make(kind, rows, learnt)
 
     bus = open_bus(cfg_bus)
     log = None

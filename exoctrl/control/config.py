@@ -20,6 +20,11 @@ class AssistConfig:
       damping [N m s/rad] = 10: drive velocity-loop gain D; torque = D (set-point - velocity) + feed-forward,
         so the torque limit maps to |D delta_u + tau_ff| <= torque_max.
       safe_damping [N m s/rad] = 2: damping of the safe state (sensor faults), as exoctrl.can's default.
+      velocity_tolerance [rad/s] = 0: how far the velocity error the drive's torque law applies may be from the one
+        the controller computed (measurement and command resolution, latency); the torque bound of the QP and of
+        the final guard is torque_max - damping * velocity_tolerance, so a correction held at the bound does not
+        ask the drive for more than torque_max. The simulation sets it from the DBC (half the Feedback and
+        Command Velocity steps: 0.0055 rad/s, ``exoctrl.can.messages.velocity_tolerance``).
       command_mode = "velocity": drive commands as velocity set-point + damping, or "torque"
         (torque_ff = D delta_u + feed-forward, damping 0).
     QP (Eq.: |d - K e|^2_W + lam |d|^2 + mu |d - d_prev|^2)
@@ -53,6 +58,7 @@ class AssistConfig:
     rate_limit: float = 200.0
     damping: float = 10.0
     safe_damping: float = 2.0
+    velocity_tolerance: float = 0.0
     command_mode: str = "velocity"
     weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     lam: float = 0.01
@@ -78,7 +84,7 @@ class AssistConfig:
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v > 0:
                 raise bad(key, "must be a positive number")
-        for key in ("lam", "mu", "deadband_scale", "growth", "alpha_max"):
+        for key in ("lam", "mu", "deadband_scale", "growth", "alpha_max", "velocity_tolerance"):
             v = getattr(self, key)
             if not isinstance(v, (int, float)) or not v >= 0:
                 raise bad(key, "must be a number >= 0")

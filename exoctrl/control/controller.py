@@ -7,14 +7,15 @@ commands. The hot path allocates nothing of its own (preallocated arrays, one re
 Box of delta_u per joint (intersection, all in rad/s):
   velocity     -v_max - u          <= d <=  v_max - u
   range        (q_min - q)/dt - u  <= d <= (q_max - q)/dt - u      (q + (u + d) dt stays in range)
-  torque       (-tau_max - ff)/D   <= d <= (tau_max - ff)/D        (|D d + ff| <= tau_max, |ff| clipped)
+  torque       (-tau_b - ff)/D     <= d <= (tau_b - ff)/D          (|D d + ff| <= tau_b, |ff| clipped)
   rate         d_prev - r dt       <= d <= d_prev + r dt
+with tau_b = tau_max - D velocity_tolerance (``AssistConfig``): room for the drive's own velocity measurement.
 
 Guarantees (whatever the input), checked by the hypothesis property test:
 - the velocity set-point is within +-v_max and keeps q + v dt inside the range (the guard clips it into the
   velocity and range box, which contains 0 whenever q is in range; q out of range is a fault with set-point 0);
-- the drive torque D (v - u) + ff stays within +-tau_max (the guard lowers that joint's damping gain for the
-  tick if needed; feed-forward is clipped to +-tau_max first);
+- the drive torque D (v - u) + ff stays within +-tau_b (the guard lowers that joint's damping gain for the
+  tick if needed; feed-forward is clipped to +-tau_b first);
 - in every tick whose QP solved, |a . d| <= 1e-9 per leg and the rate limit holds. A QP that is infeasible
   (the box misses the nullspace line, e.g. the patient's own velocity already beyond a limit, or a phase
   change that turns the nullspace further than the rate limit allows) gives zero correction that tick,
@@ -117,7 +118,15 @@ class Controller:
         self._qmin_dt = [float(v) * inv_dt for v in self.q_min]
         self._qmax_dt = [float(v) * inv_dt for v in self.q_max]
         self._vmax = [float(v) for v in self.v_max]
-        self._tmax = [float(v) for v in self.tau_max]
+        # the torque bound keeps room for the velocity error the drive applies beyond the controller's (config)
+        margin = cfg.damping * cfg.velocity_tolerance
+        if np.any(self.tau_max <= margin):
+            raise InputError(
+                f"assist config: damping x velocity_tolerance = {margin:g} N m leaves no torque below a joint's "
+                "torque_max"
+            )
+        self._tau_bound = self.tau_max - margin  # tau_b (module docstring); feed-forward is clipped to it too
+        self._tmax = [float(v) for v in self._tau_bound]
         self._rate = cfg.rate_limit * cfg.dt
         self._damping = float(cfg.damping)
         self._torque_mode = cfg.command_mode == "torque"
@@ -227,7 +236,7 @@ class Controller:
         c.k[0], c.k[1] = k_l, k_r
         if self.feedforward is not None:
             self.feedforward(sensors.q, sensors.qd, self._ff)
-            np.clip(self._ff, -self.tau_max, self.tau_max, out=self._ff)
+            np.clip(self._ff, -self._tau_bound, self._tau_bound, out=self._ff)
             ff = self._ff.tolist()
         else:
             ff = _NO_FEEDFORWARD
@@ -265,7 +274,7 @@ class Controller:
             x = vj - u[j]
             dv[j] = x
             tj = D * x + ff[j]
-            if abs(tj) > tmax[j]:  # lower this joint's damping for the tick so that |tau| = tau_max
+            if abs(tj) > tmax[j]:  # lower this joint's damping for the tick so that |tau| = tau_b
                 damping[j] = max(0.0, min(D, (tmax[j] - math.copysign(1.0, x) * ff[j]) / abs(x)))
                 tj = damping[j] * x + ff[j]
             tau[j] = tj

@@ -485,7 +485,7 @@ def learn_reference(
                         band_sq_err[index[key]] = err = errors(pi_loo[index[key]], key)
                         total += float(err.sum())
                 loo_apd[s] = total / (int((mask & own).sum()) * var_loo)
-        band = None if fractions is None else _band(np.sqrt(band_sq_err[mask]), frac[mask])
+        band = None if fractions is None else band_quantiles(np.sqrt(band_sq_err[mask]), frac[mask])
         support = StateSupport.fit(X[mask], phases[mask], subj_arr[mask], len(bounds), random_state)
         base_rows = np.random.default_rng(random_state).permutation(len(U))[:policy_max_samples]
         baselines = {
@@ -525,7 +525,7 @@ def learn_reference(
     )
 
 
-def _band(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+def band_quantiles(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:
     """Take the ``BAND_QUANTILE`` of ``error`` in each of ``BAND_BINS`` equal bins of the cycle.
 
     An empty bin takes its nearest non-empty neighbour's value (bins wrap around: 0 % follows 100 %).

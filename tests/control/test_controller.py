@@ -56,10 +56,15 @@ def scenario(draw):
         lo = f(-1.5, 0.0)
         limits[j] = JointLimits(lo, lo + f(0.3, 2.5), f(0.3, 12.0), f(2.0, 80.0))
     ratio = min(lim.torque_max / lim.velocity_max for lim in limits.values())
+    damping = f(0.2, 40.0)
     cfg = AssistConfig(
         dt=f(0.0005, 0.01),
         rate_limit=f(1.0, 3000.0),
-        damping=f(0.2, 40.0),
+        damping=damping,
+        # up to 90 % of the smallest torque limit kept free (0 half of the time: the bound is torque_max itself)
+        velocity_tolerance=draw(st.sampled_from([0.0, f(0.0, 0.9)]))
+        * min(lim.torque_max for lim in limits.values())
+        / damping,
         safe_damping=f(0.05, 0.99) * ratio,
         lam=f(0.0, 1.0),
         mu=f(0.0, 1.0),
@@ -124,7 +129,8 @@ def _check_limits(sc):
         else:
             assert np.all(c.mode == Mode.VELOCITY)
             tau = c.damping * (v - np.asarray(qd)) + c.torque_ff
-        assert np.all(np.abs(tau) <= tmax + 1e-9)
+        # the drive's torque stays within the limit for any velocity within velocity_tolerance of the measured one
+        assert np.all(np.abs(tau) + c.damping * cfg.velocity_tolerance <= tmax + 1e-9)
         np.testing.assert_allclose(c.delta_u, v - np.asarray(qd), atol=1e-12)
         if c.qp_status == QP_SOLVED and not c.faults & FAULT_LIMIT_GUARD:
             assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
@@ -472,6 +478,29 @@ def test_config_errors_name_the_key():
     assert AssistConfig.from_mapping({"gain": [1.0, 2.0, 3.0]}).gain == (1.0, 2.0, 3.0)
     with pytest.raises(InputError, match="gain has 2 values for 3 phases"):
         NullspaceCorrection(LimitCyclePolicy(), PhaseConstraints.from_angles([0, 1, 2]), AssistConfig(gain=(1.0, 2.0)))
+    with pytest.raises(InputError, match="velocity_tolerance = -0.01"):
+        AssistConfig(velocity_tolerance=-0.01)
+    with pytest.raises(InputError, match="velocity_tolerance = 50 N m leaves no torque"):  # D 10 x 5 rad/s
+        limits = {j: JointLimits(-3.0, 3.0, 10.0, 40.0) for j in JOINTS}
+        Controller(Transparent(), ClockPhaseEstimator(1.0), AssistConfig(velocity_tolerance=5.0), limits)
+
+
+def test_torque_bound_leaves_the_velocity_tolerance_free():
+    """A correction held at the torque limit: hand-computed, D (v - u) = -(tau_max - D tol) exactly."""
+    limits = {j: JointLimits(-3.0, 3.0, 10.0, 40.0) for j in JOINTS}
+    for tol, bound in ((0.0, 40.0), (0.0055, 39.945)):
+        cfg = AssistConfig(velocity_tolerance=tol, rate_limit=1e6, deadband=(0.0,), gain=(50.0,), boundary_fade=0.0)
+        policy = LimitCyclePolicy(nullspace_spread=[0.0, 0.0, 0.0])
+        ctl = Controller(
+            NullspaceCorrection(policy, PhaseConstraints.from_angles([0.0, 0.0, 0.0]), cfg),
+            ClockPhaseEstimator(1.0),
+            cfg,
+            limits,
+        )
+        # rows (1, 0): the correction is along the knee; the policy at (0.3, 1.5) asks for a knee velocity far from 3
+        c = ctl.step(sensors(0.1, [0.3, 1.5, 0.3, 1.5], [0.0, 3.0, 0.0, 3.0]))
+        torque = c.damping * (c.velocity - np.array([0.0, 3.0, 0.0, 3.0]))
+        np.testing.assert_allclose(np.abs(torque[[1, 3]]), bound, atol=1e-9)
 
 
 # --------------------------------------------------------------------------------------- walking runs

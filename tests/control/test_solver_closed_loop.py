@@ -3,8 +3,10 @@ with either solver gives the same strides, and joint angles and corrections with
 
 Why they agree: per tick the two answers differ by rounding (about 1e-13 rad/s, ``test_qp.py``), far below the
 command frame's velocity resolution (0.001 rad/s), so the same frames go out unless a set-point lands within
-rounding of a resolution step. The tolerances allow such a flip (one step, 0.001 rad/s, for one tick moves the
-joint by about 1e-6 rad); a difference in the QP itself (a wrong vertex: 0.1 rad/s and more) fails them.
+rounding of a resolution step. Such a flip (one step, 0.001 rad/s, for one tick moves the joint by about 1e-6 rad)
+can in turn flip a fed-back velocity by one step of the Feedback frame (0.01 rad/s), which the gain-3 correction
+turns into up to 0.03 rad/s for the few ticks the QP's smoothing takes to forget it. The tolerances allow that,
+on a small share of the ticks; a difference in the QP itself (a wrong vertex: 0.1 rad/s and more) fails them.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ import numpy as np
 import pytest
 
 ANGLE_TOL = 1e-5  # rad
-CORRECTION_TOL = 1e-3  # rad/s: one velocity step of the command frame
+GAIN = 3.0
+CORRECTION_TOL = GAIN * 0.01  # rad/s: one velocity step of the Feedback frame, through the gain
+FLIPPED_TICKS = 0.05  # largest share of the ticks on which the corrections differ beyond rounding
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +34,7 @@ def runs():
                 "duration": 6.0,
                 "seed": 7,
                 "patient": {"subject": "S6", "pathology": "ankle-mass"},
-                "controller": {"kind": "nullspace", "gain": [3.0], "deadband_scale": 0.3, "solver": solver},
+                "controller": {"kind": "nullspace", "gain": [GAIN], "deadband_scale": 0.3, "solver": solver},
             }
         )
 
@@ -54,7 +58,8 @@ def test_exact_and_osqp_give_the_same_closed_loop_run(runs):
         strikes = foot_events(a, leg)["heel_strikes"].tolist()
         assert len(strikes) >= 4 and strikes == foot_events(b, leg)["heel_strikes"].tolist()
     assert np.max(np.abs(a.q - b.q)) <= ANGLE_TOL
-    assert np.max(np.abs(a.delta_u - b.delta_u)) <= CORRECTION_TOL
+    diff = np.abs(a.delta_u - b.delta_u).max(axis=1)
+    assert diff.max() <= CORRECTION_TOL and np.mean(diff > 1e-9) <= FLIPPED_TICKS
     np.testing.assert_array_equal(a.faults, b.faults)
     sa, sb = runs["osqp"].controller_stats, runs["exact"].controller_stats
     # the assisted part really ran the QP, and both solved every tick they were given

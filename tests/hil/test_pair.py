@@ -1,7 +1,8 @@
 """``exoctrl run`` + ``exoctrl patient`` as two processes on python-can-remote's server, all on 127.0.0.1.
 
 Each test starts its own server on a free loopback port, runs the pair for a few seconds and kills every
-child in a ``finally``. Behaviour only (commands applied, watchdogs tripped, E-stop seen), never timings.
+child in a ``finally``. Behaviour only (commands applied, watchdogs tripped, E-stop seen, a calibration walk's
+sound-side reference learnt and saved), never timings.
 """
 
 from __future__ import annotations
@@ -27,6 +28,14 @@ def _last_json(text: str) -> dict:
     return json.loads(lines[-1])
 
 
+def _start_patient(procs, url, *extra, duration=PATIENT_S):
+    procs.exoctrl(
+        "patient",
+        ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration", str(duration), "--json", *extra],
+    )
+    assert procs.wait_for("patient", "exoctrl patient: running", 60), procs.text("patient", "err")
+
+
 @pytest.fixture
 def pair(tmp_path):
     procs = Processes(tmp_path)
@@ -34,32 +43,19 @@ def pair(tmp_path):
     try:
         procs.server(port)
         url = remote_url(port)
-        procs.exoctrl(
-            "patient", ["patient", "--bus", f"remote:{url}", "--patient", "S6", "--duration", str(PATIENT_S), "--json"]
-        )
-        assert procs.wait_for("patient", "exoctrl patient: running", 60), procs.text("patient", "err")
+        _start_patient(procs, url)
         yield procs, url
     finally:
         procs.close()
 
 
+def _host_args(url, *extra, controller="template", duration=30):
+    host = ["run", "--bus", f"remote:{url}", "--patient", "S6", "--controller", controller]
+    return [*host, "--duration", str(duration), "--json", *extra]
+
+
 def _start_host(procs, url, *extra):
-    procs.exoctrl(
-        "host",
-        [
-            "run",
-            "--bus",
-            f"remote:{url}",
-            "--patient",
-            "S6",
-            "--controller",
-            "template",
-            "--duration",
-            "30",
-            "--json",
-            *extra,
-        ],
-    )
+    procs.exoctrl("host", _host_args(url, *extra))
     assert procs.wait_for("host", "exoctrl run: assisting", 60), procs.text("host", "err")
 
 
@@ -172,3 +168,49 @@ def test_bridge_killed_both_stop_with_bus_error_and_report(pair):
     assert procs.wait("patient", 30) == 0
     patient = _last_json(procs.text("patient"))
     assert patient["stopped_by"] == "bus-error" and patient["commands_received"] > 0
+
+
+# The host walks 8 s unassisted, learns the sound-side reference from the right leg in a separate process while the
+# walk goes on, saves it beside the calibration and assists with it; the saved pair loads again.
+CALIBRATION_S = 8
+
+
+def test_run_learns_saves_and_reloads_the_sound_side_reference(tmp_path):
+    from exoctrl.sim.rehab import SOUND_SIDE, load_reference, reference_digest
+    from exoctrl.sim.scenario import scenario_from_dict
+
+    from exoctrl.commands.run import load_calibration
+    from exoctrl.errors import InputError
+
+    cal = tmp_path / "cal.json"
+    procs = Processes(tmp_path)
+    port = free_port()
+    try:
+        procs.server(port)
+        url = remote_url(port)
+        _start_patient(procs, url, "--pathology", "stiff-knee", duration=40)
+        learn = ["--reference", SOUND_SIDE, "--calibration", str(CALIBRATION_S), "--save-calibration", str(cal)]
+        procs.exoctrl("host", _host_args(url, *learn, controller="nullspace", duration=CALIBRATION_S + 14))
+        assert procs.wait("host", 120) == 0, procs.text("host", "err")[-3000:]
+        host = _last_json(procs.text("host"))
+        assert "exoctrl run: assisting" in procs.text("host", "err")
+    finally:
+        procs.close()
+    assert host["stopped_by"] == "duration" and host["calibration_file"] == str(cal)
+    saved = json.loads(cal.read_text())
+    assert (tmp_path / saved["sound_side_reference"]["file"]).is_file()
+
+    scenario = scenario_from_dict({"patient": {"subject": "S6"}, "reference": {"path": SOUND_SIDE}})
+    base = load_reference(SOUND_SIDE)
+    rows, learnt = load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))
+    assert learnt.metadata["sound_side"] == "right" and "right leg" in learnt.metadata["band"]
+    assert learnt.nullspace_band.shape == base.nullspace_band.shape
+    assert not (learnt.nullspace_band == base.nullspace_band).all()  # its own band, not the population's
+    # a reference file that is not the one the calibration saved is refused
+    ref = tmp_path / saved["sound_side_reference"]["file"]
+    ref.write_bytes(ref.read_bytes() + b"\0")
+    with pytest.raises(InputError, match="sound_side_reference: .* is not the file this calibration saved"):
+        load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))
+    ref.unlink()
+    with pytest.raises(InputError, match="sound_side_reference: the reference learnt in the walk is missing"):
+        load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))

@@ -64,27 +64,36 @@ def test_digest_names_the_method():
     assert reference_digest(SOUND_SIDE) != reference_digest("default")
 
 
-def test_a_stiff_knee_gets_its_help_on_the_impaired_leg():
+def _sound_side_trial(pathology: str) -> dict:
+    from exoctrl.sim.rehab import load_reference
+
     scenario = scenario_from_dict(
         {
             "duration": 10.0,
             "seed": 9,
-            "patient": {"subject": "S6", "pathology": "stiff-knee"},
+            "patient": {"subject": "S6", "pathology": pathology},
             "reference": {"path": SOUND_SIDE},
         }
     )
-    from exoctrl.sim.rehab import load_reference
-
-    report = run_rehab(scenario, load_reference(SOUND_SIDE), own_reference=False)
-    torque = report["summary"]["torque_rms_by_joint"]
-    assert torque["knee_l"] > 2.0 * torque["knee_r"] and torque["hip_l"] > 2.0 * torque["hip_r"]
-    assert report["summary"]["limit_hits"] == 0 and report["changes"]["apd"] < 0
+    return run_rehab(scenario, load_reference(SOUND_SIDE), own_reference=False)
 
 
-@pytest.mark.parametrize("command", ["run", "patient"])
-def test_device_commands_refuse_it(tmp_path, capsys, command):
+def test_help_goes_to_the_impaired_leg_and_a_healthy_walker_is_left_alone():
+    """Assistance as needed (issue 11's rules): a stiff left knee gets its help on the left, the right leg at most a
+    quarter of it; a healthy walker gets at most 1 N m RMS at any joint: the band is the sound leg's own error at the
+    controller's ticks, not the smoothed training residual (which left 1-1.6 N m at a healthy knee)."""
+    stiff = _sound_side_trial("stiff-knee")
+    torque = stiff["summary"]["torque_rms_by_joint"]
+    left, right = np.hypot(torque["hip_l"], torque["knee_l"]), np.hypot(torque["hip_r"], torque["knee_r"])
+    assert right <= 0.25 * left and torque["knee_l"] > 2.0
+    assert stiff["summary"]["limit_hits"] == 0 and stiff["changes"]["apd"] < 0
+    healthy = _sound_side_trial("none")["summary"]["torque_rms_by_joint"]
+    assert max(healthy.values()) <= 1.0 and max(healthy.values()) < 0.2 * torque["knee_l"]
+
+
+def test_the_simulated_patient_refuses_it(tmp_path, capsys):
     config = tmp_path / "s.toml"
     config.write_text('[reference]\npath = "sound-side"\n')
-    assert main([command, "--config", str(config), "--duration", "1"]) == 2
+    assert main(["patient", "--config", str(config), "--duration", "1"]) == 2
     err = capsys.readouterr().err
     assert "sound-side" in err and err.count("\n") == 1

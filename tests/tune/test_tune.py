@@ -91,8 +91,9 @@ def test_example_file_is_valid():
     assert AssistConfig().deadband_scale in defaults.grid["deadband_scale"]
 
 
-def _point(red, interf, tau, hits=0, qpf=0, touch=0):
+def _point(red, interf, tau, hits=0, qpf=0, touch=0, sat=0.0):
     sel = {
+        "torque_saturation": sat,
         "gps_own_reduction": red,
         "interference": interf,
         "torque_rms": tau,
@@ -109,6 +110,7 @@ def _point(red, interf, tau, hits=0, qpf=0, touch=0):
         "limit_hits": 0,
         "qp_failures": 0,
         "touchdown_increase": 0,
+        "torque_saturation": 1.0,
         "selection": sel,
     }
 
@@ -128,6 +130,10 @@ def test_pareto_and_selection_rule():
     assert select(points, max_interference=2.0, tie=0.0) == 0
     assert select(points, max_interference=5.0, tie=0.5) == 2
     assert select(points, max_interference=0.01, tie=0.5) is None
+    # the saturation rule (in %; a point carries the fraction): 3 at its torque limit 2 % of the time drops out
+    points[3] = _point(29.8, 0.5, 4.0, sat=0.02)
+    assert select(points, max_interference=2.0, tie=0.5, max_saturation=1.0) == 0
+    assert select(points, max_interference=2.0, tie=0.5, max_saturation=2.0) == 3
 
 
 def test_assist_as_needed_rule_and_cohort_split():
@@ -180,6 +186,8 @@ def test_assist_as_needed_rule_and_cohort_split():
 def test_healthy_torque_bound_is_checked():
     with pytest.raises(InputError, match="selection.max_healthy_torque"):
         tune_config_from_dict({"grid": {"gain": [1.0]}, "selection": {"max_healthy_torque": -1.0}})
+    with pytest.raises(InputError, match="selection.max_saturation"):
+        tune_config_from_dict({"grid": {"gain": [1.0]}, "selection": {"max_saturation": 101}})
     config = tune_config_from_dict(
         {"grid": {"gain": [1.0]}, "cohort": {"pathologies": ["ankle-mass", "none"]}, "selection": {}}
     )
