@@ -23,7 +23,10 @@
    (Eq. 5) cannot identify u_ns from one cadence (A^+ b hardly varies), so the projections N_hat_k come from
    the pooled fit of step 3 and Eq. 9 is evaluated on one cadence's samples with them: (1 / (I_c sigma^2))
    sum_i |N_hat_k (u_i - pi_ref(x_i))|^2, since N_k u = N_k pi for u = A_k^+ b_k + N_k pi.
-5. Closed loop (``sim.rehab.run_rehab`` through ``sim.tune.run_job``): the ankle-mass patient with each
+5. Sound side (``defaults`` route): each held-out subject x condition x cadence's left leg against a reference
+   learnt from its own right leg (``SOUND_SIDE_METHOD``): a score of one person's asymmetry, which a style shared
+   by both legs does not move and a one-sided pathology does.
+6. Closed loop (``sim.rehab.run_rehab`` through ``sim.tune.run_job``): the ankle-mass patient with each
    controller (none, template, path, nullspace) against the same reference, and the nullspace controller with the
    patient's own sound-side reference (``sim.rehab.sound_side_reference``): APD, cadence and step-length
    changes, effort, safety.
@@ -295,6 +298,26 @@ def reproduce(
         if speed_png is not None:
             outputs["fig9"] = str(speed_png)
     timing["fig9"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if constraints == "kinematic":  # the sound side needs the leg chain's N(x): the defaults route
+        with warnings.catch_warnings(record=True) as side_warnings:
+            warnings.simplefilter("always")
+            side_rows = {k: [_row(r) for r in v] for k, v in _sound_side(test, config).items()}
+        assess_warnings += side_warnings
+        sound_side = {
+            "method": SOUND_SIDE_METHOD,
+            "calibration_cadence": SOUND_SIDE_CADENCE,
+            **{k: group_summary(v) for k, v in side_rows.items()},
+            "units": side_rows,
+        }
+    else:
+        sound_side = None
+    timing["sound_side"] = time.perf_counter() - t0
+    if sound_side is not None:
+        say(
+            f"sound side: {len(side_rows['same_cadence'])} held-out units, left leg against its own right, "
+            f"in {timing['sound_side']:.0f} s"
+        )
 
     t0 = time.perf_counter()
     base = _styled(config)
@@ -305,6 +328,7 @@ def reproduce(
     report = {
         "fig8": fig8,
         "fig9": fig9,
+        "sound_side": sound_side,
         "closed_loop": closed_loop,
         "groups": rows,
         "config": {**asdict(config), "closed_loop": base},
@@ -381,6 +405,94 @@ def _per_cadence(
     return out
 
 
+SOUND_SIDE_METHOD = (
+    "per held-out subject x condition x cadence: Algorithm 2 on the left leg against Algorithm 1 on the same "
+    "person's right leg (one person, kinematic constraints, phase-normalised actions, as exoctrl.gait.training."
+    "learn_sound_side), learnt either from the same walk (same_cadence) or once from the walk at "
+    "SOUND_SIDE_CADENCE (one_calibration, as a device calibrates); both legs from the recording (the cohort's .npz: "
+    "hip and knee angles at 100 Hz, each foot's heel strikes from its contact); the baselines are the same "
+    "person's right-leg direct policies of the same walk, on the left leg"
+)
+#: the cadence of the sound-side calibration walk (steps/min): the simulations' default treadmill cadence
+SOUND_SIDE_CADENCE = 106.0
+
+
+def _both_legs(csv_path: str, info: dict[str, Any]) -> Any:
+    """One cohort trial with both legs (``GaitTrial``) from the ground-truth file beside its CSV."""
+    from exoctrl.sim.metrics import heel_strikes
+
+    from exoctrl.gait.model import GaitTrial
+
+    truth = np.load(Path(csv_path).with_suffix(".npz"))
+    time, q, contact = truth["time"], truth["q"], truth["contact"]
+    return GaitTrial(
+        subject=info["subject"],
+        trial=str(info["trial"]),
+        time=time,
+        angles={"hip_l": q[:, 0], "knee_l": q[:, 1], "hip_r": q[:, 2], "knee_r": q[:, 3]},
+        heel_strikes={side: time[heel_strikes(time, contact[:, leg])] for leg, side in enumerate(("left", "right"))},
+        condition=info["condition"],
+        cadence=float(info["cadence"]),
+        leg_length=info["leg_chain"]["thigh"] + info["leg_chain"]["shank"],
+        thigh_length=info["leg_chain"]["thigh"],
+        shank_length=info["leg_chain"]["shank"],
+        source=f"{csv_path} (both legs from its .npz)",
+        event_source="foot contact",
+    )
+
+
+def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
+    """Score each held-out unit's left leg against the same person's right leg (``SOUND_SIDE_METHOD``).
+
+    A person's walking style is in both legs and a one-sided pathology (the ankle mass is on the left) in one, so
+    the score asks how far the left leg's nullspace motion is from the person's own other leg. ``same_cadence``:
+    the reference from the same walk; ``one_calibration``: from the walk at ``SOUND_SIDE_CADENCE``, as a device
+    would learn it in one calibration walk, so that its templates face the other cadences as the paper's do. It
+    cannot see a pathology of both legs.
+    """
+    from dataclasses import replace
+
+    from exoctrl.gait.assessment import assess
+    from exoctrl.gait.dataset import build_arrays
+    from exoctrl.gait.phases import DEFAULT_PHASES
+    from exoctrl.gait.preprocess import PreprocessConfig, prepare_trial
+    from exoctrl.gait.training import learn_from_arrays
+    from exoctrl.learning.baselines import DirectPolicy
+
+    prep = PreprocessConfig(phase_boundaries=DEFAULT_PHASES)
+    units: dict[tuple[str, str, float], Any] = {}
+    for info in test.trials:
+        if info["subject"] in config.heldout:
+            key = (info["subject"], info["condition"], float(info["cadence"]))
+            units.setdefault(key, []).append(prepare_trial(_both_legs(info["source"], info), prep))
+    walks = {key: build_arrays(trials) for key, trials in sorted(units.items())}
+    learnt = {}
+    for (subject, _, _), walk in walks.items():
+        right = walk.select(walk.side == 1)
+        own = learn_from_arrays(
+            right,
+            constraints="kinematic",
+            actions="phase",
+            phases=DEFAULT_PHASES,
+            n_basis=config.n_basis,
+            random_state=config.seed,
+            metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [subject]},
+        )
+        learnt[id(walk)] = own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
+    out: dict[str, list[Any]] = {"same_cadence": [], "one_calibration": []}
+    for (subject, condition, cadence), walk in walks.items():
+        left = walk.select(walk.side == 0)
+        calibration = walks.get((subject, condition, SOUND_SIDE_CADENCE))
+        for name, source in (("same_cadence", walk), ("one_calibration", calibration)):
+            if source is None:
+                continue
+            own, templates = learnt[id(source)]
+            (found,) = assess(left, own, constraints="kinematic", n_basis=config.n_basis, random_state=config.seed)
+            _with_baselines([found], left, templates)
+            out[name].append(replace(found, condition=condition, state=condition, cadence=cadence))
+    return out
+
+
 def _styled(config: ReproduceConfig) -> dict[str, Any]:
     """Return the closed-loop table's base scenario, its patient with the cohort's style unless it names one."""
     base = json.loads(json.dumps(config.closed_loop or DEFAULT_CLOSED_LOOP))
@@ -438,6 +550,17 @@ def format_report(report: dict[str, Any]) -> str:
         ("Fig. 8b held-out subjects", report["fig8"]["heldout"]),
         *((f"Fig. 9 held-out, {name}", report["fig9"][name]) for name, _ in CADENCE_CLASSES),
         ("Fig. 9 held-out, all five cadences", report["fig9"]["all_cadences"]),
+        *(
+            (
+                ("Sound side, same walk (left leg against its own right)", report["sound_side"]["same_cadence"]),
+                (
+                    f"Sound side, one calibration at {report['sound_side']['calibration_cadence']:g} steps/min",
+                    report["sound_side"]["one_calibration"],
+                ),
+            )
+            if report.get("sound_side")
+            else ()
+        ),
     ):
         lines.append(_group_line(title, group))
     lines.append("")

@@ -128,5 +128,50 @@ def test_quick_experiment_end_to_end(tmp_path, capsys):
     assert rows["none"]["limit_hits"] == 0 and rows["none"]["torque_rms"] < 0.5  # transparent drives
     assert len({r["gps_own_unassisted"] for r in rows.values()}) == 1
     assert all(r["gps_own_unassisted"] > 0 and math.isfinite(r["gps_own_change"]) for r in rows.values())
+    side = report["sound_side"]  # the held-out subject's left leg against its own right leg
+    for name in ("same_cadence", "one_calibration"):
+        assert side[name]["normal"]["n"] == side[name]["abnormal"]["n"] == 5 and 0.0 <= side[name]["apd_auc"] <= 1.0
     for name in ("fig8_train", "fig8_heldout", "fig9", "reference", "json"):
         assert report["outputs"][name]
+
+
+def _two_legged_walk(path, left_curves, right_curves, cadence=106.0, seconds=20.0):
+    """Write a cohort-like ``.npz``: each leg exactly on its curves x*(phi) (right half a cycle later), 100 Hz, each
+    foot on the ground for the first 60 % of its own cycle."""
+    t = np.arange(0.0, seconds, 0.01)
+    phi = (t * cadence / 120.0) % 1.0
+    q, contact = np.zeros((t.size, 4)), np.zeros((t.size, 2), bool)
+    for leg, curves in enumerate((left_curves, right_curves)):
+        f = (phi + 0.5 * leg) % 1.0
+        q[:, 2 * leg], q[:, 2 * leg + 1] = curves["hip"](f), curves["knee"](f)
+        contact[:, leg] = f < 0.6
+    np.savez(path.with_suffix(".npz"), time=t, q=q, contact=contact)
+    return str(path)
+
+
+def test_sound_side_scores_the_left_leg_against_the_same_person_right_leg(tmp_path):
+    """Known answer: a left leg on the right leg's own curve scores near zero; a left leg on another person's curve
+    (another style) scores far above it, whichever reference (same walk, one calibration walk) it is scored against."""
+    from types import SimpleNamespace
+
+    from exoctrl.sim.reproduce import ReproduceConfig, _sound_side
+    from exoctrl.sim.style import personal_curves
+
+    own, other = personal_curves("S6", 1.0), personal_curves("S2", 2.0)
+    chain = {"thigh": 0.42, "shank": 0.41, "pelvic_tilt": 0.0}
+    trials = [
+        {
+            "subject": "S6",
+            "trial": "2",
+            "condition": condition,
+            "cadence": 106.0,
+            "leg_chain": chain,
+            "source": _two_legged_walk(tmp_path / f"{condition}.csv", left, own),
+        }
+        for condition, left in (("normal", own), ("abnormal", other))
+    ]
+    found = _sound_side(SimpleNamespace(trials=trials), ReproduceConfig(heldout=("S6",), cadences=(106.0,)))
+    for name in ("same_cadence", "one_calibration"):
+        apd = {r.state: r.apd for r in found[name]}
+        assert set(apd) == {"normal", "abnormal"} and all(r.cadence == 106.0 for r in found[name])
+        assert apd["abnormal"] > 10.0 * apd["normal"], (name, apd)
