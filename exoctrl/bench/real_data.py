@@ -11,6 +11,11 @@ Measures (never asserts):
   speed should not raise APD), of NONAN and the GCD normative curve (other labs), and of the held-out windows
   with a synthetic stiff knee (knee excursion x 0.55: a known perturbation, there is no abnormal recording
   here); repeated for 3 seeds (``seeds``) because the small groups make single fits noisy;
+- ``sound_side``: per long recording with both legs (NONAN, three healthy adults), the sound-side assessment
+  (``sim.reproduce``'s, on real walking): a reference learnt from the right leg's first half of the cycles, then APD
+  and the same person's RBF template difference of the left leg's second half (``left``), of the right leg's
+  second half (``right_held_out``: the reference's own leg, other cycles) and of the left leg's second half with
+  each synthetic one-sided perturbation of ``exoctrl.gait.synthetic.PATHOLOGIES`` (``left_<kind>``);
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
 """
@@ -306,6 +311,48 @@ PAPER_VARIANTS = (
 )
 
 
+SOUND_SIDE_MIN_CYCLES = 16  # per leg: 8 to learn from, 8 to score
+
+
+def sound_side_check(prepared: list, seed: int) -> dict:
+    """Score the left leg against the same person's right leg on real walking (module docstring, ``sound_side``)."""
+    from exoctrl.gait import PreprocessConfig, prepare_trial
+    from exoctrl.gait.assessment import assess
+    from exoctrl.gait.dataset import build_arrays
+    from exoctrl.gait.phases import DEFAULT_PHASES
+    from exoctrl.gait.synthetic import PATHOLOGIES, with_pathology
+    from exoctrl.gait.training import learn_from_arrays
+    from exoctrl.learning.baselines import DirectPolicy
+
+    config = PreprocessConfig(phase_boundaries=DEFAULT_PHASES)
+    out = {}
+    for p in prepared:
+        cycles = {leg.side: np.unique(leg.cycle).size for leg in p.legs}
+        if min(cycles.get("left", 0), cycles.get("right", 0)) < SOUND_SIDE_MIN_CYCLES:
+            continue
+        walks = {"": build_arrays([prepare_trial(p.trial, config)])}
+        for kind in PATHOLOGIES:
+            walks[f"_{kind}"] = build_arrays([prepare_trial(with_pathology(p.trial, kind, sides=("left",)), config)])
+
+        def halves(arrays, side):
+            leg = arrays.select(arrays.side == side)
+            middle = np.median(np.unique(leg.cycle))
+            return leg.select(leg.cycle <= middle), leg.select(leg.cycle > middle)
+
+        learn_on, right_later = halves(walks[""], 1)
+        own = learn_from_arrays(
+            learn_on, constraints="kinematic", actions="phase", phases=DEFAULT_PHASES, random_state=seed
+        )
+        template = DirectPolicy(model="rbf").fit(learn_on.X, learn_on.U)
+        scored = {"right_held_out": right_later, **{f"left{k}": halves(w, 0)[1] for k, w in walks.items()}}
+        row = {}
+        for name, arrays in scored.items():
+            (found,) = assess(arrays, own, constraints="kinematic", random_state=seed)
+            row[name] = {"apd": found.apd, "rbf": float(template.difference(arrays.X, arrays.U))}
+        out[f"{p.trial.subject}/{p.trial.trial}"] = row
+    return out
+
+
 def paper_scale(quick: bool, seed: int) -> dict:
     """Time learn + assess (two processes each) on the paper-scale CSV, three ways.
 
@@ -372,6 +419,7 @@ def run(args: argparse.Namespace) -> dict:
         "c3d_events": c3d_check(root),
         "heel_strike_detector": detector_check(prepared),
         "speed_check": _with_warnings(speed_check, prepared, args.seed, args.quick),
+        "sound_side": sound_side_check(prepared, args.seed),
     }
     timing = paper_scale(args.quick, args.seed)
     result["paper_scale"] = timing
@@ -443,6 +491,11 @@ def format_table(r: dict) -> str:
             lines.append(f"  not assessed: {message}")
     elif "skipped" in sc:
         lines.append(f"speed check skipped: {sc['skipped']}")
+    for walk, row in r["sound_side"].items():
+        lines.append(
+            f"sound side {walk}: APD (RBF) of "
+            + ", ".join(f"{name} {v['apd']:.3g} ({v['rbf']:.3g})" for name, v in row.items())
+        )
     p = r["paper_scale"]
     for variant, _ in PAPER_VARIANTS:
         v = p[variant]

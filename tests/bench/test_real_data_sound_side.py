@@ -1,0 +1,16 @@
+"""``exoctrl bench real-data``'s sound-side check on the real NONAN walks: a known one-sided perturbation of the left
+leg must raise its score against the same person's right leg."""
+
+from __future__ import annotations
+
+
+def test_a_one_sided_perturbation_raises_the_left_leg_score(shared_data):
+    from exoctrl.bench.real_data import inventory, sound_side_check
+
+    _, prepared = inventory(shared_data / "nonan-gaitprint", None)
+    found = sound_side_check(prepared, seed=0)
+    assert len(found) == 3  # the three long two-legged walks
+    for walk, row in found.items():
+        assert {"right_held_out", "left", "left_stiff-knee", "left_crouch", "left_reduced-hip"} <= set(row)
+        for kind in ("stiff-knee", "crouch"):  # knee excursion x 0.55; hip +10 deg and knee +25 deg at extension
+            assert row[f"left_{kind}"]["apd"] > row["left"]["apd"], (walk, kind, row)
