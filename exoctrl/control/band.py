@@ -59,10 +59,11 @@ def walk_errors(
     Returns
     -------
     dict
-        ``valid`` (n,) bool: a phase estimate with a stride frequency (the tick corrects); ``error`` (n, 2): each
-        leg's error norm |N_k (pi_ref(x) - u)| as the tick computes it (rad/s); ``fraction`` (n, 2): each leg's
-        cycle fraction; ``scale`` (n,): what the tick multiplies the reference's band by (the stride frequency for
-        a reference on phase-normalised actions, else 1). Rows that are not ``valid`` hold zeros.
+        ``valid`` (n,) bool: a phase estimate the tick corrects with (valid, confident, with a stride frequency);
+        ``error`` (n, 2): each leg's error norm |N_k (pi_ref(x) - u)| as the tick computes it (rad/s);
+        ``fraction`` (n, 2): each leg's cycle fraction; ``scale`` (n,): what the tick multiplies the reference's
+        band by (the stride frequency for a reference on phase-normalised actions, else 1). Rows that are not
+        ``valid`` hold zeros.
     """
     time = np.asarray(time, dtype=float)
     n = time.shape[0]
@@ -76,7 +77,8 @@ def walk_errors(
     if not (np.isfinite(time).all() and np.isfinite(q).all() and np.isfinite(qd).all()):
         raise InputError("walk: time, q and qd must be finite")
     # no deadband, gain 1, no adaptation or fade: only the error norm is read
-    correction = NullspaceCorrection(policy, constraints, AssistConfig(deadband=(0.0,), boundary_fade=0.0))
+    config = AssistConfig(deadband=(0.0,), boundary_fade=0.0)
+    correction = NullspaceCorrection(policy, constraints, config)
     boundaries = correction.phase_boundaries
     estimator = estimator or EventPhaseEstimator(boundaries)
     sensors = Sensors()
@@ -87,7 +89,7 @@ def walk_errors(
         sensors.t = t = float(time[i])
         sensors.q[:], sensors.qd[:], sensors.contact[:] = q[i], qd[i], contact[i]
         est = estimator.update(t, sensors)
-        if not est.valid:
+        if not (est.valid and est.confidence >= config.min_confidence):  # the tick's test (Controller.step)
             continue
         k_right = phase_index((est.fraction + 0.5) % 1.0, boundaries)
         if not correction.target(sensors, est, est.k, k_right, target, rows, err):
