@@ -67,6 +67,12 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
         "one stride (short IK windows)",
     )
     parser.add_argument("--samples-per-cycle", type=int, metavar="N", help="resample each cycle to N samples")
+    parser.add_argument(
+        "--side",
+        default="both",
+        help="legs to use: both (default), left or right; e.g. learn one person's sound leg with --side right, then "
+        "assess the other with --side left",
+    )
     parser.add_argument("--strict", action="store_true", help="stop at the first bad file")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -131,10 +137,13 @@ def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFA
     Raises
     ------
     InputError
-        For ``--samples-per-cycle`` below 4 or a negative ``--cutoff``.
+        For ``--samples-per-cycle`` below 4, a negative ``--cutoff`` or an unknown ``--side``.
     """
     from exoctrl.gait.preprocess import PreprocessConfig
 
+    sides = {"both": ("left", "right"), "left": ("left",), "right": ("right",)}
+    if args.side not in sides:
+        raise InputError(f"--side {args.side!r}: use both, left or right")
     if args.samples_per_cycle is not None and args.samples_per_cycle < 4:
         raise InputError(f"--samples-per-cycle {args.samples_per_cycle}: need at least 4")
     if args.cutoff < 0:
@@ -145,6 +154,7 @@ def preprocess_config(args: argparse.Namespace, phases: tuple[float, ...] = DEFA
         partial_cycles=args.partial_cycles,
         samples_per_cycle=args.samples_per_cycle,
         stride_time=args.stride_time,
+        sides=sides[args.side],
     )
 
 

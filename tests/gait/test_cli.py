@@ -256,3 +256,25 @@ def test_every_schreiber_window_gets_a_row(shared_data, tmp_path, capsys):
     rows = json.loads(capsys.readouterr().out)["subjects"]
     assert len(rows) == 36 and all(r["score"] is not None and r["gps"] is not None for r in rows)
     assert all(r["evidence"]["cycle_coverage"] < 0.95 for r in rows)  # the warning's case: partial windows
+
+
+def test_side_learns_one_leg_and_assesses_the_other(shared_data, tmp_path, capsys):
+    """The sound-side assessment with the standard commands: learn a person's right leg, assess the left (NONAN).
+
+    Only the chosen leg's samples reach each step: the reference holds the right leg's samples alone, and the
+    assessment of the left has no right-side APD or GVS. (That a one-sided perturbation raises this score is
+    ``tests/bench/test_real_data_sound_side.py``.)"""
+    walk = shared_data / "nonan-gaitprint" / "gaitprint_young_200Hz_with_pelvis.csv"
+    both, right = tmp_path / "both.exo", tmp_path / "right.exo"
+    assert main(["learn", str(walk), "-o", str(both), "--json"]) == 0
+    n_both = json.loads(capsys.readouterr().out)["samples"]
+    assert main(["learn", str(walk), "--side", "right", "-o", str(right), "--json"]) == 0
+    n_right = json.loads(capsys.readouterr().out)["samples"]
+    assert 0.4 * n_both < n_right < 0.6 * n_both  # one of two legs
+    assert main(["assess", str(walk), "--reference", str(right), "--side", "left", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["subjects"]
+    assert row["apd_per_side"]["r"] is None and row["apd_per_side"]["l"] == row["apd"]
+    assert row["gvs"]["hip_r"] is None and row["gvs"]["hip_l"] is not None
+    assert main(["assess", str(walk), "--reference", str(right), "--side", "middle"]) == 2
+    err = capsys.readouterr().err
+    assert "--side 'middle'" in err and err.count("\n") == 1
