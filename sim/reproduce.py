@@ -467,7 +467,7 @@ def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
             units.setdefault(key, []).append(prepare_trial(_both_legs(info["source"], info), prep))
     walks = {key: build_arrays(trials) for key, trials in sorted(units.items())}
     learnt = {}
-    for (subject, _, _), walk in walks.items():
+    for key, walk in walks.items():
         right = walk.select(walk.side == 1)
         own = learn_from_arrays(
             right,
@@ -476,17 +476,17 @@ def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
             phases=DEFAULT_PHASES,
             n_basis=config.n_basis,
             random_state=config.seed,
-            metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [subject]},
+            metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [key[0]]},
         )
-        learnt[id(walk)] = own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
+        learnt[key] = own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
     out: dict[str, list[Any]] = {"same_cadence": [], "one_calibration": []}
     for (subject, condition, cadence), walk in walks.items():
         left = walk.select(walk.side == 0)
-        calibration = walks.get((subject, condition, SOUND_SIDE_CADENCE))
-        for name, source in (("same_cadence", walk), ("one_calibration", calibration)):
-            if source is None:
+        calibration = (subject, condition, SOUND_SIDE_CADENCE)
+        for name, source in (("same_cadence", (subject, condition, cadence)), ("one_calibration", calibration)):
+            if source not in learnt:
                 continue
-            own, templates = learnt[id(source)]
+            own, templates = learnt[source]
             (found,) = assess(left, own, constraints="kinematic", n_basis=config.n_basis, random_state=config.seed)
             _with_baselines([found], left, templates)
             out[name].append(replace(found, condition=condition, state=condition, cadence=cadence))

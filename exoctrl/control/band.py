@@ -28,8 +28,7 @@ from exoctrl.control.corrections import NullspaceCorrection, Policy
 from exoctrl.control.phase import EventPhaseEstimator, PhaseEstimator, phase_index
 from exoctrl.control.types import Sensors
 from exoctrl.errors import InputError
-
-LEGS = ("left", "right")
+from exoctrl.joints import LEGS
 
 
 def walk_errors(
@@ -122,7 +121,7 @@ def calibrated_band(
 
     if leg not in LEGS:
         raise InputError(f"leg {leg!r}: use left or right")
-    j = LEGS.index(leg)
+    j = list(LEGS).index(leg)
     walk = walk_errors(policy, constraints, time, q, qd, contact)
     keep = walk["valid"] & (np.asarray(time, dtype=float) >= after)
     fraction = walk["fraction"][keep, j]
