@@ -12,7 +12,8 @@ Measures (never asserts), always on subjects the reference did not see:
   3 held-out subjects normal vs stiff knee.
 Pathologies (``exoctrl.gait.synthetic.with_pathology``): stiff knee, crouch, reduced hip excursion on both
 legs, and a one-sided stiff knee (left). Every row goes through ``learn_from_arrays`` and ``assess`` with the
-CLI's defaults (or ``--constraints`` / ``--rule``), as ``exoctrl learn`` / ``assess`` would.
+CLI's defaults (or ``--constraints`` / ``--rule`` / ``--actions`` / ``--offsets``), as ``exoctrl learn`` / ``assess``
+would.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--constraints", default="kinematic", choices=("learned", "kinematic", "auto"))
     parser.add_argument("--rule", default="combined", help="score rule (exoctrl.gait.training.RULES)")
     parser.add_argument("--actions", default="phase", choices=("phase", "velocity"))
+    parser.add_argument(
+        "--offsets", default="keep", choices=("keep", "align"), help="static angle offsets (assess's --offsets)"
+    )
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -90,7 +94,11 @@ def fold(train: list, test: list, partial: bool, args: argparse.Namespace) -> di
 
         def rows(trials: list) -> list[dict]:
             res = assess(
-                build_arrays(_prepare(trials, partial)), reference, constraints=args.constraints, random_state=args.seed
+                build_arrays(_prepare(trials, partial)),
+                reference,
+                constraints=args.constraints,
+                random_state=args.seed,
+                offsets=args.offsets,
             )
             return [
                 {
@@ -279,6 +287,7 @@ def run(args: argparse.Namespace) -> dict:
         "constraints": args.constraints,
         "rule": args.rule,
         "actions": args.actions,
+        "offsets": args.offsets,
         "quick": bool(args.quick),
     }
     if root.is_dir():

@@ -15,7 +15,10 @@ Measures (never asserts):
   (``sim.reproduce``'s, on real walking): a reference learnt from the right leg's first half of the cycles, then APD
   and the same person's RBF template difference of the left leg's second half (``left``), of the right leg's
   second half (``right_held_out``: the reference's own leg, other cycles) and of the left leg's second half with
-  each synthetic one-sided perturbation of ``exoctrl.gait.synthetic.PATHOLOGIES`` (``left_<kind>``);
+  each synthetic one-sided perturbation of ``exoctrl.gait.synthetic.PATHOLOGIES`` (``left_<kind>``); each with
+  ``apd`` / ``rbf`` of the angles as recorded and ``apd_offsets_aligned`` / ``rbf_offsets_aligned`` with each leg's
+  static offset aligned to the reference's training mean (``assess(offsets="align")``: NONAN's IMU offsets are not
+  zeroed);
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
 """
@@ -347,8 +350,11 @@ def sound_side_check(prepared: list, seed: int) -> dict:
         scored = {"right_held_out": right_later, **{f"left{k}": halves(w, 0)[1] for k, w in walks.items()}}
         row = {}
         for name, arrays in scored.items():
-            (found,) = assess(arrays, own, constraints="kinematic", random_state=seed)
-            row[name] = {"apd": found.apd, "rbf": float(template.difference(arrays.X, arrays.U))}
+            row[name] = {}
+            for offsets, suffix in (("keep", ""), ("align", "_offsets_aligned")):
+                (found,) = assess(arrays, own, constraints="kinematic", random_state=seed, offsets=offsets)
+                x = arrays.offsets_aligned(own.training_summary["state_mean"]).X if offsets == "align" else arrays.X
+                row[name].update({f"apd{suffix}": found.apd, f"rbf{suffix}": float(template.difference(x, arrays.U))})
         out[f"{p.trial.subject}/{p.trial.trial}"] = row
     return out
 
@@ -495,6 +501,12 @@ def format_table(r: dict) -> str:
         lines.append(
             f"sound side {walk}: APD (RBF) of "
             + ", ".join(f"{name} {v['apd']:.3g} ({v['rbf']:.3g})" for name, v in row.items())
+        )
+        lines.append(
+            "  offsets aligned: "
+            + ", ".join(
+                f"{name} {v['apd_offsets_aligned']:.3g} ({v['rbf_offsets_aligned']:.3g})" for name, v in row.items()
+            )
         )
     p = r["paper_scale"]
     for variant, _ in PAPER_VARIANTS:

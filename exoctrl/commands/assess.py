@@ -42,6 +42,14 @@ def add_reference_arguments(parser: argparse.ArgumentParser, group_default: str 
     parser.add_argument("--n-basis", default="auto", help="RBFs of the new subject's Step-1 models: auto or a number")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the Step-1 fits")
     parser.add_argument(
+        "--offsets",
+        choices=("keep", "align"),
+        default="keep",
+        help="keep: score the angles as recorded; align: shift each recorded leg's angles to the reference's "
+        "training mean first, for sensors whose static offsets were not zeroed (IMU angles without a standing "
+        "calibration); a constant posture offset is then not scored",
+    )
+    parser.add_argument(
         "--group-by",
         default=group_default,
         help=f"condition (subject x condition label), trial (subject x trial) or subject; default {group_default}",
@@ -76,6 +84,11 @@ def evaluate(args: argparse.Namespace):
         )
     if not threshold > 0:
         raise InputError(f"--threshold {threshold}: must be positive")
+    if args.offsets == "align" and "state_mean" not in reference.training_summary:
+        raise InputError(
+            f"{args.reference}: --offsets align needs the reference's training state mean, which a reference learnt "
+            f"before exoctrl stored it lacks: learn it again"
+        )
     normative = read_normative(args.normative) if args.normative else None
     constraints = args.constraints or ("learned" if reference.constraints == "learned" else reference.constraints)
     loaded = load_from_args(args, tuple(float(b) for b in reference.phase_boundaries))
@@ -99,6 +112,7 @@ def evaluate(args: argparse.Namespace):
             constraints=constraints,
             normative=normative,
             on_error=None if args.strict else report,
+            offsets=args.offsets,
         )
     return reference, loaded, arrays, results, float(threshold)
 

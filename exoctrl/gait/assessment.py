@@ -275,6 +275,7 @@ def assess(
     constraints: str = "kinematic",
     normative: NormativeSet | None = None,
     on_error: Callable[[str], None] | None = None,
+    offsets: str = "keep",
 ) -> list[GroupResult]:
     """Algorithm 2 and the clinical indices for each group of ``arrays``.
 
@@ -300,6 +301,11 @@ def assess(
     on_error : callable, optional
         ``on_error(message)`` for a group that cannot be assessed, which is then left out; without it such a
         group raises.
+    offsets : {"keep", "align"}, default "keep"
+        ``align``: before Algorithm 2 and the baselines, each recorded leg's angles are shifted so that their mean
+        is the reference's training mean (:meth:`GaitArrays.offsets_aligned`), for sensors whose static offsets
+        were not zeroed (IMU angles without a standing calibration). A constant offset of the posture is then no
+        longer scored. GVS and GPS keep the recorded angles (``gps_shape`` is their offset-free form).
 
     Returns
     -------
@@ -308,7 +314,9 @@ def assess(
     Raises
     ------
     InputError
-        For a group that cannot be assessed (naming it and its files), unless ``on_error`` is given.
+        For a group that cannot be assessed (naming it and its files), unless ``on_error`` is given; for an
+        unknown ``offsets``, or ``align`` with a reference that has no training mean (learnt before it was
+        stored).
 
     Warns
     -----
@@ -320,6 +328,17 @@ def assess(
     from exoctrl.learning import approximate_policy_difference
 
     n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
+    recorded = arrays  # the clinical indices are of the recorded angles
+    if offsets == "align":
+        target = (getattr(reference, "training_summary", None) or {}).get("state_mean")
+        if target is None:
+            raise InputError(
+                "offsets 'align': the reference has no training state mean (learnt before exoctrl stored it); "
+                "learn it again, or keep the offsets"
+            )
+        arrays = arrays.offsets_aligned(target)
+    elif offsets != "keep":
+        raise InputError(f"offsets {offsets!r}: use keep or align")
     rule = ScoreRule.of(reference)
     if normative is None:
         normative = rule.normative
@@ -366,7 +385,7 @@ def assess(
             for i, name in ((0, "l"), (1, "r"))
         }
         cadence = _mean_meta(arrays, mask, "cadence")
-        curves = side_curves(arrays, mask)
+        curves = side_curves(recorded, mask)
         norm = None if normative is None else normative.matched(cadence)
         ind = clinical_indices(curves, norm) if norm is not None else ClinicalIndices({}, None, None, 0.0)
         gvs, gps, coverage = ind.gvs, ind.gps, ind.coverage

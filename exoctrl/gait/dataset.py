@@ -6,10 +6,12 @@ labels.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from exoctrl.errors import InputError
 from exoctrl.gait.model import GaitTrial
@@ -108,6 +110,33 @@ class GaitArrays:
             self.subject_names,
             self.trials,
         )
+
+    def offsets_aligned(self, target: ArrayLike) -> GaitArrays:
+        """Shift each recorded leg's angles so that their mean is ``target``: static sensor offsets removed.
+
+        Each (trial, side) is one recording of one leg, so one sensor placement: its hip and knee angles are moved
+        by ``target`` minus their own mean over the leg's samples. The velocities are unchanged. This takes out
+        static offsets that a standing calibration would have zeroed (IMU angles, ``nonan-gaitprint``), and with them
+        any true constant offset of the posture (a fixed flexion): only the shape of the motion is left to compare.
+
+        Parameters
+        ----------
+        target : array_like, shape (2,)
+            (hip, knee) mean angle, rad, e.g. a reference's training mean.
+
+        Returns
+        -------
+        GaitArrays
+            A copy with the shifted angles; labels and tables kept.
+        """
+        target = np.asarray(target, dtype=float)
+        if target.shape != (self.X.shape[1],) or not np.all(np.isfinite(target)):
+            raise InputError(f"offset target must be {self.X.shape[1]} finite angles, got {target.tolist()}")
+        X = self.X.copy()
+        for t, side in {(int(a), int(b)) for a, b in zip(self.trial, self.side)}:
+            leg = (self.trial == t) & (self.side == side)
+            X[leg] += target - X[leg].mean(axis=0)
+        return dataclasses.replace(self, X=X)
 
     def samples_per_phase(self, n_phases: int) -> list[int]:
         """Count the samples in each phase.

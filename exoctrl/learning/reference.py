@@ -81,7 +81,8 @@ class ReferencePolicy:
     constraint_dim : p, the rank of the phase constraints A_k (the paper: 1).
     metadata : dict given by the caller (units, source, ...); ``units`` defaults to rad and rad/s.
     training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
-        task variation, ambiguity, identifiable, RMS nullspace error; Step 2 details; wall time (s).
+        task variation, ambiguity, identifiable, RMS nullspace error; Step 2 details; wall time (s);
+        ``state_mean``, the mean training state (absent from files learnt before it was stored).
     baselines : {"linear": DirectPolicy, "rbf": DirectPolicy} fitted on the same (X, U) (Eq. 3).
     support : :class:`StateSupport`, the training states per phase (None in files of format version 1).
     missing : what an older file lacks (empty for a current one), e.g. ``["support", "constraints"]``.
@@ -497,6 +498,8 @@ def learn_reference(
     summary = {
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),
+        # the mean training state (rad): what an assessment with offsets aligned shifts each recorded leg to
+        "state_mean": X[mask].mean(axis=0).tolist(),
         "constraints": constraints,
         "variance_of": "pi_ref" if constraints == "learned" else "N pi_ref",
         "groups": group_rows,

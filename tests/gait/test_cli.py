@@ -278,3 +278,53 @@ def test_side_learns_one_leg_and_assesses_the_other(shared_data, tmp_path, capsy
     assert main(["assess", str(walk), "--reference", str(right), "--side", "middle"]) == 2
     err = capsys.readouterr().err
     assert "--side 'middle'" in err and err.count("\n") == 1
+
+
+def _shifted_csv(src: Path, dst: Path, subject: str, hip: float, knee: float, condition: str = "normal") -> Path:
+    """``subject``'s ``condition`` rows of ``src``, with constant offsets (deg) added: a sensor that was not zeroed."""
+    lines = src.read_text().splitlines()
+    head = lines[0].split(",")
+    h, k, c = head.index("hip_flexion"), head.index("knee_flexion"), head.index("condition")
+    out = [lines[0]]
+    for line in lines[1:]:
+        f = line.split(",")
+        if f[0] == subject and f[c] == condition:
+            f[h], f[k] = f"{float(f[h]) + hip:.3f}", f"{float(f[k]) + knee:.3f}"
+            out.append(",".join(f))
+    dst.write_text("\n".join(out) + "\n")
+    return dst
+
+
+def test_offsets_align_removes_a_static_sensor_offset(cohort, tmp_path, capsys):
+    """Ground truth: the same walk with a known constant offset on both joints (hip +8, knee -6 deg).
+
+    Kept, the offset raises APD; aligned, the walk scores what it scores without the offset, and a real change of
+    the motion's shape (the synthetic abnormal walk) still scores above it."""
+
+    def apd(csv: Path, offsets: str) -> float:
+        assert main(["assess", str(csv), "--reference", str(cohort["ref"]), "--offsets", offsets, "--json", *FAST]) == 0
+        (row,) = json.loads(capsys.readouterr().out)["subjects"]
+        return row["apd"]
+
+    plain = _shifted_csv(cohort["test"], tmp_path / "plain.csv", "S6", 0.0, 0.0)
+    offset = _shifted_csv(cohort["test"], tmp_path / "offset.csv", "S6", 8.0, -6.0)
+    abnormal = _shifted_csv(cohort["test"], tmp_path / "abnormal.csv", "S6", 8.0, -6.0, condition="abnormal")
+    assert apd(offset, "keep") > 1.5 * apd(plain, "keep")
+    aligned = apd(offset, "align")
+    assert aligned == pytest.approx(apd(plain, "align"), rel=1e-6)
+    assert apd(abnormal, "align") > 2 * aligned
+
+
+def test_offsets_align_bad_input(cohort, tmp_path, capsys):
+    """An unknown choice, and a reference without the training mean (an older file), are one line with exit 2."""
+    from exoctrl.learning import ReferencePolicy
+
+    with pytest.raises(SystemExit) as stop:
+        main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--offsets", "zero"])
+    assert stop.value.code == 2 and "--offsets" in capsys.readouterr().err
+    old = ReferencePolicy.load(cohort["ref"])
+    del old.training_summary["state_mean"]
+    old.save(tmp_path / "old.exo")
+    assert main(["assess", str(cohort["test"]), "--reference", str(tmp_path / "old.exo"), "--offsets", "align"]) == 2
+    line = one_error_line(capsys)
+    assert "old.exo" in line and "--offsets align" in line
