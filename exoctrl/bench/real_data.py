@@ -353,7 +353,7 @@ def sound_side_check(prepared: list, seed: int) -> dict:
             row[name] = {}
             for offsets, suffix in (("keep", ""), ("align", "_offsets_aligned")):
                 (found,) = assess(arrays, own, constraints="kinematic", random_state=seed, offsets=offsets)
-                x = arrays.offsets_aligned(own.training_summary["state_mean"]).X if offsets == "align" else arrays.X
+                x = arrays.offsets_aligned(own.training_summary["state_curve"]).X if offsets == "align" else arrays.X
                 row[name].update({f"apd{suffix}": found.apd, f"rbf{suffix}": float(template.difference(x, arrays.U))})
         out[f"{p.trial.subject}/{p.trial.trial}"] = row
     return out

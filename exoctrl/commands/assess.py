@@ -45,9 +45,9 @@ def add_reference_arguments(parser: argparse.ArgumentParser, group_default: str 
         "--offsets",
         choices=("keep", "align"),
         default="keep",
-        help="keep: score the angles as recorded; align: shift each recorded leg's angles to the reference's "
-        "training mean first, for sensors whose static offsets were not zeroed (IMU angles without a standing "
-        "calibration); a constant posture offset is then not scored",
+        help="keep: score the angles as recorded; align: first move each recorded leg's angles by their static "
+        "offset from the reference's training mean curve, for sensors whose offsets were not zeroed (IMU angles "
+        "without a standing calibration); a constant posture offset is then not scored",
     )
     parser.add_argument(
         "--group-by",
@@ -84,9 +84,9 @@ def evaluate(args: argparse.Namespace):
         )
     if not threshold > 0:
         raise InputError(f"--threshold {threshold}: must be positive")
-    if args.offsets == "align" and "state_mean" not in reference.training_summary:
+    if args.offsets == "align" and "state_curve" not in reference.training_summary:
         raise InputError(
-            f"{args.reference}: --offsets align needs the reference's training state mean, which a reference learnt "
+            f"{args.reference}: --offsets align needs the reference's training mean curve, which a reference learnt "
             f"before exoctrl stored it lacks: learn it again"
         )
     normative = read_normative(args.normative) if args.normative else None

@@ -302,8 +302,8 @@ def assess(
         ``on_error(message)`` for a group that cannot be assessed, which is then left out; without it such a
         group raises.
     offsets : {"keep", "align"}, default "keep"
-        ``align``: before Algorithm 2 and the baselines, each recorded leg's angles are shifted so that their mean
-        is the reference's training mean (:meth:`GaitArrays.offsets_aligned`), for sensors whose static offsets
+        ``align``: before Algorithm 2 and the baselines, each recorded leg's angles are moved by their static offset
+        from the reference's training mean curve (:meth:`GaitArrays.offsets_aligned`), for sensors whose offsets
         were not zeroed (IMU angles without a standing calibration). A constant offset of the posture is then no
         longer scored. GVS and GPS keep the recorded angles (``gps_shape`` is their offset-free form).
 
@@ -330,13 +330,13 @@ def assess(
     n_phases = len(reference.phase_boundaries)  # type: ignore[attr-defined]
     recorded = arrays  # the clinical indices are of the recorded angles
     if offsets == "align":
-        target = (getattr(reference, "training_summary", None) or {}).get("state_mean")
+        target = (getattr(reference, "training_summary", None) or {}).get("state_curve")
         if target is None:
             raise InputError(
-                "offsets 'align': the reference has no training state mean (learnt before exoctrl stored it); "
+                "offsets 'align': the reference has no training mean curve (learnt before exoctrl stored it); "
                 "learn it again, or keep the offsets"
             )
-        arrays = arrays.offsets_aligned(target)
+        arrays = arrays.offsets_aligned(np.array(target, dtype=float))  # None (an empty bin) -> NaN
     elif offsets != "keep":
         raise InputError(f"offsets {offsets!r}: use keep or align")
     rule = ScoreRule.of(reference)

@@ -112,30 +112,53 @@ class GaitArrays:
         )
 
     def offsets_aligned(self, target: ArrayLike) -> GaitArrays:
-        """Shift each recorded leg's angles so that their mean is ``target``: static sensor offsets removed.
+        """Shift each recorded leg's angles by its static offset from ``target``: sensor offsets removed.
 
-        Each (trial, side) is one recording of one leg, so one sensor placement: its hip and knee angles are moved
-        by ``target`` minus their own mean over the leg's samples. The velocities are unchanged. This takes out
-        static offsets that a standing calibration would have zeroed (IMU angles, ``nonan-gaitprint``), and with them
-        any true constant offset of the posture (a fixed flexion): only the shape of the motion is left to compare.
+        Each (trial, side) is one recording of one leg, so one sensor placement. Its offset is the mean, over the
+        bins of the gait cycle, of its mean angle in each bin minus ``target``'s (B equal bins of the cycle
+        fraction; the bins both cover): the constant that best moves its mean curve onto the target curve, however
+        unevenly its samples cover the cycle (a step window covers part of one). The angles are moved by minus that
+        offset; the velocities are unchanged. This takes out static offsets that a standing calibration would have
+        zeroed (IMU angles, ``nonan-gaitprint``), and with them any true constant offset of the posture (a fixed
+        flexion): only the shape of the motion is left to compare.
 
         Parameters
         ----------
-        target : array_like, shape (2,)
-            (hip, knee) mean angle, rad, e.g. a reference's training mean.
+        target : array_like, shape (B, 2)
+            (hip, knee) mean angle per bin of the cycle, rad (NaN: a bin without data), e.g. a reference's
+            ``training_summary["state_curve"]``. One row (B = 1) is a single mean angle for the whole cycle.
 
         Returns
         -------
         GaitArrays
             A copy with the shifted angles; labels and tables kept.
+
+        Raises
+        ------
+        InputError
+            For a target of another shape or without any finite bin, or a leg that covers none of its bins.
         """
-        target = np.asarray(target, dtype=float)
-        if target.shape != (self.X.shape[1],) or not np.all(np.isfinite(target)):
-            raise InputError(f"offset target must be {self.X.shape[1]} finite angles, got {target.tolist()}")
+        curve = np.asarray(target, dtype=float)
+        if curve.ndim != 2 or curve.shape[1] != self.X.shape[1] or not np.isfinite(curve).all(axis=1).any():
+            raise InputError(
+                f"offset target must be a (bins, {self.X.shape[1]}) curve of angles with a finite bin, got shape "
+                f"{curve.shape}" + ("" if curve.ndim != 2 or curve.shape[1] != self.X.shape[1] else " without one")
+            )
+        n_bins = len(curve)
+        bins = np.minimum((self.fraction * n_bins).astype(np.int64), n_bins - 1)
         X = self.X.copy()
-        for t, side in {(int(a), int(b)) for a, b in zip(self.trial, self.side)}:
+        for t, side in sorted({(int(a), int(b)) for a, b in zip(self.trial, self.side)}):
             leg = (self.trial == t) & (self.side == side)
-            X[leg] += target - X[leg].mean(axis=0)
+            sums = np.zeros_like(curve)
+            np.add.at(sums, bins[leg], self.X[leg])
+            counts = np.bincount(bins[leg], minlength=n_bins)
+            both = (counts > 0) & np.isfinite(curve).all(axis=1)
+            if not both.any():
+                raise InputError(
+                    f"trial {self.trials[t].get('source', t)!r} side {side}: covers no bin of the offset target"
+                )
+            offset = (sums[both] / counts[both, None] - curve[both]).mean(axis=0)
+            X[leg] -= offset
         return dataclasses.replace(self, X=X)
 
     def samples_per_phase(self, n_phases: int) -> list[int]:

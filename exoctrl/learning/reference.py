@@ -82,7 +82,8 @@ class ReferencePolicy:
     metadata : dict given by the caller (units, source, ...); ``units`` defaults to rad and rad/s.
     training_summary : subjects, per group (subject, phase): samples, chosen n_basis, Eq. 5 objective,
         task variation, ambiguity, identifiable, RMS nullspace error; Step 2 details; wall time (s);
-        ``state_mean``, the mean training state (absent from files learnt before it was stored).
+        ``state_curve``, the mean training state per bin of the cycle (one row without fractions; absent from files
+        learnt before it was stored).
     baselines : {"linear": DirectPolicy, "rbf": DirectPolicy} fitted on the same (X, U) (Eq. 3).
     support : :class:`StateSupport`, the training states per phase (None in files of format version 1).
     missing : what an older file lacks (empty for a current one), e.g. ``["support", "constraints"]``.
@@ -498,8 +499,9 @@ def learn_reference(
     summary = {
         "subjects": sorted(set(subjects)),
         "n_samples": int(len(U)),
-        # the mean training state (rad): what an assessment with offsets aligned shifts each recorded leg to
-        "state_mean": X[mask].mean(axis=0).tolist(),
+        # the mean training state (rad), per bin of the cycle when the fractions are known: what an assessment with
+        # offsets aligned moves each recorded leg onto (GaitArrays.offsets_aligned)
+        "state_curve": binned_means(X[mask], None if fractions is None else frac[mask]),
         "constraints": constraints,
         "variance_of": "pi_ref" if constraints == "learned" else "N pi_ref",
         "groups": group_rows,
@@ -526,6 +528,20 @@ def learn_reference(
         support=support,
         nullspace_band=band,
     )
+
+
+def binned_means(values: np.ndarray, fraction: np.ndarray | None) -> list[list[float | None]]:
+    """Mean of ``values`` (n, d) in each of ``BAND_BINS`` equal bins of the cycle (None in an empty bin's row).
+
+    Without fractions, one row: the mean over all samples.
+    """
+    if fraction is None:
+        return [values.mean(axis=0).tolist()]
+    bins = np.minimum((fraction * BAND_BINS).astype(np.int64), BAND_BINS - 1)
+    return [
+        values[bins == b].mean(axis=0).tolist() if np.any(bins == b) else [None] * values.shape[1]
+        for b in range(BAND_BINS)
+    ]
 
 
 def band_quantiles(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:

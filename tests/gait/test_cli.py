@@ -323,7 +323,7 @@ def test_offsets_align_bad_input(cohort, tmp_path, capsys):
         main(["assess", str(cohort["test"]), "--reference", str(cohort["ref"]), "--offsets", "zero"])
     assert stop.value.code == 2 and "--offsets" in capsys.readouterr().err
     old = ReferencePolicy.load(cohort["ref"])
-    del old.training_summary["state_mean"]
+    del old.training_summary["state_curve"]
     old.save(tmp_path / "old.exo")
     assert main(["assess", str(cohort["test"]), "--reference", str(tmp_path / "old.exo"), "--offsets", "align"]) == 2
     line = one_error_line(capsys)
