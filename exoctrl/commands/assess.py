@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     if not results:
         return 2
     if args.json:
-        print(json.dumps({"subjects": [r.to_json() for r in results]}))
+        print(json.dumps({"offsets": args.offsets, "subjects": [r.to_json() for r in results]}))
     else:
         print(format_table(results, threshold))
     return 2 if loaded.failures else 0

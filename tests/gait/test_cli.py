@@ -303,7 +303,9 @@ def test_offsets_align_removes_a_static_sensor_offset(cohort, tmp_path, capsys):
 
     def apd(csv: Path, offsets: str) -> float:
         assert main(["assess", str(csv), "--reference", str(cohort["ref"]), "--offsets", offsets, "--json", *FAST]) == 0
-        (row,) = json.loads(capsys.readouterr().out)["subjects"]
+        out = json.loads(capsys.readouterr().out)
+        assert out["offsets"] == offsets  # said in the output
+        (row,) = out["subjects"]
         return row["apd"]
 
     plain = _shifted_csv(cohort["test"], tmp_path / "plain.csv", "S6", 0.0, 0.0)
