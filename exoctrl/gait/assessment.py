@@ -315,7 +315,7 @@ def assess(
     ------
     InputError
         For a group that cannot be assessed (naming it and its files), unless ``on_error`` is given; for an
-        unknown ``offsets``, or ``align`` with a reference that has no training mean (learnt before it was
+        unknown ``offsets``, or ``align`` with a reference that has no training mean curve (learnt before it was
         stored).
 
     Warns
