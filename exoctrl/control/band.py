@@ -117,7 +117,7 @@ def calibrated_band(
     where the band came from. ``InputError`` when the leg is not ``left`` / ``right`` or the walk leaves a bin of
     the cycle without a corrected sample.
     """
-    from exoctrl.learning.reference import BAND_BINS, band_quantiles
+    from exoctrl.learning.reference import BAND_BINS, band_quantiles, cycle_bins
 
     if leg not in LEGS:
         raise InputError(f"leg {leg!r}: use left or right")
@@ -125,7 +125,7 @@ def calibrated_band(
     walk = walk_errors(policy, constraints, time, q, qd, contact)
     keep = walk["valid"] & (np.asarray(time, dtype=float) >= after)
     fraction = walk["fraction"][keep, j]
-    bins = np.minimum((fraction * BAND_BINS).astype(np.int64), BAND_BINS - 1)
+    bins = cycle_bins(fraction)
     if np.unique(bins).size < BAND_BINS:
         raise InputError(
             f"calibration walk: the {leg} leg has corrected samples in {np.unique(bins).size} of the {BAND_BINS} bins "

@@ -17,6 +17,7 @@ from exoctrl.errors import InputError
 from exoctrl.gait.model import GaitTrial
 from exoctrl.gait.preprocess import PreparedTrial
 from exoctrl.kinematics import FOOT_AXES, LegChain
+from exoctrl.learning.reference import cycle_bins
 
 DEFAULT_HEIGHT = 1.75  # m; only the thigh/shank ratio of Winter's fractions matters for the task rows
 
@@ -145,7 +146,7 @@ class GaitArrays:
                 f"{curve.shape}" + ("" if curve.ndim != 2 or curve.shape[1] != self.X.shape[1] else " without one")
             )
         n_bins = len(curve)
-        bins = np.minimum((self.fraction * n_bins).astype(np.int64), n_bins - 1)
+        bins = cycle_bins(self.fraction, n_bins)
         X = self.X.copy()
         for t, side in sorted({(int(a), int(b)) for a, b in zip(self.trial, self.side)}):
             leg = (self.trial == t) & (self.side == side)

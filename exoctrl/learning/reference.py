@@ -530,6 +530,11 @@ def learn_reference(
     )
 
 
+def cycle_bins(fraction: np.ndarray, n_bins: int = BAND_BINS) -> np.ndarray:
+    """Index of each gait-cycle fraction's bin among ``n_bins`` equal bins of [0, 1) (1.0 in the last)."""
+    return np.minimum((np.asarray(fraction) * n_bins).astype(np.int64), n_bins - 1)
+
+
 def binned_means(values: np.ndarray, fraction: np.ndarray | None) -> list[list[float | None]]:
     """Mean of ``values`` (n, d) in each of ``BAND_BINS`` equal bins of the cycle (None in an empty bin's row).
 
@@ -537,7 +542,7 @@ def binned_means(values: np.ndarray, fraction: np.ndarray | None) -> list[list[f
     """
     if fraction is None:
         return [values.mean(axis=0).tolist()]
-    bins = np.minimum((fraction * BAND_BINS).astype(np.int64), BAND_BINS - 1)
+    bins = cycle_bins(fraction)
     return [
         values[bins == b].mean(axis=0).tolist() if np.any(bins == b) else [None] * values.shape[1]
         for b in range(BAND_BINS)
@@ -549,7 +554,7 @@ def band_quantiles(error: np.ndarray, fraction: np.ndarray) -> np.ndarray:
 
     An empty bin takes its nearest non-empty neighbour's value (bins wrap around: 0 % follows 100 %).
     """
-    bins = np.minimum((fraction * BAND_BINS).astype(np.int64), BAND_BINS - 1)
+    bins = cycle_bins(fraction)
     filled = np.flatnonzero(np.bincount(bins, minlength=BAND_BINS))
     values = {b: float(np.quantile(error[bins == b], BAND_QUANTILE)) for b in filled}
     gap = np.abs(np.arange(BAND_BINS)[:, None] - filled[None, :])
