@@ -95,6 +95,15 @@ def evaluate(args: argparse.Namespace):
     if not loaded.prepared:
         return reference, loaded, None, [], float(threshold)
     arrays = build_arrays(loaded.prepared)
+    if len(reference.training_summary.get("subjects", ())) == 1 and args.threshold is None:
+        # one person's reference (a sound leg): its threshold is that leg's own variability, in sample
+        print(
+            f"exoctrl {args.command}: warning: {args.reference}: learnt from one person: its threshold is that leg's "
+            f"own in-sample variability, which a healthy other leg's natural asymmetry can exceed (README Findings, "
+            f"\"One person's reference\"); compare the APD with the sound leg's own on another walk, not the verdict "
+            f"alone",
+            file=sys.stderr,
+        )
 
     def report(message: str) -> None:
         loaded.failures.append(message)

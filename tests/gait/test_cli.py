@@ -272,7 +272,9 @@ def test_side_learns_one_leg_and_assesses_the_other(shared_data, tmp_path, capsy
     n_right = json.loads(capsys.readouterr().out)["samples"]
     assert 0.4 * n_both < n_right < 0.6 * n_both  # one of two legs
     assert main(["assess", str(walk), "--reference", str(right), "--side", "left", "--json"]) == 0
-    (row,) = json.loads(capsys.readouterr().out)["subjects"]
+    out = capsys.readouterr()
+    assert "learnt from one person" in out.err  # its verdict is not calibrated for a healthy leg's asymmetry
+    (row,) = json.loads(out.out)["subjects"]
     assert row["apd_per_side"]["r"] is None and row["apd_per_side"]["l"] == row["apd"]
     assert row["gvs"]["hip_r"] is None and row["gvs"]["hip_l"] is not None
     assert main(["assess", str(walk), "--reference", str(right), "--side", "middle"]) == 2
@@ -303,7 +305,9 @@ def test_offsets_align_removes_a_static_sensor_offset(cohort, tmp_path, capsys):
 
     def apd(csv: Path, offsets: str) -> float:
         assert main(["assess", str(csv), "--reference", str(cohort["ref"]), "--offsets", offsets, "--json", *FAST]) == 0
-        out = json.loads(capsys.readouterr().out)
+        printed = capsys.readouterr()
+        assert "learnt from one person" not in printed.err  # five training subjects
+        out = json.loads(printed.out)
         assert out["offsets"] == offsets  # said in the output
         (row,) = out["subjects"]
         return row["apd"]
