@@ -147,20 +147,21 @@ class GaitArrays:
             )
         n_bins = len(curve)
         bins = cycle_bins(self.fraction, n_bins)
-        X = self.X.copy()
-        for t, side in sorted({(int(a), int(b)) for a, b in zip(self.trial, self.side)}):
-            leg = (self.trial == t) & (self.side == side)
-            sums = np.zeros_like(curve)
-            np.add.at(sums, bins[leg], self.X[leg])
-            counts = np.bincount(bins[leg], minlength=n_bins)
-            both = (counts > 0) & np.isfinite(curve).all(axis=1)
-            if not both.any():
-                raise InputError(
-                    f"trial {self.trials[t].get('source', t)!r} side {side}: covers no bin of the offset target"
-                )
-            offset = (sums[both] / counts[both, None] - curve[both]).mean(axis=0)
-            X[leg] -= offset
-        return dataclasses.replace(self, X=X)
+        legs, leg = np.unique(np.column_stack([self.trial, self.side]), axis=0, return_inverse=True)
+        leg = leg.ravel()
+        sums = np.zeros((len(legs), n_bins, curve.shape[1]))
+        np.add.at(sums, (leg, bins), self.X)
+        counts = np.zeros((len(legs), n_bins))
+        np.add.at(counts, (leg, bins), 1.0)
+        both = (counts > 0) & np.isfinite(curve).all(axis=1)  # (legs, bins) covered by the leg and the target
+        if not both.any(axis=1).all():
+            t, side = legs[np.flatnonzero(~both.any(axis=1))[0]]
+            raise InputError(
+                f"trial {self.trials[t].get('source', t)!r} side {side}: covers no bin of the offset target"
+            )
+        diff = np.where(both[..., None], sums / np.maximum(counts, 1.0)[..., None] - np.nan_to_num(curve), 0.0)
+        offset = diff.sum(axis=1) / both.sum(axis=1)[:, None]  # per leg: the mean over its covered bins
+        return dataclasses.replace(self, X=self.X - offset[leg])
 
     def samples_per_phase(self, n_phases: int) -> list[int]:
         """Count the samples in each phase.
