@@ -17,8 +17,8 @@ Measures (never asserts):
   second half (``right_held_out``: the reference's own leg, other cycles) and of the left leg's second half with
   each synthetic one-sided perturbation of ``exoctrl.gait.synthetic.PATHOLOGIES`` (``left_<kind>``); each with
   ``apd`` / ``rbf`` of the angles as recorded and ``apd_offsets_aligned`` / ``rbf_offsets_aligned`` with each leg's
-  static offset aligned to the reference's training mean (``assess(offsets="align")``: NONAN's IMU offsets are not
-  zeroed);
+  static offset from the reference's training mean curve removed (``assess(offsets="align")``: NONAN's IMU
+  offsets are not zeroed);
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
 """
