@@ -336,7 +336,7 @@ def assess(
                 "offsets 'align': the reference has no training mean curve (learnt before exoctrl stored it); "
                 "learn it again, or keep the offsets"
             )
-        arrays = arrays.offsets_aligned(np.array(target, dtype=float))  # None (an empty bin) -> NaN
+        arrays = arrays.offsets_aligned(target)  # an empty bin is None in the file: NaN as floats
     elif offsets != "keep":
         raise InputError(f"offsets {offsets!r}: use keep or align")
     rule = ScoreRule.of(reference)
