@@ -178,7 +178,7 @@ def stride_table(result: RunResult, reference: Any, rows: Any, own: np.ndarray |
         # a reference on phase-normalised actions: u x the stride's own duration (rad per cycle)
         stride_time = np.diff(trace.time[hs_idx])
         actions = leg.u * stride_time[leg.cycle][:, None]
-    err = actions - reference.predict(leg.x)
+    err = actions - reference.predict(leg.x, leg.phase)
     ns = np.einsum("nij,nj->ni", N, err)
     sq = (ns**2).sum(axis=1)
     ev = [foot_events(trace, 0), foot_events(trace, 1)]

@@ -29,6 +29,9 @@ from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
 
 DEFAULT_REFERENCE = Path(str(files("exoctrl") / "data" / "reference.exo"))
+# the same cohort with Step 2 per phase (learn --policy per-phase; exoctrl/data/README.md)
+PER_PHASE_REFERENCE = Path(str(files("exoctrl") / "data" / "reference-per-phase.exo"))
+SHIPPED_REFERENCES = {"default": DEFAULT_REFERENCE, "per-phase": PER_PHASE_REFERENCE}
 SOUND_SIDE = "sound-side"  # [reference] path: learnt from the patient's own sound leg (sound_side_reference)
 SETTLE = 3.0  # s at the start of each walk left out of the summaries (start-up transient)
 MIN_CALIBRATION = 2.0  # s of walking after SETTLE that calibrating N_k needs
@@ -45,19 +48,21 @@ def reference_digest(spec: str | Path) -> str:
         return hashlib.sha256(
             b"sound-side, band from the calibration walk\0" + DEFAULT_REFERENCE.read_bytes()
         ).hexdigest()
-    return hashlib.sha256(Path(DEFAULT_REFERENCE if str(spec) == "default" else spec).read_bytes()).hexdigest()
+    return hashlib.sha256(Path(SHIPPED_REFERENCES.get(str(spec), spec)).read_bytes()).hexdigest()
 
 
 def load_reference(spec: str | Path) -> Any:
-    """Load a reference policy file, or ``"default"``: the one shipped with exoctrl.
+    """Load a reference policy file, or a shipped one by name (``SHIPPED_REFERENCES``: default, per-phase).
 
-    The default was learned from the simulated healthy cohort S1-S5; ``exoctrl/data/README.md`` has the
-    commands that regenerate it. ``"sound-side"`` (``SOUND_SIDE``) loads the default too: :func:`run_rehab`
-    replaces it by the reference it learns from the patient's sound leg in the unassisted walk.
+    Both were learned from the simulated healthy cohort S1-S5, the second with Step 2 per phase;
+    ``exoctrl/data/README.md`` has the commands that regenerate them. ``"sound-side"`` (``SOUND_SIDE``) loads the
+    default too: :func:`run_rehab` replaces it by the reference it learns from the patient's sound leg in the
+    unassisted walk.
     """
     from exoctrl.learning import ReferencePolicy
 
-    return ReferencePolicy.load(DEFAULT_REFERENCE if str(spec) in ("default", SOUND_SIDE) else spec)
+    path = DEFAULT_REFERENCE if str(spec) == SOUND_SIDE else SHIPPED_REFERENCES.get(str(spec), spec)
+    return ReferencePolicy.load(path)
 
 
 def refuse_sound_side(scenario: Scenario, command: str) -> None:

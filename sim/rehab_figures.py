@@ -73,7 +73,7 @@ def write_figures(
         tr = run.trace
         ax.plot(np.degrees(tr.q[:, 0]), np.degrees(tr.q[:, 1]), color=COLOURS[label], lw=0.5, alpha=0.6, label=label)
     path = healthy_template(24)
-    field = reference.predict(path)
+    field = reference.predict(path, reference.phase_of(np.arange(len(path)) / len(path)))
     ax.quiver(
         np.degrees(path[:, 0]),
         np.degrees(path[:, 1]),

@@ -75,6 +75,7 @@ class ReproduceConfig:
     closed_loop: dict[str, Any] | None = None  # base scenario table; None: DEFAULT_CLOSED_LOOP
     processes: int = 2
     style: float = DEFAULT_STYLE  # every subject's own walking style (sim.style), cohort and closed loop alike
+    policy: str = "pooled"  # Step 2's form on the defaults route (learn's --policy)
 
 
 DEFAULT_CLOSED_LOOP = {
@@ -111,7 +112,7 @@ def projected_apd(
 ) -> float:
     """Eq. 9 with given projections N_k and the observed actions: mean |N_k (u - pi_ref(x))|^2 / sigma^2."""
     N = np.asarray(projections, dtype=float)[phase]
-    err = np.einsum("nij,nj->ni", N, U - reference.predict(X))
+    err = np.einsum("nij,nj->ni", N, U - reference.predict(X, phase))
     return float((err**2).sum(axis=1).mean() / reference.variance)
 
 
@@ -248,6 +249,7 @@ def reproduce(
             n_basis=config.n_basis,
             random_state=config.seed,
             metadata={"created_by": "exoctrl reproduce", "subjects": list(config.train)},
+            policy=config.policy,
         )
         # Section V-B5: the baselines regress the raw observations (joint velocities), whatever the route
         baselines = {name: DirectPolicy(model=name).fit(train.X, train.U) for name in ("linear", "rbf")}
@@ -334,6 +336,7 @@ def reproduce(
         "config": {**asdict(config), "closed_loop": base},
         "reference": {
             "route": config.route,
+            "policy": config.policy,
             "constraints": constraints,
             "actions": actions,
             "apd_threshold": reference.metadata["apd_threshold"],
@@ -477,6 +480,7 @@ def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
             n_basis=config.n_basis,
             random_state=config.seed,
             metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [key[0]]},
+            policy=config.policy,
         )
         learnt[key] = own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
     out: dict[str, list[Any]] = {"same_cadence": [], "one_calibration": []}

@@ -28,8 +28,9 @@ Example (all keys optional; these are the defaults)::
     # any field of exoctrl.control's assist configuration, e.g. gain, deadband_scale, damping
 
     [reference]
-    path = "default"         # "default" = the reference shipped with exoctrl; "sound-side" = learnt from the
-                             # patient's right leg in the unassisted walk (sim.rehab.sound_side_reference)
+    path = "default"         # "default" = the reference shipped with exoctrl; "per-phase" = the same with Step 2
+                             # per phase; "sound-side" = learnt from the patient's right leg in the unassisted
+                             # walk (sim.rehab.sound_side_reference)
 
     [calibration]
     segment_length_error = 0.05  # 0..0.3: the device's leg model (Table II leg length, Winter's segment

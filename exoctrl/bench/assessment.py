@@ -12,8 +12,8 @@ Measures (never asserts), always on subjects the reference did not see:
   3 held-out subjects normal vs stiff knee.
 Pathologies (``exoctrl.gait.synthetic.with_pathology``): stiff knee, crouch, reduced hip excursion on both
 legs, and a one-sided stiff knee (left). Every row goes through ``learn_from_arrays`` and ``assess`` with the
-CLI's defaults (or ``--constraints`` / ``--rule`` / ``--actions`` / ``--offsets``), as ``exoctrl learn`` / ``assess``
-would.
+CLI's defaults (or ``--constraints`` / ``--rule`` / ``--actions`` / ``--policy`` / ``--offsets``), as
+``exoctrl learn`` / ``assess`` would.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--constraints", default="kinematic", choices=("learned", "kinematic", "auto"))
     parser.add_argument("--rule", default="combined", help="score rule (exoctrl.gait.training.RULES)")
     parser.add_argument("--actions", default="phase", choices=("phase", "velocity"))
+    parser.add_argument("--policy", default="pooled", choices=("pooled", "per-phase"), help="Step 2 (learn's --policy)")
     parser.add_argument(
         "--offsets", default="keep", choices=("keep", "align"), help="static angle offsets (assess's --offsets)"
     )
@@ -86,6 +87,7 @@ def fold(train: list, test: list, partial: bool, args: argparse.Namespace) -> di
             rule=args.rule,
             actions=args.actions,
             random_state=args.seed,
+            policy=args.policy,
         )
         learn_s = time.perf_counter() - t0
         rules = {name: ScoreRule.of(reference) for name in RULES}
@@ -287,6 +289,7 @@ def run(args: argparse.Namespace) -> dict:
         "constraints": args.constraints,
         "rule": args.rule,
         "actions": args.actions,
+        "policy": args.policy,
         "offsets": args.offsets,
         "quick": bool(args.quick),
     }

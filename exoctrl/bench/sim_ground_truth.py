@@ -24,7 +24,9 @@ patient's intended actions of Eq. 2, per cycle), ``step1_intended_median_nupe``,
 cadence: median over the held-out subject's samples of |N (pi_ref - pi)| / |N pi|, pi the patient's policy
 at the visited state: f dx*/dphi + K (x* - x) at its recorded phase), ``pi_error_by_phase`` (the same per
 phase k), ``pi_error_motion`` / ``pi_error_motion_by_phase`` (the same for the measured velocities
-``qd``), ``pi_error_ideal_path`` (the median along x = x*(phi), where pi = f dx*/dphi), ``settings``. With ``--style``
+``qd``), ``pi_error_ideal_path`` (the median along x = x*(phi), where pi = f dx*/dphi), ``per_phase_reference``
+(``pi_error``, ``pi_error_by_phase``, ``pi_error_ideal_path`` of the shipped reference with Step 2 per phase,
+``exoctrl/data/reference-per-phase.exo``, on the same walks), ``settings``. With ``--style``
 the subjects walk with their own styles (``sim.style``) and pi is the held-out subject's own (its x*); the ideal
 path stays the normative one. A
 reference on phase-normalised actions is scaled by the stride frequency f, as the controller scales it.
@@ -85,7 +87,7 @@ def pi_errors_visited(reference, trials: list[dict]) -> tuple[dict[str, float], 
     recorded phase; the limit-cycle patient's K scales with f).
     """
     per_cycle = _per_cycle(reference)
-    return _visited_errors(trials, lambda d, x, f: reference.predict(x) * (f if per_cycle else 1.0))
+    return _visited_errors(trials, lambda d, x, f: reference.predict(x, d["phase_k"][:, 0]) * (f if per_cycle else 1.0))
 
 
 def pi_error_motion(trials: list[dict]) -> tuple[dict[str, float], dict[str, list[float]]]:
@@ -147,7 +149,7 @@ def pi_errors(reference, cadences) -> dict[str, float]:
     for cadence in cadences:
         f = cadence / 120.0  # strides per second
         pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * f
-        pr = reference.predict(x) * (f if per_cycle else 1.0)
+        pr = reference.predict(x, k) * (f if per_cycle else 1.0)
         num = np.linalg.norm(np.einsum("nij,nj->ni", N, pr - pi), axis=1)
         den = np.maximum(np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9)
         out[f"{cadence:g}"] = float(np.median(num / den))
@@ -259,6 +261,8 @@ def run(args: argparse.Namespace) -> dict:
     held_out = [dict(d, policy=args.policy, subject=s, style=style) for s, d in trials if s == HELD_OUT]
     visited, visited_by_phase = pi_errors_visited(reference, held_out)
     motion, motion_by_phase = pi_error_motion(held_out)
+    per_phase = load_reference("per-phase")
+    per_phase_visited, per_phase_by_phase = pi_errors_visited(per_phase, held_out)
     calibration, sensitivity = calibration_errors(12.0 if args.quick else 24.0)
     return {
         "calibration": calibration,
@@ -273,6 +277,12 @@ def run(args: argparse.Namespace) -> dict:
         "pi_error_motion": motion,
         "pi_error_motion_by_phase": motion_by_phase,
         "pi_error_ideal_path": pi_errors(reference, cadences),
+        "per_phase_reference": {
+            "reference": "per-phase",
+            "pi_error": per_phase_visited,
+            "pi_error_by_phase": per_phase_by_phase,
+            "pi_error_ideal_path": pi_errors(per_phase, cadences),
+        },
         "settings": {
             "subjects": subjects,
             "cadences": list(cadences),
@@ -330,5 +340,13 @@ def format_table(r: dict) -> str:
     lines.append(
         "  along the ideal healthy path x*(phi): "
         + ", ".join(f"{c} steps/min {e:.2f}" for c, e in r["pi_error_ideal_path"].items())
+    )
+    pp = r["per_phase_reference"]
+    lines.append(
+        "  the shipped per-phase reference (Step 2 per phase k): "
+        + ", ".join(
+            f"{c} steps/min {e:.2f} ({'/'.join(f'{v:.2f}' for v in pp['pi_error_by_phase'][c])})"
+            for c, e in pp["pi_error"].items()
+        )
     )
     return "\n".join(lines)

@@ -30,6 +30,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "does not scale them) or velocity (rad/s, the paper's; needed by the controller)",
     )
     parser.add_argument(
+        "--policy",
+        default="pooled",
+        choices=("pooled", "per-phase"),
+        help="Step 2: pooled (default, Eq. 7: one pi_ref(x) from every phase) or per-phase (one pi_k(x) per "
+        "phase k, so that terminal swing and loading response, which meet on the hip-knee plane, are not averaged)",
+    )
+    parser.add_argument(
         "--score-rule",
         default="combined",
         help="abnormality score (exoctrl.gait.training.RULES): combined (default), geometric, "
@@ -112,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                 n_basis=n_basis,
                 random_state=args.seed,
                 metadata=metadata,
+                policy=args.policy,
             )
         except ValueError as exc:
             raise InputError(f"learning failed: {exc}") from None

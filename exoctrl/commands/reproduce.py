@@ -46,6 +46,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the subjects' own walking style, 0..2 (sim.style; 0: every subject walks the normative mean curves; "
         "default 0.8)",
     )
+    parser.add_argument(
+        "--policy",
+        choices=("pooled", "per-phase"),
+        default="pooled",
+        help="Step 2 on the defaults route: pooled (Eq. 7) or per-phase (learn's --policy)",
+    )
     parser.add_argument("--processes", type=int, default=2, help="worker processes (cohort, closed loop)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -64,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if args.processes < 1:
         raise InputError(f"--processes {args.processes}: must be >= 1")
     config = QUICK if args.quick else ReproduceConfig()
-    config = replace(config, processes=args.processes, route=args.route)
+    config = replace(config, processes=args.processes, route=args.route, policy=args.policy)
     if args.style is not None:
         config = replace(config, style=check_style(args.style, "--style"))
     if args.closed_loop:

@@ -82,7 +82,10 @@ class Correction(Protocol):
 
 
 class Policy(Protocol):
-    """The reference policy pi_ref as the tick evaluates it (e.g. ``exoctrl.learning.ReferencePolicy``)."""
+    """The reference policy pi_ref as the tick evaluates it (e.g. ``exoctrl.learning.ReferencePolicy``).
+
+    A reference with one policy per phase (``per_phase`` true) also has ``predictor(k)``: phase k's ``predict_one``.
+    """
 
     def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Evaluate pi_ref at one leg state x (hip, knee), rad; rad/s (or rad per cycle), into ``out`` if given."""
@@ -136,6 +139,9 @@ class NullspaceCorrection:
             spread = _spread_per_phase(policy, K)
             self.deadband = [config.deadband_scale * s for s in spread] if spread else [0.0] * K
         self._ref = (np.zeros(2), np.zeros(2))
+        # pi_ref per phase k: a per-phase reference's pi_k, else the one pooled policy
+        per_phase = getattr(policy, "per_phase", False)
+        self._predict = tuple(policy.predictor(k) if per_phase else policy.predict_one for k in range(K))
         self.alpha = [1.0, 1.0]
         self.phase_boundaries = tuple(getattr(policy, "phase_boundaries", None) or DEFAULT_BOUNDARIES)
         if len(self.phase_boundaries) != K:
@@ -174,7 +180,7 @@ class NullspaceCorrection:
             i = 2 * leg
             fraction = (phase.fraction + 0.5 * leg) % 1.0
             fade = self._fade(fraction)
-            ref = self.policy.predict_one(q[i : i + 2], out=self._ref[leg])
+            ref = self._predict[k](q[i : i + 2], self._ref[leg])
             r0 = float(ref[0]) * scale_ref - float(qd[i])
             r1 = float(ref[1]) * scale_ref - float(qd[i + 1])
             a0, a1 = rows[i], rows[i + 1]

@@ -131,7 +131,8 @@ def cyclograms(
                 if res.details.projections[k] is None:  # type: ignore[attr-defined]
                     continue
                 pick = idx[np.linspace(0, len(idx) - 1, min(arrows_per_phase, len(idx))).astype(int)]
-                field = reference.predict(X[pick]) @ np.asarray(res.details.projections[k]).T  # type: ignore
+                pi_ref = reference.predict(X[pick], np.full(len(pick), k))
+                field = pi_ref @ np.asarray(res.details.projections[k]).T  # type: ignore
                 ax.quiver(
                     deg[pick, 0],
                     deg[pick, 1],

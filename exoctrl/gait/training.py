@@ -49,6 +49,7 @@ RULES = {
 }
 DEFAULT_RULE = "combined"
 DEFAULT_ACTIONS = "phase"
+STEP2_POLICIES = ("pooled", "per-phase")  # Step 2's form: Eq. 7 pooled over the phases, or one pi_k per phase
 
 
 def training_metadata(
@@ -269,6 +270,7 @@ def learn_from_arrays(
     n_basis: int | str = "auto",
     random_state: int = 0,
     metadata: dict | None = None,
+    policy: str = "pooled",
 ) -> ReferencePolicy:
     """Learn a reference from read data, as ``exoctrl learn`` does after reading.
 
@@ -289,6 +291,8 @@ def learn_from_arrays(
     random_state : int, default 0
     metadata : dict, optional
         Stored beside the calibration.
+    policy : {"pooled", "per-phase"}, default "pooled"
+        Step 2's form (``learn_reference``'s ``policy_per_phase``).
 
     Returns
     -------
@@ -304,6 +308,8 @@ def learn_from_arrays(
 
     if rule not in RULES:
         raise InputError(f"--score-rule {rule!r}: use one of {', '.join(RULES)}")
+    if policy not in STEP2_POLICIES:
+        raise InputError(f"--policy {policy!r}: use one of {', '.join(STEP2_POLICIES)}")
     meta = {**(metadata or {}), "actions": actions}
     if actions == "phase":
         meta["units"] = {"x": "rad", "u": "rad per cycle (u x stride time)"}
@@ -319,6 +325,7 @@ def learn_from_arrays(
         leave_one_out=True,
         fractions=arrays.fraction,
         task_rows=None if constraints == "learned" else arrays.task_rows(),
+        policy_per_phase=policy == "per-phase",
     )
     reference.metadata.update(calibrate(reference, arrays, rule))
     return reference

@@ -14,7 +14,7 @@ from exoctrl.learning.projection import angle_difference, constraint_angle, esti
 from exoctrl.learning.rbf import RBFBasis
 from exoctrl.learning.reference import FORMAT_VERSION, ReferencePolicy, learn_reference
 from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent, eq5_jacobian, eq5_residuals
-from exoctrl.learning.step2 import NullspacePolicy
+from exoctrl.learning.step2 import NullspacePolicy, PerPhasePolicy
 from exoctrl.learning.synthetic import (
     TOY_POLICIES,
     ToySet,
@@ -33,6 +33,7 @@ __all__ = [
     "IdentifiabilityWarning",
     "NullspaceComponent",
     "NullspacePolicy",
+    "PerPhasePolicy",
     "RBFBasis",
     "ReferencePolicy",
     "TOY_POLICIES",

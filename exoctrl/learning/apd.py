@@ -146,7 +146,7 @@ def approximate_policy_difference(
     n_samples = [int((ph == k).sum()) for k in range(K)]
     sample_errors = np.zeros(len(X))
     with single_threaded_blas():
-        pi_ref = reference.predict(X)
+        pi_ref = reference.predict(X, ph)
         for k in range(K):
             idx = np.flatnonzero(ph == k)
             if len(idx) == 0:

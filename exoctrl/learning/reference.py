@@ -8,7 +8,7 @@ import os
 import time
 import warnings
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -24,11 +24,12 @@ from exoctrl.learning.baselines import DirectPolicy
 from exoctrl.learning.constraints import check_constraints, known_nullspace_component
 from exoctrl.learning.projection import estimate_projection
 from exoctrl.learning.step1 import IdentifiabilityWarning, NullspaceComponent
-from exoctrl.learning.step2 import NullspacePolicy
+from exoctrl.learning.step2 import NullspacePolicy, PerPhasePolicy
 from exoctrl.learning.support import StateSupport
 
 FORMAT = "exoctrl-reference"
-FORMAT_VERSION = 2  # 2: training support, constraint source per group, clinical-index calibration
+# 2: training support, constraint source per group, clinical-index calibration; 3: per-phase policies
+FORMAT_VERSION = 3
 DEFAULT_PHASE_BOUNDARIES: tuple[float, ...] = (0.0, 0.5, 0.73)
 # The phase-resolved healthy band of the nullspace error: 5 % bins of the cycle, the 95th percentile (the
 # +-2 SD convention of normative gait bands) of a new healthy person's error.
@@ -115,6 +116,14 @@ class ReferencePolicy:
         self.metadata = metadata
         self.training_summary = training_summary
         self.constraint_dim = int(constraint_dim)
+        # the control tick's pi_ref per phase k: the pooled policy in every phase, or phase k's own
+        each = policy.policies_ if self.per_phase else [policy] * len(self.phase_boundaries)
+        self._predict_one = tuple(p.predict_one for p in each)
+
+    @property
+    def per_phase(self) -> bool:
+        """Whether pi_ref is one policy per phase k (:class:`PerPhasePolicy`) instead of Eq. 7's pooled one."""
+        return isinstance(self.policy, PerPhasePolicy)
 
     @property
     def n_phases(self) -> int:
@@ -141,17 +150,31 @@ class ReferencePolicy:
         frac = np.mod(np.asarray(cycle_fraction, dtype=float), 1.0)
         return np.searchsorted(np.asarray(self.phase_boundaries), frac, side="right") - 1
 
-    def predict(self, X: object) -> np.ndarray:
-        """pi_ref (n, m) at states X (n, d)."""
-        return self.policy.predict(X)
+    def predict(self, X: object, phases: object = None) -> np.ndarray:
+        """pi_ref (n, m) at states X (n, d) in phases ``phases`` (n,) (needed by a per-phase reference only).
 
-    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Evaluate pi_ref at one state x (d,), for the control tick.
+        Raises
+        ------
+        InputError
+            For a per-phase reference without ``phases``.
+        """
+        if not self.per_phase:
+            return self.policy.predict(X)
+        if phases is None:
+            raise InputError("predict: this reference has one policy per phase; give each state's phase k")
+        return self.policy.predict(X, phases)
+
+    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None, k: int = 0) -> np.ndarray:
+        """Evaluate pi_ref at one state x (d,) in phase ``k`` (used by a per-phase reference), for the control tick.
 
         No checks; with ``out`` (m,) given it allocates nothing beyond numpy scalars. Not thread-safe (shared
         scratch buffers).
         """
-        return self.policy.predict_one(x, out)
+        return self._predict_one[k](x, out)
+
+    def predictor(self, k: int) -> Callable[..., np.ndarray]:
+        """Phase k's ``predict_one(x, out=None)``: pi_k of a per-phase reference, the pooled pi_ref otherwise."""
+        return self._predict_one[k]
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -181,6 +204,7 @@ class ReferencePolicy:
                 "n_basis": int(self.policy.basis_.n_basis_),
                 "width": float(self.policy.basis_.width_),
             },
+            "policy": "per-phase" if self.per_phase else "pooled",
             "baselines": sorted(self.baselines),
             "units": self.metadata.get("units", {}),
             "metadata": self.metadata,
@@ -228,8 +252,15 @@ class ReferencePolicy:
                 f"{path}: written by a newer exoctrl (format version {version}; this version reads "
                 f"up to {FORMAT_VERSION})"
             )
+        kind = meta.get("policy", "pooled")
+        if kind not in ("pooled", "per-phase"):
+            raise InputError(f"{path}: unknown policy kind {kind!r} in meta.json (pooled or per-phase)")
         try:
-            policy = NullspacePolicy.from_state(_prefixed(arrays, "policy/"))
+            policy = (
+                PerPhasePolicy.from_state(_prefixed(arrays, "policy/"), len(meta["phase_boundaries"]))
+                if kind == "per-phase"
+                else NullspacePolicy.from_state(_prefixed(arrays, "policy/"))
+            )
             baselines = {
                 name: DirectPolicy.from_state(name, _prefixed(arrays, f"baseline/{name}/"))
                 for name in meta["baselines"]
@@ -298,6 +329,7 @@ def learn_reference(
     fractions: object = None,
     drop_unidentifiable: bool = True,
     component_options: dict[str, Any] | None = None,
+    policy_per_phase: bool = False,
 ) -> ReferencePolicy:
     """Algorithm 1: Step 1 (Eq. 5) per (subject, phase) group, then Step 2 (Eq. 7) on the pooled components.
 
@@ -311,7 +343,9 @@ def learn_reference(
     ``learned``, groups whose component is not identifiable (see :class:`NullspaceComponent`) are left out
     of Step 2 when ``drop_unidentifiable`` (listed in ``training_summary["excluded"]``). The direct-learning
     baselines (Eq. 3, linear and RBF) are fitted on
-    the same (X, U). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
+    the same (X, U). ``policy_per_phase`` fits Step 2 per phase k instead of pooled (:class:`PerPhasePolicy`: one
+    pi_k(x) each, so that the flows of terminal swing and loading response, which meet on the hip-knee plane,
+    are not averaged). ``leave_one_out`` adds ``training_summary["loo_apd"]``: each subject's APD (Eq. 9)
     against a Step 2 refitted without them (what Algorithm 2 gives a new healthy person, up to Step 1's
     refit). ``fractions`` (n,) each sample's gait-cycle fraction adds the phase-resolved
     ``nullspace_band`` (from the leave-one-subject-out errors when ``leave_one_out``). ``n_jobs`` threads
@@ -394,15 +428,23 @@ def learn_reference(
         for key in used:
             mask[index[key]] = True
 
-        def fit_policy(fit_mask: np.ndarray) -> NullspacePolicy:
+        def fit_policy(fit_mask: np.ndarray) -> NullspacePolicy | PerPhasePolicy:
             fit_rows = np.flatnonzero(fit_mask)
             if len(fit_rows) > policy_max_samples:  # Eq. 7 has m x J unknowns: 30k samples pin 200 of them down
                 fit_rows = np.sort(
                     np.random.default_rng(random_state).choice(fit_rows, policy_max_samples, replace=False)
                 )
-            return NullspacePolicy(_basis_size(policy_n_basis, X[fit_rows]), random_state=random_state).fit(
-                X[fit_rows], uns_hat[fit_rows]
+            if not policy_per_phase:
+                return NullspacePolicy(_basis_size(policy_n_basis, X[fit_rows]), random_state=random_state).fit(
+                    X[fit_rows], uns_hat[fit_rows]
+                )
+            size = min(_basis_size(policy_n_basis, X[fit_rows[phases[fit_rows] == k]]) for k in range(len(bounds)))
+            return PerPhasePolicy(len(bounds), n_basis=size, random_state=random_state).fit(
+                X[fit_rows], uns_hat[fit_rows], phases[fit_rows]
             )
+
+        def predict_all(pi: NullspacePolicy | PerPhasePolicy) -> np.ndarray:
+            return pi.predict(X, phases) if policy_per_phase else pi.predict(X)
 
         projections = {
             key: estimate_projection(uns_hat[index[key]], constraint_dim, where=f"subject {key[0]!r}, phase {key[1]}")
@@ -433,7 +475,7 @@ def learn_reference(
             return float(projected[fit_mask].var(axis=0).sum())
 
         policy = fit_policy(mask)
-        pi_ref = policy.predict(X)
+        pi_ref = predict_all(policy)
         variance = sigma2(pi_ref, mask)
         if not variance > 0:
             raise InputError("learn_reference: the learnt policy is constant over the training states")
@@ -479,7 +521,7 @@ def learn_reference(
                 own = subj_arr == s
                 if not np.any(mask & ~own) or not np.any(mask & own):
                     continue
-                pi_loo = fit_policy(mask & ~own).predict(X)
+                pi_loo = predict_all(fit_policy(mask & ~own))
                 var_loo = sigma2(pi_loo, mask & ~own)
                 total = 0.0
                 for key in used:
@@ -509,9 +551,10 @@ def learn_reference(
         "subject_apd": subject_apd,
         "loo_apd": loo_apd,
         "step2": {
+            "policy": "per-phase" if policy_per_phase else "pooled",
             "n_basis": int(policy.basis_.n_basis_),
-            "n_skipped": int(policy.n_skipped_),
-            "regularisation": policy.regularisation,
+            "n_skipped": int(sum(p.n_skipped_ for p in policy.policies_) if policy_per_phase else policy.n_skipped_),
+            "regularisation": (policy.policies_[0] if policy_per_phase else policy).regularisation,
         },
         "seconds": time.perf_counter() - t0,
         "random_state": random_state,

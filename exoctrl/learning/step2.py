@@ -196,3 +196,95 @@ class NullspacePolicy:
         policy.n_skipped_ = 0
         policy._feat = np.empty(policy.basis_.n_basis_)
         return policy
+
+
+class PerPhasePolicy:
+    """Step 2 per gait phase: one :class:`NullspacePolicy` pi_k(x) fitted on phase k's components alone.
+
+    Eq. 7 pools every phase into one pi(x). On the hip-knee plane the healthy orbit nearly meets itself
+    at heel strike: terminal swing (knee extending) and loading response (knee flexing) pass within a
+    degree of hip angle of each other, so one smooth pi(x) averages two opposite flows there. With the phase
+    k known (the controller's phase estimate, the recordings' heel strikes), a policy per phase keeps them
+    apart. Each pi_k is identified only inside phase k's nullspaces; outside them it is the ridge's.
+
+    Parameters
+    ----------
+    n_phases : int
+        K, the number of gait phases.
+    policy_params : dict, optional
+        Keyword arguments of each phase's :class:`NullspacePolicy` (e.g. ``n_basis``, ``random_state``).
+
+    Attributes
+    ----------
+    policies_ : list of NullspacePolicy
+        pi_k per phase k.
+    """
+
+    def __init__(self, n_phases: int, **policy_params: object) -> None:
+        self.n_phases = n_phases
+        self.policy_params = policy_params
+
+    def fit(self, X: object, Uns: object, phases: object, *, where: str = "") -> PerPhasePolicy:
+        """Fit pi_k to the samples of each phase k (``phases`` (n,) integers in 0..K-1).
+
+        Raises
+        ------
+        InputError
+            For a phase without samples or one that :meth:`NullspacePolicy.fit` refuses (named).
+        """
+        X, Uns = pair(X, Uns, where=where, names=("X", "Uns"))
+        ph = np.asarray(phases)
+        if ph.shape != (X.shape[0],):
+            ctx = f" in {where}" if where else ""
+            raise InputError(f"phases{ctx}: need one per sample ({X.shape[0]}), got shape {ph.shape}")
+        self.policies_ = []
+        for k in range(self.n_phases):
+            idx = np.flatnonzero(ph == k)
+            ctx = f"{where}, phase {k}" if where else f"phase {k}"
+            if len(idx) == 0:
+                raise InputError(f"{ctx}: no sample; a per-phase policy needs every phase")
+            self.policies_.append(NullspacePolicy(**self.policy_params).fit(X[idx], Uns[idx], where=ctx))
+        return self
+
+    @property
+    def basis_(self) -> RBFBasis:
+        """Phase 0's basis (the state dimension and sizes are the same in every phase)."""
+        check_fitted(self, "policies_")
+        return self.policies_[0].basis_
+
+    @property
+    def weights_(self) -> np.ndarray:
+        """Phase 0's weights (m, J)."""
+        check_fitted(self, "policies_")
+        return self.policies_[0].weights_
+
+    def predict(self, X: object, phases: object) -> np.ndarray:
+        """Evaluate pi_k(x), (n, m), at states ``X`` (n, d) in phases ``phases`` (n,)."""
+        check_fitted(self, "policies_")
+        X = np.asarray(X, dtype=float)
+        ph = np.asarray(phases)
+        if ph.shape != (X.shape[0],):
+            raise InputError(f"phases: need one per state ({X.shape[0]}), got shape {ph.shape}")
+        if not np.isin(ph, np.arange(self.n_phases)).all():
+            raise InputError(f"phases: values must be integers in 0..{self.n_phases - 1}")
+        out = np.empty((X.shape[0], self.weights_.shape[0]))
+        for k, policy in enumerate(self.policies_):
+            m = ph == k
+            if m.any():
+                out[m] = policy.predict(X[m])
+        return out
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays of every phase's policy, keyed ``k{k}/...`` (see :meth:`NullspacePolicy.state`)."""
+        check_fitted(self, "policies_")
+        return {f"k{k}/{name}": v for k, p in enumerate(self.policies_) for name, v in p.state().items()}
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray], n_phases: int) -> PerPhasePolicy:
+        """Rebuild the policies saved by :meth:`state`."""
+        policy = cls(n_phases)
+        policy.policies_ = [
+            NullspacePolicy.from_state({k[len(f"k{j}/") :]: v for k, v in state.items() if k.startswith(f"k{j}/")})
+            for j in range(n_phases)
+        ]
+        return policy

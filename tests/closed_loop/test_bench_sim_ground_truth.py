@@ -21,6 +21,12 @@ def test_bench_sim_ground_truth_prints_its_keys():
     assert set(r["pi_error_motion"]) == {"93", "119", "140"}
     assert set(r["pi_error_by_phase"]) == {"93", "119", "140"} and set(r["pi_error_ideal_path"]) == {"93", "119", "140"}
     assert "step1_velocity_median_nupe" in r
+    # against the patient's true pi: Step 2 per phase keeps the flows of terminal swing and loading response apart
+    # (the pooled Eq. 7 averages them where the orbit meets itself at heel strike)
+    pp = r["per_phase_reference"]
+    assert set(pp["pi_error"]) == {"93", "119", "140"}
+    assert all(pp["pi_error"][c] < 0.7 * r["pi_error"][c] for c in r["pi_error"])
+    assert all(pp["pi_error_by_phase"][c][0] < 0.5 * r["pi_error_by_phase"][c][0] for c in ("119", "140"))
 
 
 PHI = np.linspace(0.0, 1.0, 400, endpoint=False)
@@ -58,7 +64,7 @@ def test_pi_error_on_visited_states_is_zero_for_the_true_policy_and_scales_with_
         def __init__(self, actions, values):
             self.metadata, self.values = {"actions": actions}, values
 
-        def predict(self, X):
+        def predict(self, X, phases=None):
             np.testing.assert_array_equal(X, x)
             return self.values
 
@@ -97,7 +103,7 @@ def test_pi_error_of_a_styled_walker_is_against_its_own_policy():
         def __init__(self, curves):
             self.values = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)])
 
-        def predict(self, X):
+        def predict(self, X, phases=None):
             return self.values
 
     assert pi_errors_visited(Reference(own), [trial])[0]["106"] == pytest.approx(0.0, abs=1e-9)

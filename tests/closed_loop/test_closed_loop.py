@@ -58,7 +58,10 @@ def test_kinematic_calibration_matches_the_true_task_constraint(unassisted):
             assert angle < 12.0, (leg, phase, angle)
 
 
-def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, reference):
+@pytest.mark.parametrize("shipped", ["default", "per-phase"])  # Eq. 7 pooled, and one pi_k per phase
+def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, shipped):
+    reference = load_reference(shipped)
+    assert reference.per_phase == (shipped == "per-phase")
     rows = calibrate_constraints(unassisted.trace, BOUNDARIES, subject="S2")
     run = walk(8.0, "nullspace", constraints=rows, reference=reference, gain=[3.0], deadband_scale=0.3)
     stats = run.controller_stats

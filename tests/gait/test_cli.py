@@ -164,6 +164,26 @@ def test_assess_round_trip_normal_below_abnormal(cohort, capsys):
     assert all(r["abnormal"] == (r["condition"] == "abnormal") for r in rows)
 
 
+def test_per_phase_reference_through_learn_and_assess(cohort, tmp_path, capsys):
+    """``learn --policy per-phase`` writes a reference with one pi_k per phase; ``assess`` scores with it and still
+    ranks every perturbed subject above every normal one; a bad ``--policy`` is exit 2."""
+    from exoctrl.learning import ReferencePolicy
+
+    out = tmp_path / "pp.exo"
+    assert main(["learn", str(cohort["train"]), "-o", str(out), "--policy", "per-phase", *FAST]) == 0
+    ref = ReferencePolicy.load(out)
+    assert ref.per_phase and len(ref.policy.policies_) == 3
+    capsys.readouterr()
+    assert main(["assess", str(cohort["test"]), "--reference", str(out), "--json", *FAST]) == 0
+    rows = json.loads(capsys.readouterr().out)["subjects"]
+    normal = [r["apd"] for r in rows if r["condition"] == "normal"]
+    abnormal = [r["apd"] for r in rows if r["condition"] == "abnormal"]
+    assert max(normal) < min(abnormal), (normal, abnormal)
+    with pytest.raises(SystemExit) as exc:
+        main(["learn", str(cohort["train"]), "-o", str(tmp_path / "x.exo"), "--policy", "both"])
+    assert exc.value.code == 2 and not (tmp_path / "x.exo").exists()
+
+
 def test_assess_keeps_going_past_a_bad_file(cohort, tmp_path, capsys):
     bad = write(tmp_path, "bad.csv", ["S9,1,0.0,1,2,", "S9,1,0.01,zz,2,"])
     code = main(["assess", str(bad), str(cohort["test"]), "--reference", str(cohort["ref"]), "--json", *FAST])

@@ -176,6 +176,13 @@ def test_truncated_foreign_and_newer_files_are_clear_errors(tmp_path, reference)
     other = rewrite("other.exo", lambda m: {**m, "format": "something-else"})
     with pytest.raises(InputError, match=r"other\.exo: not an exoctrl reference file \(format 'something-else'"):
         ReferencePolicy.load(other)
+    kind = rewrite("kind.exo", lambda m: {**m, "policy": "per-subject"})
+    with pytest.raises(InputError, match=r"kind\.exo: unknown policy kind 'per-subject'"):
+        ReferencePolicy.load(kind)
+    # a per-phase file whose arrays are the pooled policy's (no k0/...) is damaged, not a crash
+    mislabelled = rewrite("mislabelled.exo", lambda m: {**m, "policy": "per-phase"})
+    with pytest.raises(InputError, match=r"mislabelled\.exo: damaged reference file"):
+        ReferencePolicy.load(mislabelled)
     broken = rewrite("broken.exo", lambda m: {k: v for k, v in m.items() if k != "variance"})
     with pytest.raises(InputError, match=r"broken\.exo: damaged reference file"):
         ReferencePolicy.load(broken)

@@ -28,7 +28,7 @@ class _Policy:
         self.offset = np.asarray(offset, dtype=float)
         self.variance = variance
 
-    def predict(self, X):
+    def predict(self, X, phases=None):
         return X @ self.M.T + self.offset
 
 
