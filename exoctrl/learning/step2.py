@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from exoctrl.errors import InputError
-from exoctrl.learning._checks import check_fitted, check_param, is_number, not_constant, pair
+from exoctrl.learning._checks import as_matrix, check_fitted, check_param, is_number, not_constant, pair
 from exoctrl.learning._linalg import single_threaded_blas, solve_ridge
 from exoctrl.learning.rbf import RBFBasis, check_basis_params
 
@@ -261,7 +261,7 @@ class PerPhasePolicy:
     def predict(self, X: object, phases: object) -> np.ndarray:
         """Evaluate pi_k(x), (n, m), at states ``X`` (n, d) in phases ``phases`` (n,)."""
         check_fitted(self, "policies_")
-        X = np.asarray(X, dtype=float)
+        X = as_matrix(X, "X", cols=self.basis_.centres_.shape[1])
         ph = np.asarray(phases)
         if ph.shape != (X.shape[0],):
             raise InputError(f"phases: need one per state ({X.shape[0]}), got shape {ph.shape}")

@@ -11,6 +11,8 @@ import types
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from exoctrl.control.config import AssistConfig
 from exoctrl.control.constraints import PhaseConstraints
@@ -110,7 +112,40 @@ def test_controller_corrects_towards_the_phase_own_flow(per_phase):
 
 def test_bad_input_named():
     x, u, groups, a, k = _walk(0, n=80)
+    fitted = PerPhasePolicy(2, n_basis=5).fit(x, u, k)
+    for states, phases, message in (
+        (x, k + 0.5, "integers in 0..1"),
+        (x, -k, "integers in 0..1"),
+        (x, k[:-1], "need one per state"),
+        (np.full((3, 2), np.nan), [0, 1, 0], "non-finite value"),
+        (np.zeros((3, 3)), [0, 1, 0], "expected 2 columns"),
+    ):
+        with pytest.raises(InputError, match=message):
+            fitted.predict(states, phases)
     with pytest.raises(InputError, match="phase 1: no sample"):
         PerPhasePolicy(2, n_basis=5).fit(x[k == 0], u[k == 0], k[k == 0])
     with pytest.raises(InputError, match="need one per sample"):
         PerPhasePolicy(2, n_basis=5).fit(x, u, k[:-1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.integers(-2, 3)),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_predict_is_each_phase_own_policy_and_refuses_other_phases(per_phase, rows):
+    """Any states (beyond the training region too) and phase labels: in 0..K-1 each row is its phase's pi_k; any other
+    label is refused, naming the range."""
+    x = np.array([r[:2] for r in rows])
+    k = np.array([r[2] for r in rows])
+    if np.all((k >= 0) & (k < 2)):
+        got = per_phase.predict(x, k)
+        for xi, ki, g in zip(x, k, got):
+            np.testing.assert_allclose(g, per_phase.policy.policies_[ki].predict(xi[None])[0], rtol=0, atol=0)
+            np.testing.assert_allclose(per_phase.predict_one(xi, k=int(ki)), g, rtol=1e-12, atol=1e-12)
+    else:
+        with pytest.raises(InputError, match="integers in 0..1"):
+            per_phase.predict(x, k)
