@@ -11,7 +11,7 @@ import types
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from exoctrl.control.config import AssistConfig
@@ -136,6 +136,7 @@ def test_bad_input_named():
         max_size=12,
     )
 )
+@example(rows=[(0.0, 0.0, 0), (0.0, 0.0, 0)])  # a batch and a single row round differently (found by CI)
 def test_predict_is_each_phase_own_policy_and_refuses_other_phases(per_phase, rows):
     """Any states (beyond the training region too) and phase labels: in 0..K-1 each row is its phase's pi_k; any other
     label is refused, naming the range."""
@@ -144,7 +145,7 @@ def test_predict_is_each_phase_own_policy_and_refuses_other_phases(per_phase, ro
     if np.all((k >= 0) & (k < 2)):
         got = per_phase.predict(x, k)
         for xi, ki, g in zip(x, k, got):
-            np.testing.assert_allclose(g, per_phase.policy.policies_[ki].predict(xi[None])[0], rtol=0, atol=0)
+            np.testing.assert_allclose(g, per_phase.policy.policies_[ki].predict(xi[None])[0], rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(per_phase.predict_one(xi, k=int(ki)), g, rtol=1e-12, atol=1e-12)
     else:
         with pytest.raises(InputError, match="integers in 0..1"):
