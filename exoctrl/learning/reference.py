@@ -280,8 +280,9 @@ class ReferencePolicy:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{path}: damaged reference file (missing or bad entry {exc})") from None
+        each = policy.policies_ if ref.per_phase else [policy]
         if (
-            policy.weights_.shape != (meta["action_dim"], policy.basis_.n_basis_)
+            any(p.weights_.shape != (meta["action_dim"], p.basis_.n_basis_) for p in each)
             or ref.nullspace_spread.shape != (ref.n_phases,)
             or (ref.nullspace_band is not None and ref.nullspace_band.shape != (BAND_BINS,))
         ):

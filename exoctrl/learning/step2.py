@@ -202,8 +202,8 @@ class PerPhasePolicy:
     """Step 2 per gait phase: one :class:`NullspacePolicy` pi_k(x) fitted on phase k's components alone.
 
     Eq. 7 pools every phase into one pi(x). On the hip-knee plane the healthy orbit nearly meets itself
-    at heel strike: terminal swing (knee extending) and loading response (knee flexing) pass within a
-    degree of hip angle of each other, so one smooth pi(x) averages two opposite flows there. With the phase
+    at heel strike: terminal swing (knee extending) and loading response (knee flexing) pass 0.1-1.8 deg of
+    hip angle apart (README "Findings"), so one smooth pi(x) averages two opposite flows there. With the phase
     k known (the controller's phase estimate, the recordings' heel strikes), a policy per phase keeps them
     apart. Each pi_k is identified only inside phase k's nullspaces; outside them it is the ridge's.
 

@@ -92,6 +92,18 @@ def test_save_load_and_one_state_prediction(per_phase, tmp_path):
         back.predict(x, np.full(len(x), 2))
 
 
+def test_a_damaged_phase_policy_is_named(per_phase, tmp_path):
+    import io
+
+    with np.load(io.BytesIO(per_phase.save(tmp_path / "pp.exo").read_bytes())) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["policy/k1/weights"] = arrays["policy/k1/weights"][:, :-1]  # phase 1 one RBF short
+    np.savez(tmp_path / "damaged.npz", **arrays)
+    (tmp_path / "damaged.npz").rename(tmp_path / "damaged.exo")
+    with pytest.raises(InputError, match=r"damaged\.exo: damaged reference file"):
+        ReferencePolicy.load(tmp_path / "damaged.exo")
+
+
 def test_controller_corrects_towards_the_phase_own_flow(per_phase):
     """At one state the two phases' flows are opposite; the correction follows the phase the leg is in."""
     cons = PhaseConstraints.from_angles([0.3, 0.3])
