@@ -18,7 +18,8 @@ Measures (never asserts):
   each synthetic one-sided perturbation of ``exoctrl.gait.synthetic.PATHOLOGIES`` (``left_<kind>``); each with
   ``apd`` / ``rbf`` of the angles as recorded and ``apd_offsets_aligned`` / ``rbf_offsets_aligned`` with each leg's
   static offset from the reference's training mean curve removed (``assess(offsets="align")``: NONAN's IMU
-  offsets are not zeroed);
+  offsets are not zeroed); ``apd_per_phase`` / ``apd_per_phase_offsets_aligned``: the same APDs against the
+  right leg's reference learnt with Step 2 per phase (``learn --policy per-phase``);
 - ``paper_scale_seconds``: wall time of ``exoctrl learn`` + ``exoctrl assess`` (two processes) on a synthetic
   CSV of 7 subjects x 5 cadences x 20 cycles at 100 Hz.
 """
@@ -343,8 +344,11 @@ def sound_side_check(prepared: list, seed: int) -> dict:
             return leg.select(leg.cycle <= middle), leg.select(leg.cycle > middle)
 
         learn_on, right_later = halves(walks[""], 1)
-        own = learn_from_arrays(
-            learn_on, constraints="kinematic", actions="phase", phases=DEFAULT_PHASES, random_state=seed
+        own, own_per_phase = (
+            learn_from_arrays(
+                learn_on, constraints="kinematic", actions="phase", phases=DEFAULT_PHASES, random_state=seed, policy=pol
+            )
+            for pol in ("pooled", "per-phase")
         )
         template = DirectPolicy(model="rbf").fit(learn_on.X, learn_on.U)
         scored = {"right_held_out": right_later, **{f"left{k}": halves(w, 0)[1] for k, w in walks.items()}}
@@ -353,8 +357,17 @@ def sound_side_check(prepared: list, seed: int) -> dict:
             row[name] = {}
             for offsets, suffix in (("keep", ""), ("align", "_offsets_aligned")):
                 (found,) = assess(arrays, own, constraints="kinematic", random_state=seed, offsets=offsets)
+                (per_phase,) = assess(
+                    arrays, own_per_phase, constraints="kinematic", random_state=seed, offsets=offsets
+                )
                 x = arrays.offsets_aligned(own.training_summary["state_curve"]).X if offsets == "align" else arrays.X
-                row[name].update({f"apd{suffix}": found.apd, f"rbf{suffix}": float(template.difference(x, arrays.U))})
+                row[name].update(
+                    {
+                        f"apd{suffix}": found.apd,
+                        f"rbf{suffix}": float(template.difference(x, arrays.U)),
+                        f"apd_per_phase{suffix}": per_phase.apd,
+                    }
+                )
         out[f"{p.trial.subject}/{p.trial.trial}"] = row
     return out
 
@@ -507,6 +520,10 @@ def format_table(r: dict) -> str:
             + ", ".join(
                 f"{name} {v['apd_offsets_aligned']:.3g} ({v['rbf_offsets_aligned']:.3g})" for name, v in row.items()
             )
+        )
+        lines.append(
+            "  Step 2 per phase, aligned: "
+            + ", ".join(f"{name} {v['apd_per_phase_offsets_aligned']:.3g}" for name, v in row.items())
         )
     p = r["paper_scale"]
     for variant, _ in PAPER_VARIANTS:

@@ -19,3 +19,13 @@ def test_a_one_sided_perturbation_raises_the_left_leg_score(shared_data):
         # which the older walker's 7.6 / 6.2 deg leg-to-leg offset (hip / knee) hides as recorded
         for kind in ("stiff-knee", "crouch", "reduced-hip"):
             assert row[f"left_{kind}"]["apd_offsets_aligned"] > 1.5 * row["left"]["apd_offsets_aligned"], (walk, kind)
+    # Step 2 per phase: every perturbed left leg of every walk above every healthy left leg (aligned), where the
+    # pooled reference's older walker (0.32) scores above the middle-aged one's reduced hip (0.29)
+    healthy = [row["left"]["apd_per_phase_offsets_aligned"] for row in found.values()]
+    perturbed = [
+        v["apd_per_phase_offsets_aligned"]
+        for row in found.values()
+        for k, v in row.items()
+        if k != "left" and k != "right_held_out"
+    ]
+    assert min(perturbed) > max(healthy), (healthy, perturbed)
