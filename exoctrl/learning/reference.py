@@ -164,12 +164,16 @@ class ReferencePolicy:
             raise InputError("predict: this reference has one policy per phase; give each state's phase k")
         return self.policy.predict(X, phases)
 
-    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None, k: int = 0) -> np.ndarray:
-        """Evaluate pi_ref at one state x (d,) in phase ``k`` (used by a per-phase reference), for the control tick.
+    def predict_one(self, x: np.ndarray, out: np.ndarray | None = None, k: int | None = None) -> np.ndarray:
+        """Evaluate pi_ref at one state x (d,) in phase ``k`` (needed by a per-phase reference only).
 
-        No checks; with ``out`` (m,) given it allocates nothing beyond numpy scalars. Not thread-safe (shared
-        scratch buffers).
+        The state is not checked; with ``out`` (m,) given it allocates nothing beyond numpy scalars. Not
+        thread-safe (shared scratch buffers). The control tick calls :meth:`predictor`'s function instead.
         """
+        if k is None:
+            if self.per_phase:
+                raise InputError("predict_one: this reference has one policy per phase; give the state's phase k")
+            k = 0
         return self._predict_one[k](x, out)
 
     def predictor(self, k: int) -> Callable[..., np.ndarray]:

@@ -88,6 +88,8 @@ def test_save_load_and_one_state_prediction(per_phase, tmp_path):
         np.testing.assert_allclose(back.predictor(int(ki))(xi), back.predict(xi[None], [ki])[0], rtol=1e-12)
     with pytest.raises(InputError, match="one policy per phase"):
         back.predict(x)
+    with pytest.raises(InputError, match="one policy per phase"):
+        back.predict_one(x[0])
     with pytest.raises(InputError, match="integers in 0..1"):
         back.predict(x, np.full(len(x), 2))
 
