@@ -14,7 +14,7 @@ from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes, normalise_cy
 from exoctrl.sim.patient import PatientSim
 from exoctrl.sim.reference import normative_curves
 
-from exoctrl.gait.indices import best_lag
+from exoctrl.gait.indices import best_lag, gait_profile_score, gait_variable_scores
 
 SETTLE = 3.0  # s of walking ignored before measuring
 
@@ -79,6 +79,20 @@ class WalkCheck:
     knee_in_band: bool
     hip_lag_pct: float  # the circular shift (% of the cycle) that best aligns the mean curve with the
     knee_lag_pct: float  # normative mean (exoctrl.gait.indices.best_lag); positive: the simulation leads
+    gps_normative_left: float  # deg: GPS of the left hip and knee mean curves against the normative means
+    gps_normative_left_lag_removed: float  # deg: the same after the one shift of both curves that minimises it
+
+
+def gps_and_lag_removed(curves: np.ndarray, means: np.ndarray) -> tuple[float, float]:
+    """GPS (deg) of (51, 2) left hip / knee mean curves against the normative means (deg), as is and at its best lag.
+
+    The lag is one circular shift of both curves together (the grid's last point repeats the first).
+    """
+    as_is = gait_profile_score(gait_variable_scores(np.radians(curves), np.radians(means)))
+    body = curves[:-1]
+    shifted = (np.vstack([np.roll(body, s, axis=0), np.roll(body, s, axis=0)[:1]]) for s in range(len(body)))
+    best = min(gait_profile_score(gait_variable_scores(np.radians(c), np.radians(means))) for c in shifted)
+    return as_is, best
 
 
 def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
@@ -89,8 +103,9 @@ def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
     offset = float(np.angle(np.exp(2j * np.pi * hs_phase).mean()) / (2 * np.pi)) if hs_phase.size else float("nan")
     fields = {}
     norm = normative_curves(normative_path) if normative_path and Path(normative_path).is_file() else None
+    curves = {}
     for col, name in ((0, "hip"), (1, "knee")):
-        curve = walk.mean_cycle(col) if walk.strikes.size >= 2 else np.full(51, np.nan)
+        curve = curves[name] = walk.mean_cycle(col) if walk.strikes.size >= 2 else np.full(51, np.nan)
         if norm is not None and np.isfinite(curve).all():
             rc = rom_check(curve, *norm[name])
             fields.update(
@@ -112,6 +127,11 @@ def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
                     f"{name}_lag_pct": float("nan"),
                 }
             )
+    left = np.column_stack([curves["hip"], curves["knee"]])
+    if norm is not None and np.isfinite(left).all():
+        gps, gps_lag_removed = gps_and_lag_removed(left, np.column_stack([norm["hip"][0], norm["knee"][0]]))
+    else:
+        gps = gps_lag_removed = float("nan")
     return WalkCheck(
         subject=walk.subject,
         pathology=walk.pathology,
@@ -123,6 +143,8 @@ def check_walk(walk: Walk, normative_path: str | Path | None) -> WalkCheck:
         max_penetration_mm=1e3 * float(walk.penetration.max()),
         support_saturated_fraction=float(walk.saturated.mean()),
         hs_phase_offset=offset,
+        gps_normative_left=gps,
+        gps_normative_left_lag_removed=gps_lag_removed,
         **fields,
     )
 

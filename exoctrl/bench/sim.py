@@ -6,8 +6,10 @@ JSON keys: ``realtime_factor`` (median over runs of simulated / wall time, 1 kHz
 ``walking`` (one object per subject x cadence: ``cadence_measured``, ``cadence_error_pct``,
 ``max_penetration_mm``, ``support_saturated_fraction``, ``hs_phase_offset``, hip/knee ``_rom``, ``_min``,
 ``_max``, ``_in_band``, ``_lag_pct`` (the shift that best aligns the mean curve with the normative mean, %
-of the cycle, positive: the simulation leads), ...), ``ankle_mass`` (``swing_knee_peak_normal/abnormal``,
-``knee_rms_change``,
+of the cycle, positive: the simulation leads), ``gps_normative_left`` and ``gps_normative_left_lag_removed`` (deg:
+GPS of the left hip and knee mean curves against the normative means, as simulated and after the one shift of
+both that minimises it: how much of the deviation from the norm is timing), ...), ``ankle_mass``
+(``swing_knee_peak_normal/abnormal``, ``knee_rms_change``,
 ``hip_rms_change``, ``hip_max_change``, ``cadence_normal/abnormal``), ``heel_strike_geometry`` (per subject,
 kinematics only: ``gap_mm_at_0``, the left heel's height above the belt with both legs posed at the healthy
 plan of left heel strike and the trailing foot on the belt, and ``static_touchdown_phase``, the first phase
@@ -137,7 +139,7 @@ def format_table(result: dict) -> str:
         f"over CPU time {result['realtime_factor_cpu']:.1f}x)",
         "",
         "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"
-        "  lag% hip/knee",
+        "  lag% hip/knee  GPS_norm (lag removed)",
     ]
     for w in result["walking"]:
         lines.append(
@@ -146,7 +148,8 @@ def format_table(result: dict) -> str:
             f"{w['hip_rom']:5.1f} [{w['hip_min']:5.1f}, {w['hip_max']:5.1f}] {'in ' if w['hip_in_band'] else 'OUT'}   "
             f"{w['knee_rom']:5.1f} [{w['knee_min']:5.1f}, {w['knee_max']:5.1f}] "
             f"{'in ' if w['knee_in_band'] else 'OUT'}  "
-            f"{w['hs_phase_offset']:+.3f}   {w['hip_lag_pct']:+.0f}/{w['knee_lag_pct']:+.0f}"
+            f"{w['hs_phase_offset']:+.3f}   {w['hip_lag_pct']:+.0f}/{w['knee_lag_pct']:+.0f}   "
+            f"{w['gps_normative_left']:5.2f} ({w['gps_normative_left_lag_removed']:.2f})"
         )
     e = result["ankle_mass"]
     lines += [
