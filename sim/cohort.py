@@ -155,6 +155,7 @@ def simulate_trial(spec: TrialSpec) -> dict[str, np.ndarray]:
             "contact",
             "support_force",
             "penetration",
+            "stride_frequency",
         )
     }
     contact_fine = []

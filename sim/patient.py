@@ -22,15 +22,17 @@ The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg
 ``policy="limit-cycle"`` (experimental, not the default): pi is an autonomous vector field of the leg
 state, ``pi(x) = f (dx*/dphi + K~ (x* - x))`` at the orbit point nearest x (tangent flow along the healthy
 orbit plus attraction to it; the nearest point is searched only ahead of the previous one, ``ORBIT_AHEAD``,
-because the orbit passes close to itself at loading response and terminal swing), scaled by the stride
-frequency f; no clock. The tasks' timing follows each leg's own orbit phase; the phase k comes from the
-leg's own events (heel strike -> 0, the other leg's heel strike -> 1, mid-swing orbit phase 0.73 -> 2). The
-metronome is a cue: at each heel strike the leg's stride frequency is corrected by ``SYNC_CORRECTION`` of
-its asynchrony to the beat; the legs are coupled in anti-phase through each other's orbit phase
-(``LEG_COUPLING``). Measured (S6, 20 s, ``sim`` README): at 106 steps/min cadence +0.6 %, ROM inside the
-normative band, gps_normative 5.8 deg (template 6.6), a 3.5 kg ankle mass changes the knee ROM by -8.8 %
-(template +2.9 %); but at 93 steps/min it does not lock to the metronome (84.9 steps/min: the stance is
-set by the belt, which the frequency correction cannot shorten), and curves still lead the norm by 4-5 %.
+because the orbit passes close to itself at loading response and terminal swing; a stalled phase is
+recaptured up to half a cycle ahead), scaled by the leg's stride frequency f; no clock. The tasks' timing
+follows each leg's own orbit phase; the phase k comes from the leg's own events (heel strike -> 0, the other
+leg's heel strike or the own toe-off in late stance -> 1, mid-swing orbit phase 0.73 -> 2; a contact in mid
+swing is a scuff, ``SCUFF_ORBIT``). The metronome is a cue: at each heel strike the leg's stride frequency
+gets a phase and a period correction from its asynchrony to the beat (``SYNC_CORRECTION``,
+``PERIOD_CORRECTION``); the legs are coupled in anti-phase through each other's orbit phase
+(``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated patient"): cadence within 1 % of a
+93 / 106 / 140 steps/min cue, left-leg gps_normative 3.4 / 5.2-5.9 / 10.7 deg (template 4.6-4.9 / 6.2-6.9 /
+9.5-10.2); but the knee ROM leaves the normative band at 140 and a 3.5 kg ankle mass changes the knee ROM by
++1.1 / -1.1 / +1.5 % on average.
 
 What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in
 the paper's experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance
@@ -70,13 +72,25 @@ MOTOR_NOISE_TAU = 0.1
 LOAD_ADAPTATION = 0.8  # fraction of an added mass the patient's feedforward has learned
 POLICIES = ("limit-cycle", "template")
 # Limit-cycle policy: per control step the orbit phase of the plan is searched this far back / ahead (cycle
-# fractions) of the previous one (continuity); the metronome corrects the stride frequency at each own heel
-# strike by this fraction of the asynchrony (phase correction of sensorimotor synchronisation, Repp 2005:
-# about half the asynchrony per beat), at most MAX_FREQ_CORRECTION.
+# fractions) of the previous one (continuity). At each own heel strike the metronome corrects the leg's stride
+# frequency as the two-process model of sensorimotor synchronisation does (Mates 1994; Repp 2005): a phase
+# correction, SYNC_CORRECTION x the asynchrony for the next stride (at most MAX_FREQ_CORRECTION), and a period
+# correction that accumulates PERIOD_CORRECTION x the asynchrony (at most MAX_PERIOD_CORRECTION). The stance is
+# paced by the belt, so a frequency change moves only the swing, ~40 % of the stride: these gains shift the next
+# heel strike by ~0.4 and ~0.2 of the asynchrony, the size of the corrections measured in tapping (Repp 2005:
+# phase correction about half the asynchrony per beat; period correction slower). Without the period correction
+# a cue away from the orbit's own rhythm left a standing asynchrony (S6: 88.6 steps/min at a 93 cue).
 ORBIT_BACK, ORBIT_AHEAD = 0.0, 0.04
-SYNC_CORRECTION = 0.5
+SYNC_CORRECTION = 1.0
+# A stalled orbit phase jumps ahead when a point up to half a cycle on is this much nearer (squared distance).
+ORBIT_RECAPTURE = 0.25
 MAX_FREQ_CORRECTION = 0.15
+PERIOD_CORRECTION = 0.5
+MAX_PERIOD_CORRECTION = 0.3
 MIN_SWING_EVENT = 0.2  # s off the belt before a contact is the leg's own heel strike
+# ... unless the leg's orbit phase is in this range (mid swing to early terminal swing): a toe catching the belt
+# (a scuff), after which the swing goes on. Heel strikes come at orbit phase 0.94-1.0 (early) or 0-0.15 (S1-S7).
+SCUFF_ORBIT = (0.5, 0.9)
 LEG_COUPLING = 0.1  # limit cycle: anti-phase coupling of the legs' orbit phases (relative stride-frequency gain)
 # Extra ankle dorsiflexion in swing (raised cosine over 62-100 %, peak at 81 %): the rigid one-segment foot
 # has no toe joint and the sagittal model no hip hiking, so the normative ankle curve alone leaves ~14 mm of
@@ -155,6 +169,9 @@ class PatientState:
     belt_speed: float
     cadence: float
     penetration: float
+    # each leg's stride frequency (1/s) in its last intention: the cue's, or the limit cycle's own (corrected
+    # by the metronome, coupled to the other leg) that scales its pi
+    stride_frequency: tuple[float, float]
 
 
 class PatientSim:
@@ -378,7 +395,8 @@ class PatientSim:
         self._orb = [0.0, 0.5]  # limit cycle: each leg's orbit phase (of its planned state)
         self._kev = [0, 1]  # limit cycle: each leg's phase k from its own events
         self._off_since = [None, 0.0]  # time each foot left the belt (None: on it)
-        self._leg_freq = None
+        self._freq_correction = [0.0, 0.0]  # limit cycle: each leg's phase + period correction (relative)
+        self._period_correction = [0.0, 0.0]
         self._jitter = 1.0
         self._noise_state = np.zeros(4)
         self._update_behaviour()
@@ -421,7 +439,9 @@ class PatientSim:
         # The treadmill keeps its speed; stride-to-stride variability moves only the foot placement.
         self._step_length = base
         self._freq = self._cadence / 120.0  # strides per second
-        self._leg_freq = [self._freq, self._freq]  # limit cycle: per leg, corrected by the metronome
+        # limit cycle: per leg, corrected by the metronome (the corrections are relative: they outlive a new
+        # stride's step-length jitter and a cadence change)
+        self._leg_freq = [self._freq * (1.0 + c) for c in self._freq_correction]
         self._belt_speed = base * self._cadence / 60.0
         self._placement_offset = 0.5 * (base * self._jitter - self.step_length_natural)
         self.data.ctrl[self._belt_act] = -self._belt_speed
@@ -441,31 +461,46 @@ class PatientSim:
         """
         n = _TABLE_SIZE
         i0 = int(round(prev * n))
-        idx = np.arange(i0 - int(ORBIT_BACK * n), i0 + int(ORBIT_AHEAD * n) + 1) % n
+        best, dist = self._nearest(leg, x, i0 - int(ORBIT_BACK * n), i0 + int(ORBIT_AHEAD * n))
+        if best == i0 % n:
+            # No progress: the state left the orbit where the window cannot follow it (an early touch-down
+            # at terminal swing, then the belt drives the hip back). Look ahead over half a cycle, never back.
+            ahead, ahead_dist = self._nearest(leg, x, i0, i0 + n // 2)
+            if ahead_dist < ORBIT_RECAPTURE * dist:
+                best = ahead
+        return float(best) / n
+
+    def _nearest(self, leg: int, x: tuple[float, float], start: int, stop: int) -> tuple[int, float]:
+        """Return the table index in ``start..stop`` (wrapped) nearest to ``x`` and its squared distance."""
+        idx = np.arange(start, stop + 1) % _TABLE_SIZE
         pts = self._tables[leg][idx, 0:2]
         d = (pts[:, 0] - x[0]) ** 2 + (pts[:, 1] - x[1]) ** 2
-        return float(idx[int(np.argmin(d))]) / n
+        i = int(np.argmin(d))
+        return int(idx[i]), float(d[i])
 
     def _events(self) -> None:
         """Limit cycle: update each leg's phase k from its own events.
 
-        Heel strike (contact after >= MIN_SWING_EVENT s off the belt) -> k = 0; the other leg's heel strike
-        -> k = 1 (pre-swing); the swing leg passing
-        orbit phase 0.73 (mid-swing) -> k = 2. Fallbacks on the orbit phase when an event does not come (a
-        missed touch-down). At each own heel strike the stride frequency is corrected towards the metronome.
+        Heel strike (contact after >= MIN_SWING_EVENT s off the belt, not a scuff: ``SCUFF_ORBIT``) -> k = 0;
+        in mid or late stance (orbit phase 0.3-0.73) the other leg's heel strike or the leg's own toe-off -> k = 1
+        (pre-swing); the swing leg passing orbit phase 0.73 (mid-swing) -> k = 2. Fallbacks on the orbit phase
+        when an event does not come (a missed touch-down). At each own heel strike the stride frequency is
+        corrected towards the metronome (phase and period correction, ``SYNC_CORRECTION``).
         """
         z = self._geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
         touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
         now = float(self.data.time)
-        strikes = [False, False]
+        strikes, toe_offs = [False, False], [False, False]
         for leg in (0, 1):
             if not touching[leg]:
                 if self._off_since[leg] is None:
                     self._off_since[leg] = now
+                    toe_offs[leg] = True
                 continue
             off = self._off_since[leg]
             self._off_since[leg] = None
-            if off is not None and now - off >= MIN_SWING_EVENT and self._kev[leg] != 0:
+            scuff = SCUFF_ORBIT[0] <= self._orb[leg] < SCUFF_ORBIT[1]  # the swing goes on
+            if off is not None and now - off >= MIN_SWING_EVENT and self._kev[leg] != 0 and not scuff:
                 strikes[leg] = True
         for leg in (0, 1):
             orb, k = self._orb[leg], self._kev[leg]
@@ -474,9 +509,13 @@ class PatientSim:
                 if strikes[leg]:
                     beat = (self._phi + 0.5 * leg) % 1.0  # the metronome's phase for this leg
                     asynchrony = beat - 1.0 if beat > 0.5 else beat  # > 0: the heel strike came late
-                    corr = min(MAX_FREQ_CORRECTION, max(-MAX_FREQ_CORRECTION, SYNC_CORRECTION * asynchrony))
-                    self._leg_freq[leg] = self._freq * (1.0 + corr)
-            elif k == 0 and (strikes[1 - leg] and orb >= 0.3 or 0.58 <= orb < 0.73):
+                    period = self._period_correction[leg] + PERIOD_CORRECTION * asynchrony
+                    period = min(MAX_PERIOD_CORRECTION, max(-MAX_PERIOD_CORRECTION, period))
+                    phase_corr = min(MAX_FREQ_CORRECTION, max(-MAX_FREQ_CORRECTION, SYNC_CORRECTION * asynchrony))
+                    self._period_correction[leg] = period
+                    self._freq_correction[leg] = period + phase_corr
+                    self._leg_freq[leg] = self._freq * (1.0 + period + phase_corr)
+            elif k == 0 and (0.3 <= orb < 0.73 and (strikes[1 - leg] or toe_offs[leg]) or 0.58 <= orb < 0.73):
                 self._kev[leg] = 1
             elif k == 1 and 0.73 <= orb < 0.95:
                 self._kev[leg] = 2
@@ -498,7 +537,7 @@ class PatientSim:
         p = plan.tolist()
         noise = self._noise_state.tolist()
         u = [0.0] * 6
-        a_rows, b, ks, rows = [], [], [], []
+        a_rows, b, ks, rows, freqs = [], [], [], [], []
         for leg in (0, 1):
             x0, x1 = p[2 * leg], p[2 * leg + 1]
             if cycle:
@@ -543,6 +582,7 @@ class PatientSim:
             a_rows.append((a0, a1))
             b.append(bk)
             ks.append(k)
+            freqs.append(f)
         u = np.array(u)
         self._feedforward(u, rows, self._leg_freq if cycle else (self._freq, self._freq))
         self._u = u
@@ -552,6 +592,7 @@ class PatientSim:
         self._A = np.array(a_rows)
         self._b = np.array(b)
         self._k = tuple(ks)
+        self._stride_freq = tuple(freqs)
         self._check_warnings()
 
     def _advance(self, exo_torque: np.ndarray | None) -> None:
@@ -672,6 +713,7 @@ class PatientSim:
             belt_speed=self._belt_speed,
             cadence=self._cadence,
             penetration=max(0.0, -min(heel_l, toe_l, heel_r, toe_r)),
+            stride_frequency=self._stride_freq,
         )
 
     def _feet_actual(self) -> np.ndarray:

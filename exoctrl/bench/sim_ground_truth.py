@@ -109,11 +109,15 @@ def _visited_errors(trials: list[dict], candidate) -> tuple[dict[str, float], di
     total, by_phase = {}, {}
     for d in trials:
         curves = personal_curves(d["subject"], d["style"])  # the walker's own x*: its pi, style included
-        f = float(d["cadence"]) / 120.0
+        f = float(d["cadence"]) / 120.0  # the cue's: what a reference is scaled by (the controller measures it)
         phi, x = d["phase"], d["q"][:, :2]
-        gain = NULLSPACE_GAIN * (f / (NORMATIVE_CADENCE / 120.0) if d.get("policy") == "limit-cycle" else 1.0)
+        if d.get("policy") == "limit-cycle":  # its pi runs at the left leg's own stride frequency
+            f_pi = d["stride_frequency"][:, :1]
+            gain = NULLSPACE_GAIN * f_pi / (NORMATIVE_CADENCE / 120.0)
+        else:
+            f_pi, gain = f, NULLSPACE_GAIN
         star = np.column_stack([curves["hip"](phi), curves["knee"](phi)])
-        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * f + gain * (star - x)
+        pi = np.column_stack([curves["hip"].derivative(phi), curves["knee"].derivative(phi)]) * f_pi + gain * (star - x)
         N = _nullspace(d["A"][:, 0])
         ratio = np.linalg.norm(np.einsum("nij,nj->ni", N, candidate(d, x, f) - pi), axis=1) / np.maximum(
             np.linalg.norm(np.einsum("nij,nj->ni", N, pi), axis=1), 1e-9

@@ -207,6 +207,57 @@ def test_limit_cycle_policy_has_no_clock_and_walks_at_the_cue():
         assert k[i + 10] == 0 and k[i - 10] == 2
 
 
+def _beat_locked_walk(sim: PatientSim, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Walk ``seconds``; return the time, the left foot's contact and the metronome phase of every step."""
+    n = int(round(seconds / sim.dt))
+    t, contact, beat = np.empty(n), np.empty(n, bool), np.empty(n)
+    for i in range(n):
+        s = sim.step()
+        t[i], contact[i], beat[i] = s.time, s.contact[0], sim.metronome_phase
+    return t, contact, beat
+
+
+@pytest.mark.parametrize("cadence", [93.0, 140.0])
+def test_limit_cycle_locks_to_a_cue_away_from_its_own_rhythm(cadence):
+    # The orbit's own rhythm is near 106 steps/min; at 93 the stance (paced by the belt) is long, so the swing
+    # must speed up: only the period correction gets there (before it, S6 walked 88.6 steps/min at a 93 cue).
+    sim = PatientSim("S6", cadence=cadence, seed=1, policy="limit-cycle")
+    sim.run(8.0)
+    t, contact, beat = _beat_locked_walk(sim, 12.0)
+    hs = heel_strikes(t, contact)
+    assert cadence_from_strikes(t, hs) == pytest.approx(cadence, rel=0.01)
+    # locked to the beat, not only at its rate: the left heel strikes land at one metronome phase, near 0
+    unit = np.exp(2j * np.pi * beat[hs])
+    assert abs(unit.mean()) > 0.95
+    assert abs(np.angle(unit.mean()) / (2 * np.pi)) < 0.03
+
+
+def test_limit_cycle_keeps_its_metronome_correction_over_a_new_stride():
+    # A new metronome stride draws a new step length (jitter) and rebuilds the behaviour; it used to reset every
+    # leg's stride frequency to the cue's, so the correction of the last heel strike lasted less than a stride.
+    sim = PatientSim("S6", cadence=93.0, seed=1, policy="limit-cycle")
+    sim.run(6.0)
+    corrected = list(sim._leg_freq)
+    assert corrected != [sim._freq, sim._freq]  # at a slow cue the legs run faster than the cue
+    sim._update_behaviour()
+    assert sim._leg_freq == pytest.approx(corrected, rel=1e-12)
+
+
+def test_limit_cycle_walks_on_after_a_scuff_with_an_ankle_mass():
+    # S1 with the 3.5 kg ankle mass catches the belt with the toe in swing at 106 steps/min and once touches down
+    # early. With the period correction alone, counted as heel strikes, those stalled the leg in stance and the
+    # walk broke down (142 steps/min of shuffling). A scuff lets the swing go on; a stalled orbit phase is
+    # recaptured ahead.
+    sim = PatientSim("S1", "ankle-mass", cadence=106.0, seed=1, policy="limit-cycle")
+    sim.run(3.0)
+    w = _walk(sim, 20.0)
+    t = w["time"]
+    hs_l, hs_r = heel_strikes(t, w["contact"][:, 0]), heel_strikes(t, w["contact"][:, 1])
+    assert cadence_from_strikes(t, hs_l) == pytest.approx(106.0, rel=0.02)
+    for a, b in zip(hs_l[:-1], hs_l[1:]):  # one right heel strike in every left stride
+        assert ((hs_r > a) & (hs_r < b)).sum() == 1
+
+
 def test_limit_cycle_policy_bad_name():
     with pytest.raises(InputError, match="policy"):
         PatientSim("S6", policy="metronome")
