@@ -22,8 +22,8 @@ The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg
 ``policy="limit-cycle"`` (experimental, not the default): pi is an autonomous vector field of the leg
 state, ``pi(x) = f (dx*/dphi + K~ (x* - x))`` at the orbit point nearest x (tangent flow along the healthy
 orbit plus attraction to it; the nearest point is searched only ahead of the previous one, ``ORBIT_AHEAD``,
-because the orbit passes close to itself at loading response and terminal swing; a stalled phase is
-recaptured up to half a cycle ahead), scaled by the leg's stride frequency f; no clock. The tasks' timing
+because the orbit passes close to itself at loading response and terminal swing; an early heel strike
+restarts it at the orbit's start), scaled by the leg's stride frequency f; no clock. The tasks' timing
 follows each leg's own orbit phase; the phase k comes from the leg's own events (heel strike -> 0, the other
 leg's heel strike or the own toe-off in late stance -> 1, mid-swing orbit phase 0.73 -> 2; a contact in mid
 swing is a scuff, ``SCUFF_ORBIT``). The metronome is a cue: at each heel strike the leg's stride frequency
@@ -32,7 +32,7 @@ gets a phase and a period correction from its asynchrony to the beat (``SYNC_COR
 (``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated patient"): cadence within 1 % of a
 93 / 106 / 140 steps/min cue, left-leg gps_normative 3.4 / 5.2-5.9 / 10.7 deg (template 4.6-4.9 / 6.2-6.9 /
 9.5-10.2); but the knee ROM leaves the normative band at 140 and a 3.5 kg ankle mass changes the knee ROM by
-+1.1 / -1.1 / +1.5 % on average.
++1.1 / -2.3 / +2.1 % on average.
 
 What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in
 the paper's experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance
@@ -82,8 +82,6 @@ POLICIES = ("limit-cycle", "template")
 # a cue away from the orbit's own rhythm left a standing asynchrony (S6: 88.6 steps/min at a 93 cue).
 ORBIT_BACK, ORBIT_AHEAD = 0.0, 0.04
 SYNC_CORRECTION = 1.0
-# A stalled orbit phase jumps ahead when a point up to half a cycle on is this much nearer (squared distance).
-ORBIT_RECAPTURE = 0.25
 MAX_FREQ_CORRECTION = 0.15
 PERIOD_CORRECTION = 0.5
 MAX_PERIOD_CORRECTION = 0.3
@@ -461,22 +459,10 @@ class PatientSim:
         """
         n = _TABLE_SIZE
         i0 = int(round(prev * n))
-        best, dist = self._nearest(leg, x, i0 - int(ORBIT_BACK * n), i0 + int(ORBIT_AHEAD * n))
-        if best == i0 % n:
-            # No progress: the state left the orbit where the window cannot follow it (an early touch-down
-            # at terminal swing, then the belt drives the hip back). Look ahead over half a cycle, never back.
-            ahead, ahead_dist = self._nearest(leg, x, i0, i0 + n // 2)
-            if ahead_dist < ORBIT_RECAPTURE * dist:
-                best = ahead
-        return float(best) / n
-
-    def _nearest(self, leg: int, x: tuple[float, float], start: int, stop: int) -> tuple[int, float]:
-        """Return the table index in ``start..stop`` (wrapped) nearest to ``x`` and its squared distance."""
-        idx = np.arange(start, stop + 1) % _TABLE_SIZE
+        idx = np.arange(i0 - int(ORBIT_BACK * n), i0 + int(ORBIT_AHEAD * n) + 1) % n
         pts = self._tables[leg][idx, 0:2]
         d = (pts[:, 0] - x[0]) ** 2 + (pts[:, 1] - x[1]) ** 2
-        i = int(np.argmin(d))
-        return int(idx[i]), float(d[i])
+        return float(idx[int(np.argmin(d))]) / n
 
     def _events(self) -> None:
         """Limit cycle: update each leg's phase k from its own events.
@@ -507,6 +493,8 @@ class PatientSim:
             if strikes[leg] or (k == 2 and 0.15 <= orb < 0.5):
                 self._kev[leg] = 0
                 if strikes[leg]:
+                    if orb >= SCUFF_ORBIT[1]:  # an early heel strike resets the orbit to its start (stance)
+                        self._orb[leg] = 0.0
                     beat = (self._phi + 0.5 * leg) % 1.0  # the metronome's phase for this leg
                     asynchrony = beat - 1.0 if beat > 0.5 else beat  # > 0: the heel strike came late
                     period = self._period_correction[leg] + PERIOD_CORRECTION * asynchrony

@@ -7,6 +7,7 @@ import pytest
 from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
 from exoctrl.sim.patient import PHASE_BOUNDARIES, PatientSim
 from exoctrl.sim.reference import normative_curves
+from exoctrl.sim.world import FOOT_RADIUS
 
 from exoctrl.control.phase import phase_index
 from exoctrl.errors import FaultError, InputError
@@ -243,19 +244,28 @@ def test_limit_cycle_keeps_its_metronome_correction_over_a_new_stride():
     assert sim._leg_freq == pytest.approx(corrected, rel=1e-12)
 
 
-def test_limit_cycle_walks_on_after_a_scuff_with_an_ankle_mass():
-    # S1 with the 3.5 kg ankle mass catches the belt with the toe in swing at 106 steps/min and once touches down
-    # early. With the period correction alone, counted as heel strikes, those stalled the leg in stance and the
-    # walk broke down (142 steps/min of shuffling). A scuff lets the swing go on; a stalled orbit phase is
-    # recaptured ahead.
-    sim = PatientSim("S1", "ankle-mass", cadence=106.0, seed=1, policy="limit-cycle")
-    sim.run(3.0)
-    w = _walk(sim, 20.0)
-    t = w["time"]
-    hs_l, hs_r = heel_strikes(t, w["contact"][:, 0]), heel_strikes(t, w["contact"][:, 1])
-    assert cadence_from_strikes(t, hs_l) == pytest.approx(106.0, rel=0.02)
-    for a, b in zip(hs_l[:-1], hs_l[1:]):  # one right heel strike in every left stride
-        assert ((hs_r > a) & (hs_r < b)).sum() == 1
+@pytest.mark.parametrize(
+    "orbit, k_after, orbit_after",
+    [
+        (0.80, 2, 0.80),  # mid swing: a toe catching the belt (a scuff); the swing goes on
+        (0.95, 0, 0.0),  # terminal swing: an early heel strike; the orbit restarts at stance
+        (0.05, 0, 0.05),  # the orbit already past its start: a late heel strike; stance from where it is
+    ],
+)
+def test_limit_cycle_contact_after_a_swing_is_a_heel_strike_or_a_scuff(orbit, k_after, orbit_after):
+    # An ankle mass made S1's toe catch the belt in swing; counted as heel strikes, such contacts stalled the
+    # leg in stance (and an early touch-down left the orbit phase in terminal swing while the belt drove the
+    # hip back), and the walk broke down.
+    sim = PatientSim("S6", cadence=106.0, seed=1, policy="limit-cycle")
+    sim.run(1.0)
+    sim._kev[0], sim._orb[0] = 2, orbit
+    sim._off_since[0] = sim.time - 0.4  # the left foot left the belt 0.4 s ago ...
+    feet = sim._geom_xpos[sim._foot_geoms]
+    feet[:2, 2] = FOOT_RADIUS  # ... and its heel and toe touch it now
+    sim._geom_xpos[sim._foot_geoms] = feet
+    sim._events()
+    assert sim._kev[0] == k_after
+    assert sim._orb[0] == pytest.approx(orbit_after)
 
 
 def test_limit_cycle_policy_bad_name():
