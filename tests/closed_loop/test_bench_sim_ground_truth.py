@@ -108,3 +108,31 @@ def test_pi_error_of_a_styled_walker_is_against_its_own_policy():
 
     assert pi_errors_visited(Reference(own), [trial])[0]["106"] == pytest.approx(0.0, abs=1e-9)
     assert pi_errors_visited(Reference(mean), [trial])[0]["106"] > 0.05
+
+
+def test_pi_error_of_the_limit_cycle_walker_is_against_the_pi_it_ran():
+    """The limit-cycle patient's pi runs at each leg's own stride frequency (metronome-corrected: at a slow cue
+    its swing is faster than the cue's rhythm). On x*(phi), with the left leg at 1.14 x the cue's frequency,
+    motion at that rate has error 0; a reference scaled by the cue's frequency (as the controller, which
+    measures the cadence, scales it) has 1 - 1 / 1.14 in every phase."""
+    from exoctrl.sim.reference import healthy_curves
+
+    from exoctrl.bench.sim_ground_truth import pi_error_motion, pi_errors_visited
+
+    curves = healthy_curves()
+    trial = _walk_on(curves, "S6", 0.0, 93.0, np.full_like(PHI, 0.5))
+    f_cue = 93.0 / 120.0
+    f_leg = 1.14 * f_cue
+    trial.update(policy="limit-cycle", stride_frequency=np.full((PHI.size, 2), f_leg))
+    dxdphi = np.column_stack([curves["hip"].derivative(PHI), curves["knee"].derivative(PHI)])
+
+    class Reference:
+        metadata = {"actions": "phase"}
+
+        def predict(self, X, phases=None):
+            return dxdphi
+
+    total, by_phase = pi_error_motion([dict(trial, qd=np.column_stack([f_leg * dxdphi] * 2))])
+    assert total["93"] == pytest.approx(0.0, abs=1e-9)
+    total, by_phase = pi_errors_visited(Reference(), [trial])
+    assert by_phase["93"] == pytest.approx([1 - 1 / 1.14] * 3, abs=1e-9)
