@@ -84,7 +84,9 @@ def pi_errors_visited(reference, trials: list[dict]) -> tuple[dict[str, float], 
 
     The error is the median over the samples of |N (pi_ref(x) - pi(x))| / |N pi(x)|, N from the true A_k, pi
     the patient's nullspace policy at the state it visits (``sim.patient``: f dx*/dphi + K (x* - x) at the
-    recorded phase; the limit-cycle patient's K scales with f).
+    recorded phase; f the cue's stride frequency, for the limit-cycle patient the leg's own, ``stride_frequency``,
+    with which its K scales). A reference is scaled by the cue's f, as the controller scales it by the cadence
+    it measures.
     """
     per_cycle = _per_cycle(reference)
     return _visited_errors(trials, lambda d, x, f: reference.predict(x, d["phase_k"][:, 0]) * (f if per_cycle else 1.0))
