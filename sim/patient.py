@@ -23,16 +23,16 @@ The patient follows the seed paper's walking-phase model (Eq. 1-2). For each leg
 state, ``pi(x) = f (dx*/dphi + K~ (x* - x))`` at the orbit point nearest x (tangent flow along the healthy
 orbit plus attraction to it; the nearest point is searched only ahead of the previous one, ``ORBIT_AHEAD``,
 because the orbit passes close to itself at loading response and terminal swing; an early heel strike
-restarts it at the orbit's start), scaled by the leg's stride frequency f; no clock. The tasks' timing
-follows each leg's own orbit phase; the phase k comes from the leg's own events (heel strike -> 0, the other
-leg's heel strike or the own toe-off in late stance -> 1, mid-swing orbit phase 0.73 -> 2; a contact in mid
-swing is a scuff, ``SCUFF_ORBIT``). The metronome is a cue: at each heel strike the leg's stride frequency
-gets a phase and a period correction from its asynchrony to the beat (``SYNC_CORRECTION``,
-``PERIOD_CORRECTION``); the legs are coupled in anti-phase through each other's orbit phase
-(``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated patient"): cadence within 1 % of a
-93 / 106 / 140 steps/min cue, left-leg gps_normative 3.4 / 5.2-5.9 / 10.7 deg (template 4.6-4.9 / 6.2-6.9 /
-9.5-10.2); but the knee ROM leaves the normative band at 140 and a 3.5 kg ankle mass changes the knee ROM by
-+1.1 / -2.3 / +2.1 % on average.
+restarts it at the orbit's start), scaled by the leg's stride frequency f; no clock. The phase k comes from
+the leg's own events (heel strike -> 0, the other leg's heel strike or the own toe-off in late stance -> 1,
+mid-swing orbit phase 0.73 -> 2; a contact in mid swing is a scuff, ``SCUFF_ORBIT``). The swing tasks' timing
+is the later of the leg's orbit phase and its own clock from pre-swing (``TASK_CLOCK_END``). The metronome
+is a cue: at each heel strike the leg's stride frequency gets a phase and a period correction from its
+asynchrony to the beat (``SYNC_CORRECTION``, ``PERIOD_CORRECTION``); the legs are coupled in anti-phase
+through each other's orbit phase (``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated
+patient"): cadence within 1 % of a 93 / 106 / 140 steps/min cue, left-leg gps_normative 3.9-4.2 / 3.1-6.9 /
+10.5-11.0 deg (template 4.6-4.9 / 6.2-6.9 / 9.5-10.2), a 3.5 kg ankle mass changes the knee ROM by +3.1 /
++1.0 / +2.8 % on average (template +2.4 / +2.9 / -0.6 %); the knee ROM leaves the normative band at 140.
 
 What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in
 the paper's experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance
@@ -82,6 +82,10 @@ POLICIES = ("limit-cycle", "template")
 # a cue away from the orbit's own rhythm left a standing asynchrony (S6: 88.6 steps/min at a 93 cue).
 ORBIT_BACK, ORBIT_AHEAD = 0.0, 0.04
 SYNC_CORRECTION = 1.0
+# The swing tasks (clearance, placement) follow the later of the leg's orbit phase and a clock that starts at
+# pre-swing (at the orbit phase, at least 0.5) and runs at the leg's stride frequency, up to this phase. Timed by
+# the orbit phase alone, a leg whose state lagged (a toe dragging on the belt) held its own targets back.
+TASK_CLOCK_END = 0.999
 MAX_FREQ_CORRECTION = 0.15
 PERIOD_CORRECTION = 0.5
 MAX_PERIOD_CORRECTION = 0.3
@@ -395,6 +399,7 @@ class PatientSim:
         self._off_since = [None, 0.0]  # time each foot left the belt (None: on it)
         self._freq_correction = [0.0, 0.0]  # limit cycle: each leg's phase + period correction (relative)
         self._period_correction = [0.0, 0.0]
+        self._task_start = [(0.0, 0.0), (0.0, 0.5)]  # limit cycle: (time, phase) each leg's swing-task clock began
         self._jitter = 1.0
         self._noise_state = np.zeros(4)
         self._update_behaviour()
@@ -505,6 +510,7 @@ class PatientSim:
                     self._leg_freq[leg] = self._freq * (1.0 + period + phase_corr)
             elif k == 0 and (0.3 <= orb < 0.73 and (strikes[1 - leg] or toe_offs[leg]) or 0.58 <= orb < 0.73):
                 self._kev[leg] = 1
+                self._task_start[leg] = (now, max(orb, 0.5))
             elif k == 1 and 0.73 <= orb < 0.95:
                 self._kev[leg] = 2
 
@@ -520,6 +526,7 @@ class PatientSim:
         pos = pos.tolist()
         f = self._freq
         cycle = self.policy == "limit-cycle"
+        now = self.data.time
         if cycle:
             self._events()
         p = plan.tolist()
@@ -548,6 +555,13 @@ class PatientSim:
             u[4 + leg] = r[5] * f + NULLSPACE_GAIN * (r[4] - p[4 + leg])
             pi0 = r[2] * f + gain * (r[0] - x0) + noise[2 * leg]
             pi1 = r[3] * f + gain * (r[1] - x1) + noise[2 * leg + 1]
+            if cycle and k > 0 and phi >= 0.5:
+                # the swing tasks keep their own time: a lagging leg (a dragging toe) is still asked to go on
+                t0, start = self._task_start[leg]
+                clock = min(TASK_CLOCK_END, start + self._leg_freq[leg] * (now - t0))
+                if clock > phi:
+                    phi = clock
+                    r = self._row(phi, leg).tolist()
             if k == 0:
                 a = jac[leg, 0]
                 bk = -self._belt_speed

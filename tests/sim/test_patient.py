@@ -175,11 +175,11 @@ def test_bad_input_before_simulation(kwargs, word):
 def _intention_with_clock(sim: PatientSim, shift: float) -> np.ndarray:
     """The intention u at the current planned state with the metronome moved by ``shift`` of a cycle
     (the patient's other internal states restored first)."""
-    saved = (list(sim._orb), list(sim._kev), list(sim._off_since), list(sim._leg_freq), sim._phi)
+    saved = (list(sim._orb), list(sim._kev), list(sim._off_since), list(sim._leg_freq), list(sim._task_start), sim._phi)
     sim._phi = (sim._phi + shift) % 1.0
     sim._update_intention()
     u = sim._u.copy()
-    sim._orb, sim._kev, sim._off_since, sim._leg_freq, sim._phi = saved
+    sim._orb, sim._kev, sim._off_since, sim._leg_freq, sim._task_start, sim._phi = saved
     sim._update_intention()
     return u
 
@@ -266,6 +266,19 @@ def test_limit_cycle_contact_after_a_swing_is_a_heel_strike_or_a_scuff(orbit, k_
     sim._events()
     assert sim._kev[0] == k_after
     assert sim._orb[0] == pytest.approx(orbit_after)
+
+
+def test_limit_cycle_walks_with_a_stiff_knee():
+    # The stiff knee's toe drags on the belt in swing. With the swing tasks timed by the orbit phase alone, the
+    # lagging leg held its own clearance and placement targets back and S6 made no heel strike in 15 s.
+    sim = PatientSim("S6", "stiff-knee", cadence=106.0, seed=9, policy="limit-cycle")
+    sim.run(3.0)
+    w = _walk(sim, 15.0)
+    t = w["time"]
+    hs_l, hs_r = heel_strikes(t, w["contact"][:, 0]), heel_strikes(t, w["contact"][:, 1])
+    assert cadence_from_strikes(t, hs_l) == pytest.approx(106.0, rel=0.02)
+    for a, b in zip(hs_l[:-1], hs_l[1:]):  # one right heel strike in every left stride
+        assert ((hs_r > a) & (hs_r < b)).sum() == 1
 
 
 def test_limit_cycle_policy_bad_name():
