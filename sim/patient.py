@@ -26,13 +26,14 @@ because the orbit passes close to itself at loading response and terminal swing;
 restarts it at the orbit's start), scaled by the leg's stride frequency f; no clock. The phase k comes from
 the leg's own events (heel strike -> 0, the other leg's heel strike or the own toe-off in late stance -> 1,
 mid-swing orbit phase 0.73 -> 2; a contact in mid swing is a scuff, ``SCUFF_ORBIT``). The swing tasks' timing
-is the later of the leg's orbit phase and its own clock from pre-swing (``TASK_CLOCK_END``). The metronome
+is the leg's orbit phase, or its own clock from pre-swing when the orbit lags it (``TASK_CLOCK_SLACK``). The metronome
 is a cue: at each heel strike the leg's stride frequency gets a phase and a period correction from its
 asynchrony to the beat (``SYNC_CORRECTION``, ``PERIOD_CORRECTION``); the legs are coupled in anti-phase
 through each other's orbit phase (``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated
-patient"): cadence within 1 % of a 93 / 106 / 140 steps/min cue, left-leg gps_normative 3.9-4.2 / 3.1-6.9 /
-10.5-11.0 deg (template 4.6-4.9 / 6.2-6.9 / 9.5-10.2), a 3.5 kg ankle mass changes the knee ROM by +3.1 /
-+1.0 / +2.8 % on average (template +2.4 / +2.9 / -0.6 %); the knee ROM leaves the normative band at 140.
+patient"): cadence within 1 % of a 93 / 106 / 140 steps/min cue, left-leg gps_normative 3.4-3.7 / 5.2-5.9 /
+10.7-10.9 deg (template 4.6-4.9 / 6.2-6.9 / 9.5-10.2); but the knee ROM leaves the normative band at 140, a
+3.5 kg ankle mass changes the knee ROM by only +1.5 / +0.6 / +2.1 % on average (template +2.4 / +2.9 / -0.6 %),
+and the gait varies more between seeds than the template's.
 
 What drives the gait (``policy="template"``): a metronome phase oscillator at the commanded cadence (as in
 the paper's experiment, where heel strikes followed a metronome) indexes ``x*`` and the tasks; the stance
@@ -82,10 +83,14 @@ POLICIES = ("limit-cycle", "template")
 # a cue away from the orbit's own rhythm left a standing asynchrony (S6: 88.6 steps/min at a 93 cue).
 ORBIT_BACK, ORBIT_AHEAD = 0.0, 0.04
 SYNC_CORRECTION = 1.0
-# The swing tasks (clearance, placement) follow the later of the leg's orbit phase and a clock that starts at
-# pre-swing (at the orbit phase, at least 0.5) and runs at the leg's stride frequency, up to this phase. Timed by
-# the orbit phase alone, a leg whose state lagged (a toe dragging on the belt) held its own targets back.
+# The swing tasks (clearance, placement) follow the leg's orbit phase, or its own clock when the orbit phase
+# lags that by more than TASK_CLOCK_SLACK: a clock that starts at pre-swing (at the orbit phase, at least 0.5)
+# and runs at the leg's stride frequency, up to TASK_CLOCK_END. Timed by the orbit phase alone, a leg whose
+# state lagged (a stiff knee's toe dragging on the belt) held its own targets back. A healthy leg stays within
+# the slack (S6 at 106 steps/min: the clock never takes over); a clock that took over at once made the healthy
+# gait differ between seeds by 1.5-4 deg.
 TASK_CLOCK_END = 0.999
+TASK_CLOCK_SLACK = 0.03
 MAX_FREQ_CORRECTION = 0.15
 PERIOD_CORRECTION = 0.5
 MAX_PERIOD_CORRECTION = 0.3
@@ -558,7 +563,7 @@ class PatientSim:
             if cycle and k > 0 and phi >= 0.5:
                 # the swing tasks keep their own time: a lagging leg (a dragging toe) is still asked to go on
                 t0, start = self._task_start[leg]
-                clock = min(TASK_CLOCK_END, start + self._leg_freq[leg] * (now - t0))
+                clock = min(TASK_CLOCK_END, start + self._leg_freq[leg] * (now - t0)) - TASK_CLOCK_SLACK
                 if clock > phi:
                     phi = clock
                     r = self._row(phi, leg).tolist()
