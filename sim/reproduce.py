@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from exoctrl.sim.style import DEFAULT_STYLE
 
+from exoctrl.errors import InputError
 from exoctrl.fileio import atomic_write, json_default
 
 CADENCE_CLASSES = (("slow", (93.0, 106.0)), ("average", (119.0,)), ("fast", (129.0, 140.0)))
@@ -76,6 +77,7 @@ class ReproduceConfig:
     processes: int = 2
     style: float = DEFAULT_STYLE  # every subject's own walking style (sim.style), cohort and closed loop alike
     policy: str = "pooled"  # Step 2's form on the defaults route (learn's --policy)
+    patient_policy: str = "template"  # the simulated people's healthy policy (sim.patient.POLICIES), cohort and table
 
 
 DEFAULT_CLOSED_LOOP = {
@@ -192,6 +194,7 @@ def make_cohort(config: ReproduceConfig, out_dir: Path, quiet: bool) -> tuple[li
         config.duration,
         config.seed,
         style=config.style,
+        policy=config.patient_policy,
     )
     manifest = out_dir / "manifest.json"
     plan_text = json.dumps([asdict(s) for s in specs], sort_keys=True)
@@ -459,30 +462,23 @@ def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
     from exoctrl.gait.dataset import build_arrays
     from exoctrl.gait.phases import DEFAULT_PHASES
     from exoctrl.gait.preprocess import PreprocessConfig, prepare_trial
-    from exoctrl.gait.training import learn_from_arrays
-    from exoctrl.learning.baselines import DirectPolicy
 
     prep = PreprocessConfig(phase_boundaries=DEFAULT_PHASES)
     units: dict[tuple[str, str, float], Any] = {}
+    sources: dict[tuple[str, str, float], list[str]] = {}
     for info in test.trials:
         if info["subject"] in config.heldout:
             key = (info["subject"], info["condition"], float(info["cadence"]))
             units.setdefault(key, []).append(prepare_trial(_both_legs(info["source"], info), prep))
+            sources.setdefault(key, []).append(str(info["source"]))
     walks = {key: build_arrays(trials) for key, trials in sorted(units.items())}
     learnt = {}
     for key, walk in walks.items():
         right = walk.select(walk.side == 1)
-        own = learn_from_arrays(
-            right,
-            constraints="kinematic",
-            actions="phase",
-            phases=DEFAULT_PHASES,
-            n_basis=config.n_basis,
-            random_state=config.seed,
-            metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [key[0]]},
-            policy=config.policy,
-        )
-        learnt[key] = own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
+        try:
+            learnt[key] = _sound_side_references(right, key, config)
+        except InputError as exc:  # a walk that broke down leaves too few samples of the right leg
+            raise InputError(f"sound side of {', '.join(sources[key])} (right leg): {exc}") from exc
     out: dict[str, list[Any]] = {"same_cadence": [], "one_calibration": []}
     for (subject, condition, cadence), walk in walks.items():
         left = walk.select(walk.side == 0)
@@ -497,10 +493,34 @@ def _sound_side(test: Any, config: ReproduceConfig) -> dict[str, list[Any]]:
     return out
 
 
+def _sound_side_references(right: Any, key: tuple[str, str, float], config: ReproduceConfig) -> tuple[Any, dict]:
+    """Learn one unit's right-leg reference (Algorithm 1, the defaults route) and its linear and RBF templates."""
+    from exoctrl.gait.phases import DEFAULT_PHASES
+    from exoctrl.gait.training import learn_from_arrays
+    from exoctrl.learning.baselines import DirectPolicy
+
+    own = learn_from_arrays(
+        right,
+        constraints="kinematic",
+        actions="phase",
+        phases=DEFAULT_PHASES,
+        n_basis=config.n_basis,
+        random_state=config.seed,
+        metadata={"created_by": "exoctrl reproduce (sound side)", "subjects": [key[0]]},
+        policy=config.policy,
+    )
+    return own, {m: DirectPolicy(model=m).fit(right.X, right.U) for m in ("linear", "rbf")}
+
+
 def _styled(config: ReproduceConfig) -> dict[str, Any]:
-    """Return the closed-loop table's base scenario, its patient with the cohort's style unless it names one."""
+    """Return the closed-loop table's base scenario: its patient walks the cohort's style and healthy policy.
+
+    A scenario that names either keeps its own.
+    """
     base = json.loads(json.dumps(config.closed_loop or DEFAULT_CLOSED_LOOP))
-    base.setdefault("patient", {}).setdefault("style", config.style)
+    patient = base.setdefault("patient", {})
+    patient.setdefault("style", config.style)
+    patient.setdefault("policy", config.patient_policy)
     return base
 
 

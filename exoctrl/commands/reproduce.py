@@ -52,6 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="pooled",
         help="Step 2 on the defaults route: pooled (Eq. 7) or per-phase (learn's --policy)",
     )
+    parser.add_argument(
+        "--patient-policy",
+        choices=("template", "limit-cycle"),
+        default="template",
+        help="the simulated people's healthy policy (sim.patient): template (default) or limit-cycle (experimental)",
+    )
     parser.add_argument("--processes", type=int, default=2, help="worker processes (cohort, closed loop)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -70,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
     if args.processes < 1:
         raise InputError(f"--processes {args.processes}: must be >= 1")
     config = QUICK if args.quick else ReproduceConfig()
-    config = replace(config, processes=args.processes, route=args.route, policy=args.policy)
+    config = replace(
+        config, processes=args.processes, route=args.route, policy=args.policy, patient_policy=args.patient_policy
+    )
     if args.style is not None:
         config = replace(config, style=check_style(args.style, "--style"))
     if args.closed_loop:

@@ -175,3 +175,29 @@ def test_sound_side_scores_the_left_leg_against_the_same_person_right_leg(tmp_pa
         apd = {r.state: r.apd for r in found[name]}
         assert set(apd) == {"normal", "abnormal"} and all(r.cadence == 106.0 for r in found[name])
         assert apd["abnormal"] > 10.0 * apd["normal"], (name, apd)
+
+
+def test_patient_policy_reaches_the_cohort_and_the_closed_loop_table(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    import exoctrl.sim.cohort as cohort
+    from exoctrl.sim.reproduce import QUICK, _styled, make_cohort
+
+    planned = []
+    monkeypatch.setattr(cohort, "run_cohort", lambda out_dir, specs, **kw: planned.extend(specs))
+    config = replace(QUICK, patient_policy="limit-cycle")
+    make_cohort(config, tmp_path, quiet=True)
+    assert planned and {s.policy for s in planned} == {"limit-cycle"}
+    assert _styled(config)["patient"]["policy"] == "limit-cycle"
+    # a closed-loop scenario that names the patient's policy keeps it
+    named = replace(config, closed_loop={"patient": {"subject": "S6", "policy": "template"}})
+    assert _styled(named)["patient"]["policy"] == "template"
+    assert _styled(QUICK)["patient"]["policy"] == "template"
+
+
+def test_bad_patient_policy_exits_2(tmp_path, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--quick", "--patient-policy", "metronome", "-o", str(out)])
+    assert exc.value.code == 2 and "patient-policy" in capsys.readouterr().err
+    assert not out.exists()
