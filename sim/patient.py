@@ -25,11 +25,11 @@ orbit plus attraction to it; the nearest point is searched only ahead of the pre
 because the orbit passes close to itself at loading response and terminal swing; an early heel strike
 restarts it at the orbit's start), scaled by the leg's stride frequency f; no clock. The phase k comes from
 the leg's own events (heel strike -> 0, the other leg's heel strike or the own toe-off in late stance -> 1,
-mid-swing orbit phase 0.73 -> 2; a contact in mid swing is a scuff, ``SCUFF_ORBIT``). The swing tasks' timing
-is the leg's orbit phase, or its own clock from pre-swing when the orbit lags it (``TASK_CLOCK_SLACK``). The metronome
-is a cue: at each heel strike the leg's stride frequency gets a phase and a period correction from its
-asynchrony to the beat (``SYNC_CORRECTION``, ``PERIOD_CORRECTION``); the legs are coupled in anti-phase
-through each other's orbit phase (``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated
+mid-swing orbit phase 0.73 -> 2; a contact in mid swing is a scuff, ``SCUFF_ORBIT``). The swing tasks'
+timing is the leg's orbit phase, or its own clock from pre-swing when the orbit lags it (``TASK_CLOCK_SLACK``).
+The metronome is a cue: at each heel strike the leg's stride frequency gets a phase and a period correction
+from its asynchrony to the beat (``SYNC_CORRECTION``, ``PERIOD_CORRECTION``); the legs are coupled in
+anti-phase through each other's orbit phase (``LEG_COUPLING``). Measured (S1-S7, 20 s after 3 s, README "Simulated
 patient"): cadence within 1 % of a 93 / 106 / 140 steps/min cue, left-leg gps_normative 3.4-3.7 / 5.2-5.9 /
 10.7-10.9 deg (template 4.6-4.9 / 6.2-6.9 / 9.5-10.2); but the knee ROM leaves the normative band at 140, a
 3.5 kg ankle mass changes the knee ROM by only +1.5 / +0.6 / +2.1 % on average (template +2.4 / +2.9 / -0.6 %),
@@ -531,8 +531,8 @@ class PatientSim:
         pos = pos.tolist()
         f = self._freq
         cycle = self.policy == "limit-cycle"
-        now = self.data.time
         if cycle:
+            now = self.data.time
             self._events()
         p = plan.tolist()
         noise = self._noise_state.tolist()
