@@ -39,16 +39,21 @@ class Walk:
         return np.rad2deg(normalise_cycles(self.time, self.q[:, joint], self.strikes)).mean(axis=0)
 
 
-def record_walk(subject: str, pathology: str | None, cadence: float, duration: float, seed: int = 0) -> Walk:
-    """Record ``duration`` s of the patient walking alone at ``cadence`` (steps/min), after ``SETTLE`` s."""
-    sim = PatientSim(subject, pathology, cadence=cadence, seed=seed)
+def record_walk(
+    subject: str, pathology: str | None, cadence: float, duration: float, seed: int = 0, policy: str = "template"
+) -> Walk:
+    """Record ``duration`` s of the patient walking alone at ``cadence`` (steps/min), after ``SETTLE`` s.
+
+    ``policy``: the patient's healthy policy (``sim.patient.POLICIES``). ``Walk.phase`` is the metronome's.
+    """
+    sim = PatientSim(subject, pathology, cadence=cadence, seed=seed, policy=policy)
     sim.run(SETTLE)
     n = int(round(duration / sim.dt))
     time, q, contact = np.empty(n), np.empty((n, 4)), np.empty((n, 2), bool)
     phase, pen, sat = np.empty(n), np.empty(n), np.empty(n, bool)
     for i in range(n):
         s = sim.step()
-        time[i], q[i], contact[i], phase[i] = s.time, s.q, s.contact, s.phase
+        time[i], q[i], contact[i], phase[i] = s.time, s.q, s.contact, sim.metronome_phase
         pen[i], sat[i] = s.penetration, s.support_saturated
     return Walk(
         subject, pathology or "none", cadence, time, q, contact, phase, pen, sat, heel_strikes(time, contact[:, 0])

@@ -14,7 +14,7 @@ both that minimises it: how much of the deviation from the norm is timing), ...)
 kinematics only: ``gap_mm_at_0``, the left heel's height above the belt with both legs posed at the healthy
 plan of left heel strike and the trailing foot on the belt, and ``static_touchdown_phase``, the first phase
 of the plan where that gap closes: what the curves' lead comes from), ``targets`` (pass/fail of the issue's
-targets as measured here), ``settings``.
+targets as measured here), ``settings`` (with ``policy``, the patients' healthy policy, ``--policy``).
 """
 
 from __future__ import annotations
@@ -35,9 +35,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="seconds per walk (default 60, quick 10)")
     parser.add_argument("--subjects", default=None, help="comma-separated (default S1..S7, quick S4)")
     parser.add_argument("--processes", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument(
+        "--policy",
+        choices=("template", "limit-cycle"),
+        default="template",
+        help="the simulated patients' healthy policy (sim.patient): template (default) or limit-cycle (experimental)",
+    )
 
 
-def _speed(seconds: float, repeats: int) -> tuple[list[float], list[float]]:
+def _speed(seconds: float, repeats: int, policy: str) -> tuple[list[float], list[float]]:
     """Measure the patient simulation's real-time factor: simulated / elapsed seconds per run.
 
     Over the wall clock, and over this process's CPU time (less sensitive to other jobs on a shared machine).
@@ -48,7 +54,7 @@ def _speed(seconds: float, repeats: int) -> tuple[list[float], list[float]]:
 
     wall, cpu = [], []
     for r in range(repeats):
-        sim = PatientSim("S4", cadence=COMFORTABLE, seed=r)
+        sim = PatientSim("S4", cadence=COMFORTABLE, seed=r, policy=policy)
         step = sim.step
         loop = RealTimeLoop(sim.dt, offline=True)
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -62,8 +68,8 @@ def _walk_job(job):
     from exoctrl.sim.evaluate import as_dict, check_walk, record_walk
     from exoctrl.sim.reference import default_normative_path
 
-    subject, pathology, cadence, duration = job
-    walk = record_walk(subject, pathology, cadence, duration)
+    subject, pathology, cadence, duration, policy = job
+    walk = record_walk(subject, pathology, cadence, duration, policy=policy)
     return as_dict(check_walk(walk, default_normative_path())), walk
 
 
@@ -87,9 +93,9 @@ def run(args: argparse.Namespace) -> dict:
     duration = args.duration or (10.0 if quick else 60.0)
     subjects = args.subjects.split(",") if args.subjects else (["S4"] if quick else [f"S{i}" for i in range(1, 8)])
     cadences = (COMFORTABLE,) if quick else PAPER_CADENCES
-    rtf, rtf_cpu = _speed(5.0 if quick else 20.0, 3)
-    jobs = [(s, None, c, duration) for s in subjects for c in cadences]
-    jobs.append(("S4", "ankle-mass", COMFORTABLE, duration))
+    rtf, rtf_cpu = _speed(5.0 if quick else 20.0, 3, args.policy)
+    jobs = [(s, None, c, duration, args.policy) for s in subjects for c in cadences]
+    jobs.append(("S4", "ankle-mass", COMFORTABLE, duration, args.policy))
     if args.processes > 1:
         with multiprocessing.get_context("spawn").Pool(args.processes) as pool:
             results = pool.map(_walk_job, jobs)
@@ -126,6 +132,7 @@ def run(args: argparse.Namespace) -> dict:
             "cadences": list(cadences),
             "comfortable_cadence": COMFORTABLE,
             "quick": quick,
+            "policy": args.policy,
             "note": "timings on a shared 2-core machine; other jobs may load it",
         },
     }
@@ -137,6 +144,7 @@ def format_table(result: dict) -> str:
         f"realtime factor (patient alone, 1 kHz): {result['realtime_factor']:.1f}x "
         f"(runs: {', '.join(f'{r:.1f}' for r in result['realtime_factor_runs'])}; "
         f"over CPU time {result['realtime_factor_cpu']:.1f}x)",
+        f"the patients' healthy policy: {result['settings']['policy']}",
         "",
         "subject cadence  measured  err%  pen_mm  sat%   hip_rom [min, max] band   knee_rom [min, max] band  HS_phase"
         "  lag% hip/knee  GPS_norm (lag removed)",

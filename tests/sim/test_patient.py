@@ -311,3 +311,13 @@ def test_heel_strike_gap_explains_the_late_touchdown(healthy_walk):
     offsets = w["phase"][hs]
     # the dynamic touchdown is late by about as much (the pelvis also drops under gravity: a bit earlier)
     assert np.all(offsets > 0.02) and np.all(offsets <= closes + 0.01)
+
+
+def test_record_walk_keeps_the_metronome_phase_of_a_limit_cycle_walker():
+    # the heel strikes' phase offset (bench sim's hs_phase_offset) is against the beat: the recorded phase is the
+    # metronome's, which advances by cadence / 120 per second, not the limit cycle's own orbit phase
+    from exoctrl.sim.evaluate import record_walk
+
+    walk = record_walk("S6", None, 106.0, 1.0, policy="limit-cycle")
+    step = np.diff(walk.phase) % 1.0
+    assert step == pytest.approx(np.full(step.size, 106.0 / 120.0 * 0.001), abs=1e-9)

@@ -81,6 +81,18 @@ def test_bench_sim_quick_json():
     assert out["realtime_factor"] > 0
     assert {"walking", "ankle_mass", "targets"} <= set(out)
     assert out["walking"][0]["subject"] == "S4"
+    assert out["settings"]["policy"] == "template"
+
+
+def test_bench_sim_walks_the_limit_cycle_patient_at_the_cue():
+    res = _cli("bench", "sim", "--quick", "--json", "--duration", "8", "--processes", "1", "--policy", "limit-cycle")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["settings"]["policy"] == "limit-cycle"
+    (walk,) = out["walking"]
+    assert abs(walk["cadence_error_pct"]) <= 2.0  # the cue, over a short walk of a patient it only cues
+    res = _cli("bench", "sim", "--quick", "--policy", "metronome")
+    assert res.returncode == 2 and "--policy" in res.stderr
 
 
 def test_dynamics_input_errors(tmp_path):
