@@ -24,6 +24,8 @@ import os
 import statistics
 import time
 
+from exoctrl.commands import add_patient_policy
+
 HELP = "Patient simulation: realtime factor at 1 kHz and steady-walking checks (cadence, penetration, ROM)"
 PAPER_CADENCES = (93.0, 106.0, 119.0, 129.0, 140.0)
 COMFORTABLE = 106.0
@@ -35,12 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="seconds per walk (default 60, quick 10)")
     parser.add_argument("--subjects", default=None, help="comma-separated (default S1..S7, quick S4)")
     parser.add_argument("--processes", type=int, default=min(2, os.cpu_count() or 1))
-    parser.add_argument(
-        "--policy",
-        choices=("template", "limit-cycle"),
-        default="template",
-        help="the simulated patients' healthy policy (sim.patient): template (default) or limit-cycle (experimental)",
-    )
+    add_patient_policy(parser)
 
 
 def _speed(seconds: float, repeats: int, policy: str) -> tuple[list[float], list[float]]:

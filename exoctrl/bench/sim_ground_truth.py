@@ -40,6 +40,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from exoctrl.commands import add_patient_policy
+
 HELP = "Step 1 and pi_ref on the simulated cohort against its ground truth (A_k, the patient's pi)"
 HELD_OUT = "S6"  # not in the shipped reference's cohort (S1-S5)
 
@@ -49,12 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="one subject, three cadences, 10 s trials")
     parser.add_argument("--reference", default="default", help="reference policy to compare with the patient's pi")
     parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument(
-        "--policy",
-        default="template",
-        choices=("template", "limit-cycle"),
-        help="the simulated patients' healthy policy (sim.patient)",
-    )
+    add_patient_policy(parser)
     parser.add_argument(
         "--style",
         type=float,

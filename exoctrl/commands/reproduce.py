@@ -10,6 +10,8 @@ import argparse
 import json
 import sys
 
+from exoctrl.commands import add_patient_policy
+
 HELP = "Reproduce the paper's experiment on the simulated cohort (Fig. 8, Fig. 9, AUCs) and the closed-loop table"
 
 
@@ -52,12 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="pooled",
         help="Step 2 on the defaults route: pooled (Eq. 7) or per-phase (learn's --policy)",
     )
-    parser.add_argument(
-        "--patient-policy",
-        choices=("template", "limit-cycle"),
-        default="template",
-        help="the simulated people's healthy policy (sim.patient): template (default) or limit-cycle (experimental)",
-    )
+    add_patient_policy(parser, "--patient-policy")
     parser.add_argument("--processes", type=int, default=2, help="worker processes (cohort, closed loop)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 

@@ -281,6 +281,17 @@ def test_limit_cycle_walks_with_a_stiff_knee():
         assert ((hs_r > a) & (hs_r < b)).sum() == 1
 
 
+def test_the_cli_offers_the_patient_policies_the_simulator_has():
+    import inspect
+
+    from exoctrl.sim.patient import POLICIES
+
+    from exoctrl.commands import PATIENT_POLICIES
+
+    assert set(PATIENT_POLICIES) == set(POLICIES)
+    assert PATIENT_POLICIES[0] == inspect.signature(PatientSim).parameters["policy"].default
+
+
 def test_limit_cycle_policy_bad_name():
     with pytest.raises(InputError, match="policy"):
         PatientSim("S6", policy="metronome")
