@@ -496,7 +496,11 @@ class PatientSim:
             off = self._off_since[leg]
             self._off_since[leg] = None
             scuff = SCUFF_ORBIT[0] <= self._orb[leg] < SCUFF_ORBIT[1]  # the swing goes on
-            if off is not None and now - off >= MIN_SWING_EVENT and self._kev[leg] != 0 and not scuff:
+            k = self._kev[leg]
+            # past the end of its swing (the orbit phase wrapped) a leg on the belt has landed, also after a scuff
+            # or a short lift: without it, it stayed in terminal swing on the belt, its orbit phase stuck at the start
+            wrapped = k == 2 and self._orb[leg] < SCUFF_ORBIT[0]
+            if k != 0 and not scuff and (wrapped or off is not None and now - off >= MIN_SWING_EVENT):
                 strikes[leg] = True
         for leg in (0, 1):
             orb, k = self._orb[leg], self._kev[leg]

@@ -268,6 +268,24 @@ def test_limit_cycle_contact_after_a_swing_is_a_heel_strike_or_a_scuff(orbit, k_
     assert sim._orb[0] == pytest.approx(orbit_after)
 
 
+@pytest.mark.parametrize("off_for", [None, 0.05])  # on the belt since a scuff; lifted for 50 ms after one
+@pytest.mark.parametrize("orbit, k_after", [(0.80, 2), (0.95, 2), (0.02, 0)])
+def test_limit_cycle_contact_after_a_scuff_past_the_swing_is_a_landing(off_for, orbit, k_after):
+    # A toe that caught the belt in mid swing (a scuff) and stayed on it, or lifted only briefly, never gave a heel
+    # strike: the leg stayed in terminal swing on the belt, its orbit phase stuck at 0.01 while the belt drove the
+    # hip back (S1 at 93 and S6 at 140 steps/min with an ankle mass, style 0.8: no heel strike for seconds). Before
+    # the orbit's end such a contact is a toe still dragging (a stiff knee): the swing goes on.
+    sim = PatientSim("S6", cadence=106.0, seed=1, policy="limit-cycle")
+    sim.run(1.0)
+    sim._kev[0], sim._orb[0] = 2, orbit
+    sim._off_since[0] = None if off_for is None else sim.time - off_for
+    feet = sim._geom_xpos[sim._foot_geoms]
+    feet[:2, 2] = FOOT_RADIUS
+    sim._geom_xpos[sim._foot_geoms] = feet
+    sim._events()
+    assert sim._kev[0] == k_after
+
+
 def test_limit_cycle_walks_with_a_stiff_knee():
     # The stiff knee's toe drags on the belt in swing. With the swing tasks timed by the orbit phase alone, the
     # lagging leg held its own clearance and placement targets back and S6 made no heel strike in 15 s.
