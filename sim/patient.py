@@ -98,6 +98,11 @@ MIN_SWING_EVENT = 0.2  # s off the belt before a contact is the leg's own heel s
 # ... unless the leg's orbit phase is in this range (mid swing to early terminal swing): a toe catching the belt
 # (a scuff), after which the swing goes on. Heel strikes come at orbit phase 0.94-1.0 (early) or 0-0.15 (S1-S7).
 SCUFF_ORBIT = (0.5, 0.9)
+# Orbit phase of mid stance: pre-swing may start from here on, and a swing leg whose foot is still off the belt
+# here is taken as landed (a missed touch-down). Before it, a late foot lands with its own contact, a heel strike
+# that the metronome corrects: a fallback at 0.15 took the loaded leg of a late walker (ankle mass, style 0.8) into
+# stance in the air, with no correction, and its walk drifted off the cue (22 of 35 such walks held, now 27).
+MID_STANCE = 0.3
 LEG_COUPLING = 0.1  # limit cycle: anti-phase coupling of the legs' orbit phases (relative stride-frequency gain)
 # Extra ankle dorsiflexion in swing (raised cosine over 62-100 %, peak at 81 %): the rigid one-segment foot
 # has no toe joint and the sagittal model no hip hiking, so the normative ankle curve alone leaves ~14 mm of
@@ -480,8 +485,9 @@ class PatientSim:
         Heel strike (contact after >= MIN_SWING_EVENT s off the belt, not a scuff: ``SCUFF_ORBIT``) -> k = 0;
         in mid or late stance (orbit phase 0.3-0.73) the other leg's heel strike or the leg's own toe-off -> k = 1
         (pre-swing); the swing leg passing orbit phase 0.73 (mid-swing) -> k = 2. Fallbacks on the orbit phase
-        when an event does not come (a missed touch-down). At each own heel strike the stride frequency is
-        corrected towards the metronome (phase and period correction, ``SYNC_CORRECTION``).
+        when an event does not come (a missed touch-down: a swing leg still off the belt at ``MID_STANCE``). At
+        each own heel strike the stride frequency is corrected towards the metronome (phase and period correction,
+        ``SYNC_CORRECTION``).
         """
         z = self._geom_xpos[self._foot_geoms, 2] - FOOT_RADIUS
         touching = (z < CONTACT_TOLERANCE).reshape(2, 2).any(axis=1)
@@ -504,7 +510,7 @@ class PatientSim:
                 strikes[leg] = True
         for leg in (0, 1):
             orb, k = self._orb[leg], self._kev[leg]
-            if strikes[leg] or (k == 2 and 0.15 <= orb < 0.5):
+            if strikes[leg] or (k == 2 and MID_STANCE <= orb < 0.5):
                 self._kev[leg] = 0
                 if strikes[leg]:
                     if orb >= SCUFF_ORBIT[1]:  # an early heel strike resets the orbit to its start (stance)
@@ -517,7 +523,7 @@ class PatientSim:
                     self._period_correction[leg] = period
                     self._freq_correction[leg] = period + phase_corr
                     self._leg_freq[leg] = self._freq * (1.0 + period + phase_corr)
-            elif k == 0 and (0.3 <= orb < 0.73 and (strikes[1 - leg] or toe_offs[leg]) or 0.58 <= orb < 0.73):
+            elif k == 0 and (MID_STANCE <= orb < 0.73 and (strikes[1 - leg] or toe_offs[leg]) or 0.58 <= orb < 0.73):
                 self._kev[leg] = 1
                 self._task_start[leg] = (now, max(orb, 0.5))
             elif k == 1 and 0.73 <= orb < 0.95:

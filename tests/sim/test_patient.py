@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes, normalise_cycles, rom_check
-from exoctrl.sim.patient import PHASE_BOUNDARIES, PatientSim
+from exoctrl.sim.patient import MID_STANCE, PHASE_BOUNDARIES, PatientSim
 from exoctrl.sim.reference import normative_curves
 from exoctrl.sim.world import FOOT_RADIUS
 
@@ -284,6 +284,29 @@ def test_limit_cycle_contact_after_a_scuff_past_the_swing_is_a_landing(off_for, 
     sim._geom_xpos[sim._foot_geoms] = feet
     sim._events()
     assert sim._kev[0] == k_after
+
+
+@pytest.mark.parametrize("orbit, k_after", [(0.2, 2), (MID_STANCE, 0)])
+def test_limit_cycle_late_foot_lands_with_its_own_contact(orbit, k_after):
+    # A late leg (its orbit already past the start, the foot still off the belt) was taken into stance at orbit
+    # phase 0.15 without a heel strike: no metronome correction, and the loaded leg's walk drifted off the cue.
+    # Until mid stance it waits for its contact, which is then a heel strike and corrects the stride frequency.
+    sim = PatientSim("S6", cadence=106.0, seed=1, policy="limit-cycle")
+    sim.run(1.0)
+    sim._kev[0], sim._orb[0] = 2, orbit
+    sim._off_since[0] = sim.time - 0.4
+    feet = sim._geom_xpos[sim._foot_geoms]
+    feet[:2, 2] = FOOT_RADIUS + 0.05  # the left foot 5 cm above the belt
+    sim._geom_xpos[sim._foot_geoms] = feet
+    sim._events()
+    assert sim._kev[0] == k_after
+    if k_after == 2:
+        before = sim._freq_correction[0]
+        feet[:2, 2] = FOOT_RADIUS  # it lands
+        sim._geom_xpos[sim._foot_geoms] = feet
+        sim._events()
+        assert sim._kev[0] == 0 and sim._orb[0] == pytest.approx(orbit)
+        assert sim._freq_correction[0] != before  # a heel strike: the metronome corrects the leg
 
 
 def test_limit_cycle_walks_with_a_stiff_knee():
