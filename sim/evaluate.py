@@ -40,13 +40,20 @@ class Walk:
 
 
 def record_walk(
-    subject: str, pathology: str | None, cadence: float, duration: float, seed: int = 0, policy: str = "template"
+    subject: str,
+    pathology: str | None,
+    cadence: float,
+    duration: float,
+    seed: int = 0,
+    policy: str = "template",
+    style: float = 0.0,
 ) -> Walk:
     """Record ``duration`` s of the patient walking alone at ``cadence`` (steps/min), after ``SETTLE`` s.
 
-    ``policy``: the patient's healthy policy (``sim.patient.POLICIES``). ``Walk.phase`` is the metronome's.
+    ``policy``: the patient's healthy policy (``sim.patient.POLICIES``); ``style``: its own walking style
+    (``sim.style``). ``Walk.phase`` is the metronome's.
     """
-    sim = PatientSim(subject, pathology, cadence=cadence, seed=seed, policy=policy)
+    sim = PatientSim(subject, pathology, cadence=cadence, seed=seed, policy=policy, style=style)
     sim.run(SETTLE)
     n = int(round(duration / sim.dt))
     time, q, contact = np.empty(n), np.empty((n, 4)), np.empty((n, 2), bool)
@@ -58,6 +65,25 @@ def record_walk(
     return Walk(
         subject, pathology or "none", cadence, time, q, contact, phase, pen, sat, heel_strikes(time, contact[:, 0])
     )
+
+
+HOLD_CADENCE_TOLERANCE = 0.02  # relative: a walk that holds keeps the cue's cadence this well
+
+
+def walk_holds(walk: Walk, tolerance: float = HOLD_CADENCE_TOLERANCE) -> bool:
+    """Whether the walk holds: cadence within ``tolerance`` of the cue, and one right heel strike in every left stride.
+
+    A walk that broke down (fewer than three left heel strikes, a stumble with an extra or a missing touch-down of
+    either foot, a cadence pulled off the cue) does not.
+    """
+    left = walk.strikes
+    if left.size < 3:
+        return False
+    if abs(cadence_from_strikes(walk.time, left) / walk.cadence - 1.0) > tolerance:
+        return False
+    t_left, t_right = walk.time[left], walk.time[heel_strikes(walk.time, walk.contact[:, 1])]
+    per_stride = np.histogram(t_right, bins=t_left)[0]
+    return bool((per_stride == 1).all())
 
 
 @dataclass(frozen=True)
