@@ -101,7 +101,8 @@ SCUFF_ORBIT = (0.5, 0.9)
 # Orbit phase of mid stance: pre-swing may start from here on, and a swing leg whose foot is still off the belt
 # here is taken as landed (a missed touch-down). Before it, a late foot lands with its own contact, a heel strike
 # that the metronome corrects: a fallback at 0.15 took the loaded leg of a late walker (ankle mass, style 0.8) into
-# stance in the air, with no correction, and its walk drifted off the cue (22 of 35 such walks held, now 27).
+# stance in the air, with no correction, and its walk drifted off the cue (`exoctrl bench walks`: 23 of 35 such
+# walks held, now 27).
 MID_STANCE = 0.3
 LEG_COUPLING = 0.1  # limit cycle: anti-phase coupling of the legs' orbit phases (relative stride-frequency gain)
 # Extra ankle dorsiflexion in swing (raised cosine over 62-100 %, peak at 81 %): the rigid one-segment foot
@@ -482,8 +483,9 @@ class PatientSim:
     def _events(self) -> None:
         """Limit cycle: update each leg's phase k from its own events.
 
-        Heel strike (contact after >= MIN_SWING_EVENT s off the belt, not a scuff: ``SCUFF_ORBIT``) -> k = 0;
-        in mid or late stance (orbit phase 0.3-0.73) the other leg's heel strike or the leg's own toe-off -> k = 1
+        Heel strike (contact after >= MIN_SWING_EVENT s off the belt, or any contact once the orbit phase has
+        passed the end of the swing; not a scuff: ``SCUFF_ORBIT``) -> k = 0; in mid or late stance (orbit phase
+        ``MID_STANCE``-0.73) the other leg's heel strike or the leg's own toe-off -> k = 1
         (pre-swing); the swing leg passing orbit phase 0.73 (mid-swing) -> k = 2. Fallbacks on the orbit phase
         when an event does not come (a missed touch-down: a swing leg still off the belt at ``MID_STANCE``). At
         each own heel strike the stride frequency is corrected towards the metronome (phase and period correction,

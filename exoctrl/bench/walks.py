@@ -6,9 +6,9 @@ seed. It is the robustness check of a patient model (README "Simulated patient":
 template, with and without style).
 
 JSON keys: ``walks`` (one object per walk: ``subject``, ``condition``, ``cadence``, ``holds``,
-``cadence_measured``, ``left_strikes``, ``right_strikes``), ``holds`` and ``total`` (counts), ``by_condition``
-(condition -> [holds, total]), ``failing`` ([subject, condition, cadence] of each walk that does not hold),
-``settings``.
+``cadence_measured`` (null without two left heel strikes), ``left_strikes``, ``right_strikes``), ``holds`` and
+``total`` (counts), ``by_condition`` (condition -> [holds, total]), ``failing`` ([subject, condition, cadence] of
+each walk that does not hold), ``settings``.
 """
 
 from __future__ import annotations
@@ -49,12 +49,13 @@ def _walk(job: tuple) -> dict:
     walk = record_walk(
         subject, None if condition == "none" else condition, cadence, duration, seed=seed, policy=policy, style=style
     )
+    measured = cadence_from_strikes(walk.time, walk.strikes)
     return {
         "subject": subject,
         "condition": condition,
         "cadence": cadence,
         "holds": walk_holds(walk),
-        "cadence_measured": cadence_from_strikes(walk.time, walk.strikes),
+        "cadence_measured": measured if measured == measured else None,  # null, not NaN, without two strikes
         "left_strikes": int(walk.strikes.size),
         "right_strikes": int(heel_strikes(walk.time, walk.contact[:, 1]).size),
     }
