@@ -1,8 +1,10 @@
-"""Atomic file writes: a reader never sees a half-written file."""
+"""Atomic file writes (a reader never sees a half-written file) and the JSON the commands print and write."""
 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -118,3 +120,30 @@ def json_default(obj: object) -> object:
     if isinstance(obj, os.PathLike):
         return os.fspath(obj)
     raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def _finite(obj: object) -> object:
+    """``obj`` with every non-finite float (NaN, +-inf; also numpy's) replaced by None, numpy values by Python's."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, int)):
+        return obj
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    import numpy as np
+
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return _finite(obj.tolist())
+    return obj
+
+
+def dumps_json(obj: object, default=json_default, **kwargs) -> str:
+    """``json.dumps`` as strict JSON: NaN and infinities become null, numpy values and paths plain ones.
+
+    Standard JSON has no NaN: Python's ``json.dumps`` writes one anyway, and jq or a browser then refuse the whole
+    text. ``default`` converts what remains (``json_default``; ``str`` for a report with other objects in it);
+    ``kwargs`` go to ``json.dumps`` (``indent``, ``sort_keys``).
+    """
+    return json.dumps(_finite(obj), default=lambda o: _finite(default(o)), allow_nan=False, **kwargs)

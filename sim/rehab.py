@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Callable
 from dataclasses import asdict, replace
 from importlib.resources import files
@@ -26,7 +25,7 @@ from exoctrl.sim.scenario import Scenario
 
 from exoctrl.control.constraints import ConstraintModel
 from exoctrl.errors import InputError
-from exoctrl.fileio import atomic_write, json_default
+from exoctrl.fileio import atomic_write, dumps_json
 
 DEFAULT_REFERENCE = Path(str(files("exoctrl") / "data" / "reference.exo"))
 # the same cohort with Step 2 per phase (learn --policy per-phase; exoctrl/data/README.md)
@@ -195,7 +194,7 @@ def run_rehab(
             report["outputs"]["can_log"] = str(main.log_path)
         metrics = out / "metrics.json"
         report["outputs"]["metrics"] = str(metrics)
-        atomic_write(metrics, json.dumps(report, indent=2, default=json_default))
+        atomic_write(metrics, dumps_json(report, indent=2))
     return report
 
 
@@ -272,7 +271,7 @@ def run_sessions(
         "interrupted": len(records) < sessions,
     }
     if out_dir is not None:
-        atomic_write(Path(out_dir) / "sessions.json", json.dumps(result, indent=2, default=json_default))
+        atomic_write(Path(out_dir) / "sessions.json", dumps_json(result, indent=2))
     return result
 
 

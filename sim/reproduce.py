@@ -48,7 +48,7 @@ import numpy as np
 from exoctrl.sim.style import DEFAULT_STYLE
 
 from exoctrl.errors import InputError
-from exoctrl.fileio import atomic_write, json_default
+from exoctrl.fileio import atomic_write, dumps_json
 
 CADENCE_CLASSES = (("slow", (93.0, 106.0)), ("average", (119.0,)), ("fast", (129.0, 140.0)))
 # (constraints, actions) of Algorithm 1 and 2: the library's defaults (each sample's task row from the leg chain,
@@ -352,7 +352,7 @@ def reproduce(
         "outputs": outputs,
     }
     outputs["json"] = str(out / "reproduce.json")
-    atomic_write(out / "reproduce.json", json.dumps(report, indent=2, default=json_default))
+    atomic_write(out / "reproduce.json", dumps_json(report, indent=2))
     return report
 
 

@@ -49,13 +49,12 @@ def _walk(job: tuple) -> dict:
     walk = record_walk(
         subject, None if condition == "none" else condition, cadence, duration, seed=seed, policy=policy, style=style
     )
-    measured = cadence_from_strikes(walk.time, walk.strikes)
     return {
         "subject": subject,
         "condition": condition,
         "cadence": cadence,
         "holds": walk_holds(walk),
-        "cadence_measured": measured if measured == measured else None,  # null, not NaN, without two strikes
+        "cadence_measured": cadence_from_strikes(walk.time, walk.strikes),  # NaN (JSON null) without two strikes
         "left_strikes": int(walk.strikes.size),
         "right_strikes": int(heel_strikes(walk.time, walk.contact[:, 1]).size),
     }

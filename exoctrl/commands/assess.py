@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from exoctrl.fileio import dumps_json
 
 HELP = "Score gait recordings against a reference policy (Algorithm 2: APD, theta_k, baselines, verdict)"
 
@@ -135,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     if not results:
         return 2
     if args.json:
-        print(json.dumps({"offsets": args.offsets, "subjects": [r.to_json() for r in results]}))
+        print(dumps_json({"offsets": args.offsets, "subjects": [r.to_json() for r in results]}))
     else:
         print(format_table(results, threshold))
     return 2 if loaded.failures else 0

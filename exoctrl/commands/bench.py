@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from exoctrl import bench
+from exoctrl.fileio import dumps_json
 
 HELP = "Measure speed and accuracy (benchmarks print tables; --json prints one object)"
 
@@ -24,5 +24,5 @@ def run(args: argparse.Namespace) -> int:
     """Run the chosen benchmark and print its table (or its JSON object with ``--json``); return 0."""
     module = bench.load(args.bench_name)
     result = module.run(args)
-    print(json.dumps(result, indent=2) if args.json else module.format_table(result))
+    print(dumps_json(result, indent=2) if args.json else module.format_table(result))
     return 0

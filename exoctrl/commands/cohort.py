@@ -6,8 +6,9 @@ The experiment is subjects x cadences x trials, normal and abnormal (see ``sim.c
 from __future__ import annotations
 
 import argparse
-import json
 import os
+
+from exoctrl.fileio import dumps_json
 
 HELP = "Simulate a cohort of patients on the treadmill and write gait CSVs + ground truth"
 
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         "style": style,
     }
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(dumps_json(summary, indent=2))
     else:
         print(f"wrote {len(results)} trials ({args.duration:g} s each) to {args.output}")
     return 0

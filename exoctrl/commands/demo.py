@@ -9,8 +9,9 @@ and CAN log.
 from __future__ import annotations
 
 import argparse
-import json
 import time
+
+from exoctrl.fileio import dumps_json
 
 HELP = "Ankle-mass patient, 30 s unassisted then 30 s nullspace-assisted over the virtual CAN bus"
 
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     )
     report["wall_seconds"] = time.perf_counter() - start
     if args.json:
-        print(json.dumps(report, default=str))
+        print(dumps_json(report, default=str))
     else:
         print(
             f"exoctrl demo: {scenario.subject} with a 3.5 kg left ankle mass at {scenario.cadence:g} steps/min, "

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
+
+from exoctrl.fileio import dumps_json
 
 HELP = "Learn a reference nullspace policy from healthy gait recordings (Algorithm 1)"
 
@@ -144,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         "seconds": round(time.perf_counter() - start, 3),
     }
     if args.json:
-        print(json.dumps(summary, default=float))
+        print(dumps_json(summary, default=float))
     else:
         print(format_summary(summary))
     return 2 if loaded.failures else 0

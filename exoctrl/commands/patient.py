@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
-import math
 import sys
 import time
+
+from exoctrl.fileio import dumps_json
 
 HELP = "The simulated patient and its drives as a separate process on a CAN bus, in wall-clock time"
 
@@ -336,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
         "summary": summary,
     }
     if args.json:
-        print(json.dumps(result, default=lambda o: None if isinstance(o, float) and not math.isfinite(o) else str(o)))
+        print(dumps_json(result, default=str))
     else:
         print(
             f"exoctrl patient: {result['ticks']} ticks ({result['stopped_by']}), {result['commands_received']} "

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from exoctrl.fileio import dumps_json
+
 HELP = "Replay a CAN log (.asc/.blf): decode every frame, re-run the checks, print a summary"
 
 
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     summary = replay_log(args.log, config, on_frame=rerun, watchdog_timeout=args.watchdog_timeout)
     if rerun is not None:
         summary["controller"] = {"kind": args.controller, **rerun.summary()}
-    print(json.dumps(summary, indent=2, default=str) if args.json else format_summary(summary))
+    print(dumps_json(summary, indent=2, default=str) if args.json else format_summary(summary))
     if rerun is not None and not args.json:
         c = summary["controller"]
         print(

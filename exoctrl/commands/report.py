@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from exoctrl.fileio import dumps_json
 
 HELP = (
     "Write PNG figures: hip-knee cyclograms with N_k pi_ref, APD bars (paper Fig. 8), APD vs speed (Fig. 9), "
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         written.append(speed)
     if args.json:
-        print(json.dumps({"written": [str(p) for p in written], "notes": notes}))
+        print(dumps_json({"written": [str(p) for p in written], "notes": notes}))
     else:
         print("\n".join([f"wrote {p}" for p in written] + notes))
     return 2 if loaded.failures else 0

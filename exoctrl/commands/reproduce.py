@@ -7,10 +7,10 @@ The experiment gives Fig. 8, Fig. 9 and the ROC AUCs; the comparison is of the c
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from exoctrl.commands import add_patient_policy
+from exoctrl.fileio import dumps_json
 
 HELP = "Reproduce the paper's experiment on the simulated cohort (Fig. 8, Fig. 9, AUCs) and the closed-loop table"
 
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     log = None if args.json else (lambda msg: print(msg, file=sys.stderr))
     report = reproduce(config, args.output, quiet=args.json, log=log)
     if args.json:
-        print(json.dumps(report, default=str))
+        print(dumps_json(report, default=str))
     else:
         print(format_report(report))
     return 0

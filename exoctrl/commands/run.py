@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from exoctrl.fileio import dumps_json
+
 HELP = "Run the controller in real time against the drives on a CAN bus (the device host process)"
 
 CALIBRATION_FORMAT = "exoctrl-calibration-1"
@@ -278,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
     summary["controller_kind"] = kind
     summary["calibration_file"] = saved.get("path") or args.calibration_file
     if args.json:
-        print(json.dumps(summary, default=str))
+        print(dumps_json(summary, default=str))
     else:
         print(
             f"exoctrl run: {summary['ticks']} ticks ({summary['stopped_by']}), {summary['overruns']} overruns, "

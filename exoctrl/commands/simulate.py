@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from exoctrl.fileio import dumps_json
 
 HELP = "Simulate a patient walking in the exoskeleton, unassisted then assisted, over the virtual CAN bus"
 
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             calibration=args.calibration,
             progress=progress_reporter(quiet=args.json),
         )
-        print(json.dumps(result, default=str) if args.json else format_sessions(result))
+        print(dumps_json(result, default=str) if args.json else format_sessions(result))
         return 130 if result["interrupted"] else 0
     report = run_rehab(
         scenario,
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         progress=progress_reporter(quiet=args.json),
     )
     if args.json:
-        print(json.dumps(report, default=str))
+        print(dumps_json(report, default=str))
     else:
         print(format_report(report))
     if report["interrupted"]:

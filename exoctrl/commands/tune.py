@@ -6,8 +6,9 @@ See ``sim.tune`` and ``sim.study``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from exoctrl.fileio import dumps_json
 
 HELP = (
     "Search correction gains over simulated patients (grid, random, tpe, cmaes): table, Pareto plot, "
@@ -76,5 +77,5 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
-    print(json.dumps(result) if args.json else format_table(result))
+    print(dumps_json(result) if args.json else format_table(result))
     return 0

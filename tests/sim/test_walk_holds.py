@@ -76,7 +76,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 def test_bench_walks_quick_json():
     res = _cli("bench", "walks", "--quick", "--json", "--duration", "6", "--processes", "1")
     assert res.returncode == 0, res.stderr
-    out = json.loads(res.stdout)
+    out = json.loads(res.stdout, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))
     assert out["total"] == 2 and out["settings"]["policy"] == "template"
     assert {w["condition"] for w in out["walks"]} == {"none", "ankle-mass"}
     assert out["holds"] == sum(w["holds"] for w in out["walks"]) == 2  # the template patient walks both
