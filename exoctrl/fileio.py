@@ -7,7 +7,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
@@ -139,7 +139,7 @@ def _finite(obj: object) -> object:
     return obj
 
 
-def dumps_json(obj: object, default=json_default, **kwargs) -> str:
+def dumps_json(obj: object, default: Callable[[object], object] = json_default, **kwargs: object) -> str:
     """``json.dumps`` as strict JSON: NaN and infinities become null, numpy values and paths plain ones.
 
     Standard JSON has no NaN: Python's ``json.dumps`` writes one anyway, and jq or a browser then refuse the whole
