@@ -81,14 +81,13 @@ def sound_side_reference(
     The pathologies (``sim.pathology``) are on the left leg. What the device has: the right hip and knee angles
     after ``SETTLE`` at 100 Hz (a motion-capture rate), the right heel strikes from the foot contact, the cadence
     they give, and the nominal leg model of the calibration (``segment_length_error``). The deadband is then the
-    right leg's own error in the same walk at every controller tick (``exoctrl.control.band``), with the patient's
-    calibrated ``constraints``: the band learnt from the smoothed 100 Hz samples is narrower than the error the tick
-    measures on a healthy leg.
+    right leg's own error in the same walk at every controller tick (:func:`sound_leg_band`), with the patient's
+    calibrated ``constraints``: the band learnt from the smoothed 100 Hz samples (``[reference] band = "learnt"``)
+    is narrower than the error the tick measures on a healthy leg.
     """
     from exoctrl.sim.anthropometry import nominal_leg_chain
     from exoctrl.sim.metrics import cadence_from_strikes, heel_strikes
 
-    from exoctrl.control.band import calibrated_band
     from exoctrl.gait.training import learn_sound_side
 
     keep = trace.time >= SETTLE
@@ -109,6 +108,39 @@ def sound_side_reference(
         random_state=scenario.seed,
         subject=scenario.subject,
     )
+    return reference if scenario.band == "learnt" else sound_leg_band(reference, trace, constraints)
+
+
+def uses_calibration_walk(scenario: Scenario) -> bool:
+    """Whether the controller's reference is completed from the unassisted walk (:func:`calibrated_reference`)."""
+    return scenario.reference == SOUND_SIDE or (scenario.band == "calibration" and scenario.controller == "nullspace")
+
+
+def calibrated_reference(reference: Any, trace: Any, scenario: Scenario, constraints: ConstraintModel) -> Any:
+    """Return the reference the controller uses after the unassisted walk ``trace`` (calibrated ``constraints``).
+
+    ``[reference] path = "sound-side"``: learnt from the patient's right leg (:func:`sound_side_reference`); else,
+    for the nullspace controller with ``band = "calibration"`` (the default), ``reference`` with the deadband of the
+    patient's sound leg (:func:`sound_leg_band`); else ``reference`` itself.
+    """
+    if scenario.reference == SOUND_SIDE:
+        return sound_side_reference(trace, scenario, tuple(reference.phase_boundaries), constraints)
+    if uses_calibration_walk(scenario):
+        return sound_leg_band(reference, trace, constraints)
+    return reference
+
+
+def sound_leg_band(reference: Any, trace: Any, constraints: ConstraintModel) -> Any:
+    """Return ``reference`` with its deadband set to the right (sound) leg's error in an unassisted walk.
+
+    The band is that leg's ``BAND_QUANTILE`` error against ``reference`` per bin of its cycle, as the controller tick
+    computes it with the patient's calibrated ``constraints`` (``exoctrl.control.band.calibrated_band``), after
+    ``SETTLE``. The pathologies are on the left leg (``sim.pathology``), so the controller helps where the impaired
+    leg departs from pi_ref further than the patient's own sound leg does, and leaves a leg alone that departs no
+    further (README "Findings": the band of the patient's sound leg).
+    """
+    from exoctrl.control.band import calibrated_band
+
     return calibrated_band(
         reference, constraints, trace.time, trace.q, trace.qd, trace.contact, leg="right", after=SETTLE
     )
@@ -152,8 +184,8 @@ def run_rehab(
         if not baseline.interrupted:
             raise
         rows = None  # stopped before the calibration walk was long enough: keep the trace, no APD
-    if scenario.reference == SOUND_SIDE and rows is not None:
-        reference = sound_side_reference(baseline.trace, scenario, tuple(reference.phase_boundaries), rows)
+    if rows is not None:
+        reference = calibrated_reference(reference, baseline.trace, scenario, rows)
     runs: dict[str, RunResult] = {"unassisted": baseline}
     if scenario.controller != "none" and rows is not None:
         loop = ClosedLoop(scenario, reference=reference, constraints=rows, can_log=out / "can.asc" if out else None)

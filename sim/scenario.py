@@ -31,6 +31,9 @@ Example (all keys optional; these are the defaults)::
     path = "default"         # "default" = the reference shipped with exoctrl; "per-phase" = the same with Step 2
                              # per phase; "sound-side" = learnt from the patient's right leg in the unassisted
                              # walk (sim.rehab.sound_side_reference)
+    band = "calibration"     # the deadband: "calibration" = the right (sound) leg's own error against the
+                             # reference in the unassisted walk, as the tick measures it (sim.rehab.sound_leg_band);
+                             # "learnt" = the band the reference file carries (its training cohort's)
 
     [calibration]
     segment_length_error = 0.05  # 0..0.3: the device's leg model (Table II leg length, Winter's segment
@@ -60,6 +63,7 @@ from exoctrl.control.config import AssistConfig
 from exoctrl.errors import InputError
 
 CONTROLLER_KINDS = ("nullspace", "path", "template", "none")
+BAND_SOURCES = ("calibration", "learnt")  # [reference] band: where the nullspace controller's deadband comes from
 
 
 @dataclass(frozen=True)
@@ -147,6 +151,7 @@ class Scenario:
     controller: str = "nullspace"
     gains: dict[str, Any] = field(default_factory=dict)
     reference: str = "default"
+    band: str = "calibration"
     bus: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_BUS))
     duration: float = 60.0
     seed: int = 0
@@ -178,7 +183,7 @@ _TOP_KEYS = {
 _SECTION_KEYS = {
     "patient": {"subject", "pathology", "severity", "strength", "policy", "style"},
     "treadmill": {"cadence", "schedule"},
-    "reference": {"path"},
+    "reference": {"path", "band"},
     "calibration": {"segment_length_error"},
 }
 
@@ -299,6 +304,8 @@ def scenario_from_dict(
     reference = data.get("reference", {}) if isinstance(data.get("reference", {}), dict) else {}
     if "path" in reference:
         values["reference"] = problems.string("reference.path", reference["path"])
+    if "band" in reference:
+        values["band"] = problems.string("reference.band", reference["band"], BAND_SOURCES)
 
     calibration = data.get("calibration", {}) if isinstance(data.get("calibration", {}), dict) else {}
     if "segment_length_error" in calibration:

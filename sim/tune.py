@@ -87,6 +87,7 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]`` (method
 
     [reference]
     path = "default"
+    band = "calibration"           # or "learnt" (sim.scenario: where the controller's deadband comes from)
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ _SECTIONS = {
     "controller": {"kind", "fixed"},
     "search": {"method", "trials", "seed", "objectives", "startup_trials"},
     "selection": {"max_interference", "max_healthy_torque", "max_saturation", "tie", "seeds"},
-    "reference": {"path"},
+    "reference": {"path", "band"},
 }
 METHODS = ("grid", "random", "tpe", "cmaes")
 # What a trial can be scored on (selection seeds), and which way is better. The first objective is always
@@ -177,6 +178,7 @@ class TuneConfig:
     max_saturation: float = 1.0
     tie: float = 0.5
     reference: str = "default"
+    band: str = "calibration"
     method: str = "grid"
     trials: int | None = None  # None: every grid point (grid), 20 (other methods)
     search_seed: int = 0
@@ -223,7 +225,7 @@ class TuneConfig:
             "patient": patient,
             "treadmill": {"cadence": self.cadence},
             "controller": {"kind": self.controller, **gains},
-            "reference": {"path": self.reference},
+            "reference": {"path": self.reference, "band": self.band},
         }
 
 
@@ -261,7 +263,7 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     """Validate a parsed tune table; every problem, each naming its key, in ONE InputError."""
     from exoctrl.sim.anthropometry import SUBJECTS
     from exoctrl.sim.pathology import parse_pathology
-    from exoctrl.sim.scenario import CADENCE_RANGE, CONTROLLER_KINDS
+    from exoctrl.sim.scenario import BAND_SOURCES, CADENCE_RANGE, CONTROLLER_KINDS
     from exoctrl.sim.style import STYLE_RANGE
 
     from exoctrl.control.config import AssistConfig
@@ -431,6 +433,11 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
             problems.append(f"reference.path: expected a string, got {reference['path']!r}")
         else:
             values["reference"] = reference["path"]
+    if "band" in reference:
+        if reference["band"] not in BAND_SOURCES:
+            problems.append(f"reference.band: unknown value {reference['band']!r} (one of {', '.join(BAND_SOURCES)})")
+        else:
+            values["band"] = reference["band"]
     if not problems:  # the values' ranges, point by point, through the controller's own checks
         config = TuneConfig(**{k: v for k, v in values.items() if v is not None})
         for point in config.points() if config.method == "grid" else _space_corners(config.space):

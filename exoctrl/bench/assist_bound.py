@@ -230,6 +230,9 @@ def _patient_walks(job: dict[str, Any]) -> dict[str, Any]:
             "seed": job["seed"],
             "patient": {"subject": job["subject"], "pathology": job["pathology"]},
             "controller": {"kind": "nullspace"},
+            # the bound of the reference as learnt, its band included (README: the figures; the oracle's band is
+            # the same): the default band from the sound leg is reported by `exoctrl simulate`
+            "reference": {"band": "learnt"},
         }
     )
     baseline = ClosedLoop(scenario, reference=reference, controller="none").run()

@@ -32,6 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="scenario TOML file: its [controller] section (kind and gains) and [bus]")
     parser.add_argument("--reference", help="reference policy file (default: the one shipped with exoctrl)")
     parser.add_argument("--controller", help="nullspace, path, template or none")
+    parser.add_argument(
+        "--band", help="deadband from the calibration walk's sound (right) leg (calibration, default) or learnt"
+    )
     parser.add_argument("--patient", help="subject S1..S7: the nominal leg model for the calibration")
     parser.add_argument("--cadence", type=float, help="steps/min (the template controller's timing)")
     parser.add_argument("--duration", type=float, help="seconds (default: until SIGINT / SIGTERM)")
@@ -73,12 +76,26 @@ def _scenario(args: argparse.Namespace):
         seed=None,
         inject=[],
         reference=args.reference,
+        band=args.band,
     )
     return scenario_from_args(ns)
 
 
+def walk_reference_key(scenario) -> str | None:
+    """Return the calibration file's key of the reference completed in the walk (``sim.rehab.calibrated_reference``).
+
+    ``sound_side_reference``: learnt from the right leg; ``band_reference``: the reference with the sound leg's
+    deadband; None when the reference file is used as it is.
+    """
+    from exoctrl.sim.rehab import SOUND_SIDE, uses_calibration_walk
+
+    if not uses_calibration_walk(scenario):
+        return None
+    return "sound_side_reference" if scenario.reference == SOUND_SIDE else "band_reference"
+
+
 def load_calibration(path: str, scenario, reference, digest: str):
-    """Load a calibration saved by ``exoctrl run --calibration``: N_k, and the sound-side reference learnt in it.
+    """Load a calibration saved by ``exoctrl run --calibration``: N_k, and the reference completed in its walk.
 
     Returns
     -------
@@ -87,8 +104,9 @@ def load_calibration(path: str, scenario, reference, digest: str):
     Raises
     ------
     InputError
-        For another format, subject, reference (by ``digest``) or phase boundaries, malformed rows, or a sound-side
-        reference file that is missing or not the one the calibration saved (by its SHA-256).
+        For another format, subject, reference (by ``digest``) or phase boundaries, malformed rows, or a reference
+        file completed in the walk (:func:`walk_reference_key`) that is missing or not the one the calibration saved
+        (by its SHA-256).
     """
     import hashlib
 
@@ -98,7 +116,6 @@ def load_calibration(path: str, scenario, reference, digest: str):
     from exoctrl.errors import InputError
     from exoctrl.kinematics import LegChain
     from exoctrl.learning import ReferencePolicy
-    from exoctrl.sim.rehab import SOUND_SIDE
 
     try:
         data = json.loads(Path(path).read_text())
@@ -113,13 +130,17 @@ def load_calibration(path: str, scenario, reference, digest: str):
     if tuple(data.get("boundaries", ())) != tuple(reference.phase_boundaries):
         raise InputError(f"{path}: phase boundaries {data.get('boundaries')} differ from the reference's")
     learnt = None
-    if scenario.reference == SOUND_SIDE:
-        saved = data.get("sound_side_reference") or {}
+    key = walk_reference_key(scenario)
+    if key is not None:
+        saved = data.get(key) or {}
         ref_path = Path(path).parent / str(saved.get("file", ""))
         if not saved.get("file") or not ref_path.is_file():
-            raise InputError(f"{path}: sound_side_reference: the reference learnt in the walk is missing ({ref_path})")
+            raise InputError(
+                f"{path}: {key}: the reference completed in the walk is missing ({ref_path}); calibrate again"
+                + ("" if key == "sound_side_reference" else ', or set [reference] band = "learnt"')
+            )
         if hashlib.sha256(ref_path.read_bytes()).hexdigest() != saved.get("sha256"):
-            raise InputError(f"{path}: sound_side_reference: {ref_path} is not the file this calibration saved")
+            raise InputError(f"{path}: {key}: {ref_path} is not the file this calibration saved")
         learnt = ReferencePolicy.load(ref_path)
     try:
         if "leg_chains" in data:  # the kinematic calibration: rows of the current state, from these chains
@@ -132,19 +153,37 @@ def load_calibration(path: str, scenario, reference, digest: str):
         raise InputError(f"{path}: rows or leg_chains: {exc}") from None
 
 
-def learn_sound_side_apart(trace, scenario, boundaries: tuple[float, ...], constraints):
-    """Learn the sound-side reference of a calibration walk in a separate process and return it.
+def calibration_worker():
+    """Start the process that completes the reference from the calibration walk; call before the 1 kHz loop starts.
 
-    Algorithm 1 and the band's replay of the walk take seconds of Python: in the host's thread they would hold the
-    interpreter lock against the 1 kHz loop, which keeps the walk going unassisted meanwhile.
+    Algorithm 1 (sound side) and the band's replay of the walk take seconds of Python: in the host's thread they would
+    hold the interpreter lock against the loop, which keeps the walk going unassisted meanwhile. Starting a process
+    holds that lock for milliseconds, so it is started (and waited for) before the loop; it runs at a lower priority
+    (nice +10), so that on a machine with few cores its work does not take CPU from the loop and the drives, whose
+    watchdogs would trip (measured: 4 trips at the end of a 30 s calibration walk with a process started then).
     """
     import multiprocessing
+    import os
     from concurrent.futures import ProcessPoolExecutor
 
-    from exoctrl.sim.rehab import sound_side_reference
+    spawn = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=spawn, initializer=os.nice, initargs=(10,))
+    pool.submit(int).result()  # the process runs from now on
+    return pool
 
-    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(sound_side_reference, trace, scenario, boundaries, constraints).result()
+
+def calibrated_reference_apart(pool, reference, trace, scenario, constraints):
+    """Complete the reference from a calibration walk (``sim.rehab.calibrated_reference``) in ``pool``'s process.
+
+    Only what it reads of the walk (time, q, qd, contact) is sent: the rest of the trace would be pickled under the
+    interpreter lock for nothing.
+    """
+    from types import SimpleNamespace
+
+    from exoctrl.sim.rehab import calibrated_reference
+
+    walk = SimpleNamespace(time=trace.time, q=trace.q, qd=trace.qd, contact=trace.contact)
+    return pool.submit(calibrated_reference, reference, walk, scenario, constraints).result()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -170,11 +209,11 @@ def run(args: argparse.Namespace) -> int:
     from exoctrl.fileio import atomic_write
     from exoctrl.host import DeviceHost
     from exoctrl.sim.closed_loop import Trace, build_controller, calibrate_constraints
-    from exoctrl.sim.rehab import SETTLE, SOUND_SIDE, load_reference, reference_digest
+    from exoctrl.sim.rehab import SETTLE, load_reference, reference_digest
 
     scenario = _scenario(args)
     kind = scenario.controller
-    sound_side = scenario.reference == SOUND_SIDE and kind == "nullspace"  # learnt in the calibration walk
+    walk_key = walk_reference_key(scenario) if kind == "nullspace" else None  # completed in the calibration walk
     reference = load_reference(scenario.reference)
     boundaries = tuple(reference.phase_boundaries)
     digest = reference_digest(scenario.reference)  # a saved calibration records it: not used with another reference
@@ -225,13 +264,13 @@ def run(args: argparse.Namespace) -> int:
         )
         path = Path(args.save_calibration)
         learnt, extra = None, {}
-        if sound_side:
+        if walk_key is not None:
             import hashlib
 
-            learnt = learn_sound_side_apart(tr, scenario, boundaries, rows)
+            learnt = calibrated_reference_apart(worker, reference, tr, scenario, rows)
             # the reference file beside the calibration (written first: the calibration names it by its digest)
             ref_path = learnt.save(path.with_name(f"{path.stem}.reference.exo"))
-            extra["sound_side_reference"] = {
+            extra[walk_key] = {
                 "file": ref_path.name,
                 "sha256": hashlib.sha256(ref_path.read_bytes()).hexdigest(),
             }
@@ -257,8 +296,9 @@ def run(args: argparse.Namespace) -> int:
         return make(kind, rows, learnt)
 
     bus = open_bus(cfg_bus)
-    log = None
+    log = worker = None
     try:
+        worker = calibration_worker() if walk and walk_key is not None else None
         log = BusLog(cfg_bus, args.log) if args.log else None
         host = DeviceHost(
             bus,
@@ -274,6 +314,8 @@ def run(args: argparse.Namespace) -> int:
         summary = host.run(first, duration=args.duration, calibration=(walk, calibrate) if walk else None)
         summary["waited_for_drives_s"] = round(waited, 3)
     finally:
+        if worker is not None:
+            worker.shutdown(cancel_futures=True)
         if log is not None:
             log.close()
         _shutdown(bus)

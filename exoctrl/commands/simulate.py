@@ -35,6 +35,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "patient's right leg in the unassisted walk",
     )
     parser.add_argument(
+        "--band",
+        help="where the deadband comes from: calibration (default: the right, sound leg's own error in the "
+        "unassisted walk) or learnt (the reference file's)",
+    )
+    parser.add_argument(
         "--sessions",
         type=int,
         help="rehab over N sessions with patient adaptation (neural impairments: stiff-knee, weakness, spasticity)",
@@ -83,6 +88,8 @@ def scenario_from_args(args: argparse.Namespace):
         data["faults"] = list(data.get("faults", [])) + list(args.inject)
     if args.reference:
         section("reference")["path"] = args.reference
+    if getattr(args, "band", None):
+        section("reference")["band"] = args.band
     return scenario_from_dict(data, source=source, subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
 
 

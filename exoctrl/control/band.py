@@ -12,7 +12,9 @@ contact) through a phase estimator and :class:`~exoctrl.control.corrections.Null
 the one the tick would compute. :func:`calibrated_band` takes the band of one leg from it, in the reference's
 units: the ``BAND_QUANTILE`` of that leg's error per ``BAND_BINS`` bin of its own cycle. For a reference learnt from
 the patient's sound leg, that leg's errors in the same calibration walk are its healthy variability as the device
-sees it; the impaired leg is never used (its errors are the pathology to correct).
+sees it; for a population reference (the simulation's default, ``sim.rehab.sound_leg_band``) they are also how far
+this person's sound leg departs from the population's pi. The impaired leg is never used (its errors are the
+pathology to correct).
 """
 
 from __future__ import annotations

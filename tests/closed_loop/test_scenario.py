@@ -40,13 +40,15 @@ def test_defaults_and_schedule():
     s = scenario_from_dict({"treadmill": {"cadence": 93, "schedule": [[10, 119], [20, 140]]}})
     assert s.cadence_at(0) == 93 and s.cadence_at(10) == 119 and s.cadence_at(25) == 140
     assert s.controller == "nullspace" and s.bus["interface"] == "exoctrl-sim"
+    assert s.reference == "default" and s.band == "calibration"  # the deadband of the patient's own sound leg
+    assert scenario_from_dict({"reference": {"band": "learnt"}}).band == "learnt"
 
 
 def test_every_problem_is_reported_with_its_key(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(
         'durration = 5\nseed = "x"\n[patient]\nsubject = "S9"\nsevere = 1\n'
-        '[treadmill]\ncadence = 300\n[controller]\nkind = "magic"\n'
+        '[treadmill]\ncadence = 300\n[controller]\nkind = "magic"\n[reference]\nband = "wide"\n'
     )
     with pytest.raises(InputError) as info:
         load_scenario(path, subjects=("S1", "S2"), pathologies=("ankle-mass",))
@@ -58,6 +60,7 @@ def test_every_problem_is_reported_with_its_key(tmp_path):
         "patient.severe: unknown key",
         "treadmill.cadence: 300 is outside 40..160",
         "controller.kind: unknown value 'magic'",
+        "reference.band: unknown value 'wide' (one of calibration, learnt)",
         str(path),
     ):
         assert words in msg

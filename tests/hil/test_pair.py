@@ -170,13 +170,18 @@ def test_bridge_killed_both_stop_with_bus_error_and_report(pair):
     assert patient["stopped_by"] == "bus-error" and patient["commands_received"] > 0
 
 
-# The host walks 8 s unassisted, learns the sound-side reference from the right leg in a separate process while the
-# walk goes on, saves it beside the calibration and assists with it; the saved pair loads again.
+# The host walks 8 s unassisted and, in a separate process while the walk goes on, completes the reference from it:
+# the sound-side reference learnt from the right leg, or the shipped reference with the right leg's deadband (the
+# default band); it saves that beside the calibration and assists with it; the saved pair loads again.
 CALIBRATION_S = 8
 
 
-def test_run_learns_saves_and_reloads_the_sound_side_reference(tmp_path):
-    from exoctrl.sim.rehab import SOUND_SIDE, load_reference, reference_digest
+@pytest.mark.parametrize(
+    "path, key", [("sound-side", "sound_side_reference"), ("default", "band_reference")], ids=["sound-side", "band"]
+)
+def test_run_completes_saves_and_reloads_the_reference_of_its_calibration_walk(tmp_path, path, key):
+    import numpy as np
+    from exoctrl.sim.rehab import load_reference, reference_digest
     from exoctrl.sim.scenario import scenario_from_dict
 
     from exoctrl.commands.run import load_calibration
@@ -189,7 +194,7 @@ def test_run_learns_saves_and_reloads_the_sound_side_reference(tmp_path):
         procs.server(port)
         url = remote_url(port)
         _start_patient(procs, url, "--pathology", "stiff-knee", duration=40)
-        learn = ["--reference", SOUND_SIDE, "--calibration", str(CALIBRATION_S), "--save-calibration", str(cal)]
+        learn = ["--reference", path, "--calibration", str(CALIBRATION_S), "--save-calibration", str(cal)]
         procs.exoctrl("host", _host_args(url, *learn, controller="nullspace", duration=CALIBRATION_S + 14))
         assert procs.wait("host", 120) == 0, procs.text("host", "err")[-3000:]
         host = _last_json(procs.text("host"))
@@ -198,19 +203,26 @@ def test_run_learns_saves_and_reloads_the_sound_side_reference(tmp_path):
         procs.close()
     assert host["stopped_by"] == "duration" and host["calibration_file"] == str(cal)
     saved = json.loads(cal.read_text())
-    assert (tmp_path / saved["sound_side_reference"]["file"]).is_file()
+    assert (tmp_path / saved[key]["file"]).is_file()
 
-    scenario = scenario_from_dict({"patient": {"subject": "S6"}, "reference": {"path": SOUND_SIDE}})
-    base = load_reference(SOUND_SIDE)
-    rows, learnt = load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))
-    assert learnt.metadata["sound_side"] == "right" and "right leg" in learnt.metadata["band"]
+    scenario = scenario_from_dict({"patient": {"subject": "S6"}, "reference": {"path": path}})
+    base = load_reference(path)
+    rows, learnt = load_calibration(str(cal), scenario, base, reference_digest(path))
+    assert "right leg" in learnt.metadata["band"]
+    assert (learnt.metadata.get("sound_side") == "right") == (path == "sound-side")
     assert learnt.nullspace_band.shape == base.nullspace_band.shape
     assert not (learnt.nullspace_band == base.nullspace_band).all()  # its own band, not the population's
+    if path == "default":  # the shipped policy itself, only its band replaced
+        x = np.array([[0.3, 0.2], [0.1, 0.6], [-0.1, 0.1]])  # hip, knee (rad)
+        np.testing.assert_array_equal(learnt.predict(x), base.predict(x))
+        # with the band the reference file learnt, the calibration's reference is not needed and not loaded
+        learnt_band = scenario_from_dict({"patient": {"subject": "S6"}, "reference": {"band": "learnt"}})
+        assert load_calibration(str(cal), learnt_band, base, reference_digest(path))[1] is None
     # a reference file that is not the one the calibration saved is refused
-    ref = tmp_path / saved["sound_side_reference"]["file"]
+    ref = tmp_path / saved[key]["file"]
     ref.write_bytes(ref.read_bytes() + b"\0")
-    with pytest.raises(InputError, match="sound_side_reference: .* is not the file this calibration saved"):
-        load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))
+    with pytest.raises(InputError, match=f"{key}: .* is not the file this calibration saved"):
+        load_calibration(str(cal), scenario, base, reference_digest(path))
     ref.unlink()
-    with pytest.raises(InputError, match="sound_side_reference: the reference learnt in the walk is missing"):
-        load_calibration(str(cal), scenario, base, reference_digest(SOUND_SIDE))
+    with pytest.raises(InputError, match=f"{key}: the reference completed in the walk is missing"):
+        load_calibration(str(cal), scenario, base, reference_digest(path))

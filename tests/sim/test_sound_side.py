@@ -91,6 +91,49 @@ def test_help_goes_to_the_impaired_leg_and_a_healthy_walker_is_left_alone():
     assert max(healthy.values()) <= 1.0 and max(healthy.values()) < 0.2 * torque["knee_l"]
 
 
+def _trial(pathology: str, band: str) -> dict:
+    from exoctrl.sim.rehab import load_reference
+
+    scenario = scenario_from_dict(
+        {"duration": 10.0, "seed": 9, "patient": {"subject": "S6", "pathology": pathology}, "reference": {"band": band}}
+    )
+    return run_rehab(scenario, load_reference("default"), own_reference=False)
+
+
+def _right_over_left(report: dict) -> float:
+    torque = report["summary"]["torque_rms_by_joint"]
+    return float(np.hypot(torque["hip_r"], torque["knee_r"]) / np.hypot(torque["hip_l"], torque["knee_l"]))
+
+
+def test_the_sound_legs_band_keeps_the_shipped_references_help_on_the_impaired_leg():
+    """The default band (the right leg's own error against the shipped pi_ref in the unassisted walk): a left ankle mass
+    gets its help on the left, the right leg, which adapts to the mass, at most a quarter of it, where the band the
+    reference learnt from its cohort gives the right leg more than that; a healthy walker gets at most 1 N m RMS."""
+    own = _trial("ankle-mass", "calibration")
+    assert _right_over_left(own) <= 0.25 and own["summary"]["torque_rms_by_joint"]["knee_l"] > 1.0
+    assert own["summary"]["limit_hits"] == 0 and own["changes"]["apd"] < 0
+    assert _right_over_left(_trial("ankle-mass", "learnt")) > 0.25  # the check can fail: the cohort's band
+    assert max(_trial("none", "calibration")["summary"]["torque_rms_by_joint"].values()) <= 1.0
+
+
+def test_calibrated_reference_follows_the_scenario():
+    """Which reference the controller gets after the calibration walk: the sound leg's band only for the nullspace
+    controller with band = "calibration"; the reference file as it is otherwise."""
+    from exoctrl.sim.closed_loop import ClosedLoop, calibrate_constraints
+    from exoctrl.sim.rehab import SETTLE, calibrated_reference, load_reference, uses_calibration_walk
+
+    base = load_reference("default")
+    scenario = scenario_from_dict({"duration": 8.0, "seed": 1, "patient": {"subject": "S6"}})
+    trace = ClosedLoop(scenario, reference=base, controller="none").run().trace
+    rows = calibrate_constraints(trace, tuple(base.phase_boundaries), subject="S6", settle=SETTLE)
+    own = calibrated_reference(base, trace, scenario, rows)
+    assert uses_calibration_walk(scenario) and own is not base and "right leg" in own.metadata["band"]
+    assert own.nullspace_band.shape == base.nullspace_band.shape and (own.nullspace_band != base.nullspace_band).any()
+    for other in ({"reference": {"band": "learnt"}}, {"controller": {"kind": "template"}}):
+        s = scenario_from_dict({"duration": 8.0, "patient": {"subject": "S6"}, **other})
+        assert not uses_calibration_walk(s) and calibrated_reference(base, trace, s, rows) is base
+
+
 def test_the_simulated_patient_refuses_it(tmp_path, capsys):
     config = tmp_path / "s.toml"
     config.write_text('[reference]\npath = "sound-side"\n')

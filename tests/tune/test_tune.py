@@ -89,6 +89,20 @@ def test_example_file_is_valid():
 
     assert AssistConfig().gain[0] in defaults.grid["gain"]  # the defaults are a point of its grid
     assert AssistConfig().deadband_scale in defaults.grid["deadband_scale"]
+    from exoctrl.sim.scenario import Scenario
+
+    assert defaults.band == Scenario().band == "calibration"  # chosen with the band the scenarios default to
+    job = defaults.scenario_dict(defaults.points()[0], "S5", "none")
+    assert job["reference"] == {"path": "default", "band": "calibration"}  # part of each run's identity
+
+
+def test_bad_band_is_named(tmp_path):
+    from exoctrl.errors import InputError
+
+    config = tmp_path / "t.toml"
+    config.write_text('[reference]\nband = "narrow"\n')
+    with pytest.raises(InputError, match="reference.band: unknown value 'narrow'"):
+        load_tune_config(config)
 
 
 def _point(red, interf, tau, hits=0, qpf=0, touch=0, sat=0.0):
