@@ -316,10 +316,7 @@ class DeviceHost:
             self.status.flush()
         host_status = host.status()
         ctrl_stats = state["controller"].stats()
-        faults = {
-            k: int(ctrl_stats.get(k, 0))
-            for k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")
-        }
+        faults = {k: int(ctrl_stats.get(k, 0)) for k in ctl.FAULT_NAMES.values()}
         c = host.counters
         faults.update(
             {

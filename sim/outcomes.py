@@ -21,7 +21,7 @@ import numpy as np
 from exoctrl.sim.closed_loop import RunResult, Trace
 from exoctrl.sim.metrics import heel_strikes
 
-from exoctrl.control.types import FAULT_LIMIT_GUARD
+from exoctrl.control.types import FAULT_LIMIT_GUARD, FAULT_NAMES
 from exoctrl.gait import GaitTrial, PreprocessConfig, prepare_trial
 from exoctrl.gait.indices import CYCLE_POINTS, cycle_grid, gait_profile_score, gait_variable_scores, resample_cycle
 from exoctrl.joints import JOINTS, limit_arrays
@@ -298,11 +298,9 @@ def summarise(
         if trace.n
         else 0.0,
         "qp_failures": int(result.controller_stats.get("qp_failures", 0)),
-        "controller_faults": {
-            k: v
-            for k, v in result.controller_stats.items()
-            if k in ("nonfinite", "range", "stale", "phase_lost", "qp_failed", "limit_guard")
-        },
+        "qp_rate_relaxed": int(result.controller_stats.get("qp_rate_relaxed", 0)),
+        "qp_max_rate_jump": float(result.controller_stats.get("qp_max_rate_jump", 0.0)),
+        "controller_faults": {k: v for k, v in result.controller_stats.items() if k in FAULT_NAMES.values()},
         "watchdog_events": int(watchdog_events),
         "watchdog_latency_ms": wd["max_latency_ms"],
         "watchdog_recoveries": result.watchdog_recoveries,

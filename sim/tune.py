@@ -56,7 +56,8 @@ File format (``examples/tune.toml``; all keys optional except ``[grid]`` (method
     subjects = ["S6"]
     pathologies = ["ankle-mass"]   # NAME or NAME:SEVERITY; "none" = healthy
     cadence = 106.0                # steps/min
-    style = 0.0                    # 0..2: every subject's own walking style (sim.style)
+    style = 0.0                    # 0..2: every subject's own walking style (sim.style); a list: the cohort
+                                   # walks at each (subjects x pathologies x styles)
 
     [controller]
     kind = "nullspace"             # nullspace, path, template
@@ -152,6 +153,7 @@ _RUN_KEYS = (
     "torque_saturation",
     "limit_hits",
     "qp_failures",
+    "qp_rate_relaxed",
     "strides",
 )
 
@@ -164,7 +166,7 @@ class TuneConfig:
     subjects: tuple[str, ...] = ("S6",)
     pathologies: tuple[str, ...] = ("ankle-mass",)
     cadence: float = 106.0
-    style: float = 0.0
+    styles: tuple[float, ...] = (0.0,)
     controller: str = "nullspace"
     fixed: dict[str, Any] = field(default_factory=dict)
     duration: float = 15.0
@@ -197,9 +199,9 @@ class TuneConfig:
             return len(self.points())
         return self.trials if self.trials is not None else 20
 
-    def patients(self) -> list[tuple[str, str]]:
-        """Return every (subject, pathology) pair of the cohort."""
-        return [(s, p) for s in self.subjects for p in self.pathologies]
+    def patients(self) -> list[tuple[str, str, float]]:
+        """Return every (subject, pathology, style) of the cohort."""
+        return [(s, p, st) for st in self.styles for s in self.subjects for p in self.pathologies]
 
     def seeds(self, role: str) -> tuple[int, ...]:
         """Return the ``selection`` or ``report`` (held-out) seeds."""
@@ -208,15 +210,24 @@ class TuneConfig:
         return self.report_seeds if self.report_seeds is not None else (self.seeds("selection")[0] + 1,)
 
     def scenario_dict(
-        self, point: dict[str, Any], subject: str, pathology: str, seed: int | None = None
+        self,
+        point: dict[str, Any],
+        subject: str,
+        pathology: str,
+        seed: int | None = None,
+        style: float | None = None,
     ) -> dict[str, Any]:
-        """Build the scenario table (``sim.scenario`` format) of one run (``seed``: default the selection seed)."""
+        """Build the scenario table (``sim.scenario`` format) of one run.
+
+        ``seed``: default the selection seed; ``style``: default the cohort's first.
+        """
         name, _, severity = pathology.partition(":")
         patient: dict[str, Any] = {"subject": subject, "pathology": name}
         if severity:
             patient["severity"] = float(severity)
-        if self.style:  # absent at 0: the runs of a study made before styles keep their identity
-            patient["style"] = self.style
+        style = self.styles[0] if style is None else style
+        if style:  # absent at 0: the runs of a study made before styles keep their identity
+            patient["style"] = style
         gains = {k: _as_config_value(k, v) for k, v in {**self.fixed, **point}.items()}
         seed = self.seeds("selection")[0] if seed is None else seed
         return {
@@ -340,7 +351,12 @@ def tune_config_from_dict(data: dict[str, Any], *, source: str = "tune config") 
     if "cadence" in cohort:
         values["cadence"] = number("cohort.cadence", cohort["cadence"], *CADENCE_RANGE)
     if "style" in cohort:
-        values["style"] = number("cohort.style", cohort["style"], *STYLE_RANGE)
+        given = cohort["style"]
+        styles = given if isinstance(given, list) and given else [given]
+        checked = [number("cohort.style", v, *STYLE_RANGE) for v in styles]
+        if len(set(checked)) != len(checked):
+            problems.append(f"cohort.style: {given!r} repeats a value")
+        values["styles"] = tuple(checked)
     controller = tables["controller"]
     if "kind" in controller:
         kinds = tuple(k for k in CONTROLLER_KINDS if k != "none")
@@ -542,10 +558,10 @@ def jobs_for(config: TuneConfig, point: dict[str, Any], digest: str) -> list[Job
     from exoctrl.sim.scenario import scenario_from_dict
 
     jobs = []
-    for subject, pathology in config.patients():
+    for subject, pathology, style in config.patients():
         for role in ("selection", "report"):
             for seed in config.seeds(role):
-                scenario = config.scenario_dict(point, subject, pathology, seed)
+                scenario = config.scenario_dict(point, subject, pathology, seed, style)
                 scenario_from_dict(scenario, source=f"point {point}", subjects=tuple(SUBJECTS), pathologies=PATHOLOGIES)
                 jobs.append(
                     Job(
@@ -633,6 +649,7 @@ def run_metrics(assisted: dict[str, Any], unassisted: dict[str, Any], changes: d
         "torque_peak": a["torque_peak"],
         "limit_hits": a["limit_hits"],
         "qp_failures": a["qp_failures"],
+        "qp_rate_relaxed": a["qp_rate_relaxed"],
         "strides": a["strides"],
     }
 
@@ -663,6 +680,7 @@ def run_job(job: Job) -> dict[str, Any]:
         "point": job.point,
         "subject": job.subject,
         "pathology": job.pathology,
+        "style": job.scenario["patient"].get("style", 0.0),
         "seed": job.seed,
         "role": job.role,
         "metrics": metrics,
@@ -800,6 +818,8 @@ def _cohort(mine: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "torque_peak": float(get("torque_peak").max()),
         "limit_hits": int(get("limit_hits").sum()),
         "qp_failures": int(get("qp_failures").sum()),
+        # runs stored before the rate bound could be widened carry no count
+        "qp_rate_relaxed": int(np.nansum(get("qp_rate_relaxed"))),
     }
 
 
@@ -818,7 +838,7 @@ def score(config: TuneConfig, trials: Sequence[Any]) -> list[dict[str, Any]]:
             {
                 "number": trial.number,
                 "params": runs[0]["point"],
-                "patient": [f"{s}/{p}" for s, p in config.patients()],
+                "patient": [patient_label(*patient) for patient in config.patients()],
                 "patients": len(config.patients()),
                 **_cohort(held or sel),
                 "held_out": bool(held),
@@ -938,6 +958,7 @@ _TABLE = (
     "torque_saturation",
     "limit_hits",
     "qp_failures",
+    "qp_rate_relaxed",
 )
 
 
@@ -969,7 +990,7 @@ def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
     keys = list(records[0]["point"]) if records else []
     return _write_csv(
         path,
-        ["trial", "key", *keys, "subject", "pathology", "seed", "role", *_RUN_KEYS, "wall_seconds"],
+        ["trial", "key", *keys, "subject", "pathology", "style", "seed", "role", *_RUN_KEYS, "wall_seconds"],
         [
             [
                 r["trial"],
@@ -977,6 +998,7 @@ def write_runs(records: Sequence[dict[str, Any]], path: Path) -> Path:
                 *(json.dumps(r["point"][k]) for k in keys),
                 r["subject"],
                 r["pathology"],
+                r.get("style", 0.0),
                 r.get("seed"),
                 r.get("role"),
                 *(r["metrics"].get(c) for c in _RUN_KEYS),
@@ -1064,13 +1086,18 @@ def scenario_toml(scenario: dict[str, Any], comment: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def patient_label(subject: str, pathology: str, style: float) -> str:
+    """``S5/ankle-mass``, with ``@style 0.8`` for a styled one."""
+    return f"{subject}/{pathology}" + (f"@style {style:g}" if style else "")
+
+
 def write_recommended(config: TuneConfig, point: dict[str, Any], path: Path) -> Path:
     """Write the recommended gain set as a scenario for ``exoctrl simulate --config`` (first cohort patient)."""
-    subject, pathology = config.patients()[0]
-    scenario = config.scenario_dict(point, subject, pathology)
+    subject, pathology, style = config.patients()[0]
+    scenario = config.scenario_dict(point, subject, pathology, style=style)
     comment = (
         f"Recommended by `exoctrl tune` over {len(config.patients())} patient(s): "
-        f"{', '.join(f'{s}/{p}' for s, p in config.patients())}.\n"
+        f"{', '.join(patient_label(*patient) for patient in config.patients())}.\n"
         f"Rule: {selection_rule(config)}."
     )
     return atomic_write(path, scenario_toml(scenario, comment))

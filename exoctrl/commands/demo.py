@@ -20,8 +20,8 @@ DEMO_SCENARIO = {
     "seed": 0,
     "patient": {"subject": "S6", "pathology": "ankle-mass", "severity": 1.0},
     "treadmill": {"cadence": 106.0},
-    # the library's defaults (gain 1, deadband = the reference's healthy band), chosen on held-out runs
-    # (README, Findings)
+    # the library's defaults (gain 1, deadband = the sound leg's band from the unassisted walk), chosen on
+    # held-out runs (README, Findings)
     "controller": {"kind": "nullspace"},
 }
 

@@ -164,7 +164,9 @@ def format_report(report: dict) -> str:
     )
     lines.append(
         f"limit hits {a['limit_hits']} {a['limit_hits_by_kind']} (before clamping; worst drive torque demand "
-        f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']}, "
+        f"{a.get('torque_demand_excess_max', 0):.3f} N m over its limit), QP failures {a['qp_failures']} "
+        f"(rate widened at {a.get('qp_rate_relaxed', 0)} phase changes, largest jump "
+        f"{a.get('qp_max_rate_jump', 0):.2f} rad/s), "
         "watchdog events "
         f"{a['watchdog_events']} (silences {a['silences_safe']}/{a['silences_injected']} safe, max latency "
         f"{a['watchdog_latency_ms']} ms), frames rejected {a['frames_rejected']}, "

@@ -17,6 +17,10 @@ class AssistConfig:
     Tick and limits
       dt [s] = 0.001: tick period; the range-of-motion look-ahead and the rate limit use it.
       rate_limit [rad/s^2] = 200: |delta_u - delta_u_prev| <= rate_limit * dt per joint.
+      rate_relaxation = True: where a phase change turns the nullspace further than the rate limit can follow,
+        the leg's rate bound is widened to the least value that reaches the new nullspace within the velocity,
+        range and torque limits (flagged rate_relaxed; the jump is never larger than the zero correction's).
+        False: that tick's QP is infeasible, zero correction, a QP failure (the behaviour until 2026-12-15).
       damping [N m s/rad] = 10: drive velocity-loop gain D; torque = D (set-point - velocity) + feed-forward,
         so the torque limit maps to |D delta_u + tau_ff| <= torque_max.
       safe_damping [N m s/rad] = 2: damping of the safe state (sensor faults), as exoctrl.can's default.
@@ -37,18 +41,20 @@ class AssistConfig:
     Assist-as-needed
       gain [-] = (1.0,): K per phase k (one value: all phases); target correction = K_k e (rad/s per rad/s).
       deadband [rad/s] = None: per-phase deadband on |e| per leg; None: deadband_scale * the reference's
-        nullspace_band or nullspace_spread (0 if it has neither).  deadband_scale [-] = 1: with gain 1, what
-        ``exoctrl tune --config examples/tune-defaults.toml`` recommends on held-out subjects (S5, S7; README
-        "Closed-loop results"): the largest gps_own reduction (-5.2 %) that keeps every joint of the healthy
-        walker under 1 N m RMS with no limit hit or QP failure; smaller deadbands reduce gps_own more (-9.9 %
-        at 0) but give the healthy walker 2.6-6.3 N m.
+        nullspace_band or nullspace_spread (0 if it has neither; the simulation calibrates it from the sound
+        leg).  deadband_scale [-] = 1. Gain 1 with deadband_scale 1 is what ``exoctrl tune --config
+        examples/tune-defaults.toml`` recommends on held-out subjects (S5, S7, at style 0 and 0.8; README
+        "Findings", "The sound leg's band"): the largest gps_own reduction that keeps every joint of the healthy
+        walker under 1 N m RMS with no limit hit, no QP failure and <= 1 % saturation. Gain 2 reduces gps_own
+        more at style 0 (-6.8 % against -4.2 % held out) but saturates a styled patient's drives (S7, ankle
+        mass, 1.1 % of the ticks); smaller deadbands give the healthy walker 4.6-25 N m.
       forgetting = False: Emken-style gain adaptation per leg, alpha' = growth * min(|e_db| / error_ref, 1)
         - alpha / forget_tau, alpha in [0, alpha_max], starting at 1; the gain used is alpha * K_k.
       forget_tau [s] = 5.  growth [1/s] = 0.4.  alpha_max [-] = 2.  error_ref [rad/s] = 0.2.
       boundary_fade [cycle fraction] = 0.02: the target fades linearly to 0 within this distance of a phase
         boundary (0: off). At a boundary A_k turns, and no correction in the new nullspace is within the
-        rate limit of a large previous one: without the fade that tick's QP is infeasible (zero correction,
-        counted); with it the correction is ~0 when A_k changes.
+        rate limit of a large previous one: with the fade the correction is ~0 when A_k changes, so the rate
+        bound rarely needs widening (rate_relaxation) and the correction does not jump.
     Safety
       min_confidence [-] = 0.3: phase estimates below it count as lost.
       stale_time [s] = 0.05: sensors bit-identical (or time not advancing) for longer -> stale fault.
@@ -56,6 +62,7 @@ class AssistConfig:
 
     dt: float = 0.001
     rate_limit: float = 200.0
+    rate_relaxation: bool = True
     damping: float = 10.0
     safe_damping: float = 2.0
     velocity_tolerance: float = 0.0
@@ -95,6 +102,9 @@ class AssistConfig:
                 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
             ):
                 raise bad(key, "must be a list of numbers")
+        for key in ("rate_relaxation", "forgetting"):
+            if not isinstance(getattr(self, key), bool):
+                raise bad(key, "must be true or false")
         if not 0 <= self.boundary_fade < 0.5:
             raise bad("boundary_fade", "must be in [0, 0.5) (fraction of the cycle)")
         if not 0 <= self.min_confidence <= 1:

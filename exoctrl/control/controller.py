@@ -16,9 +16,12 @@ Guarantees (whatever the input), checked by the hypothesis property test:
   velocity and range box, which contains 0 whenever q is in range; q out of range is a fault with set-point 0);
 - the drive torque D (v - u) + ff stays within +-tau_b (the guard lowers that joint's damping gain for the
   tick if needed; feed-forward is clipped to +-tau_b first);
-- in every tick whose QP solved, |a . d| <= 1e-9 per leg and the rate limit holds. A QP that is infeasible
-  (the box misses the nullspace line, e.g. the patient's own velocity already beyond a limit, or a phase
-  change that turns the nullspace further than the rate limit allows) gives zero correction that tick,
+- in every tick whose QP solved, |a . d| <= 1e-9 per leg and the rate limit holds. Where only the rate bound
+  makes it infeasible (a phase change that turns the nullspace further than the rate limit can follow), that
+  leg's rate bound is widened to the least value that reaches the new nullspace inside the hard box
+  (``CorrectionQP.solve_tick``, FAULT_RATE_RELAXED, counted with the largest such jump): a smaller jump than
+  the zero correction it would otherwise get (``rate_relaxation = False``). A QP whose hard box misses the
+  nullspace line (e.g. the patient's own velocity already beyond a limit) gives zero correction that tick,
   flagged and counted; the guard still applies, so a set-point the patient's motion pushes beyond a limit is
   clipped (FAULT_LIMIT_GUARD) even though that may exceed the rate limit: limits first.
 Faults: non-finite sensors, a joint out of range, stale sensors -> safe state (Mode.DAMPING: set-point 0,
@@ -46,7 +49,9 @@ from exoctrl.control.types import (
     FAULT_PHASE_LOST,
     FAULT_QP_FAILED,
     FAULT_RANGE,
+    FAULT_RATE_RELAXED,
     FAULT_STALE,
+    QP_RATE_RELAXED,
     QP_SKIPPED,
     QP_SOLVED,
     Commands,
@@ -105,7 +110,7 @@ class Controller:
                 f"assist config: safe_damping = {cfg.safe_damping} N m s/rad times a joint's velocity_max "
                 "exceeds its torque_max: the safe state could exceed the torque limit"
             )
-        self.qp = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver=cfg.solver)
+        self.qp = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver=cfg.solver, rate_relaxation=cfg.rate_relaxation)
         self.boundaries = tuple(estimator.boundaries)
         wanted = getattr(correction, "phase_boundaries", None)
         if wanted is not None and tuple(wanted) != self.boundaries:
@@ -166,6 +171,8 @@ class Controller:
             **self.counts,
             "qp_solved": qp.n_solved,
             "qp_failures": qp.n_failed,
+            "qp_rate_relaxed": qp.n_rate_relaxed,
+            "qp_max_rate_jump": qp.max_rate_jump,
             "qp_repaired": qp.n_repaired,
             "qp_fallback_exact": qp.n_fallback,
             "qp_max_eq_residual": qp.max_eq_residual,
@@ -247,17 +254,17 @@ class Controller:
             d[0] = d[1] = d[2] = d[3] = 0.0
             err[0] = err[1] = 0.0
         elif self.correction.target(sensors, est, k_l, k_r, self._target, self._rows, err):
-            lb, ub, dp, rate = self._lb, self._ub, self._d_prev, self._rate
+            lb, ub, dp = self._lb, self._ub, self._d_prev
             for j in range(4):
-                # max / min of three written out with the builtins' comparisons (same result, NaN included)
-                x, y, z = vlo[j] - u[j], dp[j] - rate, (-tmax[j] - ff[j]) / D
-                x = y if y > x else x
+                # the hard box: max / min written out with the builtins' comparisons (same result, NaN included)
+                x, z = vlo[j] - u[j], (-tmax[j] - ff[j]) / D
                 lb[j] = z if z > x else x
-                x, y, z = vhi[j] - u[j], dp[j] + rate, (tmax[j] - ff[j]) / D
-                x = y if y < x else x
+                x, z = vhi[j] - u[j], (tmax[j] - ff[j]) / D
                 ub[j] = z if z < x else x
-            status = self.qp.solve(self._target, dp, lb, ub, self._rows, d)
-            if status != QP_SOLVED:
+            status = self.qp.solve_tick(self._target, dp, lb, ub, self._rate, self._rows, d)
+            if status == QP_RATE_RELAXED:
+                faults |= FAULT_RATE_RELAXED
+            elif status != QP_SOLVED:
                 faults |= FAULT_QP_FAILED
         else:
             d[0] = d[1] = d[2] = d[3] = 0.0

@@ -7,6 +7,12 @@
 with d = delta_u (rad/s), t the target correction (K e), W = diag(weights). W diagonal makes P diagonal and
 constant, so per tick only q, the bounds and (on a phase change) the two constraint rows change.
 
+The controller calls ``solve_tick`` with the hard box (velocity, range, torque) and the rate bound apart. When
+the rate box misses a leg's new nullspace line (A_k turned at a phase change by more than the rate limit can
+follow), that leg's rate bound is widened to the least value that reaches the line within the hard box: the
+correction jumps by the least the phase change forces (never more than the zero correction it would otherwise
+get, whose jump is |d_prev|), and the hard limits still hold exactly. Such a tick is ``QP_RATE_RELAXED``.
+
 Three solvers of the same problem:
 - ``CorrectionQP(solver="osqp")``: OSQP set up once with fixed sparsity; per tick ``update`` of q / l / u and,
   when a row changed, ``Ax``; warm start and polishing. Every solved tick is checked: |a . d| <= ``eq_tol``
@@ -32,7 +38,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from exoctrl.control.types import QP_FAILED, QP_INFEASIBLE, QP_SOLVED
+from exoctrl.control.types import QP_FAILED, QP_INFEASIBLE, QP_RATE_RELAXED, QP_SOLVED
 from exoctrl.errors import InputError
 
 EQ_TOL = 1e-9
@@ -59,6 +65,30 @@ def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
+def rate_to_reach(n0: float, n1: float, p0: float, p1: float, lo: float, hi: float) -> float:
+    """Return the least r with max(|n0 s - p0|, |n1 s - p1|) <= r for some s in [lo, hi] (inf when lo > hi).
+
+    The rate bound at which a leg's box around d_prev = (p0, p1) first meets the nullspace line n s inside the
+    hard segment [lo, hi]. The function of s is convex and piecewise linear: its minimum over the interval lies
+    at an end or at a kink (a term's zero, or where the two terms are equal).
+    """
+    if lo > hi:
+        return math.inf
+    candidates = [lo, hi]
+    for num, den in ((p0, n0), (p1, n1), (p0 - p1, n0 - n1), (p0 + p1, n0 + n1)):
+        if abs(den) > _ZERO_ROW:
+            candidates.append(num / den)
+    best = math.inf
+    for s in candidates:
+        if math.isfinite(s):
+            s = _clip(s, lo, hi)
+            r = max(abs(n0 * s - p0), abs(n1 * s - p1))
+            best = r if r < best else best
+    if best == math.inf:  # an unbounded segment with no finite candidate: the row is (0, 0), any s does
+        best = max(abs(p0), abs(p1))
+    return best
+
+
 class CorrectionQP:
     """One tick's correction QP (see the module docstring).
 
@@ -66,9 +96,14 @@ class CorrectionQP:
     ``eps`` (abs and rel), ``max_iter``, ``polish``.
 
     ``solve(target, d_prev, lb, ub, rows, out) -> status`` writes d into ``out`` (zeros unless solved);
-    ``rows`` holds per leg the constraint row (unit length or zero), flattened. Statistics: ``n_solved``,
-    ``n_failed``, ``n_repaired``, ``n_fallback`` (OSQP hit ``max_iter`` and, with ``fallback_exact``, the
-    closed form answered instead), ``max_eq_residual`` (after repair).
+    ``rows`` holds per leg the constraint row (unit length or zero), flattened. ``solve_tick`` takes the hard
+    box and the rate bound apart and widens the rate bound where it alone makes a leg infeasible (module
+    docstring; ``rate_relaxation=False``: never, such a tick is infeasible).
+
+    Statistics: ``n_solved`` (rate-relaxed ticks included), ``n_failed``, ``n_rate_relaxed``, ``max_rate_jump``
+    (the largest |d - d_prev| of a rate-relaxed tick, rad/s), ``n_repaired``, ``n_fallback`` (OSQP hit
+    ``max_iter`` and, with ``fallback_exact``, the closed form answered instead), ``max_eq_residual`` (after
+    repair).
     """
 
     def __init__(
@@ -82,6 +117,7 @@ class CorrectionQP:
         eq_tol: float = EQ_TOL,
         fallback_exact: bool = True,
         polish: bool = True,
+        rate_relaxation: bool = True,
     ) -> None:
         w = np.asarray(weights, dtype=float)
         if w.shape != (4,) or not np.all(w > 0) or lam < 0 or mu < 0:
@@ -97,15 +133,18 @@ class CorrectionQP:
         self._u = np.zeros(6)
         self._rows = [math.nan] * 4  # rows currently in the OSQP matrix (nan: none yet)
         self._ax = np.ones(8)
+        self._lb = [0.0] * 4  # solve_tick's box (hard box cut by the rate bound)
+        self._ub = [0.0] * 4
         self.fallback_exact = bool(fallback_exact)
+        self.rate_relaxation = bool(rate_relaxation)
         self.reset_stats()
         if solver == "osqp":
             self._setup_osqp(eps, max_iter, polish)
 
     def reset_stats(self) -> None:
         """Zero the solve counters and the largest equality residual."""
-        self.n_solved = self.n_failed = self.n_repaired = self.n_fallback = 0
-        self.max_eq_residual = 0.0
+        self.n_solved = self.n_failed = self.n_repaired = self.n_fallback = self.n_rate_relaxed = 0
+        self.max_eq_residual = self.max_rate_jump = 0.0
 
     def _setup_osqp(self, eps: float, max_iter: int, polish: bool) -> None:
         import osqp
@@ -171,12 +210,77 @@ class CorrectionQP:
             status = self._solve_exact(target, d_prev, lb, ub, rows, out)
         else:
             status = self._solve_osqp(target, d_prev, lb, ub, rows, out)
-        if status == QP_SOLVED:
+        return self._count(status, out)
+
+    def _count(self, status: int, out: list[float]) -> int:
+        if status == QP_SOLVED or status == QP_RATE_RELAXED:
             self.n_solved += 1
         else:
             self.n_failed += 1
             out[0] = out[1] = out[2] = out[3] = 0.0
         return status
+
+    def solve_tick(
+        self,
+        target: Sequence[float],
+        d_prev: Sequence[float],
+        hard_lb: Sequence[float],
+        hard_ub: Sequence[float],
+        rate: float,
+        rows: Sequence[float],
+        out: list[float],
+    ) -> int:
+        """Solve one tick with the box ``hard_lb/ub`` cut by ``d_prev +- rate``; widen the rate where needed.
+
+        Returns QP_SOLVED, QP_RATE_RELAXED (the rate box missed a leg's nullspace line within the hard box: that
+        leg's rate bound was widened to the least value reaching it, ``rate_to_reach``; the re-solve is in closed
+        form, as the widened segment is a point up to rounding), QP_INFEASIBLE (the hard box itself misses a
+        line, or any box misses it with ``rate_relaxation=False``: zero correction) or QP_FAILED.
+        """
+        lb, ub = self._lb, self._ub
+        for j in range(4):
+            x, y = hard_lb[j], d_prev[j] - rate
+            lb[j] = y if y > x else x
+            x, y = hard_ub[j], d_prev[j] + rate
+            ub[j] = y if y < x else x
+        if self.solver == "exact":
+            status = self._solve_exact(target, d_prev, lb, ub, rows, out)
+        else:
+            status = self._solve_osqp(target, d_prev, lb, ub, rows, out)
+        if status == QP_INFEASIBLE and self.rate_relaxation:
+            status = self._relax_rate(target, d_prev, hard_lb, hard_ub, rate, rows, out)
+        return self._count(status, out)
+
+    def _relax_rate(self, target, d_prev, hard_lb, hard_ub, rate, rows, out) -> int:
+        lb, ub = self._lb, self._ub
+        for leg in (0, 1):
+            i, j = 2 * leg, 2 * leg + 1
+            a0, a1 = rows[i], rows[j]
+            h_lb0, h_ub0, h_lb1, h_ub1 = hard_lb[i], hard_ub[i], hard_lb[j], hard_ub[j]
+            if abs(a0) + abs(a1) > _ZERO_ROW:
+                lo, hi = _leg_segment(-a1, a0, h_lb0, h_ub0, h_lb1, h_ub1)
+                need = rate_to_reach(-a1, a0, d_prev[i], d_prev[j], lo, hi)
+            elif h_lb0 > h_ub0 or h_lb1 > h_ub1:
+                need = math.inf
+            else:  # no row: each joint's distance from d_prev to its hard interval
+                need = max(h_lb0 - d_prev[i], d_prev[i] - h_ub0, h_lb1 - d_prev[j], d_prev[j] - h_ub1, 0.0)
+            if need == math.inf:
+                return QP_INFEASIBLE
+            r = need * (1.0 + 1e-9) + 1e-12  # the line touches the widened box: a margin for rounding
+            if r > rate:
+                for m in (i, j):
+                    x, y = hard_lb[m], d_prev[m] - r
+                    lb[m] = y if y > x else x
+                    x, y = hard_ub[m], d_prev[m] + r
+                    ub[m] = y if y < x else x
+        status = self._solve_exact(target, d_prev, lb, ub, rows, out)
+        if status != QP_SOLVED:
+            return status
+        jump = max(abs(out[m] - d_prev[m]) for m in range(4))
+        self.n_rate_relaxed += 1
+        if jump > self.max_rate_jump:
+            self.max_rate_jump = jump
+        return QP_RATE_RELAXED
 
     def _solve_osqp(self, target, d_prev, lb, ub, rows, out) -> int:
         if lb[0] > ub[0] or lb[1] > ub[1] or lb[2] > ub[2] or lb[3] > ub[3]:

@@ -36,6 +36,7 @@ FAULT_STALE = 1 << 2  # sensor values unchanged (or time not advancing) for long
 FAULT_PHASE_LOST = 1 << 3  # the phase estimator is not valid
 FAULT_QP_FAILED = 1 << 4  # the correction QP was infeasible or failed: zero correction this tick
 FAULT_LIMIT_GUARD = 1 << 5  # the final guard had to change the command (patient's own motion beyond limits)
+FAULT_RATE_RELAXED = 1 << 6  # a phase change turned the nullspace beyond the rate limit: the least jump it forces
 SAFE_STATE_FAULTS = FAULT_NONFINITE | FAULT_RANGE | FAULT_STALE
 FAULT_NAMES: dict[int, str] = {
     FAULT_NONFINITE: "nonfinite",
@@ -44,6 +45,7 @@ FAULT_NAMES: dict[int, str] = {
     FAULT_PHASE_LOST: "phase_lost",
     FAULT_QP_FAILED: "qp_failed",
     FAULT_LIMIT_GUARD: "limit_guard",
+    FAULT_RATE_RELAXED: "rate_relaxed",
 }
 
 # QP status in ``Commands.qp_status``.
@@ -51,6 +53,7 @@ QP_SOLVED = 0
 QP_INFEASIBLE = 1
 QP_FAILED = 2
 QP_SKIPPED = 3  # no QP this tick (fault, or a correction that needs none)
+QP_RATE_RELAXED = 4  # solved with a leg's rate bound widened to the least value reaching its nullspace line
 
 
 def fault_names(bits: int) -> list[str]:

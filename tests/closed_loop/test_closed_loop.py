@@ -89,6 +89,31 @@ def test_nullspace_assistance_keeps_the_task_and_the_limits(unassisted, shipped)
     assert abs(assisted["cadence"] - base["cadence"]) / base["cadence"] < 0.02
 
 
+def test_phase_changes_the_rate_limit_cannot_follow_widen_it_instead_of_failing():
+    """S6's stiff knee at gain 3 (10 s, seed 9): with the rate bound hard, phase changes leave the QP no correction
+    within the rate limit of the last one (QP failures); by default the same ticks are solved with the rate bound
+    widened, and none fails. The jump stays far below the correction's size (0.2 rad/s a tick is the limit)."""
+    reference = load_reference("default")
+
+    def scenario(relax):
+        return scenario_from_dict(
+            {
+                "duration": 10.0,
+                "seed": 9,
+                "patient": {"subject": "S6", "pathology": "stiff-knee"},
+                "controller": {"kind": "nullspace", "gain": [3.0], "rate_relaxation": relax},
+            }
+        )
+
+    baseline = ClosedLoop(scenario(True), reference=reference, controller="none").run()
+    rows = calibrate_constraints(baseline.trace, tuple(reference.phase_boundaries), subject="S6", settle=3.0)
+    hard = ClosedLoop(scenario(False), reference=reference, constraints=rows).run().controller_stats
+    widened = ClosedLoop(scenario(True), reference=reference, constraints=rows).run().controller_stats
+    assert hard["qp_failures"] >= 3 and hard["qp_rate_relaxed"] == 0
+    assert widened["qp_failures"] == 0 and widened["qp_rate_relaxed"] >= 3
+    assert 0.2 < widened["qp_max_rate_jump"] < 1.0 and widened["limit_guard"] == 0
+
+
 def test_same_seed_same_run():
     a, b = walk(1.5, seed=3), walk(1.5, seed=3)
     assert np.array_equal(a.trace.q, b.trace.q) and np.array_equal(a.trace.torque, b.trace.torque)

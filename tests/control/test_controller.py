@@ -25,8 +25,11 @@ from exoctrl.control.types import (
     FAULT_LIMIT_GUARD,
     FAULT_NONFINITE,
     FAULT_PHASE_LOST,
+    FAULT_QP_FAILED,
     FAULT_RANGE,
+    FAULT_RATE_RELAXED,
     FAULT_STALE,
+    QP_RATE_RELAXED,
     QP_SOLVED,
     Mode,
     PhaseEstimate,
@@ -71,6 +74,7 @@ def scenario(draw):
         gain=(f(0.0, 5.0), f(0.0, 5.0), f(0.0, 5.0)),
         deadband=(f(0.0, 0.3),) * 3,
         forgetting=draw(st.booleans()),
+        rate_relaxation=draw(st.booleans()),
         solver=draw(st.sampled_from(["osqp", "exact"])),
         command_mode=draw(st.sampled_from(["velocity", "torque"])),
     )
@@ -132,8 +136,11 @@ def _check_limits(sc):
         # the drive's torque stays within the limit for any velocity within velocity_tolerance of the measured one
         assert np.all(np.abs(tau) + c.damping * cfg.velocity_tolerance <= tmax + 1e-9)
         np.testing.assert_allclose(c.delta_u, v - np.asarray(qd), atol=1e-12)
-        if c.qp_status == QP_SOLVED and not c.faults & FAULT_LIMIT_GUARD:
-            assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
+        if c.qp_status in (QP_SOLVED, QP_RATE_RELAXED) and not c.faults & FAULT_LIMIT_GUARD:
+            if c.qp_status == QP_SOLVED:
+                assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
+            else:  # widened only where the rate bound alone missed the line
+                assert cfg.rate_relaxation and np.abs(c.delta_u - d_prev).max() > cfg.rate_limit * cfg.dt
             if kind == "nullspace":
                 r = ctl._rows
                 assert abs(r[0] * c.delta_u[0] + r[1] * c.delta_u[1]) <= 1e-9
@@ -197,24 +204,45 @@ def test_boundary_fade():
     np.testing.assert_allclose(d_faded, 0.4 * d_full, atol=1e-8)
 
 
-def test_boundary_fade_removes_infeasible_phase_switches(shared_data):
+def test_phase_switches_widen_the_rate_bound_by_the_least_jump(shared_data):
+    """A phase change turns the nullspace further than the rate limit follows. With the rate bound hard
+    (``rate_relaxation = False``) such a tick is infeasible, zero correction; the boundary fade removes most of
+    them. By default the same ticks are solved with the rate bound widened (rate_relaxed), and each jump is smaller
+    than the zero correction's would have been."""
     from exoctrl.control.synthetic import normative_signals
 
     sig = normative_signals(shared_data / "normative" / "gaitutils_normal.gcd", duration=12.0, seed=5)
     policy = LimitCyclePolicy(center=(0.3, 0.6), rho=0.45)
-    failures = {}
-    for fade in (0.0, 0.02):
-        cfg = AssistConfig(solver="exact", gain=(1.0,), boundary_fade=fade)
-        ctl = Controller(
-            NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg), EventPhaseEstimator(), cfg
-        )
-        s = Sensors()
-        for i in range(sig.t.size):
-            ctl.step(sig.sensors(i, s))
-        failures[fade] = ctl.stats()["qp_failures"]
+    failures, relaxed = {}, {}
+    for relax in (False, True):
+        for fade in (0.0, 0.02):
+            cfg = AssistConfig(solver="exact", gain=(1.0,), boundary_fade=fade, rate_relaxation=relax)
+            ctl = Controller(
+                NullspaceCorrection(policy, PhaseConstraints.from_angles([0.3, 1.2, 2.0]), cfg),
+                EventPhaseEstimator(),
+                cfg,
+            )
+            s, d_prev = Sensors(), np.zeros(4)
+            for i in range(sig.t.size):
+                c = ctl.step(sig.sensors(i, s))
+                if c.qp_status == QP_RATE_RELAXED:
+                    assert c.faults & FAULT_RATE_RELAXED and not c.faults & FAULT_QP_FAILED
+                    jump = np.abs(c.delta_u - d_prev)
+                    assert jump.max() > cfg.rate_limit * cfg.dt  # it was needed
+                    for leg in (slice(0, 2), slice(2, 4)):  # 0 is inside every hard box of this walk
+                        if jump[leg].max() > cfg.rate_limit * cfg.dt + 1e-12:
+                            assert jump[leg].max() <= np.abs(d_prev[leg]).max() + 1e-12
+                d_prev = c.delta_u.copy()
+            st = ctl.stats()
+            failures[relax, fade], relaxed[relax, fade] = st["qp_failures"], st["rate_relaxed"]
+            assert st["qp_rate_relaxed"] == st["rate_relaxed"]
     # without the fade nearly every phase switch of a leg fails (3 per leg and stride, ~9 strides); with it
     # only those where the estimate jumps (a heel strike earlier than predicted) remain
-    assert failures[0.0] > 20 and failures[0.02] <= failures[0.0] // 3
+    assert failures[False, 0.0] > 20 and failures[False, 0.02] <= failures[False, 0.0] // 3
+    assert relaxed[False, 0.0] == relaxed[False, 0.02] == 0
+    # relaxed, the same ticks are solved: none fails
+    assert failures[True, 0.0] == failures[True, 0.02] == 0
+    assert relaxed[True, 0.0] == failures[False, 0.0] and relaxed[True, 0.02] == failures[False, 0.02]
 
 
 def test_default_deadband_from_reference_spread():
@@ -521,9 +549,10 @@ def test_walking_run_keeps_every_limit(shared_data, solver):
         c = ctl.step(sig.sensors(i, s))
         assert np.all(np.abs(c.velocity) <= ctl.v_max)
         assert np.all(np.abs(c.damping * (c.velocity - s.qd) + c.torque_ff) <= ctl.tau_max + 1e-9)
-        if c.qp_status == QP_SOLVED:
+        if c.qp_status in (QP_SOLVED, QP_RATE_RELAXED):
             solved += 1
-            assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
+            if c.qp_status == QP_SOLVED:
+                assert np.all(np.abs(c.delta_u - d_prev) <= cfg.rate_limit * cfg.dt + 1e-12)
             r = ctl._rows
             assert abs(r[0] * c.delta_u[0] + r[1] * c.delta_u[1]) <= 1e-9
             assert abs(r[2] * c.delta_u[2] + r[3] * c.delta_u[3]) <= 1e-9
@@ -533,7 +562,7 @@ def test_walking_run_keeps_every_limit(shared_data, solver):
     # the event estimator locks at the second heel strike (~2.4 s); after that nearly every tick solves
     assert st["phase_lost"] < 0.35 * sig.t.size
     assert solved >= 0.98 * (sig.t.size - st["phase_lost"])
-    assert st["qp_failures"] == st["qp_failed"]
+    assert st["qp_failures"] == st["qp_failed"] == 0 and st["qp_rate_relaxed"] == st["rate_relaxed"] > 0
 
 
 def test_correction_leaves_the_task_velocity_alone():
@@ -610,7 +639,7 @@ def test_nullspace_controller_with_a_learned_reference():
         random_state=0,
     )
     cons = PhaseConstraints(data.A[0, :, 0])
-    cfg = AssistConfig(lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0, deadband_scale=1.0)
+    cfg = AssistConfig(gain=(1.0,), lam=0.0, mu=0.0, rate_limit=1e6, boundary_fade=0.0, deadband_scale=1.0)
     ctl = nullspace_controller(ref, cons, cfg, estimator=ClockPhaseEstimator(1.0, ref.phase_boundaries), limits=WIDE)
     assert ctl.correction.deadband == pytest.approx(list(ref.nullspace_spread))
     q = np.array([0.3, 0.5, 0.2, 0.7])

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from exoctrl.control.config import AssistConfig
-from exoctrl.control.qp import CorrectionQP, casadi_reference
-from exoctrl.control.types import QP_INFEASIBLE, QP_SOLVED
+from exoctrl.control.qp import CorrectionQP, casadi_reference, rate_to_reach
+from exoctrl.control.types import QP_INFEASIBLE, QP_RATE_RELAXED, QP_SOLVED
 
 
 def _instances(n: int, seed: int):
@@ -142,9 +142,10 @@ def _controller_like(n: int, seed: int):
         ff = np.clip(rng.normal(0.0, 15.0, 4), -_TMAX, _TMAX)
         vlo = np.maximum(-_VMAX, (_QMIN - q) / _DT)
         vhi = np.minimum(_VMAX, (_QMAX - q) / _DT)
-        lb = np.maximum.reduce([vlo - u, d_prev - _RATE, (-_TMAX - ff) / _DAMPING])
-        ub = np.minimum.reduce([vhi - u, d_prev + _RATE, (_TMAX - ff) / _DAMPING])
-        yield target, d_prev, lb, ub, rows, beyond
+        hard_lb = np.maximum(vlo - u, (-_TMAX - ff) / _DAMPING)
+        hard_ub = np.minimum(vhi - u, (_TMAX - ff) / _DAMPING)
+        lb, ub = np.maximum(hard_lb, d_prev - _RATE), np.minimum(hard_ub, d_prev + _RATE)
+        yield target, d_prev, lb, ub, rows, beyond, hard_lb, hard_ub
 
 
 class _Osqp:
@@ -187,7 +188,7 @@ def _agreement(n: int, seed: int) -> dict:
     real_osqp = _Osqp(cfg.weights, cfg.lam, cfg.mu)
     out = {"feasible": 0, "infeasible": 0, "beyond_range": 0, "worst_casadi": 0.0, "worst_osqp": 0.0, "worst_eq": 0.0}
     out.update(flag_mismatch=[], refused_feasible=[], osqp_unconverged=[], casadi_off=[], osqp_off=[], box_violations=0)
-    for i, (target, d_prev, lb, ub, rows, beyond) in enumerate(_controller_like(n, seed)):
+    for i, (target, d_prev, lb, ub, rows, beyond, _, _) in enumerate(_controller_like(n, seed)):
         out["beyond_range"] += beyond
         d = [0.0] * 4
         solved = exact.solve(target, d_prev, lb, ub, rows.ravel(), d) == QP_SOLVED
@@ -258,3 +259,80 @@ def test_exact_equals_osqp_and_casadi_on_1e5_controller_like_problems():
         {k: (len(v) if isinstance(v, list) else v) for k, v in r.items()}, r["osqp_unconverged"], r["refused_feasible"]
     )
     _check_agreement(r, n)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The rate bound widened at a phase change: against a linear program solved by scipy (HiGHS)
+
+
+def _least_rate_lp(d_prev, hard_lb, hard_ub, row):
+    """min r s.t. |d - d_prev| <= r (both joints), row . d = 0, hard_lb <= d <= hard_ub: HiGHS; None if infeasible."""
+    from scipy.optimize import linprog
+
+    a_ub = np.array([[1.0, 0.0, -1.0], [-1.0, 0.0, -1.0], [0.0, 1.0, -1.0], [0.0, -1.0, -1.0]])
+    b_ub = np.array([d_prev[0], -d_prev[0], d_prev[1], -d_prev[1]])
+    a_eq = np.array([[row[0], row[1], 0.0]]) if np.any(row != 0.0) else None
+    bounds = [(hard_lb[0], hard_ub[0]), (hard_lb[1], hard_ub[1]), (0.0, None)]
+    if hard_lb[0] > hard_ub[0] or hard_lb[1] > hard_ub[1]:
+        return None
+    res = linprog([0.0, 0.0, 1.0], a_ub, b_ub, a_eq, [0.0] if a_eq is not None else None, bounds, method="highs")
+    return res.x[2] if res.status == 0 else None
+
+
+def test_rate_to_reach_by_hand():
+    # n = (1, 0): the line is the first joint's axis; d_prev (0, 0.5) is 0.5 from it, wherever along it
+    assert rate_to_reach(1.0, 0.0, 0.0, 0.5, -1.0, 1.0) == pytest.approx(0.5)
+    # n = (1, 1) / sqrt 2, d_prev (1, -1): the nearest point in the max norm is s = 0, at distance 1
+    h = 2**-0.5
+    assert rate_to_reach(h, h, 1.0, -1.0, -10.0, 10.0) == pytest.approx(1.0)
+    # the same with the segment cut to s in [1, 2]: s = 1 gives max(|h - 1|, |h + 1|) = 1 + h
+    assert rate_to_reach(h, h, 1.0, -1.0, 1.0, 2.0) == pytest.approx(1.0 + h)
+    # an empty segment: no rate reaches it
+    assert rate_to_reach(h, h, 0.0, 0.0, 1.0, 0.5) == float("inf")
+
+
+def test_solve_tick_widens_only_the_rate_and_by_the_least_amount():
+    """On controller-like problems (inputs beyond the valid range included): where the rate box meets the line,
+    ``solve_tick`` is ``solve``; where the hard box misses it, it is infeasible; otherwise the rate bound of the
+    leg that misses is widened to the least value an LP (HiGHS) finds, the hard limits and the equality hold, and
+    the jump is no larger than the zero correction's wherever 0 is within the hard box."""
+    cfg = AssistConfig()
+    tick = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver="exact")
+    plain = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver="exact")
+    osqp_tick = CorrectionQP(cfg.weights, cfg.lam, cfg.mu, solver="osqp")
+    counts = {"solved": 0, "relaxed": 0, "infeasible": 0}
+    relaxed_legs = 0
+    for target, d_prev, lb, ub, rows, _, hard_lb, hard_ub in _controller_like(3000, seed=21):
+        d, d_plain, d_osqp = [0.0] * 4, [0.0] * 4, [0.0] * 4
+        status = tick.solve_tick(target, d_prev, hard_lb, hard_ub, _RATE, rows.ravel(), d)
+        plain_status = plain.solve(target, d_prev, lb, ub, rows.ravel(), d_plain)
+        assert osqp_tick.solve_tick(target, d_prev, hard_lb, hard_ub, _RATE, rows.ravel(), d_osqp) == status
+        np.testing.assert_allclose(d_osqp, d, atol=1e-6)
+        if plain_status == QP_SOLVED:
+            assert status == QP_SOLVED and d == d_plain
+            counts["solved"] += 1
+            continue
+        need = [
+            _least_rate_lp(d_prev[2 * g : 2 * g + 2], hard_lb[2 * g : 2 * g + 2], hard_ub[2 * g : 2 * g + 2], rows[g])
+            for g in (0, 1)
+        ]
+        if None in need:
+            assert status == QP_INFEASIBLE and d == [0.0] * 4
+            counts["infeasible"] += 1
+            continue
+        assert status == QP_RATE_RELAXED
+        counts["relaxed"] += 1
+        x = np.asarray(d)
+        assert abs(rows[0] @ x[:2]) <= 1e-9 and abs(rows[1] @ x[2:]) <= 1e-9
+        assert np.all(x >= hard_lb) and np.all(x <= hard_ub)
+        for g in (0, 1):
+            jump = np.max(np.abs(x[2 * g : 2 * g + 2] - d_prev[2 * g : 2 * g + 2]))
+            assert jump <= max(_RATE, need[g]) + 1e-7
+            if need[g] > _RATE:
+                relaxed_legs += 1
+            zero_allowed = np.all(hard_lb[2 * g : 2 * g + 2] <= 0.0) and np.all(hard_ub[2 * g : 2 * g + 2] >= 0.0)
+            if need[g] > _RATE and zero_allowed:  # a widened leg: its jump is the least, so at most zero's
+                assert jump <= np.max(np.abs(d_prev[2 * g : 2 * g + 2])) + 1e-9
+    assert counts["solved"] > 1500 and counts["relaxed"] > 100 and counts["infeasible"] > 20, counts
+    assert tick.n_rate_relaxed == counts["relaxed"] and tick.n_failed == counts["infeasible"]
+    assert tick.max_rate_jump > _RATE and relaxed_legs >= counts["relaxed"]

@@ -329,7 +329,7 @@ def test_the_controller_deadband_is_the_band_at_the_legs_own_cycle_fraction():
     sensors = Sensors(q=np.zeros(4), qd=np.zeros(4), contact=np.array([1.0, 0.0]))
     phase = PhaseEstimate(fraction=0.3, k=0, confidence=1.0, valid=True, stride_frequency=1.0)
     out, rows, err = [0.0] * 4, [0.0] * 4, [0.0] * 2
-    NullspaceCorrection(Reference(), constraints, AssistConfig(deadband_scale=2.0)).target(
+    NullspaceCorrection(Reference(), constraints, AssistConfig(gain=(1.0,), deadband_scale=2.0)).target(
         sensors, phase, 0, 1, out, rows, err
     )
     assert out[0] == out[1] == 0.0 and err[0] > 1.0

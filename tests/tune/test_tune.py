@@ -6,7 +6,15 @@ from __future__ import annotations
 
 import pytest
 from exoctrl.sim.scenario import read_scenario_file, scenario_from_dict
-from exoctrl.sim.tune import load_tune_config, pareto, select, sweep, tune_config_from_dict, write_recommended
+from exoctrl.sim.tune import (
+    jobs_for,
+    load_tune_config,
+    pareto,
+    select,
+    sweep,
+    tune_config_from_dict,
+    write_recommended,
+)
 
 from exoctrl.cli import main
 from exoctrl.errors import InputError
@@ -51,6 +59,20 @@ def test_cohort_style_reaches_every_run_and_only_when_set():
     assert "style" not in plain.scenario_dict(point, "S6", "ankle-mass")["patient"]
 
 
+def test_cohort_styles_cross_the_cohort():
+    config = tune_config_from_dict(
+        {"grid": {"gain": [1.0]}, "cohort": {"subjects": ["S5", "S7"], "pathologies": ["none"], "style": [0.0, 0.8]}}
+    )
+    assert config.patients() == [("S5", "none", 0.0), ("S7", "none", 0.0), ("S5", "none", 0.8), ("S7", "none", 0.8)]
+    jobs = jobs_for(config, config.points()[0], "digest")
+    styles = sorted({(j.subject, j.scenario["patient"].get("style", 0.0)) for j in jobs})
+    assert styles == [("S5", 0.0), ("S5", 0.8), ("S7", 0.0), ("S7", 0.8)]
+    assert len({j.key for j in jobs}) == len(jobs) == 8  # 4 patients x (selection, report): each its own run
+    for bad, why in (([0.8, 0.8], "repeats"), ([0.0, 3.0], "outside"), (["a"], "expected a number")):
+        with pytest.raises(InputError, match=f"cohort.style: .*{why}"):
+            tune_config_from_dict({"grid": {"gain": [1.0]}, "cohort": {"style": bad}})
+
+
 def test_report_seeds_must_be_held_out():
     with pytest.raises(InputError, match="report_seeds: .*held out"):
         tune_config_from_dict({"grid": {"gain": [1.0]}, "seed": 3, "report_seeds": [3, 4]})
@@ -82,7 +104,7 @@ def test_example_file_is_valid():
 
     examples = Path(__file__).resolve().parents[2] / "examples"
     config = load_tune_config(examples / "tune.toml")
-    assert len(config.points()) == 9 and config.patients() == [("S6", "ankle-mass"), ("S6", "none")]
+    assert len(config.points()) == 9 and config.patients() == [("S6", "ankle-mass", 0.0), ("S6", "none", 0.0)]
     defaults = load_tune_config(examples / "tune-defaults.toml")  # the run that chose the scenario defaults
     assert "S6" not in defaults.subjects and "none" in defaults.pathologies
     from exoctrl.control.config import AssistConfig
