@@ -15,6 +15,8 @@ SUMMARY_KEYS = {
     "torque_peak",
     "limit_hits",
     "qp_failures",
+    "qp_rate_relaxed",
+    "qp_max_rate_jump",
     "watchdog_events",
     "watchdog_latency_ms",
     "frames_rejected",
